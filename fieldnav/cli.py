@@ -1,0 +1,59 @@
+"""The ``fieldnav`` command line: parsing and rendering only; the work lives in the layers below."""
+
+from __future__ import annotations
+
+import sys
+from importlib import import_module
+
+import typer
+from rich.console import Console
+
+from fieldnav.errors import FieldnavError
+
+app = typer.Typer(
+    name="fieldnav",
+    help="Field trials of a learning spiking-wavefront navigation system on a Clearpath Jackal.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# One module per group of subcommands; each exposes register(app).
+COMMAND_MODULES = (
+    "fieldnav.commands.core",
+)
+
+for _module in COMMAND_MODULES:
+    import_module(_module).register(app)
+
+err_console = Console(stderr=True)
+
+
+def main() -> None:
+    """Entry point: user errors become one red sentence and a non-zero exit, never a traceback."""
+    try:
+        rc = app(standalone_mode=False)
+        if isinstance(rc, int) and rc != 0:
+            sys.exit(rc)
+    except FieldnavError as exc:
+        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        err_console.print("[yellow]aborted[/]")
+        sys.exit(130)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/]")
+        sys.exit(130)
+    except SystemExit:
+        raise
+    except Exception as exc:  # click's usage errors arrive here in non-standalone mode
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        raise
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Subcommand modules: each defines ``register(app)`` adding its typer commands to the CLI."""
