@@ -1,0 +1,352 @@
+"""NMEA / NovAtel codec: the real capture, hand-decoded values, chunking, round trips, fuzzing."""
+
+from __future__ import annotations
+
+import functools
+import json
+import operator
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fieldnav.devices.base import CodecError
+from fieldnav.devices.nmea import (
+    KNOT_M_S,
+    BestPos,
+    Fix,
+    NmeaDecoder,
+    NmeaMessage,
+    encode_bestposa,
+    encode_fix,
+    encode_gga,
+    encode_rmc,
+    nmea_checksum,
+    nmea_sentence,
+    novatel_crc32,
+    novatel_log,
+)
+
+CAPTURE = (Path(__file__).parent.parent / "fixtures" / "novatel-nmea-and-ascii.txt").read_bytes()
+LINES = CAPTURE.splitlines(keepends=True)
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def decode_all(data: bytes) -> tuple[list[NmeaMessage], NmeaDecoder]:
+    dec = NmeaDecoder()
+    return dec.feed(data) + dec.flush(), dec
+
+
+def ref_crc32(data: bytes) -> int:
+    """Bit-by-bit NovAtel CRC (reflected 0xEDB88320, init 0, no final XOR), independent of zlib."""
+    crc = 0
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xEDB88320 if crc & 1 else crc >> 1
+    return crc
+
+
+def dm_to_deg(value: str, hemi: str) -> float:
+    dot = value.index(".")
+    deg = float(value[: dot - 2]) + float(value[dot - 2 :]) / 60.0
+    return -deg if hemi in "SW" else deg
+
+
+# -- the real capture ---------------------------------------------------------------------------
+
+
+def test_capture_decodes_completely_with_independent_counts() -> None:
+    kinds = [line[:6] for line in LINES]
+    n_gga, n_rmc = kinds.count(b"$GPGGA"), kinds.count(b"$GPRMC")
+    n_best, n_time = kinds.count(b"#BESTP"), kinds.count(b"#TIMEA")
+    assert (n_gga, n_rmc, n_best, n_time) == (40, 40, 40, 2)  # as counted with grep
+    assert n_gga + n_rmc + n_best + n_time == len(LINES)
+    epochs = {line.split(b",")[1] for line in LINES if line[3:6] in (b"GGA", b"RMC")}
+
+    msgs, dec = decode_all(CAPTURE)
+    s = dec.stats
+    assert s.counts == {"GGA": n_gga, "RMC": n_rmc, "BESTPOSA": n_best, "TIMEA": n_time}
+    assert s.dropped == 0 and s.bytes_skipped == 0
+    assert s.frames == n_gga + n_rmc + n_best and s.ignored == n_time
+    assert s.accounted() == len(CAPTURE) == s.bytes_framed
+    fixes = [m for m in msgs if isinstance(m, Fix)]
+    assert len(fixes) == len(epochs) == 40
+    assert all(f.sentences in (("GGA", "RMC"), ("RMC", "GGA")) for f in fixes)
+    assert all(f.has_position for f in fixes)
+    assert sum(isinstance(m, BestPos) for m in msgs) == n_best
+    # every byte of the capture is in exactly one message, except the ignored TIMEA logs
+    used = sum(len(m.raw) for m in msgs)
+    assert used == len(CAPTURE) - sum(len(x) for x in LINES if x.startswith(b"#TIMEA"))
+
+
+def test_every_capture_checksum_verified_independently() -> None:
+    for line in LINES:
+        body = line.rstrip(b"\r\n")
+        content, _, check = body[1:].rpartition(b"*")
+        if body[:1] == b"$":
+            assert functools.reduce(operator.xor, content, 0) == int(check, 16)
+            assert nmea_checksum(content) == int(check, 16)
+        else:
+            assert ref_crc32(content) == int(check, 16) == novatel_crc32(content)
+
+
+def test_hand_decoded_gga_and_rmc_match_the_fix() -> None:
+    gga = next(x for x in LINES if x.startswith(b"$GPGGA")).decode().strip()
+    f = gga.split("*")[0].split(",")
+    rmc = next(x for x in LINES if x.startswith(b"$GPRMC," + f[1].encode())).decode().strip()
+    r = rmc.split("*")[0].split(",")
+    hh, mm, ss = int(f[1][:2]), int(f[1][2:4]), float(f[1][4:])
+    msgs, _ = decode_all(CAPTURE)
+    fix = next(m for m in msgs if isinstance(m, Fix))
+    assert fix.utc_s == pytest.approx(hh * 3600 + mm * 60 + ss)
+    assert fix.quality == int(f[6]) and fix.sats == int(f[7]) and fix.hdop == float(f[8])
+    assert fix.alt == float(f[9])
+    # lat/lon come from the more precise RMC; the GGA agrees to its 4 decimals of minutes
+    assert fix.lat == pytest.approx(dm_to_deg(r[3], r[4]), abs=1e-9)
+    assert fix.lon == pytest.approx(dm_to_deg(r[5], r[6]), abs=1e-9)
+    assert fix.lat == pytest.approx(dm_to_deg(f[2], f[3]), abs=0.0001 / 60)
+    assert fix.lon == pytest.approx(dm_to_deg(f[4], f[5]), abs=0.0001 / 60)
+    assert fix.speed_m_s == pytest.approx(float(r[7]) * 1852 / 3600)
+    assert fix.course_deg == float(r[8])
+    assert fix.date == f"20{r[9][4:6]}-{r[9][2:4]}-{r[9][0:2]}"
+    j = fix.to_json()
+    json.dumps(j)
+    for key in ("kind", "lat", "lon", "alt", "quality", "sats", "hdop", "speed_m_s", "course_deg"):
+        assert key in j
+    assert j["kind"] == "fix" and fix.kind == "fix"
+
+
+def test_hand_decoded_bestposa() -> None:
+    line = next(x for x in LINES if x.startswith(b"#BESTPOSA")).decode().strip()
+    head, data = line[1:].split("*")[0].split(";")
+    h, d = head.split(","), data.split(",")
+    bp = next(m for m in decode_all(CAPTURE)[0] if isinstance(m, BestPos))
+    assert (bp.gps_week, bp.gps_seconds) == (int(h[5]), float(h[6]))
+    assert (bp.lat, bp.lon, bp.height) == (float(d[2]), float(d[3]), float(d[4]))
+    assert (bp.lat_std_m, bp.lon_std_m, bp.height_std_m) == (float(d[7]), float(d[8]), float(d[9]))
+    assert bp.solution_status == "SOL_COMPUTED" and bp.has_position
+    assert bp.to_json()["kind"] == "bestpos"
+
+
+# -- flags, drops, talkers, epochs --------------------------------------------------------------
+
+
+def test_quality_zero_and_status_v_mean_no_position() -> None:
+    bad_q = encode_gga(utc_s=10.0, lat=1.0, lon=2.0, alt=3.0, quality=0, sats=0, hdop=None)
+    ok_r = encode_rmc(utc_s=10.0, valid=True, lat=1.0, lon=2.0, speed_m_s=0, course_deg=0,
+                      date="2020-01-02")
+    ok_q = encode_gga(utc_s=11.0, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=9, hdop=0.9)
+    void = encode_rmc(utc_s=11.0, valid=False, lat=None, lon=None, speed_m_s=None,
+                      course_deg=None, date="2020-01-02")
+    good = encode_gga(utc_s=12.0, lat=1.0, lon=2.0, alt=3.0, quality=4, sats=9, hdop=0.9)
+    msgs, _ = decode_all(bad_q + ok_r + ok_q + void + good)
+    assert [m.has_position for m in msgs if isinstance(m, Fix)] == [False, False, True]
+    assert msgs[1].to_json()["has_position"] is False
+
+
+def test_bad_checksum_dropped_counted_never_used() -> None:
+    gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
+    corrupt = gga.replace(b",08,", b",09,")  # same checksum digits: now wrong
+    best = next(x for x in LINES if x.startswith(b"#BESTPOSA"))
+    corrupt_best = best.replace(b"2.1423", b"2.1424")
+    msgs, dec = decode_all(corrupt + corrupt_best + gga)
+    assert dec.stats.reasons == {"nmea_checksum": 1, "novatel_crc": 1}
+    assert dec.stats.dropped == 2
+    assert [m.sats for m in msgs if isinstance(m, Fix)] == [8]
+    assert not any(isinstance(m, BestPos) for m in msgs)
+    assert dec.stats.accounted() == len(corrupt + corrupt_best + gga)
+
+
+def test_garbage_lines_dropped_and_counted_prefix_noise_skipped() -> None:
+    gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
+    data = b"\x00\xffnoise\r\n" + b"junk" + gga + b"\r\n" + b"more junk\n"
+    msgs, dec = decode_all(data)
+    assert dec.stats.reasons == {"garbage": 2}
+    assert dec.stats.bytes_skipped == 4 + 2  # "junk" + the blank CRLF
+    assert len(msgs) == 1 and isinstance(msgs[0], Fix) and msgs[0].raw == gga
+    assert dec.stats.accounted() == len(data)
+
+
+def test_any_talker_accepted() -> None:
+    for talker in ("GN", "GL", "GA", "GP"):
+        gga = encode_gga(utc_s=5.0, lat=-33.5, lon=151.25, alt=10.0, quality=1, sats=7, hdop=1.0,
+                         talker=talker)
+        rmc = encode_rmc(utc_s=5.0, valid=True, lat=-33.5, lon=151.25, speed_m_s=1.0,
+                         course_deg=90.0, date="2024-02-29", talker=talker)
+        (fix,), _ = decode_all(gga + rmc)
+        assert isinstance(fix, Fix)
+        assert fix.talker == talker and fix.lat == pytest.approx(-33.5) and fix.sats == 7
+
+
+def test_epoch_rules_nothing_lost_nothing_duplicated() -> None:
+    def g(t: float) -> bytes:
+        return encode_gga(utc_s=t, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
+
+    def r(t: float) -> bytes:
+        return encode_rmc(utc_s=t, valid=True, lat=1.0, lon=2.0, speed_m_s=0.0, course_deg=0.0,
+                          date="2020-01-01")
+
+    dec = NmeaDecoder()
+    assert [m.sentences for m in dec.feed(g(1) + r(1))] == [("GGA", "RMC")]  # complete: at once
+    assert dec.feed(r(2)) == []  # waits for its GGA
+    assert [m.sentences for m in dec.feed(g(2))] == [("RMC", "GGA")]
+    assert dec.feed(g(3)) == []
+    out = dec.feed(g(4))  # no RMC for 3: emitted alone when epoch 4 starts
+    assert [(m.utc_s, m.sentences) for m in out] == [(3.0, ("GGA",))]
+    out = dec.feed(g(4))  # a second GGA of the same time: the first is emitted, not replaced
+    assert [(m.utc_s, m.sentences) for m in out] == [(4.0, ("GGA",))]
+    assert [(m.utc_s, m.sentences) for m in dec.flush()] == [(4.0, ("GGA",))]
+    assert dec.flush() == []
+
+
+def test_line_without_newline_at_end_and_truncation() -> None:
+    gga = next(x for x in LINES if x.startswith(b"$GPGGA")).rstrip(b"\r\n")
+    msgs, dec = decode_all(gga)
+    assert len(msgs) == 1 and dec.stats.dropped == 0
+    msgs, dec = decode_all(gga[:-5])
+    assert msgs == [] and dec.stats.reasons == {"truncated": 1}
+    assert dec.stats.accounted() == len(gga) - 5
+
+
+def test_overlong_line_dropped_whole_in_any_chunking() -> None:
+    gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
+    data = b"$" + b"A" * 10000 + b"\r\n" + gga
+    for step in (1, 7, 4096, len(data)):
+        dec = NmeaDecoder()
+        msgs: list[NmeaMessage] = []
+        for i in range(0, len(data), step):
+            msgs += dec.feed(data[i : i + step])
+        msgs += dec.flush()
+        assert dec.stats.reasons == {"overlong": 1}
+        assert len(msgs) == 1 and dec.stats.accounted() == len(data)
+
+
+# -- properties ---------------------------------------------------------------------------------
+
+
+@FAST
+@given(st.lists(st.integers(0, len(CAPTURE)), max_size=40))
+def test_chunking_invariance(cuts: list[int]) -> None:
+    whole, dec_whole = decode_all(CAPTURE)
+    points = sorted(set(cuts))
+    dec = NmeaDecoder()
+    out: list[NmeaMessage] = []
+    prev = 0
+    for p in [*points, len(CAPTURE)]:
+        out += dec.feed(CAPTURE[prev:p])
+        prev = p
+    out += dec.flush()
+    assert out == whole
+    assert dec.stats.as_dict() == dec_whole.stats.as_dict()
+
+
+lat_st = st.floats(-89.9, 89.9)
+lon_st = st.floats(-179.9, 179.9)
+
+
+@FAST
+@given(
+    utc=st.integers(0, 8_639_999).map(lambda c: c / 100),
+    lat=lat_st,
+    lon=lon_st,
+    alt=st.floats(-400, 9000),
+    quality=st.integers(0, 8),
+    sats=st.integers(0, 40),
+    hdop=st.floats(0.5, 50),
+    speed=st.floats(0, 100),
+    course=st.floats(0, 359.99),
+    valid=st.booleans(),
+    date=st.dates(min_value=__import__("datetime").date(2000, 1, 1),
+                  max_value=__import__("datetime").date(2099, 12, 31)),
+    talker=st.sampled_from(["GP", "GN", "GL"]),
+)
+def test_round_trip_fix(utc: float, lat: float, lon: float, alt: float, quality: int, sats: int,
+                        hdop: float, speed: float, course: float, valid: bool,
+                        date: object, talker: str) -> None:
+    fix = Fix(utc_s=utc, date=str(date), lat=lat, lon=lon, alt=alt, quality=quality, sats=sats,
+              hdop=hdop, speed_m_s=speed, course_deg=course, rmc_status="A" if valid else "V",
+              has_position=valid and quality != 0, talker=talker, sentences=("GGA", "RMC"))
+    raw = encode_fix(fix)
+    (back,), dec = decode_all(raw)
+    assert isinstance(back, Fix) and dec.stats.dropped == 0
+    assert back.raw == raw
+    assert back.utc_s == pytest.approx(utc, abs=1e-6)
+    assert back.lat == pytest.approx(lat, abs=1e-8) and back.lon == pytest.approx(lon, abs=1e-8)
+    assert back.alt == pytest.approx(alt, abs=1e-3) and back.hdop == pytest.approx(hdop, abs=0.01)
+    assert (back.quality, back.sats, back.talker, back.date) == (quality, sats, talker, str(date))
+    assert back.speed_m_s == pytest.approx(speed, abs=1e-4 * KNOT_M_S)
+    assert back.course_deg == pytest.approx(course, abs=0.01)
+    assert (back.rmc_status, back.has_position) == (fix.rmc_status, fix.has_position)
+
+
+@FAST
+@given(lat=lat_st, lon=lon_st, std=st.tuples(*[st.floats(0, 99)] * 3), week=st.integers(0, 4000),
+       sec=st.integers(0, 604_799_999).map(lambda ms: ms / 1000), sats=st.integers(0, 60))
+def test_round_trip_bestposa(lat: float, lon: float, std: tuple[float, float, float], week: int,
+                             sec: float, sats: int) -> None:
+    bp = BestPos(port="COM1", gps_week=week, gps_seconds=sec, time_status="FINESTEERING",
+                 solution_status="SOL_COMPUTED", position_type="SINGLE", lat=lat, lon=lon,
+                 height=12.5, undulation=-26.0, datum="WGS84", lat_std_m=std[0],
+                 lon_std_m=std[1], height_std_m=std[2], diff_age_s=0.0, solution_age_s=0.0,
+                 sats_tracked=sats, sats_used=sats)
+    raw = encode_bestposa(bp)
+    (back,), _ = decode_all(raw)
+    assert isinstance(back, BestPos) and back.raw == raw
+    assert back.lat == pytest.approx(lat, abs=1e-10) and back.lon == pytest.approx(lon, abs=1e-10)
+    assert back.lat_std_m == pytest.approx(std[0], abs=1e-4)
+    assert back.height_std_m == pytest.approx(std[2], abs=1e-4)
+    assert (back.gps_week, back.sats_used) == (week, sats)
+    assert back.gps_seconds == pytest.approx(sec, abs=1e-6)
+
+
+def test_other_novatel_logs_and_sentences_skipped_cleanly() -> None:
+    data = novatel_log("TIMEA,COM1,0,0.0,FINE,1,2.0,0,0,0;VALID,1") + nmea_sentence(
+        "GPGSV,1,1,01,01,02,003,04") + nmea_sentence("PNVGX,1")
+    msgs, dec = decode_all(data)
+    assert msgs == [] and dec.stats.dropped == 0 and dec.stats.ignored == 3
+    assert dec.stats.counts == {"TIMEA": 1, "GSV": 1, "PNVGX": 1}
+    assert dec.stats.bytes_framed == len(data)
+
+
+# -- fuzzing: only ever CodecError, always terminates, every byte accounted ---------------------
+
+
+def check_total(data: bytes, chunk: int = 0) -> None:
+    dec = NmeaDecoder()
+    try:
+        if chunk:
+            for i in range(0, len(data), chunk):
+                dec.feed(data[i : i + chunk])
+        else:
+            dec.feed(data)
+        dec.flush()
+    except CodecError:
+        pass
+    assert dec.stats.accounted() == len(data)
+
+
+@FAST
+@given(st.binary(max_size=600), st.integers(0, 50))
+def test_fuzz_random_bytes(data: bytes, chunk: int) -> None:
+    check_total(data, chunk)
+
+
+@FAST
+@given(st.lists(st.sampled_from(LINES), max_size=12), st.data())
+def test_fuzz_concatenations_truncations_bitflips(picks: list[bytes], draw: st.DataObject) -> None:
+    data = bytearray(b"".join(picks))
+    if data:
+        for _ in range(draw.draw(st.integers(0, 4))):
+            pos = draw.draw(st.integers(0, len(data) - 1))
+            data[pos] ^= 1 << draw.draw(st.integers(0, 7))
+        data = data[: draw.draw(st.integers(0, len(data)))]
+    check_total(bytes(data), draw.draw(st.integers(0, 20)))
+
+
+@FAST
+@given(st.lists(st.sampled_from([b"$", b"#", b"*", b",", b";", b"\r", b"\n", b"GPGGA", b"RMC",
+                                 b"BESTPOSA", b"00", b"ff", b"\xff", b"1.5", b""]), max_size=60))
+def test_fuzz_structured_tokens(tokens: list[bytes]) -> None:
+    check_total(b"".join(tokens))
