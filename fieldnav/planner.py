@@ -1,0 +1,277 @@
+"""The spiking wavefront planner (SPEC 3, 4): an event-driven engine and a time-stepped oracle.
+
+Both engines implement the same semantics: the start neuron fires at t = 0, every neuron fires
+once, at the first step a spike reaches it, a hop on edge j -> i takes ``delay(j -> i)`` steps,
+and each neuron records its causal predecessor with the SPEC tie rule (smallest Euclidean path
+length in integer micrometres, then lowest node index).  First-spike times are therefore
+shortest-path distances; the event engine is a bucket queue over time steps (Dial's algorithm),
+which is exactly how spikes in flight behave, and the oracle steps eqs 1-4 one tick at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from fieldnav.errors import FieldnavError
+from fieldnav.grid import Grid
+
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+
+NOT_FIRED = -1
+
+
+def delays_from_weights(weights: FloatArray) -> IntArray:
+    """Integer spike delays: ``max(1, floor(D + 0.5))`` (round half up, not banker's rounding)."""
+    d = np.floor(np.asarray(weights, dtype=np.float64) + 0.5)
+    return np.maximum(d, 1.0).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Wave:
+    """One wave: spike times (-1 = did not fire), causal predecessors, and the goal it reached."""
+
+    start: int
+    goal: int  # -1 for a full wave (analysis)
+    times: IntArray
+    pred: IntArray  # predecessor node, -1 for the start and for neurons that did not fire
+    path_um: IntArray  # Euclidean length of each neuron's traced path, integer micrometres
+
+    @property
+    def goal_time(self) -> int:
+        return int(self.times[self.goal])
+
+    def path_to(self, node: int) -> list[int]:
+        """Nodes from the start to ``node`` along causal predecessors (both ends included)."""
+        if self.times[node] == NOT_FIRED:
+            raise FieldnavError(f"node {node} was not reached by the wave")
+        path = [int(node)]
+        while path[-1] != self.start:
+            path.append(int(self.pred[path[-1]]))
+        path.reverse()
+        return path
+
+    def eligibility(self, tau: float) -> FloatArray:
+        """SPEC 4: e_i = (1 - 1/tau) ** (t_goal - t_i) for neurons fired by goal time, else 0."""
+        return eligibility_at(self.times, self.goal_time, tau)
+
+
+def eligibility_at(times: IntArray, t_read: int, tau: float) -> FloatArray:
+    """The eligibility trace of every neuron read at step ``t_read`` (one formula for everyone)."""
+    fired = (times != NOT_FIRED) & (times <= t_read)
+    lag = np.where(fired, t_read - times, 0).astype(np.float64)
+    return np.where(fired, np.power(1.0 - 1.0 / tau, lag), 0.0)
+
+
+# ------------------------------------------------------------------------- event-driven engine
+@numba.njit(cache=True, nogil=True)
+def _event_wave(
+    out_ptr: IntArray,
+    out_dst: IntArray,
+    delay: IntArray,
+    length_um: IntArray,
+    start: int,
+    goal: int,
+    times: IntArray,
+    pred: IntArray,
+    path_um: IntArray,
+    order: IntArray,
+) -> int:
+    """Bucket-queue wavefront; fills times/pred/path_um/order in place; returns #fired."""
+    n = times.size
+    big = np.iinfo(np.int64).max
+    tent = np.full(n, big, dtype=np.int64)
+    settled = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        times[k] = -1
+        pred[k] = -1
+        path_um[k] = 0
+    maxd = 1
+    for k in range(delay.size):
+        if delay[k] > maxd:
+            maxd = delay[k]
+    nb = maxd + 1
+    head = np.full(nb, -1, dtype=np.int64)
+    pool_node = np.empty(out_dst.size + 1, dtype=np.int64)
+    pool_next = np.empty(out_dst.size + 1, dtype=np.int64)
+    used = 0
+    pending = 0
+
+    tent[start] = 0
+    pool_node[0] = start
+    pool_next[0] = -1
+    head[0] = 0
+    used = 1
+    pending = 1
+    fired = 0
+    now = 0
+    while pending > 0:
+        b = now % nb
+        e = head[b]
+        head[b] = -1
+        first = fired
+        while e != -1:  # settle every neuron whose first spike arrives now
+            pending -= 1
+            u = pool_node[e]
+            e = pool_next[e]
+            if tent[u] == now and not settled[u]:
+                settled[u] = True
+                times[u] = now
+                order[fired] = u
+                fired += 1
+        if goal >= 0 and settled[goal]:
+            break
+        for q in range(first, fired):  # the neurons that fired now send their spikes
+            u = order[q]
+            for k in range(out_ptr[u], out_ptr[u + 1]):
+                v = out_dst[k]
+                if settled[v]:
+                    continue
+                t_new = now + delay[k]
+                l_new = path_um[u] + length_um[k]
+                if t_new < tent[v]:
+                    tent[v] = t_new
+                    pred[v] = u
+                    path_um[v] = l_new
+                    slot = t_new % nb
+                    pool_node[used] = v
+                    pool_next[used] = head[slot]
+                    head[slot] = used
+                    used += 1
+                    pending += 1
+                elif t_new == tent[v] and (
+                    l_new < path_um[v] or (l_new == path_um[v] and u < pred[v])
+                ):
+                    pred[v] = u
+                    path_um[v] = l_new
+        now += 1
+    return fired
+
+
+def _check_nodes(grid: Grid, start: int, goal: int) -> None:
+    for name, node in (("start", start), ("goal", goal)):
+        if node < 0 and name == "goal":
+            continue
+        if not (0 <= node < grid.n) or not grid.active[node]:
+            r, c = divmod(int(node), grid.cols)
+            raise FieldnavError(f"the {name} cell ({r}, {c}) is not an active cell of the grid")
+
+
+def event_wave(grid: Grid, delays: IntArray, start: int, goal: int = -1) -> Wave:
+    """The default engine. ``goal = -1`` runs the full wave (every reachable neuron fires)."""
+    _check_nodes(grid, start, goal)
+    times = np.empty(grid.n, dtype=np.int64)
+    pred = np.empty(grid.n, dtype=np.int64)
+    path_um = np.empty(grid.n, dtype=np.int64)
+    order = np.empty(grid.n, dtype=np.int64)
+    _event_wave(
+        grid.out_ptr, grid.edge_dst, np.ascontiguousarray(delays, dtype=np.int64),
+        grid.edge_length_um, int(start), int(goal), times, pred, path_um, order,
+    )
+    if goal >= 0 and times[goal] == NOT_FIRED:
+        raise FieldnavError(
+            f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
+        )
+    return Wave(int(start), int(goal), times, pred, path_um)
+
+
+# --------------------------------------------------------------------- time-stepped oracle
+def stepped_wave(
+    grid: Grid, delays: IntArray, start: int, goal: int = -1, max_steps: int | None = None
+) -> Wave:
+    """Simulate eqs 1-4 one time step at a time with fire-once neurons (the test oracle).
+
+    Every edge carries a delay counter that is loaded when its source fires and counts down one
+    per step; when it reaches zero the spike is delivered.  Neurons fire on the first delivery.
+    """
+    _check_nodes(grid, start, goal)
+    n = grid.n
+    src, dst = grid.edge_src, grid.edge_dst
+    delays = np.asarray(delays, dtype=np.int64)
+    length = grid.edge_length_um
+    times = np.full(n, NOT_FIRED, dtype=np.int64)
+    pred = np.full(n, -1, dtype=np.int64)
+    path_um = np.zeros(n, dtype=np.int64)
+    counter = np.zeros(src.size, dtype=np.int64)  # 0 = no spike in flight
+    times[start] = 0
+    counter[src == start] = delays[src == start]
+    limit = max_steps if max_steps is not None else int(delays.sum()) + 1
+    t = 0
+    while t < limit:
+        if goal >= 0 and times[goal] != NOT_FIRED:
+            break
+        in_flight = counter > 0
+        if not in_flight.any():
+            break
+        t += 1
+        counter[in_flight] -= 1
+        arrived = np.nonzero(in_flight & (counter == 0))[0]
+        arrived = arrived[times[dst[arrived]] == NOT_FIRED]
+        if arrived.size == 0:
+            continue
+        # choose, per receiving neuron, the delivery with the smallest (path length, source)
+        cand_len = path_um[src[arrived]] + length[arrived]
+        order = np.lexsort((src[arrived], cand_len, dst[arrived]))
+        arrived, cand_len = arrived[order], cand_len[order]
+        first = np.concatenate([[True], dst[arrived][1:] != dst[arrived][:-1]])
+        winners, win_len = arrived[first], cand_len[first]
+        newly = dst[winners]
+        times[newly] = t
+        pred[newly] = src[winners]
+        path_um[newly] = win_len
+        sending = np.isin(src, newly)
+        counter[sending] = delays[sending]
+    if goal >= 0 and times[goal] == NOT_FIRED:
+        raise FieldnavError(
+            f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
+        )
+    return Wave(int(start), int(goal), times, pred, path_um)
+
+
+def spike_raster(wave: Wave, tau: float, t_end: int | None = None) -> FloatArray:
+    """Eligibility of every neuron at every step 0..t_end (rows = steps), for plots and logs."""
+    stop = wave.goal_time if t_end is None else t_end
+    steps = np.arange(stop + 1)[:, None]
+    fired = (wave.times != NOT_FIRED)[None, :] & (wave.times[None, :] <= steps)
+    lag = np.where(fired, steps - wave.times[None, :], 0)
+    return np.where(fired, np.power(1.0 - 1.0 / tau, lag.astype(np.float64)), 0.0)
+
+
+# ------------------------------------------------------------------------------- planning
+@dataclass(frozen=True)
+class Plan:
+    """A planned route: its path, the wave that produced it and its cost under the plan's map."""
+
+    wave: Wave
+    path: list[int]
+    cost: float
+
+    @property
+    def goal_time(self) -> int:
+        return self.wave.goal_time
+
+    @property
+    def length(self) -> int:
+        return len(self.path)
+
+
+def path_cost(grid: Grid, weights: FloatArray, path: list[int]) -> float:
+    """SPEC 9: sum of D[p(s-1) -> p(s)] along the path, added left to right in path order."""
+    total = 0.0
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        total += float(weights[grid.edge_id(a, b)])
+    return total
+
+
+def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "event") -> Plan:
+    """Plan from start to goal on one cost map's float weights."""
+    if start == goal:
+        raise FieldnavError(f"start and goal are the same cell {grid.cell(start)}")
+    delays = delays_from_weights(weights)
+    wave = (event_wave if engine == "event" else stepped_wave)(grid, delays, start, goal)
+    path = wave.path_to(goal)
+    return Plan(wave, path, path_cost(grid, weights, path))
