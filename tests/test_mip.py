@@ -1,0 +1,378 @@
+"""MIP codec: the real capture, hand-decoded packets, DEVICES.md frames, round trips, fuzzing."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fieldnav.devices.base import CodecError
+from fieldnav.devices.mip import (
+    FIELDS,
+    SET_FILTER,
+    SET_IMU,
+    MipCommand,
+    MipData,
+    MipDecoder,
+    MipMessage,
+    MipReply,
+    cmd_device_info,
+    cmd_enable_stream,
+    cmd_filter_message_format,
+    cmd_imu_message_format,
+    cmd_message_format,
+    cmd_ping,
+    cmd_reset,
+    cmd_resume,
+    cmd_save_startup,
+    cmd_set_idle,
+    encode_ack,
+    encode_data,
+    encode_packet,
+    fletcher16,
+)
+
+CAPTURE = (Path(__file__).parent.parent / "fixtures" / "microstrain-mip-stream.bin").read_bytes()
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def decode_all(data: bytes) -> tuple[list[MipMessage], MipDecoder]:
+    dec = MipDecoder()
+    return dec.feed(data) + dec.flush(), dec
+
+
+def ref_fletcher(data: bytes) -> bytes:
+    a = b = 0
+    for x in data:
+        a = (a + x) % 256
+        b = (b + a) % 256
+    return bytes((a, b))
+
+
+def independent_scan(data: bytes) -> list[tuple[int, bytes]]:
+    """Walk the capture packet by packet with a byte-loop checksum: (offset, packet) pairs."""
+    out, i = [], 0
+    while i + 4 <= len(data):
+        assert data[i : i + 2] == b"\x75\x65", f"capture not contiguous at {i}"
+        pkt = data[i : i + data[i + 3] + 6]
+        assert ref_fletcher(pkt[:-2]) == pkt[-2:]
+        out.append((i, pkt))
+        i += len(pkt)
+    assert i == len(data)
+    return out
+
+
+PACKETS = independent_scan(CAPTURE)
+
+
+# -- DEVICES.md example frames ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("frame", "encoded"),
+    [
+        ("75 65 01 02 02 01 E0 C6", cmd_ping()),
+        ("75 65 01 02 02 02 E1 C7", cmd_set_idle()),
+        ("75 65 01 02 02 06 E5 CB", cmd_resume()),
+        ("75 65 01 04 04 F1 06 00 DA 74", encode_ack(0x01, 0x06, 0)),
+    ],
+)
+def test_devices_md_example_frames(frame: str, encoded: bytes) -> None:
+    assert encoded == bytes.fromhex(frame)
+
+
+def test_resume_ack_from_devices_md_decodes() -> None:
+    (msg,), _ = decode_all(bytes.fromhex("75 65 01 04 04 F1 06 00 DA 74"))
+    assert isinstance(msg, MipReply)
+    assert msg.to_json() == {"kind": "reply", "command": "resume", "set": 1, "code": 0,
+                             "ok": True, "meaning": "ok"}
+    nack = encode_ack(0x0C, 0x11, 3)
+    (msg,), _ = decode_all(nack)
+    assert isinstance(msg, MipReply) and not msg.ok and msg.command_name == "enable_stream"
+    assert msg.to_json()["code"] == 3
+
+
+# -- the real capture ---------------------------------------------------------------------------
+
+
+def test_capture_decodes_completely() -> None:
+    msgs, dec = decode_all(CAPTURE)
+    s = dec.stats
+    assert s.frames == len(PACKETS) == len(msgs) == 8384
+    assert s.dropped == 0 and s.bytes_skipped == 0
+    assert s.accounted() == s.bytes_framed == len(CAPTURE)
+    assert [m.raw for m in msgs] == [p for _, p in PACKETS]
+    sets = Counter(p[2] for _, p in PACKETS)
+    assert s.counts["set_0x80"] == sets[0x80] and s.counts["set_0x82"] == sets[0x82]
+    assert s.counts["set_0xA0"] == sets[0xA0] and s.counts["reply"] == sets[0x01] == 1
+    # every field of a known (set, descriptor) with the right size is decoded, the rest kept raw
+    unknown = 0
+    for _, p in PACKETS:
+        k = 4
+        while k < len(p) - 2:
+            flen, desc = p[k], p[k + 1]
+            spec = FIELDS.get((p[2], desc)) or FIELDS.get((-1, desc))
+            unknown += p[2] >= 0x80 and (spec is None or spec[0].size != flen - 2)
+            k += flen
+    assert s.counts.get("unknown_field", 0) == unknown
+    for m in msgs:
+        json.dumps(m.to_json())
+
+
+def test_hand_decoded_imu_packet() -> None:
+    off, pkt = PACKETS[1]  # the first data packet
+    assert pkt[2] == 0x80
+    fields = {}
+    k = 4
+    while k < len(pkt) - 2:
+        fields[pkt[k + 1]] = pkt[k + 2 : k + pkt[k]]
+        k += pkt[k]
+    msgs, _ = decode_all(CAPTURE[: off + len(pkt)])
+    m = msgs[1]
+    assert isinstance(m, MipData) and m.descriptor_set == 0x80
+    assert m.values["ref_time_ns"] == struct.unpack(">Q", fields[0xD5])[0]
+    assert m.values["ref_time_delta_ns"] == struct.unpack(">Q", fields[0xD6])[0]
+    assert m.values["accel_g"] == list(struct.unpack(">3f", fields[0x04]))
+    assert m.values["gyro_rad_s"] == list(struct.unpack(">3f", fields[0x05]))
+    # plausibility: at rest, gravity along -z about 1 g
+    assert -1.05 < m.values["accel_g"][2] < -0.95
+    j = m.to_json()
+    assert j["kind"] == "mip" and j["set"] == 0x80 and j["accel_g"] == m.values["accel_g"]
+
+
+def test_hand_decoded_filter_packet_and_euler() -> None:
+    off, pkt = next((o, p) for o, p in PACKETS if p[2] == 0x82)
+    k, fields = 4, {}
+    while k < len(pkt) - 2:
+        fields[pkt[k + 1]] = pkt[k + 2 : k + pkt[k]]
+        k += pkt[k]
+    roll, pitch, yaw, valid = struct.unpack(">3fH", fields[0x05])
+    dec = MipDecoder()
+    dec.feed(CAPTURE[:off])
+    (m,) = dec.feed(pkt)
+    assert isinstance(m, MipData)
+    assert m.values["filter_euler_rad"] == [roll, pitch, yaw]
+    assert m.values["filter_euler_valid"] is (valid != 0)
+    assert all(abs(a) <= math.pi for a in (roll, pitch, yaw))
+    ahrs = next(m for m in decode_all(CAPTURE)[0]
+                if isinstance(m, MipData) and "euler_rad" in m.values)
+    assert len(ahrs.values["euler_rad"]) == 3
+
+
+# -- drops, re-sync, unknown fields -------------------------------------------------------------
+
+
+def test_resync_after_garbage_and_checksum_failure() -> None:
+    good = [p for _, p in PACKETS[1:6]]
+    bad = bytearray(good[1])
+    bad[10] ^= 0x40
+    data = b"\x00\x75\x11garbage\x75" + good[0] + bytes(bad) + good[2] + b"\x75\x65" + good[3]
+    msgs, dec = decode_all(data)
+    assert [m.raw for m in msgs] == [good[0], good[2], good[3]]
+    assert dec.stats.reasons == {"checksum": 1, "truncated": 1}  # the bare 75 65 is truncated
+    assert dec.stats.accounted() == len(data)
+
+
+def test_corrupted_length_does_not_swallow_following_packets() -> None:
+    good = [p for _, p in PACKETS[1:5]]
+    bad = bytearray(good[0])
+    bad[3] = 0xFF  # claims 255 bytes: would cover the next packets
+    msgs, dec = decode_all(bytes(bad) + b"".join(good[1:]))
+    assert [m.raw for m in msgs] == good[1:]
+    assert dec.stats.reasons == {"truncated": 1}  # waited for 261 bytes that never came
+    good = [p for _, p in PACKETS[1:30]]  # in a live stream the bytes come, the checksum fails
+    msgs, dec = decode_all(bytes(bad) + b"".join(good[1:]))
+    assert [m.raw for m in msgs] == good[1:]
+    assert dec.stats.reasons == {"checksum": 1}
+
+
+def test_unknown_descriptors_kept_raw_and_counted() -> None:
+    pkt = encode_packet(0x80, [(0x04, struct.pack(">3f", 1, 2, 3)), (0x77, b"\x01\x02")])
+    (m,), dec = decode_all(pkt)
+    assert isinstance(m, MipData) and m.values["accel_g"] == [1.0, 2.0, 3.0]
+    assert m.unknown == (0x77,) and dec.stats.counts["unknown_field"] == 1
+    assert m.to_json()["raw_fields"] == [{"descriptor": 0x77, "hex": "0102"}]
+    assert dec.stats.dropped == 0
+
+
+def test_fields_not_tiling_payload_dropped() -> None:
+    body = b"\x75\x65\x80\x04\x05\x04\x00\x00"  # field claims 5 bytes in a 4-byte payload
+    msgs, dec = decode_all(body + fletcher16(body))
+    assert msgs == [] and dec.stats.reasons == {"bad_field_length": 1}
+    assert dec.stats.accounted() == len(body) + 2
+
+
+def test_truncated_tail_counted_at_flush() -> None:
+    pkt = PACKETS[1][1]
+    msgs, dec = decode_all(pkt + pkt[:7])
+    assert len(msgs) == 1 and dec.stats.reasons == {"truncated": 1}
+    assert dec.stats.accounted() == len(pkt) + 7
+
+
+# -- commands and round trips -------------------------------------------------------------------
+
+
+def test_commands_decode_as_commands_for_the_simulator() -> None:
+    cases = [
+        (cmd_ping(), "ping", b""),
+        (cmd_set_idle(), "set_idle", b""),
+        (cmd_device_info(), "device_info", b""),
+        (cmd_resume(), "resume", b""),
+        (cmd_reset(), "reset", b""),
+        (cmd_imu_message_format([(0x04, 10), (0x05, 10)]), "imu_message_format",
+         b"\x01\x02\x04\x00\x0a\x05\x00\x0a"),
+        (cmd_filter_message_format([(0x05, 5)]), "filter_message_format", b"\x01\x01\x05\x00\x05"),
+        (cmd_message_format(0x80, [(0x0C, 2)]), "message_format", b"\x01\x80\x01\x0c\x00\x02"),
+        (cmd_enable_stream(3, True), "enable_stream", b"\x01\x03\x01"),
+        (cmd_enable_stream(1, False), "enable_stream", b"\x01\x01\x00"),
+        (cmd_save_startup(), "save_startup", b"\x03"),
+    ]
+    msgs, dec = decode_all(b"".join(c for c, _, _ in cases))
+    assert dec.stats.dropped == 0
+    for m, (raw, name, data) in zip(msgs, cases, strict=True):
+        assert isinstance(m, MipCommand) and m.raw == raw
+        assert m.name == name and m.fields[0].data == data
+        assert m.to_json()["command"] == name
+
+
+f32 = st.floats(width=32, allow_nan=False)
+vec3 = st.lists(f32, min_size=3, max_size=3)
+vec4 = st.lists(f32, min_size=4, max_size=4)
+u64 = st.integers(0, 2**64 - 1)
+gps = {"tow_s": st.floats(0, 604800), "week": st.integers(0, 65535), "flags": st.integers(0, 65535)}
+
+
+def gps_values(prefix: str) -> st.SearchStrategy[dict[str, Any]]:
+    return st.fixed_dictionaries({prefix + k: v for k, v in gps.items()})
+
+
+imu_values = st.fixed_dictionaries(
+    {},
+    optional={"accel_g": vec3, "gyro_rad_s": vec3, "mag_gauss": vec3, "quat": vec4,
+              "euler_rad": vec3, "ref_time_ns": u64, "ref_time_delta_ns": u64},
+)
+filter_values = st.fixed_dictionaries(
+    {},
+    optional={"ref_time_ns": u64},
+)
+
+
+@FAST
+@given(imu_values, st.booleans(), gps_values("gps_"), gps_values("shared_gps_"))
+def test_round_trip_imu_data(values: dict[str, Any], with_gps: bool, g: dict[str, Any],
+                             sg: dict[str, Any]) -> None:
+    if with_gps:
+        values = {**values, **g, **sg}
+    raw = encode_data(SET_IMU, values)
+    (m,), dec = decode_all(raw)
+    assert isinstance(m, MipData) and m.raw == raw and dec.stats.dropped == 0
+    assert m.values == values
+
+
+@FAST
+@given(filter_values, vec3, st.booleans(), vec4, st.booleans(),
+       st.tuples(*[st.integers(0, 65535)] * 3), gps_values("filter_gps_"))
+def test_round_trip_filter_data(values: dict[str, Any], euler: list[float], ev: bool,
+                                quat: list[float], qv: bool, status: tuple[int, int, int],
+                                g: dict[str, Any]) -> None:
+    values = {**values, **g, "filter_euler_rad": euler, "filter_euler_valid": ev,
+              "filter_quat": quat, "filter_quat_valid": qv, "filter_state": status[0],
+              "filter_dynamics_mode": status[1], "filter_status_flags": status[2]}
+    raw = encode_data(SET_FILTER, values)
+    (m,), _ = decode_all(raw)
+    assert isinstance(m, MipData) and m.values == values
+
+
+@FAST
+@given(st.sampled_from([0x01, 0x0C]), st.integers(0, 255), st.integers(0, 255))
+def test_round_trip_replies(dset: int, command: int, code: int) -> None:
+    (m,), _ = decode_all(encode_ack(dset, command, code))
+    assert isinstance(m, MipReply)
+    assert (m.descriptor_set, m.command, m.code) == (dset, command, code)
+    assert m.ok is (code == 0)
+
+
+def test_encoder_rejects_what_it_cannot_encode() -> None:
+    with pytest.raises(ValueError, match="cannot encode"):
+        encode_data(SET_IMU, {"filter_euler_rad": [0, 0, 0], "filter_euler_valid": True})
+    with pytest.raises(ValueError, match="exceeds 255"):
+        encode_packet(0x80, [(0x77, b"x" * 200), (0x78, b"y" * 200)])
+
+
+# -- chunking and fuzzing -----------------------------------------------------------------------
+
+HEAD = CAPTURE[:20000]
+
+
+@FAST
+@given(st.lists(st.integers(0, len(HEAD)), max_size=60))
+def test_chunking_invariance(cuts: list[int]) -> None:
+    whole, dec_whole = decode_all(HEAD)
+    dec = MipDecoder()
+    out: list[MipMessage] = []
+    prev = 0
+    for p in [*sorted(set(cuts)), len(HEAD)]:
+        out += dec.feed(HEAD[prev:p])
+        prev = p
+    out += dec.flush()
+    assert out == whole
+    assert dec.stats.as_dict() == dec_whole.stats.as_dict()
+
+
+def check_total(data: bytes, chunk: int = 0) -> list[MipMessage]:
+    dec = MipDecoder()
+    out: list[MipMessage] = []
+    try:
+        if chunk:
+            for i in range(0, len(data), chunk):
+                out += dec.feed(data[i : i + chunk])
+        else:
+            out += dec.feed(data)
+        out += dec.flush()
+    except CodecError:
+        pass
+    assert dec.stats.accounted() == len(data)
+    for m in out:
+        m.to_json()
+    return out
+
+
+@FAST
+@given(st.binary(max_size=800), st.integers(0, 40))
+def test_fuzz_random_bytes(data: bytes, chunk: int) -> None:
+    check_total(data, chunk)
+
+
+@FAST
+@given(st.lists(st.sampled_from([p for _, p in PACKETS[:300]]), max_size=20), st.data())
+def test_fuzz_concatenations_truncations_bitflips(picks: list[bytes], draw: st.DataObject) -> None:
+    data = bytearray(b"".join(picks))
+    flips = 0
+    if data:
+        flips = draw.draw(st.integers(0, 4))
+        for _ in range(flips):
+            pos = draw.draw(st.integers(0, len(data) - 1))
+            data[pos] ^= 1 << draw.draw(st.integers(0, 7))
+        data = data[: draw.draw(st.integers(0, len(data)))]
+    out = check_total(bytes(data), draw.draw(st.integers(0, 30)))
+    if not flips:  # an intact prefix yields exactly the complete packets in it
+        complete, end = [], 0
+        for p in picks:
+            end += len(p)
+            if end <= len(data):
+                complete.append(p)
+        assert [m.raw for m in out] == complete
+
+
+@FAST
+@given(st.lists(st.sampled_from([b"\x75", b"\x65", b"\x75\x65", b"\x80", b"\x01", b"\x02",
+                                 b"\x04", b"\xf1", b"\x00", b"\xff"]), max_size=80))
+def test_fuzz_structured_tokens(tokens: list[bytes]) -> None:
+    check_total(b"".join(tokens))
