@@ -1,0 +1,323 @@
+"""Read a trial log, finished (`.mcap`) or not (`.mcap.partial`), salvaging a damaged file's prefix.
+
+One linear pass with the `mcap` package's `StreamReader` (chunks emitted whole, CRCs checked),
+which needs no summary section, so it reads unfinished files. Where it gives up on damage (a record
+cut short, a CRC mismatch, bad zstd data) we stop and keep every complete chunk before the damage:
+a chunk counts only if it decompresses, its CRC matches and every message in it decodes as a JSON
+object on a known channel. The pass records where each good chunk lies; `TrialLog.messages()` then
+re-reads just those chunks, lazily, merging them into log-time order, so memory stays bounded by a
+few chunks even for long trials.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import json
+import os
+from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final, NamedTuple
+
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+from fieldnav.errors import FieldnavError
+from fieldnav.log.writer import PARTIAL_SUFFIX
+
+MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
+
+
+class LogMessage(NamedTuple):
+    """One decoded message; unpacks as (topic, schema_name, log_time_ns, message)."""
+
+    topic: str
+    schema_name: str
+    log_time_ns: int
+    message: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class _Block:
+    """A run of messages read back together: one good chunk (offset/length) or loose messages."""
+
+    index: int
+    min_time: int
+    offset: int = 0
+    length: int = 0
+    loose: tuple[tuple[int, int, bytes], ...] = ()  # (log_time, channel id, data), unchunked files
+
+
+@dataclass(frozen=True, slots=True)
+class TrialLog:
+    """What `read_trial_log` found; iterate it (or call `messages()`) for the messages."""
+
+    path: Path
+    complete: bool
+    salvaged: bool
+    messages_recovered: int
+    bytes_read: int
+    bytes_total: int
+    reason: str
+    topics: Mapping[str, str] = field(default_factory=dict)  # topic -> schema name
+    topic_counts: Mapping[str, int] = field(default_factory=dict)
+    _channels: Mapping[int, tuple[str, str]] = field(default_factory=dict, repr=False)
+    _blocks: tuple[_Block, ...] = field(default=(), repr=False)
+
+    def __iter__(self) -> Iterator[LogMessage]:
+        return self.messages()
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
+        """Messages in log-time order (ties in file order), optionally only these topics."""
+        wanted = None if topics is None else set(topics)
+        order = sorted(self._blocks, key=lambda b: (b.min_time, b.index))
+        heap: list[tuple[int, int, int, LogMessage]] = []
+        if not order:
+            return
+        with self._open() as f:
+            i = 0
+            while i < len(order) or heap:
+                while i < len(order) and (not heap or order[i].min_time <= heap[0][0]):
+                    for item in self._load(f, order[i], wanted):
+                        heapq.heappush(heap, item)
+                    i += 1
+                if heap:
+                    yield heapq.heappop(heap)[3]
+
+    def _open(self) -> io.BufferedReader:
+        try:
+            return open(self.path, "rb")
+        except FileNotFoundError:
+            # A .partial read while its writer was alive may have been renamed on close since.
+            if self.path.name.endswith(PARTIAL_SUFFIX):
+                final = self.path.with_name(self.path.name[: -len(PARTIAL_SUFFIX)])
+                try:
+                    return open(final, "rb")
+                except OSError:
+                    pass
+            raise FieldnavError(f"Trial log {self.path} disappeared while being read.") from None
+        except OSError as exc:
+            raise FieldnavError(f"Cannot read trial log {self.path}: {exc.strerror}.") from exc
+
+    def _load(
+        self, f: io.BufferedReader, block: _Block, wanted: set[str] | None
+    ) -> Iterator[tuple[int, int, int, LogMessage]]:
+        if block.loose:
+            raw: list[tuple[int, int, bytes]] = list(block.loose)
+        else:
+            try:
+                f.seek(block.offset)
+                data = f.read(block.length)
+                reader = StreamReader(io.BytesIO(data), skip_magic=True, emit_chunks=True)
+                chunk = next(iter(reader.records))
+                assert isinstance(chunk, Chunk)
+                raw = [
+                    (r.log_time, r.channel_id, r.data)
+                    for r in breakup_chunk(chunk, validate_crc=True)
+                    if isinstance(r, Message)
+                ]
+            except Exception as exc:  # the file changed since it was scanned
+                raise FieldnavError(
+                    f"Trial log {self.path} changed while being read (chunk at byte "
+                    f"{block.offset}: {exc}); read it again."
+                ) from exc
+        for sub, (log_time, channel_id, payload) in enumerate(raw):
+            topic, schema_name = self._channels[channel_id]
+            if wanted is not None and topic not in wanted:
+                continue
+            msg = LogMessage(topic, schema_name, log_time, json.loads(payload))
+            yield (log_time, block.index, sub, msg)
+
+
+class _Clamped:
+    """File reads clamped to what is left, so a corrupt length never asks for gigabytes."""
+
+    def __init__(self, f: io.BufferedReader, total: int) -> None:
+        self._f = f
+        self._total = total
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._total - self._f.tell()
+        if n < 0 or n > left:
+            n = max(left, 0)
+        return self._f.read(n)
+
+
+class _Damage(Exception):
+    """A good-CRC chunk whose contents we cannot use (foreign or buggy writer)."""
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, EndOfFile | RecordLengthLimitExceeded):
+        return "a record is cut short"
+    if isinstance(exc, CRCValidationError):
+        return "a CRC does not match"
+    if isinstance(exc, _Damage):
+        return str(exc)
+    text = str(exc).strip() or type(exc).__name__
+    return f"{type(exc).__name__}: {text[:120]}"
+
+
+def _decode_object(data: bytes) -> dict[str, Any]:
+    try:
+        value = json.loads(data)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise _Damage(f"a message is not valid JSON ({exc})") from exc
+    if not isinstance(value, dict):
+        raise _Damage("a message is JSON but not an object")
+    return value
+
+
+def read_trial_log(path: Path | str) -> TrialLog:
+    """Scan a trial log: everything readable in it, whether it is complete and, if not, why."""
+    p = Path(path)
+    try:
+        f = open(p, "rb")  # noqa: SIM115 (closed below)
+    except FileNotFoundError:
+        raise FieldnavError(f"Trial log {p} does not exist.") from None
+    except IsADirectoryError:
+        raise FieldnavError(f"Trial log {p} is a directory, not an MCAP file.") from None
+    except OSError as exc:
+        raise FieldnavError(f"Cannot read trial log {p}: {exc.strerror}.") from exc
+    with f:
+        total = os.fstat(f.fileno()).st_size
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC[: len(head)]:
+            raise FieldnavError(
+                f"{p} is not an MCAP file (it does not start with the MCAP magic bytes); "
+                "pass a trial log written by fieldnav."
+            )
+        if len(head) < len(MCAP_MAGIC):
+            return TrialLog(
+                path=p,
+                complete=False,
+                salvaged=True,
+                messages_recovered=0,
+                bytes_read=len(head),
+                bytes_total=total,
+                reason=f"{p.name} holds only {len(head)} bytes, less than an MCAP header; "
+                "no messages to recover.",
+            )
+        f.seek(0)
+        return _scan(p, f, total)
+
+
+def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    blocks: list[_Block] = []
+    counts: Counter[str] = Counter()
+    good = len(MCAP_MAGIC)
+    complete = False
+    damage: BaseException | None = None
+    reader = StreamReader(
+        _Clamped(f, total),  # type: ignore[arg-type]  # duck-typed stream
+        emit_chunks=True,
+        validate_crcs=True,
+        record_size_limit=total,
+    )
+    try:
+        for record in reader.records:
+            end = f.tell()
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = _channel(record, schemas)
+            elif isinstance(record, Chunk):
+                block = _chunk(record, schemas, channels, counts, good, end - good, len(blocks))
+                if block is not None:
+                    blocks.append(block)
+            elif isinstance(record, Message):
+                topic = _topic_of(record.channel_id, channels)
+                _decode_object(record.data)
+                counts[topic] += 1
+                blocks.append(
+                    _Block(
+                        index=len(blocks),
+                        min_time=record.log_time,
+                        loose=((record.log_time, record.channel_id, record.data),),
+                    )
+                )
+            elif isinstance(record, Footer):
+                complete = True
+            good = end
+        good = f.tell()
+    except Exception as exc:  # anything the damaged bytes provoke ends the readable prefix
+        damage = exc
+        complete = False
+    n = sum(counts.values())
+    if damage is None and complete:
+        reason = f"{p.name} is complete: {n} messages."
+    elif damage is None or (isinstance(damage, EndOfFile) and good == total):  # clean cut
+        reason = (
+            f"{p.name} ends after {good} bytes without a footer (its writer did not finish); "
+            f"recovered {n} messages from its complete chunks."
+        )
+    else:
+        reason = (
+            f"{p.name} is damaged at byte {good} of {total} ({_describe(damage)}); "
+            f"recovered the {n} messages before it."
+        )
+    return TrialLog(
+        path=p,
+        complete=complete and damage is None,
+        salvaged=not (complete and damage is None),
+        messages_recovered=n,
+        bytes_read=good,
+        bytes_total=total,
+        reason=reason,
+        topics={topic: schema for topic, schema in channels.values()},
+        topic_counts=dict(counts),
+        _channels=channels,
+        _blocks=tuple(blocks),
+    )
+
+
+def _channel(record: Channel, schemas: Mapping[int, str]) -> tuple[str, str]:
+    if record.message_encoding != "json":
+        raise _Damage(
+            f"channel {record.topic} uses message encoding {record.message_encoding!r}, not json"
+        )
+    return record.topic, schemas.get(record.schema_id, "")
+
+
+def _topic_of(channel_id: int, channels: Mapping[int, tuple[str, str]]) -> str:
+    known = channels.get(channel_id)
+    if known is None:
+        raise _Damage(f"a message refers to unknown channel {channel_id}")
+    return known[0]
+
+
+def _chunk(
+    chunk: Chunk,
+    schemas: dict[int, str],
+    channels: dict[int, tuple[str, str]],
+    counts: Counter[str],
+    offset: int,
+    length: int,
+    index: int,
+) -> _Block | None:
+    """Validate a whole chunk; commit its schemas, channels and counts only if all of it is good."""
+    new_schemas = dict(schemas)
+    new_channels = dict(channels)
+    new_counts: Counter[str] = Counter()
+    min_time: int | None = None
+    for r in breakup_chunk(chunk, validate_crc=True):
+        if isinstance(r, Schema):
+            new_schemas[r.id] = r.name
+        elif isinstance(r, Channel):
+            new_channels[r.id] = _channel(r, new_schemas)
+        elif isinstance(r, Message):
+            topic = _topic_of(r.channel_id, new_channels)
+            _decode_object(r.data)
+            new_counts[topic] += 1
+            min_time = r.log_time if min_time is None else min(min_time, r.log_time)
+    schemas.update(new_schemas)
+    channels.update(new_channels)
+    counts.update(new_counts)
+    if min_time is None:
+        return None
+    return _Block(index=index, min_time=min_time, offset=offset, length=length)

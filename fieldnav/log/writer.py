@@ -1,0 +1,640 @@
+"""Per-trial MCAP log writer: zstd chunks, JSON messages, durable at least every second.
+
+Durability design: messages collect in the mcap writer's in-memory chunk. `flush()` ends that chunk
+early (`mcap.writer.Writer.flush()`: chunk record + its message indexes), flushes Python's buffer
+and `os.fsync`s the file, so everything written so far is a sequence of complete, CRC-checked
+chunks on disk that `read_trial_log` salvages if the process dies. `write()` calls it by itself
+once `flush_interval_s` of message time (or of clock time) has passed since the last flush; the
+trial loop calls it at every waypoint. A chunk is also closed when it outgrows `chunk_size`
+(4 MiB, i.e. never at real rates between two 1 s flushes), so memory stays bounded. We chose
+explicit early chunk ends over a tiny `chunk_size` because chunks then hold one flush interval of
+data: a good zstd ratio and few index records, with the loss window set by time, not by size.
+The file is written as `<path>.partial` and renamed to `<path>` only by `close()`, after the
+summary and footer are on disk, so a finished name always means a complete file.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final
+
+from mcap.writer import CompressionType, Writer
+
+from fieldnav.clock import Clock
+from fieldnav.errors import FieldnavError
+from fieldnav.log.schemas import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    Topic,
+    _check_name,
+    schema_bytes,
+)
+
+PARTIAL_SUFFIX: Final = ".partial"
+DEFAULT_CHUNK_SIZE: Final = 4 * 1024 * 1024
+_NS: Final = 1_000_000_000
+_UINT64_MAX: Final = 2**64 - 1
+
+LOG_LEVELS: Final[dict[str, int]] = {
+    "UNKNOWN": 0,
+    "DEBUG": 1,
+    "INFO": 2,
+    "WARNING": 3,
+    "WARN": 3,
+    "ERROR": 4,
+    "FATAL": 5,
+}
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+IDENTITY: Final[Quat] = (0.0, 0.0, 0.0, 1.0)
+
+
+def partial_path(path: Path) -> Path:
+    """Where a log is written until it is closed cleanly."""
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+def to_time(ns: int) -> dict[str, int]:
+    """Foxglove `time` from integer nanoseconds."""
+    sec, nsec = divmod(int(ns), _NS)
+    return {"sec": sec, "nsec": nsec}
+
+
+def quaternion_from_yaw(yaw_rad: float) -> Quat:
+    """Rotation about +z by `yaw_rad` (counter-clockwise), as (x, y, z, w)."""
+    return (0.0, 0.0, math.sin(yaw_rad / 2.0), math.cos(yaw_rad / 2.0))
+
+
+def line_string_geojson(
+    latlons: Sequence[tuple[float, float]], properties: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection holding one LineString (e.g. the planned path)."""
+    feature = {
+        "type": "Feature",
+        "geometry": {
+            "type": "LineString",
+            "coordinates": [[float(lon), float(lat)] for lat, lon in latlons],
+        },
+        "properties": dict(properties or {}),
+    }
+    return {"type": "FeatureCollection", "features": [feature]}
+
+
+def points_geojson(
+    latlons: Sequence[tuple[float, float]], properties: Sequence[Mapping[str, Any]] | None = None
+) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection of Points (e.g. the waypoints), one feature each."""
+    props = list(properties) if properties is not None else [{} for _ in latlons]
+    features = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [float(lon), float(lat)]},
+            "properties": dict(p),
+        }
+        for (lat, lon), p in zip(latlons, props, strict=True)
+    ]
+    return {"type": "FeatureCollection", "features": features}
+
+
+def _json_default(obj: Any) -> Any:
+    # numpy arrays and scalars (and anything else array-like) become plain JSON values.
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist):
+        return tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _finite(obj: Any) -> Any:
+    """Replace NaN/inf (not valid JSON) by null, so one bad reading never stops the log."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist):
+        return _finite(tolist())
+    return obj
+
+
+def _floats(values: Any) -> list[float]:
+    tolist = getattr(values, "tolist", None)
+    if callable(tolist):
+        out = tolist()
+        if isinstance(out, list):
+            return [float(v) for v in out] if out and not isinstance(out[0], float) else out
+    return [float(v) for v in values]
+
+
+def _vec3(v: Sequence[float]) -> dict[str, float]:
+    x, y, z = v
+    return {"x": float(x), "y": float(y), "z": float(z)}
+
+
+def _quat(q: Sequence[float]) -> dict[str, float]:
+    x, y, z, w = q
+    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
+
+
+def _pose(position: Sequence[float], orientation: Sequence[float]) -> dict[str, Any]:
+    return {"position": _vec3(position), "orientation": _quat(orientation)}
+
+
+def _fsync_dir(directory: Path) -> None:
+    # Makes a create/rename durable; not every platform lets you open a directory.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _version() -> str:
+    try:
+        return importlib_metadata.version("fieldnav")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+class TrialLogWriter:
+    """Writes one trial's MCAP log to `<path>.partial`; `close()` renames it to `path`."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        clock: Clock,
+        flush_interval_s: float = 1.0,
+        *,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        overwrite: bool = False,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.partial_path = partial_path(self.path)
+        if not flush_interval_s > 0:
+            raise FieldnavError(
+                f"Log flush interval must be positive, got {flush_interval_s} s for {self.path}."
+            )
+        if not self.path.parent.is_dir():
+            raise FieldnavError(
+                f"Cannot create trial log {self.path}: directory {self.path.parent} does not exist."
+            )
+        if not overwrite:
+            for existing in (self.path, self.partial_path):
+                if existing.exists():
+                    raise FieldnavError(
+                        f"Trial log {existing} already exists; move it away or choose another "
+                        "session, logs are never overwritten."
+                    )
+        self._clock = clock
+        self._interval_s = float(flush_interval_s)
+        self._interval_ns = int(flush_interval_s * _NS)
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._sequence: dict[int, int] = {}
+        self._closed = False
+        self._pending = 0
+        self._messages = 0
+        self._flushed_log_ns: int | None = None
+        self._max_log_ns = 0
+        try:
+            self._file = open(self.partial_path, "wb")  # noqa: SIM115 (lives as long as the writer)
+            # Any: mcap's Writer methods are unannotated (mypy --strict rejects the calls).
+            self._mcap: Any = Writer(
+                self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD
+            )
+            self._mcap.start(profile="", library=f"fieldnav {_version()}")
+            if metadata:
+                self._mcap.add_metadata("fieldnav", dict(metadata))
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            raise self._os_error("create", exc) from exc
+        _fsync_dir(self.path.parent)
+        self._last_flush_clock = clock.now()
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    def __enter__(self) -> TrialLogWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def messages_written(self) -> int:
+        return self._messages
+
+    def flush(self) -> None:
+        """Make every message written so far durable (end the chunk, flush, fsync)."""
+        self._check_open()
+        if self._pending:
+            try:
+                self._mcap.flush()
+                os.fsync(self._file.fileno())
+            except OSError as exc:
+                raise self._os_error("flush", exc) from exc
+            self._pending = 0
+        self._flushed_log_ns = self._max_log_ns if self._messages else None
+        self._last_flush_clock = self._clock.now()
+
+    def poll(self) -> None:
+        """Flush if the interval has passed on the clock; for loops that may write nothing."""
+        if not self._closed and self._pending and self._clock_due():
+            self.flush()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer), fsync it, and rename `.partial` to the final name."""
+        if self._closed:
+            return
+        try:
+            self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._closed = True
+            os.replace(self.partial_path, self.path)
+        except OSError as exc:
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise self._os_error("finish", exc) from exc
+        _fsync_dir(self.path.parent)
+
+    def abort(self) -> None:
+        """Make what was written durable and leave the unfinished `.partial` for salvage."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._pending:
+                self._mcap.flush()
+            os.fsync(self._file.fileno())
+        except OSError:
+            pass  # already failing; the salvage reader copes with whatever reached the disk
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    # -- generic write -----------------------------------------------------------------------------
+
+    def write(
+        self,
+        topic: str,
+        schema_name: str,
+        message: Mapping[str, Any],
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Append one message; the channel (topic + schema) is registered on first use."""
+        self._check_open()
+        channel_id = self._channel(topic, schema_name)
+        log_time_ns = self._check_time(log_time_ns, topic)
+        publish = (
+            log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
+        )
+        data = self._encode(message, topic)
+        seq = self._sequence[channel_id]
+        self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
+        try:
+            self._mcap.add_message(channel_id, log_time_ns, data, publish, sequence=seq)
+        except OSError as exc:
+            raise self._os_error("write", exc) from exc
+        self._messages += 1
+        self._pending += 1
+        if self._flushed_log_ns is None:
+            self._flushed_log_ns = log_time_ns
+        if log_time_ns > self._max_log_ns:
+            self._max_log_ns = log_time_ns
+        if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
+            self.flush()
+
+    def now_ns(self) -> int:
+        """The clock's time in integer nanoseconds, the default log time of the helpers."""
+        return self._check_time(round(self._clock.now() * _NS), "(clock)")
+
+    # -- typed helpers (each returns the message it wrote) -----------------------------------------
+
+    def location_fix(
+        self,
+        latitude: float,
+        longitude: float,
+        altitude: float,
+        *,
+        position_covariance: Sequence[float] | None = None,
+        position_covariance_type: int = 0,
+        frame_id: str = "gnss",
+        topic: str = Topic.GNSS_FIX,
+        log_time_ns: int | None = None,
+        timestamp_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.LocationFix; covariance is ENU row-major m², type 0 unknown .. 3 known."""
+        cov = [0.0] * 9 if position_covariance is None else _floats(position_covariance)
+        if len(cov) != 9:
+            raise FieldnavError(
+                f"position_covariance for {topic} needs 9 values (3 x 3, ENU), got {len(cov)}."
+            )
+        if position_covariance_type not in (0, 1, 2, 3):
+            raise FieldnavError(
+                f"position_covariance_type for {topic} must be 0..3, "
+                f"got {position_covariance_type}."
+            )
+        t, stamp = self._times(log_time_ns, timestamp_ns)
+        msg = {
+            "timestamp": to_time(stamp),
+            "frame_id": frame_id,
+            "latitude": float(latitude),
+            "longitude": float(longitude),
+            "altitude": float(altitude),
+            "position_covariance": cov,
+            "position_covariance_type": int(position_covariance_type),
+        }
+        self.write(topic, "foxglove.LocationFix", msg, t)
+        return msg
+
+    def laser_scan(
+        self,
+        ranges: Sequence[float] | Any,
+        start_angle: float,
+        end_angle: float,
+        *,
+        intensities: Sequence[float] | Any = (),
+        frame_id: str = "lidar",
+        position: Vec3 = (0.0, 0.0, 0.0),
+        orientation: Quat = IDENTITY,
+        topic: str = Topic.LIDAR_SCAN,
+        log_time_ns: int | None = None,
+        timestamp_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.LaserScan; ranges in metres at equal steps from start to end angle (rad)."""
+        t, stamp = self._times(log_time_ns, timestamp_ns)
+        msg = {
+            "timestamp": to_time(stamp),
+            "frame_id": frame_id,
+            "pose": _pose(position, orientation),
+            "start_angle": float(start_angle),
+            "end_angle": float(end_angle),
+            "ranges": _floats(ranges),
+            "intensities": _floats(intensities),
+        }
+        self.write(topic, "foxglove.LaserScan", msg, t)
+        return msg
+
+    def log(
+        self,
+        level: int | str,
+        message: str,
+        *,
+        name: str = "fieldnav",
+        file: str = "",
+        line: int = 0,
+        topic: str = Topic.LOG,
+        log_time_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.Log: a trial event; level is 0..5 or a name (DEBUG, INFO, WARNING, ...)."""
+        if isinstance(level, str):
+            code = LOG_LEVELS.get(level.upper())
+            if code is None:
+                raise FieldnavError(
+                    f"Unknown log level {level!r} for {topic}: use one of {', '.join(LOG_LEVELS)}."
+                )
+        else:
+            code = int(level)
+            if not 0 <= code <= 5:
+                raise FieldnavError(f"Log level for {topic} must be 0..5, got {level}.")
+        t, stamp = self._times(log_time_ns, None)
+        msg = {
+            "timestamp": to_time(stamp),
+            "level": code,
+            "message": str(message),
+            "name": name,
+            "file": file,
+            "line": max(0, int(line)),
+        }
+        self.write(topic, "foxglove.Log", msg, t)
+        return msg
+
+    def geojson(
+        self,
+        geojson: str | Mapping[str, Any],
+        *,
+        topic: str = Topic.PATH,
+        log_time_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.GeoJSON from a GeoJSON string or mapping (see `line_string_geojson`)."""
+        text = geojson if isinstance(geojson, str) else json.dumps(geojson, separators=(",", ":"))
+        t, _ = self._times(log_time_ns, None)
+        msg = {"geojson": text}
+        self.write(topic, "foxglove.GeoJSON", msg, t)
+        return msg
+
+    def grid(
+        self,
+        values: Any,
+        *,
+        cell_size: tuple[float, float],
+        name: str = "cost",
+        frame_id: str = "site",
+        position: Vec3 = (0.0, 0.0, 0.0),
+        orientation: Quat = IDENTITY,
+        topic: str | None = None,
+        log_time_ns: int | None = None,
+        timestamp_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.Grid of float32 `values[row][col]` (row 0 at the pose origin, +y per row).
+
+        One FLOAT32 field called `name`; the default topic is `Topic.costmap(name)`.
+        """
+        import numpy as np
+
+        arr = np.asarray(values, dtype="<f4")
+        if arr.ndim != 2:
+            raise FieldnavError(
+                f"Grid values for {topic or Topic.costmap(name)} must be 2-D (rows, cols), "
+                f"got shape {arr.shape}."
+            )
+        cols = arr.shape[1]
+        t, stamp = self._times(log_time_ns, timestamp_ns)
+        msg = {
+            "timestamp": to_time(stamp),
+            "frame_id": frame_id,
+            "pose": _pose(position, orientation),
+            "column_count": int(cols),
+            "cell_size": {"x": float(cell_size[0]), "y": float(cell_size[1])},
+            "row_stride": int(cols) * 4,
+            "cell_stride": 4,
+            "fields": [{"name": name, "offset": 0, "type": 7}],
+            "data": base64.b64encode(np.ascontiguousarray(arr).tobytes()).decode("ascii"),
+        }
+        self.write(topic or Topic.costmap(name), "foxglove.Grid", msg, t)
+        return msg
+
+    def frame_transform(
+        self,
+        parent_frame_id: str,
+        child_frame_id: str,
+        translation: Vec3,
+        rotation: Quat = IDENTITY,
+        *,
+        topic: str = Topic.TF,
+        log_time_ns: int | None = None,
+        timestamp_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.FrameTransform: the child frame's pose in the parent frame."""
+        t, stamp = self._times(log_time_ns, timestamp_ns)
+        msg = {
+            "timestamp": to_time(stamp),
+            "parent_frame_id": parent_frame_id,
+            "child_frame_id": child_frame_id,
+            "translation": _vec3(translation),
+            "rotation": _quat(rotation),
+        }
+        self.write(topic, "foxglove.FrameTransform", msg, t)
+        return msg
+
+    def pose_in_frame(
+        self,
+        frame_id: str,
+        position: Vec3,
+        orientation: Quat = IDENTITY,
+        *,
+        topic: str = Topic.POSE,
+        log_time_ns: int | None = None,
+        timestamp_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """foxglove.PoseInFrame: e.g. the robot in the site's local east/north frame."""
+        t, stamp = self._times(log_time_ns, timestamp_ns)
+        msg = {
+            "timestamp": to_time(stamp),
+            "frame_id": frame_id,
+            "pose": _pose(position, orientation),
+        }
+        self.write(topic, "foxglove.PoseInFrame", msg, t)
+        return msg
+
+    def raw_bytes(
+        self,
+        device: str,
+        data: bytes,
+        *,
+        direction: str = "rx",
+        can_id: int | None = None,
+        can_extended: bool | None = None,
+        topic: str | None = None,
+        log_time_ns: int | None = None,
+    ) -> dict[str, Any]:
+        """fieldnav.RawBytes on `Topic.raw(device)`: bytes as read, for re-decoding later."""
+        if direction not in ("rx", "tx"):
+            raise FieldnavError(
+                f"Raw-bytes direction for {device} must be rx or tx, not {direction!r}."
+            )
+        t, _ = self._times(log_time_ns, None)
+        msg: dict[str, Any] = {
+            "device": device,
+            "direction": direction,
+            "data": base64.b64encode(bytes(data)).decode("ascii"),
+        }
+        if can_id is not None:
+            msg["can_id"] = int(can_id)
+        if can_extended is not None:
+            msg["can_extended"] = bool(can_extended)
+        self.write(topic or Topic.raw(device), "fieldnav.RawBytes", msg, t)
+        return msg
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise FieldnavError(f"Trial log {self.path} is already closed; open a new writer.")
+
+    def _clock_due(self) -> bool:
+        return self._clock.now() - self._last_flush_clock >= self._interval_s
+
+    def _times(self, log_time_ns: int | None, timestamp_ns: int | None) -> tuple[int, int]:
+        t = self.now_ns() if log_time_ns is None else log_time_ns
+        return t, t if timestamp_ns is None else timestamp_ns
+
+    def _check_time(self, ns: int, topic: str) -> int:
+        value = int(ns)
+        if not 0 <= value <= _UINT64_MAX:
+            raise FieldnavError(
+                f"Log time {ns} ns on {topic} in {self.path} is outside 0..2^64-1; the clock must "
+                "count nanoseconds from a non-negative epoch."
+            )
+        return value
+
+    def _channel(self, topic: str, schema_name: str) -> int:
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[1] != schema_name:
+                raise FieldnavError(
+                    f"Topic {topic} in {self.path} already carries {known[1]}, not {schema_name}; "
+                    "use one schema per topic."
+                )
+            return known[0]
+        _check_name(schema_name)
+        schema_id = self._schema_ids.get(schema_name)
+        if schema_id is None:
+            schema_id = int(
+                self._mcap.register_schema(
+                    name=schema_name, encoding=SCHEMA_ENCODING, data=schema_bytes(schema_name)
+                )
+            )
+            self._schema_ids[schema_name] = schema_id
+        channel_id = int(
+            self._mcap.register_channel(
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id
+            )
+        )
+        self._channels[topic] = (channel_id, schema_name)
+        self._sequence[channel_id] = 0
+        return channel_id
+
+    def _encode(self, message: Mapping[str, Any], topic: str) -> bytes:
+        try:
+            try:
+                text = json.dumps(
+                    message, separators=(",", ":"), allow_nan=False, default=_json_default
+                )
+            except ValueError:
+                text = json.dumps(
+                    _finite(message), separators=(",", ":"), allow_nan=False, default=_json_default
+                )
+        except (TypeError, ValueError) as exc:
+            raise FieldnavError(
+                f"Message on {topic} in {self.path} cannot be encoded as JSON: {exc}."
+            ) from exc
+        return text.encode("utf-8")
+
+    def _os_error(self, what: str, exc: OSError) -> FieldnavError:
+        return FieldnavError(
+            f"Cannot {what} trial log {self.partial_path}: {exc.strerror or exc}; check the disk "
+            "(space, permissions) under the session directory."
+        )
