@@ -104,7 +104,7 @@ def test_resume_ack_from_devices_md_decodes() -> None:
 
 def test_capture_decodes_completely() -> None:
     msgs, dec = decode_all(CAPTURE)
-    s = dec.stats
+    s = dec.stream_stats
     assert s.frames == len(PACKETS) == len(msgs) == 8384
     assert s.dropped == 0 and s.bytes_skipped == 0
     assert s.accounted() == s.bytes_framed == len(CAPTURE)
@@ -176,8 +176,8 @@ def test_resync_after_garbage_and_checksum_failure() -> None:
     data = b"\x00\x75\x11garbage\x75" + good[0] + bytes(bad) + good[2] + b"\x75\x65" + good[3]
     msgs, dec = decode_all(data)
     assert [m.raw for m in msgs] == [good[0], good[2], good[3]]
-    assert dec.stats.reasons == {"checksum": 1, "truncated": 1}  # the bare 75 65 is truncated
-    assert dec.stats.accounted() == len(data)
+    assert dec.stream_stats.reasons == {"checksum": 1, "truncated": 1}  # bare 75 65: truncated
+    assert dec.stream_stats.accounted() == len(data)
 
 
 def test_corrupted_length_does_not_swallow_following_packets() -> None:
@@ -186,34 +186,34 @@ def test_corrupted_length_does_not_swallow_following_packets() -> None:
     bad[3] = 0xFF  # claims 255 bytes: would cover the next packets
     msgs, dec = decode_all(bytes(bad) + b"".join(good[1:]))
     assert [m.raw for m in msgs] == good[1:]
-    assert dec.stats.reasons == {"truncated": 1}  # waited for 261 bytes that never came
+    assert dec.stream_stats.reasons == {"truncated": 1}  # waited for 261 bytes that never came
     good = [p for _, p in PACKETS[1:30]]  # in a live stream the bytes come, the checksum fails
     msgs, dec = decode_all(bytes(bad) + b"".join(good[1:]))
     assert [m.raw for m in msgs] == good[1:]
-    assert dec.stats.reasons == {"checksum": 1}
+    assert dec.stream_stats.reasons == {"checksum": 1}
 
 
 def test_unknown_descriptors_kept_raw_and_counted() -> None:
     pkt = encode_packet(0x80, [(0x04, struct.pack(">3f", 1, 2, 3)), (0x77, b"\x01\x02")])
     (m,), dec = decode_all(pkt)
     assert isinstance(m, MipData) and m.values["accel_g"] == [1.0, 2.0, 3.0]
-    assert m.unknown == (0x77,) and dec.stats.counts["unknown_field"] == 1
+    assert m.unknown == (0x77,) and dec.stream_stats.counts["unknown_field"] == 1
     assert m.to_json()["raw_fields"] == [{"descriptor": 0x77, "hex": "0102"}]
-    assert dec.stats.dropped == 0
+    assert dec.stream_stats.dropped == 0
 
 
 def test_fields_not_tiling_payload_dropped() -> None:
     body = b"\x75\x65\x80\x04\x05\x04\x00\x00"  # field claims 5 bytes in a 4-byte payload
     msgs, dec = decode_all(body + fletcher16(body))
-    assert msgs == [] and dec.stats.reasons == {"bad_field_length": 1}
-    assert dec.stats.accounted() == len(body) + 2
+    assert msgs == [] and dec.stream_stats.reasons == {"bad_field_length": 1}
+    assert dec.stream_stats.accounted() == len(body) + 2
 
 
 def test_truncated_tail_counted_at_flush() -> None:
     pkt = PACKETS[1][1]
     msgs, dec = decode_all(pkt + pkt[:7])
-    assert len(msgs) == 1 and dec.stats.reasons == {"truncated": 1}
-    assert dec.stats.accounted() == len(pkt) + 7
+    assert len(msgs) == 1 and dec.stream_stats.reasons == {"truncated": 1}
+    assert dec.stream_stats.accounted() == len(pkt) + 7
 
 
 # -- commands and round trips -------------------------------------------------------------------
@@ -235,7 +235,7 @@ def test_commands_decode_as_commands_for_the_simulator() -> None:
         (cmd_save_startup(), "save_startup", b"\x03"),
     ]
     msgs, dec = decode_all(b"".join(c for c, _, _ in cases))
-    assert dec.stats.dropped == 0
+    assert dec.stream_stats.dropped == 0
     for m, (raw, name, data) in zip(msgs, cases, strict=True):
         assert isinstance(m, MipCommand) and m.raw == raw
         assert m.name == name and m.fields[0].data == data
@@ -272,7 +272,7 @@ def test_round_trip_imu_data(values: dict[str, Any], with_gps: bool, g: dict[str
         values = {**values, **g, **sg}
     raw = encode_data(SET_IMU, values)
     (m,), dec = decode_all(raw)
-    assert isinstance(m, MipData) and m.raw == raw and dec.stats.dropped == 0
+    assert isinstance(m, MipData) and m.raw == raw and dec.stream_stats.dropped == 0
     assert m.values == values
 
 
@@ -323,7 +323,7 @@ def test_chunking_invariance(cuts: list[int]) -> None:
         prev = p
     out += dec.flush()
     assert out == whole
-    assert dec.stats.as_dict() == dec_whole.stats.as_dict()
+    assert dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
 
 
 def check_total(data: bytes, chunk: int = 0) -> list[MipMessage]:
@@ -338,7 +338,7 @@ def check_total(data: bytes, chunk: int = 0) -> list[MipMessage]:
         out += dec.flush()
     except CodecError:
         pass
-    assert dec.stats.accounted() == len(data)
+    assert dec.stream_stats.accounted() == len(data)
     for m in out:
         m.to_json()
     return out

@@ -66,7 +66,7 @@ def test_capture_decodes_completely_with_independent_counts() -> None:
     epochs = {line.split(b",")[1] for line in LINES if line[3:6] in (b"GGA", b"RMC")}
 
     msgs, dec = decode_all(CAPTURE)
-    s = dec.stats
+    s = dec.stream_stats
     assert s.counts == {"GGA": n_gga, "RMC": n_rmc, "BESTPOSA": n_best, "TIMEA": n_time}
     assert s.dropped == 0 and s.bytes_skipped == 0
     assert s.frames == n_gga + n_rmc + n_best and s.ignored == n_time
@@ -152,21 +152,21 @@ def test_bad_checksum_dropped_counted_never_used() -> None:
     best = next(x for x in LINES if x.startswith(b"#BESTPOSA"))
     corrupt_best = best.replace(b"2.1423", b"2.1424")
     msgs, dec = decode_all(corrupt + corrupt_best + gga)
-    assert dec.stats.reasons == {"nmea_checksum": 1, "novatel_crc": 1}
-    assert dec.stats.dropped == 2
+    assert dec.stream_stats.reasons == {"nmea_checksum": 1, "novatel_crc": 1}
+    assert dec.stream_stats.dropped == 2
     assert [m.sats for m in msgs if isinstance(m, Fix)] == [8]
     assert not any(isinstance(m, BestPos) for m in msgs)
-    assert dec.stats.accounted() == len(corrupt + corrupt_best + gga)
+    assert dec.stream_stats.accounted() == len(corrupt + corrupt_best + gga)
 
 
 def test_garbage_lines_dropped_and_counted_prefix_noise_skipped() -> None:
     gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
     data = b"\x00\xffnoise\r\n" + b"junk" + gga + b"\r\n" + b"more junk\n"
     msgs, dec = decode_all(data)
-    assert dec.stats.reasons == {"garbage": 2}
-    assert dec.stats.bytes_skipped == 4 + 2  # "junk" + the blank CRLF
+    assert dec.stream_stats.reasons == {"garbage": 2}
+    assert dec.stream_stats.bytes_skipped == 4 + 2  # "junk" + the blank CRLF
     assert len(msgs) == 1 and isinstance(msgs[0], Fix) and msgs[0].raw == gga
-    assert dec.stats.accounted() == len(data)
+    assert dec.stream_stats.accounted() == len(data)
 
 
 def test_any_talker_accepted() -> None:
@@ -204,10 +204,10 @@ def test_epoch_rules_nothing_lost_nothing_duplicated() -> None:
 def test_line_without_newline_at_end_and_truncation() -> None:
     gga = next(x for x in LINES if x.startswith(b"$GPGGA")).rstrip(b"\r\n")
     msgs, dec = decode_all(gga)
-    assert len(msgs) == 1 and dec.stats.dropped == 0
+    assert len(msgs) == 1 and dec.stream_stats.dropped == 0
     msgs, dec = decode_all(gga[:-5])
-    assert msgs == [] and dec.stats.reasons == {"truncated": 1}
-    assert dec.stats.accounted() == len(gga) - 5
+    assert msgs == [] and dec.stream_stats.reasons == {"truncated": 1}
+    assert dec.stream_stats.accounted() == len(gga) - 5
 
 
 def test_overlong_line_dropped_whole_in_any_chunking() -> None:
@@ -219,8 +219,8 @@ def test_overlong_line_dropped_whole_in_any_chunking() -> None:
         for i in range(0, len(data), step):
             msgs += dec.feed(data[i : i + step])
         msgs += dec.flush()
-        assert dec.stats.reasons == {"overlong": 1}
-        assert len(msgs) == 1 and dec.stats.accounted() == len(data)
+        assert dec.stream_stats.reasons == {"overlong": 1}
+        assert len(msgs) == 1 and dec.stream_stats.accounted() == len(data)
 
 
 # -- properties ---------------------------------------------------------------------------------
@@ -239,7 +239,7 @@ def test_chunking_invariance(cuts: list[int]) -> None:
         prev = p
     out += dec.flush()
     assert out == whole
-    assert dec.stats.as_dict() == dec_whole.stats.as_dict()
+    assert dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
 
 
 lat_st = st.floats(-89.9, 89.9)
@@ -270,7 +270,7 @@ def test_round_trip_fix(utc: float, lat: float, lon: float, alt: float, quality:
               has_position=valid and quality != 0, talker=talker, sentences=("GGA", "RMC"))
     raw = encode_fix(fix)
     (back,), dec = decode_all(raw)
-    assert isinstance(back, Fix) and dec.stats.dropped == 0
+    assert isinstance(back, Fix) and dec.stream_stats.dropped == 0
     assert back.raw == raw
     assert back.utc_s == pytest.approx(utc, abs=1e-6)
     assert back.lat == pytest.approx(lat, abs=1e-8) and back.lon == pytest.approx(lon, abs=1e-8)
@@ -305,9 +305,9 @@ def test_other_novatel_logs_and_sentences_skipped_cleanly() -> None:
     data = novatel_log("TIMEA,COM1,0,0.0,FINE,1,2.0,0,0,0;VALID,1") + nmea_sentence(
         "GPGSV,1,1,01,01,02,003,04") + nmea_sentence("PNVGX,1")
     msgs, dec = decode_all(data)
-    assert msgs == [] and dec.stats.dropped == 0 and dec.stats.ignored == 3
-    assert dec.stats.counts == {"TIMEA": 1, "GSV": 1, "PNVGX": 1}
-    assert dec.stats.bytes_framed == len(data)
+    assert msgs == [] and dec.stream_stats.dropped == 0 and dec.stream_stats.ignored == 3
+    assert dec.stream_stats.counts == {"TIMEA": 1, "GSV": 1, "PNVGX": 1}
+    assert dec.stream_stats.bytes_framed == len(data)
 
 
 # -- fuzzing: only ever CodecError, always terminates, every byte accounted ---------------------
@@ -324,7 +324,7 @@ def check_total(data: bytes, chunk: int = 0) -> None:
         dec.flush()
     except CodecError:
         pass
-    assert dec.stats.accounted() == len(data)
+    assert dec.stream_stats.accounted() == len(data)
 
 
 @FAST

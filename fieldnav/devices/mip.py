@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from itertools import accumulate
 from typing import Any
 
+from fieldnav.devices.base import CodecStats
 from fieldnav.devices.framing import StreamStats
 
 SYNC = b"\x75\x65"
@@ -229,14 +230,15 @@ class MipDecoder:
     """Incremental MIP decoder: ``feed(bytes) -> list[MipData | MipReply | MipCommand]``."""
 
     def __init__(self) -> None:
-        self.stats = StreamStats()
+        self.stream_stats = StreamStats()
+        self.stats: CodecStats = self.stream_stats  # the shared Decoder contract's view
         self._buf = bytearray()
 
     def feed(self, data: bytes) -> list[MipMessage]:
         buf = self._buf
         buf += data
         out: list[MipMessage] = []
-        stats = self.stats
+        stats = self.stream_stats
         n = len(buf)
         i = 0
         while True:
@@ -283,12 +285,12 @@ class MipDecoder:
         buf = self._buf
         while buf:
             if buf.startswith(SYNC):
-                self.stats.drop("truncated")
-                self.stats.bytes_dropped += 2
+                self.stream_stats.drop("truncated")
+                self.stream_stats.bytes_dropped += 2
                 del buf[:2]
                 out += self.feed(b"")
             else:
-                self.stats.bytes_skipped += len(buf)
+                self.stream_stats.bytes_skipped += len(buf)
                 buf.clear()
         return out
 
@@ -303,7 +305,7 @@ class MipDecoder:
                 return None
             fields.append(MipField(pkt[k + 1], pkt[k + 2 : k + flen]))
             k += flen
-        stats = self.stats
+        stats = self.stream_stats
         if dset < 0x80:
             for idx, f in enumerate(fields):
                 if f.descriptor == ACK_FIELD and len(f.data) >= 2:

@@ -30,6 +30,7 @@ from typing import Any
 
 from pynmeagps import NMEAReader
 
+from fieldnav.devices.base import CodecStats
 from fieldnav.devices.framing import StreamStats
 
 KNOT_M_S = 1852.0 / 3600.0
@@ -262,7 +263,8 @@ class NmeaDecoder:
     """Incremental decoder for a NovAtel serial port: ``feed(bytes) -> list[Fix | BestPos]``."""
 
     def __init__(self) -> None:
-        self.stats = StreamStats()
+        self.stream_stats = StreamStats()
+        self.stats: CodecStats = self.stream_stats  # the shared Decoder contract's view
         self._buf = bytearray()
         self._discarding = False  # inside an overlong line: drop up to the next newline
         self._pending: _Epoch | None = None
@@ -274,9 +276,9 @@ class NmeaDecoder:
         if self._discarding:
             nl = data.find(b"\n")
             if nl < 0:
-                self.stats.bytes_dropped += len(data)
+                self.stream_stats.bytes_dropped += len(data)
                 return out
-            self.stats.bytes_dropped += nl + 1
+            self.stream_stats.bytes_dropped += nl + 1
             data = data[nl + 1 :]
             self._discarding = False
         buf += data
@@ -291,8 +293,8 @@ class NmeaDecoder:
         if start:
             del buf[:start]
         if len(buf) > MAX_LINE:
-            self.stats.drop("overlong")
-            self.stats.bytes_dropped += len(buf)
+            self.stream_stats.drop("overlong")
+            self.stream_stats.bytes_dropped += len(buf)
             buf.clear()
             self._discarding = True
         return out
@@ -310,11 +312,11 @@ class NmeaDecoder:
 
     # -- frames -----------------------------------------------------------------------------
     def _drop(self, reason: str, nbytes: int) -> None:
-        self.stats.drop(reason)
-        self.stats.bytes_dropped += nbytes
+        self.stream_stats.drop(reason)
+        self.stream_stats.bytes_dropped += nbytes
 
     def _line(self, line: bytes, out: list[NmeaMessage], final: bool) -> None:
-        stats = self.stats
+        stats = self.stream_stats
         if len(line) > MAX_LINE:
             self._drop("overlong", len(line))
             return
@@ -339,7 +341,7 @@ class NmeaDecoder:
             self._novatel(body, line, out, final)
 
     def _nmea(self, body: bytes, line: bytes, out: list[NmeaMessage], final: bool) -> None:
-        stats = self.stats
+        stats = self.stream_stats
         n = len(body)
         if n < 4 or body[n - 3] != 0x2A:  # "*"
             self._drop("truncated" if final else "nmea_malformed", len(line))
@@ -433,7 +435,7 @@ class NmeaDecoder:
             self._pending = None
 
     def _novatel(self, body: bytes, line: bytes, out: list[NmeaMessage], final: bool) -> None:
-        stats = self.stats
+        stats = self.stream_stats
         n = len(body)
         if n < 10 or body[n - 9] != 0x2A:
             self._drop("truncated" if final else "novatel_malformed", len(line))
