@@ -1,0 +1,454 @@
+"""CoLa A/B codec: the real LMS111 capture, round trips, fuzzing, chunk-split invariance."""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fieldnav.devices.base import CodecError
+from fieldnav.devices.cola import (
+    Channel,
+    ColaDecoder,
+    Encoder,
+    Position,
+    Reply,
+    Scan,
+    ScanEvent,
+    ScanTime,
+    encode,
+    encode_payload,
+    frame,
+    parse_payload,
+    telegram,
+)
+
+FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "sick-lms111-colab.hex"
+
+
+def _segments(direction: str) -> list[bytes]:
+    out = []
+    for line in FIXTURE.read_text().splitlines():
+        if line.strip():
+            d, hexdata = line.split()
+            if d == direction:
+                out.append(bytes.fromhex(hexdata))
+    return out
+
+
+SENSOR = _segments("<")
+CLIENT = _segments(">")
+SENSOR_STREAM = b"".join(SENSOR)
+CLIENT_STREAM = b"".join(CLIENT)
+
+
+def _walk(stream: bytes) -> list[tuple[int, bytes]]:
+    """Independent CoLa B framing walk with struct: (offset, payload) per telegram."""
+    out = []
+    i = 0
+    while i < len(stream):
+        assert stream[i:i + 4] == b"\x02\x02\x02\x02"
+        (length,) = struct.unpack_from(">I", stream, i + 4)
+        out.append((i, stream[i + 8:i + 8 + length]))
+        i += 9 + length
+    assert i == len(stream)
+    return out
+
+
+def _decode_segments(segments: list[bytes]) -> tuple[list[object], ColaDecoder]:
+    dec = ColaDecoder("auto")
+    msgs: list[object] = []
+    for seg in segments:
+        msgs.extend(dec.feed(seg))
+    msgs.extend(dec.flush())
+    return msgs, dec
+
+
+# ---------------------------------------------------------------------------------- capture
+
+
+def test_capture_every_telegram_accounted_for_both_directions() -> None:
+    for segments, stream, n_expected in ((SENSOR, SENSOR_STREAM, 228), (CLIENT, CLIENT_STREAM, 49)):
+        walked = _walk(stream)
+        assert len(walked) == n_expected
+        msgs, dec = _decode_segments(segments)
+        assert len(msgs) == len(walked)
+        assert dec.stats.frames == len(walked)
+        assert dec.stats.dropped == 0 and dec.stats.bytes_skipped == 0
+        for (_, payload), msg in zip(walked, msgs, strict=True):
+            words = payload.split(b" ")
+            assert msg.kind in ("scan", "reply")
+            if msg.kind == "reply":
+                assert isinstance(msg, Reply)
+                assert msg.method == words[0].decode()
+                assert msg.name == words[1].decode()
+
+
+def test_capture_has_175_scans_and_they_are_in_order() -> None:
+    msgs, _ = _decode_segments(SENSOR)
+    scans = [m for m in msgs if isinstance(m, Scan)]
+    assert len(scans) == 175
+    counters = [s.scan_counter for s in scans]
+    assert counters[0] == 4 and counters[-1] == 175
+    # The capture repeats 3 scans (same counters): retransmitted TCP segments.
+    assert all(b - a in (0, 1) for a, b in itertools.pairwise(counters))
+    assert sum(b == a for a, b in itertools.pairwise(counters)) == 3
+    for s in scans:
+        assert s.count == 541 and s.frequency_hz == 50.0
+        assert s.ranges_m.shape == (541,)
+
+
+def test_capture_scan_values_match_a_hand_decode() -> None:
+    walked = _walk(SENSOR_STREAM)
+    payload = next(p for _, p in walked if p.startswith(b"sSN LMDscandata "))
+    b = payload[len(b"sSN LMDscandata "):]
+    # by hand: version, device, serial, status x2, telegram counter, scan counter
+    version, device, serial, _, _, tel_counter, scan_counter = struct.unpack_from(">HHIBBHH", b, 0)
+    t_power, t_tx = struct.unpack_from(">II", b, 14)
+    freq, meas_freq = struct.unpack_from(">II", b, 28)
+    (n_enc,) = struct.unpack_from(">H", b, 36)
+    (n16,) = struct.unpack_from(">H", b, 38 + 6 * n_enc)
+    o = 40 + 6 * n_enc
+    name = b[o:o + 5]
+    scale, offset, start, step, count = struct.unpack_from(">ffiHH", b, o + 5)
+    first = struct.unpack_from(">H", b, o + 21)[0]
+    last = struct.unpack_from(">H", b, o + 21 + 2 * (count - 1))[0]
+
+    scan = ColaDecoder("b").feed(frame(payload, "b"))[0]
+    assert isinstance(scan, Scan)
+    assert (scan.version, scan.device_number, scan.serial_number) == (version, device, serial)
+    assert scan.telegram_counter == tel_counter and scan.scan_counter == scan_counter
+    assert scan.time_since_power_up_us == t_power and scan.time_of_transmission_us == t_tx
+    assert scan.scan_frequency == freq and scan.frequency_hz == freq / 100
+    assert scan.measurement_frequency == meas_freq
+    assert n16 == 1 and len(scan.channels16) == 1 and name == b"DIST1"
+    ch = scan.channels16[0]
+    assert ch.name == "DIST1" and ch.scale == scale and ch.offset == offset
+    assert scan.start_angle_deg == start / 10000 and scan.step_deg == step / 10000
+    assert scan.count == count
+    assert scan.ranges_m[0] == pytest.approx(first / 1000) and ch.values[0] == first
+    assert scan.ranges_m[-1] == pytest.approx(last / 1000)
+    assert scan.angles_deg[0] == pytest.approx(start / 10000)
+    assert scan.angles_deg[-1] == pytest.approx((start + step * (count - 1)) / 10000)
+    # numbers seen in this capture
+    assert (start, step, count, freq) == (-450000, 5000, 541, 5000)
+    assert scan.time is not None and scan.time.year == 1970  # the sensor clock was never set
+    assert scan.channels8 == () and scan.encoders == () and scan.position is None
+
+
+def test_capture_segment_splits_and_chunking_do_not_matter() -> None:
+    boundaries = set()
+    for off, payload in _walk(SENSOR_STREAM):
+        boundaries.add(off + 9 + len(payload))
+    ends, pos = [], 0
+    for seg in SENSOR:
+        pos += len(seg)
+        ends.append(pos)
+    # Finding: contrary to the data README, every line of this capture holds exactly one whole
+    # telegram, so splits are exercised by re-segmenting the real stream below.
+    assert set(ends) <= boundaries
+    by_segment, _ = _decode_segments(SENSOR)
+    whole = ColaDecoder().feed(SENSOR_STREAM)
+    assert whole == by_segment
+    mss = [SENSOR_STREAM[i:i + 1448] for i in range(0, len(SENSOR_STREAM), 1448)]
+    assert sum(1 for i in range(1448, len(SENSOR_STREAM), 1448) if i not in boundaries) > 100
+    resegmented, dec = _decode_segments(mss)
+    assert resegmented == whole and dec.stats.dropped == 0
+    dec = ColaDecoder()
+    tiny: list[object] = []
+    part = SENSOR_STREAM[:20000]
+    for i in range(0, len(part), 7):
+        tiny.extend(dec.feed(part[i:i + 7]))
+    assert tiny == ColaDecoder().feed(part)
+
+
+def test_capture_reencodes_byte_for_byte() -> None:
+    for stream in (SENSOR_STREAM, CLIENT_STREAM):
+        pairs = ColaDecoder().feed_raw(stream)
+        assert b"".join(encode(m, "b") for m, _ in pairs) == stream
+        for m, raw in pairs:
+            assert encode(m, "b") == raw
+
+
+def test_cola_a_and_cola_b_give_identical_messages_for_the_capture() -> None:
+    msgs = ColaDecoder("b").feed(SENSOR_STREAM + CLIENT_STREAM)
+    as_a = b"".join(encode(m, "a") for m in msgs)
+    again = ColaDecoder("a").feed(as_a)
+    assert again == msgs
+    scans = [m for m in again if isinstance(m, Scan)]
+    assert len(scans) == 175
+    assert scans[0].to_json() == next(m for m in msgs if isinstance(m, Scan)).to_json()
+
+
+def test_capture_replies_decoded_into_fields() -> None:
+    msgs = ColaDecoder().feed(SENSOR_STREAM)
+    replies = {(m.method, m.name): m for m in msgs if isinstance(m, Reply)}
+    assert replies["sAN", "SetAccessMode"].params == {"success": 1}
+    assert replies["sRA", "FirmwareVersion"].params["version"] == "V1.80.2  "
+    assert replies["sRA", "LocationName"].params["name"] == "not defined"
+    rng = replies["sRA", "LMPoutputRange"].params
+    assert rng["resolution"] == 5000 and rng["start_angle"] == -449997
+    assert replies["sAN", "LMCstartmeas"].params == {"error_code": 0}
+    assert replies["sAN", "Run"].params == {"success": 1}
+    assert replies["sEA", "LMDscandata"].params == {"enable": 1}
+    # LIDinputstate carries the bytes 02 02 02 02 inside its payload: framing is by length
+    assert "02020202" in replies["sRA", "LIDinputstate"].params["extra"]
+    j = replies["sAN", "SetAccessMode"].to_json()
+    assert j == {"kind": "reply", "command": "SetAccessMode", "method": "sAN", "success": 1}
+    requests = ColaDecoder().feed(CLIENT_STREAM)
+    login = requests[0]
+    assert isinstance(login, Reply) and login.is_request
+    assert login.params == {"user_level": 3, "password_hash": 0xF4724744}
+
+
+# --------------------------------------------------------------------------------- CoLa A text
+
+
+def test_cola_a_documented_telegrams() -> None:
+    login = telegram("sMN", "SetAccessMode", "a", user_level=3, password_hash=0xF4724744)
+    assert login == b"\x02sMN SetAccessMode 03 F4724744\x03"
+    assert telegram("sEN", "LMDscandata", "a", enable=1) == b"\x02sEN LMDscandata 1\x03"
+    assert telegram("sRN", "STlms", "a") == b"\x02sRN STlms\x03"
+    assert telegram("sMN", "Run", "b") in CLIENT_STREAM
+    assert telegram("sEN", "LMDscandata", "b", enable=1) in CLIENT_STREAM
+    assert telegram("sMN", "SetAccessMode", "b", user_level=3,
+                    password_hash=0xF4724744) == CLIENT[0]
+    cfg = ColaDecoder("a").feed(b"\x02sRA LMPscancfg 1388 1 1388 FFF92230 225510\x03")[0]
+    assert isinstance(cfg, Reply)
+    assert cfg.params["frequency_hz"] == 50.0
+    assert cfg.params["sectors"] == [
+        {"resolution": 5000, "start_angle": -450000, "stop_angle": 2250000}]
+    assert cfg.params["start_angle_deg"] == -45.0 and cfg.params["stop_angle_deg"] == 225.0
+    # + prefix = decimal; hex is two's complement for signed fields
+    cfg2 = ColaDecoder("a").feed(b"\x02sRA LMPscancfg +5000 1 +5000 -450000 +2250000\x03")[0]
+    assert cfg2 == cfg
+    assert encode(cfg, "a") == b"\x02sRA LMPscancfg 1388 1 1388 FFF92230 225510\x03"
+    st_ready = ColaDecoder("a").feed(b"\x02sRA STlms 7 0 8 00:00:00 8 00:00:00 0 0 0\x03")[0]
+    assert isinstance(st_ready, Reply) and st_ready.params["status"] == 7
+    assert st_ready.params["extra"] == "0 8 00:00:00 8 00:00:00 0 0 0"
+
+
+def test_cola_a_scan_tokens() -> None:
+    text = ("sRA LMDscandata 1 1 89A27F 0 0 343 347 27477BA9 2747813B 0 0 7 0 0 1388 168 0 1 "
+            "DIST1 3F800000 00000000 FFF92230 1388 3 8A1 0 +17 0 0 0 1 8 date 123 0 0")
+    scan = ColaDecoder("a").feed(b"\x02" + text.encode() + b"\x03")[0]
+    assert isinstance(scan, Scan) and scan.method == "sRA"
+    assert scan.serial_number == 0x89A27F and scan.scan_counter == 0x347
+    assert scan.start_angle_deg == -45.0 and scan.step_deg == 0.5
+    assert scan.channels16[0].values.tolist() == [0x8A1, 0, 17]
+    assert scan.ranges_m.tolist() == [2.209, 0.0, 0.017]
+    assert scan.comment == "date 123" and scan.device_name is None
+
+
+# ------------------------------------------------------------------------------- round trips
+
+_u16 = st.integers(0, 0xFFFF)
+_u32 = st.integers(0, 0xFFFFFFFF)
+_u8 = st.integers(0, 255)
+_f32 = st.floats(width=32, allow_nan=False)
+_text = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=12)
+
+
+@st.composite
+def channels(draw: st.DrawFn, eight: bool) -> Channel:
+    n = draw(st.integers(0, 40))
+    vals = draw(st.lists(st.integers(0, 255 if eight else 0xFFFF), min_size=n, max_size=n))
+    name = draw(st.sampled_from(["DIST1", "DIST2", "RSSI1", "RSSI2", "ANGL1"]))
+    return Channel(name, draw(_f32), draw(_f32), draw(st.integers(-(2**31), 2**31 - 1)),
+                   draw(_u16), np.array(vals, dtype=np.uint8 if eight else np.uint16))
+
+
+@st.composite
+def scans(draw: st.DrawFn) -> Scan:
+    return Scan(
+        method=draw(st.sampled_from(["sSN", "sRA"])), version=draw(_u16),
+        device_number=draw(_u16), serial_number=draw(_u32),
+        device_status=(draw(_u8), draw(_u8)), telegram_counter=draw(_u16),
+        scan_counter=draw(_u16), time_since_power_up_us=draw(_u32),
+        time_of_transmission_us=draw(_u32), inputs=(draw(_u8), draw(_u8)),
+        outputs=(draw(_u8), draw(_u8)), reserved=draw(_u16), scan_frequency=draw(_u32),
+        measurement_frequency=draw(_u32),
+        encoders=tuple(Encoder(draw(_u32), draw(_u16)) for _ in range(draw(st.integers(0, 2)))),
+        channels16=tuple(draw(st.lists(channels(False), max_size=3))),
+        channels8=tuple(draw(st.lists(channels(True), max_size=2))),
+        position=draw(st.none() | st.builds(Position, _f32, _f32, _f32, _f32, _f32, _f32, _u8)),
+        device_name=draw(st.none() | _text), comment=draw(st.none() | _text),
+        time=draw(st.none() | st.builds(ScanTime, _u16, _u8, _u8, _u8, _u8, _u8, _u32)),
+        event=draw(st.none() | st.builds(
+            ScanEvent, st.sampled_from(["FDIN", "SSIN"]), _u32, _u32,
+            st.integers(-(2**31), 2**31 - 1))),
+    )
+
+
+@settings(max_examples=150, deadline=None)
+@given(scans())
+def test_scan_round_trip_both_framings(scan: Scan) -> None:
+    for fr in ("a", "b"):
+        out = ColaDecoder(fr).feed(encode(scan, fr))
+        assert out == [scan]
+    assert parse_payload(encode_payload(scan, "a"), "a") == parse_payload(
+        encode_payload(scan, "b"), "b")
+
+
+_REPLIES = [
+    Reply("sMN", "SetAccessMode", {"user_level": 3, "password_hash": 0xF4724744}),
+    Reply("sAN", "SetAccessMode", {"success": 1}),
+    Reply("sRN", "LMPscancfg"),
+    Reply("sRA", "LMPscancfg", {"scan_frequency": 5000, "sectors": [
+        {"resolution": 5000, "start_angle": -450000, "stop_angle": 2250000}]}),
+    Reply("sMN", "LMCstartmeas"), Reply("sAN", "LMCstartmeas", {"error_code": 0}),
+    Reply("sRN", "STlms"), Reply("sRA", "STlms", {"status": 7}),
+    Reply("sMN", "Run"), Reply("sAN", "Run", {"success": 1}),
+    Reply("sEN", "LMDscandata", {"enable": 1}), Reply("sEA", "LMDscandata", {"enable": 0}),
+    Reply("sRN", "LMDscandata"), Reply("sRA", "FirmwareVersion", {"version": "V1.80 x "}),
+    Reply("sWA", "EIHstCola"),
+]
+
+
+@pytest.mark.parametrize("framing", ["a", "b"])
+def test_reply_round_trips(framing: str) -> None:
+    fr = "a" if framing == "a" else "b"
+    blob = b"".join(encode(r, fr) for r in _REPLIES)
+    out = ColaDecoder(fr).feed(blob)
+    assert len(out) == len(_REPLIES)
+    for got, want in zip(out, _REPLIES, strict=True):
+        assert isinstance(got, Reply)
+        assert (got.method, got.name) == (want.method, want.name)
+        for k, v in want.params.items():
+            assert got.params[k] == v
+        assert encode(got, fr) == encode(want, fr)
+
+
+def test_from_ranges_builds_an_lms111_scan() -> None:
+    ranges = np.linspace(0.0, 20.0, 541)
+    scan = Scan.from_ranges(ranges, scan_counter=9, rssi=[100] * 541)
+    j = scan.to_json()
+    assert j["kind"] == "scan" and j["scan_counter"] == 9 and j["frequency_hz"] == 50.0
+    assert j["start_angle_deg"] == -45.0 and j["step_deg"] == 0.5 and len(j["ranges_m"]) == 541
+    assert scan.angles_deg[-1] == 225.0
+    assert np.allclose(scan.ranges_m, np.round(ranges * 1000) / 1000)
+    assert scan.channel("RSSI1") is not None
+    for fr in ("a", "b"):
+        assert ColaDecoder(fr).feed(encode(scan, fr)) == [scan]
+
+
+def test_encode_rejects_unencodable_values() -> None:
+    with pytest.raises(CodecError):
+        encode(Reply("sMN", "SetAccessMode", {"user_level": 3}), "b")
+    with pytest.raises(CodecError):
+        encode(Reply("sAN", "Run", {"success": 300}), "b")
+
+
+# ----------------------------------------------------------------------- robustness / fuzzing
+
+GOOD_B = encode(Reply("sAN", "Run", {"success": 1}), "b")
+GOOD_A = encode(Reply("sAN", "Run", {"success": 1}), "a")
+SCAN_B = encode(Scan.from_ranges([1.0] * 20), "b")
+
+
+def test_resync_after_garbage_and_drops_are_counted() -> None:
+    dec = ColaDecoder()
+    bad = bytearray(GOOD_B)
+    bad[-1] ^= 0xFF  # checksum
+    out = dec.feed(b"garbage\x00\xff" + GOOD_B + bytes(bad) + GOOD_A + b"\x02sAN Ru" + GOOD_B)
+    assert len(out) == 3
+    assert dec.stats.reasons == {"bad checksum": 1, "truncated": 1}
+    assert dec.stats.bytes_skipped >= 9
+    dec.feed(GOOD_B[:10])
+    dec.flush()
+    assert dec.stats.reasons["truncated"] == 2
+    assert dec.feed(GOOD_B) == [Reply("sAN", "Run", {"success": 1})]
+
+
+def test_explicit_framing_ignores_the_other() -> None:
+    assert ColaDecoder("b").feed(GOOD_A) == []
+    assert ColaDecoder("a").feed(GOOD_B) == []
+    assert len(ColaDecoder("auto").feed(GOOD_A + GOOD_B + GOOD_A)) == 3
+    with pytest.raises(ValueError):
+        ColaDecoder("c")  # type: ignore[arg-type]
+
+
+def test_malformed_telegrams_are_dropped() -> None:
+    dec = ColaDecoder()
+    out = dec.feed(frame(b"xyz", "b") + frame(b"sSN LMDscandata \x00\x01", "b")
+                   + frame(b"sRA STlms 7", "a") + frame(b"sAN Run \x01\x02", "b"))
+    # the last one is fine (extra byte kept); 'sRA STlms 7' in A is fine too
+    assert [m.kind for m in out] == ["reply", "reply"]
+    assert dec.stats.reasons == {"bad telegram": 2}
+
+
+def _feed_all(data: bytes, cuts: list[int]) -> tuple[list[object], dict[str, int]]:
+    dec = ColaDecoder()
+    out: list[object] = []
+    prev = 0
+    for c in [*sorted(set(cuts)), len(data)]:
+        c = min(c, len(data))
+        out.extend(dec.feed(data[prev:c]))
+        prev = max(prev, c)
+    out.extend(dec.flush())
+    return out, dec.stats.as_dict()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=2000), st.lists(st.integers(0, 2000), max_size=10))
+def test_fuzz_random_bytes_never_raise_and_chunking_is_invariant(
+    data: bytes, cuts: list[int]
+) -> None:
+    whole, stats_whole = _feed_all(data, [])
+    split, stats_split = _feed_all(data, cuts)
+    assert whole == split and stats_whole == stats_split
+
+
+_VALID = [GOOD_B, GOOD_A, SCAN_B, SENSOR_STREAM[:500], encode(Scan.from_ranges([2.0] * 5), "a")]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.sampled_from(_VALID), min_size=1, max_size=6),
+    st.lists(st.integers(0, 10**6), max_size=4),
+    st.lists(st.integers(0, 10**6), max_size=5),
+    st.integers(0, 10**6),
+)
+def test_fuzz_concatenations_bitflips_truncations(
+    parts: list[bytes], flips: list[int], cuts: list[int], trunc: int
+) -> None:
+    data = bytearray(b"".join(parts))
+    for f in flips:
+        data[f % len(data)] ^= 1 << (f % 8)
+    blob = bytes(data[: max(1, len(data) - trunc % 50)])
+    whole, sw = _feed_all(blob, [])
+    split, ss = _feed_all(blob, [c % (len(blob) + 1) for c in cuts])
+    assert whole == split and sw == ss
+    if not flips and trunc % 50 == 0:
+        clean = ColaDecoder().feed(b"".join(parts))
+        assert len(clean) >= len(parts) - 1  # SENSOR_STREAM[:500] ends mid-telegram
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=400), st.sampled_from(["a", "b"]))
+def test_parse_payload_only_raises_codec_error(payload: bytes, framing: str) -> None:
+    fr = "a" if framing == "a" else "b"
+    for p in (payload, b"sSN LMDscandata " + payload, b"sRA LMPscancfg " + payload,
+              b"sRA FirmwareVersion " + payload):
+        with contextlib.suppress(CodecError):
+            parse_payload(p, fr)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, len(SCAN_B) - 1), st.integers(0, 7))
+def test_every_bitflip_of_a_scan_is_dropped_or_decoded(pos: int, bit: int) -> None:
+    data = bytearray(SCAN_B)
+    data[pos] ^= 1 << bit
+    dec = ColaDecoder("b")
+    # A corrupted length can hold back up to 64 kB; the frames behind it are then recovered.
+    out = dec.feed(bytes(data) + GOOD_B * 2500)
+    dec.flush()
+    runs = [m for m in out if m == Reply("sAN", "Run", {"success": 1})]
+    assert len(runs) == 2500
+    assert len(out) == 2501 or dec.stats.dropped >= 1 or dec.stats.bytes_skipped > 0
