@@ -256,6 +256,11 @@ def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
             f"{p.name} ends after {good} bytes without a footer (its writer did not finish); "
             f"recovered {n} messages from its complete chunks."
         )
+    elif isinstance(damage, EndOfFile | RecordLengthLimitExceeded):
+        reason = (
+            f"{p.name} ends in the middle of a record after byte {good} of {total} (its writer "
+            f"stopped while writing); recovered the {n} messages before it."
+        )
     else:
         reason = (
             f"{p.name} is damaged at byte {good} of {total} ({_describe(damage)}); "

@@ -213,16 +213,22 @@ class TrialLogWriter:
         self._flushed_log_ns: int | None = None
         self._max_log_ns = 0
         try:
-            self._file = open(self.partial_path, "wb")  # noqa: SIM115 (lives as long as the writer)
+            # "xb" unless overwriting: never clobber a log another writer just created.
+            self._file = open(self.partial_path, "wb" if overwrite else "xb")  # noqa: SIM115
             # Any: mcap's Writer methods are unannotated (mypy --strict rejects the calls).
             self._mcap: Any = Writer(
                 self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD
             )
             self._mcap.start(profile="", library=f"fieldnav {_version()}")
             if metadata:
-                self._mcap.add_metadata("fieldnav", dict(metadata))
+                self._mcap.add_metadata("fieldnav", {str(k): str(v) for k, v in metadata.items()})
             self._file.flush()
             os.fsync(self._file.fileno())
+        except FileExistsError:
+            raise FieldnavError(
+                f"Trial log {self.partial_path} already exists; move it away or choose another "
+                "session, logs are never overwritten."
+            ) from None
         except OSError as exc:
             raise self._os_error("create", exc) from exc
         _fsync_dir(self.path.parent)

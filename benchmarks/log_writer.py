@@ -1,0 +1,280 @@
+"""CPU cost of the trial-log writer at the robot's real device rates, as a fraction of one core.
+
+Simulates `--seconds` of a trial: LiDAR 50 Hz (foxglove.LaserScan, 541 ranges, plus the ~2.2 KB raw
+CoLa telegram), IMU 100 Hz, GNSS 10 Hz, motor status 50 Hz, drive commands 10 Hz, each with its raw
+device bytes, and times (process CPU) only the logging calls, with the message data made up
+beforehand. Baselines in the same run: `json_only` (just encoding the same messages) and
+`mcap_plain` (the bare mcap writer, no compression, no flush/fsync). Prints JSON.
+
+    /work/venv/bin/python benchmarks/log_writer.py [--seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from fieldnav.log import Topic, TrialLogWriter, quaternion_from_yaw, read_trial_log
+
+RATES_HZ = {"lidar": 50, "imu": 100, "gnss": 10, "motors": 50, "drive": 10}
+TARGET_CORE_FRACTION = 0.15
+NS = 1_000_000_000
+
+
+class SimClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += seconds
+
+
+def schedule(seconds: float, seed: int = 1) -> list[tuple[int, str, Any]]:
+    """Every device event of the simulated trial, in time order, with its payload made up."""
+    rng = np.random.default_rng(seed)
+    events: list[tuple[int, str, Any]] = []
+    for device, hz in RATES_HZ.items():
+        for k in range(int(seconds * hz)):
+            t = k * NS // hz + {"lidar": 1, "imu": 2, "gnss": 3, "motors": 4, "drive": 5}[device]
+            if device == "lidar":
+                ranges = np.round(rng.uniform(0.05, 20.0, 541), 3)
+                payload: Any = (ranges, rng.bytes(2200))
+            elif device == "imu":
+                payload = (rng.normal(size=9).round(6).tolist(), rng.bytes(64))
+            elif device == "gnss":
+                payload = (
+                    33.64 + rng.normal() * 1e-5,
+                    -117.84 + rng.normal() * 1e-5,
+                    rng.bytes(76),
+                )
+            elif device == "motors":
+                payload = (rng.uniform(0, 3, 4).round(3).tolist(), rng.bytes(2), rng.bytes(2))
+            else:
+                payload = (0.5, rng.uniform(-0.75, 0.75))
+            events.append((t, device, payload))
+    events.sort(key=lambda e: e[0])
+    return events
+
+
+def stamp(t: int) -> dict[str, int]:
+    return {"sec": t // NS, "nsec": t % NS}
+
+
+def messages_for(t: int, device: str, p: Any) -> list[tuple[str, str, dict[str, Any]]]:
+    """The (topic, schema, message) list one event produces, as the robot layer will build it."""
+    if device == "lidar":
+        ranges, raw = p
+        scan = {
+            "timestamp": stamp(t),
+            "frame_id": "lidar",
+            "pose": {
+                "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+            "start_angle": -0.7853981633974483,
+            "end_angle": 3.9269908169872414,
+            "ranges": ranges.tolist(),
+            "intensities": [],
+        }
+        return [
+            (Topic.LIDAR_SCAN, "foxglove.LaserScan", scan),
+            (Topic.raw("lidar"), "fieldnav.RawBytes", _raw("lidar", raw)),
+        ]
+    if device == "imu":
+        v, raw = p
+        imu = {
+            "timestamp": stamp(t),
+            "frame_id": "imu",
+            "linear_acceleration_g": {"x": v[0], "y": v[1], "z": v[2]},
+            "angular_velocity_rad_s": {"x": v[3], "y": v[4], "z": v[5]},
+            "euler_rad": {"roll": v[6], "pitch": v[7], "yaw": v[8]},
+            "euler_source": "filter",
+            "filter_valid": True,
+        }
+        return [
+            (Topic.IMU, "fieldnav.ImuSample", imu),
+            (Topic.raw("imu"), "fieldnav.RawBytes", _raw("imu", raw)),
+        ]
+    if device == "gnss":
+        lat, lon, raw = p
+        fix = {
+            "timestamp": stamp(t),
+            "frame_id": "gnss",
+            "latitude": lat,
+            "longitude": lon,
+            "altitude": 15.0,
+            "position_covariance": [1.44, 0.0, 0.0, 0.0, 1.44, 0.0, 0.0, 0.0, 4.0],
+            "position_covariance_type": 2,
+        }
+        return [
+            (Topic.GNSS_FIX, "foxglove.LocationFix", fix),
+            (Topic.raw("gnss"), "fieldnav.RawBytes", _raw("gnss", raw)),
+        ]
+    if device == "motors":
+        v, left, right = p
+        status = {
+            "timestamp": stamp(t),
+            "left_current_a": v[0],
+            "right_current_a": v[1],
+            "left_speed_rpm": v[2],
+            "right_speed_rpm": v[3],
+        }
+        return [
+            (Topic.MOTOR_STATUS, "fieldnav.MotorStatus", status),
+            (Topic.raw("motors"), "fieldnav.RawBytes", _raw("motors", left, 0x02021481)),
+            (Topic.raw("motors"), "fieldnav.RawBytes", _raw("motors", right, 0x02021482)),
+        ]
+    lin, ang = p
+    cmd = {"timestamp": stamp(t), "linear_m_s": lin, "angular_rad_s": ang, "source": "navigator"}
+    return [(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", cmd)]
+
+
+def _raw(device: str, data: bytes, can_id: int | None = None) -> dict[str, Any]:
+    msg: dict[str, Any] = {
+        "device": device,
+        "direction": "rx",
+        "data": base64.b64encode(data).decode("ascii"),
+    }
+    if can_id is not None:
+        msg["can_id"] = can_id
+        msg["can_extended"] = True
+    return msg
+
+
+def run_fieldnav(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any]:
+    clock = SimClock()
+    cpu = 0.0
+    wall = 0.0
+    n = 0
+    w = TrialLogWriter(out, clock)
+    for t, device, p in events:
+        clock.t = t / NS
+        c0, w0 = time.process_time(), time.perf_counter()
+        if device == "lidar":  # the typed helpers, as the robot layer would call them
+            ranges, raw = p
+            w.laser_scan(ranges, -0.7853981633974483, 3.9269908169872414, log_time_ns=t)
+            w.raw_bytes("lidar", raw, log_time_ns=t)
+            n += 2
+        elif device == "gnss":
+            lat, lon, raw = p
+            w.location_fix(
+                lat,
+                lon,
+                15.0,
+                position_covariance=[1.44, 0, 0, 0, 1.44, 0, 0, 0, 4.0],
+                position_covariance_type=2,
+                log_time_ns=t,
+            )
+            w.raw_bytes("gnss", raw, log_time_ns=t)
+            n += 2
+        else:
+            for topic, schema, msg in messages_for(t, device, p):
+                w.write(topic, schema, msg, t)
+                n += 1
+        cpu += time.process_time() - c0
+        wall += time.perf_counter() - w0
+    c0, w0 = time.process_time(), time.perf_counter()
+    w.pose_in_frame("site", (0.0, 0.0, 0.0), quaternion_from_yaw(0.0), log_time_ns=events[-1][0])
+    w.close()
+    cpu += time.process_time() - c0
+    wall += time.perf_counter() - w0
+    return {"cpu_s": cpu, "wall_s": wall, "messages": n + 1, "bytes": out.stat().st_size}
+
+
+def run_json_only(events: list[tuple[int, str, Any]]) -> dict[str, Any]:
+    cpu, n, size = 0.0, 0, 0
+    for t, device, p in events:
+        c0 = time.process_time()
+        for _topic, _schema, msg in messages_for(t, device, p):
+            size += len(json.dumps(msg, separators=(",", ":")).encode())
+            n += 1
+        cpu += time.process_time() - c0
+    return {"cpu_s": cpu, "messages": n, "bytes": size}
+
+
+def run_mcap_plain(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any]:
+    cpu, n = 0.0, 0
+    with out.open("wb") as f:
+        c0 = time.process_time()
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start()
+        channels: dict[str, int] = {}
+        cpu += time.process_time() - c0
+        for t, device, p in events:
+            c0 = time.process_time()
+            for topic, schema, msg in messages_for(t, device, p):
+                cid = channels.get(topic)
+                if cid is None:
+                    sid = w.register_schema(schema, "jsonschema", b"{}")
+                    cid = channels[topic] = w.register_channel(topic, "json", sid)
+                w.add_message(cid, t, json.dumps(msg, separators=(",", ":")).encode(), t)
+                n += 1
+            cpu += time.process_time() - c0
+        c0 = time.process_time()
+        w.finish()
+        cpu += time.process_time() - c0
+    return {"cpu_s": cpu, "messages": n, "bytes": out.stat().st_size}
+
+
+def run_reader(path: Path) -> dict[str, Any]:
+    """Not part of the target: how long replay spends scanning and decoding the same log."""
+    c0 = time.process_time()
+    log = read_trial_log(path)
+    scan = time.process_time() - c0
+    n = sum(1 for _ in log)
+    total = time.process_time() - c0
+    assert n == log.messages_recovered and log.complete
+    return {"messages": n, "scan_cpu_s": round(scan, 4), "scan_and_iterate_cpu_s": round(total, 4)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0, help="simulated trial length")
+    args = ap.parse_args()
+    events = schedule(args.seconds)
+    results: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory() as d:
+        results["json_only"] = run_json_only(events)
+        results["mcap_plain"] = run_mcap_plain(events, Path(d) / "plain.mcap")
+        results["fieldnav_writer"] = run_fieldnav(events, Path(d) / "trial-0001.mcap")
+        reading = run_reader(Path(d) / "trial-0001.mcap")
+    for r in results.values():
+        r["core_fraction"] = round(r["cpu_s"] / args.seconds, 4)
+        r["cpu_ms_per_sim_s"] = round(1000 * r["cpu_s"] / args.seconds, 2)
+        r["cpu_s"] = round(r["cpu_s"], 4)
+        if "wall_s" in r:
+            r["wall_ms_per_sim_s"] = round(1000 * r["wall_s"] / args.seconds, 2)
+            r["wall_s"] = round(r["wall_s"], 4)
+    ours = results["fieldnav_writer"]
+    print(
+        json.dumps(
+            {
+                "benchmark": "log_writer",
+                "simulated_s": args.seconds,
+                "rates_hz": RATES_HZ,
+                "lidar": {"ranges": 541, "raw_bytes": 2200},
+                "results": results,
+                "bytes_per_sim_s": round(ours["bytes"] / args.seconds),
+                "compression_vs_plain": round(results["mcap_plain"]["bytes"] / ours["bytes"], 2),
+                "reader": reading,
+                "target_core_fraction": TARGET_CORE_FRACTION,
+                "meets_target": ours["core_fraction"] < TARGET_CORE_FRACTION,
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
