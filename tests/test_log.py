@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -338,7 +339,7 @@ def test_validate_message_rejects_what_the_schema_forbids() -> None:
 
 def test_round_trip_of_every_schema_validated_and_read_by_both_readers(tmp_path: Path) -> None:
     path = tmp_path / "trial-0001.mcap"
-    with TrialLogWriter(path, FakeClock(), metadata={"session": "s1"}) as w:
+    with TrialLogWriter(path, FakeClock(), metadata={"session": "s1"}, validate=True) as w:
         expected = write_every_schema(w, 10 * S)
     assert {schema for _, schema, _, _ in expected} == set(SCHEMA_NAMES)
     for _, schema, _, msg in expected:
@@ -400,6 +401,10 @@ def test_writer_rejects_misuse_with_one_clear_sentence(tmp_path: Path) -> None:
     with pytest.raises(FieldnavError, match="9 values"):
         w.location_fix(1.0, 2.0, 3.0, position_covariance=[1.0])
     w.close()
+    strict = TrialLogWriter(tmp_path / "strict.mcap", FakeClock(), validate=True)
+    with pytest.raises(FieldnavError, match=r"fieldnav\.TrialEnd at status"):
+        strict.write("/x", "fieldnav.TrialEnd", {"trial": 1, "status": "fine", "reason": ""}, 1)
+    strict.close()
     with pytest.raises(FieldnavError, match="already closed"):
         w.write("/x", "fieldnav.TrialEnd", {}, 4)
     with pytest.raises(FieldnavError, match="already exists"):
@@ -550,9 +555,11 @@ def test_truncation_at_every_byte_offset_salvages_a_prefix(tmp_path: Path) -> No
     assert len(ends) >= 3
     cut_path = tmp_path / "cut.mcap.partial"
     previous = 0
+    reasons = set()
     for cut in range(len(data) + 1):
         cut_path.write_bytes(data[:cut])
         log = read_trial_log(cut_path)
+        reasons |= {k for k in ("without a footer", "middle of a record") if k in log.reason}
         got = [tuple(m) for m in log]
         assert got == expected[: len(got)], cut
         assert log.messages_recovered == len(got)
@@ -564,6 +571,7 @@ def test_truncation_at_every_byte_offset_salvages_a_prefix(tmp_path: Path) -> No
             if cut >= end:
                 assert len(got) >= n, (cut, end)
     assert previous == len(expected)
+    assert reasons == {"without a footer", "middle of a record"}
 
 
 @settings(
@@ -599,6 +607,28 @@ def test_random_damage_only_ever_yields_a_prefix(tmp_path: Path, data: st.DataOb
         assert got == expected[: len(got)]
     assert log.messages_recovered == len(got)
     assert 0 <= log.bytes_read <= log.bytes_total == len(buf)
+
+
+def test_concurrent_writers_lose_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "trial-0013.mcap"
+    clock = FakeClock()
+    w = TrialLogWriter(path, clock, flush_interval_s=0.001)
+
+    def worker(k: int) -> None:
+        for i in range(300):
+            w.raw_bytes(f"dev{k}", bytes([k, i % 256]), log_time_ns=i * 1_000_000)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    w.close()
+    log = read_trial_log(path)
+    assert log.complete and log.messages_recovered == 1200
+    for k in range(4):
+        got = [m.message["data"] for m in log.messages(topics=[Topic.raw(f"dev{k}")])]
+        assert got == [base64.b64encode(bytes([k, i % 256])).decode() for i in range(300)]
 
 
 def test_out_of_order_log_times_come_back_sorted(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ import contextlib
 import json
 import math
 import os
+import threading
 from collections.abc import Mapping, Sequence
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -36,6 +37,7 @@ from fieldnav.log.schemas import (
     Topic,
     _check_name,
     schema_bytes,
+    validate_message,
 )
 
 PARTIAL_SUFFIX: Final = ".partial"
@@ -172,7 +174,10 @@ def _version() -> str:
 
 
 class TrialLogWriter:
-    """Writes one trial's MCAP log to `<path>.partial`; `close()` renames it to `path`."""
+    """Writes one trial's MCAP log to `<path>.partial`; `close()` renames it to `path`.
+
+    Thread-safe. Log times are integer nanoseconds of the injected clock's timeline.
+    """
 
     def __init__(
         self,
@@ -183,7 +188,9 @@ class TrialLogWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         overwrite: bool = False,
         metadata: Mapping[str, str] | None = None,
+        validate: bool = False,
     ) -> None:
+        """`validate=True` checks every message against its schema (needs jsonschema; tests)."""
         self.path = Path(path)
         self.partial_path = partial_path(self.path)
         if not flush_interval_s > 0:
@@ -202,6 +209,9 @@ class TrialLogWriter:
                         "session, logs are never overwritten."
                     )
         self._clock = clock
+        self._validate = validate
+        # One lock: device threads may log concurrently and mcap's Writer is not thread-safe.
+        self._lock = threading.RLock()
         self._interval_s = float(flush_interval_s)
         self._interval_ns = int(flush_interval_s * _NS)
         self._schema_ids: dict[str, int] = {}
@@ -260,54 +270,57 @@ class TrialLogWriter:
 
     def flush(self) -> None:
         """Make every message written so far durable (end the chunk, flush, fsync)."""
-        self._check_open()
-        if self._pending:
-            try:
-                self._mcap.flush()
-                os.fsync(self._file.fileno())
-            except OSError as exc:
-                raise self._os_error("flush", exc) from exc
-            self._pending = 0
-        self._flushed_log_ns = self._max_log_ns if self._messages else None
-        self._last_flush_clock = self._clock.now()
+        with self._lock:
+            self._check_open()
+            if self._pending:
+                try:
+                    self._mcap.flush()
+                    os.fsync(self._file.fileno())
+                except OSError as exc:
+                    raise self._os_error("flush", exc) from exc
+                self._pending = 0
+            self._flushed_log_ns = self._max_log_ns if self._messages else None
+            self._last_flush_clock = self._clock.now()
 
     def poll(self) -> None:
         """Flush if the interval has passed on the clock; for loops that may write nothing."""
-        if not self._closed and self._pending and self._clock_due():
-            self.flush()
+        with self._lock:
+            if not self._closed and self._pending and self._clock_due():
+                self.flush()
 
     def close(self) -> None:
         """Finish the file (summary, footer), fsync it, and rename `.partial` to the final name."""
-        if self._closed:
-            return
-        try:
-            self._mcap.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        with self._lock:
+            if self._closed:
+                return
             self._closed = True
-            os.replace(self.partial_path, self.path)
-        except OSError as exc:
-            self._closed = True
-            with contextlib.suppress(OSError):
+            try:
+                self._mcap.finish()
+                self._file.flush()
+                os.fsync(self._file.fileno())
                 self._file.close()
-            raise self._os_error("finish", exc) from exc
-        _fsync_dir(self.path.parent)
+                os.replace(self.partial_path, self.path)
+            except OSError as exc:
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                raise self._os_error("finish", exc) from exc
+            _fsync_dir(self.path.parent)
 
     def abort(self) -> None:
         """Make what was written durable and leave the unfinished `.partial` for salvage."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            if self._pending:
-                self._mcap.flush()
-            os.fsync(self._file.fileno())
-        except OSError:
-            pass  # already failing; the salvage reader copes with whatever reached the disk
-        finally:
-            with contextlib.suppress(OSError):
-                self._file.close()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                if self._pending:
+                    self._mcap.flush()
+                os.fsync(self._file.fileno())
+            except OSError:
+                pass  # already failing; the salvage reader copes with whatever reached the disk
+            finally:
+                with contextlib.suppress(OSError):
+                    self._file.close()
 
     # -- generic write -----------------------------------------------------------------------------
 
@@ -320,27 +333,30 @@ class TrialLogWriter:
         publish_time_ns: int | None = None,
     ) -> None:
         """Append one message; the channel (topic + schema) is registered on first use."""
-        self._check_open()
-        channel_id = self._channel(topic, schema_name)
         log_time_ns = self._check_time(log_time_ns, topic)
         publish = (
             log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
         )
+        if self._validate:
+            validate_message(schema_name, message)
         data = self._encode(message, topic)
-        seq = self._sequence[channel_id]
-        self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
-        try:
-            self._mcap.add_message(channel_id, log_time_ns, data, publish, sequence=seq)
-        except OSError as exc:
-            raise self._os_error("write", exc) from exc
-        self._messages += 1
-        self._pending += 1
-        if self._flushed_log_ns is None:
-            self._flushed_log_ns = log_time_ns
-        if log_time_ns > self._max_log_ns:
-            self._max_log_ns = log_time_ns
-        if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
-            self.flush()
+        with self._lock:
+            self._check_open()
+            channel_id = self._channel(topic, schema_name)
+            seq = self._sequence[channel_id]
+            self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
+            try:
+                self._mcap.add_message(channel_id, log_time_ns, data, publish, sequence=seq)
+            except OSError as exc:
+                raise self._os_error("write", exc) from exc
+            self._messages += 1
+            self._pending += 1
+            if self._flushed_log_ns is None:
+                self._flushed_log_ns = log_time_ns
+            if log_time_ns > self._max_log_ns:
+                self._max_log_ns = log_time_ns
+            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
+                self.flush()
 
     def now_ns(self) -> int:
         """The clock's time in integer nanoseconds, the default log time of the helpers."""
