@@ -1,0 +1,382 @@
+"""GNSS and IMU drivers over real pseudo-terminals: the test plays the device on the master side."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fieldnav.clock import MonotonicClock
+from fieldnav.config import Section
+from fieldnav.devices.gnss import DEFAULT_SETUP, GnssConfig, GnssDriver
+from fieldnav.devices.imu import ImuConfig, ImuDriver, select_heading
+from fieldnav.devices.mip import (
+    MipCommand,
+    MipData,
+    MipDecoder,
+    MipReply,
+    encode_ack,
+    encode_data,
+)
+from fieldnav.devices.nmea import BestPos, Fix, encode_gga, encode_rmc
+from fieldnav.errors import FieldnavError
+
+FIXTURES = Path(__file__).parent.parent / "fixtures"
+NMEA = (FIXTURES / "novatel-nmea-and-ascii.txt").read_bytes()
+MIP = (FIXTURES / "microstrain-mip-stream.bin").read_bytes()
+GUARD_S = 10.0  # generous guard against hangs; never asserted as a duration
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class Pty:
+    """A pseudo-terminal: the driver opens ``path`` (the slave), the test is the device."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.received = bytearray()
+
+    def write(self, data: bytes) -> None:
+        for i in range(0, len(data), 256):
+            os.write(self.master, data[i : i + 256])
+
+    def read_some(self, timeout: float = 0.05) -> bytes:
+        ready, _, _ = select.select([self.master], [], [], timeout)
+        if not ready:
+            return b""
+        try:
+            data = os.read(self.master, 4096)
+        except OSError:
+            return b""
+        self.received += data
+        return data
+
+    def read_until(self, pred: Callable[[bytes], bool]) -> bytes:
+        deadline = time.monotonic() + GUARD_S
+        while not pred(bytes(self.received)) and time.monotonic() < deadline:
+            self.read_some()
+        return bytes(self.received)
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+@pytest.fixture
+def pty_pair() -> Iterator[Pty]:
+    p = Pty()
+    yield p
+    p.close()
+
+
+class Collector:
+    """The ``on_message`` callback: remembers everything, thread-safe."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, float, Any, bytes]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, name: str, t: float, msg: Any, raw: bytes) -> None:
+        with self.lock:
+            self.items.append((name, t, msg, raw))
+
+    def messages(self) -> list[Any]:
+        with self.lock:
+            return [m for _, _, m, _ in self.items]
+
+    def wait_for(self, pred: Callable[[list[Any]], bool]) -> list[Any]:
+        deadline = time.monotonic() + GUARD_S
+        while not pred(self.messages()) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return self.messages()
+
+
+class ManualClock:
+    """Time set by the test; ``sleep`` advances it without waiting (simulated time)."""
+
+    def __init__(self, t: float = 1000.0) -> None:
+        self.t = t
+        self.lock = threading.Lock()
+
+    def now(self) -> float:
+        with self.lock:
+            return self.t
+
+    def sleep(self, seconds: float) -> None:
+        with self.lock:
+            self.t += max(seconds, 0.0)
+        time.sleep(0.0005)  # yield to other threads, not to measure anything
+
+
+# -- configuration ------------------------------------------------------------------------------
+
+
+def test_gnss_config_from_section_defaults_and_errors() -> None:
+    sec = Section({"port": "/dev/ttyUSB0"}, "sites/x.yaml", "devices.gnss.")
+    cfg = GnssConfig.from_section(sec)
+    assert cfg == GnssConfig(port="/dev/ttyUSB0", baud=115200, setup=DEFAULT_SETUP,
+                             expected_hz=10.0)
+    assert cfg.setup == ("unlogall thisport_all", "log gpgga ontime 0.1", "log gprmc ontime 0.1")
+    with pytest.raises(FieldnavError, match=r"sites/x.yaml: devices.gnss.baud"):
+        GnssConfig.from_section(Section({"port": "p", "baud": "fast"}, "sites/x.yaml",
+                                        "devices.gnss."))
+    with pytest.raises(FieldnavError, match=r"devices.gnss.setup"):
+        GnssConfig.from_section(Section({"port": "p", "setup": ["a\r\nb"]}, "s.yaml",
+                                        "devices.gnss."))
+    with pytest.raises(FieldnavError, match=r"missing field devices.gnss.port"):
+        GnssConfig.from_section(Section({}, "s.yaml", "devices.gnss."))
+
+
+def test_imu_config_from_section_decimation() -> None:
+    cfg = ImuConfig.from_section(Section({"port": "/dev/ttyACM0"}, "s.yaml", "devices.imu."))
+    assert (cfg.baud, cfg.expected_hz, cfg.imu_decimation, cfg.filter_decimation) == (
+        115200, 100.0, 10, 5)
+    cfg = ImuConfig.from_section(Section({"port": "p", "rate_hz": 50}, "s.yaml", "devices.imu."))
+    assert (cfg.imu_decimation, cfg.filter_decimation) == (20, 10)
+    with pytest.raises(FieldnavError, match=r"devices.imu.rate_hz must divide"):
+        ImuConfig.from_section(Section({"port": "p", "rate_hz": 300}, "s.yaml", "devices.imu."))
+
+
+@pytest.mark.parametrize("kind", ["gnss", "imu"])
+def test_port_that_cannot_be_opened_gives_clear_error(kind: str, tmp_path: Path) -> None:
+    missing = str(tmp_path / "no-such-tty")
+    driver: GnssDriver | ImuDriver
+    if kind == "gnss":
+        driver = GnssDriver(GnssConfig(port=missing), Collector(), clock=MonotonicClock())
+    else:
+        driver = ImuDriver(ImuConfig(port=missing), Collector(), clock=MonotonicClock())
+    with pytest.raises(FieldnavError) as err:
+        driver.connect()
+    msg = str(err.value)
+    assert msg.startswith(f"{kind}: cannot open serial port")
+    assert missing in msg and f"devices.{kind}.port" in msg
+    assert not driver.reader.running
+
+
+# -- GNSS ---------------------------------------------------------------------------------------
+
+
+def test_gnss_sends_setup_lines_and_streams_the_capture(pty_pair: Pty) -> None:
+    clock = ManualClock(500.0)
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path), got, clock=clock)
+    driver.connect()
+    try:
+        want = b"".join(line.encode() + b"\r\n" for line in DEFAULT_SETUP)
+        assert pty_pair.read_until(lambda b: len(b) >= len(want)) == want
+        pty_pair.write(NMEA)
+        msgs = got.wait_for(lambda m: len(m) >= 80)
+    finally:
+        driver.close()
+    assert not driver.reader.running
+    assert sum(isinstance(m, Fix) for m in msgs) == 40
+    assert sum(isinstance(m, BestPos) for m in msgs) == 40
+    assert len(msgs) == 80  # nothing duplicated by close()'s flush
+    for name, t, msg, raw in got.items:
+        assert name == "gnss" and t == 500.0 and raw == msg.raw and raw
+    timea = sum(len(x) for x in NMEA.splitlines(keepends=True) if x.startswith(b"#TIMEA"))
+    assert sum(len(r) for *_, r in got.items) == len(NMEA) - timea
+    h = driver.health
+    assert h.messages == 80 and h.errors == 0 and h.last_message_at == 500.0
+    assert not h.connected
+    assert driver.latest_fix is not None and driver.latest_fix.has_position
+    assert driver.stats.counts["TIMEA"] == 2
+
+
+def test_gnss_garbage_and_bad_checksums_dropped_counted_logged(
+    pty_pair: Pty, caplog: pytest.LogCaptureFixture
+) -> None:
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
+    caplog.set_level(logging.WARNING)
+    driver.connect()
+    try:
+        gga = encode_gga(utc_s=1.0, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
+        bad = gga.replace(b",05,", b",06,")
+        pty_pair.write(b"\x00\x13line noise\r\n" + bad + NMEA)
+        msgs = got.wait_for(lambda m: len(m) >= 80)
+    finally:
+        driver.close()
+    assert sum(isinstance(m, Fix) for m in msgs) == 40
+    assert not any(isinstance(m, Fix) and m.sats == 6 for m in msgs)
+    assert driver.stats.reasons == {"garbage": 1, "nmea_checksum": 1}
+    assert driver.stats.accounted() == len(b"\x00\x13line noise\r\n" + bad + NMEA)
+    h = driver.health
+    assert h.errors >= 1 and h.last_error is not None and "dropped" in h.last_error
+    assert any("gnss" in r.getMessage() and "dropped" in r.getMessage() for r in caplog.records)
+
+
+def test_gnss_rate_from_the_injected_clock(pty_pair: Pty) -> None:
+    clock = ManualClock(0.0)
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=clock)
+    driver.connect()
+    try:
+        for k in range(10):
+            clock.t = k * 0.1
+            pty_pair.write(
+                encode_gga(utc_s=k / 10, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
+                + encode_rmc(utc_s=k / 10, valid=True, lat=1.0, lon=2.0, speed_m_s=0.0,
+                             course_deg=0.0, date="2020-01-01"))
+            got.wait_for(lambda m, k=k: sum(isinstance(x, Fix) for x in m) >= k + 1)
+        clock.t = 1.0
+        h = driver.health
+        assert h.rate_hz == pytest.approx(10.0)
+        clock.t = 10.0  # no fixes for a while: the rate decays to zero
+        assert driver.health.rate_hz == 0.0
+    finally:
+        driver.close()
+
+
+# -- IMU ----------------------------------------------------------------------------------------
+
+
+class Responder(threading.Thread):
+    """Plays the 3DM-GX5: ACKs commands (or NACKs / ignores some), streams data after resume."""
+
+    def __init__(self, pty: Pty, codes: dict[str, int | None] | None = None,
+                 stream: bytes = b"") -> None:
+        super().__init__(daemon=True)
+        self.pty = pty
+        self.codes = codes or {}
+        self.stream = stream
+        self.commands: list[MipCommand] = []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        dec = MipDecoder()
+        while not self.stop.is_set():
+            data = self.pty.read_some(0.02)
+            for msg in dec.feed(data):
+                assert isinstance(msg, MipCommand)
+                self.commands.append(msg)
+                code = self.codes.get(msg.name, 0)
+                if code is None:
+                    continue  # never answer this one
+                self.pty.write(encode_ack(msg.descriptor_set, msg.descriptor, code))
+                if msg.name == "resume" and self.stream:
+                    self.pty.write(self.stream)
+
+    def __enter__(self) -> Responder:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.join(GUARD_S)
+
+
+STARTUP = ["set_idle", "imu_message_format", "filter_message_format", "enable_stream",
+           "enable_stream", "resume"]
+
+
+def test_imu_startup_handshake_then_stream(pty_pair: Pty) -> None:
+    n = 400
+    stream_end = 0
+    for _ in range(n):
+        stream_end += MIP[stream_end + 3] + 6
+    stream = MIP[10:stream_end]  # the capture starts with a resume ACK of its own: leave it out
+    n -= 1
+    got = Collector()
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
+                       clock=MonotonicClock())
+    with Responder(pty_pair, stream=stream) as dev:
+        driver.connect()
+        try:
+            msgs = got.wait_for(lambda m: len(m) >= len(STARTUP) + n)
+        finally:
+            driver.close()
+    assert [c.name for c in dev.commands] == STARTUP
+    fmt = {c.name: c.fields[0].data for c in dev.commands}
+    assert fmt["imu_message_format"] == bytes.fromhex("01 05 04000a 05000a 06000a 0c000a d5000a")
+    assert fmt["filter_message_format"] == bytes.fromhex("01 03 050005 100005 d50005")
+    assert [c.fields[0].data for c in dev.commands if c.name == "enable_stream"] == [
+        b"\x01\x01\x01", b"\x01\x03\x01"]
+    replies = [m for m in msgs if isinstance(m, MipReply)]
+    assert [r.command_name for r in replies] == STARTUP and all(r.ok for r in replies)
+    data = [m for m in msgs if not isinstance(m, MipReply)]
+    assert b"".join(m.raw for m in data) == stream  # the captured packets, 1:1
+    assert driver.stats.dropped == 0
+    # heading: the newest filter yaw when valid, else the AHRS yaw
+    last_f = [m for m in data if isinstance(m, MipData) and "filter_euler_rad" in m.values][-1]
+    head = driver.heading()
+    assert head is not None
+    if last_f.values["filter_euler_valid"]:
+        assert (head.source, head.yaw_rad) == ("filter", last_f.values["filter_euler_rad"][2])
+    else:
+        assert head.source == "ahrs"
+    assert driver.health.messages == len(msgs)
+
+
+def test_imu_nack_names_the_command_and_code(pty_pair: Pty) -> None:
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), Collector(),
+                       clock=MonotonicClock())
+    with Responder(pty_pair, codes={"filter_message_format": 3}) as dev, \
+            pytest.raises(FieldnavError) as err:
+        driver.connect()
+    assert str(err.value) == (
+        "imu: the device rejected the filter_message_format command with code 3 "
+        "(invalid parameter); check the devices.imu settings")
+    assert [c.name for c in dev.commands] == STARTUP[:3]
+    assert not driver.reader.running and not driver.port.is_open
+
+
+def test_imu_ack_timeout_by_the_injected_clock(pty_pair: Pty) -> None:
+    clock = ManualClock()
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=1.0), Collector(),
+                       clock=clock)
+    with Responder(pty_pair, codes={"set_idle": None}), pytest.raises(FieldnavError) as err:
+        driver.connect()  # the simulated second passes as fast as the polls run
+    assert "no reply to the set_idle command within 1 s" in str(err.value)
+    assert "devices.imu.port" in str(err.value)
+    assert clock.now() >= 1001.0
+    assert not driver.reader.running
+
+
+def test_imu_ack_timeout_mid_startup_real_clock(pty_pair: Pty) -> None:
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=0.3), Collector(),
+                       clock=MonotonicClock())
+    with Responder(pty_pair, codes={"enable_stream": None}) as dev, \
+            pytest.raises(FieldnavError, match="no reply to the enable_stream command"):
+        driver.connect()
+    assert [c.name for c in dev.commands] == STARTUP[:4]
+
+
+def test_imu_garbage_and_bad_packets_dropped_and_counted(pty_pair: Pty) -> None:
+    good = encode_data(0x80, {"euler_rad": [0.0, 0.0, 1.25], "ref_time_ns": 7})
+    bad = bytearray(good)
+    bad[8] ^= 0xFF
+    stream = b"\x00\x75junk" + bytes(bad) + good
+    got = Collector()
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
+                       clock=MonotonicClock())
+    with Responder(pty_pair, stream=stream):
+        driver.connect()
+        try:
+            got.wait_for(lambda m: any(isinstance(x, MipData) for x in m))
+        finally:
+            driver.close()
+    assert driver.stats.reasons == {"checksum": 1}
+    assert driver.stats.bytes_skipped > 0
+    assert driver.health.errors >= 1
+    head = driver.heading()
+    assert head is not None and (head.source, head.yaw_rad) == ("ahrs", 1.25)
+
+
+def test_select_heading() -> None:
+    assert select_heading([0.1, 0.2, 0.3], True, [0.0, 0.0, 0.9]) == (0.3, "filter")
+    assert select_heading([0.1, 0.2, 0.3], False, [0.0, 0.0, 0.9]) == (0.9, "ahrs")
+    assert select_heading(None, False, [0.0, 0.0, 0.9]) == (0.9, "ahrs")
+    assert select_heading([0.1, 0.2, 0.3], False, None) is None
