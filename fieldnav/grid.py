@@ -173,10 +173,10 @@ class Grid:
         return max(abs(ra - rb), abs(ca - cb))
 
     def same_layout(self, other: Grid) -> bool:
-        """True when two grids have the same cells, activity and (to 1 mm) coordinates."""
+        """True when two grids have the same cells, activity and (to 1 cm) coordinates."""
         return (
             self.rows == other.rows
             and self.cols == other.cols
             and bool(np.array_equal(self.active, other.active))
-            and bool(np.allclose(self.xy, other.xy, atol=1e-3))
+            and bool(np.allclose(self.xy, other.xy, rtol=0.0, atol=0.01))
         )

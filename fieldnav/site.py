@@ -105,6 +105,7 @@ def atomic_write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.chmod(tmp, 0o644)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
@@ -116,7 +117,19 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def _flow(values: list[Any]) -> str:
-    return "[" + ", ".join(_flow(v) if isinstance(v, list) else repr(v) for v in values) + "]"
+    return "[" + ", ".join(_flow(v) if isinstance(v, list) else str(v) for v in values) + "]"
+
+
+def _align_comments(lines: list[str], column: int = 34) -> list[str]:
+    """Line up trailing comments so the file reads like a hand-written one."""
+    out = []
+    for line in lines:
+        body, sep, comment = line.partition(" # ")
+        if sep and body.strip() and not body.lstrip().startswith("#"):
+            out.append(f"{body.rstrip():<{column}}# {comment.strip()}")
+        else:
+            out.append(line)
+    return out
 
 
 def render_site_yaml(
@@ -146,8 +159,8 @@ def render_site_yaml(
         "",
         "# Latitude/longitude (WGS-84, degrees) of cell (0, 0).",
         "datum:",
-        f"  lat: {lat:.8f}",
-        f"  lon: {lon:.8f}",
+        f"  lat: {lat:.9f}",
+        f"  lon: {lon:.9f}",
         "",
         "# Added to the IMU's yaw to get a compass heading (magnetic declination + mounting).",
         f"heading_offset_deg: {heading_offset_deg:g}",
@@ -199,4 +212,4 @@ def render_site_yaml(
         f"  min_separation: {p.analysis.min_separation}       # Chebyshev distance of analysed pairs",
         "",
     ]
-    return "\n".join(lines)
+    return "\n".join(_align_comments(lines))

@@ -1,0 +1,3 @@
+from fieldnav.cli import main
+
+main()

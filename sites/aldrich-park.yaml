@@ -1,0 +1,52 @@
+# fieldnav site file: aldrich-park
+# Cells are (row, col); row 0 is the southern edge, col 0 the western edge before rotation.
+# Every parameter below is at its SPEC default unless noted; see README for their meaning.
+name: aldrich-park
+
+# Latitude/longitude (WGS-84, degrees) of cell (0, 0).
+datum:
+  lat: 33.64590000
+  lon: -117.84270000
+
+# Added to the IMU's yaw to get a compass heading (magnetic declination + mounting).
+heading_offset_deg: 11.6
+
+grid:
+  rows: 7
+  cols: 7
+  spacing_m: 4.7                  # distance between neighbouring waypoints
+  rotation_deg: 0                 # counter-clockwise from east, about cell (0, 0)
+  exclude: []                     # [row, col] cells that cannot be visited (buildings, ponds)
+
+costs:
+  maps: [current, obstacle]       # cost maps learned; one is chosen at random per trial
+  current:
+    scale: 10                     # eq. 7: (mean(min(I_left, I_right)) * scale)^2
+  obstacle:                       # eq. 8: 4 * (time with an obstacle / segment time) + 1
+    fov_deg: 100                  # front field of view, centred ahead
+    min_consecutive: 15           # beams in a row that make an obstacle
+    min_range: 0.05
+    max_range: 0.9                # metres
+
+learning:
+  rate: 0.5                       # delta of the E-Prop rule (eq. 5)
+  tau: 25                         # eligibility time constant in steps (eq. 6)
+  eligibility: target             # target (e of the entered cell, eq. 5) or source
+  initial_weight: 1
+
+exploration:                      # Lévy-flight destinations (Mantegna)
+  beta: 1.5
+  step_scale: 3                   # cells
+  max_draws: 1000
+
+navigation:
+  obstacle_avoidance: true
+  speed: 0.5                      # m/s
+  turn_rate: 0.75                 # rad/s, rotating in place
+  steer_rate: 0.75                # rad/s while driving
+  arrival_radius: 1               # m
+  waypoint_timeout: 45            # s; the trial ends early
+  stale_after: 0.5                # s without fresh data stops the robot
+
+analysis:
+  min_separation: 4               # Chebyshev distance of analysed pairs

@@ -1,0 +1,71 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import ks_2samp
+
+from fieldnav.analysis import analyze, ks_2samp_pvalue
+from fieldnav.grid import Grid
+from fieldnav.planner import plan
+from fieldnav.weights import Weights
+
+
+@pytest.mark.parametrize(
+    ("side", "spacing", "pairs", "quartiles"),
+    [(7, 4.7, 1032, [5, 6, 6]), (6, 8.3, 396, [5, 5, 6])],
+)
+def test_naive_lengths_match_the_papers_tables(side, spacing, pairs, quartiles) -> None:  # type: ignore[no-untyped-def]
+    w = Weights.uniform(Grid.create(side, side, spacing), ("current", "obstacle"))
+    s = analyze(w)["current"].summary()
+    assert s["pairs"] == pairs
+    assert s["naive"]["length"] == quartiles
+    assert s["learned"]["length"] == quartiles
+    assert s["ks_p"] == {"cost": 1.0, "length": 1.0}
+
+
+def test_each_pair_matches_an_individual_plan() -> None:
+    g = Grid.create(6, 5, 2.0, rotation_deg=20, exclude=[(2, 2), (3, 1)])
+    rng = np.random.default_rng(11)
+    w = Weights.uniform(g, ("current",))
+    w.values[0] = 1.0 + rng.random(g.n_edges) * 9
+    r = analyze(w, min_separation=3)["current"]
+    for k in rng.choice(r.pairs, 40, replace=False):
+        s, t = int(r.pair_start[k]), int(r.pair_goal[k])
+        learned = plan(g, w.of("current"), s, t)
+        naive = plan(g, np.ones(g.n_edges), s, t)
+        assert r.learned_cost[k] == learned.cost  # same left-to-right sum, bit for bit
+        assert r.learned_length[k] == learned.length
+        naive_cost = sum(w.of("current")[g.edge_id(a, b)] for a, b in zip(naive.path, naive.path[1:]))
+        assert r.naive_cost[k] == pytest.approx(naive_cost, rel=1e-15)
+        assert r.naive_length[k] == naive.length
+        assert g.chebyshev(s, t) >= 3
+
+
+def test_learned_paths_avoid_a_costly_region() -> None:
+    g = Grid.create(7, 7, 4.7)
+    w = Weights.uniform(g, ("current",))
+    rows, cols = np.divmod(g.edge_dst, g.cols)
+    costly = (rows >= 2) & (rows <= 4) & (cols >= 2) & (cols <= 4)
+    w.values[0][costly] = 12.0
+    s = analyze(w)["current"].summary()
+    assert s["learned"]["cost"][1] < s["naive"]["cost"][1]
+    assert s["ks_p"]["cost"] < 1e-3
+    assert s["learned"]["length"][1] >= s["naive"]["length"][1]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(10_001, 30_000), st.integers(10_001, 30_000), st.floats(0, 0.2),
+       st.booleans(), st.integers(0, 2**32 - 1))
+def test_fast_ks_equals_scipy_on_large_samples(n1, n2, shift, discrete, seed) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0, 1, n1)
+    b = rng.normal(shift, 1, n2)
+    if discrete:
+        a, b = np.round(a * 2), np.round(b * 2)
+    assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue
+
+
+def test_small_samples_use_scipy_exactly() -> None:
+    a = np.array([1.0, 2.0, 3.0, 4.0])
+    b = np.array([2.5, 3.5, 9.0])
+    assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue

@@ -1,0 +1,108 @@
+"""The core commands through a real subprocess: exit codes, stdout JSON, files, errors."""
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from .conftest import SITES, run_cli
+from .test_legacy import make_legacy
+
+
+def _one_json(stdout: str) -> dict:  # type: ignore[type-arg]
+    lines = [ln for ln in stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1, stdout
+    return json.loads(lines[0])  # type: ignore[no-any-return]
+
+
+def test_plan_json() -> None:
+    r = run_cli("plan", str(SITES / "aldrich-park.yaml"), "--from", "0,0", "--to", "6,6", "--json")
+    assert r.returncode == 0, r.stderr
+    out = _one_json(r.stdout)
+    assert out == {"path": [[i, i] for i in range(7)], "goal_time": 6, "cost": 6.0, "length": 7}
+
+
+def test_analyze_json_on_both_sites() -> None:
+    for name, q in (("aldrich-park", [5.0, 6.0, 6.0]), ("university-hills", [5.0, 5.0, 6.0])):
+        r = run_cli("analyze", str(SITES / f"{name}.yaml"), "--json")
+        assert r.returncode == 0, r.stderr
+        out = _one_json(r.stdout)
+        assert out["min_separation"] == 4
+        for m in ("current", "obstacle"):
+            assert out["maps"][m]["naive"]["length"] == q
+            assert set(out["maps"][m]) == {"pairs", "learned", "naive", "ks_p"}
+
+
+def test_site_init_then_plan(tmp_path: Path) -> None:
+    site = tmp_path / "park.yaml"
+    r = run_cli("site-init", "park", "--datum", "33.64,-117.84", "--rows", "4", "--cols", "5",
+                "--spacing", "3", "--exclude", "1,1", "--exclude", "2,3", "--out", str(site))
+    assert r.returncode == 0, r.stderr
+    r = run_cli("plan", str(site), "--from", "0,0", "--to", "3,4", "--json")
+    path = _one_json(r.stdout)["path"]
+    assert [1, 1] not in path and [2, 3] not in path
+    r = run_cli("site-init", "park", "--datum", "33.64,-117.84", "--rows", "4", "--cols", "5",
+                "--spacing", "3", "--out", str(site))
+    assert r.returncode != 0 and "already exists" in r.stderr
+
+
+def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
+    pkl = tmp_path / "wp_12.pkl"
+    legacy = make_legacy(rows=7, cols=7, missing=((3, 3),))
+    rng = np.random.default_rng(1)
+    for cell in legacy[3]:  # make the current map costly in the north-east
+        for nb, ws in cell[2].items():
+            r, c = legacy[2][nb]
+            ws[0] = float(1 + 8 * (r >= 4 and c >= 4) + rng.random())
+    pkl.write_bytes(pickle.dumps(legacy, protocol=4))
+    out = tmp_path / "imp"
+    r = run_cli("import-legacy", str(pkl), "--out", str(out), "--name", "legacy-test")
+    assert r.returncode == 0, r.stderr
+    weights = out / "wp_12.weights.npz"
+    assert (out / "legacy-test.yaml").exists() and weights.exists()
+    r = run_cli("plan", str(weights), "--from", "0,0", "--to", "6,6", "--cost", "current", "--json")
+    assert r.returncode == 0, r.stderr
+    r = run_cli("analyze", str(weights), "--cost", "current", "--json", "--out", str(tmp_path / "fig"))
+    assert r.returncode == 0, r.stderr
+    s = _one_json(r.stdout)["maps"]["current"]
+    assert s["learned"]["cost"][1] < s["naive"]["cost"][1] and s["ks_p"]["cost"] < 1e-3
+    for png in ("weights.png", "distributions.png", "example-paths.png"):
+        data = (tmp_path / "fig" / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    assert json.loads((tmp_path / "fig" / "analysis.json").read_text())["maps"]["current"] == s
+
+
+def _assert_clean_error(r, *needles: str) -> None:  # type: ignore[no-untyped-def]
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout
+    assert r.stdout.strip() == ""
+    for n in needles:
+        assert n in r.stderr, r.stderr
+
+
+def test_user_errors_are_one_clear_sentence(tmp_path: Path) -> None:
+    aldrich = str(SITES / "aldrich-park.yaml")
+    _assert_clean_error(run_cli("plan", aldrich, "--from", "0,0", "--to", "9,9"), "outside")
+    _assert_clean_error(run_cli("plan", aldrich, "--from", "0,0", "--to", "x"), "--to must be ROW,COL")
+    _assert_clean_error(run_cli("plan", aldrich, "--from", "0,0", "--to", "1,1", "--cost", "wifi"),
+                        "unknown cost map 'wifi'")
+    _assert_clean_error(run_cli("analyze", str(tmp_path / "none.npz")), "no such")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ndatum: {lat: 1, lon: 2}\ngrid: {rows: two, cols: 3, spacing_m: 1}\n")
+    _assert_clean_error(run_cli("analyze", str(bad)), str(bad), "grid.rows")
+    trunc = tmp_path / "t.weights.npz"
+    trunc.write_bytes(b"PK\x03\x04garbage")
+    _assert_clean_error(run_cli("analyze", str(trunc), "--out", str(tmp_path / "o")), "t.weights.npz")
+    assert not (tmp_path / "o").exists()  # nothing half-written
+    evil = tmp_path / "wp_1.pkl"
+    evil.write_bytes(b"cos\nsystem\n(S'true'\ntR.")
+    _assert_clean_error(run_cli("import-legacy", str(evil), "--out", str(tmp_path / "i")),
+                        "refusing to load os.system")
+    assert not (tmp_path / "i").exists()
+
+
+def test_help_has_examples() -> None:
+    for cmd in ("plan", "analyze", "site-init", "import-legacy"):
+        r = run_cli(cmd, "--help")
+        assert r.returncode == 0 and "Example" in r.stdout, cmd

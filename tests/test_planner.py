@@ -1,0 +1,144 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from fieldnav.errors import FieldnavError
+from fieldnav.grid import Grid
+from fieldnav.planner import (
+    NOT_FIRED,
+    delays_from_weights,
+    eligibility_at,
+    event_wave,
+    plan,
+    spike_raster,
+    stepped_wave,
+)
+
+
+@st.composite
+def grids_with_delays(draw: st.DrawFn, max_side: int = 8, max_delay: int = 30):  # type: ignore[no-untyped-def]
+    rows = draw(st.integers(1, max_side))
+    cols = draw(st.integers(2 if rows == 1 else 1, max_side))
+    cells = [(r, c) for r in range(rows) for c in range(cols)]
+    exclude = draw(st.lists(st.sampled_from(cells), max_size=len(cells) // 3, unique=True))
+    rotation = draw(st.floats(0, 90))
+    spacing = draw(st.floats(0.5, 10))
+    g = Grid.create(rows, cols, spacing, rotation, exclude=exclude)
+    active = np.nonzero(g.active)[0]
+    if active.size < 2:
+        g = Grid.create(rows, cols, spacing, rotation)
+        active = np.nonzero(g.active)[0]
+    delays = np.array(draw(st.lists(st.integers(1, max_delay), min_size=g.n_edges,
+                                    max_size=g.n_edges)), dtype=np.int64)
+    start = int(draw(st.sampled_from(active.tolist())))
+    return g, delays, start
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids_with_delays())
+def test_event_engine_equals_time_stepped_oracle(case) -> None:  # type: ignore[no-untyped-def]
+    g, delays, start = case
+    a = event_wave(g, delays, start)
+    b = stepped_wave(g, delays, start)
+    np.testing.assert_array_equal(a.times, b.times)
+    np.testing.assert_array_equal(a.pred, b.pred)
+    np.testing.assert_array_equal(a.path_um, b.path_um)
+    for goal in np.nonzero(a.times > 0)[0]:
+        ga = event_wave(g, delays, start, int(goal))
+        gb = stepped_wave(g, delays, start, int(goal))
+        assert ga.path_to(int(goal)) == gb.path_to(int(goal))
+        # stopping at the goal: exactly the neurons with t <= t_goal fired
+        fired = a.times != NOT_FIRED
+        np.testing.assert_array_equal(ga.times != NOT_FIRED, fired & (a.times <= a.times[goal]))
+        np.testing.assert_array_equal(gb.times, ga.times)
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids_with_delays(max_side=12, max_delay=255))
+def test_first_spike_times_are_scipy_shortest_distances(case) -> None:  # type: ignore[no-untyped-def]
+    g, delays, start = case
+    m = csr_matrix((delays.astype(float), (g.edge_src, g.edge_dst)), shape=(g.n, g.n))
+    dist = dijkstra(m, directed=True, indices=start)
+    wave = event_wave(g, delays, start)
+    reached = np.isfinite(dist)
+    np.testing.assert_array_equal(wave.times[reached], dist[reached].astype(np.int64))
+    assert np.all(wave.times[~reached] == NOT_FIRED)
+
+
+@settings(max_examples=100, deadline=None)
+@given(grids_with_delays())
+def test_traced_paths_are_causal_and_tie_broken(case) -> None:  # type: ignore[no-untyped-def]
+    g, delays, start = case
+    w = event_wave(g, delays, start)
+    for i in np.nonzero(w.times > 0)[0]:
+        j = int(w.pred[i])
+        e = g.edge_id(j, int(i))
+        assert w.times[j] + delays[e] == w.times[i]  # causal
+        # no other causal predecessor has a shorter (length, index) key
+        for k in range(g.n):
+            if w.times[k] == NOT_FIRED or g.chebyshev(k, int(i)) != 1 or not g.active[k]:
+                continue
+            ek = g.edge_id(k, int(i))
+            if w.times[k] + delays[ek] == w.times[i]:
+                key = (w.path_um[k] + g.edge_length_um[ek], k)
+                assert (w.path_um[i], j) <= key
+
+
+def test_uniform_planner_takes_fewest_hops_then_shortest_euclidean() -> None:
+    g = Grid.create(7, 7, 4.7)
+    p = plan(g, np.ones(g.n_edges), g.index(0, 0), g.index(2, 6))
+    assert p.length == 7 and p.goal_time == 6
+    # 6 hops with 2 diagonals is the only shortest-Euclidean choice; straight moves carry
+    # no extra length, so ties go to the lowest node index along the way
+    diagonals = sum(1 for a, b in zip(p.path, p.path[1:]) if abs(a - b) in (6, 8))
+    assert diagonals == 2
+    assert p.cost == 6.0
+
+
+def test_delay_rounding_is_half_up_and_at_least_one() -> None:
+    d = delays_from_weights(np.array([0.2, 1.0, 1.49, 1.5, 2.5, 3.5, 254.5]))
+    assert d.tolist() == [1, 1, 1, 2, 3, 4, 255]  # banker's rounding would give 2 for 2.5
+
+
+def test_costly_cells_are_avoided() -> None:
+    g = Grid.create(5, 5, 1.0)
+    w = np.ones(g.n_edges)
+    centre = g.index(2, 2)
+    w[g.edge_dst == centre] = 10.0
+    p = plan(g, w, g.index(2, 0), g.index(2, 4))
+    assert centre not in p.path
+    assert p.cost == pytest.approx(4.0)
+
+
+def test_unreachable_goal_and_bad_cells_are_clear_errors() -> None:
+    g = Grid.create(3, 3, 1.0, exclude=[(0, 1), (1, 1), (2, 1)])
+    w = np.ones(g.n_edges)
+    with pytest.raises(FieldnavError, match="cannot be reached"):
+        plan(g, w, g.index(0, 0), g.index(0, 2))
+    with pytest.raises(FieldnavError, match="cannot be reached"):
+        plan(g, w, g.index(0, 0), g.index(0, 2), engine="stepped")
+    with pytest.raises(FieldnavError, match="not an active cell"):
+        plan(g, w, g.index(1, 1), g.index(0, 0))
+
+
+def test_eligibility_formula_matches_step_by_step_decay() -> None:
+    g = Grid.create(6, 6, 1.0)
+    rng = np.random.default_rng(3)
+    delays = rng.integers(1, 9, g.n_edges)
+    wave = stepped_wave(g, delays, 0, g.n - 1)
+    tau = 25.0
+    e = wave.eligibility(tau)
+    # simulate eq. 6 literally: e = 1 on firing, then e <- e - e / tau every step
+    sim = np.zeros(g.n)
+    for t in range(wave.goal_time + 1):
+        sim -= sim / tau
+        sim[wave.times == t] = 1.0
+    np.testing.assert_allclose(e, sim, rtol=1e-12)
+    assert e[g.n - 1] == 1.0 and e[0] == pytest.approx((1 - 1 / tau) ** wave.goal_time)
+    assert np.all(e[wave.times == NOT_FIRED] == 0.0)
+    raster = spike_raster(wave, tau)
+    np.testing.assert_array_equal(raster[-1], e)
+    np.testing.assert_array_equal(eligibility_at(wave.times, wave.goal_time, tau), e)

@@ -1,0 +1,72 @@
+from pathlib import Path
+
+import pytest
+import yaml
+
+from fieldnav.errors import FieldnavError
+from fieldnav.params import Parameters
+from fieldnav.site import load_site, render_site_yaml
+
+from .conftest import SITES
+
+
+@pytest.mark.parametrize(("name", "shape", "spacing", "avoid"), [
+    ("aldrich-park", (7, 7), 4.7, True), ("university-hills", (6, 6), 8.3, False)])
+def test_shipped_sites_load(name: str, shape: tuple[int, int], spacing: float, avoid: bool) -> None:
+    site = load_site(SITES / f"{name}.yaml")
+    assert (site.grid.rows, site.grid.cols) == shape
+    assert site.grid.spacing_m == spacing
+    assert site.params.navigation.obstacle_avoidance is avoid
+    assert site.params.costs.maps == ("current", "obstacle")
+    assert site.params.learning == Parameters().learning
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "s.yaml"
+    p.write_text(text)
+    return p
+
+
+def _base() -> dict:  # type: ignore[type-arg]
+    return yaml.safe_load(render_site_yaml("t", 33.6, -117.8, 3, 4, 2.0))
+
+
+@pytest.mark.parametrize(("mutate", "message"), [
+    (lambda d: d["grid"].pop("rows"), "missing field grid.rows"),
+    (lambda d: d["grid"].update(spacing_m="wide"), "grid.spacing_m must be a number"),
+    (lambda d: d["grid"].update(spacing_m=-1), "grid.spacing_m must be > 0"),
+    (lambda d: d["grid"].update(exclude=[[9, 9]]), "grid.exclude names cell (9, 9) outside"),
+    (lambda d: d["grid"].update(exclude=[[0]]), "grid.exclude entries must be"),
+    (lambda d: d["learning"].update(eligibility="both"), "learning.eligibility must be target or source"),
+    (lambda d: d["learning"].update(rate=0), "learning.rate must be in (0, 1]"),
+    (lambda d: d["costs"].update(maps=["current", "noise"]), "costs.maps has unknown cost map 'noise'"),
+    (lambda d: d["navigation"].update(sped=1.0), "unknown field navigation.sped"),
+    (lambda d: d.update(name="Bad Name"), "name must be lower-case"),
+    (lambda d: d["datum"].update(lat=123), "datum.lat must be <= 90"),
+    (lambda d: d["costs"]["obstacle"].update(min_consecutive=1.5), "min_consecutive must be a whole number"),
+])
+def test_bad_fields_are_named_with_the_file(tmp_path: Path, mutate, message: str) -> None:  # type: ignore[no-untyped-def]
+    d = _base()
+    mutate(d)
+    p = _write(tmp_path, yaml.safe_dump(d))
+    with pytest.raises(FieldnavError) as exc:
+        load_site(p)
+    assert str(p) in str(exc.value)
+    assert message in str(exc.value)
+
+
+def test_malformed_yaml_and_wrong_top_level(tmp_path: Path) -> None:
+    with pytest.raises(FieldnavError, match=r"not valid YAML at line 3"):
+        load_site(_write(tmp_path, "name: a\ngrid: [1, 2\n"))
+    with pytest.raises(FieldnavError, match="top level must be a mapping"):
+        load_site(_write(tmp_path, "- 1\n- 2\n"))
+    with pytest.raises(FieldnavError, match="no such file"):
+        load_site(tmp_path / "nope.yaml")
+
+
+def test_rendered_site_is_valid_and_round_trips() -> None:
+    text = render_site_yaml("x", 1.0, 2.0, 5, 6, 3.5, 10.0, [(1, 2)], obstacle_avoidance=False)
+    assert "# " in text  # commented
+    d = yaml.safe_load(text)
+    assert d["grid"]["exclude"] == [[1, 2]]
+    assert d["navigation"]["obstacle_avoidance"] is False
