@@ -70,8 +70,9 @@ class Pty:
 
     def close(self) -> None:
         for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
 
 
 @pytest.fixture
@@ -380,3 +381,40 @@ def test_select_heading() -> None:
     assert select_heading([0.1, 0.2, 0.3], False, [0.0, 0.0, 0.9]) == (0.9, "ahrs")
     assert select_heading(None, False, [0.0, 0.0, 0.9]) == (0.9, "ahrs")
     assert select_heading([0.1, 0.2, 0.3], False, None) is None
+
+
+def test_gnss_close_delivers_the_pending_epoch(pty_pair: Pty) -> None:
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
+    driver.connect()
+    gga = encode_gga(utc_s=7.5, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
+    try:
+        pty_pair.write(gga)  # its RMC never comes: held until the epoch can be closed
+        deadline = time.monotonic() + GUARD_S
+        while driver.stats.counts.get("GGA", 0) < 1 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert got.messages() == []
+    finally:
+        driver.close()
+    (fix,) = got.messages()
+    assert isinstance(fix, Fix) and fix.sentences == ("GGA",) and fix.raw == gga
+
+
+def test_device_unplugged_is_counted_and_close_still_returns(pty_pair: Pty) -> None:
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
+    driver.connect()
+    try:
+        pty_pair.write(NMEA[:300])
+        got.wait_for(lambda m: len(m) >= 1)
+        os.close(pty_pair.master)  # the far end vanishes: reads fail
+        pty_pair.master = -1  # never close a number another open may have reused
+        deadline = time.monotonic() + GUARD_S
+        while driver.health.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
+        h = driver.health
+        assert not h.connected and h.errors >= 1 and h.last_error is not None
+        assert "gnss" in h.last_error
+    finally:
+        driver.close()
+    assert not driver.reader.running

@@ -4,8 +4,8 @@ Bytes in, messages out, no IO. The stream is cut into lines at ``\\n``; each lin
 
 * ``$...*hh``  an NMEA sentence. The XOR checksum is verified here first (a cheap pre-filter that
   also lets us count bad sentences ourselves); GGA and RMC of any talker (GP, GN, GL, ...) are then
-  parsed by ``pynmeagps`` (which checks the checksum again). Other sentence types are valid but
-  ignored, and counted.
+  parsed by ``pynmeagps`` (told not to verify the checksum a second time: its per-character loop
+  cost 5-10% of the throughput). Other sentence types are valid but ignored, and counted.
 * ``#...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed (position with
   standard deviations), any other log (TIMEA, ...) is ignored and counted.
 * anything else is garbage: dropped and counted. Noise in front of a ``$``/``#`` on the same line
@@ -28,7 +28,7 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
-from pynmeagps import NMEAReader
+from pynmeagps import VALNONE, NMEAReader
 
 from fieldnav.devices.base import CodecStats
 from fieldnav.devices.framing import StreamStats
@@ -372,7 +372,8 @@ class NmeaDecoder:
             stats.count(name if name.isalnum() else "other")
             return
         try:
-            msg = NMEAReader.parse(body)
+            # checksum already verified above: don't pay for pynmeagps' per-char loop twice
+            msg = NMEAReader.parse(body, validate=VALNONE)
             if name == "GGA":
                 gga = _Gga(
                     _seconds_of_day(msg.time),
