@@ -1,0 +1,346 @@
+"""Motors driver on python-can's virtual bus with an in-test responder node (Puma and DBC)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fieldnav.config import Section
+from fieldnav.devices.motors import (
+    DbcDecoder,
+    MotorsConfig,
+    MotorsDriver,
+    MotorStatus,
+    body_twist,
+    rad_s_to_rpm,
+    wheel_speeds,
+)
+from fieldnav.devices.puma import (
+    CanFrame,
+    PumaCommand,
+    PumaDecoder,
+    PumaRequest,
+    PumaStatus,
+    status_frame,
+)
+from fieldnav.errors import FieldnavError
+
+pytestmark = pytest.mark.timeout(60)
+DBC = Path(__file__).resolve().parent.parent / "fixtures" / "fieldnav-test-motors.dbc"
+_channels = itertools.count()
+
+
+def channel() -> str:
+    return f"fieldnav-test-{time.monotonic_ns()}-{next(_channels)}"
+
+
+class PumaNode:
+    """Two Puma drivers on one bus: answer status requests, record speed commands."""
+
+    def __init__(self, chan: str, values: dict[tuple[str, int], float],
+                 bad_length_once: bool = False) -> None:
+        self.bus = can.Bus(interface="virtual", channel=chan)
+        self.values = values
+        self.bad_length_once = bad_length_once
+        self.commands: list[PumaCommand] = []
+        self.requests = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        dec = PumaDecoder()
+        while not self.stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            m = dec.decode_frame(CanFrame(msg.arbitration_id, bytes(msg.data),
+                                          msg.is_extended_id))
+            if isinstance(m, PumaRequest):
+                self.requests += 1
+                if self.bad_length_once and m.item == "current":
+                    self.bad_length_once = False
+                    self.bus.send(can.Message(arbitration_id=msg.arbitration_id,
+                                              data=b"\x00\x01\x02", is_extended_id=True))
+                v = self.values.get((m.item, m.device))
+                if v is not None:
+                    f = status_frame(m.item, m.device, v)
+                    self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
+                                              is_extended_id=True))
+            elif isinstance(m, PumaCommand):
+                self.commands.append(m)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.bus.shutdown()
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.items: list[tuple[str, float, Any, bytes]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, name: str, ts: float, msg: Any, raw: bytes) -> None:
+        with self.lock:
+            self.items.append((name, ts, msg, raw))
+
+    def statuses(self) -> list[MotorStatus]:
+        with self.lock:
+            return [m for _, _, m, _ in self.items]
+
+
+class OffsetClock:
+    def now(self) -> float:
+        return 5000.0 + time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+
+def wait_for(cond: Callable[[], bool], limit: float = 10.0) -> None:
+    end = time.monotonic() + limit
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError("condition not met in time")
+        time.sleep(0.005)
+
+
+VALUES = {("current", 1): 1.25, ("current", 2): 2.5, ("speed", 1): 120.0, ("speed", 2): -60.0}
+
+
+def puma_config(chan: str, **kw: Any) -> MotorsConfig:
+    return MotorsConfig(interface="virtual", channel=chan, expected_hz=200.0, **kw)
+
+
+def test_puma_poll_status_and_raw_bytes() -> None:
+    chan = channel()
+    node = PumaNode(chan, VALUES)
+    sink = Sink()
+    driver = MotorsDriver(puma_config(chan, gear_ratio=2.0), sink, OffsetClock())
+    try:
+        driver.start()
+        wait_for(lambda: len(sink.statuses()) >= 5)
+        name, ts, status, raw = sink.items[0]
+        assert name == "motors" and ts > 5000.0 and status.timestamp == ts
+        assert status.left_current_a == 1.25 and status.right_current_a == 2.5
+        assert status.left_speed_rad_s == pytest.approx(60.0 * 2 * math.pi / 60)  # gear 2
+        assert status.right_speed_rad_s == pytest.approx(-30.0 * 2 * math.pi / 60)
+        assert status.left_speed_m_s == pytest.approx(status.left_speed_rad_s * 0.098)
+        assert status.to_json()["kind"] == "motor_status"
+        decoded = PumaDecoder().feed(raw)
+        assert sorted((m.item, m.device, m.value) for m in decoded
+                      if isinstance(m, PumaStatus)) == sorted(
+            (item, dev, v) for (item, dev), v in VALUES.items())
+        assert driver.health.messages >= 5 and driver.health.connected
+        assert driver.health.rate_hz > 0
+    finally:
+        driver.close()
+        node.close()
+    assert not driver.health.connected
+
+
+def test_commands_differential_drive_and_zero_on_close() -> None:
+    chan = channel()
+    node = PumaNode(chan, VALUES)
+    driver = MotorsDriver(puma_config(chan, right_invert=True), Sink(), OffsetClock())
+    try:
+        driver.start()
+        driver.command(0.5, 0.0)
+        wait_for(lambda: len(node.commands) >= 2)
+        left, right = node.commands[0], node.commands[1]
+        assert left.device == 1 and right.device == 2
+        rpm = 0.5 / 0.098 * 60 / (2 * math.pi)
+        assert left.value == pytest.approx(rpm, abs=1e-4)
+        assert right.value == pytest.approx(-rpm, abs=1e-4)  # right motor mounted mirrored
+        n = len(node.commands)
+        driver.command(0.0, 1.0)  # turn left in place: left wheel back, right forward
+        wait_for(lambda: len(node.commands) >= n + 2)
+        turn = node.commands[n:n + 2]
+        w = 1.0 * 0.376 / 2 / 0.098
+        assert turn[0].value == pytest.approx(-rad_s_to_rpm(w), abs=1e-4)
+        assert turn[1].value == pytest.approx(-rad_s_to_rpm(w), abs=1e-4)  # inverted +w
+    finally:
+        driver.close()
+        time.sleep(0.05)
+        node.close()
+    assert [c.value for c in node.commands[-2:]] == [0.0, 0.0]
+
+
+def test_command_watchdog_stops_the_motors() -> None:
+    chan = channel()
+    node = PumaNode(chan, VALUES)
+    driver = MotorsDriver(puma_config(chan, command_timeout_s=0.05), Sink(), OffsetClock())
+    try:
+        driver.start()
+        driver.command(0.3, 0.0)
+        wait_for(lambda: any(c.value == 0.0 for c in node.commands))
+        assert driver.watchdog_stops == 1 and driver.health.errors >= 1
+    finally:
+        driver.close()
+        node.close()
+
+
+def test_wrong_length_answer_is_dropped_and_counted() -> None:
+    chan = channel()
+    node = PumaNode(chan, VALUES, bad_length_once=True)
+    sink = Sink()
+    driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
+    try:
+        driver.start()
+        wait_for(lambda: len(sink.statuses()) >= 3)
+        assert driver.stats.reasons.get("bad length") == 1
+        assert all(s.left_current_a == 1.25 for s in sink.statuses())
+    finally:
+        driver.close()
+        node.close()
+
+
+def test_missing_answers_are_counted_as_errors() -> None:
+    chan = channel()
+    node = PumaNode(chan, {("current", 1): 1.0})  # the rest never answers
+    sink = Sink()
+    driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
+    try:
+        driver.start()
+        wait_for(lambda: driver.health.errors >= 2)
+        assert sink.statuses() == []
+        assert "no answer for" in (driver.health.last_error or "")
+    finally:
+        driver.close()
+        node.close()
+
+
+def test_unopenable_interface_names_the_settings() -> None:
+    cfg = MotorsConfig(interface="no-such-interface", channel="can9")
+    driver = MotorsDriver(cfg, Sink())
+    with pytest.raises(FieldnavError) as exc:
+        driver.start()
+    msg = str(exc.value)
+    assert "devices.motors.interface" in msg and "devices.motors.channel" in msg
+    assert "no-such-interface" in msg and "can9" in msg
+
+
+# ----------------------------------------------------------------------------------- DBC path
+
+
+def dbc_section(chan: str, **over: Any) -> Section:
+    data: dict[str, Any] = {
+        "interface": "virtual", "channel": chan, "protocol": "dbc", "expected_hz": 100,
+        "dbc": {
+            "file": DBC.name,
+            "left_current": {"message": "MotorStatusLeft", "signal": "Current"},
+            "right_current": {"message": "MotorStatusRight", "signal": "Current"},
+            "left_speed": {"message": "MotorStatusLeft", "signal": "Speed"},
+            "right_speed": {"message": "MotorStatusRight", "signal": "Speed"},
+            "left_command": {"message": "DriveCommand", "signal": "LeftSpeed"},
+            "right_command": {"message": "DriveCommand", "signal": "RightSpeed"},
+        },
+    }
+    data["dbc"].update(over)
+    return Section(data, str(DBC.parent / "site.yaml"), "devices.motors.")
+
+
+def test_dbc_path_status_and_commands() -> None:
+    chan = channel()
+    db = cantools.database.load_file(str(DBC))
+    cfg = MotorsConfig.from_section(dbc_section(chan))
+    assert cfg.dbc is not None and cfg.dbc.file == DBC
+    node = can.Bus(interface="virtual", channel=chan)
+    sink = Sink()
+    driver = MotorsDriver(cfg, sink, OffsetClock())
+    stop = threading.Event()
+    got: list[dict[str, float]] = []
+
+    def controller() -> None:
+        left = db.get_message_by_name("MotorStatusLeft")
+        right = db.get_message_by_name("MotorStatusRight")
+        while not stop.is_set():
+            node.send(can.Message(arbitration_id=left.frame_id, is_extended_id=False,
+                                  data=left.encode({"Current": 3.5, "Speed": 95.5})))
+            node.send(can.Message(arbitration_id=right.frame_id, is_extended_id=False,
+                                  data=right.encode({"Current": 1.0, "Speed": -95.5})))
+            node.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\x01"))
+            m = node.recv(timeout=0.01)
+            while m is not None:
+                if m.arbitration_id == db.get_message_by_name("DriveCommand").frame_id:
+                    got.append(db.decode_message(m.arbitration_id, m.data))
+                m = node.recv(timeout=0)
+
+    t = threading.Thread(target=controller, daemon=True)
+    t.start()
+    try:
+        driver.start()
+        wait_for(lambda: len(sink.statuses()) >= 3)
+        s = sink.statuses()[0]
+        assert s.left_current_a == pytest.approx(3.5) and s.right_current_a == pytest.approx(1.0)
+        assert s.left_speed_rad_s == pytest.approx(95.5 * 2 * math.pi / 60)
+        assert s.right_speed_rad_s == pytest.approx(-95.5 * 2 * math.pi / 60)
+        raw = sink.items[0][3]
+        names = sorted(m.name for m in DbcDecoder(db).feed(raw))
+        assert names == ["MotorStatusLeft", "MotorStatusRight"]
+        assert driver.stats.reasons.get("unknown id", 0) >= 1  # the 0x7FF frame
+        driver.command(0.2, 0.0)
+        wait_for(lambda: len(got) >= 1)
+        rpm = 0.2 / 0.098 * 60 / (2 * math.pi)
+        assert got[0]["LeftSpeed"] == pytest.approx(rpm, abs=0.05)
+        assert got[0]["RightSpeed"] == pytest.approx(rpm, abs=0.05)
+    finally:
+        driver.close()
+        time.sleep(0.05)
+        stop.set()
+        t.join(timeout=5)
+        node.shutdown()
+    assert got[-1]["LeftSpeed"] == 0 and got[-1]["RightSpeed"] == 0
+
+
+def test_dbc_config_errors_name_the_setting() -> None:
+    with pytest.raises(FieldnavError, match=r"dbc\.left_speed\.signal"):
+        MotorsDriver(MotorsConfig.from_section(dbc_section(
+            "x", left_speed={"message": "MotorStatusLeft", "signal": "Nope"})), Sink())
+    with pytest.raises(FieldnavError, match=r"dbc\.right_command\.message"):
+        MotorsDriver(MotorsConfig.from_section(dbc_section(
+            "x", right_command={"message": "Nope", "signal": "RightSpeed"})), Sink())
+    with pytest.raises(FieldnavError, match=r"devices\.motors\.dbc\.file"):
+        MotorsDriver(MotorsConfig.from_section(dbc_section("x", file="missing.dbc")), Sink())
+    with pytest.raises(FieldnavError, match=r"missing field devices\.motors\.dbc\.left_command"):
+        sec = dbc_section("x")
+        del sec.data["dbc"]["left_command"]  # type: ignore[attr-defined]
+        MotorsConfig.from_section(sec)
+
+
+def test_config_from_section_defaults_and_validation() -> None:
+    cfg = MotorsConfig.from_section(Section({"interface": "socketcan", "channel": "can0"},
+                                            "s.yaml", "devices.motors."))
+    assert (cfg.protocol, cfg.left_device, cfg.right_device, cfg.expected_hz) == (
+        "puma", 1, 2, 50.0)
+    assert (cfg.track_m, cfg.wheel_radius_m, cfg.gear_ratio) == (0.376, 0.098, 1.0)
+    with pytest.raises(FieldnavError, match=r"devices\.motors\.protocol must be one of"):
+        MotorsConfig.from_section(Section({"interface": "v", "channel": "c", "protocol": "x"},
+                                          "s.yaml", "devices.motors."))
+    with pytest.raises(FieldnavError, match=r"devices\.motors\.right_device must differ"):
+        MotorsConfig.from_section(Section({"interface": "v", "channel": "c", "left_device": 3,
+                                           "right_device": 3}, "s.yaml", "devices.motors."))
+    with pytest.raises(FieldnavError, match=r"unknown field devices\.motors\.gear"):
+        MotorsConfig.from_section(Section({"interface": "v", "channel": "c", "gear": 3},
+                                          "s.yaml", "devices.motors."))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-2, 2), st.floats(-3, 3))
+def test_differential_drive_inverse(v: float, w: float) -> None:
+    left, right = wheel_speeds(v, w, 0.376, 0.098)
+    v2, w2 = body_twist(left, right, 0.376, 0.098)
+    assert v2 == pytest.approx(v, abs=1e-9) and w2 == pytest.approx(w, abs=1e-9)
