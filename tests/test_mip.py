@@ -308,7 +308,7 @@ def test_encoder_rejects_what_it_cannot_encode() -> None:
 
 # -- chunking and fuzzing -----------------------------------------------------------------------
 
-HEAD = CAPTURE[:20000]
+HEAD = CAPTURE[:60000]
 
 
 @FAST
@@ -376,3 +376,21 @@ def test_fuzz_concatenations_truncations_bitflips(picks: list[bytes], draw: st.D
                                  b"\x04", b"\xf1", b"\x00", b"\xff"]), max_size=80))
 def test_fuzz_structured_tokens(tokens: list[bytes]) -> None:
     check_total(b"".join(tokens))
+
+
+@FAST
+@given(st.lists(st.one_of(st.sampled_from([p for _, p in PACKETS[:300]]),
+                          st.binary(max_size=20), st.just(b"\x75\x65")), max_size=20),
+       st.lists(st.integers(0, 3000), max_size=20))
+def test_chunking_invariance_with_noise(parts: list[bytes], cuts: list[int]) -> None:
+    data = b"".join(parts)
+    whole, dec_whole = decode_all(data)
+    dec = MipDecoder()
+    out: list[MipMessage] = []
+    prev = 0
+    for p in [*sorted({c for c in cuts if c <= len(data)}), len(data)]:
+        out += dec.feed(data[prev:p])
+        prev = p
+    out += dec.flush()
+    assert out == whole
+    assert dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()

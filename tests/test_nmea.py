@@ -350,3 +350,20 @@ def test_fuzz_concatenations_truncations_bitflips(picks: list[bytes], draw: st.D
                                  b"BESTPOSA", b"00", b"ff", b"\xff", b"1.5", b""]), max_size=60))
 def test_fuzz_structured_tokens(tokens: list[bytes]) -> None:
     check_total(b"".join(tokens))
+
+
+@FAST
+@given(st.lists(st.one_of(st.sampled_from(LINES), st.binary(max_size=30)), max_size=15),
+       st.lists(st.integers(0, 2000), max_size=20))
+def test_chunking_invariance_with_noise(parts: list[bytes], cuts: list[int]) -> None:
+    data = b"".join(parts)
+    whole, dec_whole = decode_all(data)
+    dec = NmeaDecoder()
+    out: list[NmeaMessage] = []
+    prev = 0
+    for p in [*sorted({c for c in cuts if c <= len(data)}), len(data)]:
+        out += dec.feed(data[prev:p])
+        prev = p
+    out += dec.flush()
+    assert out == whole
+    assert dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
