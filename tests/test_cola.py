@@ -246,6 +246,29 @@ def test_cola_a_scan_tokens() -> None:
     assert scan.comment == "date 123" and scan.device_name is None
 
 
+def test_cola_a_bulk_values_lowercase_decimal_and_range() -> None:
+    def scan_text(values: list[str], n8: bool = False) -> bytes:
+        chan = (f"0 1 RSSI1 3F800000 0 0 1388 {len(values):X} " if n8 else
+                f"1 DIST1 3F800000 0 0 1388 {len(values):X} ")
+        body = " ".join(values) + (" 0" if not n8 else "")
+        head = "sSN LMDscandata 1 1 1 0 0 1 1 0 0 0 0 0 0 0 1388 168 0 "
+        return b"\x02" + (head + chan + body + " 0 0 0 0 0").encode() + b"\x03"
+
+    hexes = [f"{v:x}" for v in range(100, 140)]
+    (s1,) = ColaDecoder("a").feed(scan_text(hexes))
+    assert isinstance(s1, Scan) and s1.channels16[0].values.tolist() == list(range(100, 140))
+    mixed = [*hexes[:20], "+120", *hexes[21:]]
+    (s2,) = ColaDecoder("a").feed(scan_text(mixed))
+    assert isinstance(s2, Scan) and s2.channels16[0].values.tolist() == list(range(100, 140))
+    (s3,) = ColaDecoder("a").feed(scan_text([f"{v:X}" for v in range(40)], n8=True))
+    assert isinstance(s3, Scan) and s3.channels8[0].values.dtype == np.uint8
+    for bad in ([*hexes[:39], "10000"], [*hexes[:39], "-1"], [*hexes[:39], "xyz"]):
+        dec = ColaDecoder("a")
+        assert dec.feed(scan_text(bad)) == [] and dec.stats.reasons == {"bad telegram": 1}
+    dec = ColaDecoder("a")
+    assert dec.feed(scan_text(["100"] * 40, n8=True)) == [] and dec.stats.dropped == 1
+
+
 # ------------------------------------------------------------------------------- round trips
 
 _u16 = st.integers(0, 0xFFFF)

@@ -413,6 +413,41 @@ def _parse_float(tok: str) -> float:
     return float(struct.unpack(">f", bits.to_bytes(4, "big"))[0])
 
 
+_UMAX = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF, "Z": 0xFF}
+_HEX_LUT = np.full(256, 255, np.uint8)
+for _i, _c in enumerate("0123456789ABCDEF"):
+    _HEX_LUT[ord(_c)] = _i
+    _HEX_LUT[ord(_c.lower())] = _i
+
+
+def _hex_tokens(toks: list[str], maximum: int) -> npt.NDArray[np.int64] | None:
+    """Vectorised hex parse of many tokens; None when any token needs the careful path."""
+    n = len(toks)
+    raw = (" ".join(toks) + " ").encode("ascii")
+    b = np.frombuffer(raw, np.uint8)
+    sep = b == 32
+    ends = np.flatnonzero(sep)
+    if ends.shape[0] != n:
+        return None
+    starts = np.empty(n, np.intp)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    lengths = ends - starts
+    if lengths.min() < 1 or lengths.max() > 12:
+        return None
+    nib = _HEX_LUT[b]
+    nib[sep] = 0
+    if int(nib.max()) > 15:
+        return None  # '+' decimal, '-' or junk: let the token parser decide
+    token = np.cumsum(sep) - sep
+    power = ends[token] - np.arange(b.shape[0]) - 1
+    vals = nib.astype(np.int64) << (4 * np.maximum(power, 0))
+    out = np.add.reduceat(vals, starts)
+    if int(out.max()) > maximum:
+        return None
+    return out
+
+
 class _TextReader:
     __slots__ = ("pos", "toks")
 
@@ -430,10 +465,19 @@ class _TextReader:
 
     def fields(self, codes: str) -> tuple[Any, ...]:
         toks = self._take(len(codes))
-        return tuple(
-            _parse_float(t) if c == "f" else _parse_int(t, c)
-            for c, t in zip(codes, toks, strict=True)
-        )
+        out: list[Any] = []
+        for c, t in zip(codes, toks, strict=True):
+            limit = _UMAX.get(c)
+            if limit is not None and t and t[0] not in "+-":
+                v = int(t, 16)  # the common case: unsigned hex
+                if v > limit or v < 0:
+                    raise CodecError(f"number {t!r} out of range")
+                out.append(v)
+            elif c == "f":
+                out.append(_parse_float(t))
+            else:
+                out.append(_parse_int(t, c))
+        return tuple(out)
 
     def one(self, code: str) -> Any:
         return self.fields(code)[0]
@@ -454,13 +498,12 @@ class _TextReader:
 
     def array(self, code: str, n: int) -> npt.NDArray[Any]:
         toks = self._take(n)
-        joined = " ".join(toks)
         dtype = np.uint16 if code == "H" else np.uint8
-        if "+" in joined or "-" in joined:
-            vals = [_parse_int(t, code) for t in toks]
-        else:
-            vals = [int(t, 16) for t in toks]
-        return np.array(vals, dtype=dtype)
+        if n >= 16:
+            fast = _hex_tokens(toks, 0xFFFF if code == "H" else 0xFF)
+            if fast is not None:
+                return fast.astype(dtype)
+        return np.array([_parse_int(t, code) for t in toks], dtype=dtype)
 
     def at_end(self) -> bool:
         # A trailing space (empty last token) is tolerated, as the LMS111 sends one in CoLa B.
