@@ -631,6 +631,35 @@ def test_concurrent_writers_lose_nothing(tmp_path: Path) -> None:
         assert got == [base64.b64encode(bytes([k, i % 256])).decode() for i in range(300)]
 
 
+def _record_starts(data: bytes) -> list[int]:
+    """Offsets of every top-level record, walked by the length fields."""
+    starts, off = [], 8
+    while off + 9 <= len(data) - 8:
+        starts.append(off)
+        off += 9 + int.from_bytes(data[off + 1 : off + 9], "little")
+    return starts
+
+
+def test_flips_in_record_headers_and_summary_never_yield_other_messages(tmp_path: Path) -> None:
+    """A flipped opcode must not skip a chunk, a damaged summary must not rename channels."""
+    path = tmp_path / "trial-0014.mcap"
+    small_log(path, seconds=3.0, rate_hz=5.0)
+    data = path.read_bytes()
+    expected = [tuple(m) for m in read_trial_log(path)]
+    starts = _record_starts(data)
+    assert data[starts[-1]] == 0x02  # walked up to the footer
+    data_end = next(o for o in starts if data[o] == 0x0F)
+    spots = [(o + k, bit) for o in starts for k in range(9) for bit in range(8)]
+    spots += [(pos, pos % 8) for pos in range(data_end, len(data))]
+    damaged = tmp_path / "flip.mcap"
+    for pos, bit in spots:
+        buf = bytearray(data)
+        buf[pos] ^= 1 << bit
+        damaged.write_bytes(bytes(buf))
+        got = [tuple(m) for m in read_trial_log(damaged)]
+        assert got == expected[: len(got)], (pos, bit)
+
+
 def test_out_of_order_log_times_come_back_sorted(tmp_path: Path) -> None:
     path = tmp_path / "trial-0010.mcap"
     clock = FakeClock()

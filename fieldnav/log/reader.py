@@ -15,14 +15,32 @@ import heapq
 import io
 import json
 import os
+import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final, NamedTuple
+from typing import Any, BinaryIO, Final, NamedTuple
 
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
-from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from fieldnav.errors import FieldnavError
@@ -111,7 +129,11 @@ class TrialLog:
             try:
                 f.seek(block.offset)
                 data = f.read(block.length)
-                reader = StreamReader(io.BytesIO(data), skip_magic=True, emit_chunks=True)
+                reader = StreamReader(
+                    _Clamped(io.BytesIO(data), len(data)),  # type: ignore[arg-type]
+                    skip_magic=True,
+                    emit_chunks=True,
+                )
                 chunk = next(iter(reader.records))
                 assert isinstance(chunk, Chunk)
                 raw = [
@@ -135,7 +157,7 @@ class TrialLog:
 class _Clamped:
     """File reads clamped to what is left, so a corrupt length never asks for gigabytes."""
 
-    def __init__(self, f: io.BufferedReader, total: int) -> None:
+    def __init__(self, f: BinaryIO, total: int) -> None:
         self._f = f
         self._total = total
 
@@ -205,7 +227,7 @@ def read_trial_log(path: Path | str) -> TrialLog:
         return _scan(p, f, total)
 
 
-def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
+def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     blocks: list[_Block] = []
@@ -220,14 +242,30 @@ def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
         record_size_limit=total,
     )
     try:
+        in_data = True  # before DataEnd
+        index_due: Counter[int] | None = None  # messages per channel of the chunk just read
         for record in reader.records:
             end = f.tell()
+            _check_framing(f, record, good, end)
+            _check_section(record, in_data, good)
+            if isinstance(record, MessageIndex):
+                # Each index must describe the chunk before it: a chunk whose opcode was damaged
+                # into a message index would otherwise vanish without a trace.
+                if index_due is None or index_due.pop(record.channel_id, -1) != len(record.records):
+                    raise _Damage(f"the message index at byte {good} does not match its chunk")
+                good = end
+                continue
+            index_due = None
+            # First definition wins: the summary repeats schemas and channels, and a damaged
+            # repeat must not rename what the data section already defined.
             if isinstance(record, Schema):
-                schemas[record.id] = record.name
+                schemas.setdefault(record.id, record.name)
             elif isinstance(record, Channel):
-                channels[record.id] = _channel(record, schemas)
+                channels.setdefault(record.id, _channel(record, schemas))
             elif isinstance(record, Chunk):
-                block = _chunk(record, schemas, channels, counts, good, end - good, len(blocks))
+                block, index_due = _chunk(
+                    record, schemas, channels, counts, good, end - good, len(blocks)
+                )
                 if block is not None:
                     blocks.append(block)
             elif isinstance(record, Message):
@@ -241,6 +279,8 @@ def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
                         loose=((record.log_time, record.channel_id, record.data),),
                     )
                 )
+            elif isinstance(record, DataEnd):
+                in_data = False
             elif isinstance(record, Footer):
                 complete = True
             good = end
@@ -281,6 +321,63 @@ def _scan(p: Path, f: io.BufferedReader, total: int) -> TrialLog:
     )
 
 
+_OPCODES: Final[dict[type, int]] = {
+    Attachment: Opcode.ATTACHMENT,
+    AttachmentIndex: Opcode.ATTACHMENT_INDEX,
+    Channel: Opcode.CHANNEL,
+    Chunk: Opcode.CHUNK,
+    ChunkIndex: Opcode.CHUNK_INDEX,
+    DataEnd: Opcode.DATA_END,
+    Footer: Opcode.FOOTER,
+    Header: Opcode.HEADER,
+    Message: Opcode.MESSAGE,
+    MessageIndex: Opcode.MESSAGE_INDEX,
+    Metadata: Opcode.METADATA,
+    MetadataIndex: Opcode.METADATA_INDEX,
+    Schema: Opcode.SCHEMA,
+    Statistics: Opcode.STATISTICS,
+    SummaryOffset: Opcode.SUMMARY_OFFSET,
+}
+
+
+def _check_framing(f: BinaryIO, record: object, start: int, end: int) -> None:
+    """The record must be exactly what its own header announced, where the last one ended.
+
+    The stream reader silently skips unknown opcodes (a flipped opcode would drop a whole chunk
+    and carry on) and tolerates a field that overruns its record; in our files both are damage.
+    """
+    f.seek(start)
+    header = f.read(9)
+    f.seek(end)
+    if len(header) < 9:
+        raise _Damage(f"the record at byte {start} has no complete header")
+    opcode, length = struct.unpack("<BQ", header)
+    if opcode != _OPCODES.get(type(record)) or end != start + 9 + length:
+        raise _Damage(
+            f"the record at byte {start} (opcode 0x{opcode:02x}, length {length}) does not frame "
+            "what was read"
+        )
+
+
+_DATA_ONLY: Final = (Header, Chunk, Message, MessageIndex, Attachment, Metadata, DataEnd)
+_SUMMARY_ONLY: Final = (
+    ChunkIndex,
+    AttachmentIndex,
+    MetadataIndex,
+    Statistics,
+    SummaryOffset,
+    Footer,
+)
+
+
+def _check_section(record: object, in_data: bool, start: int) -> None:
+    """Data-section records only before DataEnd, summary records only after (a flipped opcode)."""
+    misplaced = isinstance(record, _SUMMARY_ONLY) if in_data else isinstance(record, _DATA_ONLY)
+    if misplaced or (isinstance(record, Header) and start != len(MCAP_MAGIC)):
+        where = "data" if in_data else "summary"
+        raise _Damage(f"a {type(record).__name__} record at byte {start} is in the {where} section")
+
+
 def _channel(record: Channel, schemas: Mapping[int, str]) -> tuple[str, str]:
     if record.message_encoding != "json":
         raise _Damage(
@@ -304,25 +401,30 @@ def _chunk(
     offset: int,
     length: int,
     index: int,
-) -> _Block | None:
-    """Validate a whole chunk; commit its schemas, channels and counts only if all of it is good."""
+) -> tuple[_Block | None, Counter[int]]:
+    """Validate a whole chunk; commit its schemas, channels and counts only if all of it is good.
+
+    Returns the block to re-read it by (None without messages) and its messages per channel id.
+    """
     new_schemas = dict(schemas)
     new_channels = dict(channels)
     new_counts: Counter[str] = Counter()
+    per_channel: Counter[int] = Counter()
     min_time: int | None = None
     for r in breakup_chunk(chunk, validate_crc=True):
         if isinstance(r, Schema):
-            new_schemas[r.id] = r.name
+            new_schemas.setdefault(r.id, r.name)
         elif isinstance(r, Channel):
-            new_channels[r.id] = _channel(r, new_schemas)
+            new_channels.setdefault(r.id, _channel(r, new_schemas))
         elif isinstance(r, Message):
             topic = _topic_of(r.channel_id, new_channels)
             _decode_object(r.data)
             new_counts[topic] += 1
+            per_channel[r.channel_id] += 1
             min_time = r.log_time if min_time is None else min(min_time, r.log_time)
     schemas.update(new_schemas)
     channels.update(new_channels)
     counts.update(new_counts)
     if min_time is None:
-        return None
-    return _Block(index=index, min_time=min_time, offset=offset, length=length)
+        return None, per_channel
+    return _Block(index=index, min_time=min_time, offset=offset, length=length), per_channel
