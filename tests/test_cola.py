@@ -475,3 +475,20 @@ def test_every_bitflip_of_a_scan_is_dropped_or_decoded(pos: int, bit: int) -> No
     runs = [m for m in out if m == Reply("sAN", "Run", {"success": 1})]
     assert len(runs) == 2500
     assert len(out) == 2501 or dec.stats.dropped >= 1 or dec.stats.bytes_skipped > 0
+
+
+_TOKENS = ["0", "1", "2", "5", "FFFF", "FFFFFFFF", "+5", "-3", "DIST1", "RSSI1", "", "zz",
+           "3F800000", "21D", "1388", "FFF92230", "100000000", "+99999999999"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from(_TOKENS), max_size=60),
+       st.sampled_from(["sSN LMDscandata", "sRA LMPscancfg", "sRA FirmwareVersion",
+                        "sMN SetAccessMode", "sAN Run", "sXY Whatever"]))
+def test_fuzz_cola_a_token_soup_only_drops(tokens: list[str], command: str) -> None:
+    text = (command + " " + " ".join(tokens)).encode()
+    dec = ColaDecoder("a")
+    out = dec.feed(b"\x02" + text + b"\x03")
+    assert len(out) + dec.stats.dropped == 1
+    if out:  # whatever decodes must re-encode and decode to the same message
+        assert ColaDecoder("a").feed(encode(out[0], "a")) == out
