@@ -97,7 +97,8 @@ TOPIC_SCHEMAS: Final[dict[str, str]] = {
 }
 
 
-def _check_name(schema_name: str) -> None:
+def require_schema_name(schema_name: str) -> None:
+    """Fail early, naming the valid schemas, rather than writing a channel nobody can decode."""
     if schema_name not in SCHEMA_NAMES:
         raise FieldnavError(
             f"Unknown log schema {schema_name!r}: use one of {', '.join(SCHEMA_NAMES)}."
@@ -107,7 +108,7 @@ def _check_name(schema_name: str) -> None:
 @cache
 def schema_bytes(schema_name: str) -> bytes:
     """The schema file's exact bytes, as embedded in the MCAP Schema record."""
-    _check_name(schema_name)
+    require_schema_name(schema_name)
     path = SCHEMA_DIR / f"{schema_name}.json"
     try:
         return path.read_bytes()
@@ -137,7 +138,7 @@ def _validator(schema_name: str) -> Any:
 
 def validate_message(schema_name: str, message: Any) -> None:
     """Check `message` against the vendored schema; FieldnavError names the first violation."""
-    _check_name(schema_name)
+    require_schema_name(schema_name)
     validator = _validator(schema_name)
     errors = sorted(validator.iter_errors(message), key=lambda e: list(e.absolute_path))
     if errors:

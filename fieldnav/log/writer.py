@@ -35,7 +35,7 @@ from fieldnav.log.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     Topic,
-    _check_name,
+    require_schema_name,
     schema_bytes,
     validate_message,
 )
@@ -176,7 +176,9 @@ def _version() -> str:
 class TrialLogWriter:
     """Writes one trial's MCAP log to `<path>.partial`; `close()` renames it to `path`.
 
-    Thread-safe. Log times are integer nanoseconds of the injected clock's timeline.
+    Thread-safe. Log times are integer nanoseconds of the injected clock's timeline. Leaving a
+    `with` block by an exception calls `abort()`: data made durable, `.partial` kept (not a clean
+    finish); call `close()` yourself (e.g. after logging a TrialEnd) to finish such a trial.
     """
 
     def __init__(
@@ -621,7 +623,7 @@ class TrialLogWriter:
                     "use one schema per topic."
                 )
             return known[0]
-        _check_name(schema_name)
+        require_schema_name(schema_name)
         schema_id = self._schema_ids.get(schema_name)
         if schema_id is None:
             schema_id = int(
