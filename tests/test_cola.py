@@ -492,3 +492,11 @@ def test_fuzz_cola_a_token_soup_only_drops(tokens: list[str], command: str) -> N
     assert len(out) + dec.stats.dropped == 1
     if out:  # whatever decodes must re-encode and decode to the same message
         assert ColaDecoder("a").feed(encode(out[0], "a")) == out
+
+
+def test_error_reply_sfa() -> None:
+    (a,) = ColaDecoder("a").feed(b"\x02sFA 5\x03")
+    assert isinstance(a, Reply) and (a.method, a.name, a.params) == ("sFA", "", {"extra": "5"})
+    assert encode(a, "a") == b"\x02sFA 5\x03"
+    (b,) = ColaDecoder("b").feed(frame(b"sFA\x00\x05", "b"))
+    assert isinstance(b, Reply) and b.method == "sFA" and b.params == {"extra": "0005"}

@@ -24,12 +24,13 @@ class FakeLms111:
 
     def __init__(self, framing: Framing = "b", not_ready_polls: int = 2,
                  drop_after_scans: int | None = None, never_ready: bool = False,
-                 refuse_login: bool = False) -> None:
+                 refuse_login: bool = False, error_for: str | None = None) -> None:
         self.framing = framing
         self.not_ready_polls = not_ready_polls
         self.drop_after_scans = drop_after_scans
         self.never_ready = never_ready
         self.refuse_login = refuse_login
+        self.error_for = error_for
         self.requests: list[Reply] = []
         self.connections = 0
         self.sock = socket.socket()
@@ -109,7 +110,9 @@ class FakeLms111:
                     assert isinstance(req, Reply)
                     self.requests.append(req)
                     name = req.name
-                    if name == "SetAccessMode":
+                    if name == self.error_for:
+                        send(Reply("sFA", "", {"extra": "05"}))
+                    elif name == "SetAccessMode":
                         send(Reply("sAN", name, {"success": 0 if self.refuse_login else 1}))
                     elif name == "LMPscancfg":
                         send(Reply("sRA", name, {"scan_frequency": 5000, "sectors": [
@@ -295,3 +298,15 @@ def test_config_from_section() -> None:
         LidarConfig.from_section(Section({"host": "h", "hots": 1}, "s.yaml", "devices.lidar."))
     with pytest.raises(FieldnavError, match=r"missing field devices\.lidar\.host"):
         LidarConfig.from_section(Section({}, "s.yaml", "devices.lidar."))
+
+
+@pytest.mark.parametrize("framing", ["b", "a"])
+def test_sensor_error_reply_names_the_request(framing: Framing) -> None:
+    server = FakeLms111(framing, error_for="LMCstartmeas")
+    driver = LidarDriver(make_config(server.port, cola=framing), Sink())
+    try:
+        with pytest.raises(FieldnavError, match=r"rejected 'sMN LMCstartmeas' \(sFA 05\)"):
+            driver.start()
+    finally:
+        driver.close()
+        server.close()

@@ -798,10 +798,10 @@ def _split_command(words: str) -> tuple[str, str, int]:
     method = words[:3]
     if len(words) == 3:
         return method, "", 3
+    if method == "sFA":  # error reply: no command name, just an error code
+        return method, "", 4 if words[3] == " " else 3
     if words[3] != " ":
         raise CodecError("command word not followed by a space")
-    if method == "sFA":
-        return method, "", 4
     end = words.find(" ", 4)
     if end < 0:
         end = len(words)
