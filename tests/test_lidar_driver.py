@@ -310,3 +310,32 @@ def test_sensor_error_reply_names_the_request(framing: Framing) -> None:
     finally:
         driver.close()
         server.close()
+
+
+class SimClock:
+    """Simulated time: only sleep() advances it (as in the simulator)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+
+def test_timeouts_hold_in_simulated_time() -> None:
+    server = FakeLms111("b", never_ready=True)
+    clock = SimClock()
+    driver = LidarDriver(make_config(server.port, ready_timeout_s=5.0, ready_poll_s=0.5),
+                         Sink(), clock)
+    try:
+        with pytest.raises(FieldnavError, match="did not become ready"):
+            driver.start()
+        assert clock.t >= 5.0  # the ready timeout was measured on the injected clock
+        polls = [r for r in server.requests if r.name == "STlms"]
+        assert 10 <= len(polls) <= 12
+    finally:
+        driver.close()
+        server.close()
