@@ -11,6 +11,11 @@ Framing (see docs/DEVICES.md, checked against a real LMS111 capture):
   IEEE-754 bits; strings are a length token then the text (which may contain spaces).
 - CoLa B: ``02 02 02 02 | length u32 BE | payload | XOR of the payload``; the payload is the
   command words in ASCII, a space, then big-endian binary parameters.
+
+Emulating the sensor: decode requests with ``ColaDecoder``, answer with
+``encode(Reply("sAN", "SetAccessMode", {"success": 1}), framing)`` (parameter names per
+``SCHEMAS``; ``sRA LMPscancfg`` takes ``scan_frequency`` + ``sectors``) and stream
+``encode(Scan.from_ranges(ranges_m, scan_counter=n), framing)``.
 """
 
 from __future__ import annotations
