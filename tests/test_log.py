@@ -560,6 +560,7 @@ def test_truncation_at_every_byte_offset_salvages_a_prefix(tmp_path: Path) -> No
         cut_path.write_bytes(data[:cut])
         log = read_trial_log(cut_path)
         reasons |= {k for k in ("without a footer", "middle of a record") if k in log.reason}
+        assert "damaged" not in log.reason, (cut, log.reason)  # a cut is never called corruption
         got = [tuple(m) for m in log]
         assert got == expected[: len(got)], cut
         assert log.messages_recovered == len(got)

@@ -296,7 +296,7 @@ def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
             f"{p.name} ends after {good} bytes without a footer (its writer did not finish); "
             f"recovered {n} messages from its complete chunks."
         )
-    elif isinstance(damage, EndOfFile | RecordLengthLimitExceeded):
+    elif _cut_short(f, good, total):
         reason = (
             f"{p.name} ends in the middle of a record after byte {good} of {total} (its writer "
             f"stopped while writing); recovered the {n} messages before it."
@@ -357,6 +357,15 @@ def _check_framing(f: BinaryIO, record: object, start: int, end: int) -> None:
             f"the record at byte {start} (opcode 0x{opcode:02x}, length {length}) does not frame "
             "what was read"
         )
+
+
+def _cut_short(f: BinaryIO, start: int, total: int) -> bool:
+    """Whether the record at `start` runs past the end of the file (truncation, not corruption)."""
+    if total - start < 9:
+        return True
+    f.seek(start)
+    _opcode, length = struct.unpack("<BQ", f.read(9))
+    return bool(start + 9 + length > total)
 
 
 _DATA_ONLY: Final = (Header, Chunk, Message, MessageIndex, Attachment, Metadata, DataEnd)
