@@ -27,9 +27,9 @@ IntArray = NDArray[np.int64]
 @numba.njit(cache=True, nogil=True)
 def _costs_from(
     out_ptr: IntArray,
-    out_dst: IntArray,
-    delay: IntArray,
-    length_um: IntArray,
+    out_dst: NDArray[np.int32],
+    delay: NDArray[np.int32],
+    length_um: NDArray[np.int32],
     cost_weights: FloatArray,
     start: int,
     cost: FloatArray,
@@ -60,10 +60,10 @@ def _costs_from(
 @numba.njit(cache=True, parallel=True)
 def _exhaustive(
     out_ptr: IntArray,
-    out_dst: IntArray,
-    length_um: IntArray,
-    learned_delay: IntArray,
-    naive_delay: IntArray,
+    out_dst: NDArray[np.int32],
+    length_um: NDArray[np.int32],
+    learned_delay: NDArray[np.int32],
+    naive_delay: NDArray[np.int32],
     cost_weights: FloatArray,
     starts: IntArray,
     offsets: IntArray,
@@ -211,8 +211,8 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     total = goals.size
     lc, nc = np.empty(total), np.empty(total)
     ll, nl = np.empty(total, dtype=np.int64), np.empty(total, dtype=np.int64)
-    _exhaustive(grid.out_ptr, grid.edge_dst, grid.edge_length_um, delays_from_weights(learned_w),
-                np.ones(grid.n_edges, dtype=np.int64), learned_w, starts, offsets, goals,
+    _exhaustive(grid.out_ptr, grid.edge_dst32, grid.edge_length_um32,
+                delays_from_weights(learned_w), np.ones(grid.n_edges, dtype=np.int32), learned_w, starts, offsets, goals,
                 lc, nc, ll, nl)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)

@@ -136,6 +136,11 @@ class Grid:
     def edge_dst(self) -> IntArray:
         return self._edges[1]
 
+    @cached_property
+    def edge_dst32(self) -> NDArray[np.int32]:
+        """Edge targets as int32, the planner kernel's compact copy."""
+        return self.edge_dst.astype(np.int32)
+
     @property
     def n_edges(self) -> int:
         return int(self._edges[0].size)
@@ -158,6 +163,13 @@ class Grid:
         """Euclidean edge lengths as exact integer micrometres (the tie-break's currency)."""
         d = self.xy[self.edge_dst] - self.xy[self.edge_src]
         return np.rint(1e6 * np.hypot(d[:, 0], d[:, 1])).astype(np.int64)
+
+    @cached_property
+    def edge_length_um32(self) -> NDArray[np.int32]:
+        """Edge lengths as int32 micrometres for the planner kernel (edges are under 2 km)."""
+        if self.edge_length_um.size and self.edge_length_um.max() >= 2**31:
+            raise FieldnavError("grid edges longer than 2 km are not waypoint spacings")
+        return self.edge_length_um.astype(np.int32)
 
     def edge_id(self, src: int, dst: int) -> int:
         """Index of edge src -> dst, or a clear error when the cells are not neighbours."""

@@ -11,6 +11,7 @@ which is exactly how spikes in flight behave, and the oracle steps eqs 1-4 one t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -25,10 +26,23 @@ FloatArray = NDArray[np.float64]
 NOT_FIRED = -1
 
 
-def delays_from_weights(weights: FloatArray) -> IntArray:
+MAX_DELAY = 2**30  # delays are int32 inside the engine; no real cost map comes near this
+
+
+def delays_from_weights(weights: FloatArray) -> NDArray[np.int32]:
     """Integer spike delays: ``max(1, floor(D + 0.5))`` (round half up, not banker's rounding)."""
     d = np.floor(np.asarray(weights, dtype=np.float64) + 0.5)
-    return np.maximum(d, 1.0).astype(np.int64)
+    if d.size and not d.max() < MAX_DELAY:
+        raise FieldnavError(f"a weight of {float(d.max()):g} is too large to be a spike delay")
+    return np.maximum(d, 1.0).astype(np.int32)
+
+
+def as_delays(delays: NDArray[np.integer[Any]]) -> NDArray[np.int32]:
+    """Integer delays in the engine's dtype, checked to be >= 1."""
+    d = np.asarray(delays)
+    if d.size and (d.min() < 1 or d.max() >= MAX_DELAY):
+        raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
+    return np.ascontiguousarray(d, dtype=np.int32)
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,9 +85,9 @@ def eligibility_at(times: IntArray, t_read: int, tau: float) -> FloatArray:
 @numba.njit(cache=True, nogil=True)
 def _event_wave(
     out_ptr: IntArray,
-    out_dst: IntArray,
-    delay: IntArray,
-    length_um: IntArray,
+    out_dst: NDArray[np.int32],
+    delay: NDArray[np.int32],
+    length_um: NDArray[np.int32],
     start: int,
     goal: int,
     times: IntArray,
@@ -81,74 +95,91 @@ def _event_wave(
     path_um: IntArray,
     order: IntArray,
 ) -> int:
-    """Bucket-queue wavefront; fills times/pred/path_um/order in place; returns #fired."""
+    """Bucket-queue wavefront (Dial's algorithm); fills times/pred/path_um/order in place.
+
+    Spikes in flight live in ``> max delay`` circular buckets, one per future time step; a
+    neuron sits in at most one bucket (intrusive doubly linked lists), so there are no stale
+    entries.  ``times`` doubles as the tentative arrival time until a neuron fires.  Returns
+    the number of neurons that fired; ``order[:fired]`` lists them in firing order.
+    """
     n = times.size
-    big = np.iinfo(np.int64).max
-    tent = np.full(n, big, dtype=np.int64)
-    settled = np.zeros(n, dtype=np.bool_)
-    for k in range(n):
-        times[k] = -1
-        pred[k] = -1
-        path_um[k] = 0
+    never = np.iinfo(np.int64).max
+    times[:] = never
     maxd = 1
     for k in range(delay.size):
         if delay[k] > maxd:
             maxd = delay[k]
-    nb = maxd + 1
-    head = np.full(nb, -1, dtype=np.int64)
-    pool_node = np.empty(out_dst.size + 1, dtype=np.int64)
-    pool_next = np.empty(out_dst.size + 1, dtype=np.int64)
-    used = 0
-    pending = 0
+    nb = 1
+    while nb <= maxd:  # a power of two, so the bucket of time t is t & mask
+        nb *= 2
+    mask = nb - 1
+    head = np.full(nb, -1, dtype=np.int32)
+    nxt = np.empty(n, dtype=np.int32)
+    prv = np.empty(n, dtype=np.int32)
 
-    tent[start] = 0
-    pool_node[0] = start
-    pool_next[0] = -1
-    head[0] = 0
-    used = 1
-    pending = 1
+    times[start] = 0
+    pred[start] = -1
+    path_um[start] = 0
+    nxt[start] = -1
+    prv[start] = -1
+    head[0] = start
+    queued = 1
     fired = 0
     now = 0
-    while pending > 0:
-        b = now % nb
-        e = head[b]
+    while queued > 0:
+        b = now & mask
+        u = head[b]
         head[b] = -1
         first = fired
-        while e != -1:  # settle every neuron whose first spike arrives now
-            pending -= 1
-            u = pool_node[e]
-            e = pool_next[e]
-            if tent[u] == now and not settled[u]:
-                settled[u] = True
-                times[u] = now
-                order[fired] = u
-                fired += 1
-        if goal >= 0 and settled[goal]:
+        while u != -1:  # every neuron in this bucket fires now
+            order[fired] = u
+            fired += 1
+            queued -= 1
+            u = nxt[u]
+        if goal >= 0 and times[goal] <= now:
             break
-        for q in range(first, fired):  # the neurons that fired now send their spikes
+        for q in range(first, fired):  # ... and sends its spikes
             u = order[q]
+            pu = path_um[u]
             for k in range(out_ptr[u], out_ptr[u + 1]):
                 v = out_dst[k]
-                if settled[v]:
-                    continue
+                tv = times[v]
+                if tv <= now:
+                    continue  # already fired
                 t_new = now + delay[k]
-                l_new = path_um[u] + length_um[k]
-                if t_new < tent[v]:
-                    tent[v] = t_new
+                l_new = pu + length_um[k]
+                if t_new < tv:
+                    if tv != never:  # move v out of its old bucket
+                        p, x = prv[v], nxt[v]
+                        if p != -1:
+                            nxt[p] = x
+                        else:
+                            head[tv & mask] = x
+                        if x != -1:
+                            prv[x] = p
+                        queued -= 1
+                    times[v] = t_new
                     pred[v] = u
                     path_um[v] = l_new
-                    slot = t_new % nb
-                    pool_node[used] = v
-                    pool_next[used] = head[slot]
-                    head[slot] = used
-                    used += 1
-                    pending += 1
-                elif t_new == tent[v] and (
+                    slot = t_new & mask
+                    h = head[slot]
+                    nxt[v] = h
+                    prv[v] = -1
+                    if h != -1:
+                        prv[h] = v
+                    head[slot] = v
+                    queued += 1
+                elif t_new == tv and (
                     l_new < path_um[v] or (l_new == path_um[v] and u < pred[v])
                 ):
                     pred[v] = u
                     path_um[v] = l_new
         now += 1
+    for v in range(n):  # neurons that had not fired when the wave stopped
+        if times[v] > now:
+            times[v] = -1
+            pred[v] = -1
+            path_um[v] = 0
     return fired
 
 
@@ -161,7 +192,7 @@ def _check_nodes(grid: Grid, start: int, goal: int) -> None:
             raise FieldnavError(f"the {name} cell ({r}, {c}) is not an active cell of the grid")
 
 
-def event_wave(grid: Grid, delays: IntArray, start: int, goal: int = -1) -> Wave:
+def event_wave(grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: int = -1) -> Wave:
     """The default engine. ``goal = -1`` runs the full wave (every reachable neuron fires)."""
     _check_nodes(grid, start, goal)
     times = np.empty(grid.n, dtype=np.int64)
@@ -169,8 +200,8 @@ def event_wave(grid: Grid, delays: IntArray, start: int, goal: int = -1) -> Wave
     path_um = np.empty(grid.n, dtype=np.int64)
     order = np.empty(grid.n, dtype=np.int64)
     _event_wave(
-        grid.out_ptr, grid.edge_dst, np.ascontiguousarray(delays, dtype=np.int64),
-        grid.edge_length_um, int(start), int(goal), times, pred, path_um, order,
+        grid.out_ptr, grid.edge_dst32, as_delays(delays), grid.edge_length_um32, int(start),
+        int(goal), times, pred, path_um, order,
     )
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
@@ -181,7 +212,7 @@ def event_wave(grid: Grid, delays: IntArray, start: int, goal: int = -1) -> Wave
 
 # --------------------------------------------------------------------- time-stepped oracle
 def stepped_wave(
-    grid: Grid, delays: IntArray, start: int, goal: int = -1, max_steps: int | None = None
+    grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: int = -1, max_steps: int | None = None
 ) -> Wave:
     """Simulate eqs 1-4 one time step at a time with fire-once neurons (the test oracle).
 
