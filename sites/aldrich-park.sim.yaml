@@ -37,7 +37,7 @@ obstacles:
     - {x: 14.6, y: 10.9, radius: 0.30, height: 7}    # by (2,3)
 relief:
   hills:
-    - {x: 5,  y: 11, sigma: 7.0, height: 1.6}        # the knoll in the west
+    - {x: 5,  y: 11, sigma: 7.0, height: 1.2}        # the knoll in the west
     - {x: 27, y: 3,  sigma: 6.0, height: 1.0}
     - {x: 12, y: 30, sigma: 6.0, height: -0.8}       # a hollow north of the road
     - {x: 20, y: 26, sigma: 12.0, height: 0.9}       # the dirt road climbs to the paved one

@@ -1,0 +1,464 @@
+"""Physical sensor models of the simulated world: LiDAR ranges, GNSS positions, IMU readings.
+
+These produce values (metres, degrees, m/s^2, rad/s), not bytes; the device emulators encode them.
+All randomness comes from the numpy Generator passed in, so the same seed gives the same values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+import pymap3d
+from numpy.typing import NDArray
+
+from fieldnav.sim.physics import JackalState
+from fieldnav.sim.world import World
+
+FloatArray = NDArray[np.float64]
+G = 9.80665
+
+# ---- LiDAR -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class LidarParams:
+    """SICK LMS111 geometry and mounting (beam angle 0 = sensor right, 90 = ahead)."""
+
+    start_deg: float = -45.0
+    step_deg: float = 0.5
+    beams: int = 541
+    range_min_m: float = 0.05
+    range_max_m: float = 20.0
+    range_noise_m: float = 0.012  # LMS111 statistical error (1 sigma)
+    foliage_depth_m: float = 0.15  # mean penetration into grass/brush before a return
+    mount_height_m: float = 0.3
+    mount_forward_m: float = 0.0
+    mount_yaw_deg: float = 0.0  # sensor frame rotated counter-clockwise from the usual mounting
+
+    def angles_rad(self) -> FloatArray:
+        deg = self.start_deg + self.step_deg * np.arange(self.beams, dtype=np.float64)
+        return np.asarray(np.radians(deg), dtype=np.float64)
+
+
+HIT_NONE, HIT_SOLID, HIT_FOLIAGE, HIT_GROUND = 0, 1, 2, 3
+
+
+def _march_py(
+    ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
+    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any, blocks: Any,
+    x0: float, y0: float, res: float, rmin: float, rmax: float,
+) -> tuple[float, int]:
+    """Distance along one beam to the ground or to vegetation above the beam, and what it hit.
+
+    See World._build_raster for the pyramids that make long steps safe; largest step first,
+    fine steps (one cell, or 1 % of the range far away) only near a surface.
+    """
+    ny, nx = top.shape
+    nl = radii.shape[0]
+    down = max(0.0, -dz)
+    s = rmin
+    s_prev = -1.0
+    c_prev = 0.0
+    lvl = nl - 1
+    while s <= rmax:
+        fx = min(max((ox + s * dx - x0) / res, 0.0), nx - 1.000001)
+        fy = min(max((oy + s * dy - y0) / res, 0.0), ny - 1.000001)
+        pz = oz + s * dz
+        j0 = int(fx)
+        i0 = int(fy)
+        gxs = fx / cf
+        gys = fy / cf
+        sj = int(gxs)
+        si = int(gys)
+        bx = gxs - sj
+        by = gys - si
+        cs = pz - (smooth[si, sj] * (1 - bx) * (1 - by) + smooth[si, sj + 1] * bx * (1 - by)
+                   + smooth[si + 1, sj] * (1 - bx) * by + smooth[si + 1, sj + 1] * bx * by)
+        stepped = False
+        q = min(lvl + 1, nl - 1)
+        while q >= 0:
+            bi = i0 // blocks[q]
+            bj = j0 // blocks[q]
+            if cs - radii[q] * (down + smax[q, bi, bj]) > dmax[q, bi, bj]:
+                s += radii[q]
+                lvl = q
+                stepped = True
+                break
+            q -= 1
+        if stepped:
+            s_prev = -1.0
+            continue
+        lvl = 0
+        ax = fx - j0
+        ay = fy - i0
+        w00 = (1 - ax) * (1 - ay)
+        w01 = ax * (1 - ay)
+        w10 = (1 - ax) * ay
+        w11 = ax * ay
+        t = (top[i0, j0] * w00 + top[i0, j0 + 1] * w01 + top[i0 + 1, j0] * w10
+             + top[i0 + 1, j0 + 1] * w11)
+        c = pz - t
+        if c <= 0.0:
+            hit = s
+            if s_prev >= 0.0 and c_prev > 0.0:
+                hit = s_prev + (s - s_prev) * c_prev / (c_prev - c)
+            h = (height[i0, j0] * w00 + height[i0, j0 + 1] * w01 + height[i0 + 1, j0] * w10
+                 + height[i0 + 1, j0 + 1] * w11)
+            return hit, (3 if t - h < 0.05 else 2)
+        s_prev = s
+        c_prev = c
+        s += max(res, 0.01 * s)
+    return 0.0, 0
+
+
+_march = numba.njit(cache=True, error_model="numpy")(_march_py)
+
+
+def _cast_py(
+    ox: float, oy: float, oz: float, ux: Any, uy: Any, uz: Any,
+    cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, dmax: Any,
+    smax: Any, radii: Any, blocks: Any,
+    x0: float, y0: float, res: float, rmin: float, rmax: float, out: Any, kind: Any,
+) -> None:
+    """All beams: march every 4th beam over the terrain and fill the beams between by
+    interpolation where both ends agree (same kind, ranges within 3 % + 3 cm), else march them
+    too; then intersect every beam with the circles (trees, people) exactly."""
+    n = ux.shape[0]
+    stride = 8
+    b = 0
+    while True:
+        r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, dmax, smax,
+                        radii, blocks, x0, y0, res, rmin, rmax)
+        out[b] = r_
+        kind[b] = k_
+        if b == n - 1:
+            break
+        b = min(b + stride, n - 1)
+    a = 0
+    while a < n - 1:
+        e = min(a + stride, n - 1)
+        ra, rb = out[a], out[e]
+        same = kind[a] == kind[e] and (
+            kind[a] == 0 or abs(ra - rb) <= 0.03 * min(ra, rb) + 0.03)
+        for m in range(a + 1, e):
+            if same:
+                f = (m - a) / (e - a)
+                out[m] = ra + f * (rb - ra)
+                kind[m] = kind[a]
+            else:
+                r_, k_ = _march(ox, oy, oz, ux[m], uy[m], uz[m], top, height, smooth, cf,
+                                dmax, smax, radii, blocks, x0, y0, res, rmin, rmax)
+                out[m] = r_
+                kind[m] = k_
+        a = e
+    for b in range(n):
+        dx, dy = ux[b], uy[b]
+        hz = math.sqrt(dx * dx + dy * dy)
+        if hz <= 1e-9:
+            continue
+        ex = dx / hz
+        ey = dy / hz
+        best = out[b] if kind[b] != 0 else rmax + 1.0
+        hitc = False
+        for q in range(cx.shape[0]):
+            wx = ox - cx[q]
+            wy = oy - cy[q]
+            bq = wx * ex + wy * ey
+            cq = wx * wx + wy * wy - cr[q] * cr[q]
+            disc = bq * bq - cq
+            if disc < 0.0 or bq > 0.0:
+                continue
+            th = -bq - math.sqrt(disc)
+            if th < 0.0:
+                continue
+            sq = th / hz
+            if sq < best:
+                best = sq
+                hitc = True
+        if hitc and best <= rmax:
+            out[b] = best
+            kind[b] = 1
+
+
+_cast = numba.njit(cache=True, error_model="numpy")(_cast_py)
+
+
+class LidarModel:
+    """Caches the beam table and the world's circle arrays between scans."""
+
+    def __init__(self, world: World, params: LidarParams | None = None) -> None:
+        self.world = world
+        self.params = params or LidarParams()
+        a = self.params.angles_rad() + math.radians(self.params.mount_yaw_deg)
+        self._f = np.sin(a)  # body forward component
+        self._l = -np.cos(a)  # body left component
+        self._trees = np.array([[t.x, t.y, t.radius] for t in world.trees],
+                               dtype=float).reshape(-1, 3)
+        self._circles = np.ascontiguousarray(self._trees.T)
+        n = self.params.beams
+        self._out = np.zeros(n)
+        self._kind = np.zeros(n, dtype=np.int64)
+        self._ux = np.zeros(n)
+        self._uy = np.zeros(n)
+        self._uz = np.zeros(n)
+        self._cf = round(world.raster.smooth_res / world.raster.res)
+
+    def scan(self, pose: JackalState, t: float, rng: np.random.Generator,
+             with_kind: bool = False) -> Any:
+        """541 ranges (m, 0 = no return); with `with_kind`, also what each beam hit."""
+        p = self.params
+        r = self.world.raster
+        th, ph = pose.pitch, pose.roll
+        cth, sth, cph, sph = math.cos(th), math.sin(th), math.cos(ph), math.sin(ph)
+        sy, cy = math.sin(pose.yaw), math.cos(pose.yaw)
+        _directions(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz)
+        # sensor origin: mount offset rotated with the body
+        mf, mh = p.mount_forward_m, p.mount_height_m
+        of = mf * cth - mh * sth
+        ou = mf * sth + mh * cth
+        ox = pose.x + of * sy
+        oy = pose.y + of * cy
+        oz = pose.z + ou
+        c = self._circles
+        if self.world.pedestrians:
+            peds = self.world.pedestrians_at(t)
+            if len(peds):
+                c = np.ascontiguousarray(np.vstack((self._trees, peds)).T)
+        _cast(ox, oy, oz, self._ux, self._uy, self._uz, c[0], c[1], c[2],
+              r.top, r.height, r.smooth, self._cf, r.detail_max, r.slope_max,
+              r.step_radius, r.step_block, r.x0, r.y0, r.res, p.range_min_m, p.range_max_m,
+              self._out, self._kind)
+        ranges = np.empty(p.beams)
+        kind = np.empty(p.beams, dtype=np.int64)
+        _finish(self._out, self._kind, rng.standard_normal(p.beams),
+                rng.standard_exponential(p.beams), p.range_noise_m, p.foliage_depth_m,
+                p.range_min_m, p.range_max_m, ranges, kind)
+        if with_kind:
+            return ranges, kind
+        return ranges
+
+
+def _directions_py(f: Any, l_: Any, cth: float, sth: float, cph: float, sph: float,
+                   sy: float, cy: float, ux: Any, uy: Any, uz: Any) -> None:
+    """World unit vectors of the beams: body (forward, left) tilted by pitch and roll."""
+    for b in range(f.shape[0]):
+        fw = f[b] * cth - l_[b] * sph * sth
+        lw = l_[b] * cph
+        uz[b] = f[b] * sth + l_[b] * sph * cth
+        ux[b] = fw * sy - lw * cy
+        uy[b] = fw * cy + lw * sy
+
+
+_directions = numba.njit(cache=True)(_directions_py)
+
+
+def _finish_py(out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliage: float,
+               rmin: float, rmax: float, ranges: Any, kinds: Any) -> None:
+    """Add range noise (and foliage penetration), then apply the sensor's range limits."""
+    for b in range(out.shape[0]):
+        k = kind[b]
+        r = 0.0
+        if k != HIT_NONE:
+            r = out[b] + sigma * normal[b]
+            if k == HIT_FOLIAGE:
+                r += foliage * expo[b]
+            if r < rmin or r > rmax:
+                r = 0.0
+                k = HIT_NONE
+        ranges[b] = r
+        kinds[b] = k
+
+
+_finish = numba.njit(cache=True)(_finish_py)
+
+
+def lidar_scan(world: World, pose: JackalState, t: float, rng: np.random.Generator,
+               params: LidarParams | None = None) -> FloatArray:
+    """One scan (541 ranges, metres, 0 = no return). Prefer a LidarModel in loops."""
+    return np.asarray(LidarModel(world, params).scan(pose, t, rng))
+
+
+# ---- GNSS --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Datum:
+    """The site origin: waypoint cell (0, 0)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class GnssParams:
+    sigma_m: float = 1.2  # horizontal RMS error
+    tau_s: float = 30.0  # correlation time of the error (first-order Gauss-Markov)
+    white_m: float = 0.03  # uncorrelated jitter per axis
+    vertical_factor: float = 1.6  # vertical error / per-axis horizontal error
+    speed_noise_mps: float = 0.03
+    hdop: float = 0.9
+    satellites: int = 12
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFix:
+    """What the receiver reports (before NMEA encoding), plus its error for tests and logs."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    east_m: float  # measured local position
+    north_m: float
+    speed_mps: float
+    course_deg: float  # over ground, clockwise from true north
+    hdop: float
+    satellites: int
+    quality: int  # NMEA GGA fix quality: 1 = GPS fix
+    error_east_m: float
+    error_north_m: float
+
+
+class GnssErrorModel:
+    """Correlated position error: per-axis Gauss-Markov with the stationary RMS of `sigma_m`."""
+
+    def __init__(self, params: GnssParams | None = None) -> None:
+        self.params = params or GnssParams()
+        self._err: FloatArray | None = None
+
+    @property
+    def axis_sigma(self) -> FloatArray:
+        s = self.params.sigma_m / math.sqrt(2.0)
+        return np.array([s, s, s * self.params.vertical_factor])
+
+    def advance(self, dt: float, rng: np.random.Generator) -> FloatArray:
+        """Error (east, north, up) metres after `dt` more seconds (correlated part + jitter)."""
+        sig = self.axis_sigma
+        if self._err is None:
+            self._err = rng.normal(0.0, 1.0, 3) * sig
+        else:
+            phi = math.exp(-dt / self.params.tau_s)
+            self._err = phi * self._err + math.sqrt(1.0 - phi * phi) * sig * rng.normal(0.0, 1.0, 3)
+        return self._err + rng.normal(0.0, 1.0, 3) * self.params.white_m
+
+    def fix(self, state: JackalState, t: float, dt: float, datum: Datum,
+            rng: np.random.Generator) -> GnssFix:
+        """The receiver's report at time `t`, `dt` seconds after the previous one."""
+        e = self.advance(dt, rng)
+        east = state.x + float(e[0])
+        north = state.y + float(e[1])
+        up = state.z + float(e[2])
+        lat, lon, alt = pymap3d.enu2geodetic(east, north, up, datum.lat_deg, datum.lon_deg,
+                                             datum.alt_m)
+        speed = abs(state.v) + float(rng.normal(0.0, self.params.speed_noise_mps))
+        heading = state.yaw if state.v >= 0 else state.yaw + math.pi
+        course = math.degrees(heading) % 360.0
+        return GnssFix(t=t, lat_deg=float(lat), lon_deg=float(lon), alt_m=float(alt),
+                       east_m=east, north_m=north, speed_mps=max(0.0, speed),
+                       course_deg=course, hdop=self.params.hdop,
+                       satellites=self.params.satellites, quality=1,
+                       error_east_m=float(e[0]), error_north_m=float(e[1]))
+
+
+# ---- IMU ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ImuParams:
+    heading_noise_deg: float = 0.2
+    heading_bias_deg: float = 0.5  # mean of the filter's heading bias
+    heading_bias_sigma_deg: float = 0.5  # its spread from unit to unit (drawn once)
+    attitude_noise_deg: float = 0.1
+    gyro_noise_radps: float = 0.003
+    gyro_bias_sigma_radps: float = 0.002
+    accel_noise_mps2: float = 0.03
+    mag_north_gauss: float = 0.24  # horizontal field (Irvine, CA)
+    mag_down_gauss: float = 0.39
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Body frame FRD (x forward, y right, z down), as the 3DM-GX5 reports it."""
+
+    t: float
+    accel_mps2: tuple[float, float, float]  # specific force (at rest, level: (0, 0, -g))
+    gyro_radps: tuple[float, float, float]
+    mag_gauss: tuple[float, float, float]
+    roll: float  # rad, right side down positive
+    pitch: float  # rad, nose up positive
+    yaw: float  # rad, NED yaw = compass heading - heading_offset, wrapped to (-pi, pi]
+
+    def quaternion(self) -> tuple[float, float, float, float]:
+        """(w, x, y, z) of the NED-from-body rotation (ZYX Euler)."""
+        cr, sr = math.cos(self.roll / 2), math.sin(self.roll / 2)
+        cp, sp = math.cos(self.pitch / 2), math.sin(self.pitch / 2)
+        cy, sy = math.cos(self.yaw / 2), math.sin(self.yaw / 2)
+        return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap to (-pi, pi]."""
+    w = math.atan2(math.sin(a), math.cos(a))
+    return math.pi if w == -math.pi else w
+
+
+class ImuModel:
+    """Heading with a bias and noise; accel and gyro consistent with the motion and the relief.
+
+    The yaw is reported in the IMU's own frame, `heading_offset_deg` behind the true compass
+    heading, so that the navigator's `yaw + heading_offset_deg` is the true heading (SPEC 8).
+    """
+
+    def __init__(self, params: ImuParams | None = None, heading_offset_deg: float = 0.0) -> None:
+        self.params = params or ImuParams()
+        self.heading_offset = math.radians(heading_offset_deg)
+        self._bias: tuple[float, FloatArray] | None = None
+        self._prev: tuple[float, float, float] | None = None  # t, z, vz
+
+    def sample(self, state: JackalState, t: float, rng: np.random.Generator) -> ImuSample:
+        p = self.params
+        if self._bias is None:
+            hb = math.radians(p.heading_bias_deg + p.heading_bias_sigma_deg * rng.normal())
+            self._bias = (hb, rng.normal(0.0, p.gyro_bias_sigma_radps, 3))
+        hbias, gbias = self._bias
+        # vertical acceleration from the ground height history (bumps of the relief)
+        az = 0.0
+        if self._prev is not None and t > self._prev[0]:
+            dtp = t - self._prev[0]
+            vz = (state.z - self._prev[1]) / dtp
+            az = max(-4 * G, min(4 * G, (vz - self._prev[2]) / dtp))
+            self._prev = (t, state.z, vz)
+        else:
+            self._prev = (t, state.z, 0.0)
+        th, ph = state.pitch, state.roll
+        a_fwd = state.accel
+        a_lat = state.v * state.omega  # to the right when turning clockwise
+        n = rng.normal(0.0, 1.0, 9)
+        fx = a_fwd + G * math.sin(th) + p.accel_noise_mps2 * n[0]
+        fy = a_lat - G * math.cos(th) * math.sin(ph) + p.accel_noise_mps2 * n[1]
+        fz = -(G + az) * math.cos(th) * math.cos(ph) + p.accel_noise_mps2 * n[2]
+        gx = state.roll_rate + gbias[0] + p.gyro_noise_radps * n[3]
+        gy = state.pitch_rate + gbias[1] + p.gyro_noise_radps * n[4]
+        gz = state.omega + gbias[2] + p.gyro_noise_radps * n[5]
+        att = math.radians(p.attitude_noise_deg)
+        roll = ph + att * n[6]
+        pitch = th + att * n[7]
+        yaw = wrap_pi(state.yaw - self.heading_offset + hbias
+                      + math.radians(p.heading_noise_deg) * n[8])
+        # magnetometer: the field in the IMU's yaw frame, rotated into the body
+        mx_n, mz_n = p.mag_north_gauss, p.mag_down_gauss
+        cyy, syy = math.cos(yaw), math.sin(yaw)
+        # level body frame: north component rotated by -yaw
+        bx, by, bz = mx_n * cyy, -mx_n * syy, mz_n
+        ct, st, cp_, sp_ = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+        mx = ct * bx - st * bz
+        my = sp_ * st * bx + cp_ * by + sp_ * ct * bz
+        mz = cp_ * st * bx - sp_ * by + cp_ * ct * bz
+        return ImuSample(t=t, accel_mps2=(fx, fy, fz), gyro_radps=(gx, gy, gz),
+                         mag_gauss=(mx, my, mz), roll=roll, pitch=pitch, yaw=yaw)
