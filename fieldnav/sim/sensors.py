@@ -218,10 +218,11 @@ class LidarModel:
         _directions(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz)
         # sensor origin: mount offset rotated with the body
         mf, mh = p.mount_forward_m, p.mount_height_m
-        of = mf * cth - mh * sth
-        ou = mf * sth + mh * cth
-        ox = pose.x + of * sy
-        oy = pose.y + of * cy
+        of = mf * cth - mh * cph * sth
+        ol = -mh * sph
+        ou = mf * sth + mh * cph * cth
+        ox = pose.x + of * sy - ol * cy
+        oy = pose.y + of * cy + ol * sy
         oz = pose.z + ou
         c = self._circles
         if self.world.pedestrians:

@@ -1,0 +1,254 @@
+"""Jackal kinematics and the motor current model, against the calibration of SPEC eq. 7."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldnav.config import load_yaml_mapping
+from fieldnav.sim.physics import JackalModel, JackalState, teleport
+from fieldnav.sim.world import World, world_from_mapping
+
+SITES = Path(__file__).resolve().parent.parent / "sites"
+R = 0.098
+TRACK = 0.376
+DT = 0.01
+
+
+def flat(**extra: Any) -> World:
+    data: dict[str, Any] = {
+        "surfaces": {
+            "grass": {"current_a": 0.12, "current_noise_a": 0.0},
+            "mud": {"current_a": 0.3, "traversability": "slow", "speed_factor": 0.5},
+            "rock": {"current_a": 0.5, "traversability": "impassable"},
+        },
+        "default_surface": "grass",
+        "extent": [-20, -20, 20, 20],
+    }
+    data.update(extra)
+    return world_from_mapping(data, "t.yaml")
+
+
+@pytest.fixture(scope="module")
+def aldrich() -> World:
+    return world_from_mapping(load_yaml_mapping(SITES / "aldrich-park.sim.yaml"), "a")
+
+
+@pytest.fixture(scope="module")
+def hills() -> World:
+    return world_from_mapping(load_yaml_mapping(SITES / "university-hills.sim.yaml"), "u")
+
+
+def run(model: JackalModel, world: World, state: JackalState, wl: float, wr: float,
+        seconds: float, seed: int = 0) -> tuple[JackalState, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    cur = []
+    for _ in range(round(seconds / DT)):
+        state, c = model.step(state, wl, wr, DT, world, rng)
+        cur.append((c.left, c.right))
+    return state, np.array(cur)
+
+
+def drive_segment(model: JackalModel, world: World, a: tuple[float, float],
+                  b: tuple[float, float], speed: float = 0.5, seed: int = 1,
+                  timeout: float = 45.0) -> tuple[float, JackalState]:
+    """Drive straight from a to b at `speed` like the navigator; mean of min(I_l, I_r)."""
+    rng = np.random.default_rng(seed)
+    yaw = math.atan2(b[0] - a[0], b[1] - a[1])
+    s = model.initial_state(world, a[0], a[1], yaw)
+    w = speed / R
+    mins = []
+    dist = math.hypot(b[0] - a[0], b[1] - a[1])
+    t = 0.0
+    while math.hypot(s.x - a[0], s.y - a[1]) < dist and t < timeout:
+        s, c = model.step(s, w, w, DT, world, rng)
+        mins.append(min(c.left, c.right))
+        t += DT
+    return float(np.mean(mins)), s
+
+
+def cost(c_avg: float) -> float:
+    return (c_avg * 10) ** 2
+
+
+# ---- kinematics -------------------------------------------------------------------------------
+
+
+def test_straight_line_north_and_east() -> None:
+    w, m = flat(), JackalModel()
+    s, _ = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 4.0)
+    # 0.25 s ramp at 2 m/s^2 loses 0.0625 m against 2.0 m at full speed
+    assert s.y == pytest.approx(2.0 - 0.0625, abs=0.01)
+    assert s.x == pytest.approx(0.0, abs=1e-9) and s.yaw == pytest.approx(0.0, abs=1e-12)
+    assert s.v == pytest.approx(0.5)
+    s, _ = run(m, w, m.initial_state(w, 0, 0, math.pi / 2), 0.5 / R, 0.5 / R, 4.0)
+    assert s.x == pytest.approx(1.9375, abs=0.01) and abs(s.y) < 1e-9  # compass 90 = east
+
+
+def test_turn_in_place_is_clockwise_when_the_left_wheel_leads() -> None:
+    w, m = flat(), JackalModel()
+    s, _ = run(m, w, m.initial_state(w, 1, 2, 0.0), 2.0, -2.0, 1.0)
+    assert (s.x, s.y) == pytest.approx((1.0, 2.0), abs=1e-9)
+    assert s.omega == pytest.approx(R * 4.0 / TRACK)
+    # 0.1 s of ramp at 20.4 rad/s^2 reaches 2 rad/s; yaw = omega * (1 - 0.05)
+    assert s.yaw == pytest.approx(R * 4.0 / TRACK * 0.95, abs=0.01)
+    assert s.yaw > 0  # clockwise: heading increases
+
+
+def test_speed_and_acceleration_limits() -> None:
+    w, m = flat(), JackalModel()
+    s0 = m.initial_state(w, 0, -15, 0.0)
+    s1, _ = run(m, w, s0, 100.0, 100.0, DT)
+    assert s1.v == pytest.approx(2.0 * DT)  # one step of 2 m/s^2
+    s2, _ = run(m, w, s0, 100.0, 100.0, 3.0)
+    assert s2.v == pytest.approx(2.0)  # capped at 2 m/s
+    assert s2.wheel_left == pytest.approx(2.0 / R)
+
+
+def test_slow_surface_cuts_ground_speed() -> None:
+    w = flat(regions=[{"type": "circle", "surface": "mud", "x": 0, "y": 0, "radius": 10}])
+    m = JackalModel()
+    s, _ = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 2.0)
+    assert s.v == pytest.approx(0.25)
+    assert s.wheel_left == pytest.approx(0.5 / R)  # the wheels still turn: slip
+
+
+def test_stall_against_a_tree_then_back_out() -> None:
+    w = flat(obstacles={"trees": [{"x": 0, "y": 3, "radius": 0.4}]})
+    m = JackalModel()
+    s, cur = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 10.0)
+    assert s.stalled and s.v == 0.0
+    assert s.y == pytest.approx(3 - 0.4 - 0.3, abs=0.02)  # touching, not inside
+    assert float(w.clearance_at(s.x, s.y)) >= 0.3 - 1e-9
+    assert cur[-100:].min() > 0.6  # pushing: the stall current
+    assert cur[:300, :].mean() < 0.3
+    # turn away in place, then drive off
+    s, _ = run(m, w, s, 2.0, -2.0, math.pi / 2 / (R * 4.0 / TRACK) + 0.1)
+    assert not s.stalled
+    s, _ = run(m, w, s, 0.5 / R, 0.5 / R, 2.0)
+    assert not s.stalled and s.x > 0.5
+
+
+def test_impassable_ground_stops_the_robot() -> None:
+    w = flat(regions=[{"type": "polygon", "surface": "rock",
+                       "points": [[-5, 2], [5, 2], [5, 6], [-5, 6]]}])
+    m = JackalModel()
+    s, cur = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 8.0)
+    assert s.stalled and s.y == pytest.approx(2 - 0.3, abs=0.1)
+    assert cur[-50:].mean() > 0.6
+
+
+def test_pitch_and_roll_follow_the_relief() -> None:
+    # a plane-like flank of a very wide hill: grade ~ h/sigma * x/sigma * exp(...)
+    w = flat(relief={"hills": [{"x": 0, "y": 100, "sigma": 60, "height": 30}]},
+             extent=[-10, 60, 10, 80])
+    m = JackalModel()
+    _gx, gy = w.gradient_at(0.0, 70.0)
+    s = m.initial_state(w, 0.0, 70.0, 0.0)  # facing north, uphill
+    assert s.pitch == pytest.approx(math.atan(float(gy)), abs=2e-3)
+    assert abs(s.roll) < 1e-3
+    s = m.initial_state(w, 0.0, 70.0, math.pi / 2)  # facing east: uphill on the left
+    assert s.roll == pytest.approx(math.atan(float(gy)), abs=2e-3)
+    assert abs(s.pitch) < 1e-3
+    assert s.z == pytest.approx(float(w.height_at(0.0, 70.0)), abs=0.01)
+
+
+def test_teleport_puts_the_robot_down_at_rest() -> None:
+    w, m = flat(), JackalModel()
+    s, _ = run(m, w, m.initial_state(w, 0, 0, 0.0), 5.0, 5.0, 1.0)
+    t = teleport(s, m, w, 3.0, 4.0, 1.0)
+    assert (t.x, t.y, t.yaw, t.v, t.wheel_left) == (3.0, 4.0, 1.0, 0.0, 0.0)
+
+
+def test_same_seed_same_trajectory_and_currents(aldrich: World) -> None:
+    m = JackalModel()
+    s0 = m.initial_state(aldrich, 18.8, 0.0, 0.1)
+    a = run(m, aldrich, s0, 5.0, 4.5, 5.0, seed=7)
+    b = run(m, aldrich, s0, 5.0, 4.5, 5.0, seed=7)
+    c = run(m, aldrich, s0, 5.0, 4.5, 5.0, seed=8)
+    assert a[0] == b[0] and np.array_equal(a[1], b[1])
+    assert not np.array_equal(a[1], c[1])
+
+
+# ---- current model ------------------------------------------------------------------------
+
+
+def test_current_ordering_of_surfaces() -> None:
+    m = JackalModel()
+    w = flat(regions=[
+        {"type": "polygon", "surface": "mud", "points": [[5, -20], [15, -20], [15, 20], [5, 20]]},
+        {"type": "polygon", "surface": "rock", "points": [[-15, 10], [-5, 10], [-5, 20],
+                                                          [-15, 20]]},
+    ])
+    grass, _ = drive_segment(m, w, (-10, -15), (-10, -10))
+    mud, _ = drive_segment(m, w, (10, -15), (10, -10))
+    stall, s = drive_segment(m, w, (-10, 8.5), (-10, 12), timeout=20)
+    assert s.stalled
+    assert grass < mud < stall
+    assert 1.0 <= cost(grass) <= 2.0 and cost(stall) > 20
+
+
+def test_calibration_on_the_aldrich_park_world(aldrich: World) -> None:
+    m = JackalModel()
+    grass, _ = drive_segment(m, aldrich, (4.7, 0.0), (9.4, 0.0))  # (0,1) -> (0,2)
+    pave, _ = drive_segment(m, aldrich, (-2.0, 21.5), (7.0, 23.2))  # along the road
+    dirt, _ = drive_segment(m, aldrich, (18.8, 4.7), (18.8, 9.4))  # (1,4) -> (2,4)
+    across, _ = drive_segment(m, aldrich, (14.1, 9.4), (23.5, 9.4))  # across the dirt road
+    lawn, _ = drive_segment(m, aldrich, (23.5, 23.5), (23.5, 28.2))  # (5,5) -> (6,5)
+    for c in (grass, pave):
+        assert 1.0 <= cost(c) <= 2.2
+        assert 0.10 <= c <= 0.15
+    assert abs(grass - pave) < 0.03  # "similar current"
+    assert cost(dirt) > 3 * cost(grass)  # several times: the rutted road
+    assert across > grass and dirt > lawn
+
+
+def test_uphill_costs_more_than_downhill(aldrich: World) -> None:
+    m = JackalModel()
+    up, _ = drive_segment(m, aldrich, (4.7, 0.0), (4.7, 9.4))
+    down, _ = drive_segment(m, aldrich, (4.7, 9.4), (4.7, 0.0))
+    assert up > 1.5 * down
+
+
+def test_entering_a_crevasse_costs_more_than_leaving_it() -> None:
+    w = world_from_mapping({
+        "surfaces": {"dirt": {"current_a": 0.2, "current_noise_a": 0.0}},
+        "default_surface": "dirt",
+        "relief": {"crevasses": [{"points": [[-3, 5], [3, 5]], "depth": 0.17, "width": 1.1}]},
+    }, "c.yaml")
+    m = JackalModel()
+    w_ = 0.5 / R
+
+    def segment(y0: float, y1: float) -> tuple[float, float]:
+        rng = np.random.default_rng(0)
+        s = replace(m.initial_state(w, 0, y0, 0.0), v=0.5, wheel_left=w_, wheel_right=w_)
+        mins, pitch = [], []
+        while s.y < y1:
+            s, c = m.step(s, w_, w_, DT, w, rng)
+            mins.append(min(c.left, c.right))
+            pitch.append(s.pitch)
+        return float(np.mean(mins)), float(np.min(pitch))
+
+    enter, pitch_in = segment(3.0, 5.0)  # pitch down into it...
+    leave, _ = segment(5.0, 7.0)  # ...climb out of it
+    flat_, _ = segment(8.0, 10.0)
+    assert pitch_in < -0.3
+    assert enter > 1.3 * leave > 1.3 * flat_ * 0.9
+    assert leave > flat_
+
+
+def test_university_hills_calibration(hills: World) -> None:
+    m = JackalModel()
+    road, _ = drive_segment(m, hills, (0.0, 41.5), (8.3, 41.5))  # (5,0) -> (5,1)
+    tall, _ = drive_segment(m, hills, (0.0, 33.2), (8.3, 33.2))  # through tall grass
+    brush, _ = drive_segment(m, hills, (24.9, 0.0), (33.2, 0.0))  # (0,3) -> (0,4)
+    stuck, s = drive_segment(m, hills, (24.9, 0.0), (33.2, 8.3))  # into a scrub clump
+    assert s.stalled
+    assert cost(road) < 2.0 and cost(tall) < 2.5  # tall grass is easy to drive through
+    assert cost(brush) > 5 * cost(road)
+    assert cost(stuck) > 20  # tens: the robot pushes against the scrub
