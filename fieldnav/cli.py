@@ -21,6 +21,7 @@ app = typer.Typer(
 # One module per group of subcommands; each exposes register(app).
 COMMAND_MODULES = (
     "fieldnav.commands.core",
+    "fieldnav.commands.devices",
 )
 
 for _module in COMMAND_MODULES:
@@ -32,27 +33,13 @@ err_console = Console(stderr=True)
 def main() -> None:
     """Entry point: user errors become one red sentence and a non-zero exit, never a traceback."""
     try:
-        rc = app(standalone_mode=False)
-        if isinstance(rc, int) and rc != 0:
-            sys.exit(rc)
+        app()  # standalone mode: typer handles --help, usage errors and exit codes
     except FieldnavError as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
-    except typer.Abort:
-        err_console.print("[yellow]aborted[/]")
-        sys.exit(130)
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)
-    except SystemExit:
-        raise
-    except Exception as exc:  # click's usage errors arrive here in non-standalone mode
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
 
 
 if __name__ == "__main__":

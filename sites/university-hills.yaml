@@ -5,8 +5,8 @@ name: university-hills
 
 # Latitude/longitude (WGS-84, degrees) of cell (0, 0).
 datum:
-  lat: 33.64050000
-  lon: -117.83000000
+  lat: 33.640500000
+  lon: -117.830000000
 
 # Added to the IMU's yaw to get a compass heading (magnetic declination + mounting).
 heading_offset_deg: 11.6
@@ -50,3 +50,29 @@ navigation:
 
 analysis:
   min_separation: 4               # Chebyshev distance of analysed pairs
+
+# The robot's devices (used by explore and doctor; explore --sim replaces the endpoints).
+devices:
+  gnss:                           # NovAtel receiver, NMEA 0183
+    port: /dev/ttyUSB0
+    baud: 115200
+    setup: [unlogall thisport_all, log gpgga ontime 0.1, log gprmc ontime 0.1]
+    expected_hz: 10
+  imu:                            # MicroStrain 3DM-GX5, MIP
+    port: /dev/ttyACM0
+    baud: 115200
+    rate_hz: 100
+    expected_hz: 100
+  lidar:                          # SICK LMS111
+    host: 192.168.131.20
+    port: 2111
+    cola: b                       # a (ASCII) or b (binary)
+    mount_yaw_deg: 0              # yaw of the sensor's 90-degree beam from robot forward
+    expected_hz: 50
+  motors:                         # CAN motor controllers
+    interface: socketcan          # python-can interface: socketcan, pcan, virtual, ...
+    channel: can0
+    protocol: puma                # puma (built in) or dbc (with a dbc: section)
+    left_device: 1
+    right_device: 2
+    expected_hz: 50
