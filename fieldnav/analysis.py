@@ -212,7 +212,8 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     lc, nc = np.empty(total), np.empty(total)
     ll, nl = np.empty(total, dtype=np.int64), np.empty(total, dtype=np.int64)
     _exhaustive(grid.out_ptr, grid.edge_dst32, grid.edge_length_um32,
-                delays_from_weights(learned_w), np.ones(grid.n_edges, dtype=np.int32), learned_w, starts, offsets, goals,
+                delays_from_weights(learned_w), np.ones(grid.n_edges, dtype=np.int32), learned_w,
+                starts, offsets, goals,
                 lc, nc, ll, nl)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)

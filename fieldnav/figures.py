@@ -3,21 +3,22 @@ distributions, and example learned and naive routes on the site (Figs 5, 7)."""
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.colors import Normalize  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
 
-from fieldnav.analysis import MapAnalysis  # noqa: E402
-from fieldnav.planner import plan  # noqa: E402
-from fieldnav.weights import Weights  # noqa: E402
+from fieldnav.analysis import MapAnalysis
+from fieldnav.planner import plan
+from fieldnav.weights import Weights
 
 CMAP = "magma_r"
 
@@ -149,14 +150,14 @@ def example_paths_figure(
             (learned.path, "tab:cyan", "learned", 3),
         ):
             pts = g.xy[route]
-            cost = sum(float(w[g.edge_id(a, b)]) for a, b in zip(route[:-1], route[1:]))
+            cost = sum(float(w[g.edge_id(a, b)]) for a, b in pairwise(route))
             ax.add_collection(LineCollection([pts], colors=colour, linewidths=lw, zorder=4,
                                              alpha=0.9, label=f"{label}: cost {cost:.2f}, "
                                              f"{len(route)} waypoints"))
-        ax.scatter(*g.xy[start], marker="o", s=160, c="limegreen", edgecolors="k", zorder=5,
-                   label=f"start {g.cell(start)}")
-        ax.scatter(*g.xy[goal], marker="*", s=260, c="gold", edgecolors="k", zorder=5,
-                   label=f"goal {g.cell(goal)}")
+        ax.scatter([g.xy[start, 0]], [g.xy[start, 1]], marker="o", s=160, c="limegreen",
+                   edgecolors="k", zorder=5, label=f"start {g.cell(start)}")
+        ax.scatter([g.xy[goal, 0]], [g.xy[goal, 1]], marker="*", s=260, c="gold", edgecolors="k",
+                   zorder=5, label=f"goal {g.cell(goal)}")
         ax.legend(fontsize=7, loc="upper left", framealpha=0.85)
         ax.set_title(f"routes planned on the {name} map")
     fig.suptitle(title)

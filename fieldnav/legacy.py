@@ -28,7 +28,7 @@ _NUMERIC_KINDS = "biuf"
 
 
 def _safe_dtype(*args: Any) -> np.dtype[Any]:
-    dt = np.dtype(*args)
+    dt: np.dtype[Any] = np.dtype(*args)
     if dt.kind not in _NUMERIC_KINDS:
         raise pickle.UnpicklingError(f"refusing numpy dtype {dt!s} (only plain numbers)")
     return dt
@@ -139,10 +139,10 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
     active_cells = sorted(latlon)
     # Fit cell (row, col) -> local metres (affine) to recover spacing, rotation and cell (0, 0).
     ref = latlon[active_cells[0]]
-    rc = np.array(active_cells, dtype=np.float64)
+    cells_rc = np.array(active_cells, dtype=np.float64)
     ll = np.array([latlon[c] for c in active_cells])
     xy = to_local(ll[:, 0], ll[:, 1], ref)
-    design = np.column_stack([np.ones(len(rc)), rc[:, 1], rc[:, 0]])
+    design = np.column_stack([np.ones(len(cells_rc)), cells_rc[:, 1], cells_rc[:, 0]])
     coef, *_ = np.linalg.lstsq(design, xy, rcond=None)
     origin, col_axis, row_axis = coef[0], coef[1], coef[2]
     spacing = float((np.hypot(*col_axis) + np.hypot(*row_axis)) / 2)
@@ -153,8 +153,7 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
     grid = Grid.create(rows, cols, spacing, rotation, datum, exclude, latlon)
 
     names = tuple(LEGACY_MAPS[i] if i < len(LEGACY_MAPS) else f"cost{i}" for i in range(numcosts))
-    values = np.ones((numcosts, grid.n_edges))
-    cell_to_id = {v: k for k, v in id_to_cell.items()}
+    table = np.ones((numcosts, grid.n_edges))
     seen = 0
     extra = 0
     for src_rc, nbrs in raw_weights.items():
@@ -168,12 +167,11 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
             if grid.chebyshev(i, j) != 1:
                 extra += 1
                 continue
-            values[:, grid.edge_id(j, i)] = ws
+            table[:, grid.edge_id(j, i)] = ws
             seen += 1
-    del cell_to_id
-    if np.any(values < 1.0 - 1e-9):
+    if np.any(table < 1.0 - 1e-9):
         raise FieldnavError(f"{source}: has edge weights below 1, which no cost map allows")
-    w = Weights(grid, names, np.maximum(values, 1.0), site="")
+    w = Weights(grid, names, np.maximum(table, 1.0), site="")
     return LegacyCheckpoint(grid, w, trip, visitation, grid.n_edges - seen, extra)
 
 

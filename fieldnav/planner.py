@@ -11,6 +11,7 @@ which is exactly how spikes in flight behave, and the oracle steps eqs 1-4 one t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import numba
@@ -293,7 +294,7 @@ class Plan:
 def path_cost(grid: Grid, weights: FloatArray, path: list[int]) -> float:
     """SPEC 9: sum of D[p(s-1) -> p(s)] along the path, added left to right in path order."""
     total = 0.0
-    for a, b in zip(path[:-1], path[1:], strict=True):
+    for a, b in pairwise(path):
         total += float(weights[grid.edge_id(a, b)])
     return total
 

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from fieldnav.config import Section, load_yaml_mapping
-from fieldnav.errors import FieldnavError
 from fieldnav.grid import Grid
 from fieldnav.params import Parameters, parse_parameters
 

@@ -52,7 +52,8 @@ class Weights:
         return self.maps.index(name)
 
     def of(self, name: str) -> FloatArray:
-        return self.values[self.map_index(name)]
+        row: FloatArray = self.values[self.map_index(name)]
+        return row
 
     def content_hash(self) -> str:
         """SHA-256 of what the weights mean (maps, edges, values), independent of file layout."""

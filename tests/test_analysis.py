@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -35,7 +37,7 @@ def test_each_pair_matches_an_individual_plan() -> None:
         naive = plan(g, np.ones(g.n_edges), s, t)
         assert r.learned_cost[k] == learned.cost  # same left-to-right sum, bit for bit
         assert r.learned_length[k] == learned.length
-        naive_cost = sum(w.of("current")[g.edge_id(a, b)] for a, b in zip(naive.path, naive.path[1:]))
+        naive_cost = sum(w.of("current")[g.edge_id(a, b)] for a, b in itertools.pairwise(naive.path))
         assert r.naive_cost[k] == pytest.approx(naive_cost, rel=1e-15)
         assert r.naive_length[k] == naive.length
         assert g.chebyshev(s, t) >= 3

@@ -70,7 +70,7 @@ def test_weights_move_towards_cost_and_stay_in_range(costs, rate) -> None:  # ty
     v = new.of("current")
     assert np.all(v >= 1.0)
     assert np.all(v <= max(obs) + 1e-12)
-    for cell, c in zip(path[1:], obs):
+    for cell, c in zip(path[1:], obs, strict=False):
         into = g.edge_dst == cell
         assert np.all(np.abs(v[into] - c) <= np.abs(1.0 - c) + 1e-12)
 

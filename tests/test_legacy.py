@@ -78,7 +78,7 @@ def test_code_in_a_pickle_is_refused(tmp_path: Path) -> None:
     data = make_legacy()
     data.append(_Evil())
     path.write_bytes(pickle.dumps(data))
-    with pytest.raises(FieldnavError, match="refusing to load posix.system"):
+    with pytest.raises(FieldnavError, match=r"refusing to load posix\.system"):
         load_legacy(path)
     assert not Path("/tmp/fieldnav-pwned").exists()
 

@@ -93,7 +93,7 @@ def test_uniform_planner_takes_fewest_hops_then_shortest_euclidean() -> None:
     assert p.length == 7 and p.goal_time == 6
     # 6 hops with 2 diagonals is the only shortest-Euclidean choice; straight moves carry
     # no extra length, so ties go to the lowest node index along the way
-    diagonals = sum(1 for a, b in zip(p.path, p.path[1:]) if abs(a - b) in (6, 8))
+    diagonals = sum(1 for a, b in zip(p.path, p.path[1:], strict=False) if abs(a - b) in (6, 8))
     assert diagonals == 2
     assert p.cost == 6.0
 

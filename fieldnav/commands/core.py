@@ -78,10 +78,10 @@ def site_init(
     rows: Annotated[int, typer.Option(help="Grid rows (south to north).")],
     cols: Annotated[int, typer.Option(help="Grid columns (west to east).")],
     spacing: Annotated[float, typer.Option(help="Metres between neighbouring waypoints.")],
-    rotation: Annotated[float, typer.Option(help="Grid rotation, degrees counter-clockwise from east.")] = 0.0,
-    exclude: Annotated[list[str] | None, typer.Option(help="R,C of a cell to leave out (repeatable).")] = None,
-    obstacle_avoidance: Annotated[bool, typer.Option(help="Turn away from LiDAR obstacles while driving.")] = True,
-    heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw for a compass heading.")] = 0.0,
+    rotation: Annotated[float, typer.Option(help="Grid rotation, degrees CCW from east.")] = 0.0,
+    exclude: Annotated[list[str] | None, typer.Option(help="R,C of a cell to leave out (repeat).")] = None,
+    obstacle_avoidance: Annotated[bool, typer.Option(help="Turn away from LiDAR obstacles.")] = True,
+    heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw (compass).")] = 0.0,
     out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite an existing file.")] = False,
 ) -> None:
@@ -176,7 +176,9 @@ def default_maps(weights: Weights) -> list[str]:
 
 def analyze_cmd(
     source: Annotated[Path, typer.Argument(help="Weights file, session directory or site file.")],
-    cost: Annotated[list[str] | None, typer.Option(help="Cost map to analyse (repeatable; default: every learned map).")] = None,
+    cost: Annotated[
+        list[str] | None, typer.Option(help="Cost map to analyse (repeatable; default: every learned map).")
+    ] = None,
     min_separation: Annotated[int, typer.Option(help="Minimum Chebyshev distance of a pair.")] = 4,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     out: Annotated[Path | None, typer.Option(help="Directory for PNG figures and analysis.json.")] = None,
@@ -275,7 +277,7 @@ def import_legacy(
     surveyed = [(r, c, float(g.surveyed[g.index(r, c), 0]), float(g.surveyed[g.index(r, c), 1]))
                 for r in range(g.rows) for c in range(g.cols)
                 if g.surveyed is not None and g.active[g.index(r, c)]]
-    exclude = [g.cell(n) for n in np.nonzero(~g.active)[0]]
+    exclude = [g.cell(int(n)) for n in np.nonzero(~g.active)[0]]
     text = render_site_yaml(
         name, g.datum[0], g.datum[1], g.rows, g.cols, round(g.spacing_m, 3),
         round(g.rotation_deg, 3), exclude, surveyed, maps=tuple(LEGACY_MAPS[: len(w.maps)]),

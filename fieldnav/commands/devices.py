@@ -7,7 +7,7 @@ import math
 import re
 from collections import Counter
 from collections.abc import Iterator
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -24,7 +24,7 @@ CHUNK = 1 << 16
 _HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")
 
 
-class Protocol(str, Enum):
+class Protocol(StrEnum):
     nmea = "nmea"
     mip = "mip"
     cola = "cola"
