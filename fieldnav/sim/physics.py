@@ -118,6 +118,8 @@ class JackalModel:
     def __init__(self, params: JackalParams | None = None) -> None:
         self.params = params or JackalParams()
         self._trees: dict[int, tuple[np.ndarray[Any, Any], ...]] = {}
+        self._last: tuple[World, tuple[float, float, float],
+                          tuple[float, float, float, int, float]] | None = None
 
     def _tree_arrays(self, world: World) -> tuple[np.ndarray[Any, Any], ...]:
         key = id(world)
@@ -163,7 +165,11 @@ class JackalModel:
         wr = state.wheel_right + min(max(cr - state.wheel_right, -dw), dw)
 
         ras = world.raster
-        surf_here = self.probe(world, state.x, state.y, state.yaw)
+        last = self._last
+        if last is not None and last[0] is world and last[1] == (state.x, state.y, state.yaw):
+            surf_here = last[2]  # the pose this model produced on the previous step
+        else:
+            surf_here = self.probe(world, state.x, state.y, state.yaw)
         sidx = surf_here[3]
         factor = float(ras.speed_factor[sidx])
         v_wheel = 0.5 * r * (wl + wr)
@@ -183,7 +189,7 @@ class JackalModel:
             # wheels are held (only the in-place rotation part turns them), the motors push.
             stalled = True
             x, y, v = state.x, state.y, 0.0
-            z, pitch, roll, sidx_new, _ = self.probe(world, x, y, yaw)
+            z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
             spin = 0.5 * (wl - wr)
             wl, wr = spin, -spin
         sidx = sidx_new
@@ -217,10 +223,11 @@ class JackalModel:
                 i_s += min(p.stall_a_per_mps * abs(cmd * r), p.stall_max_a)
             i_s += p.idle_a
             currents.append(i_s)
-        n = rng.normal(0.0, 1.0, 2)
+        n = rng.standard_normal(2)
         left = abs(currents[0] + noise * float(n[0]))
         right = abs(currents[1] + noise * float(n[1]))
 
+        self._last = (world, (x, y, yaw), (z, pitch, roll, sidx, clear))
         new = JackalState(
             x=x, y=y, yaw=yaw, v=v, omega=om if not stalled else factor * omega,
             wheel_left=wl, wheel_right=wr, z=z, pitch=pitch, roll=roll,

@@ -49,8 +49,8 @@ HIT_NONE, HIT_SOLID, HIT_FOLIAGE, HIT_GROUND = 0, 1, 2, 3
 
 def _march_py(
     ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
-    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any, blocks: Any,
-    x0: float, y0: float, res: float, rmin: float, rmax: float,
+    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any,
+    inv_blocks: Any, tslope: Any, x0: float, y0: float, res: float, rmin: float, rmax: float,
 ) -> tuple[float, int]:
     """Distance along one beam to the ground or to vegetation above the beam, and what it hit.
 
@@ -60,18 +60,24 @@ def _march_py(
     ny, nx = top.shape
     nl = radii.shape[0]
     down = max(0.0, -dz)
+    # multiplications, not divisions, in the loop: this is the simulator's hottest code
+    inv_res = 1.0 / res
+    inv_cf = 1.0 / cf
+    inv_b0 = inv_blocks[0]
+    xmax = nx - 1.000001
+    ymax = ny - 1.000001
     s = rmin
     s_prev = -1.0
     c_prev = 0.0
     lvl = nl - 1
     while s <= rmax:
-        fx = min(max((ox + s * dx - x0) / res, 0.0), nx - 1.000001)
-        fy = min(max((oy + s * dy - y0) / res, 0.0), ny - 1.000001)
+        fx = min(max((ox + s * dx - x0) * inv_res, 0.0), xmax)
+        fy = min(max((oy + s * dy - y0) * inv_res, 0.0), ymax)
         pz = oz + s * dz
         j0 = int(fx)
         i0 = int(fy)
-        gxs = fx / cf
-        gys = fy / cf
+        gxs = fx * inv_cf
+        gys = fy * inv_cf
         sj = int(gxs)
         si = int(gys)
         bx = gxs - sj
@@ -81,8 +87,8 @@ def _march_py(
         stepped = False
         q = min(lvl + 1, nl - 1)
         while q >= 0:
-            bi = i0 // blocks[q]
-            bj = j0 // blocks[q]
+            bi = int(fy * inv_blocks[q])
+            bj = int(fx * inv_blocks[q])
             if cs - radii[q] * (down + smax[q, bi, bj]) > dmax[q, bi, bj]:
                 s += radii[q]
                 lvl = q
@@ -111,7 +117,10 @@ def _march_py(
             return hit, (3 if t - h < 0.05 else 2)
         s_prev = s
         c_prev = c
-        s += max(res, 0.01 * s)
+        # near a surface: a step that cannot pass through it given the local slope, but at
+        # least a cell (or 1 % of the range far away; the hit is interpolated)
+        safe = c / (down + tslope[int(fy * inv_b0), int(fx * inv_b0)] + 1e-9)
+        s += max(res, 0.01 * s, min(radii[0], safe))
     return 0.0, 0
 
 
@@ -121,18 +130,18 @@ _march = numba.njit(cache=True, error_model="numpy")(_march_py)
 def _cast_py(
     ox: float, oy: float, oz: float, ux: Any, uy: Any, uz: Any,
     cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, dmax: Any,
-    smax: Any, radii: Any, blocks: Any,
+    smax: Any, radii: Any, inv_blocks: Any, tslope: Any,
     x0: float, y0: float, res: float, rmin: float, rmax: float, out: Any, kind: Any,
 ) -> None:
     """All beams: march every 4th beam over the terrain and fill the beams between by
     interpolation where both ends agree (same kind, ranges within 3 % + 3 cm), else march them
     too; then intersect every beam with the circles (trees, people) exactly."""
     n = ux.shape[0]
-    stride = 8
+    stride = 4
     b = 0
     while True:
         r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, dmax, smax,
-                        radii, blocks, x0, y0, res, rmin, rmax)
+                        radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
         out[b] = r_
         kind[b] = k_
         if b == n - 1:
@@ -151,7 +160,7 @@ def _cast_py(
                 kind[m] = kind[a]
             else:
                 r_, k_ = _march(ox, oy, oz, ux[m], uy[m], uz[m], top, height, smooth, cf,
-                                dmax, smax, radii, blocks, x0, y0, res, rmin, rmax)
+                                dmax, smax, radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
                 out[m] = r_
                 kind[m] = k_
         a = e
@@ -206,6 +215,7 @@ class LidarModel:
         self._uy = np.zeros(n)
         self._uz = np.zeros(n)
         self._cf = round(world.raster.smooth_res / world.raster.res)
+        self._inv_blocks = 1.0 / world.raster.step_block.astype(np.float64)
 
     def scan(self, pose: JackalState, t: float, rng: np.random.Generator,
              with_kind: bool = False) -> Any:
@@ -215,7 +225,6 @@ class LidarModel:
         th, ph = pose.pitch, pose.roll
         cth, sth, cph, sph = math.cos(th), math.sin(th), math.cos(ph), math.sin(ph)
         sy, cy = math.sin(pose.yaw), math.cos(pose.yaw)
-        _directions(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz)
         # sensor origin: mount offset rotated with the body
         mf, mh = p.mount_forward_m, p.mount_height_m
         of = mf * cth - mh * cph * sth
@@ -229,15 +238,14 @@ class LidarModel:
             peds = self.world.pedestrians_at(t)
             if len(peds):
                 c = np.ascontiguousarray(np.vstack((self._trees, peds)).T)
-        _cast(ox, oy, oz, self._ux, self._uy, self._uz, c[0], c[1], c[2],
-              r.top, r.height, r.smooth, self._cf, r.detail_max, r.slope_max,
-              r.step_radius, r.step_block, r.x0, r.y0, r.res, p.range_min_m, p.range_max_m,
-              self._out, self._kind)
         ranges = np.empty(p.beams)
         kind = np.empty(p.beams, dtype=np.int64)
-        _finish(self._out, self._kind, rng.standard_normal(p.beams),
-                rng.standard_exponential(p.beams), p.range_noise_m, p.foliage_depth_m,
-                p.range_min_m, p.range_max_m, ranges, kind)
+        _scan(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz,
+              ox, oy, oz, c[0], c[1], c[2], r.top, r.height, r.smooth, self._cf,
+              r.detail_max, r.slope_max, r.step_radius, self._inv_blocks, r.top_slope,
+              r.x0, r.y0, r.res, p.range_min_m, p.range_max_m, self._out, self._kind,
+              rng.standard_normal(p.beams), rng.standard_exponential(p.beams),
+              p.range_noise_m, p.foliage_depth_m, ranges, kind)
         if with_kind:
             return ranges, kind
         return ranges
@@ -275,6 +283,24 @@ def _finish_py(out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliag
 
 
 _finish = numba.njit(cache=True)(_finish_py)
+
+
+def _scan_py(
+    f: Any, l_: Any, cth: float, sth: float, cph: float, sph: float, sy: float, cy: float,
+    ux: Any, uy: Any, uz: Any, ox: float, oy: float, oz: float, cx: Any, ccy: Any, cr: Any,
+    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any,
+    inv_blocks: Any, tslope: Any, x0: float, y0: float, res: float, rmin: float, rmax: float,
+    out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliage: float, ranges: Any,
+    kinds: Any,
+) -> None:
+    """One call per scan (dispatch is not free): directions, casting, noise and limits."""
+    _directions(f, l_, cth, sth, cph, sph, sy, cy, ux, uy, uz)
+    _cast(ox, oy, oz, ux, uy, uz, cx, ccy, cr, top, height, smooth, cf, dmax, smax,
+          radii, inv_blocks, tslope, x0, y0, res, rmin, rmax, out, kind)
+    _finish(out, kind, normal, expo, sigma, foliage, rmin, rmax, ranges, kinds)
+
+
+_scan = numba.njit(cache=True)(_scan_py)
 
 
 def lidar_scan(world: World, pose: JackalState, t: float, rng: np.random.Generator,
@@ -325,6 +351,51 @@ class GnssFix:
     error_north_m: float
 
 
+class _LocalGeodetic:
+    """pymap3d's enu2geodetic about one datum, as a quadratic in (e, n, u).
+
+    The coefficients are fitted to pymap3d itself on a +-200 m stencil; within a few hundred
+    metres the difference is far below a millimetre, and a fix costs 1 us instead of 100 us.
+    """
+
+    _TERMS = 10
+
+    def __init__(self, datum: Datum) -> None:
+        v = np.array([-200.0, -100.0, 0.0, 100.0, 200.0])
+        e, n, u = (a.ravel() for a in np.meshgrid(v, v, v * 0.25, indexing="ij"))
+        lat, lon, alt = pymap3d.enu2geodetic(e, n, u, datum.lat_deg, datum.lon_deg,
+                                             datum.alt_m)
+        a = self._basis(e, n, u)
+        self.origin = (datum.lat_deg, datum.lon_deg, datum.alt_m)
+        self.coef = [np.linalg.lstsq(a, np.asarray(q) - o, rcond=None)[0].tolist()
+                     for q, o in zip((lat, lon, alt), self.origin, strict=True)]
+
+    @staticmethod
+    def _basis(e: Any, n: Any, u: Any) -> FloatArray:
+        return np.stack([np.ones_like(e), e, n, u, e * e, n * n, u * u, e * n, e * u, n * u],
+                        axis=-1)
+
+    def convert(self, e: float, n: float, u: float) -> tuple[float, float, float]:
+        b = (1.0, e, n, u, e * e, n * n, u * u, e * n, e * u, n * u)
+        out = []
+        for c, o in zip(self.coef, self.origin, strict=True):
+            acc = 0.0
+            for ci, bi in zip(c, b, strict=True):
+                acc += ci * bi
+            out.append(o + acc)
+        return out[0], out[1], out[2]
+
+
+_GEODETIC: dict[Datum, _LocalGeodetic] = {}
+
+
+def _local_geodetic(datum: Datum) -> _LocalGeodetic:
+    conv = _GEODETIC.get(datum)
+    if conv is None:
+        conv = _GEODETIC[datum] = _LocalGeodetic(datum)
+    return conv
+
+
 class GnssErrorModel:
     """Correlated position error: per-axis Gauss-Markov with the stationary RMS of `sigma_m`."""
 
@@ -354,8 +425,7 @@ class GnssErrorModel:
         east = state.x + float(e[0])
         north = state.y + float(e[1])
         up = state.z + float(e[2])
-        lat, lon, alt = pymap3d.enu2geodetic(east, north, up, datum.lat_deg, datum.lon_deg,
-                                             datum.alt_m)
+        lat, lon, alt = _local_geodetic(datum).convert(east, north, up)
         speed = abs(state.v) + float(rng.normal(0.0, self.params.speed_noise_mps))
         heading = state.yaw if state.v >= 0 else state.yaw + math.pi
         course = math.degrees(heading) % 360.0

@@ -153,6 +153,7 @@ class Raster:
     slope_max: NDArray[np.float32]  # (levels, ., .): block maxima of |grad smooth|
     step_radius: FloatArray  # metres, increasing: the safe step of each level
     step_block: NDArray[np.int64]  # block size of each level, in cells
+    top_slope: NDArray[np.float32]  # per level-0 block (+ neighbours): max |grad top|
     surface: NDArray[np.int64]  # surface index per node (nearest node)
     clearance: FloatArray  # distance to the nearest impassable node, metres (inf if none)
     speed_factor: FloatArray  # per surface index
@@ -293,7 +294,7 @@ class World:
         visible = veg > self.scan_plane_height_m
         top = height + np.where(visible[surf], veg[surf], 0.0)
         # Pyramids for the LiDAR march. Level k splits the raster in blocks of b_k cells
-        # (b_k * res = radius_k) and stores, over each block and its 8 neighbours (everything
+        # ((b_k - 1) * res = radius_k) and stores, over each block and its 8 neighbours (everything
         # within radius_k of any point of the block), the highest detail (vegetation, ruts:
         # top - hills) and the steepest hill slope. A beam at clearance c above the hills
         # can then safely advance radius_k while c - radius_k * (descent + slope) > detail.
@@ -323,8 +324,10 @@ class World:
         slope_c = ndimage.maximum_filter(np.hypot(slope_c, sy_full), size=3, mode="nearest")
         slope = np.repeat(np.repeat(slope_c, cf, axis=0), cf, axis=1)[:ny, :nx] * 1.02 + 1e-6
         radii = np.array([0.3, 0.8, 2.0, 5.0, 12.0])
-        blocks = [max(1, round(rad / res)) for rad in radii]
-        radii = np.array([b * res for b in blocks])
+        # a step of (b - 1) cells keeps every node the bilinear interpolation touches inside
+        # the block's neighbourhood
+        blocks = [round(rad / res) + 1 for rad in radii]
+        radii = np.array([(b - 1) * res for b in blocks])
         ny0, nx0 = -(-top.shape[0] // blocks[0]), -(-top.shape[1] // blocks[0])
         pyramids = []
         for field_ in (detail, slope):
@@ -339,6 +342,23 @@ class World:
                 pyr[k, :nyb, :nxb] = np.nextafter(bm.astype(np.float32), np.float32(np.inf))
             pyramids.append(pyr)
         block_cells = np.array(blocks, dtype=np.int64)
+        # steepest slope of the full surface near each level-0 block: lets the fine march
+        # take steps of clearance / (descent + slope) instead of one cell at a time
+        tx = np.abs(np.diff(top, axis=1)) / res
+        ty = np.abs(np.diff(top, axis=0)) / res
+        ex = np.zeros_like(top)
+        ex[:, :-1] = tx
+        ex[:, 1:] = np.maximum(ex[:, 1:], tx)
+        ey = np.zeros_like(top)
+        ey[:-1] = ty
+        ey[1:] = np.maximum(ey[1:], ty)
+        b0 = blocks[0]
+        nyb, nxb = -(-top.shape[0] // b0), -(-top.shape[1] // b0)
+        pad = np.zeros((nyb * b0, nxb * b0))
+        pad[: top.shape[0], : top.shape[1]] = np.hypot(ex, ey)
+        ts = ndimage.maximum_filter(pad.reshape(nyb, b0, nxb, b0).max(axis=(1, 3)), size=3,
+                                    mode="nearest")
+        top_slope = np.nextafter((ts * 1.02 + 1e-6).astype(np.float32), np.float32(np.inf))
         imp = np.array([s.traversability == "impassable" for s in self.surfaces])[surf]
         if imp.any():
             clearance = ndimage.distance_transform_edt(~imp) * res - 0.5 * res
@@ -348,7 +368,8 @@ class World:
             x0=xmin, y0=ymin, res=res, height=height, top=top.astype(np.float32),
             smooth=smooth, smooth_res=sres,
             detail_max=pyramids[0], slope_max=pyramids[1], step_radius=radii,
-            step_block=block_cells, surface=surf, clearance=np.asarray(clearance, dtype=float),
+            step_block=block_cells, top_slope=top_slope, surface=surf,
+            clearance=np.asarray(clearance, dtype=float),
             speed_factor=np.array([s.speed_factor for s in self.surfaces]),
             current_a=np.array([s.current_a for s in self.surfaces]),
             current_noise_a=np.array([s.current_noise_a for s in self.surfaces]),
