@@ -1,0 +1,74 @@
+"""`fieldnav decode` on the real captures, through a real subprocess."""
+
+import json
+from collections import Counter
+from pathlib import Path
+
+from .conftest import FIXTURES, run_cli
+
+
+def _decode(protocol: str, path: Path) -> tuple[list[dict], str]:  # type: ignore[type-arg]
+    r = run_cli("decode", protocol, str(path), "--json")
+    assert r.returncode == 0, r.stderr
+    return [json.loads(line) for line in r.stdout.splitlines()], r.stderr
+
+
+def _ddmm(text: str, hemi: str) -> float:
+    head, minutes = text[: text.index(".") - 2], text[text.index(".") - 2 :]
+    value = int(head) + float(minutes) / 60
+    return -value if hemi in "SW" else value
+
+
+def test_decode_nmea_capture_matches_the_text() -> None:
+    path = FIXTURES / "novatel-nmea-and-ascii.txt"
+    msgs, summary = _decode("nmea", path)
+    kinds = Counter(m["kind"] for m in msgs)
+    lines = path.read_text().splitlines()
+    assert kinds["fix"] == sum(1 for ln in lines if "GGA," in ln) == 40
+    assert kinds["bestpos"] == sum(1 for ln in lines if ln.startswith("#BESTPOSA")) == 40
+    assert "0 frames dropped" in summary
+    gga = next(ln for ln in lines if "GGA," in ln).split(",")
+    fix = next(m for m in msgs if m["kind"] == "fix")
+    assert abs(fix["alt"] - float(gga[9])) < 1e-9
+    assert fix["quality"] == int(gga[6]) and fix["sats"] == int(gga[7])
+    assert abs(fix["hdop"] - float(gga[8])) < 1e-9
+    assert abs(fix["lat"] - _ddmm(gga[2], gga[3])) < 1e-6  # RMC's extra digits may refine it
+    assert abs(fix["lon"] - _ddmm(gga[4], gga[5])) < 1e-6
+
+
+def test_decode_mip_capture_counts_every_packet() -> None:
+    path = FIXTURES / "microstrain-mip-stream.bin"
+    msgs, summary = _decode("mip", path)
+    data = path.read_bytes()
+    # independent count: walk the framing by hand (sync, set, length, payload, checksum)
+    i, packets = 0, 0
+    while i + 4 <= len(data):
+        assert data[i : i + 2] == b"\x75\x65"
+        i += 4 + data[i + 3] + 2
+        packets += 1
+    assert i == len(data)
+    assert len(msgs) == packets
+    assert Counter(m["kind"] for m in msgs) == {"mip": packets - 1, "reply": 1}
+    assert "0 frames dropped, 0 bytes skipped" in summary
+
+
+def test_decode_cola_hex_capture_both_directions() -> None:
+    msgs, summary = _decode("cola", FIXTURES / "sick-lms111-colab.hex")
+    scans = [m for m in msgs if m["kind"] == "scan"]
+    assert len(scans) == 175
+    assert all(m["direction"] == "from_device" for m in scans)
+    assert all(len(m["ranges_m"]) == 541 and m["step_deg"] == 0.5 for m in scans)
+    requests = [m for m in msgs if m["direction"] == "to_device"]
+    assert requests[0]["command"] == "SetAccessMode"
+    assert "0 frames dropped" in summary
+
+
+def test_decode_garbage_and_missing_files(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(bytes(range(256)) * 40)
+    for protocol in ("nmea", "mip", "cola"):
+        r = run_cli("decode", protocol, str(junk), "--json")
+        assert r.returncode == 0 and "Traceback" not in r.stderr
+        assert "junk.bin" in r.stderr
+    r = run_cli("decode", "mip", str(tmp_path / "none.bin"))
+    assert r.returncode != 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
