@@ -172,6 +172,14 @@ def test_current_uses_magnitudes() -> None:
     assert c.cost("current") == pytest.approx(9.0)
 
 
+def test_current_mean_does_not_depend_on_sample_order() -> None:
+    """Exact sums: a plain left-to-right sum would lose the small samples in one order only."""
+    ms = [motor(1.0, 1e16, 1e16), motor(2.0, 1.0, 1.0), motor(3.0, 1.0, 1.0)]
+    a = segment_costs(ms, [], [], 0.0, 5.0, ALL, P)
+    b = segment_costs(ms[::-1], [], [], 0.0, 5.0, ALL, P)
+    assert a == b and a.current.c_avg == (1e16 + 2.0) / 3
+
+
 def test_non_finite_currents_are_skipped_and_counted() -> None:
     c = segment_costs([motor(1.0, float("nan"), 0.5), motor(2.0, 0.2, 0.2)], [], [], 0.0, 3.0,
                       ("current",), P)

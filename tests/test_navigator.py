@@ -191,8 +191,10 @@ def _driving(bearing: float) -> Navigator:
 @pytest.mark.parametrize("offset_deg, omega", [
     (30.0, NAV.steer_rate),  # heading clockwise of the bearing: error < 0, turn left
     (-30.0, -NAV.steer_rate),
-    (10.0, 0.0),  # inside pi/12: straight
-    (-10.0, 0.0),
+    (16.0, NAV.steer_rate),  # just outside pi/12 = 15 deg
+    (-16.0, -NAV.steer_rate),
+    (14.0, 0.0),  # inside pi/12: straight
+    (-14.0, 0.0),
 ])
 def test_drive_steering_sign(bearing_deg: float, offset_deg: float, omega: float) -> None:
     b = math.radians(bearing_deg)
@@ -417,3 +419,49 @@ def test_pause_resume_abort() -> None:
     assert [type(e) for e in out.events] == [Aborted] and nav.mode is Mode.ABORTED
     out = nav.step(robot(4 * DT, 0, 0, 0), 4 * DT)
     assert not out.events and out.command.v == 0.0 and nav.done
+
+
+# ----------------------------------------------------------------------------------------------
+# properties
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0)), min_size=1,
+                max_size=4),
+       st.floats(0.0, 2 * math.pi, exclude_max=True))
+def test_toy_loop_finishes_any_short_path(wps: list[tuple[float, float]], h0: float) -> None:
+    nav = Navigator(NAV, OBS, wps, 0.0)
+    log = Toy(nav, heading=h0).run(max_s=400.0)
+    assert nav.mode is Mode.FINISHED
+    arrived = [e.index for _, o in log for e in o.events if isinstance(e, Arrived)]
+    assert arrived == list(range(len(wps)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans()),
+                min_size=1, max_size=40))
+def test_zero_command_exactly_when_stale_or_paused(
+    ticks: list[tuple[bool, bool, bool, bool]],
+) -> None:
+    nav = Navigator(NAV, OBS, [(0.0, 1000.0)], 0.0)
+    was_stale = False
+    prev_stale: tuple[str, ...] = ()
+    for k, (pos_ok, head_ok, mot_ok, paused) in enumerate(ticks):
+        now = tick(k)
+        s = robot(now, 0.0, 0.0, 0.0)
+        s = replace(s, position=s.position if pos_ok else None,
+                    heading=s.heading if head_ok else None,
+                    motors=s.motors if mot_ok else None)
+        if paused:
+            nav.pause()
+        else:
+            nav.resume()
+        out = nav.step(s, now)
+        stale = not (pos_ok and head_ok and mot_ok)
+        held = stale or paused
+        assert (out.command.v == 0.0) is held
+        assert out.command.omega == 0.0
+        assert any(isinstance(e, Stale) for e in out.events) is (
+            stale and out.status.stale != prev_stale)
+        assert any(isinstance(e, Resumed) for e in out.events) is (was_stale and not stale)
+        was_stale, prev_stale = stale, out.status.stale
