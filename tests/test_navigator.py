@@ -426,10 +426,13 @@ def test_pause_resume_abort() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0)), min_size=1,
+@given(st.lists(st.tuples(st.floats(-10.0, 10.0), st.floats(-10.0, 10.0)), min_size=1,
                 max_size=4),
        st.floats(0.0, 2 * math.pi, exclude_max=True))
-def test_toy_loop_finishes_any_short_path(wps: list[tuple[float, float]], h0: float) -> None:
+def test_toy_loop_finishes_any_short_path(steps: list[tuple[float, float]], h0: float) -> None:
+    """Legs of at most 14.1 m: 28 s of driving plus at most 4.2 s of rotation, within 45 s."""
+    wps = [(sum(e for e, _ in steps[:k + 1]), sum(n for _, n in steps[:k + 1]))
+           for k in range(len(steps))]
     nav = Navigator(NAV, OBS, wps, 0.0)
     log = Toy(nav, heading=h0).run(max_s=400.0)
     assert nav.mode is Mode.FINISHED
