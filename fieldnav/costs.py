@@ -78,7 +78,8 @@ def obstacle_in_scan(scan: ScanSample, params: ObstacleCostParams) -> ObstacleHi
     strictly between ``min_range`` and ``max_range``.
 
     "Adjacent" means adjacent in the scan's array order (the LiDAR's beam order); a beam outside
-    the FOV, without a return (0), NaN or out of range breaks a run. Among several qualifying runs
+    the FOV, without a return (0), NaN or out of range breaks a run. Angles are taken modulo
+    2 pi (reported in (-pi, pi]). Among several qualifying runs
     the longest is reported; ties go to the run whose middle beam is closest to straight ahead
     (smallest ``|angle|``), then to the lowest index.
     """
@@ -88,6 +89,11 @@ def obstacle_in_scan(scan: ScanSample, params: ObstacleCostParams) -> ObstacleHi
         raise ValueError(
             f"scan at t={scan.t}: {ranges.shape} ranges for {angles.shape} angles"
         )
+    # a rotated mounting may give angles beyond +-pi (e.g. 45..405 deg): wrap those only, so
+    # ordinary angles stay bit-exact
+    big = np.abs(angles) > math.pi
+    if big.any():
+        angles = np.where(big, np.mod(angles + math.pi, 2.0 * math.pi) - math.pi, angles)
     half = math.radians(params.fov_deg) / 2.0 + _FOV_EPS
     with np.errstate(invalid="ignore"):
         mask = (np.abs(angles) <= half) & (ranges > params.min_range) & (ranges < params.max_range)

@@ -84,6 +84,18 @@ def test_only_beams_inside_the_front_fov_count() -> None:
     assert obstacle_in_scan(scan(0.0, ((*beams(-10.0, 30), 0.5),)), narrow) is None
 
 
+def test_angles_beyond_pi_are_wrapped() -> None:
+    """A LiDAR mounted backwards: robot-frame angles 45..405 deg, the front at 360 deg."""
+    s = scan(0.0, ((*beams(10.0, 20), 0.5),))
+    turned = ScanSample(0.0, s.ranges_m, s.angles_rad + 2 * math.pi)
+    hit = obstacle_in_scan(turned, OBS)
+    ref = obstacle_in_scan(s, OBS)
+    assert hit is not None and ref is not None and (hit.start, hit.stop) == (ref.start, ref.stop)
+    assert hit.angle == pytest.approx(ref.angle) and hit.side == "left"
+    back = ScanSample(0.0, s.ranges_m, s.angles_rad - 2 * math.pi)
+    assert obstacle_in_scan(back, OBS) is not None
+
+
 def test_a_gap_breaks_a_run() -> None:
     s = scan(0.0, ((*beams(0.0, 20), 0.5),))
     s.ranges_m[np.argmin(np.abs(ANGLES - math.radians(5.0)))] = 0.0  # no return
