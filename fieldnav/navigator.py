@@ -17,9 +17,9 @@ Decisions where SPEC 8 is silent:
   pause) are excluded, because then the robot is held still on purpose rather than stuck. An
   interval between two ticks is attributed to the state of the earlier tick. Avoidance time
   counts. The timeout fires on the first tick where active time >= ``waypoint_timeout``.
-- Stale inputs (``RobotState.stale``) give a zero command on the same tick and ``Stale(inputs)``
-  (again whenever the set of stale inputs changes); ``Resumed`` when all are fresh again, and the
-  robot carries on in the phase it was in (rotate or drive).
+- Stale inputs (``RobotState.stale``, plus a non-finite position or heading) give a zero command
+  on the same tick and ``Stale(inputs)`` (again whenever the set of stale inputs changes);
+  ``Resumed`` when all are fresh again, and the robot carries on in the phase it was in.
 - Avoidance acts only while driving (in-place rotation has no forward motion to stop), on the
   latest scan if it is no older than ``stale_after`` (an old scan says nothing about now; the
   LiDAR is not one of SPEC 8's safety inputs). The turn direction is chosen when an episode
@@ -209,6 +209,7 @@ class Navigator:
 
     @property
     def mode(self) -> Mode:
+        """The terminal mode, else the phase (rotate/drive); ``NavStatus.mode`` has the rest."""
         return self._terminal if self._terminal is not None else self._phase
 
     # the control tick ----------------------------------------------------------------------
@@ -232,7 +233,7 @@ class Navigator:
             return self._out(now, 0.0, 0.0, events, self._terminal, None, None, False)
 
         # safety first: stale inputs stop the robot on this very tick
-        stale = tuple(state.stale(now, p.stale_after))
+        stale = tuple(self._stale_inputs(state, now))
         if stale != self._stale:
             events.append(Stale(stale, now) if stale else Resumed(now))
             self._stale = stale
@@ -308,6 +309,17 @@ class Navigator:
         return self._out(now, p.speed, omega, events, Mode.DRIVE, dist, error, hit is not None)
 
     # helpers -------------------------------------------------------------------------------
+
+    def _stale_inputs(self, state: RobotState, now: float) -> list[str]:
+        """``RobotState.stale``, plus a non-finite position or heading (a broken sample)."""
+        out = state.stale(now, self.params.stale_after)
+        pos, head = state.position, state.heading
+        if ("position" not in out and pos is not None
+                and not (math.isfinite(pos.east) and math.isfinite(pos.north))):
+            out.insert(0, "position")
+        if "heading" not in out and head is not None and not math.isfinite(head.heading):
+            out.insert(1 if "position" in out else 0, "heading")
+        return out
 
     def _fresh_hit(self, state: RobotState, now: float) -> ObstacleHit | None:
         """Obstacle test on the latest scan if it is fresh (cached per scan object)."""

@@ -288,6 +288,8 @@ def _stale_variants(t: float) -> dict[str, RobotState]:
         "heading-old": replace(fresh, heading=HeadingSample(old, 0.0)),
         "motors-missing": replace(fresh, motors=None),
         "motors-old": replace(fresh, motors=MotorSample(old, 0.2, 0.2)),
+        "position-nan": replace(fresh, position=PositionSample(t, math.nan, 0.0, True)),
+        "heading-nan": replace(fresh, heading=HeadingSample(t, math.nan)),
     }
 
 
