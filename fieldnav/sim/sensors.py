@@ -49,7 +49,7 @@ HIT_NONE, HIT_SOLID, HIT_FOLIAGE, HIT_GROUND = 0, 1, 2, 3
 
 def _march_py(
     ox: float, oy: float, oz: float, dx: float, dy: float, dz: float,
-    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any,
+    top: Any, height: Any, smooth: Any, cf: int, pyr: Any, radii: Any,
     inv_blocks: Any, tslope: Any, x0: float, y0: float, res: float, rmin: float, rmax: float,
 ) -> tuple[float, int]:
     """Distance along one beam to the ground or to vegetation above the beam, and what it hit.
@@ -89,7 +89,7 @@ def _march_py(
         while q >= 0:
             bi = int(fy * inv_blocks[q])
             bj = int(fx * inv_blocks[q])
-            if cs - radii[q] * (down + smax[q, bi, bj]) > dmax[q, bi, bj]:
+            if cs - radii[q] * (down + pyr[q, bi, bj, 1]) > pyr[q, bi, bj, 0]:
                 s += radii[q]
                 lvl = q
                 stepped = True
@@ -129,8 +129,8 @@ _march = numba.njit(cache=True, error_model="numpy")(_march_py)
 
 def _cast_py(
     ox: float, oy: float, oz: float, ux: Any, uy: Any, uz: Any,
-    cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, dmax: Any,
-    smax: Any, radii: Any, inv_blocks: Any, tslope: Any,
+    cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, pyr: Any,
+    radii: Any, inv_blocks: Any, tslope: Any,
     x0: float, y0: float, res: float, rmin: float, rmax: float, out: Any, kind: Any,
 ) -> None:
     """All beams: march every 4th beam over the terrain and fill the beams between by
@@ -140,7 +140,7 @@ def _cast_py(
     stride = 4
     b = 0
     while True:
-        r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, dmax, smax,
+        r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, pyr,
                         radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
         out[b] = r_
         kind[b] = k_
@@ -160,7 +160,7 @@ def _cast_py(
                 kind[m] = kind[a]
             else:
                 r_, k_ = _march(ox, oy, oz, ux[m], uy[m], uz[m], top, height, smooth, cf,
-                                dmax, smax, radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
+                                pyr, radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
                 out[m] = r_
                 kind[m] = k_
         a = e
@@ -216,6 +216,9 @@ class LidarModel:
         self._uz = np.zeros(n)
         self._cf = round(world.raster.smooth_res / world.raster.res)
         self._inv_blocks = 1.0 / world.raster.step_block.astype(np.float64)
+        # detail and slope bounds side by side: one cache line per lookup
+        self._pyr = np.ascontiguousarray(np.stack(
+            (world.raster.detail_max, world.raster.slope_max), axis=-1))
 
     def scan(self, pose: JackalState, t: float, rng: np.random.Generator,
              with_kind: bool = False) -> Any:
@@ -242,7 +245,7 @@ class LidarModel:
         kind = np.empty(p.beams, dtype=np.int64)
         _scan(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz,
               ox, oy, oz, c[0], c[1], c[2], r.top, r.height, r.smooth, self._cf,
-              r.detail_max, r.slope_max, r.step_radius, self._inv_blocks, r.top_slope,
+              self._pyr, r.step_radius, self._inv_blocks, r.top_slope,
               r.x0, r.y0, r.res, p.range_min_m, p.range_max_m, self._out, self._kind,
               rng.standard_normal(p.beams), rng.standard_exponential(p.beams),
               p.range_noise_m, p.foliage_depth_m, ranges, kind)
@@ -288,14 +291,14 @@ _finish = numba.njit(cache=True)(_finish_py)
 def _scan_py(
     f: Any, l_: Any, cth: float, sth: float, cph: float, sph: float, sy: float, cy: float,
     ux: Any, uy: Any, uz: Any, ox: float, oy: float, oz: float, cx: Any, ccy: Any, cr: Any,
-    top: Any, height: Any, smooth: Any, cf: int, dmax: Any, smax: Any, radii: Any,
+    top: Any, height: Any, smooth: Any, cf: int, pyr: Any, radii: Any,
     inv_blocks: Any, tslope: Any, x0: float, y0: float, res: float, rmin: float, rmax: float,
     out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliage: float, ranges: Any,
     kinds: Any,
 ) -> None:
     """One call per scan (dispatch is not free): directions, casting, noise and limits."""
     _directions(f, l_, cth, sth, cph, sph, sy, cy, ux, uy, uz)
-    _cast(ox, oy, oz, ux, uy, uz, cx, ccy, cr, top, height, smooth, cf, dmax, smax,
+    _cast(ox, oy, oz, ux, uy, uz, cx, ccy, cr, top, height, smooth, cf, pyr,
           radii, inv_blocks, tslope, x0, y0, res, rmin, rmax, out, kind)
     _finish(out, kind, normal, expo, sigma, foliage, rmin, rmax, ranges, kinds)
 

@@ -4,6 +4,34 @@ Coordinates are local east/north metres about the site datum (waypoint cell (0, 
 Exact geometry (`surface_at`, `height_at`, ...) is vectorised numpy for tests and tools; the hot
 loops of the physics and the LiDAR use rasters of the same geometry (`World.raster`, 0.1 m cells)
 built once, lazily, so that a simulated second costs microseconds, not milliseconds.
+
+The `sim:` section (every length in metres, currents in amperes)::
+
+    surfaces:                        # name -> how it drives and whether the LiDAR sees it
+      grass: {current_a: 0.115,      # per-side rolling current at 0.5 m/s on the flat
+              current_noise_a: 0.02, # sd of the per-sample current noise (default 0)
+              traversability: free,  # free | slow | impassable (default free)
+              speed_factor: 1.0,     # ground speed / wheel speed when slow (0 < f <= 1)
+              lidar_height_m: 0.08,  # vegetation height; seen if above scan_plane_height_m
+              color: "#7fb55a"}      # optional, for `fieldnav sim show`
+    default_surface: grass
+    regions:                         # later entries win
+      - {type: polygon, surface: S, points: [[x, y], ...]}         # >= 3 points
+      - {type: circle, surface: S, x: X, y: Y, radius: R}
+      - {type: road, surface: S, points: [[x, y], ...], width: W}  # polyline, >= 2 points
+    obstacles:
+      trees: [{x: X, y: Y, radius: R, height: H}]   # trunks: block the robot, seen by LiDAR
+    relief:
+      hills: [{x: X, y: Y, sigma: S, height: H}]    # Gaussian; height < 0 makes a pit
+      crevasses: [{points: [[x, y], ...], depth: D, width: W}]  # ditches, cos^2 profile
+    pedestrians:                     # moving cylinders, a pure function of time
+      - {path: [[x, y], ...], speed_mps: 1.2, radius: 0.25, mode: bounce | loop,
+         offset_s: 0, every_s: 150, visible_s: 40}   # optional: "comes by now and then"
+    scan_plane_height_m: 0.3         # optional: the LiDAR mount height used for visibility
+    raster_res_m: 0.1                # optional
+    extent: [xmin, ymin, xmax, ymax] # optional: the simulated area (default: features + 15 m)
+
+A site's `sim:` mapping becomes a World with `world_from_mapping(site.sim, site.source)`.
 """
 
 from __future__ import annotations
