@@ -23,6 +23,8 @@ class EdgeChange:
     edge: int
     before: float
     after: float
+    trace: float  # the eligibility used
+    cost: float  # the observed cost the weight moved towards
 
 
 def eprop_update(
@@ -69,5 +71,5 @@ def eprop_update(
                 after = before + delta * float(trace) * (float(c) - before)
                 row[e] = after
                 if after != before:
-                    changes.append(EdgeChange(m_name, e, before, after))
+                    changes.append(EdgeChange(m_name, e, before, after, float(trace), float(c)))
     return out, changes

@@ -85,6 +85,69 @@ class _Driver(Protocol):
 Listener = Callable[[Record], None]
 
 
+class SampleConverter:
+    """Turns decoded device messages into device-independent samples (``fieldnav.state``).
+
+    Stateful only for the IMU (the heading comes from the latest filter or AHRS angles), so the
+    robot and replay convert the same message sequence into the same samples.
+    """
+
+    def __init__(
+        self, datum: tuple[float, float], heading_offset_deg: float, lidar: LidarConfig
+    ) -> None:
+        self.datum = datum
+        self.heading_offset = math.radians(heading_offset_deg)
+        self.lidar = lidar
+        self._filter: tuple[list[float], bool] | None = None
+        self._ahrs: list[float] | None = None
+
+    def samples(self, device: str, t: float, msg: Any) -> tuple[Sample, ...]:
+        kind = getattr(msg, "kind", "")
+        if device == "gnss" and kind == "fix":
+            if msg.has_position and msg.lat is not None and msg.lon is not None:
+                e, n = (float(v) for v in to_local(msg.lat, msg.lon, self.datum))
+                hdop = float(msg.hdop) if msg.hdop is not None else float("nan")
+                return (PositionSample(t, e, n, True, hdop),)
+            return (PositionSample(t, float("nan"), float("nan"), False),)
+        if device == "imu" and kind == "mip":
+            return self._imu_samples(t, msg.descriptor_set, msg.values)
+        if device == "lidar" and kind == "scan":
+            return (self.scan_sample(t, msg.ranges_m, msg.start_angle_deg, msg.step_deg),)
+        if device == "motors" and kind == "motor_status":
+            return (MotorSample(t, msg.left_current_a, msg.right_current_a,
+                                msg.left_speed_m_s, msg.right_speed_m_s),)
+        return ()
+
+    def scan_sample(
+        self, t: float, ranges_m: Any, start_angle_deg: float, step_deg: float
+    ) -> ScanSample:
+        """Beam angles in the robot frame (0 ahead, CCW positive), from the sensor's start/step."""
+        ranges = np.asarray(ranges_m, dtype=np.float64)
+        start = float(self.lidar.robot_angles_deg([start_angle_deg])[0])
+        angles = np.deg2rad(start + step_deg * np.arange(ranges.size))
+        return ScanSample(t, ranges, angles)
+
+    def _imu_samples(self, t: float, dset: int, v: dict[str, Any]) -> tuple[Sample, ...]:
+        out: list[Sample] = []
+        if dset == 0x82 and "filter_euler_rad" in v:
+            self._filter = (list(v["filter_euler_rad"]), bool(v.get("filter_euler_valid", False)))
+        if dset == 0x80 and "euler_rad" in v:
+            self._ahrs = list(v["euler_rad"])
+        if ("filter_euler_rad" in v) or ("euler_rad" in v):
+            f_euler, f_valid = self._filter if self._filter else (None, False)
+            chosen = select_heading(f_euler, f_valid, self._ahrs)
+            if chosen is not None:
+                euler = f_euler if chosen[1] == "filter" and f_euler else self._ahrs or [0, 0, 0]
+                heading = (chosen[0] + self.heading_offset) % (2 * math.pi)
+                out.append(HeadingSample(t, heading, float(euler[0]), float(euler[1])))
+        if dset == 0x80 and "accel_g" in v and "gyro_rad_s" in v:
+            ax, ay, az = (float(x) for x in v["accel_g"])
+            gx, gy, gz = (float(x) for x in v["gyro_rad_s"])
+            # MicroStrain's frame is x forward, y right, z down; ours is x forward, y left, z up
+            out.append(ImuSample(t, (ax, -ay, -az), (gx, -gy, -gz)))
+        return tuple(out)
+
+
 class Robot:
     """Start with :meth:`start`, read :meth:`state`, drive with :meth:`command`."""
 
@@ -98,7 +161,7 @@ class Robot:
     ) -> None:
         self.config = devices
         self.datum = datum
-        self.heading_offset = math.radians(heading_offset_deg)
+        self.converter = SampleConverter(datum, heading_offset_deg, devices.lidar)
         self.clock = clock
         self.listener = listener
         self._lock = threading.Lock()
@@ -106,8 +169,6 @@ class Robot:
         self._heading: HeadingSample | None = None
         self._motors: MotorSample | None = None
         self._scan: ScanSample | None = None
-        self._filter: tuple[list[float], bool] | None = None
-        self._ahrs: list[float] | None = None
         self._drivers: dict[str, _Driver] = {}
         self._motor_driver: MotorsDriver | None = None
         self._closed = False
@@ -202,8 +263,8 @@ class Robot:
 
     # ------------------------------------------------------------------ message intake
     def _on_message(self, device: str, t: float, msg: Any, raw: bytes) -> None:
-        samples = self._samples(device, t, msg)
         with self._lock:
+            samples = self.converter.samples(device, t, msg)
             for s in samples:
                 if isinstance(s, PositionSample):
                     self._position = s
@@ -215,45 +276,6 @@ class Robot:
                     self._scan = s
         if self.listener is not None:
             self.listener(Record(device, t, msg, raw, samples))
-
-    def _samples(self, device: str, t: float, msg: Any) -> tuple[Sample, ...]:
-        kind = getattr(msg, "kind", "")
-        if device == "gnss" and kind == "fix":
-            if msg.has_position and msg.lat is not None and msg.lon is not None:
-                e, n = (float(v) for v in to_local(msg.lat, msg.lon, self.datum))
-                hdop = float(msg.hdop) if msg.hdop is not None else float("nan")
-                return (PositionSample(t, e, n, True, hdop),)
-            return (PositionSample(t, float("nan"), float("nan"), False),)
-        if device == "imu" and kind == "mip":
-            return self._imu_samples(t, msg.descriptor_set, msg.values)
-        if device == "lidar" and kind == "scan":
-            angles = np.deg2rad(self.config.lidar.robot_angles_deg(msg.angles_deg))
-            return (ScanSample(t, np.asarray(msg.ranges_m, dtype=np.float64), angles),)
-        if device == "motors" and kind == "motor_status":
-            return (MotorSample(t, msg.left_current_a, msg.right_current_a,
-                                msg.left_speed_m_s, msg.right_speed_m_s),)
-        return ()
-
-    def _imu_samples(self, t: float, dset: int, v: dict[str, Any]) -> tuple[Sample, ...]:
-        out: list[Sample] = []
-        if dset == 0x82 and "filter_euler_rad" in v:
-            self._filter = (list(v["filter_euler_rad"]), bool(v.get("filter_euler_valid", False)))
-        if dset == 0x80 and "euler_rad" in v:
-            self._ahrs = list(v["euler_rad"])
-        if ("filter_euler_rad" in v) or ("euler_rad" in v):
-            f_euler, f_valid = self._filter if self._filter else (None, False)
-            chosen = select_heading(f_euler, f_valid, self._ahrs)
-            if chosen is not None:
-                euler = f_euler if chosen[1] == "filter" and f_euler else self._ahrs or [0, 0, 0]
-                heading = (chosen[0] + self.heading_offset) % (2 * math.pi)
-                out.append(HeadingSample(t, heading, float(euler[0]), float(euler[1])))
-        if dset == 0x80 and "accel_g" in v and "gyro_rad_s" in v:
-            ax, ay, az = (float(x) for x in v["accel_g"])
-            gx, gy, gz = (float(x) for x in v["gyro_rad_s"])
-            # MicroStrain's frame is x forward, y right, z down; ours is x forward, y left, z up
-            out.append(ImuSample(t, (ax, -ay, -az), (gx, -gy, -gz)))
-        return tuple(out)
-
 
 def site_devices(site_devices_raw: dict[str, Any], source: str | Path) -> DevicesConfig:
     """The devices of a site file, with a clear error when the section is missing."""
