@@ -211,9 +211,15 @@ class LidarModel:
         n = self.params.beams
         self._out = np.zeros(n)
         self._kind = np.zeros(n, dtype=np.int64)
-        self._ux = np.zeros(n)
-        self._uy = np.zeros(n)
-        self._uz = np.zeros(n)
+        self._beams = np.ascontiguousarray(np.stack((self._f, self._l)))
+        self._work = np.zeros((3, n))  # beam directions in the world (x, y, z)
+        ras = world.raster
+        p = self.params
+        # scalars for the kernel: [0:6] trig of the pose, [6:9] origin, then the constants
+        self._sc = np.array([0, 0, 0, 0, 0, 0, 0, 0, 0,
+                             round(ras.smooth_res / ras.res), ras.x0, ras.y0, ras.res,
+                             p.range_min_m, p.range_max_m, p.range_noise_m, p.foliage_depth_m],
+                            dtype=np.float64)
         self._cf = round(world.raster.smooth_res / world.raster.res)
         self._inv_blocks = 1.0 / world.raster.step_block.astype(np.float64)
         # detail and slope bounds side by side: one cache line per lookup
@@ -243,12 +249,13 @@ class LidarModel:
                 c = np.ascontiguousarray(np.vstack((self._trees, peds)).T)
         ranges = np.empty(p.beams)
         kind = np.empty(p.beams, dtype=np.int64)
-        _scan(self._f, self._l, cth, sth, cph, sph, sy, cy, self._ux, self._uy, self._uz,
-              ox, oy, oz, c[0], c[1], c[2], r.top, r.height, r.smooth, self._cf,
-              self._pyr, r.step_radius, self._inv_blocks, r.top_slope,
-              r.x0, r.y0, r.res, p.range_min_m, p.range_max_m, self._out, self._kind,
-              rng.standard_normal(p.beams), rng.standard_exponential(p.beams),
-              p.range_noise_m, p.foliage_depth_m, ranges, kind)
+        sc = self._sc
+        sc[0], sc[1], sc[2], sc[3], sc[4], sc[5] = cth, sth, cph, sph, sy, cy
+        sc[6], sc[7], sc[8] = ox, oy, oz
+        seed = rng.bit_generator.random_raw() & 0xFFFFFFFF
+        _scan(self._beams, self._work, sc, c[0], c[1], c[2], r.top, r.height, r.smooth,
+              self._pyr, r.step_radius, self._inv_blocks, r.top_slope, self._out, self._kind,
+              seed, ranges, kind)
         if with_kind:
             return ranges, kind
         return ranges
@@ -268,16 +275,21 @@ def _directions_py(f: Any, l_: Any, cth: float, sth: float, cph: float, sph: flo
 _directions = numba.njit(cache=True)(_directions_py)
 
 
-def _finish_py(out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliage: float,
+def _finish_py(out: Any, kind: Any, seed: int, sigma: float, foliage: float,
                rmin: float, rmax: float, ranges: Any, kinds: Any) -> None:
-    """Add range noise (and foliage penetration), then apply the sensor's range limits."""
+    """Add range noise (and foliage penetration), then apply the sensor's range limits.
+
+    The noise comes from numba's generator seeded per scan from the caller's Generator: the
+    same seed gives the same scans, and no draws are wasted on beams without a return.
+    """
+    np.random.seed(seed)
     for b in range(out.shape[0]):
         k = kind[b]
         r = 0.0
         if k != HIT_NONE:
-            r = out[b] + sigma * normal[b]
+            r = out[b] + sigma * np.random.standard_normal()
             if k == HIT_FOLIAGE:
-                r += foliage * expo[b]
+                r += foliage * np.random.exponential(1.0)
             if r < rmin or r > rmax:
                 r = 0.0
                 k = HIT_NONE
@@ -289,18 +301,18 @@ _finish = numba.njit(cache=True)(_finish_py)
 
 
 def _scan_py(
-    f: Any, l_: Any, cth: float, sth: float, cph: float, sph: float, sy: float, cy: float,
-    ux: Any, uy: Any, uz: Any, ox: float, oy: float, oz: float, cx: Any, ccy: Any, cr: Any,
-    top: Any, height: Any, smooth: Any, cf: int, pyr: Any, radii: Any,
-    inv_blocks: Any, tslope: Any, x0: float, y0: float, res: float, rmin: float, rmax: float,
-    out: Any, kind: Any, normal: Any, expo: Any, sigma: float, foliage: float, ranges: Any,
-    kinds: Any,
+    beams: Any, work: Any, sc: Any, cx: Any, ccy: Any, cr: Any, top: Any, height: Any,
+    smooth: Any, pyr: Any, radii: Any, inv_blocks: Any, tslope: Any, out: Any, kind: Any,
+    seed: int, ranges: Any, kinds: Any,
 ) -> None:
-    """One call per scan (dispatch is not free): directions, casting, noise and limits."""
-    _directions(f, l_, cth, sth, cph, sph, sy, cy, ux, uy, uz)
-    _cast(ox, oy, oz, ux, uy, uz, cx, ccy, cr, top, height, smooth, cf, pyr,
-          radii, inv_blocks, tslope, x0, y0, res, rmin, rmax, out, kind)
-    _finish(out, kind, normal, expo, sigma, foliage, rmin, rmax, ranges, kinds)
+    """One call per scan with few arguments (dispatch costs per argument): directions,
+    casting, noise and limits. `sc` packs the scalars, see LidarModel.scan."""
+    _directions(beams[0], beams[1], sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], work[0],
+                work[1], work[2])
+    _cast(sc[6], sc[7], sc[8], work[0], work[1], work[2], cx, ccy, cr, top, height, smooth,
+          int(sc[9]), pyr, radii, inv_blocks, tslope, sc[10], sc[11], sc[12], sc[13], sc[14],
+          out, kind)
+    _finish(out, kind, seed, sc[15], sc[16], sc[13], sc[14], ranges, kinds)
 
 
 _scan = numba.njit(cache=True)(_scan_py)
