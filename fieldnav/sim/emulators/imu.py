@@ -1,0 +1,195 @@
+"""MicroStrain 3DM-GX5 emulator: MIP commands with ACK/NACK, 0x80 and 0x82 data streams.
+
+It powers up idle with empty message formats (so nothing streams until the host has configured
+it and sent *resume*), answers every command in the command's descriptor set with an ACK/NACK
+field (0 ok, 1 unknown command, 3 invalid parameter), and streams only enabled streams with the
+configured fields, each at base rate / decimation (IMU base 1000 Hz, filter base 500 Hz).
+Fields due at the same base tick share one packet, in the configured order.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+
+from fieldnav.devices.mip import (
+    FIELDS,
+    SET_3DM,
+    SET_BASE,
+    SET_FILTER,
+    SET_IMU,
+    STREAM_FILTER,
+    STREAM_GNSS,
+    STREAM_IMU,
+    MipCommand,
+    MipDecoder,
+    encode_ack,
+    encode_packet,
+)
+from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
+from fieldnav.sim.sensors import G, ImuModel, ImuParams, ImuSample
+
+ACK_OK, NACK_UNKNOWN, NACK_PARAM = 0, 1, 3
+SHARED = -1
+FORMAT_REPLY = {SET_IMU: 0x81, SET_FILTER: 0x82}
+STREAM_OF_SET = {SET_IMU: STREAM_IMU, SET_FILTER: STREAM_FILTER}
+GPS_WEEK = 2421  # the week of the simulated start date (June 2026)
+
+
+class ImuEmulator(SerialEmulator):
+    def __init__(self, clock: SimClock, rng: np.random.Generator, *,
+                 heading_offset_deg: float = 0.0, params: ImuParams | None = None,
+                 imu_base_hz: int = 1000, filter_base_hz: int = 500,
+                 filter_valid_after_s: float = 0.5, tick_s: float = 0.01,
+                 record: bool = False) -> None:
+        super().__init__(clock, "imu", record)
+        self.rng = rng
+        self.model = ImuModel(params, heading_offset_deg)
+        self.base_hz = {SET_IMU: imu_base_hz, SET_FILTER: filter_base_hz}
+        self.filter_valid_after_s = filter_valid_after_s
+        self.tick_s = tick_s
+        self.decoder = MipDecoder()
+        self.commands: list[str] = []  # names of the commands received, in order
+        self.packets = 0
+        self._reset()
+
+    def _reset(self) -> None:
+        self.idle = True
+        self.formats: dict[int, list[tuple[int, int]]] = {SET_IMU: [], SET_FILTER: []}
+        self.enabled = {STREAM_IMU: True, STREAM_GNSS: False, STREAM_FILTER: True}
+        self.resumed_at: float | None = None
+        self._last_tick: dict[int, int] = {}
+
+    # -- commands -------------------------------------------------------------------------------
+    def on_host_bytes(self, t: float, data: bytes) -> None:
+        out = b""
+        for msg in self.decoder.feed(data):
+            if isinstance(msg, MipCommand):
+                out += self._command(t, msg)
+        self.send(out)
+
+    def _command(self, t: float, cmd: MipCommand) -> bytes:
+        dset, desc = cmd.descriptor_set, cmd.descriptor
+        data = cmd.fields[0].data if cmd.fields else b""
+        self.commands.append(cmd.name)
+        extra: list[tuple[int, bytes]] = []
+        code = ACK_OK
+        if dset == SET_BASE and desc in (0x01, 0x03):
+            pass  # ping, device info (no info block: the driver does not ask)
+        elif dset == SET_BASE and desc == 0x02:
+            self.idle = True
+        elif dset == SET_BASE and desc == 0x06:
+            if self.idle:
+                self.idle = False
+                self.resumed_at = t
+                self._last_tick = {}
+        elif dset == SET_BASE and desc == 0x7E:
+            self._reset()
+        elif dset == SET_3DM and desc in (0x08, 0x0A):
+            target = SET_IMU if desc == 0x08 else SET_FILTER
+            code, reply = self._format(target, data)
+            extra = reply
+        elif dset == SET_3DM and desc == 0x0F:
+            if len(data) < 2 or data[1] not in self.formats:
+                code = NACK_PARAM
+            else:
+                code, extra = self._format(data[1], data[:1] + data[2:])
+        elif dset == SET_3DM and desc == 0x11:
+            if len(data) != 3 or data[0] not in (1, 2, 3, 4, 5) or data[1] not in self.enabled:
+                code = NACK_PARAM
+            elif data[0] == 1:
+                self.enabled[data[1]] = bool(data[2])
+            elif data[0] == 2:
+                extra = [(0x85, bytes((data[1], int(self.enabled[data[1]]))))]
+        elif dset == SET_3DM and desc == 0x30:
+            pass
+        else:
+            code = NACK_UNKNOWN
+        return encode_ack(dset, desc, code, extra)
+
+    def _format(self, target: int, data: bytes) -> tuple[int, list[tuple[int, bytes]]]:
+        """``function | count | count x (descriptor u8, decimation u16)``."""
+        if not data or data[0] not in (1, 2, 3, 4, 5):
+            return NACK_PARAM, []
+        function = data[0]
+        if function == 2:
+            fmt = self.formats[target]
+            body = bytes((len(fmt),)) + b"".join(struct.pack(">BH", d, n) for d, n in fmt)
+            return ACK_OK, [(FORMAT_REPLY[target], body)]
+        if function != 1:
+            return ACK_OK, []
+        if len(data) < 2 or len(data) != 2 + 3 * data[1]:
+            return NACK_PARAM, []
+        entries = []
+        for k in range(data[1]):
+            desc, dec = struct.unpack_from(">BH", data, 2 + 3 * k)
+            known = (target, desc) in FIELDS or (SHARED, desc) in FIELDS
+            if not known or dec < 1:
+                return NACK_PARAM, []
+            entries.append((desc, dec))
+        self.formats[target] = entries
+        return ACK_OK, []
+
+    # -- data -----------------------------------------------------------------------------------
+    def step(self, t: float, world: WorldSnapshot) -> None:
+        if self.idle:
+            return
+        sample: ImuSample | None = None
+        out = b""
+        for dset, stream in STREAM_OF_SET.items():
+            fmt = self.formats[dset]
+            if not fmt or not self.enabled[stream]:
+                continue
+            base = self.base_hz[dset]
+            k1 = round(t * base)
+            k0 = self._last_tick.get(dset, k1 - round(self.tick_s * base))
+            self._last_tick[dset] = k1
+            for k in range(k0 + 1, k1 + 1):
+                due = [d for d, dec in fmt if k % dec == 0]
+                if not due:
+                    continue
+                if sample is None:
+                    sample = self.model.sample(world.state, t, self.rng)
+                out += self._packet(dset, due, sample, k / base, t)
+                self.packets += 1
+        self.send(out)
+
+    def _packet(self, dset: int, due: list[int], s: ImuSample, tk: float, t: float) -> bytes:
+        fields = []
+        valid = self.resumed_at is not None and t - self.resumed_at >= self.filter_valid_after_s
+        for desc in due:
+            spec = FIELDS.get((dset, desc)) or FIELDS[(SHARED, desc)]
+            st = spec[0]
+            if desc == 0xD5:
+                vals: tuple[float | int, ...] = (round(tk * 1e9),)
+            elif desc == 0xD6:
+                vals = (round(1e9 / self.base_hz[dset]),)
+            elif desc in (0xD3, 0x12, 0x11):
+                vals = (tk % 604800.0, GPS_WEEK, 0)
+            elif dset == SET_IMU:
+                if desc == 0x04:
+                    vals = tuple(a / G for a in s.accel_mps2)
+                elif desc == 0x05:
+                    vals = s.gyro_radps
+                elif desc == 0x06:
+                    vals = s.mag_gauss
+                elif desc == 0x0A:
+                    vals = s.quaternion()
+                else:  # 0x0C Euler
+                    vals = (s.roll, s.pitch, s.yaw)
+            elif desc == 0x05:
+                vals = (s.roll, s.pitch, s.yaw, int(valid))
+            elif desc == 0x03:
+                vals = (*s.quaternion(), int(valid))
+            else:  # 0x10 status: state (2 = running, 1 = initialising), dynamics, flags
+                vals = (2 if valid else 1, 1, 0)
+            fields.append((desc, st.pack(*vals)))
+        return encode_packet(dset, fields)
+
+
+def heading_of(yaw_rad: float, heading_offset_deg: float) -> float:
+    """The compass heading (rad, [0, 2 pi)) the navigator derives from an IMU yaw."""
+    return (yaw_rad + math.radians(heading_offset_deg)) % (2 * math.pi)

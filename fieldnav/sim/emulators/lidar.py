@@ -1,0 +1,240 @@
+"""SICK LMS111 emulator: a CoLa A or B TCP server on 127.0.0.1 with the sensor's start-up states.
+
+Requests are answered at once on the connection's own thread (their answers depend only on the
+request and the frozen simulated time), as the sensor does: log in, scan config, start
+measurement (STlms reports 7 "ready" ``warmup_s`` simulated seconds later), Run, stream on/off,
+one scan. Scans are streamed by the runtime at 50 Hz while the client has streaming enabled.
+One client at a time: a new connection replaces the old one, like the sensor's single CoLa port.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+from typing import Any
+
+import numpy as np
+
+from fieldnav.devices.base import CodecError
+from fieldnav.devices.cola import (
+    LOGIN_PASSWORD_AUTHORIZED_CLIENT,
+    SCAN_NAME,
+    STLMS_READY,
+    ColaDecoder,
+    Framing,
+    Reply,
+    Scan,
+    encode,
+)
+from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.base import Link, WorldSnapshot
+from fieldnav.sim.sensors import LidarModel, LidarParams
+from fieldnav.sim.world import World
+
+STLMS_BUSY = 5  # "in preparation"
+MAINTENANCE_HASH = 0xB21ACE26  # the documented hash of "main" (user level 2)
+PASSWORDS = {3: LOGIN_PASSWORD_AUTHORIZED_CLIENT, 2: MAINTENANCE_HASH}
+
+
+class _Connection:
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.lock = threading.Lock()
+        self.logged_in = False
+        self.streaming = False
+        self.closed = False
+
+
+class LidarEmulator:
+    def __init__(self, clock: SimClock, world: World, rng: np.random.Generator, *,
+                 framing: Framing = "b", params: LidarParams | None = None,
+                 rate_hz: float = 50.0, warmup_s: float = 0.4, record: bool = False) -> None:
+        self.name = "lidar"
+        self.clock = clock
+        self.framing: Framing = framing
+        self.rng = rng
+        self.model = LidarModel(world, params)
+        self.rate_hz = rate_hz
+        self.warmup_s = warmup_s
+        self.link = Link(clock, "lidar")
+        self.record: bytearray | None = bytearray() if record else None
+        self._record_lock = threading.Lock()
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = int(self.server.getsockname()[1])
+        self._conn: _Connection | None = None
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
+        self.measuring_since: float | None = None
+        self.running = False  # left configuration mode with 'Run'
+        self.scans = 0
+        self.telegrams = 0
+        self.connections = 0
+        self.last_ranges: np.ndarray[Any, Any] | None = None
+        self.link.active = self._active
+        t = threading.Thread(target=self._accept, name="fieldnav-sim-lidar-accept", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _active(self) -> bool:
+        c = self._conn
+        return c is not None and not c.closed
+
+    # -- connections ----------------------------------------------------------------------------
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sock, _ = self.server.accept()
+            except OSError:
+                return
+            if self._stop.is_set():
+                sock.close()
+                return
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn = _Connection(sock)
+            old, self._conn = self._conn, conn
+            if old is not None:
+                self._close_conn(old)
+            self.connections += 1
+            self.link.rebase()
+            t = threading.Thread(target=self._serve, args=(conn,),
+                                 name="fieldnav-sim-lidar-conn", daemon=True)
+            t.start()
+            self._threads = [x for x in self._threads if x.is_alive()] + [t]
+
+    def _serve(self, conn: _Connection) -> None:
+        decoder = ColaDecoder(self.framing)
+        while not self._stop.is_set() and not conn.closed:
+            try:
+                data = conn.sock.recv(65536)
+            except OSError:
+                break
+            if not data:
+                break
+            for msg in decoder.feed(data):
+                if isinstance(msg, Reply) and msg.is_request:
+                    self._answer(conn, msg)
+        self._close_conn(conn)
+
+    def _close_conn(self, conn: _Connection) -> None:
+        with conn.lock:
+            if conn.closed:
+                return
+            conn.closed = True
+            conn.streaming = False
+        with contextlib.suppress(OSError):
+            conn.sock.shutdown(socket.SHUT_RDWR)
+        conn.sock.close()
+        with self.clock.cond:
+            self.clock.cond.notify_all()
+
+    def _send(self, conn: _Connection, data: bytes) -> None:
+        with conn.lock:
+            if conn.closed:
+                return
+            if conn is self._conn:
+                self.link.add_sent(len(data))
+            if self.record is not None:
+                with self._record_lock:
+                    self.record += data
+            try:
+                conn.sock.sendall(data)
+            except OSError:
+                if conn is self._conn:
+                    self.link.add_sent(-len(data))
+
+    # -- requests -------------------------------------------------------------------------------
+    def _answer(self, conn: _Connection, req: Reply) -> None:
+        now = self.clock.now()
+        m, name, p = req.method, req.name, req.params
+        reply: Reply | Scan
+        if (m, name) == ("sMN", "SetAccessMode"):
+            ok = PASSWORDS.get(int(p.get("user_level", -1))) == p.get("password_hash")
+            conn.logged_in = conn.logged_in or ok
+            reply = Reply("sAN", name, {"success": int(ok)})
+        elif (m, name) == ("sRN", "LMPscancfg"):
+            lp = self.model.params
+            reply = Reply("sRA", name, {
+                "scan_frequency": round(self.rate_hz * 100),
+                "sectors": [{"resolution": round(lp.step_deg * 10000),
+                             "start_angle": round(lp.start_deg * 10000),
+                             "stop_angle": round((lp.start_deg + lp.step_deg * (lp.beams - 1))
+                                                 * 10000)}]})
+        elif (m, name) == ("sMN", "LMCstartmeas"):
+            if not conn.logged_in:
+                reply = self._error(2)  # access denied
+            else:
+                if self.measuring_since is None:
+                    self.measuring_since = now
+                reply = Reply("sAN", name, {"error_code": 0})
+        elif (m, name) == ("sMN", "LMCstopmeas"):
+            self.measuring_since = None
+            self.running = False
+            reply = Reply("sAN", name, {"error_code": 0})
+        elif (m, name) == ("sRN", "STlms"):
+            ready = self.measuring_since is not None and now - self.measuring_since >= \
+                self.warmup_s - 1e-9
+            reply = Reply("sRA", name, {"status": STLMS_READY if ready else STLMS_BUSY})
+        elif (m, name) == ("sMN", "Run"):
+            self.running = True
+            reply = Reply("sAN", name, {"success": 1})
+        elif (m, name) == ("sEN", SCAN_NAME):
+            with conn.lock:
+                conn.streaming = bool(p.get("enable"))
+            reply = Reply("sEA", name, {"enable": int(conn.streaming)})
+        elif (m, name) == ("sRN", SCAN_NAME):
+            ranges = self.last_ranges if self.last_ranges is not None else \
+                np.zeros(self.model.params.beams)
+            reply = self._scan(ranges, now, "sRA")
+        else:
+            reply = self._error(1)  # unknown method/name
+        try:
+            data = encode(reply, self.framing)
+        except CodecError:
+            data = encode(self._error(3), self.framing)
+        self._send(conn, data)
+
+    def _error(self, code: int) -> Reply:
+        return Reply("sFA", "", {"extra": f"{code:04X}" if self.framing == "b" else f"{code:X}"})
+
+    def _scan(self, ranges: np.ndarray[Any, Any], t: float, method: str = "sSN") -> Scan:
+        lp = self.model.params
+        self.telegrams += 1
+        return Scan.from_ranges(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
+                                frequency_hz=self.rate_hz, scan_counter=self.scans,
+                                telegram_counter=self.telegrams,
+                                time_us=round(t * 1e6), serial_number=11310001,
+                                method=method)
+
+    # -- streaming ------------------------------------------------------------------------------
+    def step(self, t: float, world: WorldSnapshot) -> None:
+        conn = self._conn
+        if conn is None or conn.closed or not conn.streaming or not self.running:
+            return
+        ranges = self.model.scan(world.state, t, self.rng)
+        self.last_ranges = ranges
+        self.scans += 1
+        self._send(conn, encode(self._scan(ranges, t), self.framing))
+
+    # -- faults ---------------------------------------------------------------------------------
+    def drop_connection(self) -> bool:
+        """Cut the client's socket; the barrier then waits for the driver to notice."""
+        conn = self._conn
+        if conn is None or conn.closed:
+            return False
+        with self.clock.cond:
+            self.link.reaction_pending = self.link.attached
+        self._close_conn(conn)
+        return True
+
+    def close(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            self.server.shutdown(socket.SHUT_RDWR)  # wakes the accept() call on Linux
+        with contextlib.suppress(OSError):
+            self.server.close()
+        conn = self._conn
+        if conn is not None:
+            self._close_conn(conn)
+        for t in self._threads:
+            t.join(timeout=2.0)

@@ -1,0 +1,150 @@
+"""Puma motor-driver emulator: one node on python-can's ``virtual`` bus for both sides.
+
+Answers each zero-length status request (current, speed, voltage, position) with the value of
+the last physics step and takes speed/duty commands as the wheel set-points of the kinematics.
+If no command arrives for ``command_timeout_s`` simulated seconds the set-points drop to zero
+(the drivers' own watchdog, so a dead host cannot leave the robot driving).
+
+Frames are handled the moment they are put on the bus, in the sender's thread: the driver waits
+for answers with a *wall-clock* timeout, so an answer must not depend on another thread being
+scheduled. The virtual bus delivers a frame by ``queue.put`` on each receiver's queue; our
+node's queue is a subclass whose ``put`` runs the handler.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from typing import Any
+
+import can
+from can.interfaces import virtual
+
+from fieldnav.devices.puma import (
+    CanFrame,
+    PumaCommand,
+    PumaDecoder,
+    PumaRequest,
+    pack_frame,
+    status_frame,
+)
+from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.base import WorldSnapshot
+
+NOMINAL_VOLTAGE = 12.0  # volts at full duty (Jackal battery: nominal 24 V with headroom)
+
+
+class _HandlerQueue(queue.Queue[Any]):
+    def __init__(self, handler: Any) -> None:
+        super().__init__()
+        self._handler = handler
+
+    def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
+        self._handler(item)
+
+
+class MotorsEmulator:
+    def __init__(self, clock: SimClock, world: WorldSnapshot, channel: str, *,
+                 left_device: int = 1, right_device: int = 2, left_invert: bool = False,
+                 right_invert: bool = False, gear_ratio: float = 1.0,
+                 wheel_radius_m: float = 0.098, max_wheel_rad_s: float = 20.4,
+                 command_timeout_s: float = 0.5, record: bool = False) -> None:
+        self.name = "motors"
+        self.clock = clock
+        self.world = world
+        self.channel = channel
+        self.devices = {left_device: "left", right_device: "right"}
+        self.invert = {"left": left_invert, "right": right_invert}
+        self.gear_ratio = gear_ratio
+        self.wheel_radius_m = wheel_radius_m
+        self.max_wheel_rad_s = max_wheel_rad_s
+        self.command_timeout_s = command_timeout_s
+        self.decoder = PumaDecoder()
+        self.record: bytearray | None = bytearray() if record else None
+        self._lock = threading.Lock()
+        self._target = {"left": 0.0, "right": 0.0}  # wheel rad/s
+        self._command_at: dict[str, float] = {}
+        self._position = {"left": 0.0, "right": 0.0}  # motor revolutions
+        self.requests = 0
+        self.commands = 0
+        self.watchdog_stops = 0
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        bus: Any = self.bus
+        hook = _HandlerQueue(self._on_frame)
+        with virtual.channels_lock:
+            idx = next(i for i, q in enumerate(bus.channel) if q is bus.queue)
+            bus.channel[idx] = hook
+            bus.queue = hook
+
+    # -- bus ------------------------------------------------------------------------------------
+    def _wire_sign(self, side: str) -> float:
+        return -1.0 if self.invert[side] else 1.0
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            return
+        frame = CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
+                         bool(msg.is_remote_frame))
+        m = self.decoder.decode_frame(frame)
+        if m is None:
+            return
+        side = self.devices.get(m.device)
+        if side is None:
+            return
+        if isinstance(m, PumaRequest):
+            self.requests += 1
+            reply = status_frame(m.item, m.device, self._status(m.item, side))
+            if self.record is not None:
+                self.record += pack_frame(reply)
+            self.bus.send(can.Message(arbitration_id=reply.arbitration_id, data=reply.data,
+                                      is_extended_id=True))
+        elif isinstance(m, PumaCommand):
+            self.commands += 1
+            sign = self._wire_sign(side)
+            if m.item == "speed":
+                w = m.value / self.gear_ratio * 2.0 * math.pi / 60.0 * sign
+            else:  # duty: fraction of the top speed
+                w = max(-1.0, min(1.0, m.value / 256.0)) * self.max_wheel_rad_s * sign
+            with self._lock:
+                self._target[side] = w
+                self._command_at[side] = self.clock.now()
+
+    def _status(self, item: str, side: str) -> float:
+        w = self.world
+        sign = self._wire_sign(side)
+        with self._lock:
+            if item == "current":
+                return float(w.currents.left if side == "left" else w.currents.right)
+            wheel = w.state.wheel_left if side == "left" else w.state.wheel_right
+            if item == "speed":
+                return wheel * 60.0 / (2.0 * math.pi) * self.gear_ratio * sign
+            if item == "position":
+                return self._position[side] * sign
+            duty = abs(wheel) / self.max_wheel_rad_s if self.max_wheel_rad_s > 0 else 0.0
+            return min(1.0, duty) * NOMINAL_VOLTAGE
+
+    # -- the runtime's side ---------------------------------------------------------------------
+    def wheel_targets(self, t: float) -> tuple[float, float]:
+        """Set-points for the next physics step; zero for a side whose commands stopped."""
+        with self._lock:
+            out = []
+            for side in ("left", "right"):
+                at = self._command_at.get(side)
+                if at is not None and t - at > self.command_timeout_s + 1e-9:
+                    if self._target[side] != 0.0:
+                        self.watchdog_stops += 1
+                    self._target[side] = 0.0
+                    del self._command_at[side]
+                out.append(self._target[side])
+            return out[0], out[1]
+
+    def advance(self, dt: float) -> None:
+        """Integrate the motor positions with the new wheel speeds (after a physics step)."""
+        s = self.world.state
+        with self._lock:
+            self._position["left"] += s.wheel_left * dt / (2 * math.pi) * self.gear_ratio
+            self._position["right"] += s.wheel_right * dt / (2 * math.pi) * self.gear_ratio
+
+    def close(self) -> None:
+        self.bus.shutdown()

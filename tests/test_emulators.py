@@ -1,0 +1,213 @@
+"""Each emulator against the real driver through the real transport, in simulated time."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+from functools import cache
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldnav.config import Section
+from fieldnav.devices.cola import Scan
+from fieldnav.devices.gnss import GnssConfig, GnssDriver
+from fieldnav.devices.imu import ImuConfig, ImuDriver
+from fieldnav.devices.lidar import LidarConfig, LidarDriver
+from fieldnav.devices.mip import SET_FILTER, SET_IMU, MipData, encode_packet
+from fieldnav.devices.motors import MotorsConfig, MotorsDriver, MotorStatus
+from fieldnav.devices.nmea import Fix
+from fieldnav.errors import FieldnavError
+from fieldnav.geo import to_local
+from fieldnav.sim.runtime import SimRuntime, world_of
+from fieldnav.sim.world import World
+from fieldnav.site import Site, load_site
+from tests.conftest import SITES
+
+
+@cache
+def aldrich() -> tuple[Site, World]:
+    site = load_site(SITES / "aldrich-park.yaml")
+    world = world_of(site)
+    world.raster  # noqa: B018 - build the raster once for every test in this module
+    return site, world
+
+
+class Recorder:
+    """on_message for the drivers: every (device, t, message), thread-safe."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.items: list[tuple[str, float, Any]] = []
+
+    def __call__(self, name: str, t: float, msg: Any, raw: bytes) -> None:
+        with self.lock:
+            self.items.append((name, t, msg))
+
+    def of(self, kind: type) -> list[tuple[float, Any]]:
+        with self.lock:
+            return [(t, m) for _, t, m in self.items if isinstance(m, kind)]
+
+
+def sim(seed: int = 1, start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        devices: dict[str, Any] | None = None, **kw: Any) -> SimRuntime:
+    site, world = aldrich()
+    if devices is not None:
+        site = dataclasses.replace(site, devices=devices)
+    return SimRuntime(site, seed, world=world, start=start, **kw)
+
+
+def section(rt: SimRuntime, name: str) -> Section:
+    return Section(rt.device_settings()[name], "test", f"devices.{name}.")
+
+
+# -- GNSS -----------------------------------------------------------------------------------------
+
+def test_gnss_fixes_match_the_simulated_pose() -> None:
+    rec = Recorder()
+    with sim(start=(3.0, 4.0, 0.0)) as rt:
+        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock)
+        rt.attach(drv)
+        drv.connect()
+        rt.run_for(3.0)
+        drv.close()
+        assert rt.gnss.logs == {"gpgga": 0.1, "gprmc": 0.1}  # the driver's set-up lines
+    fixes = rec.of(Fix)
+    assert len(fixes) == 31  # t = 0.0, 0.1 ... 3.0: the epoch at the end time is sent too
+    times = [t for t, _ in fixes]
+    assert times == pytest.approx([0.1 * k for k in range(31)])
+    for _, f in fixes:
+        assert f.has_position and f.quality == 1 and f.sentences == ("GGA", "RMC")
+        east, north = to_local(f.lat, f.lon, aldrich()[0].grid.datum)
+        # the error model's RMS is 1.2 m: 5 m is far outside any plausible draw
+        assert math.hypot(east - 3.0, north - 4.0) < 5.0
+    assert drv.stats.dropped == 0
+
+
+def test_gnss_faults_no_fix_silence_and_garbage() -> None:
+    rec = Recorder()
+    with sim() as rt:
+        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock)
+        rt.attach(drv)
+        drv.connect()
+        rt.run_for(1.0)
+        rt.gnss_lose_fix(1.0)
+        rt.run_for(1.5)
+        rt.gnss_silence(1.0)
+        rt.run_for(1.5)
+        rt.garbage("gnss", 200)
+        rt.run_for(1.0)
+        drv.close()
+    fixes = rec.of(Fix)
+    lost = [t for t, f in fixes if not f.has_position]
+    # faults start after the epoch of the moment they are injected
+    assert lost and min(lost) == pytest.approx(1.1) and max(lost) == pytest.approx(1.9)
+    quiet = [t for t, _ in fixes if 2.55 < t < 3.45]
+    assert quiet == []
+    assert any(t > 4.0 and f.has_position for t, f in fixes)  # fixes survive the garbage
+    assert drv.stats.bytes_skipped + drv.stats.bytes_dropped > 0
+
+
+# -- IMU ------------------------------------------------------------------------------------------
+
+def test_imu_handshake_then_100_hz_streams() -> None:
+    rec = Recorder()
+    site, _ = aldrich()
+    with sim(start=(0.0, 0.0, 90.0)) as rt:
+        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock)
+        rt.attach(drv)
+        drv.connect()
+        assert rt.imu.commands == ["set_idle", "imu_message_format", "filter_message_format",
+                                   "enable_stream", "enable_stream", "resume"]
+        assert not rec.of(MipData)  # nothing streams before resume
+        t0 = rt.now()
+        rt.run_for(1.0)
+        heading = drv.heading()
+        drv.close()
+    data = rec.of(MipData)
+    imu = [t for t, m in data if m.descriptor_set == SET_IMU]
+    filt = [t for t, m in data if m.descriptor_set == SET_FILTER]
+    assert len(imu) == len(filt) == 100
+    assert np.allclose(np.diff(imu), 0.01)
+    assert imu[0] >= t0
+    first = next(m for _, m in data if m.descriptor_set == SET_IMU)
+    assert set(first.values) >= {"accel_g", "gyro_rad_s", "mag_gauss", "euler_rad",
+                                 "ref_time_ns"}
+    assert first.values["accel_g"][2] == pytest.approx(-1.0, abs=0.1)
+    # yaw = compass heading - heading offset (+ the unit's bias and noise, about a degree)
+    assert heading is not None and heading.source == "filter"
+    expect = math.radians(90.0 - site.heading_offset_deg)
+    assert abs(math.remainder(heading.yaw_rad - expect, 2 * math.pi)) < math.radians(3.0)
+
+
+def test_imu_nacks_unknown_commands_and_stops_when_idle() -> None:
+    rec = Recorder()
+    with sim() as rt:
+        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock)
+        rt.attach(drv)
+        drv.connect()
+        with pytest.raises(FieldnavError, match="code 1"):
+            drv.command(encode_packet(0x0C, [(0x55, b"")]))
+        with pytest.raises(FieldnavError, match="code 3"):  # decimation 0 is invalid
+            drv.command(encode_packet(0x0C, [(0x08, bytes((1, 1, 0x04, 0, 0)))]))
+        drv.command(encode_packet(0x01, [(0x02, b"")]))  # set idle
+        n = len(rec.of(MipData))
+        rt.run_for(0.5)
+        assert len(rec.of(MipData)) == n
+        drv.command(encode_packet(0x01, [(0x06, b"")]))  # resume
+        rt.run_for(0.5)
+        assert len(rec.of(MipData)) > n + 90
+        drv.close()
+
+
+# -- LiDAR ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cola", ["a", "b"])
+def test_lidar_startup_then_50_hz_scans_see_the_tree(cola: str) -> None:
+    site, _ = aldrich()
+    devices = {**site.devices, "lidar": {**site.devices.get("lidar", {}), "cola": cola}}
+    rec = Recorder()
+    # the tree at (6.4, 5.9), radius 0.35, straight ahead of a robot at (6.4, 3.0) facing north
+    with sim(start=(6.4, 3.0, 0.0), devices=devices) as rt:
+        cfg = LidarConfig.from_section(section(rt, "lidar"))
+        assert cfg.cola == cola
+        drv = LidarDriver(cfg, rec, rt.clock)
+        rt.attach(drv)
+        drv.start()
+        assert drv.scan_config is not None and drv.scan_config.params["frequency_hz"] == 50.0
+        t0 = rt.now()
+        assert t0 >= rt.lidar.warmup_s  # polled STlms until the sensor was ready
+        rt.run_for(1.0)
+        drv.close()
+    scans = rec.of(Scan)
+    assert len(scans) == 50
+    assert np.allclose(np.diff([t for t, _ in scans]), 0.02)
+    ranges = np.array([s.ranges_m for _, s in scans])
+    assert ranges.shape == (50, 541)
+    ahead = np.median(ranges[:, 270])
+    assert ahead == pytest.approx(5.9 - 0.35 - 3.0, abs=0.1)
+
+
+# -- motors ---------------------------------------------------------------------------------------
+
+def test_motor_commands_move_the_robot_and_currents_come_back() -> None:
+    rec = Recorder()
+    with sim(start=(0.0, 0.0, 0.0)) as rt:
+        drv = MotorsDriver(MotorsConfig.from_section(section(rt, "motors")), rec, rt.clock)
+        drv.start()
+        rt.run_for(2.0, lambda t: drv.command(0.5, 0.0))
+        moving = rt.state
+        rt.run_for(1.5)  # no commands: the emulator's watchdog stops the robot
+        stopped = rt.state
+        drv.close()
+    assert moving.y > 0.7 and moving.v == pytest.approx(0.5, abs=0.05)
+    assert stopped.v == pytest.approx(0.0, abs=1e-6)
+    statuses = rec.of(MotorStatus)
+    assert len(statuses) >= 170  # 50 Hz over 3.5 s
+    driving = [s for t, s in statuses if 1.0 < t < 2.0]
+    assert all(s.left_current_a > 0.05 and s.right_current_a > 0.05 for s in driving)
+    assert all(s.left_speed_m_s == pytest.approx(0.5, abs=0.02) for s in driving)
+    assert rt.motors.watchdog_stops >= 1
+    assert drv.health.errors <= 1  # at most the driver's own "command timeout" note
