@@ -22,6 +22,8 @@ app = typer.Typer(
 COMMAND_MODULES = (
     "fieldnav.commands.core",
     "fieldnav.commands.devices",
+    "fieldnav.commands.session",
+    "fieldnav.commands.sim",
 )
 
 for _module in COMMAND_MODULES:

@@ -10,7 +10,6 @@ difference is the *rig* that provides the devices' endpoints and the clock.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -31,8 +30,8 @@ from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.navigator import (
     Arrived,
-    NavStatus,
     Navigator,
+    NavStatus,
     SegmentStarted,
     WaypointTimeout,
 )
@@ -68,6 +67,25 @@ class Rig(Protocol):
         """State to put in the checkpoint so a resumed session continues identically."""
 
     def close(self) -> None: ...
+
+
+class HardwareRig:
+    """The robot itself: the site's device endpoints and the monotonic wall clock."""
+
+    def __init__(self, devices: DevicesConfig) -> None:
+        from fieldnav.clock import MonotonicClock
+
+        self.devices = devices
+        self.clock: Clock = MonotonicClock()
+
+    def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
+        return None
+
+    def snapshot(self) -> dict[str, Any] | None:
+        return None
+
+    def close(self) -> None:
+        return None
 
 
 @dataclass

@@ -40,7 +40,7 @@ class ObstacleCostParams:
 
 @dataclass(frozen=True)
 class RoughnessCostParams:
-    scale: float = 10.0  # cost = 1 + scale * rms(vertical acceleration - 1 g) in g
+    scale: float = 10.0  # cost = 1 + scale * RMS(vertical acceleration - its mean), in g
 
 
 @dataclass(frozen=True)
