@@ -260,6 +260,22 @@ def test_sim_show_on_a_site_file_and_on_a_snippet(tmp_path: Path) -> None:
     assert (tmp_path / "b.png").exists()
 
 
+def test_sim_show_uses_the_side_file_of_a_site_without_sim(tmp_path: Path) -> None:
+    site = {"name": "ap", "datum": {"lat": 33.64, "lon": -117.84},
+            "grid": {"rows": 7, "cols": 7, "spacing_m": 4.7}}
+    (tmp_path / "ap.yaml").write_text(yaml.safe_dump(site), encoding="utf-8")
+    runner = CliRunner()
+    res = runner.invoke(_app(), ["sim", "show", str(tmp_path / "ap.yaml"), "-o",
+                                 str(tmp_path / "ap.png")])
+    assert res.exit_code != 0 and "ap.sim.yaml" in str(res.exception)
+    (tmp_path / "ap.sim.yaml").write_text((SITES / "aldrich-park.sim.yaml").read_text("utf-8"),
+                                          encoding="utf-8")
+    res = runner.invoke(_app(), ["sim", "show", str(tmp_path / "ap.yaml"), "-o",
+                                 str(tmp_path / "ap.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "ap.png").exists()
+
+
 def test_sim_show_reports_a_bad_field(tmp_path: Path) -> None:
     path = tmp_path / "bad.sim.yaml"
     path.write_text(yaml.safe_dump({**BASE, "default_surface": "lava"}), encoding="utf-8")

@@ -32,9 +32,14 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
     grid: Grid | None = None
     if "sim" in data or "grid" in data:
         site = load_site(path)
-        if site.sim is None:
-            raise FieldnavError(f"{path}: has no sim section (add `sim:` with the simulated world)")
-        world = parse_world(Section(site.sim, str(path), "sim."))
+        side = path.with_name(f"{path.stem}.sim.yaml")  # the runtime's fallback, too
+        if site.sim is not None:
+            world = parse_world(Section(site.sim, str(path), "sim."))
+        elif side.exists():
+            world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
+        else:
+            raise FieldnavError(f"{path}: has no sim section (add `sim:` with the simulated "
+                                f"world, or write {side.name} next to it)")
         grid = site.grid
     elif "surfaces" in data:  # a bare sim snippet such as sites/<name>.sim.yaml
         world = parse_world(Section(data, str(path), "sim."))

@@ -523,7 +523,7 @@ class ImuModel:
         else:
             self._prev = (t, state.z, 0.0)
         th, ph = state.pitch, state.roll
-        a_fwd = state.accel
+        a_fwd = max(-4 * G, min(4 * G, state.accel))  # a bump into a trunk: clipped
         a_lat = state.v * state.omega  # to the right when turning clockwise
         n = rng.normal(0.0, 1.0, 9)
         fx = a_fwd + G * math.sin(th) + p.accel_noise_mps2 * n[0]
