@@ -155,6 +155,8 @@ class JackalModel:
         rng: np.random.Generator,
     ) -> tuple[JackalState, MotorCurrents]:
         """Advance by `dt` seconds under wheel-speed commands; return the state and currents."""
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
         p = self.params
         r = p.wheel_radius_m
         wmax = p.max_speed_mps / r

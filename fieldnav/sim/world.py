@@ -189,7 +189,7 @@ class Raster:
     current_noise_a: FloatArray  # per surface index
 
 
-@dataclass
+@dataclass(eq=False)
 class World:
     """A site's simulated terrain. Immutable in use; the raster is built once on demand."""
 
