@@ -9,6 +9,7 @@ difference is the *rig* that provides the devices' endpoints and the clock.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -43,6 +44,7 @@ from fieldnav.state import ImuSample, MotorSample, ScanSample
 from fieldnav.triallog import (
     cell_list,
     ns,
+    quantize,
     write_eprop,
     write_plan,
     write_pose,
@@ -166,12 +168,15 @@ class SessionRunner:
             self._inbox.append(rec)
 
     def _drain(self) -> list[Record]:
-        """Records received since the last tick, in a thread-independent order."""
+        """Records received since the last tick, in a thread-independent order, their times
+        quantised to the log's integer nanoseconds so replay sees exactly the same floats."""
         with self._inbox_lock:
             recs, self._inbox = self._inbox, []
         order = {"gnss": 0, "imu": 1, "lidar": 2, "motors": 3}
         recs.sort(key=lambda r: (r.t, order.get(r.device, 9)))  # stable: per-device order kept
-        return recs
+        return [Record(r.device, quantize(r.t), r.message, r.raw,
+                       tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
+                for r in recs]
 
     # ------------------------------------------------------------------ the session
     def run(self, trials: int, rng: np.random.Generator, weights: Weights, first_trial: int,
@@ -238,7 +243,7 @@ class SessionRunner:
             "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
             validate=self.validate_logs)
         self._log = writer
-        t0 = self.clock.now()
+        t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
         writer.write(Topic.TRIAL_START, "fieldnav.TrialStart", {
             "trial": n, "session": self.session.path.name, "parameters": p.as_dict(),
@@ -268,7 +273,7 @@ class SessionRunner:
             while not nav.done:
                 tick += 1
                 self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
-                now = self.clock.now()
+                now = quantize(self.clock.now())
                 for rec in self._drain():
                     write_record(writer, rec, g)
                     for s in rec.samples:
@@ -337,7 +342,7 @@ class SessionRunner:
         self.robot.stop()
 
         # learn from the reached part, with the wave that planned the trial
-        t_end = self.clock.now()
+        t_end = quantize(self.clock.now())
         eligibility = route.wave.eligibility(p.learning.tau)
         new, changes = eprop_update(weights, reached, observed, eligibility, p.learning)
         write_eprop(writer, n, g, changes, p.learning.eligibility, p.learning.rate, t_end)

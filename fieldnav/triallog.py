@@ -24,6 +24,11 @@ def ns(t: float) -> int:
     return round(t * 1e9)
 
 
+def quantize(t: float) -> float:
+    """A clock time as the log stores it (integer nanoseconds), back as seconds."""
+    return ns(t) / 1e9
+
+
 def cell_list(grid: Grid, nodes: list[int]) -> list[list[int]]:
     return [list(grid.cell(n)) for n in nodes]
 

@@ -85,5 +85,108 @@ def explore_cmd(
         raise typer.Exit(130)
 
 
+def replay_cmd(
+    sources: Annotated[list[Path], typer.Argument(help="A session directory, or trial logs of one.")],
+    from_raw: Annotated[bool, typer.Option("--from-raw", help="Decode the raw device bytes again.")] = False,
+    timeline: Annotated[bool, typer.Option(help="Also print each trial's path, costs and events.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Verify a session from its logs: costs, wave and weights, bit for bit.
+
+    Example: fieldnav replay runs/aldrich-park/20261214-101500-seed1
+    """
+    from rich.table import Table
+
+    from fieldnav.replay import replay
+
+    console = Console()
+    first = sources[0]
+    logs = [p for p in sources if p.is_file()] if not (len(sources) == 1 and first.is_dir()) else None
+    if logs is not None and len(logs) != len(sources):
+        raise FieldnavError("give either one session directory or trial log files, not both")
+    checks = []
+    with err.status("replaying ...", spinner="dots") if not as_json else _Null():
+        for chk in replay(first if logs is None else logs[0], logs, from_raw):
+            checks.append(chk)
+    mismatches = [m for c in checks for m in c.mismatches]
+    verified = sum(1 for c in checks if c.verified)
+    if as_json:
+        typer.echo(json.dumps({"trials": len(checks), "verified": verified,
+                               "mismatches": mismatches}))
+    else:
+        table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
+                      f"{len(checks)} trials verified")
+        for col in ("trial", "costs", "wave", "weights", "ended early", "notes"):
+            table.add_column(col)
+        mark = {True: "[green]match[/]", False: "[red]differ[/]"}
+        for c in checks:
+            table.add_row(str(c.trial), mark[c.costs_ok], mark[c.wave_ok], mark[c.weights_ok],
+                          "yes" if c.ended_early else "", "; ".join(c.notes))
+        console.print(table)
+        if timeline:
+            for c in checks:
+                console.print(f"[bold]trial {c.trial}[/]: " + " -> ".join(map(str, c.path)))
+                for k, sc in enumerate(c.segment_costs, 1):
+                    console.print(f"  segment {k}: " + ", ".join(f"{m} {v:.3f}" for m, v in sc.items()))
+                for e in c.events:
+                    console.print(f"  [dim]{e}[/]")
+        for m in mismatches[:10]:
+            err.print(f"[red]mismatch:[/] {m}")
+    if mismatches:
+        raise FieldnavError(f"{len(checks) - verified} of {len(checks)} trials do not match their "
+                            f"logs; first: {mismatches[0]}", exit_code=1)
+
+
+def retrain_cmd(
+    session: Annotated[Path, typer.Argument(help="A session directory.")],
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="KEY=VALUE (repeatable), e.g. learning.rate=0.3")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Weights file to write (default: SESSION/retrained.weights.npz).")
+    ] = None,
+    from_raw: Annotated[bool, typer.Option("--from-raw", help="Decode the raw device bytes again.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Learn a session again from its logs with other parameters.
+
+    Example: fieldnav retrain runs/aldrich-park/SESSION --set learning.tau=10
+    --set costs.maps=[current,obstacle,roughness]
+    """
+    import yaml
+
+    from fieldnav.replay import retrain
+    from fieldnav.weights import save_weights
+
+    overrides: dict[str, Any] = {}
+    for item in set_ or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise FieldnavError(f"--set must be KEY=VALUE, got {item!r}")
+        try:
+            overrides[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise FieldnavError(f"--set {key}: {value!r} is not a valid value") from None
+    result = retrain(session, overrides, from_raw)
+    target = out or session / "retrained.weights.npz"
+    save_weights(result.weights, target)
+    if as_json:
+        typer.echo(json.dumps({"trials": result.trials, "weights": str(target),
+                               "changed": result.changed}))
+    else:
+        Console().print(f"retrained {result.trials} trials with "
+                        f"{result.changed or 'the session parameters'}: wrote [bold]{target}[/]")
+
+
+class _Null:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
 def register(app: typer.Typer) -> None:
     app.command("explore")(explore_cmd)
+    app.command("replay")(replay_cmd)
+    app.command("retrain")(retrain_cmd)
