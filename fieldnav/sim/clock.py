@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from types import FrameType
 
 from fieldnav.errors import FieldnavError
 
@@ -47,6 +48,7 @@ class SimClock:
         self._busy: set[int] = set()
         self._threads: dict[int, threading.Thread] = {}
         self._closed = False
+        self._probes: list[Callable[[FrameType], bool]] = []
 
     # -- Clock protocol -------------------------------------------------------------------------
     def now(self) -> float:
@@ -97,6 +99,14 @@ class SimClock:
         finally:
             self.register()
 
+    def add_idle_probe(self, probe: Callable[[FrameType], bool]) -> None:
+        """``probe(innermost frame)`` (called with ``cond`` held) may declare a busy thread idle.
+
+        For a participant that, after sleeping once, waits on a socket for data only the
+        runtime will send (the LiDAR driver's reader after a reconnect).
+        """
+        self._probes.append(probe)
+
     def busy_threads(self) -> list[str]:
         with self.cond:
             return sorted(self._threads[i].name for i in self._busy if i in self._threads)
@@ -120,6 +130,9 @@ class SimClock:
                 self._threads.pop(ident, None)
                 continue
             f = frames.get(ident)
+            if f is not None and any(probe(f) for probe in self._probes):
+                self._busy.discard(ident)
+                continue
             while f is not None:
                 code = f.f_code
                 if code.co_filename == _THREADING_FILE and code.co_name in _JOIN_FUNCS:

@@ -16,6 +16,7 @@ builds and connects drivers, and moves while it sleeps on the clock (e.g. in :me
 from __future__ import annotations
 
 import copy
+import inspect
 import itertools
 import math
 import os
@@ -24,7 +25,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,6 +46,9 @@ from fieldnav.sim.sensors import Datum, LidarParams
 from fieldnav.sim.world import World, parse_world
 from fieldnav.site import Site
 
+if TYPE_CHECKING:
+    from types import FrameType
+
 OnMessage = Callable[[str, float, Any, bytes], None]
 _CHANNELS = itertools.count(1)
 STREAMS = ("physics", "gnss", "imu", "lidar", "motors", "faults")
@@ -54,6 +58,19 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     """An independent stream per named consumer: adding a consumer never shifts the others."""
     ss = np.random.SeedSequence(entropy=seed, spawn_key=(zlib.crc32(name.encode()),))
     return np.random.default_rng(ss)
+
+
+def _recv_line() -> int:
+    """The line of LidarDriver._pump that blocks in ``sock.recv`` (for the idle probe)."""
+    lines, first = inspect.getsourcelines(LidarDriver._pump)
+    for i, text in enumerate(lines):
+        if ".recv(" in text:
+            return first + i
+    return -1
+
+
+_PUMP_CODE = LidarDriver._pump.__code__
+_PUMP_RECV_LINE = _recv_line()
 
 
 def world_of(site: Site) -> World:
@@ -145,6 +162,7 @@ class SimRuntime:
         self._settings["imu"]["port"] = self.imu.path
         self._settings["lidar"]["host"] = "127.0.0.1"
         self._settings["lidar"]["port"] = self.lidar.port
+        self.clock.add_idle_probe(self._lidar_waiting)
         self._k = 0  # index of the next physics tick
         self._closing = False
         self.error: BaseException | None = None
@@ -224,6 +242,11 @@ class SimRuntime:
         return self.clock.now()
 
     # -- lockstep ---------------------------------------------------------------------------------
+    def _lidar_waiting(self, frame: FrameType) -> bool:
+        """A LiDAR reader blocked in recv with nothing owed to it is waiting for the next scan."""
+        return (frame.f_code is _PUMP_CODE and frame.f_lineno == _PUMP_RECV_LINE
+                and self.lidar.link.idle())
+
     def _stuck(self) -> str:
         links = [x.link for x in (self.gnss, self.imu, self.lidar)]
         with self.clock.cond:

@@ -40,9 +40,10 @@ class Link:
     whenever the link may have become idle.
     """
 
-    def __init__(self, clock: SimClock, name: str) -> None:
+    def __init__(self, clock: SimClock, name: str, count_requests: bool = False) -> None:
         self.clock = clock
         self.name = name
+        self.count_requests = count_requests  # idle also needs every request answered
         self.attached = False
         self.sent = 0  # bytes written that the driver is expected to decode
         self.fed = 0  # bytes the driver fed to its codec
@@ -50,7 +51,8 @@ class Link:
         self.active: Callable[[], bool] = lambda: True  # is the driver's end open?
         self.reader_ident: int | None = None  # the driver thread that feeds the codec
         self.reaction_pending = False  # we cut the connection: wait for the driver to notice
-        self.host_sent = 0  # bytes the driver wrote towards the device (serial links)
+        self.host_sent = 0  # bytes (serial) or requests (LiDAR) the driver sent the device
+        self.host_answered = 0  # LiDAR requests answered
 
     def idle(self) -> bool:
         """Call with the clock's condition held."""
@@ -62,13 +64,16 @@ class Link:
                 self.reaction_pending = False
             else:
                 return False
+        if self.count_requests and self.host_answered < self.host_sent:
+            return False
         if not self.active():
             return True
         return self.fed >= self.sent and self.pending == 0
 
     def describe(self) -> str:
         return (f"{self.name}: {self.sent - self.fed} byte(s) unread, {self.pending} message(s) "
-                f"undelivered{', waiting for a reconnect' if self.reaction_pending else ''}")
+                f"undelivered, {self.host_sent - self.host_answered} request(s) unanswered"
+                f"{', waiting for a reconnect' if self.reaction_pending else ''}")
 
     def add_sent(self, n: int) -> None:
         with self.clock.cond:
@@ -173,7 +178,21 @@ def attach_lidar(link: Link, driver: Any) -> None:
     with link.clock.cond:
         driver.decoder = _CountingDecoder(driver.decoder, link, deliver_flush=False)
         driver.on_message = _counting_callback(driver.on_message, link)
+        send = driver._send
+
+        def counted_send(msg: Any) -> None:
+            with link.clock.cond:  # counted first: the answer may come before sendall returns
+                link.host_sent += 1
+            try:
+                send(msg)
+            except BaseException:
+                with link.clock.cond:
+                    link.host_sent -= 1
+                raise
+
+        setattr(driver, "_send", counted_send)  # noqa: B010 - an instance hook
         link.sent = link.fed = link.pending = 0
+        link.host_sent = link.host_answered = 0
         link.attached = True
 
 

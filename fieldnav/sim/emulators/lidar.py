@@ -57,7 +57,7 @@ class LidarEmulator:
         self.model = LidarModel(world, params)
         self.rate_hz = rate_hz
         self.warmup_s = warmup_s
-        self.link = Link(clock, "lidar")
+        self.link = Link(clock, "lidar", count_requests=True)
         self.record: bytearray | None = bytearray() if record else None
         self._record_lock = threading.Lock()
         self.server = socket.create_server(("127.0.0.1", 0))
@@ -114,6 +114,9 @@ class LidarEmulator:
             for msg in decoder.feed(data):
                 if isinstance(msg, Reply) and msg.is_request:
                     self._answer(conn, msg)
+                    with self.clock.cond:
+                        self.link.host_answered += 1
+                        self.clock.cond.notify_all()
         self._close_conn(conn)
 
     def _close_conn(self, conn: _Connection) -> None:
@@ -125,7 +128,8 @@ class LidarEmulator:
         with contextlib.suppress(OSError):
             conn.sock.shutdown(socket.SHUT_RDWR)
         conn.sock.close()
-        with self.clock.cond:
+        with self.clock.cond:  # requests still unanswered died with the connection
+            self.link.host_answered = self.link.host_sent
             self.clock.cond.notify_all()
 
     def _send(self, conn: _Connection, data: bytes) -> None:

@@ -1,0 +1,157 @@
+"""The runtime end to end through the four real drivers: terrain, determinism, faults, shutdown."""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldnav.devices.cola import Scan
+from fieldnav.devices.motors import MotorStatus
+from fieldnav.devices.nmea import Fix
+from fieldnav.sim.clock import SimStallError
+from fieldnav.sim.runtime import rng_for
+from tests.test_emulators import Recorder, aldrich, sim
+
+
+def test_device_settings_point_the_drivers_at_the_emulators() -> None:
+    with sim() as rt:
+        s = rt.device_settings()
+        assert s["gnss"]["port"] == rt.gnss.path and s["gnss"]["port"].startswith("/dev/pts/")
+        assert s["imu"]["port"] == rt.imu.path != rt.gnss.path
+        assert s["lidar"]["host"] == "127.0.0.1" and s["lidar"]["port"] == rt.lidar.port
+        assert s["motors"]["interface"] == "virtual" and s["motors"]["channel"] == rt.channel
+        assert s["imu"]["rate_hz"] == aldrich()[0].devices["imu"]["rate_hz"]  # kept
+        with sim() as other:
+            assert other.channel != rt.channel  # parallel runtimes do not share a bus
+
+
+def mean_min_current(start: tuple[float, float, float], seconds: float = 6.0) -> float:
+    rec = Recorder()
+    with sim(seed=3, start=start) as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(seconds, lambda t: drivers.motors.command(0.5, 0.0))
+    currents = [min(s.left_current_a, s.right_current_a)
+                for t, s in rec.of(MotorStatus) if t > 1.0]
+    assert len(currents) > 200
+    return float(np.mean(currents))
+
+
+def test_dirt_road_draws_more_current_than_grass() -> None:
+    dirt = mean_min_current((19.2, -1.5, 0.0))  # north along the rutted dirt road
+    grass = mean_min_current((12.5, -7.0, 0.0))  # north across open lawn
+    assert dirt > 1.3 * grass
+    assert (grass * 10) ** 2 < 3.0  # eq. 7 on grass is about 1-2
+
+
+def run_recorded(seed: int) -> tuple[dict[str, bytes], list[tuple[str, float, str]]]:
+    rec = Recorder()
+    with sim(seed=seed, start=(2.0, 2.0, 30.0), record=True, gnss_bestpos=True) as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            def control(t: float) -> None:
+                drivers.motors.command(0.6, 0.4 * math.sin(t))
+            rt.run_for(3.0, control)
+        wire = {"gnss": bytes(rt.gnss.record or b""), "imu": bytes(rt.imu.record or b""),
+                "lidar": bytes(rt.lidar.record or b""),
+                "motors": bytes(rt.motors.record or b"")}
+    stamps = [(name, t, type(m).__name__) for name, t, m in rec.items]
+    return wire, sorted(stamps)
+
+
+def test_same_seed_same_bytes_and_timestamps() -> None:
+    a_wire, a_stamps = run_recorded(7)
+    b_wire, b_stamps = run_recorded(7)
+    for dev in a_wire:
+        assert len(a_wire[dev]) > 1000, dev
+        assert a_wire[dev] == b_wire[dev], dev
+    assert a_stamps == b_stamps
+    c_wire, _ = run_recorded(8)
+    assert c_wire["gnss"] != a_wire["gnss"] and c_wire["lidar"] != a_wire["lidar"]
+
+
+def test_named_rng_streams_are_independent() -> None:
+    a = rng_for(5, "gnss").random(4)
+    assert np.array_equal(a, rng_for(5, "gnss").random(4))
+    assert not np.array_equal(a, rng_for(5, "imu").random(4))
+    assert not np.array_equal(a, rng_for(6, "gnss").random(4))
+
+
+def test_lidar_socket_dropped_driver_reconnects() -> None:
+    rec = Recorder()
+    with sim() as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(1.0)
+            before = len(rec.of(Scan))
+            assert rt.drop_lidar()
+            rt.run_for(3.0)
+            health = drivers.lidar.health
+            assert health.reconnects == 1 and health.connected
+        assert rt.lidar.connections == 2
+    scans = rec.of(Scan)
+    times = [t for t, _ in scans]
+    gap = max(np.diff(times))
+    assert before >= 40 and len(scans) > before + 100
+    assert 0.5 <= gap < 2.0  # back-off, log-in and warm-up, then streaming again
+
+
+def test_gnss_fix_lost_and_garbage_through_all_drivers() -> None:
+    rec = Recorder()
+    with sim() as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(0.5)
+            t0 = rt.now()
+            rt.gnss_lose_fix(0.5)
+            rt.garbage("imu", 300)
+            rt.run_for(1.0)
+            assert drivers.imu.stats.bytes_skipped + drivers.imu.stats.bytes_dropped > 0
+    fixes = rec.of(Fix)
+    lost = [f.has_position for t, f in fixes if t0 + 0.05 < t < t0 + 0.5 - 0.05]
+    assert lost == [False] * 4
+    assert fixes[-1][1].has_position
+
+
+def test_close_is_clean_and_leaves_no_threads() -> None:
+    before = set(threading.enumerate())
+    rec = Recorder()
+    rt = sim()
+    drivers = rt.make_drivers(rec)
+    drivers.connect()
+    rt.run_for(0.5, lambda t: drivers.motors.command(0.3, 0.0))
+    drivers.close()
+    rt.close()
+    rt.close()  # idempotent
+    left = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    assert left == []
+
+
+def test_runtime_close_with_drivers_still_open_does_not_hang() -> None:
+    rec = Recorder()
+    rt = sim()
+    drivers = rt.make_drivers(rec)
+    drivers.connect()
+    rt.run_for(0.2)
+    rt.close()  # the drivers' clock sleeps now return: they can still be closed
+    drivers.close()
+
+
+def test_a_participant_that_never_sleeps_is_reported() -> None:
+    with sim(stall_timeout_s=0.2) as rt:
+        hold = threading.Event()
+
+        def hog(clock: Any) -> None:
+            clock.sleep(0.01)  # becomes a participant
+            hold.wait(10.0)  # then works without ever sleeping on the clock again
+
+        t = threading.Thread(target=hog, args=(rt.clock,), name="hog")
+        t.start()
+        with pytest.raises(SimStallError, match="hog"):
+            rt.run_for(1.0)
+        hold.set()
+        t.join(5.0)
