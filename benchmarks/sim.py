@@ -1,0 +1,124 @@
+"""Simulator benchmark: a scripted drive with all four devices streaming through the real drivers.
+
+LiDAR 50 Hz (CoLa B, or A with --cola a), IMU 100 Hz (two MIP streams), GNSS 10 Hz (GGA + RMC),
+motors polled at 50 Hz by the driver, drive commands at 10 Hz, on Aldrich Park. Prints one JSON
+object: simulated seconds per wall second (target >= 20 on 2 cores) and messages per device, as
+the drivers decoded them. Baseline in the same run: the physics and sensor models alone (no
+bytes, no drivers), the ceiling the lockstep machinery is measured against.
+
+    python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import os
+import platform
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fieldnav.sim.emulators.base import WorldSnapshot
+from fieldnav.sim.runtime import SimRuntime, rng_for, world_of
+from fieldnav.sim.sensors import Datum, GnssErrorModel, ImuModel, LidarModel
+from fieldnav.site import load_site
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def control(t: float) -> tuple[float, float]:
+    """A lawn-mower-ish loop: forward with slow weaving, kept inside the park by turning."""
+    return 0.5, 0.35 * math.sin(0.2 * t)
+
+
+def models_only(rt: SimRuntime, seconds: float) -> float:
+    """Wall seconds for the world models alone over the same simulated span."""
+    snap = WorldSnapshot(0.0, rt.physics.initial_state(rt.world, 10.0, 10.0, 0.0))
+    lidar, imu, gnss = LidarModel(rt.world), ImuModel(), GnssErrorModel()
+    rng = rng_for(0, "baseline")
+    datum = Datum(*rt.site.grid.datum)
+    steps = round(seconds / rt.dt)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        t = k * rt.dt
+        v, w = control(t)
+        half = w * 0.376 / 2
+        snap.state, snap.currents = rt.physics.step(snap.state, (v + half) / 0.098,
+                                                    (v - half) / 0.098, rt.dt, rt.world, rng)
+        imu.sample(snap.state, t, rng)
+        if k % 2 == 0:
+            lidar.scan(snap.state, t, rng)
+        if k % 10 == 0:
+            gnss.fix(snap.state, t, 0.1, datum, rng)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--cola", choices=("a", "b"), default="b")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+
+    site = load_site(ROOT / "sites" / "aldrich-park.yaml")
+    site = type(site)(**{**site.__dict__,
+                         "devices": {**site.devices,
+                                     "lidar": {**site.devices.get("lidar", {}),
+                                               "cola": args.cola}}})
+    world = world_of(site)
+    world.raster  # noqa: B018 - build once, outside the timing
+
+    counts: collections.Counter[str] = collections.Counter()
+    lock = threading.Lock()
+
+    def on_message(name: str, t: float, msg: Any, raw: bytes) -> None:
+        with lock:
+            counts[f"{name}.{msg.kind}"] += 1
+
+    with SimRuntime(site, args.seed, world=world, start=(10.0, 10.0, 0.0)) as rt:
+        drivers = rt.make_drivers(on_message)
+        w0 = time.perf_counter()
+        with drivers:
+            s0 = rt.now()
+            w1 = time.perf_counter()
+            rt.run_for(args.seconds, lambda t: drivers.motors.command(*control(t)))
+            w2 = time.perf_counter()
+            s1 = rt.now()
+            health = {d.name: {"messages": d.health.messages, "rate_hz": round(d.health.rate_hz, 2),
+                               "errors": d.health.errors}
+                      for d in (drivers.gnss, drivers.imu, drivers.lidar, drivers.motors)}
+        w3 = time.perf_counter()
+        emitted = rt.counts()
+        final = rt.state
+        baseline_s = models_only(rt, min(args.seconds, 60.0))
+    baseline_factor = min(args.seconds, 60.0) / baseline_s
+    sim_s = s1 - s0
+    wall_s = w2 - w1
+    print(json.dumps({
+        "benchmark": "sim",
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+        "site": site.name, "cola": args.cola, "seed": args.seed,
+        "simulated_s": round(sim_s, 3),
+        "wall_s": round(wall_s, 3),
+        "sim_per_wall": round(sim_s / wall_s, 2),
+        "target_sim_per_wall": 20.0,
+        "connect_wall_s": round(w1 - w0, 3),
+        "close_wall_s": round(w3 - w2, 3),
+        "messages": dict(sorted(counts.items())),
+        "messages_per_sim_s": {k: round(v / sim_s, 2) for k, v in sorted(counts.items())},
+        "emitted": emitted,
+        "health": health,
+        "final_pose": {"x": round(final.x, 2), "y": round(final.y, 2)},
+        "baseline_models_only_sim_per_wall": round(baseline_factor, 1),
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
