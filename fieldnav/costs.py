@@ -1,11 +1,16 @@
 """Segment cost meters (SPEC 6: eq. 7, eq. 8, roughness) and the LiDAR obstacle test on one scan.
 
 Pure: no IO, no clock. A segment's costs are a function of the *set* of samples whose timestamps
-lie in ``[t_start, t_end]``; neither the order in which samples of different kinds arrive nor the
+lie in ``[t_start, t_end)``; neither the order in which samples of different kinds arrive nor the
 order within one kind changes a single bit of the result (sums are exact ``math.fsum`` sums, scans
 are ordered by timestamp), so replay recomputes logged costs exactly with :func:`segment_costs`.
 
 Decisions where SPEC 6 is silent:
+
+- The window is half-open, ``[t_start, t_end)``: a sample stamped at the very instant the
+  controller declares arrival may or may not have reached it by then (threads woken at the same
+  simulated or wall-clock instant run in any order), so it belongs to no segment. The trial loop
+  only ever hands the navigator and the meters samples older than the current tick.
 
 - Current: each sample contributes ``min(|I_left|, |I_right|)``. The Puma reports a *signed*
   motor current (torque direction, not corrected for ``left_invert``/``right_invert``), so on a
@@ -180,7 +185,7 @@ class SegmentCosts:
 
 
 def _in_window(t: float, t_start: float, t_end: float) -> bool:
-    return t_start <= t <= t_end
+    return t_start <= t < t_end
 
 
 def motor_value(m: MotorSample) -> float:
@@ -270,7 +275,7 @@ def segment_costs(
     maps: Sequence[str],
     params: CostParams,
 ) -> SegmentCosts:
-    """Costs of the segment ``[t_start, t_end]`` from the sample lists (replay's entry point);
+    """Costs of the segment ``[t_start, t_end)`` from the sample lists (replay's entry point);
     samples outside the window are ignored. Gives exactly the floats :class:`SegmentMeter` gives."""
     return _costs_from_reduced(
         [(m.t, motor_value(m)) for m in motors],
@@ -312,7 +317,7 @@ class SegmentMeter:
             self._imu.append((s.t, imu_value(s)))
 
     def finish(self, t_end: float) -> SegmentCosts:
-        """Costs over ``[t_start, t_end]``; the meter may be finished again at a later time."""
+        """Costs over ``[t_start, t_end)``; the meter may be finished again at a later time."""
         return _costs_from_reduced(
             self._motors, self._scans, self._imu, self.t_start, t_end, self.maps, self.params
         )

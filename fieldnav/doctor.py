@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,7 +42,8 @@ class _Collector:
     def __call__(self, rec: Record) -> None:
         kind = getattr(rec.message, "kind", "")
         with self.lock:
-            if kind in ("fix", "mip", "scan", "motor_status"):
+            imu_epoch = kind == "mip" and getattr(rec.message, "descriptor_set", 0) == 0x80
+            if kind in ("fix", "scan", "motor_status") or imu_epoch:  # one per device epoch
                 self.times[rec.device].append(rec.t)
             self.last[(rec.device, kind)] = rec.message
 
@@ -59,11 +61,12 @@ def check_devices(
     heading_offset_deg: float,
     clock: Clock,
     seconds: float = 3.0,
+    attach: Callable[[Any], None] | None = None,
 ) -> dict[str, DeviceReport]:
     """Open each device on its own (one dead device does not hide the others), watch them for
     ``seconds`` on ``clock``, and judge each one."""
     collector = _Collector()
-    robot = Robot(devices, datum, heading_offset_deg, clock, collector)
+    robot = Robot(devices, datum, heading_offset_deg, clock, collector, attach)
     reports = {n: DeviceReport(n) for n in DEVICE_NAMES}
     expected = {"gnss": devices.gnss.expected_hz, "imu": devices.imu.expected_hz,
                 "lidar": devices.lidar.expected_hz, "motors": devices.motors.expected_hz}

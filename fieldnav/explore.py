@@ -40,7 +40,14 @@ from fieldnav.planner import Plan, plan
 from fieldnav.robot import DevicesConfig, Record, Robot
 from fieldnav.session import SessionDir, create_session, finish_meta, open_session, versions
 from fieldnav.site import Site
-from fieldnav.state import ImuSample, MotorSample, ScanSample
+from fieldnav.state import (
+    HeadingSample,
+    ImuSample,
+    MotorSample,
+    PositionSample,
+    RobotState,
+    ScanSample,
+)
 from fieldnav.triallog import (
     cell_list,
     ns,
@@ -51,7 +58,7 @@ from fieldnav.triallog import (
     write_record,
     write_weights,
 )
-from fieldnav.weights import Weights, file_sha256, save_weights
+from fieldnav.weights import Weights, file_sha256, load_weights, save_weights
 
 log = logging.getLogger("fieldnav.explore")
 
@@ -67,6 +74,9 @@ class Rig(Protocol):
 
     def snapshot(self) -> dict[str, Any] | None:
         """State to put in the checkpoint so a resumed session continues identically."""
+
+    def attach(self, driver: Any) -> None:
+        """Told of each driver before it connects."""
 
     def close(self) -> None: ...
 
@@ -84,6 +94,9 @@ class HardwareRig:
         return None
 
     def snapshot(self) -> dict[str, Any] | None:
+        return None
+
+    def attach(self, driver: Any) -> None:
         return None
 
     def close(self) -> None:
@@ -149,34 +162,62 @@ class SessionRunner:
         self.params = site.params
         self.session = session
         self.rig = rig
-        self.clock = rig.clock
         self.status = status or LiveStatus()
         self.controls = controls or Controls()
         self.validate_logs = validate_logs
         self._inbox: list[Record] = []
         self._inbox_lock = threading.Lock()
+        self._latest: dict[str, Any] = {}
         self._log: TrialLogWriter | None = None
         self.robot = self._new_robot()
 
     def _new_robot(self) -> Robot:
         return Robot(self.rig.devices, self.site.grid.datum, self.site.heading_offset_deg,
-                     self.rig.clock, self._on_record)
+                     self.rig.clock, self._on_record, self.rig.attach)
+
+    @property
+    def clock(self) -> Clock:
+        """The rig's clock (the simulator gives every trial a fresh one)."""
+        return self.rig.clock
 
     # ------------------------------------------------------------------ intake
     def _on_record(self, rec: Record) -> None:
         with self._inbox_lock:
             self._inbox.append(rec)
 
-    def _drain(self) -> list[Record]:
-        """Records received since the last tick, in a thread-independent order, their times
-        quantised to the log's integer nanoseconds so replay sees exactly the same floats."""
+    def _drain(self, before: float) -> list[Record]:
+        """Records stamped before ``before`` (the current tick), in a thread-independent order,
+        their times quantised to the log's integer nanoseconds so replay sees the same floats.
+
+        Records stamped at the tick itself wait for the next tick: threads woken at the same
+        instant run in any order, so whether they are in yet is chance.  Only what is drained
+        reaches the navigator, the meters and the log, so all three see the same samples.
+        """
         with self._inbox_lock:
-            recs, self._inbox = self._inbox, []
+            take = [r for r in self._inbox if quantize(r.t) < before]
+            self._inbox = [r for r in self._inbox if quantize(r.t) >= before]
         order = {"gnss": 0, "imu": 1, "lidar": 2, "motors": 3}
-        recs.sort(key=lambda r: (r.t, order.get(r.device, 9)))  # stable: per-device order kept
-        return [Record(r.device, quantize(r.t), r.message, r.raw,
-                       tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
-                for r in recs]
+        take.sort(key=lambda r: (quantize(r.t), order.get(r.device, 9)))  # stable per device
+        out = [Record(r.device, quantize(r.t), r.message, r.raw,
+                      tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
+               for r in take]
+        for r in out:
+            for s in r.samples:
+                if isinstance(s, PositionSample):
+                    self._latest["position"] = s
+                elif isinstance(s, HeadingSample):
+                    self._latest["heading"] = s
+                elif isinstance(s, MotorSample):
+                    self._latest["motors"] = s
+                elif isinstance(s, ScanSample):
+                    self._latest["scan"] = s
+        return out
+
+    def _state(self, now: float) -> RobotState:
+        """The navigator's view: the latest drained sample of each kind."""
+        L = self._latest
+        return RobotState(now, L.get("position"), L.get("heading"), L.get("motors"),
+                          L.get("scan"))
 
     # ------------------------------------------------------------------ the session
     def run(self, trials: int, rng: np.random.Generator, weights: Weights, first_trial: int,
@@ -192,6 +233,9 @@ class SessionRunner:
         for n in range(first_trial, trials + 1):
             self.rig.begin_trial(n, restore if n == first_trial else None)
             self.robot = self._new_robot()
+            with self._inbox_lock:
+                self._inbox = []
+            self._latest = {}
             try:
                 self.robot.start()
                 if cell is None:
@@ -213,8 +257,8 @@ class SessionRunner:
         """The active cell nearest to the robot's first valid GNSS position."""
         deadline = self.clock.now() + timeout
         while self.clock.now() < deadline:
-            self._drain()
-            pos = self.robot.state().position
+            self._drain(quantize(self.clock.now()))
+            pos = self._latest.get("position")
             if pos is not None and pos.valid:
                 g = self.site.grid
                 d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)
@@ -274,7 +318,7 @@ class SessionRunner:
                 tick += 1
                 self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
                 now = quantize(self.clock.now())
-                for rec in self._drain():
+                for rec in self._drain(now):
                     write_record(writer, rec, g)
                     for s in rec.samples:
                         if isinstance(s, MotorSample):
@@ -288,7 +332,7 @@ class SessionRunner:
                 if paused != st.paused:
                     st.paused = paused
                     (nav.pause if paused else nav.resume)()
-                state = self.robot.state()
+                state = self._state(now)
                 out = nav.step(state, now)
                 self.robot.command(out.command.v, out.command.omega)
                 writer.write(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", {
@@ -481,4 +525,8 @@ def explore(
                 ("completed" if done >= total else "stopped"), done)
     final = session.checkpoint(done) if done else None
     del last_done
-    return ExploreResult(session.path, total, st.completed, st.ended_early, final, interrupted)
+    statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
+                for n in session.completed()]
+    completed = sum(1 for s in statuses if s == "completed")
+    return ExploreResult(session.path, total, completed, len(statuses) - completed, final,
+                         interrupted)

@@ -158,8 +158,10 @@ class Robot:
         heading_offset_deg: float,
         clock: Clock,
         listener: Listener | None = None,
+        attach: Callable[[Any], None] | None = None,
     ) -> None:
         self.config = devices
+        self.attach = attach  # told of each driver before it connects (the simulator's barrier)
         self.datum = datum
         self.converter = SampleConverter(datum, heading_offset_deg, devices.lidar)
         self.clock = clock
@@ -200,23 +202,23 @@ class Robot:
         driver: Any
         if name == "gnss":
             driver = GnssDriver(c.gnss, cb, clock=self.clock, name="gnss")
-            self._drivers[name] = driver
-            driver.connect()
         elif name == "imu":
             driver = ImuDriver(c.imu, cb, clock=self.clock, name="imu")
-            self._drivers[name] = driver
-            driver.connect()
         elif name == "lidar":
             driver = LidarDriver(c.lidar, cb, clock=self.clock, name="lidar")
-            self._drivers[name] = driver
-            driver.start()
         elif name == "motors":
             driver = MotorsDriver(c.motors, cb, clock=self.clock, name="motors")
-            self._drivers[name] = driver
-            driver.start()
-            self._motor_driver = driver
         else:
             raise FieldnavError(f"unknown device {name!r} (known: {', '.join(DEVICE_NAMES)})")
+        if self.attach is not None:
+            self.attach(driver)
+        self._drivers[name] = driver
+        if name in ("gnss", "imu"):
+            driver.connect()
+        else:
+            driver.start()
+        if name == "motors":
+            self._motor_driver = driver
 
     def close(self) -> None:
         """Command zero velocity, then close every driver (motors last)."""

@@ -273,7 +273,8 @@ def test_no_samples_gives_none_with_a_reason() -> None:
     for m in ALL:
         assert c.cost(m) is None
     zero = segment_costs([motor(3.0, 1, 1)], [scan(3.0)], [], 3.0, 3.0, ALL, P)
-    assert "zero-length" in zero.missing["obstacle"] and zero.cost("current") == 100.0
+    # an empty window [3, 3) holds no sample at all: no observation for any map
+    assert zero.cost("current") is None and zero.cost("obstacle") is None
 
 
 def test_only_the_maps_asked_for() -> None:
@@ -283,10 +284,10 @@ def test_only_the_maps_asked_for() -> None:
 
 
 def test_samples_outside_the_window_are_ignored() -> None:
-    inside_m = [motor(2.0, 0.2, 0.2), motor(8.0, 0.2, 0.2)]
-    inside_s = [scan(2.0), scan(8.0)]
-    inside_i = [imu(2.0, 1.0), imu(8.0, 1.0)]
-    outside_m = [motor(1.999, 9, 9), motor(8.001, 9, 9)]
+    inside_m = [motor(2.0, 0.2, 0.2), motor(7.999, 0.2, 0.2)]
+    inside_s = [scan(2.0), scan(7.999)]
+    inside_i = [imu(2.0, 1.0), imu(7.999, 1.0)]
+    outside_m = [motor(1.999, 9, 9), motor(8.0, 9, 9)]  # the window is [t_start, t_end)
     outside_s = [scan(1.0, OBSTACLE), scan(8.5, OBSTACLE)]
     outside_i = [imu(0.0, 5.0), imu(9.0, -5.0)]
     a = segment_costs(inside_m, inside_s, inside_i, 2.0, 8.0, ALL, P)

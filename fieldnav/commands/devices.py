@@ -170,11 +170,12 @@ def doctor(
         raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")
     site = load_site(site_file)
     if sim:
-        from fieldnav.sim.harness import simulated_devices
+        from fieldnav.sim.harness import check_sim_site, simulated_rig
 
-        with simulated_devices(site, seed=0) as (devices, clock):
-            reports = check_devices(devices, site.grid.datum, site.heading_offset_deg, clock,
-                                    seconds)
+        check_sim_site(site)
+        with simulated_rig(site, seed=0) as rig:
+            reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,
+                                    rig.clock, seconds, rig.attach)
     else:
         devices = site_devices(site.devices, site.source)
         reports = check_devices(devices, site.grid.datum, site.heading_offset_deg,
