@@ -312,7 +312,7 @@ class Navigator:
 
     def _stale_inputs(self, state: RobotState, now: float) -> list[str]:
         """``RobotState.stale``, plus a non-finite position or heading (a broken sample)."""
-        out = state.stale(now, self.params.stale_after)
+        out = state.stale(now, self.params.stale_after, self.params.require_lidar)
         pos, head = state.position, state.heading
         if ("position" not in out and pos is not None
                 and not (math.isfinite(pos.east) and math.isfinite(pos.north))):

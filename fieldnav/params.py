@@ -71,6 +71,10 @@ class NavigationParams:
     obstacle_avoidance: bool = True
     avoid_turn_rate: float = 0.5  # rad/s
     stale_after: float = 0.5  # s
+    # Not in SPEC 8 (position, heading, motors; so off by default): when on, a robot that cannot
+    # see obstacles, nor measure the obstacle cost, stops too until its LiDAR is back.
+    # site-init writes it on.
+    require_lidar: bool = False
 
 
 @dataclass(frozen=True)

@@ -206,6 +206,7 @@ def render_site_yaml(
         f"  arrival_radius: {p.navigation.arrival_radius:g}      # m",
         f"  waypoint_timeout: {p.navigation.waypoint_timeout:g}     # s; the trial ends early",
         f"  stale_after: {p.navigation.stale_after:g}        # s without fresh data stops the robot",
+        "  require_lidar: true             # a LiDAR silent for stale_after stops the robot too",
         "",
         "analysis:",
         f"  min_separation: {p.analysis.min_separation}       # Chebyshev distance of analysed pairs",

@@ -84,8 +84,9 @@ class RobotState:
     motors: MotorSample | None
     scan: ScanSample | None
 
-    def stale(self, now: float, stale_after: float) -> list[str]:
-        """Names of the inputs that are missing, invalid or older than ``stale_after``."""
+    def stale(self, now: float, stale_after: float, need_scan: bool = False) -> list[str]:
+        """Names of the inputs that are missing, invalid or older than ``stale_after``
+        (the LiDAR scan counts only when ``need_scan``)."""
         out = []
         if self.position is None or not self.position.valid or now - self.position.t > stale_after:
             out.append("position")
@@ -93,4 +94,6 @@ class RobotState:
             out.append("heading")
         if self.motors is None or now - self.motors.t > stale_after:
             out.append("motors")
+        if need_scan and (self.scan is None or now - self.scan.t > stale_after):
+            out.append("lidar")
         return out

@@ -41,17 +41,20 @@ relief:
     - {x: 27, y: 3,  sigma: 6.0, height: 1.0}
     - {x: 12, y: 30, sigma: 6.0, height: -0.8}       # a hollow north of the road
     - {x: 20, y: 26, sigma: 12.0, height: 0.9}       # the dirt road climbs to the paved one
+  hollows:
+    # washed-out holes at (1,4), (2,4) and (3,4): the floor is wider than the 1 m arrival
+    # radius, so a segment into the cell ends after the drop and one out starts with the climb
+    - {x: 18.9, y: 4.6, radius: 1.5, depth: 0.2, wall: 0.5}
+    - {x: 18.7, y: 9.5, radius: 1.4, depth: 0.22, wall: 0.5}
+    - {x: 18.9, y: 14.2, radius: 1.5, depth: 0.2, wall: 0.45}
   crevasses:
-    # rain-cut ruts across and along the dirt road, clustered about (1,4), (2,4) and (3,4)
-    - {points: [[17.2, 2.6], [20.2, 3.3]], depth: 0.16, width: 1.0}
-    - {points: [[17.3, 4.2], [19.0, 6.4]], depth: 0.18, width: 1.1}
-    - {points: [[19.8, 5.0], [20.3, 7.4]], depth: 0.12, width: 0.8}
-    - {points: [[17.3, 7.8], [20.3, 8.4]], depth: 0.17, width: 1.1}
-    - {points: [[17.4, 10.6], [20.4, 10.1]], depth: 0.18, width: 1.2}
-    - {points: [[18.0, 12.0], [18.6, 14.6]], depth: 0.15, width: 0.9}
-    - {points: [[17.6, 16.2], [20.3, 16.8]], depth: 0.17, width: 1.1}
-    - {points: [[19.8, 18.6], [19.3, 21.0]], depth: 0.12, width: 0.8}
-    - {points: [[17.8, -1.6], [20.6, -1.0]], depth: 0.14, width: 1.0}
+    # rain-cut ruts across and along the dirt road between the holes
+    - {points: [[17.3, 2.0], [20.3, 1.6]], depth: 0.12, width: 1.0}
+    - {points: [[17.4, 7.2], [20.3, 6.8]], depth: 0.13, width: 1.0}
+    - {points: [[17.5, 11.8], [20.4, 12.2]], depth: 0.12, width: 1.0}
+    - {points: [[17.6, 16.8], [20.3, 17.2]], depth: 0.13, width: 1.0}
+    - {points: [[17.8, -1.6], [20.6, -1.0]], depth: 0.12, width: 1.0}
+    - {points: [[19.8, 18.6], [19.3, 21.0]], depth: 0.10, width: 0.8}
 pedestrians:
   # occasional walkers on the paved road and across the lawn
   - {path: [[-6, 20.8], [7, 23.2], [14, 24.0], [22, 23.0], [34, 20.2]], speed_mps: 1.3,

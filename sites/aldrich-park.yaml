@@ -47,6 +47,7 @@ navigation:
   arrival_radius: 1               # m
   waypoint_timeout: 45            # s; the trial ends early
   stale_after: 0.5                # s without fresh data stops the robot
+  require_lidar: true             # a LiDAR silent for stale_after stops the robot too
 
 analysis:
   min_separation: 4               # Chebyshev distance of analysed pairs
