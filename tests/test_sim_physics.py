@@ -252,3 +252,32 @@ def test_university_hills_calibration(hills: World) -> None:
     assert cost(road) < 2.0 and cost(tall) < 2.5  # tall grass is easy to drive through
     assert cost(brush) > 5 * cost(road)
     assert cost(stuck) > 20  # tens: the robot pushes against the scrub
+
+
+def navigate(model: JackalModel, world: World, a: tuple[float, float],
+             b: tuple[float, float], seed: int = 1) -> float:
+    """A segment as SPEC 8 measures it: from where the robot stopped (0.8 m short of a,
+    coming from the far side), turned towards b, until 1 m from b; mean min current."""
+    d = math.hypot(b[0] - a[0], b[1] - a[1])
+    ux, uy = (b[0] - a[0]) / d, (b[1] - a[1]) / d
+    rng = np.random.default_rng(seed)
+    s = model.initial_state(world, a[0] - 0.8 * ux, a[1] - 0.8 * uy, math.atan2(ux, uy))
+    w = 0.5 / R
+    mins = []
+    while math.hypot(b[0] - s.x, b[1] - s.y) > 1.0 and len(mins) < 4500:  # 45 s timeout
+        s, c = model.step(s, w, w, DT, world, rng)
+        mins.append(min(c.left, c.right))
+    return float(np.mean(mins))
+
+
+def test_aldrich_crevasse_cells_cost_more_to_enter_than_to_leave(aldrich: World) -> None:
+    """Paper, Aldrich Park: incoming current weights above outgoing ones at the crevasses."""
+    m = JackalModel()
+    for r in (1, 2, 3):
+        cell = (18.8, r * 4.7)
+        grass = [(18.8 + dc * 4.7, (r + dr) * 4.7) for dr in (-1, 0, 1) for dc in (-1, 1)
+                 if (r + dr, 4 + dc) != (4, 5)]  # (4,5) -> (3,4) brushes a trunk
+        enter = np.mean([cost(navigate(m, aldrich, g, cell)) for g in grass])
+        leave = np.mean([cost(navigate(m, aldrich, cell, g)) for g in grass])
+        assert enter > 1.3 * leave, r
+        assert leave > 2.0  # still rough: the climb out of the hole

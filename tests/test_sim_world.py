@@ -95,6 +95,15 @@ def test_relief_hill_pit_and_crevasse() -> None:
                                                              r.y0 + i * r.res)))
 
 
+def test_hollow_has_a_flat_floor_and_a_steep_wall() -> None:
+    w = world(relief={"hollows": [{"x": 0, "y": 0, "radius": 1.5, "depth": 0.2, "wall": 0.5}]})
+    d = np.array([0.0, 1.0, 1.5, 1.75, 2.0, 3.0])
+    h = w.height_at(d, 0.0 * d)
+    assert h.tolist() == pytest.approx([-0.2, -0.2, -0.2, -0.1, 0.0, 0.0])
+    gx, _ = w.gradient_at(1.75, 0.0)
+    assert float(gx) == pytest.approx(0.2 * math.pi / 1.0, rel=1e-3)  # steepest mid-wall
+
+
 def test_blocked_by_trees_and_impassable_ground() -> None:
     w = world(regions=[{"type": "circle", "surface": "rock", "x": 10, "y": 0, "radius": 1}],
               obstacles={"trees": [{"x": 0, "y": 5, "radius": 0.4, "height": 8}]})
@@ -135,11 +144,14 @@ def test_aldrich_park_features(aldrich: World) -> None:
     grass, pave = (aldrich.surfaces[aldrich.surface_index(n)] for n in ("grass", "pavement"))
     dirt = aldrich.surfaces[aldrich.surface_index("dirt")]
     assert abs(grass.current_a - pave.current_a) < 0.02 < dirt.current_a - grass.current_a
-    # crevasses cluster on the dirt road about (1,4)..(3,4)
+    # washed-out hollows at (1,4)..(3,4), rain-cut ruts along the dirt road
+    holes = {(round(h.y / 4.7), round(h.x / 4.7)) for h in aldrich.hollows}
+    assert holes == {(1, 4), (2, 4), (3, 4)}
+    assert all(h.radius > 1.0 for h in aldrich.hollows)  # the robot stops on the floor
     assert len(aldrich.crevasses) >= 5
     for r in (1, 2, 3):
         near = [c for c in aldrich.crevasses
-                if np.min(np.hypot(c.points[:, 0] - 18.8, c.points[:, 1] - r * 4.7)) < 3.0]
+                if np.min(np.hypot(c.points[:, 0] - 18.8, c.points[:, 1] - r * 4.7)) < 3.5]
         assert near, r
     # trees near several waypoints, never on one
     d = np.array([[math.hypot(t.x - x, t.y - y) - t.radius for t in aldrich.trees]
@@ -201,6 +213,8 @@ def test_every_waypoint_is_reachable(name: str, rows: int, spacing: float) -> No
     ({"obstacles": {"bushes": []}}, "sim.obstacles.bushes"),
     ({"relief": {"crevasses": [{"points": [[0, 0], [1, 0]], "depth": 0.1}]}},
      "sim.relief.crevasses[0].width"),
+    ({"relief": {"hollows": [{"x": 0, "y": 0, "radius": 1, "depth": 0.1, "wal": 1}]}},
+     "sim.relief.hollows[0].wal"),
     ({"pedestrians": [{"path": [[0, 0]], "visible_s": 5}]}, "sim.pedestrians[0].visible_s"),
     ({"extent": [0, 0, -1, 5]}, "sim.extent"),
     ({"colour": "red"}, "sim.colour"),

@@ -207,18 +207,17 @@ class JackalModel:
         grade = math.tan(pitch) * (1.0 if v_wheel >= 0 else -1.0)
         nose_down = -pitch * _sign(v_wheel)
         diving = nose_down > 0.0  # levelling out at the top of a climb is benign
-        terrain = (p.slope_a * grade
-                   + (p.dive_a * max(0.0, -pitch_rate * _sign(v_wheel)) if diving else 0.0)
-                   + p.plough_a * max(0.0, nose_down - p.plough_rad)
-                   + p.rough_a * (abs(pitch_rate) + abs(roll_rate)))
+        climb = p.slope_a * grade  # negative downhill, but braking is never free...
+        jolt = ((p.dive_a * max(0.0, -pitch_rate * _sign(v_wheel)) if diving else 0.0)
+                + p.plough_a * max(0.0, nose_down - p.plough_rad)
+                + p.rough_a * (abs(pitch_rate) + abs(roll_rate)))  # ...nor is a rut
         turning = abs(om) if not stalled else abs(omega)
         outer_is_left = omega > 0
         currents = []
         for u, a, cmd, outer in ((ul, al, cl, outer_is_left), (ur, ar, cr, not outer_is_left)):
             moving = min(1.0, abs(u) / 0.05)
             roll_i = base * (0.8 + 0.2 * abs(u) / p.speed_ref_mps) * moving
-            i_s = roll_i + moving * terrain
-            i_s = max(i_s, p.min_fraction * roll_i)
+            i_s = max(roll_i + moving * climb, p.min_fraction * roll_i) + moving * jolt
             i_s += p.accel_a * abs(a)
             i_s += (p.turn_outer_a if outer else p.turn_inner_a) * turning
             if stalled:

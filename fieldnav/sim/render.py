@@ -85,6 +85,9 @@ def render_world(
             cs = ax.contour(gx, gy, hills_only, levels=levels, colors="#5b4636",
                             linewidths=0.6, alpha=0.55, zorder=1)
             ax.clabel(cs, fmt="%.2g m", fontsize=6, inline=True)
+    for ho in world.hollows:
+        ax.add_patch(Circle((ho.x, ho.y), ho.radius + 0.5 * ho.wall, facecolor="#5a3a1e",
+                            edgecolor="#3b2414", alpha=0.55, lw=1.2, zorder=2))
     for cr in world.crevasses:
         ax.plot(cr.points[:, 0], cr.points[:, 1], color="#3b2414",
                 lw=max(1.2, cr.width * 3.2), solid_capstyle="round", alpha=0.85, zorder=2)
@@ -128,7 +131,10 @@ def render_world(
             handles.append(Patch(color=colors[k], label=f"{s.name} ({s.current_a:g} A; "
                                                         f"{', '.join(tags)})"))
     if world.crevasses:
-        handles.append(Line2D([], [], color="#3b2414", lw=3, label="crevasse"))
+        handles.append(Line2D([], [], color="#3b2414", lw=3, label="crevasse (rut)"))
+    if world.hollows:
+        handles.append(Line2D([], [], marker="o", ls="", markersize=9, markerfacecolor="#5a3a1e",
+                              markeredgecolor="#3b2414", alpha=0.7, label="washed-out hollow"))
     if world.trees:
         handles.append(Line2D([], [], marker="o", ls="", markerfacecolor="#5d4037",
                               markeredgecolor="black", label="tree trunk"))

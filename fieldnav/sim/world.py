@@ -24,6 +24,7 @@ The `sim:` section (every length in metres, currents in amperes)::
     relief:
       hills: [{x: X, y: Y, sigma: S, height: H}]    # Gaussian; height < 0 makes a pit
       crevasses: [{points: [[x, y], ...], depth: D, width: W}]  # ditches, cos^2 profile
+      hollows: [{x: X, y: Y, radius: R, depth: D, wall: W}]  # flat floor, steep cos^2 wall
     pedestrians:                     # moving cylinders, a pure function of time
       - {path: [[x, y], ...], speed_mps: 1.2, radius: 0.25, mode: bounce | loop,
          offset_s: 0, every_s: 150, visible_s: 40}   # optional: "comes by now and then"
@@ -120,6 +121,19 @@ class Crevasse:
 
 
 @dataclass(frozen=True, slots=True)
+class Hollow:
+    """A washed-out hole: a flat floor `depth` down within `radius`, then a steep wall
+    (cos^2 profile over `wall` metres) up to the surrounding ground. Dropping in over the
+    wall pitches the robot down hard; driving out is a climb."""
+
+    x: float
+    y: float
+    radius: float
+    depth: float
+    wall: float
+
+
+@dataclass(frozen=True, slots=True)
 class Pedestrian:
     """A walking cylinder, a pure function of time: along `path` at `speed_mps`.
 
@@ -199,6 +213,7 @@ class World:
     trees: tuple[Tree, ...] = ()
     hills: tuple[Hill, ...] = ()
     crevasses: tuple[Crevasse, ...] = ()
+    hollows: tuple[Hollow, ...] = ()
     pedestrians: tuple[Pedestrian, ...] = ()
     extent: tuple[float, float, float, float] | None = None  # xmin, ymin, xmax, ymax
     scan_plane_height_m: float = 0.3
@@ -228,6 +243,10 @@ class World:
         for hill in self.hills:
             r2 = (xa - hill.x) ** 2 + (ya - hill.y) ** 2
             h += hill.height * np.exp(-0.5 * r2 / hill.sigma**2)
+        for ho in self.hollows:
+            d = np.hypot(xa - ho.x, ya - ho.y)
+            u = np.clip((d - ho.radius) / ho.wall, 0.0, 1.0)
+            h -= ho.depth * np.cos(0.5 * np.pi * u) ** 2
         for cr in self.crevasses:
             d = _polyline_distance(cr.points, xa, ya)
             half = 0.5 * cr.width
@@ -299,6 +318,9 @@ class World:
         for c in self.crevasses:
             xs += list(c.points[:, 0])
             ys += list(c.points[:, 1])
+        for ho in self.hollows:
+            xs.append(ho.x)
+            ys.append(ho.y)
         m = 15.0
         return min(xs) - m, min(ys) - m, max(xs) + m, max(ys) + m
 
@@ -563,6 +585,13 @@ def parse_world(sec: Section) -> World:
                                   c.number("depth", minimum=0.0, exclusive_minimum=True),
                                   c.number("width", minimum=0.0, exclusive_minimum=True)))
         c.reject_unknown()
+    hollows = []
+    for h in _items(rel, "hollows"):
+        _only(h, "x", "y", "radius", "depth", "wall")
+        hollows.append(Hollow(h.number("x"), h.number("y"), h.number("radius", minimum=0.0),
+                              h.number("depth", minimum=0.0, exclusive_minimum=True),
+                              h.number("wall", minimum=0.0, exclusive_minimum=True)))
+        h.reject_unknown()
     rel.reject_unknown()
 
     peds = []
@@ -598,7 +627,8 @@ def parse_world(sec: Section) -> World:
     sec.reject_unknown()
     return World(
         surfaces=surfaces, default_surface=default, regions=tuple(regions), trees=tuple(trees),
-        hills=tuple(hills), crevasses=tuple(crevasses), pedestrians=tuple(peds), extent=extent,
+        hills=tuple(hills), crevasses=tuple(crevasses), hollows=tuple(hollows),
+        pedestrians=tuple(peds), extent=extent,
         scan_plane_height_m=plane, raster_res_m=res,
     )
 
