@@ -87,8 +87,10 @@ def main() -> None:
         with drivers:
             s0 = rt.now()
             w1 = time.perf_counter()
+            c1 = time.process_time()
             rt.run_for(args.seconds, lambda t: drivers.motors.command(*control(t)))
             w2 = time.perf_counter()
+            c2 = time.process_time()
             s1 = rt.now()
             health = {d.name: {"messages": d.health.messages, "rate_hz": round(d.health.rate_hz, 2),
                                "errors": d.health.errors}
@@ -107,6 +109,7 @@ def main() -> None:
         "simulated_s": round(sim_s, 3),
         "wall_s": round(wall_s, 3),
         "sim_per_wall": round(sim_s / wall_s, 2),
+        "cpu_s": round(c2 - c1, 3),  # all threads: ~wall means bound by the GIL, not by waits
         "target_sim_per_wall": 20.0,
         "connect_wall_s": round(w1 - w0, 3),
         "close_wall_s": round(w3 - w2, 3),

@@ -7,8 +7,8 @@ drives the clock with :meth:`SimClock.wait_idle`, :meth:`SimClock.next_wake` and
 :meth:`SimClock.advance_to`; nothing else ever moves time, so the same inputs give the same
 timestamps however fast the CPU is.
 
-A participant blocked in ``Thread.join`` counts as idle: a driver's ``close()`` joins a thread
-that sleeps on this clock, and that thread needs time to move to notice it should stop.
+A participant blocked in ``Thread.join`` on a thread that sleeps on this clock counts as idle:
+a driver's ``close()`` joins its poll thread, which needs time to move to notice it should stop.
 """
 
 from __future__ import annotations
@@ -136,7 +136,12 @@ class SimClock:
             while f is not None:
                 code = f.f_code
                 if code.co_filename == _THREADING_FILE and code.co_name in _JOIN_FUNCS:
-                    self._busy.discard(ident)  # back to busy when it next wakes
+                    joined = f.f_locals.get("self")
+                    # only a join on a thread that waits for simulated time lets time move:
+                    # one blocked on I/O ends by itself, and time standing still meanwhile
+                    # keeps shutdown deterministic too
+                    if isinstance(joined, threading.Thread) and joined.ident in self._sleepers:
+                        self._busy.discard(ident)  # back to busy when it next wakes
                     break
                 f = f.f_back
 

@@ -260,8 +260,10 @@ class SimRuntime:
             if self._closing or self.clock.closed:
                 return
             now = self.clock.now()
-            got = self.gnss.poll_host(now)
-            got = self.imu.poll_host(now) or got
+            got = False
+            for em in (self.gnss, self.imu):
+                if em.host_pending():
+                    got = em.poll_host(now) or got
             if not got:
                 return
 
@@ -280,10 +282,16 @@ class SimRuntime:
             snap.state, snap.currents = state, currents
             self.motors.advance(self.dt)
         snap.t = t
+        # compute everything first, then write: a woken driver thread does not take the GIL
+        # from the computation of the other devices' data
+        self.imu.hold = self.gnss.hold = True
         self.imu.step(t, snap)
         if k % self.lidar_every == 0:
             self.lidar.step(t, snap)
         self.gnss.step(t, snap)
+        self.lidar.flush()
+        self.imu.flush()
+        self.gnss.flush()
 
     def _run(self) -> None:
         clock = self.clock

@@ -261,6 +261,8 @@ class SerialEmulator:
         self.record: bytearray | None = bytearray() if record else None
         self.bytes_written = 0
         self.host_read = 0
+        self.hold = False  # collect what send() gets until flush(): one write per tick
+        self._outbox = bytearray()
 
     @property
     def path(self) -> str:
@@ -269,6 +271,20 @@ class SerialEmulator:
     def send(self, data: bytes) -> None:
         if not data:
             return
+        if self.hold:
+            self._outbox += data
+            return
+        self._write(data)
+
+    def flush(self) -> None:
+        """Write what was held (see ``hold``)."""
+        self.hold = False
+        if self._outbox:
+            data = bytes(self._outbox)
+            self._outbox.clear()
+            self._write(data)
+
+    def _write(self, data: bytes) -> None:
         link = self.link
         if link.attached and not link.active():
             self.port.discard_input()
@@ -281,6 +297,10 @@ class SerialEmulator:
         self.bytes_written += n
         if n < len(data) and link.attached:
             link.add_sent(n - len(data))
+
+    def host_pending(self) -> bool:
+        """Whether host bytes may be waiting (always, when no driver is attached to count)."""
+        return not self.link.attached or self.host_read < self.link.host_sent
 
     def poll_host(self, t: float) -> bool:
         """Handle every byte the driver has written so far; True if any came.

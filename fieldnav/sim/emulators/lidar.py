@@ -71,6 +71,7 @@ class LidarEmulator:
         self.telegrams = 0
         self.connections = 0
         self.last_ranges: np.ndarray[Any, Any] | None = None
+        self._outgoing: tuple[_Connection, bytes] | None = None
         self.link.active = self._active
         t = threading.Thread(target=self._accept, name="fieldnav-sim-lidar-accept", daemon=True)
         t.start()
@@ -218,7 +219,13 @@ class LidarEmulator:
         ranges = self.model.scan(world.state, t, self.rng)
         self.last_ranges = ranges
         self.scans += 1
-        self._send(conn, encode(self._scan(ranges, t), self.framing))
+        self._outgoing = (conn, encode(self._scan(ranges, t), self.framing))
+
+    def flush(self) -> None:
+        """Send the scan of this tick (computed in ``step``, sent with the other devices')."""
+        out, self._outgoing = self._outgoing, None
+        if out is not None:
+            self._send(*out)
 
     # -- faults ---------------------------------------------------------------------------------
     def drop_connection(self) -> bool:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+import time
 from typing import Any
 
 import can
@@ -97,8 +98,7 @@ class MotorsEmulator:
             reply = status_frame(m.item, m.device, self._status(m.item, side))
             if self.record is not None:
                 self.record += pack_frame(reply)
-            self.bus.send(can.Message(arbitration_id=reply.arbitration_id, data=reply.data,
-                                      is_extended_id=True))
+            self._reply(reply)
         elif isinstance(m, PumaCommand):
             self.commands += 1
             sign = self._wire_sign(side)
@@ -109,6 +109,15 @@ class MotorsEmulator:
             with self._lock:
                 self._target[side] = w
                 self._command_at[side] = self.clock.now()
+
+    def _reply(self, frame: CanFrame) -> None:
+        """What ``VirtualBus.send`` does, minus its deep copy: each receiver gets a new message."""
+        bus: Any = self.bus
+        for q in list(bus.channel):
+            if q is not bus.queue:
+                q.put(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                                  is_extended_id=True, channel=self.channel, is_rx=True,
+                                  timestamp=time.time()))
 
     def _status(self, item: str, side: str) -> float:
         w = self.world
