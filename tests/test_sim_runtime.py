@@ -155,3 +155,20 @@ def test_a_participant_that_never_sleeps_is_reported() -> None:
             rt.run_for(1.0)
         hold.set()
         t.join(5.0)
+
+
+def test_skip_to_and_teleport_between_trials() -> None:
+    rec = Recorder()
+    with sim() as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(1.0, lambda t: drivers.motors.command(0.5, 0.0))
+            rt.teleport(5.0, 20.0, math.pi / 2)
+            rt.skip_to(10.0)
+            assert rt.now() == 10.0
+            rt.run_for(1.0)
+            assert rt.state.x == pytest.approx(5.0) and rt.state.y == pytest.approx(20.0)
+            assert rt.state.v == 0.0
+    fixes = [t for t, _ in rec.of(Fix)]
+    assert not [t for t in fixes if 1.6 < t < 9.95]  # nothing emitted in the skipped span
+    assert [t for t in fixes if t >= 10.0] == pytest.approx([10.0 + 0.1 * k for k in range(11)])

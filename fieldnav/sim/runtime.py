@@ -41,7 +41,7 @@ from fieldnav.sim.emulators.gnss import GnssEmulator
 from fieldnav.sim.emulators.imu import ImuEmulator
 from fieldnav.sim.emulators.lidar import LidarEmulator
 from fieldnav.sim.emulators.motors import MotorsEmulator
-from fieldnav.sim.physics import JackalModel, JackalState
+from fieldnav.sim.physics import JackalModel, JackalState, teleport
 from fieldnav.sim.sensors import Datum, LidarParams
 from fieldnav.sim.world import World, parse_world
 from fieldnav.site import Site
@@ -240,6 +240,24 @@ class SimRuntime:
 
     def now(self) -> float:
         return self.clock.now()
+
+    def teleport(self, x: float, y: float, yaw_rad: float | None = None) -> None:
+        """Put the robot at rest somewhere else (call while time stands still, i.e. from a
+        participant thread between sleeps); the wheels' set-points are cleared too."""
+        self.snapshot.state = teleport(self.snapshot.state, self.physics, self.world, x, y,
+                                       yaw_rad)
+        self.motors.clear()
+
+    def skip_to(self, t: float) -> None:
+        """Jump simulated time forward to ``t`` with nothing emitted in between (e.g. between
+        trials); call from a participant while time stands still. Sleepers due are woken."""
+        with self.clock.cond:
+            if t <= self.clock.now():
+                return
+            self.clock.set_time(round(t, 9))
+            self._k = math.ceil(round(t / self.dt, 9))
+            self.snapshot.t = t
+            self.clock.cond.notify_all()
 
     # -- lockstep ---------------------------------------------------------------------------------
     def _lidar_waiting(self, frame: FrameType) -> bool:

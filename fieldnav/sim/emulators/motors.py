@@ -148,6 +148,12 @@ class MotorsEmulator:
                 out.append(self._target[side])
             return out[0], out[1]
 
+    def clear(self) -> None:
+        """Forget the set-points (the robot was moved by hand)."""
+        with self._lock:
+            self._target = {"left": 0.0, "right": 0.0}
+            self._command_at.clear()
+
     def advance(self, dt: float) -> None:
         """Integrate the motor positions with the new wheel speeds (after a physics step)."""
         s = self.world.state
