@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from fieldnav.devices.cola import Scan
+from fieldnav.devices.mip import SET_IMU, MipData
 from fieldnav.devices.motors import MotorStatus
 from fieldnav.devices.nmea import Fix
 from fieldnav.sim.clock import SimStallError
@@ -170,5 +171,7 @@ def test_skip_to_and_teleport_between_trials() -> None:
             assert rt.state.x == pytest.approx(5.0) and rt.state.y == pytest.approx(20.0)
             assert rt.state.v == 0.0
     fixes = [t for t, _ in rec.of(Fix)]
+    imu = [t for t, m in rec.of(MipData) if m.descriptor_set == SET_IMU]
+    assert len([t for t in imu if t >= 10.0]) == 101  # no burst replaying the skipped span
     assert not [t for t in fixes if 1.6 < t < 9.95]  # nothing emitted in the skipped span
     assert [t for t in fixes if t >= 10.0] == pytest.approx([10.0 + 0.1 * k for k in range(11)])

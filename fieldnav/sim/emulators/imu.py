@@ -145,7 +145,9 @@ class ImuEmulator(SerialEmulator):
                 continue
             base = self.base_hz[dset]
             k1 = round(t * base)
-            k0 = self._last_tick.get(dset, k1 - round(self.tick_s * base))
+            per_tick = round(self.tick_s * base)
+            # after a jump in time (skip_to) carry on from now, do not replay the gap
+            k0 = max(self._last_tick.get(dset, k1 - per_tick), k1 - per_tick)
             self._last_tick[dset] = k1
             for k in range(k0 + 1, k1 + 1):
                 due = [d for d, dec in fmt if k % dec == 0]
