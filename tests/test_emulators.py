@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import socket
 import threading
 from functools import cache
 from typing import Any
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from fieldnav.config import Section
-from fieldnav.devices.cola import Scan
+from fieldnav.devices.cola import ColaDecoder, Reply, Scan, telegram
 from fieldnav.devices.gnss import GnssConfig, GnssDriver
 from fieldnav.devices.imu import ImuConfig, ImuDriver
 from fieldnav.devices.lidar import LidarConfig, LidarDriver
@@ -211,3 +212,32 @@ def test_motor_commands_move_the_robot_and_currents_come_back() -> None:
     assert all(s.left_speed_m_s == pytest.approx(0.5, abs=0.02) for s in driving)
     assert rt.motors.watchdog_stops >= 1
     assert drv.health.errors <= 1  # at most the driver's own "command timeout" note
+
+
+def test_lidar_answers_the_queries_of_the_real_capture() -> None:
+    """The requests a vendor driver sends at start-up (fixtures/sick-lms111-colab.hex)."""
+    requests = [
+        telegram("sMN", "SetAccessMode", user_level=3, password_hash=0xF4724744),
+        telegram("sWN", "EIHstCola", cola_b=1),
+        telegram("sRN", "FirmwareVersion"), telegram("sRN", "SCdevicestate"),
+        telegram("sRN", "ODoprh"), telegram("sRN", "ODpwrc"), telegram("sRN", "LocationName"),
+        telegram("sRN", "LMPoutputRange"), telegram("sRN", "LMDscandatacfg"),
+        telegram("sMN", "LMCstartmeas"), telegram("sMN", "Run"),
+        telegram("sEN", "LFErec", enable=1), telegram("sRN", "NoSuchThing"),
+    ]
+    with sim() as rt, socket.create_connection(("127.0.0.1", rt.lidar.port), 2.0) as sock:
+        dec = ColaDecoder("b")
+        got: list[Any] = []
+        for req in requests:
+            sock.sendall(req)
+            while len(got) < len(requests) and len(got) <= requests.index(req):
+                got += dec.feed(sock.recv(65536))
+    answers = [(m.method, m.name) for m in got if isinstance(m, Reply)]
+    assert answers == [
+        ("sAN", "SetAccessMode"), ("sWA", "EIHstCola"), ("sRA", "FirmwareVersion"),
+        ("sRA", "SCdevicestate"), ("sRA", "ODoprh"), ("sRA", "ODpwrc"),
+        ("sRA", "LocationName"), ("sRA", "LMPoutputRange"), ("sRA", "LMDscandatacfg"),
+        ("sAN", "LMCstartmeas"), ("sAN", "Run"), ("sEA", "LFErec"), ("sFA", ""),
+    ]
+    assert got[0].params["success"] == 1
+    assert got[7].params["start_angle"] == -450000 and got[7].params["resolution"] == 5000

@@ -35,6 +35,19 @@ from fieldnav.sim.world import World
 STLMS_BUSY = 5  # "in preparation"
 MAINTENANCE_HASH = 0xB21ACE26  # the documented hash of "main" (user level 2)
 PASSWORDS = {3: LOGIN_PASSWORD_AUTHORIZED_CLIENT, 2: MAINTENANCE_HASH}
+_ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
+# what the LMS111 of the real capture (fixtures/sick-lms111-colab.hex) answers to these
+_FIXED_ANSWERS: dict[tuple[str, str], dict[str, Any]] = {
+    ("sRN", "FirmwareVersion"): {"version": "V1.80.2  "},
+    ("sRN", "DeviceIdent"): {"name": "LMS1xx", "version": "V1.80.2"},
+    ("sRN", "SCdevicestate"): {"state": 1},
+    ("sRN", "ODoprh"): {"operating_hours_tenths": 1110},
+    ("sRN", "ODpwrc"): {"power_on_count": 63},
+    ("sRN", "LocationName"): {"name": "fieldnav sim"},
+}
+DEFAULT_SCANDATACFG = {"output_channel": 256, "remission": 0, "resolution": 0, "unit": 0,
+                       "encoder": 0, "position": 0, "device_name": 0, "comment": 0, "time": 0,
+                       "output_rate": 1}
 
 
 class _Connection:
@@ -67,6 +80,7 @@ class LidarEmulator:
         self._stop = threading.Event()
         self.measuring_since: float | None = None
         self.running = False  # left configuration mode with 'Run'
+        self.scandatacfg: dict[str, Any] = dict(DEFAULT_SCANDATACFG)
         self.scans = 0
         self.telegrams = 0
         self.connections = 0
@@ -191,6 +205,18 @@ class LidarEmulator:
             ranges = self.last_ranges if self.last_ranges is not None else \
                 np.zeros(self.model.params.beams)
             reply = self._scan(ranges, now, "sRA")
+        elif (m, name) in _FIXED_ANSWERS:
+            reply = Reply(_ANSWER[m], name, _FIXED_ANSWERS[(m, name)])
+        elif (m, name) == ("sRN", "LMPoutputRange"):
+            reply = Reply("sRA", name, self._output_range())
+        elif (m, name) == ("sRN", "LMDscandatacfg"):
+            reply = Reply("sRA", name, dict(self.scandatacfg))
+        elif m == "sWN" and name in ("LMPoutputRange", "LMDscandatacfg", "EIHstCola"):
+            if name == "LMDscandatacfg":
+                self.scandatacfg = {k: v for k, v in p.items() if k != "extra"}
+            reply = Reply("sWA", name, {})  # accepted (the emulator's scans keep their format)
+        elif m == "sEN" and name in ("LFErec", "LIDoutputstate", "LIDinputstate"):
+            reply = Reply("sEA", name, {"enable": int(p.get("enable", 0))})
         else:
             reply = self._error(1)  # unknown method/name
         try:
@@ -198,6 +224,12 @@ class LidarEmulator:
         except CodecError:
             data = encode(self._error(3), self.framing)
         self._send(conn, data)
+
+    def _output_range(self) -> dict[str, int]:
+        lp = self.model.params
+        return {"sectors": 1, "resolution": round(lp.step_deg * 10000),
+                "start_angle": round(lp.start_deg * 10000),
+                "stop_angle": round((lp.start_deg + lp.step_deg * (lp.beams - 1)) * 10000)}
 
     def _error(self, code: int) -> Reply:
         return Reply("sFA", "", {"extra": f"{code:04X}" if self.framing == "b" else f"{code:X}"})
