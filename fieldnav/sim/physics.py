@@ -218,7 +218,7 @@ class JackalModel:
             moving = min(1.0, abs(u) / 0.05)
             roll_i = base * (0.8 + 0.2 * abs(u) / p.speed_ref_mps) * moving
             i_s = max(roll_i + moving * climb, p.min_fraction * roll_i) + moving * jolt
-            i_s += p.accel_a * abs(a)
+            i_s += p.accel_a * min(abs(a), p.max_accel_mps2)  # a collision is not a spike
             i_s += (p.turn_outer_a if outer else p.turn_inner_a) * turning
             if stalled:
                 i_s += min(p.stall_a_per_mps * abs(cmd * r), p.stall_max_a)
