@@ -175,3 +175,24 @@ def test_skip_to_and_teleport_between_trials() -> None:
     assert len([t for t in imu if t >= 10.0]) == 101  # no burst replaying the skipped span
     assert not [t for t in fixes if 1.6 < t < 9.95]  # nothing emitted in the skipped span
     assert [t for t in fixes if t >= 10.0] == pytest.approx([10.0 + 0.1 * k for k in range(11)])
+
+
+def run_with_drop(seed: int) -> tuple[bytes, list[tuple[str, float, str]]]:
+    rec = Recorder()
+    with sim(seed=seed, record=True) as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(0.7, lambda t: drivers.motors.command(0.4, 0.0))
+            rt.drop_lidar()
+            rt.garbage("gnss", 50)
+            rt.run_for(2.0, lambda t: drivers.motors.command(0.4, 0.2))
+        wire = bytes(rt.lidar.record or b"") + bytes(rt.gnss.record or b"")
+    return wire, sorted((n, t, type(m).__name__) for n, t, m in rec.items)
+
+
+def test_faults_are_deterministic_too() -> None:
+    a = run_with_drop(11)
+    b = run_with_drop(11)
+    assert a[0] == b[0]
+    assert a[1] == b[1]
+    assert any(n == "lidar" and kind == "Reply" and t > 0.7 for n, t, kind in a[1])
