@@ -62,6 +62,7 @@ class ImuEmulator(SerialEmulator):
         self.enabled = {STREAM_IMU: True, STREAM_GNSS: False, STREAM_FILTER: True}
         self.resumed_at: float | None = None
         self._last_tick: dict[int, int] = {}
+        self._gcd: dict[int, int] = {}
 
     # -- commands -------------------------------------------------------------------------------
     def on_host_bytes(self, t: float, data: bytes) -> None:
@@ -131,6 +132,7 @@ class ImuEmulator(SerialEmulator):
                 return NACK_PARAM, []
             entries.append((desc, dec))
         self.formats[target] = entries
+        self._gcd.pop(target, None)
         return ACK_OK, []
 
     # -- data -----------------------------------------------------------------------------------
@@ -149,7 +151,9 @@ class ImuEmulator(SerialEmulator):
             # after a jump in time (skip_to) carry on from now, do not replay the gap
             k0 = max(self._last_tick.get(dset, k1 - per_tick), k1 - per_tick)
             self._last_tick[dset] = k1
-            for k in range(k0 + 1, k1 + 1):
+            g = self._gcd.get(dset) or math.gcd(*(dec for _, dec in fmt))
+            self._gcd[dset] = g
+            for k in range((k0 // g + 1) * g, k1 + 1, g):  # only ticks where a field can be due
                 due = [d for d, dec in fmt if k % dec == 0]
                 if not due:
                     continue
