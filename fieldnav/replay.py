@@ -287,7 +287,7 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False)
         goal = g.index(*td.start_msg["goal"])
         route = plan(g, start_w.of(cost_map), start, goal)
         wave = td.wave_msg
-        times = [int(v) for v in route.wave.times]
+        times = [int(v) if v >= 0 else None for v in route.wave.times]
         elig = [float(v) for v in route.wave.eligibility(params.learning.tau)]
         if wave["spike_times"] != times:
             chk.wave_ok = False
@@ -397,7 +397,8 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     for n, path in chain.logs:
         td = read_trial(path, n, keep_raw=from_raw)
         assert td.wave_msg is not None and td.start_msg is not None
-        times = np.asarray(td.wave_msg["spike_times"], dtype=np.int64)
+        times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
+                           dtype=np.int64)
         eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
         if from_raw:
             motors, scans, imu = samples_from_raw(td, converter, devices)

@@ -83,7 +83,7 @@ def write_pose(log: TrialLogWriter, t: float, east: float, north: float, heading
 def write_plan(log: TrialLogWriter, trial: int, grid: Grid, plan: Plan, cost_map: str,
                tau: float, t: float) -> None:
     wave = plan.wave
-    times = [int(v) for v in wave.times]
+    times = [int(v) if v >= 0 else None for v in wave.times]  # null: did not fire
     log.write(Topic.WAVE, "fieldnav.Wave", {
         "trial": trial, "cost_map": cost_map, "rows": grid.rows, "cols": grid.cols,
         "start": list(grid.cell(wave.start)), "goal": list(grid.cell(wave.goal)),

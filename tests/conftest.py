@@ -26,3 +26,15 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 120) -> subpro
 @pytest.fixture
 def cli():  # type: ignore[no-untyped-def]
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def sim_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3-trial simulated session of Aldrich Park, made once through the CLI."""
+    runs = tmp_path_factory.mktemp("runs")
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "3", "--seed", "5",
+                "--runs", str(runs), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    return Path(json.loads(r.stdout)["session"])

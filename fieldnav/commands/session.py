@@ -116,13 +116,16 @@ def replay_cmd(
     else:
         table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
                       f"{len(checks)} trials verified")
-        for col in ("trial", "costs", "wave", "weights", "ended early", "notes"):
+        for col in ("trial", "costs", "wave", "weights", "ended early"):
             table.add_column(col)
         mark = {True: "[green]match[/]", False: "[red]differ[/]"}
         for c in checks:
             table.add_row(str(c.trial), mark[c.costs_ok], mark[c.wave_ok], mark[c.weights_ok],
-                          "yes" if c.ended_early else "", "; ".join(c.notes))
+                          "yes" if c.ended_early else "")
         console.print(table)
+        for c in checks:
+            for note in c.notes:
+                console.print(f"note: {note}", soft_wrap=True, highlight=False)
         if timeline:
             for c in checks:
                 console.print(f"[bold]trial {c.trial}[/]: " + " -> ".join(map(str, c.path)))

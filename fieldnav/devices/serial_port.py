@@ -175,7 +175,10 @@ class SerialReader:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        self._deliver(self.decoder.flush(), self.clock.now())
+        msgs = self.decoder.flush()
+        # a sentence cut short by closing the port is not a device error: count it, don't report it
+        self._dropped_seen = self.decoder.stats.dropped
+        self._deliver(msgs, self.clock.now())
         with self._lock:
             self._health.connected = False
 

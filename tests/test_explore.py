@@ -1,0 +1,167 @@
+"""`fieldnav explore --sim` end to end: files, logs, schemas, determinism, resume after a kill,
+and device faults mid-trial."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldnav.explore import explore
+from fieldnav.log import read_trial_log, validate_message
+from fieldnav.site import load_site
+from fieldnav.weights import load_weights
+
+from .conftest import ROOT, SITES, run_cli
+
+FOXGLOVE = ("foxglove.LocationFix", "foxglove.LaserScan", "foxglove.Log", "foxglove.GeoJSON",
+            "foxglove.Grid", "foxglove.FrameTransform", "foxglove.PoseInFrame")
+
+
+def test_session_files_and_log_contents(sim_session: Path) -> None:
+    names = sorted(p.name for p in sim_session.iterdir())
+    assert names == ["session.yaml", "trial-0001.mcap", "trial-0001.weights.npz",
+                     "trial-0002.mcap", "trial-0002.weights.npz", "trial-0003.mcap",
+                     "trial-0003.weights.npz"]
+    import yaml
+
+    meta = yaml.safe_load((sim_session / "session.yaml").read_text())
+    assert meta["seed"] == 5 and meta["status"] == "completed" and meta["completed"] == 3
+    assert meta["parameters"]["learning"]["rate"] == 0.5
+    log = read_trial_log(sim_session / "trial-0002.mcap")
+    assert log.complete
+    counts = log.topic_counts
+    for topic in ("/gnss/fix", "/lidar/scan", "/imu", "/motors/status", "/drive/command",
+                  "/raw/gnss", "/raw/imu", "/raw/lidar", "/raw/motors", "/trial/start",
+                  "/trial/wave", "/trial/weights", "/trial/segment_cost", "/trial/eprop",
+                  "/trial/end", "/trial/path", "/robot/pose", "/costmap/current"):
+        assert counts.get(topic, 0) > 0, topic
+    # real device rates in simulated time: about 50 scans and 10 fixes per second
+    duration = counts["/drive/command"] / 10.0
+    assert counts["/lidar/scan"] == pytest.approx(50 * duration, rel=0.1)
+    assert counts["/gnss/fix"] == pytest.approx(10 * duration, rel=0.15)
+    ckpt = load_weights(sim_session / "trial-0002.weights.npz")
+    prev = load_weights(sim_session / "trial-0001.weights.npz")
+    start = next(m.message for m in log.messages(topics=["/trial/start"]))
+    assert start["weights_hash"] == prev.content_hash()
+    assert ckpt.provenance["trial"] == 2 and ckpt.provenance["parent"] == "trial-0001.weights.npz"
+    assert not np.array_equal(ckpt.values, prev.values)  # it learned something
+
+
+def test_foxglove_messages_validate_against_the_vendored_schemas(sim_session: Path) -> None:
+    seen: Counter[str] = Counter()
+    for m in read_trial_log(sim_session / "trial-0001.mcap"):
+        if m.schema_name.startswith("foxglove.") or m.topic.startswith("/trial/"):
+            if seen[m.schema_name] < 40:  # every kind, a good sample of each
+                validate_message(m.schema_name, m.message)
+            seen[m.schema_name] += 1
+    assert set(FOXGLOVE) <= set(seen)
+
+
+def test_same_seed_gives_identical_checkpoints(sim_session: Path, tmp_path: Path) -> None:
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "3", "--seed",
+                "5", "--runs", str(tmp_path), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    other = Path(json.loads(r.stdout)["session"])
+    for n in (1, 2, 3):
+        a = load_weights(sim_session / f"trial-{n:04d}.weights.npz")
+        b = load_weights(other / f"trial-{n:04d}.weights.npz")
+        np.testing.assert_array_equal(a.values, b.values)
+
+
+def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "fieldnav", "explore", str(SITES / "aldrich-park.yaml"), "--sim",
+           "--trials", "3", "--seed", "5", "--runs", str(tmp_path), "--json"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    session = None
+    try:
+        while time.monotonic() < deadline:  # wait until trial 2 is under way, then kill -9
+            found = list(tmp_path.glob("aldrich-park/*/trial-0002.mcap.partial"))
+            if found:
+                session = found[0].parent
+                time.sleep(0.5)
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert session is not None, "the session never reached trial 2"
+    assert not (session / "trial-0003.weights.npz").exists()
+    assert (session / "trial-0001.weights.npz").exists()
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "3",
+                "--resume", str(session), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["trials"] == 3 and out["completed"] + out["ended_early"] == 3
+    final = load_weights(session / "trial-0003.weights.npz")
+    np.testing.assert_array_equal(final.values,
+                                  load_weights(sim_session / "trial-0003.weights.npz").values)
+    assert not list(session.glob("*.partial"))
+
+
+class _FaultyRig:
+    """The simulated rig, with faults injected at fixed simulated times of trial 1."""
+
+    def __init__(self, site: Any, seed: int, faults: list[tuple[float, str]]) -> None:
+        from fieldnav.sim.harness import SimRig
+
+        self.inner = SimRig(site, seed)
+        self.faults = faults
+        self.injected: list[tuple[float, str]] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def begin_trial(self, trial: int, restore: Any) -> None:
+        self.inner.begin_trial(trial, restore)
+        if trial == 1:
+            import threading
+
+            rt = self.inner.runtime
+            t0 = rt.clock.now()
+
+            def inject() -> None:
+                for at, what in self.faults:
+                    rt.clock.sleep(t0 + at - rt.clock.now())
+                    if what == "gnss":
+                        rt.gnss_lose_fix(3.0)
+                    else:
+                        rt.drop_lidar()
+                    self.injected.append((rt.clock.now(), what))
+                rt.clock.release()
+
+            threading.Thread(target=inject, name="faults", daemon=True).start()
+
+
+@pytest.mark.parametrize("fault", ["gnss", "lidar"])
+def test_device_dropout_stops_the_robot_then_recovers(tmp_path: Path, fault: str) -> None:
+    site = load_site(SITES / "aldrich-park.yaml")
+    holder: dict[str, _FaultyRig] = {}
+
+    def factory(seed: int) -> Any:
+        holder["rig"] = _FaultyRig(site, seed, [(6.0, fault)])
+        return holder["rig"]
+
+    result = explore(site, factory, 1, 11, tmp_path, sim=True)
+    assert result.completed + result.ended_early == 1
+    (t_fault, _), = holder["rig"].injected
+    log = read_trial_log(result.session / "trial-0001.mcap")
+    t_ns = int(t_fault * 1e9)
+    cmds = [(m.log_time_ns, m.message) for m in log.messages(topics=["/drive/command"])]
+    after = [(t, c) for t, c in cmds if t > t_ns]
+    stopped = next(t for t, c in after if c["linear_m_s"] == 0.0 and c["angular_rad_s"] == 0.0)
+    assert stopped - t_ns <= 0.5e9 + 0.1e9  # stale_after plus one control tick
+    stale = [m.message["message"] for m in log.messages(topics=["/log"])
+             if m.message["message"].startswith(("stale", "resumed"))]
+    assert any(s.startswith("stale") for s in stale) and stale[-1].startswith("resumed")
+    moving_again = [t for t, c in after if t > stopped and c["linear_m_s"] > 0]
+    assert moving_again, "the robot never drove on after the device came back"

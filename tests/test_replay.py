@@ -1,0 +1,93 @@
+"""`fieldnav replay` and `fieldnav retrain` on a real simulated session's logs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from fieldnav.weights import load_weights, save_weights
+
+from .conftest import run_cli
+
+
+def _one(stdout: str) -> dict:  # type: ignore[type-arg]
+    return json.loads(stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def test_replay_verifies_every_trial_bit_for_bit(sim_session: Path) -> None:
+    for extra in ([], ["--from-raw"]):
+        r = run_cli("replay", str(sim_session), "--json", *extra)
+        assert r.returncode == 0, r.stderr
+        assert _one(r.stdout) == {"trials": 3, "verified": 3, "mismatches": []}
+
+
+def test_replay_names_the_first_differing_value(sim_session: Path, tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    w = load_weights(copy / "trial-0002.weights.npz")
+    w.values[0, 7] += 1e-9
+    save_weights(w, copy / "trial-0002.weights.npz")
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1
+    out = _one(r.stdout)
+    assert out["verified"] == 1  # trial 2's checkpoint and trial 3's start both differ now
+    assert "trial 2: checkpoint weights differ" in out["mismatches"][0]
+    assert "Traceback" not in r.stderr and "trial 2" in r.stderr
+
+
+def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    log = copy / "trial-0003.mcap"
+    data = log.read_bytes()
+    log.unlink()
+    (copy / "trial-0003.weights.npz").unlink()  # the robot lost power mid-trial
+    (copy / "trial-0003.mcap.partial").write_bytes(data[: len(data) * 2 // 3])
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 0, r.stderr
+    assert _one(r.stdout)["trials"] == 3
+    r = run_cli("replay", str(copy))
+    assert "truncated log, recovered" in r.stdout and "treated as ended early" in r.stdout
+
+
+def test_missing_trial_in_the_chain_is_reported(sim_session: Path, tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0002.mcap").unlink()
+    r = run_cli("replay", str(copy))
+    assert r.returncode != 0 and "trial 2 is missing" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_retrain_reproduces_then_changes_the_weights(sim_session: Path, tmp_path: Path) -> None:
+    same = tmp_path / "same.npz"
+    r = run_cli("retrain", str(sim_session), "--out", str(same), "--json")
+    assert r.returncode == 0, r.stderr
+    assert _one(r.stdout) == {"trials": 3, "weights": str(same), "changed": {}}
+    final = load_weights(sim_session / "trial-0003.weights.npz")
+    np.testing.assert_array_equal(load_weights(same).values, final.values)
+
+    other = tmp_path / "other.npz"
+    r = run_cli("retrain", str(sim_session), "--set", "learning.tau=5", "--set",
+                "costs.current.scale=12", "--set", "costs.maps=[current, obstacle, roughness]",
+                "--out", str(other), "--json")
+    assert r.returncode == 0, r.stderr
+    assert _one(r.stdout)["changed"] == {"learning.tau": 5, "costs.current.scale": 12,
+                                         "costs.maps": ["current", "obstacle", "roughness"]}
+    w = load_weights(other)
+    assert w.maps == ("current", "obstacle", "roughness")
+    assert not np.array_equal(w.of("current"), final.of("current"))
+    assert np.ptp(w.of("roughness")) > 0
+    r = run_cli("analyze", str(other), "--cost", "roughness", "--json")
+    assert r.returncode == 0, r.stderr
+    r = run_cli("plan", str(other), "--from", "0,0", "--to", "6,6", "--cost", "roughness", "--json")
+    assert r.returncode == 0, r.stderr
+
+
+def test_retrain_rejects_unknown_keys(sim_session: Path) -> None:
+    r = run_cli("retrain", str(sim_session), "--set", "learning.speed=3")
+    assert r.returncode != 0 and "cannot be changed by retrain" in r.stderr
+    r = run_cli("retrain", str(sim_session), "--set", "learning.rate=fast")
+    assert r.returncode != 0 and "learning.rate must be a number" in r.stderr
