@@ -230,3 +230,42 @@ def analyze(
     for n in names:
         weights.map_index(n)  # unknown map -> clear error before any work
     return {n: analyze_map(weights, n, min_separation) for n in names}
+
+
+def example_pair(weights: Weights, results: dict[str, MapAnalysis], candidates: int = 300) -> tuple[int, int]:
+    """A (start, goal) pair for the example-routes figure: among the pairs where learning saves
+    the most, one whose learned routes differ between the cost maps, if there is such a pair."""
+    from fieldnav.planner import plan
+
+    maps = list(results)
+    first = results[maps[0]]
+    if first.pairs == 0:
+        raise ValueError("no pairs")
+    saving = np.zeros(first.pairs)
+    for r in results.values():
+        saving += (r.naive_cost - r.learned_cost) / np.maximum(r.naive_cost, 1e-12)
+    order = np.argsort(-saving, kind="stable")[:candidates]
+    if len(maps) > 1:
+        g = weights.grid
+        for k in order:
+            s, t = int(first.pair_start[k]), int(first.pair_goal[k])
+            routes = {tuple(plan(g, weights.of(m), s, t).path) for m in maps}
+            if len(routes) > 1:
+                return s, t
+    k = int(order[0])
+    return int(first.pair_start[k]), int(first.pair_goal[k])
+
+
+def routes_differ(weights: Weights, maps: list[str], min_separation: int = 4) -> tuple[int, int]:
+    """(pairs whose learned routes differ between the maps, pairs compared)."""
+    from fieldnav.planner import plan
+
+    g = weights.grid
+    starts, offsets, goals = pair_goals(g, min_separation)
+    differ = total = 0
+    for si, s in enumerate(starts):
+        for t in goals[offsets[si]:offsets[si + 1]]:
+            routes = {tuple(plan(g, weights.of(m), int(s), int(t)).path) for m in maps}
+            total += 1
+            differ += len(routes) > 1
+    return differ, total

@@ -16,7 +16,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from fieldnav.analysis import MapAnalysis
+from fieldnav.analysis import MapAnalysis, example_pair
 from fieldnav.planner import plan
 from fieldnav.weights import Weights
 
@@ -137,7 +137,7 @@ def example_paths_figure(
     g = weights.grid
     maps = list(results)
     if pair is None:
-        pair = results[maps[0]].example_pair()
+        pair = example_pair(weights, results)
     start, goal = pair
     naive = plan(g, np.ones(g.n_edges), start, goal)
     fig, axes = _panels(len(maps))

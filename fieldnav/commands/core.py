@@ -211,6 +211,12 @@ def analyze_cmd(
         print_json(summary)
         return
     console.print(analysis_table(label, summary))
+    if len(maps) > 1 and weights.grid.n <= 400:
+        from fieldnav.analysis import routes_differ
+
+        differ, total = routes_differ(weights, maps, min_separation)
+        console.print(f"learned routes differ between the {' and '.join(maps)} maps for "
+                      f"{differ} of {total} pairs")
     if out is not None:
         console.print(f"figures and analysis.json written to [bold]{out}[/]")
 
