@@ -11,7 +11,7 @@ from fieldnav.sim.clock import SimClock, SimStallError
 
 def drive(clock: SimClock, until: float) -> list[float]:
     """A minimal runtime: settle, jump to the earliest wake time, repeat; returns the times."""
-    times = []
+    times: list[float] = []
     while True:
         clock.wait_idle(timeout_s=10.0)
         wake = clock.next_wake()
