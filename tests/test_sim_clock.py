@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
@@ -127,6 +128,33 @@ def test_a_thread_joining_a_sleeper_does_not_block_time() -> None:
     clock.close()
     runner.join(5.0)
     assert not runner.is_alive()
+
+
+def test_after_the_join_the_joiner_is_in_lockstep_again() -> None:
+    clock = SimClock()
+    clock.register()
+    stop_poll, stop_tick = threading.Event(), threading.Event()
+
+    def loop(stop: threading.Event, period: float) -> None:
+        while not stop.is_set():
+            clock.sleep(period)
+
+    poll = threading.Thread(target=loop, args=(stop_poll, 0.02))
+    ticker = threading.Thread(target=loop, args=(stop_tick, 0.01))
+    poll.start()
+    ticker.start()
+    runner = threading.Thread(target=drive, args=(clock, 1000.0))
+    runner.start()
+    stop_poll.set()
+    poll.join(5.0)
+    assert not poll.is_alive()
+    t_after = clock.now()
+    time.sleep(0.05)  # wall time: the ticker would make simulated time run if it could
+    assert clock.now() == t_after
+    stop_tick.set()
+    clock.close()
+    ticker.join(5.0)
+    runner.join(5.0)
 
 
 def test_close_wakes_sleepers_and_later_sleeps_return() -> None:

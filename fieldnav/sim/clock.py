@@ -49,6 +49,7 @@ class SimClock:
         self._threads: dict[int, threading.Thread] = {}
         self._closed = False
         self._probes: list[Callable[[FrameType], bool]] = []
+        self._joining: dict[int, threading.Thread] = {}  # joiner -> the clock sleeper it joins
 
     # -- Clock protocol -------------------------------------------------------------------------
     def now(self) -> float:
@@ -123,6 +124,12 @@ class SimClock:
     def _prune(self) -> None:
         """Slow path: forget exited threads; a thread joining another counts as idle."""
         frames = sys._current_frames()
+        for joiner, joined in list(self._joining.items()):
+            if not joined.is_alive():  # the join is over: the joiner works again, in lockstep
+                del self._joining[joiner]
+                th = self._threads.get(joiner)
+                if th is not None and th.is_alive():
+                    self._busy.add(joiner)
         for ident in list(self._busy):
             th = self._threads.get(ident)
             if th is None or not th.is_alive():
@@ -141,7 +148,8 @@ class SimClock:
                     # one blocked on I/O ends by itself, and time standing still meanwhile
                     # keeps shutdown deterministic too
                     if isinstance(joined, threading.Thread) and joined.ident in self._sleepers:
-                        self._busy.discard(ident)  # back to busy when it next wakes
+                        self._busy.discard(ident)  # busy again once the joined thread is gone
+                        self._joining[ident] = joined
                     break
                 f = f.f_back
 
