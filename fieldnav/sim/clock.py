@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from types import FrameType
+from typing import Any
 
 from fieldnav.errors import FieldnavError
 
@@ -143,13 +144,13 @@ class SimClock:
             while f is not None:
                 code = f.f_code
                 if code.co_filename == _THREADING_FILE and code.co_name in _JOIN_FUNCS:
-                    joined = f.f_locals.get("self")
+                    target: Any = f.f_locals.get("self")
                     # only a join on a thread that waits for simulated time lets time move:
                     # one blocked on I/O ends by itself, and time standing still meanwhile
                     # keeps shutdown deterministic too
-                    if isinstance(joined, threading.Thread) and joined.ident in self._sleepers:
+                    if isinstance(target, threading.Thread) and target.ident in self._sleepers:
                         self._busy.discard(ident)  # busy again once the joined thread is gone
-                        self._joining[ident] = joined
+                        self._joining[ident] = target
                     break
                 f = f.f_back
 
