@@ -9,8 +9,10 @@ asleep again (or blocked in ``join``) and every byte the drivers wrote to a seri
 been handled by its emulator. Only then does time move on. Nothing depends on how fast threads
 run, so a seed gives the same bytes and the same timestamps every run.
 
-The thread that creates the runtime is a participant from the start: time stands still while it
-builds and connects drivers, and moves while it sleeps on the clock (e.g. in :meth:`run_for`).
+The thread that creates the runtime is a participant from the start (``participant=True``):
+time stands still while it builds and connects drivers, and moves while it sleeps on the clock
+(e.g. in :meth:`run_for`). If another thread drives the simulation, pass ``participant=False``
+or call ``runtime.clock.release()`` from the creating thread.
 """
 
 from __future__ import annotations
@@ -118,14 +120,15 @@ class SimRuntime:
     def __init__(self, site: Site, seed: int = 0, *, world: World | None = None,
                  start: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  physics_dt: float = 0.01, gnss_bestpos: bool = False, record: bool = False,
-                 stall_timeout_s: float = 30.0) -> None:
+                 stall_timeout_s: float = 30.0, participant: bool = True) -> None:
         self.site = site
         self.seed = seed
         self.world = world if world is not None else world_of(site)
         self.dt = physics_dt
         self.stall_timeout_s = stall_timeout_s
         self.clock = SimClock()
-        self.clock.register()
+        if participant:  # time stands still until this thread sleeps (or releases the clock)
+            self.clock.register()
         self.rng = {name: rng_for(seed, name) for name in STREAMS}
         self.physics = JackalModel()
         x, y, heading_deg = start
