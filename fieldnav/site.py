@@ -29,6 +29,7 @@ class Site:
     devices: dict[str, Any] = field(default_factory=dict)  # validated by the device layer
     sim: dict[str, Any] | None = None  # the simulated world, validated by fieldnav.sim
     path: Path | None = None
+    sim_source: str | None = None  # the file the world came from (the site file or its sim file)
 
     @property
     def source(self) -> str:
@@ -88,10 +89,17 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
     heading_offset = root.number("heading_offset_deg", 0.0, minimum=-360, maximum=360)
     devices = root.section("devices")
     sim_raw = root.raw("sim", None)
+    sim_source = source
+    if isinstance(sim_raw, str):  # the world lives in its own file, relative to the site file
+        sim_path = Path(sim_raw)
+        if not sim_path.is_absolute() and path is not None:
+            sim_path = path.parent / sim_path
+        sim_raw = load_yaml_mapping(sim_path)
+        sim_source = str(sim_path)
     if sim_raw is not None and not isinstance(sim_raw, dict):
-        raise root.fail("sim", "must be a mapping describing the simulated world")
+        raise root.fail("sim", "must be a mapping describing the simulated world, or a file name")
     root.reject_unknown()
-    return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path)
+    return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_source)
 
 
 def load_site(path: Path) -> Site:

@@ -77,3 +77,7 @@ devices:
     left_device: 1
     right_device: 2
     expected_hz: 50
+
+# The simulated world (fieldnav explore --sim, fieldnav sim show): a file next to this one,
+# or the mapping itself (format: fieldnav/sim/world.py).
+sim: university-hills.sim.yaml

@@ -34,7 +34,7 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
         site = load_site(path)
         side = path.with_name(f"{path.stem}.sim.yaml")  # the runtime's fallback, too
         if site.sim is not None:
-            world = parse_world(Section(site.sim, str(path), "sim."))
+            world = parse_world(Section(site.sim, site.sim_source or str(path), "sim."))
         elif side.exists():
             world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
         else:
