@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def control(t: float) -> tuple[float, float]:
-    """A lawn-mower-ish loop: forward with slow weaving, kept inside the park by turning."""
-    return 0.5, 0.35 * math.sin(0.2 * t)
+    """Wobbly circles of about 5 m radius round the start, among the park's trees."""
+    return 0.5, 0.1 + 0.05 * math.sin(0.3 * t)
 
 
 def models_only(rt: SimRuntime, seconds: float) -> float:

@@ -17,12 +17,21 @@ from fieldnav.devices.cola import ColaDecoder, Reply, Scan, telegram
 from fieldnav.devices.gnss import GnssConfig, GnssDriver
 from fieldnav.devices.imu import ImuConfig, ImuDriver
 from fieldnav.devices.lidar import LidarConfig, LidarDriver
-from fieldnav.devices.mip import SET_FILTER, SET_IMU, MipData, encode_packet
+from fieldnav.devices.mip import (
+    FIELDS,
+    SET_FILTER,
+    SET_IMU,
+    MipData,
+    MipDecoder,
+    encode_packet,
+)
 from fieldnav.devices.motors import MotorsConfig, MotorsDriver, MotorStatus
 from fieldnav.devices.nmea import Fix
 from fieldnav.errors import FieldnavError
 from fieldnav.geo import to_local
+from fieldnav.sim.emulators.imu import ImuEmulator
 from fieldnav.sim.runtime import SimRuntime, world_of
+from fieldnav.sim.sensors import ImuModel
 from fieldnav.sim.world import World
 from fieldnav.site import Site, load_site
 from tests.conftest import SITES
@@ -241,3 +250,23 @@ def test_lidar_answers_the_queries_of_the_real_capture() -> None:
     ]
     assert got[0].params["success"] == 1
     assert got[7].params["start_angle"] == -450000 and got[7].params["resolution"] == 5000
+
+
+def test_imu_fast_packets_equal_the_codec_encoder() -> None:
+    """The emulator's one-pack packets are byte for byte what mip.encode_packet makes."""
+    with sim() as rt:
+        em: ImuEmulator = rt.imu
+        em.resumed_at = 0.0
+        sample = ImuModel().sample(rt.state, 1.0, np.random.default_rng(0))
+        for dset, due in ((SET_IMU, [0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6]),
+                          (SET_FILTER, [0x03, 0x05, 0x10, 0x11, 0xD5])):
+            fast = em._packet(dset, due, sample, 1.0, 1.0)
+            fields = []
+            offs = 6
+            for desc in due:
+                spec = FIELDS.get((dset, desc)) or FIELDS[(-1, desc)]
+                fields.append((desc, fast[offs:offs + spec[0].size]))
+                offs += spec[0].size + 2
+            assert fast == encode_packet(dset, fields)
+            (msg,) = MipDecoder().feed(fast)
+            assert isinstance(msg, MipData) and not msg.unknown

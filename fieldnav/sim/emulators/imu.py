@@ -26,7 +26,7 @@ from fieldnav.devices.mip import (
     MipCommand,
     MipDecoder,
     encode_ack,
-    encode_packet,
+    fletcher16,
 )
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
@@ -63,6 +63,7 @@ class ImuEmulator(SerialEmulator):
         self.resumed_at: float | None = None
         self._last_tick: dict[int, int] = {}
         self._gcd: dict[int, int] = {}
+        self._packers: dict[tuple[int, tuple[int, ...]], struct.Struct] = {}
 
     # -- commands -------------------------------------------------------------------------------
     def on_host_bytes(self, t: float, data: bytes) -> None:
@@ -163,37 +164,54 @@ class ImuEmulator(SerialEmulator):
                 self.packets += 1
         self.send(out)
 
+    def _packer(self, dset: int, due: tuple[int, ...]) -> struct.Struct:
+        """One struct for the whole payload, field headers included (built once per layout)."""
+        key = (dset, due)
+        st = self._packers.get(key)
+        if st is None:
+            fmt = ">"
+            for desc in due:
+                spec = FIELDS.get((dset, desc)) or FIELDS[(SHARED, desc)]
+                fmt += "BB" + spec[0].format.lstrip("<>!=@")
+            st = struct.Struct(fmt)
+            self._packers[key] = st
+        return st
+
     def _packet(self, dset: int, due: list[int], s: ImuSample, tk: float, t: float) -> bytes:
-        fields = []
+        """Same bytes as ``mip.encode_packet`` with the fields' structs, built in one pack."""
         valid = self.resumed_at is not None and t - self.resumed_at >= self.filter_valid_after_s
-        for desc in due:
+        key = tuple(due)
+        st = self._packer(dset, key)
+        args: list[float | int] = []
+        for desc in key:
             spec = FIELDS.get((dset, desc)) or FIELDS[(SHARED, desc)]
-            st = spec[0]
+            args += (spec[0].size + 2, desc)
             if desc == 0xD5:
-                vals: tuple[float | int, ...] = (round(tk * 1e9),)
+                args.append(round(tk * 1e9))
             elif desc == 0xD6:
-                vals = (round(1e9 / self.base_hz[dset]),)
+                args.append(round(1e9 / self.base_hz[dset]))
             elif desc in (0xD3, 0x12, 0x11):
-                vals = (tk % 604800.0, GPS_WEEK, 0)
+                args += (tk % 604800.0, GPS_WEEK, 0)
             elif dset == SET_IMU:
                 if desc == 0x04:
-                    vals = tuple(a / G for a in s.accel_mps2)
+                    ax, ay, az = s.accel_mps2
+                    args += (ax / G, ay / G, az / G)
                 elif desc == 0x05:
-                    vals = s.gyro_radps
+                    args += s.gyro_radps
                 elif desc == 0x06:
-                    vals = s.mag_gauss
+                    args += s.mag_gauss
                 elif desc == 0x0A:
-                    vals = s.quaternion()
+                    args += s.quaternion()
                 else:  # 0x0C Euler
-                    vals = (s.roll, s.pitch, s.yaw)
+                    args += (s.roll, s.pitch, s.yaw)
             elif desc == 0x05:
-                vals = (s.roll, s.pitch, s.yaw, int(valid))
+                args += (s.roll, s.pitch, s.yaw, int(valid))
             elif desc == 0x03:
-                vals = (*s.quaternion(), int(valid))
+                args += (*s.quaternion(), int(valid))
             else:  # 0x10 status: state (2 = running, 1 = initialising), dynamics, flags
-                vals = (2 if valid else 1, 1, 0)
-            fields.append((desc, st.pack(*vals)))
-        return encode_packet(dset, fields)
+                args += (2 if valid else 1, 1, 0)
+        body = bytes((0x75, 0x65, dset, st.size)) + st.pack(*args)
+        return body + fletcher16(body)
 
 
 def heading_of(yaw_rad: float, heading_offset_deg: float) -> float:
