@@ -72,3 +72,39 @@ def test_decode_garbage_and_missing_files(tmp_path: Path) -> None:
         assert "junk.bin" in r.stderr
     r = run_cli("decode", "mip", str(tmp_path / "none.bin"))
     assert r.returncode != 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_doctor_reports_every_simulated_device() -> None:
+    from .conftest import SITES
+
+    r = run_cli("doctor", str(SITES / "aldrich-park.yaml"), "--sim", "--seconds", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["ok"] is True
+    for name in ("gnss", "imu", "lidar", "motors"):
+        dev = out["devices"][name]
+        assert dev["verdict"] in ("PASS", "WARN"), (name, dev)
+        assert dev["rate_hz"] >= 0.8 * dev["expected_hz"]
+    assert any("541 beams" in d for d in out["devices"]["lidar"]["details"])
+    assert any("fix quality 1" in d for d in out["devices"]["gnss"]["details"])
+
+
+def test_doctor_names_a_device_that_cannot_be_opened(tmp_path: Path) -> None:
+    from .conftest import SITES
+
+    text = (SITES / "aldrich-park.yaml").read_text()
+    text = text.replace("port: /dev/ttyUSB0", f"port: {tmp_path}/no-such-tty")
+    text = text.replace("port: /dev/ttyACM0", f"port: {tmp_path}/no-imu")
+    text = text.replace("host: 192.168.131.20", "host: 127.0.0.1").replace("port: 2111", "port: 9")
+    text = text.replace("interface: socketcan", "interface: virtual")
+    text = text.replace("sim: aldrich-park.sim.yaml", "")
+    site = tmp_path / "dead.yaml"
+    site.write_text(text)
+    r = run_cli("doctor", str(site), "--seconds", "0.5", "--json", timeout=120)
+    assert r.returncode == 1, r.stderr
+    out = json.loads(r.stdout)
+    assert out["ok"] is False
+    assert out["devices"]["gnss"]["verdict"] == "FAIL"
+    assert any("devices.gnss.port" in d for d in out["devices"]["gnss"]["details"])
+    assert any("devices.lidar" in d for d in out["devices"]["lidar"]["details"])
+    assert "Traceback" not in r.stderr
