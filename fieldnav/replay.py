@@ -33,6 +33,11 @@ from fieldnav.state import ImuSample, MotorSample, ScanSample
 from fieldnav.weights import Weights, load_weights
 
 RAW_DEVICES = ("gnss", "imu", "lidar", "motors")
+# what replay reads (the rest of a log -- poses, fixes, commands, maps -- it does not need)
+_REPLAY_TOPICS = frozenset({
+    Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU, Topic.SEGMENT_COST, Topic.TRIAL_START,
+    Topic.WEIGHTS, Topic.WAVE, Topic.EPROP, Topic.TRIAL_END, Topic.LOG,
+})
 
 
 @dataclass
@@ -84,13 +89,14 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
     import base64
 
     log = read_trial_log(path)
+    wanted = [t for t in log.topics if t in _REPLAY_TOPICS or (keep_raw and t.startswith("/raw/"))]
     recovered = ""
     if not log.complete:
         pct = 100.0 * log.bytes_read / max(log.bytes_total, 1)
         recovered = (f"{path.name}: truncated log, recovered {log.messages_recovered} messages "
                      f"({pct:.0f}% of {log.bytes_total} bytes): {log.reason}")
     td = TrialData(number, path, log.complete, recovered)
-    for m in log:
+    for m in log.messages(topics=wanted):
         topic, msg, t_ns = m.topic, m.message, m.log_time_ns
         if topic == Topic.MOTOR_STATUS:
             td.motors.append(MotorSample(_t(_stamp(msg)), msg["left_current_a"],
@@ -252,93 +258,120 @@ def _trial_params(td: TrialData, source: str) -> Parameters:
     return parse_parameters(Section(td.start_msg["parameters"], source, "parameters."))
 
 
-def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False) -> Iterator[
-        TrialCheck]:
-    """Verify each trial of a session; yields one :class:`TrialCheck` per trial, in order."""
+def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
+           workers: int | None = None) -> Iterator[TrialCheck]:
+    """Verify each trial of a session; yields one :class:`TrialCheck` per trial, in order.
+
+    Trials are independent given the files (each one's start weights are checked against the
+    previous checkpoint), so long sessions are checked on every core.
+    """
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
     chain = open_chain(source, logs)
+    jobs = [(chain, n, path, from_raw) for n, path in chain.logs]
+    count = workers if workers is not None else min(os.cpu_count() or 1, 4)
+    if count <= 1 or len(jobs) < 8:
+        for job in jobs:
+            yield check_trial(*job)
+        return
+    with ProcessPoolExecutor(max_workers=count) as pool:
+        yield from pool.map(_check_job, jobs, chunksize=4)
+
+
+def _check_job(job: tuple[Chain, int, Path, bool]) -> TrialCheck:
+    return check_trial(*job)
+
+
+def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
+    """Re-derive one trial from its log and compare it with what the session recorded."""
     g = chain.grid
     session = chain.session
     converter = devices = None
     if from_raw:
         converter, devices = _raw_tools(chain)
-    for n, path in chain.logs:
-        td = read_trial(path, n, keep_raw=from_raw)
-        assert td.start_msg is not None and td.weights_msg is not None and td.wave_msg is not None
-        chk = TrialCheck(n, ended_early=td.ended_early)
-        if td.recovered:
-            chk.notes.append(td.recovered + "; treated as ended early")
-            chk.ended_early = True
-        if td.start_msg.get("trial") != n:
-            chk.mismatch(f"trial {n}: its log says it is trial {td.start_msg.get('trial')}")
-        params = _trial_params(td, str(path))
-        start_w = weights_from_msg(td.weights_msg, g, chain.site)
-        if start_w.content_hash() != td.start_msg["weights_hash"]:
-            chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
-        # the chain: the start weights are the previous checkpoint (or the initial weights)
-        if n > 1 and session.checkpoint(n - 1).exists():
-            prev = load_weights(session.checkpoint(n - 1))
-            if not np.array_equal(prev.values, start_w.values):
-                chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
-        elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
-            chk.mismatch("trial 1: did not start from the initial weights")
-        # the wave
-        cost_map = td.start_msg["cost_map"]
-        start = g.index(*td.start_msg["start"])
-        goal = g.index(*td.start_msg["goal"])
-        route = plan(g, start_w.of(cost_map), start, goal)
-        wave = td.wave_msg
-        times = [int(v) if v >= 0 else None for v in route.wave.times]
-        elig = [float(v) for v in route.wave.eligibility(params.learning.tau)]
-        if wave["spike_times"] != times:
-            chk.wave_ok = False
-            chk.mismatch(f"trial {n}: spike times differ at {_first_diff(wave['spike_times'], times)}")
-        if wave["eligibility"] != elig:
-            chk.wave_ok = False
-            chk.mismatch(f"trial {n}: eligibility differs at {_first_diff(wave['eligibility'], elig)}")
-        cells = [list(g.cell(c)) for c in route.path]
-        if wave["path"] != cells:
-            chk.wave_ok = False
-            chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
-        # the segments
-        if from_raw:
-            motors, scans, imu = samples_from_raw(td, converter, devices)
-        else:
-            motors, scans, imu = td.motors, td.scans, td.imu
-        observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
-        reached = [start]
-        for seg in td.segments:
-            c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
-                              params.costs)
-            chk.segment_costs.append(dict(c.costs))
-            for m in params.costs.maps:
-                logged = seg.costs.get(m)
-                if logged != c.cost(m):
-                    chk.costs_ok = False
-                    chk.mismatch(f"trial {n} segment {seg.index + 1} {seg.cell}: {m} cost "
-                                 f"logged {logged!r}, recomputed {c.cost(m)!r}")
-                observed[m].append(c.cost(m))
-            reached.append(g.index(*seg.cell))
-        chk.path = [g.cell(c) for c in reached]
-        chk.events = [text for _, text in td.events]
-        # E-Prop and the checkpoint
-        new, _changes = eprop_update(start_w, reached, observed,
-                                     route.wave.eligibility(params.learning.tau), params.learning)
-        ckpt = session.checkpoint(n)
-        if ckpt.exists() and not td.recovered:
-            saved = load_weights(ckpt)
-            if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
-                chk.weights_ok = False
-                diff = np.argwhere(saved.values != new.values)
-                where = ""
-                if diff.size:
-                    m_i, e = diff[0]
-                    where = (f": {saved.maps[m_i]} edge {g.cell(int(g.edge_src[e]))}->"
-                             f"{g.cell(int(g.edge_dst[e]))} checkpoint {saved.values[m_i, e]!r}, "
-                             f"recomputed {new.values[m_i, e]!r}")
-                chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
-        elif not td.recovered and not ckpt.exists():
-            chk.notes.append(f"trial {n}: has no checkpoint (it did not complete)")
-        yield chk
+    td = read_trial(path, n, keep_raw=from_raw)
+    assert td.start_msg is not None and td.weights_msg is not None and td.wave_msg is not None
+    chk = TrialCheck(n, ended_early=td.ended_early)
+    if td.recovered:
+        chk.notes.append(td.recovered + "; treated as ended early")
+        chk.ended_early = True
+    if td.start_msg.get("trial") != n:
+        chk.mismatch(f"trial {n}: its log says it is trial {td.start_msg.get('trial')}")
+    if td.start_msg.get("session") != session.path.name:
+        chk.mismatch(f"trial {n}: {path.name} was logged by session "
+                     f"{td.start_msg.get('session')!r}, not {session.path.name!r}")
+    params = _trial_params(td, str(path))
+    start_w = weights_from_msg(td.weights_msg, g, chain.site)
+    if start_w.content_hash() != td.start_msg["weights_hash"]:
+        chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
+    # the chain: the start weights are the previous checkpoint (or the initial weights)
+    if n > 1 and session.checkpoint(n - 1).exists():
+        prev = load_weights(session.checkpoint(n - 1))
+        if not np.array_equal(prev.values, start_w.values):
+            chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
+    elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
+        chk.mismatch("trial 1: did not start from the initial weights")
+    # the wave
+    cost_map = td.start_msg["cost_map"]
+    start = g.index(*td.start_msg["start"])
+    goal = g.index(*td.start_msg["goal"])
+    route = plan(g, start_w.of(cost_map), start, goal)
+    wave = td.wave_msg
+    times = [int(v) if v >= 0 else None for v in route.wave.times]
+    elig = [float(v) for v in route.wave.eligibility(params.learning.tau)]
+    if wave["spike_times"] != times:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: spike times differ at {_first_diff(wave['spike_times'], times)}")
+    if wave["eligibility"] != elig:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: eligibility differs at {_first_diff(wave['eligibility'], elig)}")
+    cells = [list(g.cell(c)) for c in route.path]
+    if wave["path"] != cells:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
+    # the segments
+    if from_raw:
+        motors, scans, imu = samples_from_raw(td, converter, devices)
+    else:
+        motors, scans, imu = td.motors, td.scans, td.imu
+    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
+    reached = [start]
+    for seg in td.segments:
+        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
+                          params.costs)
+        chk.segment_costs.append(dict(c.costs))
+        for m in params.costs.maps:
+            logged = seg.costs.get(m)
+            if logged != c.cost(m):
+                chk.costs_ok = False
+                chk.mismatch(f"trial {n} segment {seg.index + 1} {seg.cell}: {m} cost "
+                             f"logged {logged!r}, recomputed {c.cost(m)!r}")
+            observed[m].append(c.cost(m))
+        reached.append(g.index(*seg.cell))
+    chk.path = [g.cell(c) for c in reached]
+    chk.events = [text for _, text in td.events]
+    # E-Prop and the checkpoint
+    new, _changes = eprop_update(start_w, reached, observed,
+                                 route.wave.eligibility(params.learning.tau), params.learning)
+    ckpt = session.checkpoint(n)
+    if ckpt.exists() and not td.recovered:
+        saved = load_weights(ckpt)
+        if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
+            chk.weights_ok = False
+            diff = np.argwhere(saved.values != new.values)
+            where = ""
+            if diff.size:
+                m_i, e = diff[0]
+                where = (f": {saved.maps[m_i]} edge {g.cell(int(g.edge_src[e]))}->"
+                         f"{g.cell(int(g.edge_dst[e]))} checkpoint {saved.values[m_i, e]!r}, "
+                         f"recomputed {new.values[m_i, e]!r}")
+            chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
+    elif not td.recovered and not ckpt.exists():
+        chk.notes.append(f"trial {n}: has no checkpoint (it did not complete)")
+    return chk
+
+
 
 
 def _raw_tools(chain: Chain) -> tuple[Any, Any]:

@@ -66,7 +66,9 @@ class _Block:
     min_time: int
     offset: int = 0
     length: int = 0
-    loose: tuple[tuple[int, int, bytes], ...] = ()  # (log_time, channel id, data), unchunked files
+    # (log_time, channel id, data): the messages of unchunked files, and those of a chunk kept from
+    # the scan that validated them (a trial log is a few MB; reading it twice cost more)
+    loose: tuple[tuple[int, int, bytes], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -420,6 +422,7 @@ def _chunk(
     new_counts: Counter[str] = Counter()
     per_channel: Counter[int] = Counter()
     min_time: int | None = None
+    kept: list[tuple[int, int, bytes]] = []  # the validated messages, so they are not parsed twice
     for r in breakup_chunk(chunk, validate_crc=True):
         if isinstance(r, Schema):
             new_schemas.setdefault(r.id, r.name)
@@ -430,10 +433,12 @@ def _chunk(
             _decode_object(r.data)
             new_counts[topic] += 1
             per_channel[r.channel_id] += 1
+            kept.append((r.log_time, r.channel_id, r.data))
             min_time = r.log_time if min_time is None else min(min_time, r.log_time)
     schemas.update(new_schemas)
     channels.update(new_channels)
     counts.update(new_counts)
     if min_time is None:
         return None, per_channel
-    return _Block(index=index, min_time=min_time, offset=offset, length=length), per_channel
+    return _Block(index=index, min_time=min_time, offset=offset, length=length,
+                  loose=tuple(kept)), per_channel

@@ -61,10 +61,7 @@ class SimRig:
             t = float(math.floor(snap["t"]) + SETTLE_S)
         rt = SimRuntime(self.site, trial_seed(self.seed, trial), world=self._world,
                         start=(x, y, heading_deg))
-        if t > 0.0:  # the runtime thread waits for this (busy) thread: safe to set its time
-            rt.clock.set_time(t)
-            rt._k = round(t / rt.dt)
-            rt.snapshot.t = t
+        rt.skip_to(t)  # nothing happens before: this (busy) thread holds time still
         self.runtime = rt
         self.clock: Clock = rt.clock
         self.devices: DevicesConfig = parse_devices(rt.device_settings(),
