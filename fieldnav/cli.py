@@ -26,6 +26,22 @@ COMMAND_MODULES = (
     "fieldnav.commands.sim",
 )
 
+def _version(value: bool) -> None:
+    if value:
+        from fieldnav import __version__
+
+        typer.echo(f"fieldnav {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """Field trials of a learning spiking-wavefront navigation system on a Clearpath Jackal."""
+
+
 for _module in COMMAND_MODULES:
     import_module(_module).register(app)
 
