@@ -419,40 +419,56 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
         if key not in RETRAIN_KEYS:
             raise FieldnavError(f"--set: {key!r} cannot be changed by retrain "
                                 f"(choose from {', '.join(RETRAIN_KEYS)})")
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
     chain = open_chain(source)
     g = chain.grid
     params = chain.params.with_overrides(overrides)
-    converter = devices = None
-    if from_raw:
-        converter, devices = _raw_tools(chain)
+    jobs = [(chain, params, n, path, from_raw) for n, path in chain.logs]
+    # what each trial observed does not depend on the weights: derive it on every core, then
+    # learn in trial order
+    if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
+        with ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, 4)) as pool:
+            observations = list(pool.map(_observe_job, jobs, chunksize=4))
+    else:
+        observations = [_observe_job(job) for job in jobs]
     weights = Weights.uniform(g, params.costs.maps, params.learning.initial_weight, chain.site)
     done = 0
-    for n, path in chain.logs:
-        td = read_trial(path, n, keep_raw=from_raw)
-        assert td.wave_msg is not None and td.start_msg is not None
-        times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
-                           dtype=np.int64)
-        eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
-        if from_raw:
-            motors, scans, imu = samples_from_raw(td, converter, devices)
-        else:
-            motors, scans, imu = td.motors, td.scans, td.imu
-        start = g.index(*td.start_msg["start"])
-        reached = [start]
-        observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
-        for seg in td.segments:
-            c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
-                              params.costs)
-            for m in params.costs.maps:
-                observed[m].append(c.cost(m))
-            reached.append(g.index(*seg.cell))
+    for reached, observed, eligibility in observations:
         weights, _ = eprop_update(weights, reached, observed, eligibility, params.learning)
         done += 1
-        del times
     weights.provenance = {"source": "retrain", "session": chain.session.path.name,
                           "trial": done, "overrides": {k: _plain(v) for k, v in overrides.items()},
                           "parameters": params.flat()}
     return RetrainResult(weights, done, {k: _plain(v) for k, v in overrides.items()})
+
+
+def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
+        list[int], dict[str, list[float | None]], np.ndarray]:
+    """One trial as retrain sees it: the reached cells, each map's segment costs recomputed
+    with the new parameters, and the eligibility from the logged spike times with the new tau."""
+    chain, params, n, path, from_raw = job
+    g = chain.grid
+    td = read_trial(path, n, keep_raw=from_raw)
+    assert td.wave_msg is not None and td.start_msg is not None
+    times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
+                       dtype=np.int64)
+    eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
+    if from_raw:
+        converter, devices = _raw_tools(chain)
+        motors, scans, imu = samples_from_raw(td, converter, devices)
+    else:
+        motors, scans, imu = td.motors, td.scans, td.imu
+    reached = [g.index(*td.start_msg["start"])]
+    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
+    for seg in td.segments:
+        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
+                          params.costs)
+        for m in params.costs.maps:
+            observed[m].append(c.cost(m))
+        reached.append(g.index(*seg.cell))
+    return reached, observed, eligibility
 
 
 def _plain(v: Any) -> Any:
