@@ -37,7 +37,7 @@ def best_of(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 def wave_vs_scipy(width: int, repeats: int, rng: np.random.Generator) -> dict[str, Any]:
     g = Grid.create(width, width, 1.0)
-    delays = rng.integers(1, 256, g.n_edges).astype(np.int64)
+    delays = rng.integers(1, 256, g.n_edges).astype(np.int32)  # the engine's native dtype
     graph = csr_matrix((delays.astype(np.float64), (g.edge_src, g.edge_dst)), shape=(g.n, g.n))
     source = int(g.index(width // 2, width // 2))
     event_wave(g, delays, source)  # compile and build the grid's CSR once, outside the timing

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.stats import ks_2samp, kstwo
 
 from fieldnav.grid import Grid
-from fieldnav.planner import _event_wave, delays_from_weights
+from fieldnav.planner import _event_wave, _scatter8, delays_from_weights
 from fieldnav.weights import Weights
 
 FloatArray = NDArray[np.float64]
@@ -26,23 +26,21 @@ IntArray = NDArray[np.int64]
 
 @numba.njit(cache=True, nogil=True)
 def _costs_from(
-    out_ptr: IntArray,
-    out_dst: NDArray[np.int32],
-    delay: NDArray[np.int32],
-    length_um: NDArray[np.int32],
-    cost_weights: FloatArray,
+    offsets8: IntArray,
+    delay8: NDArray[np.int32],
+    length8: NDArray[np.int32],
+    cost8: FloatArray,
     start: int,
     cost: FloatArray,
     hops: IntArray,
 ) -> None:
     """Full wave from ``start``; then each node's path cost (left-to-right sum) and hop count."""
-    n = out_ptr.size - 1
+    n = cost.size
     times = np.empty(n, dtype=np.int64)
     pred = np.empty(n, dtype=np.int64)
     path_um = np.empty(n, dtype=np.int64)
     order = np.empty(n, dtype=np.int64)
-    fired = _event_wave(out_ptr, out_dst, delay, length_um, start, -1, times, pred, path_um,
-                        order)
+    fired = _event_wave(offsets8, delay8, length8, start, -1, times, pred, path_um, order)
     cost[:] = np.nan
     hops[:] = -1
     cost[start] = 0.0
@@ -50,21 +48,20 @@ def _costs_from(
     for q in range(1, fired):  # settle order: a predecessor always comes first
         v = order[q]
         u = pred[v]
-        for k in range(out_ptr[u], out_ptr[u + 1]):
-            if out_dst[k] == v:
-                cost[v] = cost[u] + cost_weights[k]
+        for k in range(8):
+            if u + offsets8[k] == v and delay8[u * 8 + k] != 0:
+                cost[v] = cost[u] + cost8[u * 8 + k]
                 hops[v] = hops[u] + 1
                 break
 
 
 @numba.njit(cache=True, parallel=True)
 def _exhaustive(
-    out_ptr: IntArray,
-    out_dst: NDArray[np.int32],
-    length_um: NDArray[np.int32],
-    learned_delay: NDArray[np.int32],
-    naive_delay: NDArray[np.int32],
-    cost_weights: FloatArray,
+    offsets8: IntArray,
+    length8: NDArray[np.int32],
+    learned_delay8: NDArray[np.int32],
+    naive_delay8: NDArray[np.int32],
+    cost8: FloatArray,
     starts: IntArray,
     offsets: IntArray,
     goals: IntArray,
@@ -77,14 +74,14 @@ def _exhaustive(
 
     The goals of start s are ``goals[offsets[s]:offsets[s + 1]]``; unreached pairs get length 0.
     """
-    n = out_ptr.size - 1
+    n = length8.size // 8
     for s in numba.prange(starts.size):
         lc = np.empty(n, dtype=np.float64)
         lh = np.empty(n, dtype=np.int64)
         nc = np.empty(n, dtype=np.float64)
         nh = np.empty(n, dtype=np.int64)
-        _costs_from(out_ptr, out_dst, learned_delay, length_um, cost_weights, starts[s], lc, lh)
-        _costs_from(out_ptr, out_dst, naive_delay, length_um, cost_weights, starts[s], nc, nh)
+        _costs_from(offsets8, learned_delay8, length8, cost8, starts[s], lc, lh)
+        _costs_from(offsets8, naive_delay8, length8, cost8, starts[s], nc, nh)
         for k in range(offsets[s], offsets[s + 1]):
             g = goals[k]
             learned_cost[k] = lc[g]
@@ -211,10 +208,10 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     total = goals.size
     lc, nc = np.empty(total), np.empty(total)
     ll, nl = np.empty(total, dtype=np.int64), np.empty(total, dtype=np.int64)
-    _exhaustive(grid.out_ptr, grid.edge_dst32, grid.edge_length_um32,
-                delays_from_weights(learned_w), np.ones(grid.n_edges, dtype=np.int32), learned_w,
-                starts, offsets, goals,
-                lc, nc, ll, nl)
+    _exhaustive(grid.offsets8, grid.length8,
+                _scatter8(grid.slot8, delays_from_weights(learned_w), grid.n),
+                _scatter8(grid.slot8, np.ones(grid.n_edges, dtype=np.int32), grid.n),
+                _scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)
     if not reached.all():

@@ -165,6 +165,30 @@ class Grid:
         return np.rint(1e6 * np.hypot(d[:, 0], d[:, 1])).astype(np.int64)
 
     @cached_property
+    def slot8(self) -> IntArray:
+        """Each edge's slot in the planner's eight-per-node layout: ``src * 8 + direction``,
+        directions in ``OFFSETS`` order (which is also ascending target index)."""
+        dr = self.edge_dst // self.cols - self.edge_src // self.cols
+        dc = self.edge_dst % self.cols - self.edge_src % self.cols
+        lut = np.full((3, 3), -1, dtype=np.int64)
+        for k, (a, b) in enumerate(OFFSETS):
+            lut[a + 1, b + 1] = k
+        slots: IntArray = (self.edge_src * 8 + lut[dr + 1, dc + 1]).astype(np.int64)
+        return slots
+
+    @cached_property
+    def offsets8(self) -> IntArray:
+        """Node-index offset of each of the eight directions."""
+        return np.array([dr * self.cols + dc for dr, dc in OFFSETS], dtype=np.int64)
+
+    @cached_property
+    def length8(self) -> NDArray[np.int32]:
+        """Edge lengths (integer micrometres) in the eight-per-node layout, 0 where no edge."""
+        out = np.zeros(self.n * 8, dtype=np.int32)
+        out[self.slot8] = self.edge_length_um32
+        return out
+
+    @cached_property
     def edge_length_um32(self) -> NDArray[np.int32]:
         """Edge lengths as int32 micrometres for the planner kernel (edges are under 2 km)."""
         if self.edge_length_um.size and self.edge_length_um.max() >= 2**31:

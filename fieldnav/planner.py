@@ -84,11 +84,34 @@ def eligibility_at(times: IntArray, t_read: int, tau: float) -> FloatArray:
 
 # ------------------------------------------------------------------------- event-driven engine
 @numba.njit(cache=True, nogil=True)
+def _scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
+    """Per-edge values -> the eight-per-node layout (zero where a node has no such edge)."""
+    out = np.zeros(n * 8, dtype=values.dtype)
+    for e in range(slot8.size):
+        out[slot8[e]] = values[e]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _scatter_delays(slot8: IntArray, delays: NDArray[np.int32], n: int) -> tuple[
+        NDArray[np.int32], bool]:
+    """Edge delays -> the eight-per-node layout, and whether every delay is in 1..MAX_DELAY - 1
+    (checked in the same pass)."""
+    out = np.zeros(n * 8, dtype=np.int32)
+    ok = True
+    for e in range(slot8.size):
+        d = delays[e]
+        if d < 1 or d >= MAX_DELAY:
+            ok = False
+        out[slot8[e]] = d
+    return out, ok
+
+
+@numba.njit(cache=True, nogil=True)
 def _event_wave(
-    out_ptr: IntArray,
-    out_dst: NDArray[np.int32],
-    delay: NDArray[np.int32],
-    length_um: NDArray[np.int32],
+    offsets8: IntArray,
+    delay8: NDArray[np.int32],
+    length8: NDArray[np.int32],
     start: int,
     goal: int,
     times: IntArray,
@@ -98,6 +121,8 @@ def _event_wave(
 ) -> int:
     """Bucket-queue wavefront (Dial's algorithm); fills times/pred/path_um/order in place.
 
+    Edges are read in an eight-slot-per-node layout (``delay8[8 * u + k]`` is the delay of the
+    edge from u in direction k, 0 for none), which saves the per-edge indirection of a CSR.
     Spikes in flight live in ``> max delay`` circular buckets, one per future time step; a
     neuron sits in at most one bucket (intrusive doubly linked lists), so there are no stale
     entries.  ``times`` doubles as the tentative arrival time until a neuron fires.  Returns
@@ -107,9 +132,9 @@ def _event_wave(
     never = np.iinfo(np.int64).max
     times[:] = never
     maxd = 1
-    for k in range(delay.size):
-        if delay[k] > maxd:
-            maxd = delay[k]
+    for k in range(delay8.size):
+        if delay8[k] > maxd:
+            maxd = delay8[k]
     nb = 1
     while nb <= maxd:  # a power of two, so the bucket of time t is t & mask
         nb *= 2
@@ -142,13 +167,17 @@ def _event_wave(
         for q in range(first, fired):  # ... and sends its spikes
             u = order[q]
             pu = path_um[u]
-            for k in range(out_ptr[u], out_ptr[u + 1]):
-                v = out_dst[k]
+            base = u * 8
+            for k in range(8):
+                d = delay8[base + k]
+                if d == 0:
+                    continue  # no edge in this direction
+                v = u + offsets8[k]
                 tv = times[v]
                 if tv <= now:
                     continue  # already fired
-                t_new = now + delay[k]
-                l_new = pu + length_um[k]
+                t_new = now + d
+                l_new = pu + length8[base + k]
                 if t_new < tv:
                     if tv != never:  # move v out of its old bucket
                         p, x = prv[v], nxt[v]
@@ -200,9 +229,14 @@ def event_wave(grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: i
     pred = np.empty(grid.n, dtype=np.int64)
     path_um = np.empty(grid.n, dtype=np.int64)
     order = np.empty(grid.n, dtype=np.int64)
+    d = np.asarray(delays)
+    if d.shape != (grid.n_edges,):
+        raise FieldnavError(f"expected {grid.n_edges} edge delays, got an array of shape {d.shape}")
+    delay8, ok = _scatter_delays(grid.slot8, np.ascontiguousarray(d, dtype=np.int32), grid.n)
+    if not ok or (d.dtype != np.int32 and d.size and (d.min() < 1 or d.max() >= MAX_DELAY)):
+        raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
     _event_wave(
-        grid.out_ptr, grid.edge_dst32, as_delays(delays), grid.edge_length_um32, int(start),
-        int(goal), times, pred, path_um, order,
+        grid.offsets8, delay8, grid.length8, int(start), int(goal), times, pred, path_um, order,
     )
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
