@@ -25,6 +25,7 @@ from fieldnav.clock import Clock
 from fieldnav.costs import SegmentCosts, segment_costs
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.errors import FieldnavError
+from fieldnav.jsonable import jsonable
 from fieldnav.learning import eprop_update
 from fieldnav.levy import levy_destination
 from fieldnav.log import TrialLogWriter
@@ -295,7 +296,7 @@ class SessionRunner:
             "previous_checkpoint": prev.name if prev is not None else None,
             "start": list(g.cell(start)), "goal": list(g.cell(goal)), "cost_map": cost_map,
             "rng_state": {"bit_generator": str(rng_state["bit_generator"]),
-                          "state": _jsonable(rng_state)},
+                          "state": jsonable(rng_state)},
             "seed": int(self.session.meta["seed"]), "software_version": __version__,
         }, ns(t0))
         write_weights(writer, n, weights, t0)
@@ -400,7 +401,7 @@ class SessionRunner:
             "parent": prev.name if prev is not None else None,
             "parent_sha256": file_sha256(prev) if prev is not None and prev.exists() else None,
             "started_from_hash": weights.content_hash(),
-            "rng_state": _jsonable(rng.bit_generator.state),
+            "rng_state": jsonable(rng.bit_generator.state),
             "seed": int(self.session.meta["seed"]), "parameters": p.flat(),
             "sim": snapshot, "versions": versions(),
         }
@@ -426,18 +427,6 @@ class SessionRunner:
 def _describe(ev: Any) -> str:
     fields = {k: getattr(ev, k) for k in getattr(ev, "__slots__", ()) if k != "t"}
     return ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items())
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return obj
 
 
 def restore_rng(state: dict[str, Any]) -> np.random.Generator:

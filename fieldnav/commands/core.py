@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -195,7 +196,7 @@ def analyze_cmd(
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
-    with console.status("planning every pair ...", spinner="dots") if not as_json else _null():
+    with console.status("planning every pair ...", spinner="dots") if not as_json else nullcontext():
         results = analyze(weights, maps, min_separation)
     empty = [m for m, r in results.items() if r.pairs == 0]
     if empty:
@@ -219,14 +220,6 @@ def analyze_cmd(
                       f"{differ} of {total} pairs")
     if out is not None:
         console.print(f"figures and analysis.json written to [bold]{out}[/]")
-
-
-class _null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 def analysis_table(label: str, summary: dict[str, Any]) -> Table:

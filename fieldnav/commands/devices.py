@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 
 from fieldnav.errors import FieldnavError
+from fieldnav.jsonable import jsonable
 
 err = Console(stderr=True)
 console = Console()
@@ -68,22 +69,6 @@ def _streams(data: bytes) -> Iterator[tuple[str | None, bytes]]:
             raise FieldnavError(f"line {number} of the hex capture has an odd hex string") from None
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, bytes):
-        return obj.hex()
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
-
-
 def decode(
     protocol: Annotated[Protocol, typer.Argument(help="nmea (GNSS), mip (IMU) or cola (LiDAR).")],
     file: Annotated[Path, typer.Argument(help="Raw byte dump, or a '> HEX' / '< HEX' capture.")],
@@ -106,7 +91,7 @@ def decode(
         for msg in messages:
             counts[msg.kind] += 1
             if as_json:
-                obj = _jsonable(msg.to_json())
+                obj = jsonable(msg.to_json())
                 if direction is not None:
                     obj["direction"] = direction
                 typer.echo(json.dumps(obj))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -105,7 +106,7 @@ def replay_cmd(
     if logs is not None and len(logs) != len(sources):
         raise FieldnavError("give either one session directory or trial log files, not both")
     checks = []
-    with err.status("replaying ...", spinner="dots") if not as_json else _Null():
+    with err.status("replaying ...", spinner="dots") if not as_json else nullcontext():
         for chk in replay(first if logs is None else logs[0], logs, from_raw):
             checks.append(chk)
     mismatches = [m for c in checks for m in c.mismatches]
@@ -179,14 +180,6 @@ def retrain_cmd(
     else:
         Console().print(f"retrained {result.trials} trials with "
                         f"{result.changed or 'the session parameters'}: wrote [bold]{target}[/]")
-
-
-class _Null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 def register(app: typer.Typer) -> None:
