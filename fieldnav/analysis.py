@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.stats import ks_2samp, kstwo
 
 from fieldnav.grid import Grid
-from fieldnav.planner import _event_wave, _scatter8, delays_from_weights
+from fieldnav.planner import _event_wave, _scatter8, delays_from_weights, kernel_delays
 from fieldnav.weights import Weights
 
 FloatArray = NDArray[np.float64]
@@ -29,6 +29,9 @@ def _costs_from(
     offsets8: IntArray,
     delay8: NDArray[np.int32],
     length8: NDArray[np.int32],
+    dir_length: NDArray[np.int32],
+    regular: bool,
+    maxd: int,
     cost8: FloatArray,
     start: int,
     cost: FloatArray,
@@ -40,7 +43,8 @@ def _costs_from(
     pred = np.empty(n, dtype=np.int64)
     path_um = np.empty(n, dtype=np.int64)
     order = np.empty(n, dtype=np.int64)
-    fired = _event_wave(offsets8, delay8, length8, start, -1, times, pred, path_um, order)
+    fired = _event_wave(offsets8, delay8, length8, dir_length, regular, maxd, start, -1, times,
+                        pred, path_um, order)
     cost[:] = np.nan
     hops[:] = -1
     cost[start] = 0.0
@@ -59,7 +63,10 @@ def _costs_from(
 def _exhaustive(
     offsets8: IntArray,
     length8: NDArray[np.int32],
+    dir_length: NDArray[np.int32],
+    regular: bool,
     learned_delay8: NDArray[np.int32],
+    learned_maxd: int,
     naive_delay8: NDArray[np.int32],
     cost8: FloatArray,
     starts: IntArray,
@@ -80,8 +87,10 @@ def _exhaustive(
         lh = np.empty(n, dtype=np.int64)
         nc = np.empty(n, dtype=np.float64)
         nh = np.empty(n, dtype=np.int64)
-        _costs_from(offsets8, learned_delay8, length8, cost8, starts[s], lc, lh)
-        _costs_from(offsets8, naive_delay8, length8, cost8, starts[s], nc, nh)
+        _costs_from(offsets8, learned_delay8, length8, dir_length, regular, learned_maxd, cost8,
+                    starts[s], lc, lh)
+        _costs_from(offsets8, naive_delay8, length8, dir_length, regular, 1, cost8, starts[s],
+                    nc, nh)
         for k in range(offsets[s], offsets[s + 1]):
             g = goals[k]
             learned_cost[k] = lc[g]
@@ -208,9 +217,10 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     total = goals.size
     lc, nc = np.empty(total), np.empty(total)
     ll, nl = np.empty(total, dtype=np.int64), np.empty(total, dtype=np.int64)
-    _exhaustive(grid.offsets8, grid.length8,
-                _scatter8(grid.slot8, delays_from_weights(learned_w), grid.n),
-                _scatter8(grid.slot8, np.ones(grid.n_edges, dtype=np.int32), grid.n),
+    learned8, learned_maxd = kernel_delays(grid, delays_from_weights(learned_w))
+    naive8, _ = kernel_delays(grid, np.ones(grid.n_edges, dtype=np.int32))
+    dir_length, regular = grid.direction_lengths
+    _exhaustive(grid.offsets8, grid.length8, dir_length, regular, learned8, learned_maxd, naive8,
                 _scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)

@@ -177,6 +177,31 @@ class Grid:
         return slots
 
     @cached_property
+    def slot8_32(self) -> NDArray[np.int32]:
+        """``slot8`` as int32 for the planner kernel (a grid has at most 4096 x 4096 cells)."""
+        return self.slot8.astype(np.int32)
+
+    @cached_property
+    def missing8(self) -> NDArray[np.int32]:
+        """The slots of the eight-per-node layout that hold no edge."""
+        has = np.zeros(self.n * 8, dtype=np.bool_)
+        has[self.slot8] = True
+        return np.nonzero(~has)[0].astype(np.int32)
+
+    @cached_property
+    def direction_lengths(self) -> tuple[NDArray[np.int32], bool]:
+        """(length per direction, True if every edge of a direction has that length): on a
+        regular grid the kernel reads eight numbers instead of a length per edge."""
+        per = np.zeros(8, dtype=np.int32)
+        regular = True
+        for k in range(8):
+            vals = self.length8[k::8][self.length8[k::8] > 0]
+            if vals.size:
+                per[k] = vals[0]
+                regular = regular and bool(np.all(vals == vals[0]))
+        return per, regular
+
+    @cached_property
     def offsets8(self) -> IntArray:
         """Node-index offset of each of the eight directions."""
         return np.array([dr * self.cols + dc for dr, dc in OFFSETS], dtype=np.int64)

@@ -38,14 +38,6 @@ def delays_from_weights(weights: FloatArray) -> NDArray[np.int32]:
     return np.maximum(d, 1.0).astype(np.int32)
 
 
-def as_delays(delays: NDArray[np.integer[Any]]) -> NDArray[np.int32]:
-    """Integer delays in the engine's dtype, checked to be >= 1."""
-    d = np.asarray(delays)
-    if d.size and (d.min() < 1 or d.max() >= MAX_DELAY):
-        raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
-    return np.ascontiguousarray(d, dtype=np.int32)
-
-
 @dataclass(frozen=True, eq=False)
 class Wave:
     """One wave: spike times (-1 = did not fire), causal predecessors, and the goal it reached."""
@@ -93,18 +85,30 @@ def _scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _scatter_delays(slot8: IntArray, delays: NDArray[np.int32], n: int) -> tuple[
-        NDArray[np.int32], bool]:
-    """Edge delays -> the eight-per-node layout, and whether every delay is in 1..MAX_DELAY - 1
-    (checked in the same pass)."""
-    out = np.zeros(n * 8, dtype=np.int32)
-    ok = True
+def _scatter_delays_serial(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
+                           delays: NDArray[np.int32], n: int) -> NDArray[np.int32]:
+    """As :func:`_scatter_delays`, on one core (small grids: no thread start-up)."""
+    out = np.empty(n * 8, dtype=np.int32)
+    for i in range(missing8.size):
+        out[missing8[i]] = 0
     for e in range(slot8.size):
-        d = delays[e]
-        if d < 1 or d >= MAX_DELAY:
-            ok = False
-        out[slot8[e]] = d
-    return out, ok
+        out[slot8[e]] = delays[e]
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _scatter_delays(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
+                    delays: NDArray[np.int32], n: int) -> NDArray[np.int32]:
+    """Edge delays -> the eight-per-node layout (0 in the slots without an edge), on every core."""
+    out = np.empty(n * 8, dtype=np.int32)
+    for i in numba.prange(missing8.size):
+        out[missing8[i]] = 0
+    for e in numba.prange(slot8.size):
+        out[slot8[e]] = delays[e]
+    return out
+
+
+SPIKES_PER_CHUNK = 32
 
 
 @numba.njit(cache=True, nogil=True)
@@ -112,6 +116,9 @@ def _event_wave(
     offsets8: IntArray,
     delay8: NDArray[np.int32],
     length8: NDArray[np.int32],
+    dir_length: NDArray[np.int32],
+    regular: bool,
+    maxd: int,
     start: int,
     goal: int,
     times: IntArray,
@@ -119,98 +126,124 @@ def _event_wave(
     path_um: IntArray,
     order: IntArray,
 ) -> int:
-    """Bucket-queue wavefront (Dial's algorithm); fills times/pred/path_um/order in place.
+    """The wave as spikes in flight; fills times/pred/path_um/order in place.
 
-    Edges are read in an eight-slot-per-node layout (``delay8[8 * u + k]`` is the delay of the
-    edge from u in direction k, 0 for none), which saves the per-edge indirection of a CSR.
-    Spikes in flight live in ``> max delay`` circular buckets, one per future time step; a
-    neuron sits in at most one bucket (intrusive doubly linked lists), so there are no stale
-    entries.  ``times`` doubles as the tentative arrival time until a neuron fires.  Returns
-    the number of neurons that fired; ``order[:fired]`` lists them in firing order.
+    A neuron that fires sends one spike along each out-edge, except where an earlier spike is
+    already on its way to the target (it could not be the first); the spike is filed under its
+    arrival step in one of ``> maxd`` circular buckets (chunks of
+    32 spikes, recycled).  At each step the spikes due are delivered: a neuron fires on its first
+    delivery, and among deliveries on the same step keeps the predecessor with the shortest
+    path (integer micrometres), then the lowest index.  There is no decrease-key at all.
+    Edges are read in an eight-slot-per-node layout (``delay8[8 * u + k]``, 0 for no edge); a
+    spike stores only its target and direction.  Returns the number of neurons that fired;
+    ``order[:fired]`` lists them in firing order.
     """
     n = times.size
-    never = np.iinfo(np.int64).max
-    times[:] = never
-    maxd = 1
-    for k in range(delay8.size):
-        if delay8[k] > maxd:
-            maxd = delay8[k]
+    times[:] = -1
+    tent = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)  # earliest spike on its way
     nb = 1
-    while nb <= maxd:  # a power of two, so the bucket of time t is t & mask
+    while nb <= maxd:  # a power of two, so the bucket of step t is t & mask
         nb *= 2
     mask = nb - 1
-    head = np.full(nb, -1, dtype=np.int32)
-    nxt = np.empty(n, dtype=np.int32)
-    prv = np.empty(n, dtype=np.int32)
-
+    ch = SPIKES_PER_CHUNK
+    nchunks = delay8.size // ch + 2 * nb + 16
+    data = np.empty(nchunks * ch, dtype=np.int32)  # (target << 3) | direction
+    nextc = np.empty(nchunks, dtype=np.int32)
+    fill = np.zeros(nchunks, dtype=np.int32)
+    recycled = np.empty(nchunks, dtype=np.int32)
+    n_recycled = 0
+    fresh = 0
+    head = np.full(nb, -1, dtype=np.int32)  # newest chunk of each bucket
+    pending = 0
     times[start] = 0
     pred[start] = -1
     path_um[start] = 0
-    nxt[start] = -1
-    prv[start] = -1
-    head[0] = start
-    queued = 1
-    fired = 0
+    order[0] = start
+    fired = 1
+    first = 0
     now = 0
-    while queued > 0:
-        b = now & mask
-        u = head[b]
-        head[b] = -1
-        first = fired
-        while u != -1:  # every neuron in this bucket fires now
-            order[fired] = u
-            fired += 1
-            queued -= 1
-            u = nxt[u]
-        if goal >= 0 and times[goal] <= now:
-            break
-        for q in range(first, fired):  # ... and sends its spikes
+    if goal == start:
+        return fired
+    while True:
+        for q in range(first, fired):  # the neurons that fired now send their spikes
             u = order[q]
-            pu = path_um[u]
             base = u * 8
             for k in range(8):
                 d = delay8[base + k]
                 if d == 0:
                     continue  # no edge in this direction
                 v = u + offsets8[k]
-                tv = times[v]
-                if tv <= now:
-                    continue  # already fired
                 t_new = now + d
-                l_new = pu + length8[base + k]
-                if t_new < tv:
-                    if tv != never:  # move v out of its old bucket
-                        p, x = prv[v], nxt[v]
-                        if p != -1:
-                            nxt[p] = x
-                        else:
-                            head[tv & mask] = x
-                        if x != -1:
-                            prv[x] = p
-                        queued -= 1
-                    times[v] = t_new
-                    pred[v] = u
-                    path_um[v] = l_new
-                    slot = t_new & mask
-                    h = head[slot]
-                    nxt[v] = h
-                    prv[v] = -1
-                    if h != -1:
-                        prv[h] = v
-                    head[slot] = v
-                    queued += 1
-                elif t_new == tv and (
-                    l_new < path_um[v] or (l_new == path_um[v] and u < pred[v])
-                ):
-                    pred[v] = u
-                    path_um[v] = l_new
+                if t_new > tent[v]:
+                    continue  # an earlier spike is on its way (or it fired): this one is moot
+                tent[v] = t_new  # equal arrivals are all kept: they compete in the tie rule
+                slot = t_new & mask
+                c = head[slot]
+                if c == -1 or fill[c] == ch:
+                    if n_recycled > 0:
+                        n_recycled -= 1
+                        new_c = recycled[n_recycled]
+                    else:
+                        new_c = fresh
+                        fresh += 1
+                    nextc[new_c] = c
+                    fill[new_c] = 0
+                    head[slot] = new_c
+                    c = new_c
+                data[c * ch + fill[c]] = (v << 3) | k
+                fill[c] += 1
+                pending += 1
+        if pending == 0:
+            break
         now += 1
+        b = now & mask
+        c = head[b]
+        head[b] = -1
+        first = fired
+        while c != -1:  # deliver the spikes due now
+            off = c * ch
+            for j in range(fill[c]):
+                x = data[off + j]
+                v = x >> 3
+                tv = times[v]
+                if tv == -1 or tv == now:
+                    k = x & 7
+                    u = v - offsets8[k]
+                    length = dir_length[k] if regular else length8[u * 8 + k]
+                    l_new = path_um[u] + length
+                    if tv == -1:
+                        times[v] = now
+                        pred[v] = u
+                        path_um[v] = l_new
+                        order[fired] = v
+                        fired += 1
+                    elif l_new < path_um[v] or (l_new == path_um[v] and u < pred[v]):
+                        pred[v] = u
+                        path_um[v] = l_new
+            pending -= fill[c]
+            recycled[n_recycled] = c
+            n_recycled += 1
+            c = nextc[c]
+        if goal >= 0 and times[goal] != -1:
+            break
     for v in range(n):  # neurons that had not fired when the wave stopped
-        if times[v] > now:
-            times[v] = -1
+        if times[v] == -1:
             pred[v] = -1
             path_um[v] = 0
     return fired
+
+
+def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray[np.int32], int]:
+    """Checked edge delays in the kernel's eight-slot layout, and the largest one."""
+    d = np.asarray(delays)
+    if d.shape != (grid.n_edges,):
+        raise FieldnavError(f"expected {grid.n_edges} edge delays, got an array of shape {d.shape}")
+    lo, hi = (int(d.min()), int(d.max())) if d.size else (1, 1)
+    if lo < 1 or hi >= MAX_DELAY:
+        raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
+    scatter = _scatter_delays if d.size > 200_000 else _scatter_delays_serial
+    delay8 = scatter(grid.slot8_32, grid.missing8, np.ascontiguousarray(d, dtype=np.int32), grid.n)
+    return delay8, hi
 
 
 def _check_nodes(grid: Grid, start: int, goal: int) -> None:
@@ -229,15 +262,10 @@ def event_wave(grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: i
     pred = np.empty(grid.n, dtype=np.int64)
     path_um = np.empty(grid.n, dtype=np.int64)
     order = np.empty(grid.n, dtype=np.int64)
-    d = np.asarray(delays)
-    if d.shape != (grid.n_edges,):
-        raise FieldnavError(f"expected {grid.n_edges} edge delays, got an array of shape {d.shape}")
-    delay8, ok = _scatter_delays(grid.slot8, np.ascontiguousarray(d, dtype=np.int32), grid.n)
-    if not ok or (d.dtype != np.int32 and d.size and (d.min() < 1 or d.max() >= MAX_DELAY)):
-        raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
-    _event_wave(
-        grid.offsets8, delay8, grid.length8, int(start), int(goal), times, pred, path_um, order,
-    )
+    delay8, maxd = kernel_delays(grid, delays)
+    dir_length, regular = grid.direction_lengths
+    _event_wave(grid.offsets8, delay8, grid.length8, dir_length, regular, maxd, int(start),
+                int(goal), times, pred, path_um, order)
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
             f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
