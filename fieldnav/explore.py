@@ -22,6 +22,7 @@ import numpy as np
 
 from fieldnav import __version__
 from fieldnav.clock import Clock
+from fieldnav.config import Section
 from fieldnav.costs import SegmentCosts, segment_costs
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.errors import FieldnavError
@@ -37,6 +38,7 @@ from fieldnav.navigator import (
     SegmentStarted,
     WaypointTimeout,
 )
+from fieldnav.params import parse_parameters
 from fieldnav.planner import Plan, plan
 from fieldnav.robot import DevicesConfig, Record, Robot
 from fieldnav.session import SessionDir, create_session, finish_meta, open_session, versions
@@ -472,6 +474,13 @@ def explore(
         if session.meta["site"] != site.name:
             raise FieldnavError(f"{resume}: belongs to site {session.meta['site']!r}, "
                                 f"not {site.name!r}")
+        if bool(session.meta.get("sim", False)) != sim:
+            kind = "simulated" if session.meta.get("sim") else "robot"
+            raise FieldnavError(f"{resume}: is a {kind} session; resume it "
+                                f"{'with' if kind == 'simulated' else 'without'} --sim")
+        # a session goes on with the parameters it recorded, whatever the site file says now
+        site = dataclasses.replace(site, params=parse_parameters(Section(
+            session.meta["parameters"], str(resume / "session.yaml"), "parameters.")))
         seed = int(session.meta["seed"])
         total = trials if trials > 0 else int(session.meta["trials"])
         last = session.last_checkpoint()
@@ -501,19 +510,16 @@ def explore(
     rig = rig_factory(seed)
     runner = SessionRunner(site, session, rig, st, controls, validate_logs)
     interrupted = False
-    last_done = first - 1
     try:
-        weights, last_done = runner.run(total, rng, weights, first, start_cell, restore)
+        runner.run(total, rng, weights, first, start_cell, restore)
     except Interrupted:
         interrupted = True
-        last_done = max(session.completed(), default=0)
     finally:
         rig.close()
     done = max(session.completed(), default=0)
     finish_meta(session, "interrupted" if interrupted else
                 ("completed" if done >= total else "stopped"), done)
     final = session.checkpoint(done) if done else None
-    del last_done
     statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
                 for n in session.completed()]
     completed = sum(1 for s in statuses if s == "completed")

@@ -165,3 +165,12 @@ def test_device_dropout_stops_the_robot_then_recovers(tmp_path: Path, fault: str
     assert any(s.startswith("stale") for s in stale) and stale[-1].startswith("resumed")
     moving_again = [t for t, c in after if t > stopped and c["linear_m_s"] > 0]
     assert moving_again, "the robot never drove on after the device came back"
+
+
+def test_resume_refuses_a_mismatched_session(sim_session: Path) -> None:
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--trials", "4", "--resume",
+                str(sim_session))
+    assert r.returncode != 0 and "resume it with --sim" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("explore", str(SITES / "university-hills.yaml"), "--sim", "--trials", "4",
+                "--resume", str(sim_session))
+    assert r.returncode != 0 and "belongs to site 'aldrich-park'" in r.stderr
