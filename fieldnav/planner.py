@@ -84,18 +84,6 @@ def _scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _scatter_delays_serial(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
-                           delays: NDArray[np.int32], n: int) -> NDArray[np.int32]:
-    """As :func:`_scatter_delays`, on one core (small grids: no thread start-up)."""
-    out = np.empty(n * 8, dtype=np.int32)
-    for i in range(missing8.size):
-        out[missing8[i]] = 0
-    for e in range(slot8.size):
-        out[slot8[e]] = delays[e]
-    return out
-
-
 @numba.njit(cache=True, parallel=True)
 def _scatter_delays(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
                     delays: NDArray[np.int32], n: int) -> NDArray[np.int32]:
@@ -241,8 +229,11 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
     lo, hi = (int(d.min()), int(d.max())) if d.size else (1, 1)
     if lo < 1 or hi >= MAX_DELAY:
         raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
-    scatter = _scatter_delays if d.size > 200_000 else _scatter_delays_serial
-    delay8 = scatter(grid.slot8_32, grid.missing8, np.ascontiguousarray(d, dtype=np.int32), grid.n)
+    d32 = np.ascontiguousarray(d, dtype=np.int32)
+    if d.size > 200_000:  # threads pay off only on large grids
+        delay8 = _scatter_delays(grid.slot8_32, grid.missing8, d32, grid.n)
+    else:
+        delay8 = _scatter8(grid.slot8, d32, grid.n)
     return delay8, hi
 
 
