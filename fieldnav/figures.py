@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from itertools import pairwise
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -163,6 +164,11 @@ def example_paths_figure(
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
+    return plt
 
 
 def save_figure(fig: Figure, path: Path) -> None:

@@ -106,3 +106,23 @@ def test_help_has_examples() -> None:
     for cmd in ("plan", "analyze", "site-init", "import-legacy"):
         r = run_cli(cmd, "--help")
         assert r.returncode == 0 and "Example" in r.stdout, cmd
+
+
+def test_plan_exports_the_spike_raster(tmp_path: Path) -> None:
+    csv = tmp_path / "raster.csv"
+    r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
+                "--engine", "stepped", "--raster", str(csv), "--json")
+    assert r.returncode == 0, r.stderr
+    rows = [line.split(",") for line in csv.read_text().splitlines()[1:]]
+    assert len(rows) == 36  # every neuron of the 6 x 6 grid fired by goal time (step 5)
+    steps = {(int(row), int(col)): int(step) for step, _n, row, col, _e in rows}
+    assert steps[(0, 0)] == 0 and steps[(5, 5)] == 5 and steps[(3, 4)] == 4  # Chebyshev distance
+    goal = next(r for r in rows if (r[2], r[3]) == ("5", "5"))
+    assert float(goal[4]) == 1.0
+    png = tmp_path / "raster.png"
+    r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
+                "--raster", str(png))
+    assert r.returncode == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
+                "--raster", str(tmp_path / "raster.txt"))
+    assert r.returncode != 0 and "--raster must name a .csv or .png file" in r.stderr

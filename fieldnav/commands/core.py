@@ -117,6 +117,9 @@ def plan_cmd(
     to: Annotated[str, typer.Option("--to", help="Goal cell R,C.")],
     cost: Annotated[str | None, typer.Option(help="Cost map to plan on (default: the first).")] = None,
     engine: Annotated[str, typer.Option(help="event (default) or stepped (the oracle).")] = "event",
+    raster: Annotated[Path | None, typer.Option(
+        help="Write the wave's spike raster: .csv (step, node, row, col, eligibility at goal "
+             "time) or .png (a raster plot).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Plan a route with the spiking wavefront.
@@ -133,8 +136,13 @@ def plan_cmd(
     g = weights.grid
     start = g.require_active(*parse_cell(from_, "--from"), what="start cell")
     goal = g.require_active(*parse_cell(to, "--to"), what="goal cell")
+    if raster is not None and raster.suffix not in (".csv", ".png"):
+        raise FieldnavError(f"--raster must name a .csv or .png file, got {raster}")
     p = plan(g, w, start, goal, engine=engine)
     path = [list(g.cell(n)) for n in p.path]
+    if raster is not None:
+        tau = _site.params.learning.tau if _site is not None else 25.0
+        write_raster(g, p, tau, raster, f"{label}, {name} map")
     if as_json:
         print_json({"path": path, "goal_time": p.goal_time, "cost": p.cost, "length": p.length})
         return
@@ -142,6 +150,36 @@ def plan_cmd(
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
     console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {p.length} waypoints")
     console.print(render_path(g, p.path))
+
+
+def write_raster(g: Grid, p: Any, tau: float, out: Path, title: str) -> None:
+    """The spike raster of the planning wave: when each neuron fired (the oracle's view)."""
+    import numpy as np
+
+    times = p.wave.times
+    fired = np.nonzero(times >= 0)[0]
+    fired = fired[np.argsort(times[fired], kind="stable")]
+    elig = p.wave.eligibility(tau)
+    if out.suffix == ".csv":
+        lines = ["step,node,row,col,eligibility"]
+        lines += [f"{int(times[n])},{int(n)},{g.cell(int(n))[0]},{g.cell(int(n))[1]},{elig[n]:.17g}"
+                  for n in fired]
+        atomic_write_text(out, "\n".join(lines) + "\n")
+        return
+    from fieldnav import figures  # selects the Agg backend before pyplot loads
+
+    plt = figures.pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    on_path = np.isin(fired, p.path)
+    ax.scatter(times[fired][~on_path], fired[~on_path], s=9, c="0.55", marker="|", label="spike")
+    ax.scatter(times[fired][on_path], fired[on_path], s=40, c="tab:red", marker="|",
+               label="on the traced path")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("neuron (row * cols + col)")
+    ax.set_title(f"spike raster: {title}, goal at step {p.goal_time}")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    figures.save_figure(fig, out)
 
 
 def render_path(g: Grid, path: list[int]) -> str:
