@@ -201,14 +201,6 @@ class MapAnalysis:
             "ks_p": {"cost": self.ks_p("cost"), "length": self.ks_p("length")},
         }
 
-    def example_pair(self) -> tuple[int, int]:
-        """The pair where learning saves the most (relative), for the example-path figure."""
-        if self.pairs == 0:
-            raise ValueError("no pairs")
-        saving = (self.naive_cost - self.learned_cost) / np.maximum(self.naive_cost, 1e-12)
-        k = int(np.argmax(saving))  # first maximum = lowest (start, goal) order
-        return int(self.pair_start[k]), int(self.pair_goal[k])
-
 
 def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnalysis:
     grid = weights.grid

@@ -159,7 +159,6 @@ class SessionRunner:
         rig: Rig,
         status: LiveStatus | None = None,
         controls: Controls | None = None,
-        validate_logs: bool = False,
     ) -> None:
         self.site = site
         self.params = site.params
@@ -167,11 +166,9 @@ class SessionRunner:
         self.rig = rig
         self.status = status or LiveStatus()
         self.controls = controls or Controls()
-        self.validate_logs = validate_logs
         self._inbox: list[Record] = []
         self._inbox_lock = threading.Lock()
         self._latest: dict[str, Any] = {}
-        self._log: TrialLogWriter | None = None
         self.robot = self._new_robot()
 
     def _new_robot(self) -> Robot:
@@ -287,9 +284,7 @@ class SessionRunner:
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
-            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
-            validate=self.validate_logs)
-        self._log = writer
+            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True)
         t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
         writer.write(Topic.TRIAL_START, "fieldnav.TrialStart", {
@@ -413,7 +408,6 @@ class SessionRunner:
         ckpt = self.session.checkpoint(n)
         save_weights(new, ckpt)  # the trial is complete from here on
         writer.close()
-        self._log = None
         self.session.write_meta(completed=n)
         return TrialOutcome(n, status, reached, ckpt), new, end_cell
 
@@ -466,7 +460,6 @@ def explore(
     status: LiveStatus | None = None,
     controls: Controls | None = None,
     sim: bool = False,
-    validate_logs: bool = False,
 ) -> ExploreResult:
     """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial."""
     if resume is not None:
@@ -508,7 +501,7 @@ def explore(
         finish_meta(session, "completed", first - 1)
         return ExploreResult(session.path, total, 0, 0, session.checkpoint(first - 1))
     rig = rig_factory(seed)
-    runner = SessionRunner(site, session, rig, st, controls, validate_logs)
+    runner = SessionRunner(site, session, rig, st, controls)
     interrupted = False
     try:
         runner.run(total, rng, weights, first, start_cell, restore)

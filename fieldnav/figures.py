@@ -24,23 +24,13 @@ from fieldnav.weights import Weights
 CMAP = "magma_r"
 
 
-def incoming_means(weights: Weights, name: str) -> np.ndarray:
-    """Mean weight of the edges entering each cell (NaN for cells with none)."""
-    g = weights.grid
-    w = weights.of(name)
-    sums = np.bincount(g.edge_dst, weights=w, minlength=g.n)
-    counts = np.bincount(g.edge_dst, minlength=g.n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
-
-
 def draw_weight_map(ax: Axes, weights: Weights, name: str, labels: bool = True) -> None:
     """Cells coloured by mean incoming weight; one arrow per directed edge, shorter and darker
     the costlier it is (as in the paper's Figs 4 and 6)."""
     g = weights.grid
     w = weights.of(name)
     xy = g.xy
-    means = incoming_means(weights, name)
+    means = weights.incoming_means(name)
     vmax = max(float(np.nanmax(w)), 1.0 + 1e-9)
     norm = Normalize(vmin=1.0, vmax=vmax)
     a, b = xy[g.edge_src], xy[g.edge_dst]

@@ -136,11 +136,6 @@ class Grid:
     def edge_dst(self) -> IntArray:
         return self._edges[1]
 
-    @cached_property
-    def edge_dst32(self) -> NDArray[np.int32]:
-        """Edge targets as int32, the planner kernel's compact copy."""
-        return self.edge_dst.astype(np.int32)
-
     @property
     def n_edges(self) -> int:
         return int(self._edges[0].size)

@@ -32,7 +32,6 @@ from fieldnav.session import SessionDir, open_session
 from fieldnav.state import ImuSample, MotorSample, ScanSample
 from fieldnav.weights import Weights, load_weights
 
-RAW_DEVICES = ("gnss", "imu", "lidar", "motors")
 # what replay reads (the rest of a log -- poses, fixes, commands, maps -- it does not need)
 _REPLAY_TOPICS = frozenset({
     Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU, Topic.SEGMENT_COST, Topic.TRIAL_START,
@@ -478,5 +477,3 @@ def _plain(v: Any) -> Any:
         return str(v)
     return v
 
-
-__all__ = ["NOT_FIRED", "RetrainResult", "TrialCheck", "replay", "retrain"]

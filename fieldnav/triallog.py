@@ -6,8 +6,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
 from fieldnav.grid import Grid
 from fieldnav.learning import EdgeChange
 from fieldnav.log import TrialLogWriter
@@ -113,10 +111,7 @@ def write_weights(log: TrialLogWriter, trial: int, weights: Weights, t: float) -
 def write_costmap(log: TrialLogWriter, weights: Weights, name: str, t: float) -> None:
     """foxglove.Grid of the mean incoming weight per cell (NaN for excluded cells)."""
     g = weights.grid
-    w = weights.of(name)
-    sums = np.bincount(g.edge_dst, weights=w, minlength=g.n)
-    counts = np.bincount(g.edge_dst, minlength=g.n)
-    means = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan).reshape(g.rows, g.cols)
+    means = weights.incoming_means(name).reshape(g.rows, g.cols)
     theta = math.radians(g.rotation_deg)
     half = g.spacing_m / 2
     # the pose is the corner of cell (0, 0): half a cell south-west of it, rotated with the grid

@@ -55,6 +55,16 @@ class Weights:
         row: FloatArray = self.values[self.map_index(name)]
         return row
 
+    def incoming_means(self, name: str) -> FloatArray:
+        """Mean weight of the edges entering each cell (NaN for cells with none): the value a
+        cell shows on the paper's weight maps and in the logs' cost grids."""
+        g = self.grid
+        sums = np.bincount(g.edge_dst, weights=self.of(name), minlength=g.n)
+        counts = np.bincount(g.edge_dst, minlength=g.n)
+        means: FloatArray = np.full(g.n, np.nan)
+        np.divide(sums, counts, out=means, where=counts > 0)
+        return means
+
     def content_hash(self) -> str:
         """SHA-256 of what the weights mean (maps, edges, values), independent of file layout."""
         h = hashlib.sha256()

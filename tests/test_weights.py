@@ -68,3 +68,12 @@ def test_foreign_npz_and_grid_mismatch(tmp_path: Path) -> None:
     with pytest.raises(FieldnavError, match="does not match"):
         check_matches_grid(w, Grid.create(4, 5, 3.0), "w.npz", "site.yaml")
     assert zipfile.is_zipfile(tmp_path / "other.npz")
+
+
+def test_incoming_means_by_hand() -> None:
+    g = Grid.create(1, 3, 1.0, exclude=[(0, 2)])  # cells 0 and 1: edges 0->1 and 1->0
+    w = Weights.uniform(g, ("current",))
+    w.values[0, g.edge_id(0, 1)] = 3.0
+    w.values[0, g.edge_id(1, 0)] = 5.0
+    means = w.incoming_means("current")
+    assert means[0] == 5.0 and means[1] == 3.0 and np.isnan(means[2])

@@ -78,7 +78,7 @@ _PUMP_RECV_LINE = _recv_line()
 def world_of(site: Site) -> World:
     """The site's ``sim:`` world, or the ``<name>.sim.yaml`` next to the site file."""
     if site.sim is not None:
-        source = getattr(site, "sim_source", None) or site.source  # the file the world is in
+        source = site.sim_source or site.source  # the file the world is in
         return parse_world(Section(site.sim, source, "sim."))
     if site.path is not None:
         side = Path(site.path).with_name(f"{site.path.stem}.sim.yaml")
