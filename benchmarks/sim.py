@@ -3,8 +3,10 @@
 LiDAR 50 Hz (CoLa B, or A with --cola a), IMU 100 Hz (two MIP streams), GNSS 10 Hz (GGA + RMC),
 motors polled at 50 Hz by the driver, drive commands at 10 Hz, on Aldrich Park. Prints one JSON
 object: simulated seconds per wall second (target >= 20 on 2 cores) and messages per device, as
-the drivers decoded them. Baseline in the same run: the physics and sensor models alone (no
-bytes, no drivers), the ceiling the lockstep machinery is measured against.
+the drivers decoded them. Baselines in the same run: the same drive with the simulation's threads
+spread over all CPUs (``comparison_all_cpus``; the simulator pins them to one, see
+fieldnav.sim.affinity), and the physics and sensor models alone (no bytes, no drivers), the
+ceiling the lockstep machinery is measured against.
 
     python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1]
 """
@@ -59,6 +61,51 @@ def models_only(rt: SimRuntime, seconds: float) -> float:
     return time.perf_counter() - t0
 
 
+def drive(site: Any, world: Any, seed: int, seconds: float, one_cpu: bool) -> dict[str, Any]:
+    """The scripted drive through the real drivers; what it cost and what came through."""
+    counts: collections.Counter[str] = collections.Counter()
+    lock = threading.Lock()
+
+    def on_message(name: str, t: float, msg: Any, raw: bytes) -> None:
+        with lock:
+            counts[f"{name}.{msg.kind}"] += 1
+
+    with SimRuntime(site, seed, world=world, start=(10.0, 10.0, 0.0), one_cpu=one_cpu) as rt:
+        drivers = rt.make_drivers(on_message)
+        w0 = time.perf_counter()
+        with drivers:
+            s0 = rt.now()
+            w1 = time.perf_counter()
+            c1 = time.process_time()
+            rt.run_for(seconds, lambda t: drivers.motors.command(*control(t)))
+            w2 = time.perf_counter()
+            c2 = time.process_time()
+            s1 = rt.now()
+            health = {d.name: {"messages": d.health.messages, "rate_hz": round(d.health.rate_hz, 2),
+                               "errors": d.health.errors}
+                      for d in (drivers.gnss, drivers.imu, drivers.lidar, drivers.motors)}
+        w3 = time.perf_counter()
+        emitted = rt.counts()
+        final = rt.state
+        cpu = rt.cpu
+    sim_s = s1 - s0
+    wall_s = w2 - w1
+    return {
+        "one_cpu": cpu,
+        "simulated_s": round(sim_s, 3),
+        "wall_s": round(wall_s, 3),
+        "sim_per_wall": round(sim_s / wall_s, 2),
+        "cpu_s": round(c2 - c1, 3),  # all threads: ~wall means bound by the GIL, not by waits
+        "connect_wall_s": round(w1 - w0, 3),
+        "close_wall_s": round(w3 - w2, 3),
+        "messages": dict(sorted(counts.items())),
+        "messages_per_sim_s": {k: round(v / sim_s, 2) for k, v in sorted(counts.items())},
+        "emitted": emitted,
+        "health": health,
+        "final_pose": {"x": round(final.x, 2), "y": round(final.y, 2)},
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
@@ -74,51 +121,22 @@ def main() -> None:
     world = world_of(site)
     world.raster  # noqa: B018 - build once, outside the timing
 
-    counts: collections.Counter[str] = collections.Counter()
-    lock = threading.Lock()
-
-    def on_message(name: str, t: float, msg: Any, raw: bytes) -> None:
-        with lock:
-            counts[f"{name}.{msg.kind}"] += 1
-
+    run = drive(site, world, args.seed, args.seconds, one_cpu=True)
+    spread = drive(site, world, args.seed, min(args.seconds, 60.0), one_cpu=False)
     with SimRuntime(site, args.seed, world=world, start=(10.0, 10.0, 0.0)) as rt:
-        drivers = rt.make_drivers(on_message)
-        w0 = time.perf_counter()
-        with drivers:
-            s0 = rt.now()
-            w1 = time.perf_counter()
-            c1 = time.process_time()
-            rt.run_for(args.seconds, lambda t: drivers.motors.command(*control(t)))
-            w2 = time.perf_counter()
-            c2 = time.process_time()
-            s1 = rt.now()
-            health = {d.name: {"messages": d.health.messages, "rate_hz": round(d.health.rate_hz, 2),
-                               "errors": d.health.errors}
-                      for d in (drivers.gnss, drivers.imu, drivers.lidar, drivers.motors)}
-        w3 = time.perf_counter()
-        emitted = rt.counts()
-        final = rt.state
+        rt.clock.release()
         baseline_s = models_only(rt, min(args.seconds, 60.0))
     baseline_factor = min(args.seconds, 60.0) / baseline_s
-    sim_s = s1 - s0
-    wall_s = w2 - w1
     print(json.dumps({
         "benchmark": "sim",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "site": site.name, "cola": args.cola, "seed": args.seed,
-        "simulated_s": round(sim_s, 3),
-        "wall_s": round(wall_s, 3),
-        "sim_per_wall": round(sim_s / wall_s, 2),
-        "cpu_s": round(c2 - c1, 3),  # all threads: ~wall means bound by the GIL, not by waits
+        **{k: v for k, v in run.items() if k != "sim_per_wall"},
+        "sim_per_wall": run["sim_per_wall"],
         "target_sim_per_wall": 20.0,
-        "connect_wall_s": round(w1 - w0, 3),
-        "close_wall_s": round(w3 - w2, 3),
-        "messages": dict(sorted(counts.items())),
-        "messages_per_sim_s": {k: round(v / sim_s, 2) for k, v in sorted(counts.items())},
-        "emitted": emitted,
-        "health": health,
-        "final_pose": {"x": round(final.x, 2), "y": round(final.y, 2)},
         "baseline_models_only_sim_per_wall": round(baseline_factor, 1),
+        "comparison_all_cpus": {k: spread[k] for k in ("simulated_s", "wall_s", "cpu_s",
+                                                       "sim_per_wall")},
     }, indent=2))
 
 

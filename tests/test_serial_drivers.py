@@ -418,3 +418,37 @@ def test_device_unplugged_is_counted_and_close_still_returns(pty_pair: Pty) -> N
     finally:
         driver.close()
     assert not driver.reader.running
+
+
+def test_serial_port_reads_a_burst_at_once_and_returns_empty_on_silence(pty_pair: Pty) -> None:
+    from fieldnav.devices.serial_port import SerialPort
+
+    port = SerialPort("imu", pty_pair.path, 115200, read_timeout_s=0.02)
+    port.open()
+    try:
+        assert port.read() == b""  # nothing within the timeout
+        burst = bytes(range(200))
+        os.write(pty_pair.master, burst)
+        got = b""
+        deadline = time.monotonic() + GUARD_S
+        while len(got) < len(burst) and time.monotonic() < deadline:
+            got += port.read()
+        assert got == burst
+        os.write(pty_pair.master, burst)
+        select.select([port._require().fileno()], [], [], GUARD_S)
+        time.sleep(0.05)  # the whole burst has crossed the pty
+        assert port.read(max_bytes=150) == burst[:150]  # one call, capped
+        assert port.read() == burst[150:]
+        # a read already waiting when the burst comes takes all of it (not a lone first byte)
+        port.read_timeout_s = GUARD_S
+        result: list[bytes] = []
+        reader = threading.Thread(target=lambda: result.append(port.read()))
+        reader.start()
+        time.sleep(0.05)
+        os.write(pty_pair.master, burst)
+        reader.join(GUARD_S)
+        assert result == [burst]
+    finally:
+        port.close()
+    with pytest.raises(FieldnavError, match="imu: serial port .* is not open"):
+        port.read()

@@ -11,6 +11,8 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import os
+import select
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -61,12 +63,32 @@ class SerialPort:
         return self._serial
 
     def read(self, max_bytes: int = 4096) -> bytes:
-        """Whatever has arrived, waiting at most ``read_timeout_s`` for the first byte."""
+        """Whatever has arrived (one burst, one decode), waiting at most ``read_timeout_s``.
+
+        On POSIX this waits on the port's descriptor and reads what is there in one call:
+        pyserial's ``read(n)`` asks for an exact count, so "whatever has arrived" costs it an
+        ``in_waiting`` query and a lone first byte before the rest of the burst.
+        """
         ser = self._require()
         try:
-            waiting = ser.in_waiting
-            return bytes(ser.read(min(max(waiting, 1), max_bytes)))
-        except (serial.SerialException, OSError) as exc:
+            fd = ser.fileno()
+        except (AttributeError, NotImplementedError, serial.SerialException):
+            fd = -1
+        try:
+            if fd < 0:  # no descriptor (not POSIX): pyserial's own calls
+                return bytes(ser.read(min(max(ser.in_waiting, 1), max_bytes)))
+            ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
+            if not ready:
+                return b""
+            try:
+                data = os.read(fd, max_bytes)
+            except BlockingIOError:
+                return b""
+            if not data:  # readable yet empty: the device went away (as pyserial reports it)
+                raise serial.SerialException("device reports readiness to read but returned "
+                                             "no data (device disconnected?)")
+            return data
+        except (serial.SerialException, OSError, ValueError) as exc:
             raise FieldnavError(
                 f"{self.device}: reading serial port {self.port!r} failed ({exc}); "
                 f"check the cable and devices.{self.device}.port"

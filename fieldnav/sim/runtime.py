@@ -37,6 +37,7 @@ from fieldnav.devices.imu import ImuConfig, ImuDriver
 from fieldnav.devices.lidar import LidarConfig, LidarDriver
 from fieldnav.devices.motors import MotorsConfig, MotorsDriver
 from fieldnav.errors import FieldnavError
+from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock, SimStallError
 from fieldnav.sim.emulators.base import WorldSnapshot, attach_lidar, attach_serial
 from fieldnav.sim.emulators.gnss import GnssEmulator
@@ -121,7 +122,22 @@ class SimRuntime:
     def __init__(self, site: Site, seed: int = 0, *, world: World | None = None,
                  start: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  physics_dt: float = 0.01, gnss_bestpos: bool = False, record: bool = False,
-                 stall_timeout_s: float = 30.0, participant: bool = True) -> None:
+                 stall_timeout_s: float = 30.0, participant: bool = True,
+                 one_cpu: bool = True) -> None:
+        # first, so every thread of the simulation starts there (see fieldnav.sim.affinity)
+        self.cpu = affinity.pin() if one_cpu else None
+        self._pinned = one_cpu
+        try:
+            self._setup(site, seed, world, start, physics_dt, gnss_bestpos, record,
+                        stall_timeout_s, participant)
+        except BaseException:
+            if one_cpu:
+                affinity.unpin()
+            raise
+
+    def _setup(self, site: Site, seed: int, world: World | None,
+               start: tuple[float, float, float], physics_dt: float, gnss_bestpos: bool,
+               record: bool, stall_timeout_s: float, participant: bool) -> None:
         self.site = site
         self.seed = seed
         self.world = world if world is not None else world_of(site)
@@ -304,16 +320,16 @@ class SimRuntime:
             snap.state, snap.currents = state, currents
             self.motors.advance(self.dt)
         snap.t = t
-        # compute everything first, then write: a woken driver thread does not take the GIL
-        # from the computation of the other devices' data
+        # the serial devices' bytes go out first: their drivers decode them on the other core
+        # while the LiDAR ray-casts (a numba kernel that releases the GIL)
         self.imu.hold = self.gnss.hold = True
         self.imu.step(t, snap)
-        if k % self.lidar_every == 0:
-            self.lidar.step(t, snap)
         self.gnss.step(t, snap)
-        self.lidar.flush()
         self.imu.flush()
         self.gnss.flush()
+        if k % self.lidar_every == 0:
+            self.lidar.step(t, snap)
+            self.lidar.flush()
 
     def _run(self) -> None:
         clock = self.clock
@@ -406,6 +422,9 @@ class SimRuntime:
         self.gnss.close()
         self.imu.close()
         self.motors.close()
+        if self._pinned:
+            self._pinned = False
+            affinity.unpin()
 
     def __enter__(self) -> SimRuntime:
         return self

@@ -315,7 +315,7 @@ def _scan_py(
     _finish(out, kind, seed, sc[15], sc[16], sc[13], sc[14], ranges, kinds)
 
 
-_scan = numba.njit(cache=True)(_scan_py)
+_scan = numba.njit(cache=True, nogil=True)(_scan_py)  # overlaps the drivers' decoding
 
 
 def lidar_scan(world: World, pose: JackalState, t: float, rng: np.random.Generator,
