@@ -43,9 +43,11 @@ class GnssEmulator(SerialEmulator):
         self.no_fix_until = -math.inf
         self.epochs = 0
         self.last_fix: GnssFix | None = None
+        self._quiet_until = -math.inf  # no log can be due before this time (a fast path)
 
     # -- host commands ------------------------------------------------------------------------
     def on_host_bytes(self, t: float, data: bytes) -> None:
+        self._quiet_until = -math.inf  # the logs may change
         buf = self._line + data
         *lines, self._line = buf.split(b"\n")
         for raw in lines:
@@ -76,7 +78,12 @@ class GnssEmulator(SerialEmulator):
         return t - k * period < self.tick_s - 1e-9
 
     def step(self, t: float, world: WorldSnapshot) -> None:
+        if t < self._quiet_until:
+            return
         due = [name for name, period in self.logs.items() if self._due(t, period)]
+        # the next whole multiple of any period: nothing is due before it
+        self._quiet_until = min((math.floor(t / p + 1e-9) + 1) * p for p in self.logs.values()) \
+            - 1e-6 if self.logs else math.inf
         if not due:
             return
         last = self._last_fix_t
