@@ -450,5 +450,5 @@ def test_serial_port_reads_a_burst_at_once_and_returns_empty_on_silence(pty_pair
         assert result == [burst]
     finally:
         port.close()
-    with pytest.raises(FieldnavError, match="imu: serial port .* is not open"):
+    with pytest.raises(FieldnavError, match=r"imu: serial port .* is not open"):
         port.read()

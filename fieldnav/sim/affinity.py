@@ -1,6 +1,6 @@
 """Run a simulation's threads on one CPU (Linux; elsewhere nothing happens).
 
-A lockstep simulated second is some 300 hand-offs between threads (the runtime wakes a driver's
+A lockstep simulated second is about 400 hand-offs between threads (the runtime wakes a driver's
 reader, the reader wakes the runtime, ...), and under the GIL only one of them runs at a time
 anyway. Across cores every hand-off is a cross-CPU wake-up onto cold caches; on one core it is a
 plain context switch. Measured with ``benchmarks/sim.py`` on the 2-core development machine: about

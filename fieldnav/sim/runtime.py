@@ -320,8 +320,8 @@ class SimRuntime:
             snap.state, snap.currents = state, currents
             self.motors.advance(self.dt)
         snap.t = t
-        # the serial devices' bytes go out first: their drivers decode them on the other core
-        # while the LiDAR ray-casts (a numba kernel that releases the GIL)
+        # the serial devices' bytes go out first: their drivers decode them while the LiDAR
+        # ray-casts (a numba kernel that releases the GIL), on the other core if not one_cpu
         self.imu.hold = self.gnss.hold = True
         self.imu.step(t, snap)
         self.gnss.step(t, snap)
@@ -416,15 +416,17 @@ class SimRuntime:
         if self._closing:
             return
         self._closing = True
-        self.clock.close()
-        self._thread.join(timeout=5.0)
-        self.lidar.close()
-        self.gnss.close()
-        self.imu.close()
-        self.motors.close()
-        if self._pinned:
-            self._pinned = False
-            affinity.unpin()
+        try:
+            self.clock.close()
+            self._thread.join(timeout=5.0)
+            self.lidar.close()
+            self.gnss.close()
+            self.imu.close()
+            self.motors.close()
+        finally:
+            if self._pinned:
+                self._pinned = False
+                affinity.unpin()
 
     def __enter__(self) -> SimRuntime:
         return self
