@@ -452,3 +452,114 @@ def test_serial_port_reads_a_burst_at_once_and_returns_empty_on_silence(pty_pair
         port.close()
     with pytest.raises(FieldnavError, match=r"imu: serial port .* is not open"):
         port.read()
+
+
+# -- unplugged and plugged back in --------------------------------------------------------------
+
+
+class Replug:
+    """A device path that is a symlink (as /dev/serial/by-id/... is): unplug closes the pty,
+    plug points the link at a fresh one, as a USB adapter coming back does."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.link = tmp / "device"
+        self.pty = Pty()
+        self.link.symlink_to(self.pty.path)
+
+    @property
+    def path(self) -> str:
+        return str(self.link)
+
+    def unplug(self) -> None:
+        os.close(self.pty.master)
+        self.pty.master = -1  # never close a number another open may have reused
+        self.link.unlink()
+
+    def plug(self) -> Pty:
+        old = self.pty
+        self.pty = Pty()
+        self.link.symlink_to(self.pty.path)
+        with contextlib.suppress(OSError):
+            os.close(old.slave)
+        old.slave = -1
+        return self.pty
+
+    def close(self) -> None:
+        self.pty.close()
+
+
+@pytest.fixture
+def replug(tmp_path: Path) -> Iterator[Replug]:
+    r = Replug(tmp_path)
+    yield r
+    r.close()
+
+
+def _wait(pred: Callable[[], bool]) -> bool:
+    deadline = time.monotonic() + GUARD_S
+    while not pred() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return pred()
+
+
+def test_gnss_sends_its_setup_again_after_a_replug(replug: Replug) -> None:
+    setup = ("unlogall", "log gpgga ontime 0.1")
+    got = Collector()
+    driver = GnssDriver(GnssConfig(port=replug.path, setup=setup), got, clock=MonotonicClock())
+    driver.connect()
+    try:
+        first = replug.pty.read_until(lambda b: b.count(b"\r\n") >= 2)
+        assert first == b"unlogall\r\nlog gpgga ontime 0.1\r\n"
+        replug.unplug()
+        assert _wait(lambda: not driver.health.connected)
+        fresh = replug.plug()
+        again = fresh.read_until(lambda b: b.count(b"\r\n") >= 2)
+        assert again == first  # the receiver is told its logs anew
+        assert driver.health.reconnects == 1
+        fresh.write(NMEA[:400])
+        assert got.wait_for(lambda m: any(isinstance(x, Fix) for x in m))
+    finally:
+        driver.close()
+
+
+def test_imu_runs_its_start_up_again_after_a_replug(replug: Replug) -> None:
+    stream_end = 10
+    for _ in range(20):
+        stream_end += MIP[stream_end + 3] + 6
+    stream = MIP[10:stream_end]
+    got = Collector()
+    driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=GUARD_S), got,
+                       clock=MonotonicClock())
+    with Responder(replug.pty, stream=stream) as first:
+        driver.connect()
+        assert got.wait_for(lambda m: sum(isinstance(x, MipData) for x in m) >= 20)
+    try:
+        assert [c.name for c in first.commands] == STARTUP
+        replug.unplug()
+        assert _wait(lambda: not driver.health.connected)
+        before = sum(isinstance(x, MipData) for x in got.messages())
+        with Responder(replug.plug(), stream=stream) as second:
+            assert got.wait_for(lambda m: sum(isinstance(x, MipData) for x in m) >= before + 20)
+        assert [c.name for c in second.commands] == STARTUP  # configured from scratch
+        h = driver.health
+        assert h.connected and h.reconnects == 1
+    finally:
+        driver.close()
+    assert not driver.reader.running
+
+
+def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) -> None:
+    driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=0.3), Collector(),
+                       clock=MonotonicClock())
+    with Responder(replug.pty):
+        driver.connect()
+    try:
+        replug.unplug()
+        assert _wait(lambda: not driver.health.connected)
+        replug.plug()  # nobody answers on the new port
+        assert _wait(lambda: "start-up after reconnecting failed" in
+                     (driver.health.last_error or ""))
+        assert "no reply to the set_idle command" in (driver.health.last_error or "")
+    finally:
+        driver.close()
+    assert not driver.reader.running

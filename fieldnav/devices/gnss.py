@@ -70,6 +70,7 @@ class GnssDriver:
             self._on_message,
             rate_kind=lambda m: isinstance(m, Fix),
             logger=logger,
+            on_reconnect=self._send_setup,  # a receiver that lost power forgets its logs
         )
 
     def _on_message(self, name: str, t: float, msg: Any, raw: bytes) -> None:
@@ -81,12 +82,15 @@ class GnssDriver:
         """Open the port, send the set-up lines (CRLF), start the reader thread."""
         self.port.open()
         try:
-            for line in self.config.setup:
-                self.port.write(line.encode("ascii") + b"\r\n")
+            self._send_setup()
         except BaseException:
             self.port.close()
             raise
         self.reader.start()
+
+    def _send_setup(self) -> None:
+        for line in self.config.setup:
+            self.port.write(line.encode("ascii") + b"\r\n")
 
     def close(self) -> None:
         self.reader.stop()

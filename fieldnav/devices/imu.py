@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -104,7 +105,12 @@ def select_heading(
 
 
 class ImuDriver:
-    """``connect()`` opens the port, runs the ACKed start-up, then streams to ``on_message``."""
+    """``connect()`` opens the port, runs the ACKed start-up, then streams to ``on_message``.
+
+    After the port is lost and opened again (a cable pulled and pushed back: the IMU restarts
+    with its saved settings), the start-up runs again on a thread of its own, because its ACKs
+    come in through the reader thread. A failure there is counted in ``health`` like any error.
+    """
 
     def __init__(
         self,
@@ -131,7 +137,10 @@ class ImuDriver:
             self._on_message,
             rate_kind=lambda m: isinstance(m, MipData) and m.descriptor_set == SET_IMU,
             logger=logger,
+            on_reconnect=self._start_up_again,
         )
+        self._closing = threading.Event()
+        self._setup_thread: threading.Thread | None = None
 
     def _on_message(self, name: str, t: float, msg: Any, raw: bytes) -> None:
         if isinstance(msg, MipReply):
@@ -159,14 +168,33 @@ class ImuDriver:
 
     def connect(self) -> None:
         """Open, start reading, run the start-up handshake; on failure leave nothing open."""
+        self._closing.clear()
         self.port.open()
         self.reader.start()
         try:
-            for _name, packet in self.startup_commands():
-                self.command(packet)
+            self._start_up()
         except BaseException:
             self.close()
             raise
+
+    def _start_up(self) -> None:
+        for _name, packet in self.startup_commands():
+            self.command(packet)
+
+    def _start_up_again(self) -> None:
+        """Called by the reader when the port is open again (see the class docstring)."""
+        if self._setup_thread is not None and self._setup_thread.is_alive():
+            return
+        self._setup_thread = threading.Thread(target=self._run_start_up_again,
+                                              name=f"fieldnav-{self.name}-setup", daemon=True)
+        self._setup_thread.start()
+
+    def _run_start_up_again(self) -> None:
+        try:
+            self._start_up()
+        except FieldnavError as exc:
+            if not self._closing.is_set():
+                self.reader.error(f"start-up after reconnecting failed: {exc}")
 
     def command(self, packet: bytes, timeout_s: float | None = None) -> MipReply:
         """Send one command packet and wait for the ACK to it (by the injected clock)."""
@@ -184,6 +212,9 @@ class ImuDriver:
             try:
                 reply = self._replies.get_nowait()
             except queue.Empty:
+                if self._closing.is_set():
+                    raise FieldnavError(f"{self.name}: closed while waiting for the {name} "
+                                        f"reply") from None
                 if self.clock.now() >= deadline:
                     raise FieldnavError(
                         f"{self.name}: no reply to the {name} command within {timeout:g} s on "
@@ -203,7 +234,12 @@ class ImuDriver:
             return reply
 
     def close(self) -> None:
+        self._closing.set()
         self.reader.stop()
+        setup = self._setup_thread
+        if setup is not None:
+            setup.join(timeout=5.0)
+            self._setup_thread = None
         self.port.close()
 
     def __enter__(self) -> ImuDriver:

@@ -126,7 +126,9 @@ class SerialReader:
 
     ``rate_kind`` picks the messages that count towards ``rate_hz`` (e.g. only fixes), so the
     rate compares directly with the device's ``expected_hz``. A read error marks the device
-    disconnected and the thread retries opening the port until closed.
+    disconnected and the thread retries opening the port until closed; ``on_reconnect`` (called
+    on the reader thread once the port is open again) lets the driver set the device up anew,
+    since a device that was unplugged has usually lost its configuration.
     """
 
     def __init__(
@@ -138,8 +140,10 @@ class SerialReader:
         *,
         rate_kind: Callable[[Any], bool] = lambda m: True,
         logger: logging.Logger | None = None,
+        on_reconnect: Callable[[], None] | None = None,
     ) -> None:
         self.port = port
+        self.on_reconnect = on_reconnect
         self.decoder = decoder
         self.clock = clock
         self.on_message = on_message
@@ -217,6 +221,11 @@ class SerialReader:
                 with self._lock:
                     self._health.connected = True
                     self._health.reconnects += 1
+                if self.on_reconnect is not None:
+                    try:
+                        self.on_reconnect()
+                    except Exception as exc:  # the next read reports a dead port again
+                        self.error(f"setting the device up after reconnecting failed: {exc}")
             try:
                 data = self.port.read()
             except FieldnavError as exc:
