@@ -270,3 +270,31 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
             assert fast == encode_packet(dset, fields)
             (msg,) = MipDecoder().feed(fast)
             assert isinstance(msg, MipData) and not msg.unknown
+
+
+def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:
+    from fieldnav.devices.gnss import GnssConfig, GnssDriver
+    from fieldnav.devices.nmea import Fix
+
+    rec = Recorder()
+    with sim() as rt:
+        driver = GnssDriver(GnssConfig(port=rt.gnss.path, setup=("unlogall",
+                                                                 "log com1 gpgga ontime 0.5")),
+                            rec, clock=rt.clock)
+        rt.attach(driver)
+        with driver:
+            rt.run_for(3.0)
+            first = rec.of(Fix)
+            driver.port.write(b"log com1 gprmc ontime 0.25\r\n")  # a change in mid-stream
+            rt.run_for(2.0)
+            both = rec.of(Fix)[len(first):]
+            driver.port.write(b"unlogall\r\n")
+            rt.run_for(1.0)
+            silent = rec.of(Fix)[len(first) + len(both):]
+    # GGA alone at 2 Hz, on whole half-seconds
+    assert [f.sentences for _, f in first] == [("GGA",)] * 6
+    assert [round(t, 3) for t, _ in first] == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
+    # then RMC at 4 Hz as well: both on the half-seconds, RMC alone between
+    kinds = [f.sentences for _, f in both]
+    assert kinds.count(("GGA", "RMC")) == 4 and kinds.count(("RMC",)) == 4
+    assert silent == []

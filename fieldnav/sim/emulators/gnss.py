@@ -77,13 +77,16 @@ class GnssEmulator(SerialEmulator):
         k = math.floor(t / period + 1e-9)
         return t - k * period < self.tick_s - 1e-9
 
+    def _next_multiple(self, t: float) -> float:
+        """The first whole multiple of any log's period after ``t`` (inf without logs)."""
+        return min(((math.floor(t / p + 1e-9) + 1) * p for p in self.logs.values()),
+                   default=math.inf)
+
     def step(self, t: float, world: WorldSnapshot) -> None:
         if t < self._quiet_until:
             return
         due = [name for name, period in self.logs.items() if self._due(t, period)]
-        # the next whole multiple of any period: nothing is due before it
-        self._quiet_until = min((math.floor(t / p + 1e-9) + 1) * p for p in self.logs.values()) \
-            - 1e-6 if self.logs else math.inf
+        self._quiet_until = self._next_multiple(t) - 1e-6  # nothing is due before it
         if not due:
             return
         last = self._last_fix_t
