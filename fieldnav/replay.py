@@ -37,6 +37,8 @@ _REPLAY_TOPICS = frozenset({
     Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU, Topic.SEGMENT_COST, Topic.TRIAL_START,
     Topic.WEIGHTS, Topic.WAVE, Topic.EPROP, Topic.TRIAL_END, Topic.LOG,
 })
+_SENSOR_TOPICS = frozenset({Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU})
+_COST_DEVICES = ("motors", "lidar", "imu")  # what segment costs are computed from (not GNSS)
 
 
 @dataclass
@@ -84,11 +86,20 @@ def _stamp(msg: dict[str, Any]) -> int:
 
 
 def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
-    """Read one trial log (salvaging a truncated one) into :class:`TrialData`."""
+    """Read one trial log (salvaging a truncated one) into :class:`TrialData`.
+
+    With ``keep_raw`` the raw bytes of the devices the costs come from are read instead of their
+    decoded messages (which the raw bytes, decoded again, replace).
+    """
     import base64
 
     log = read_trial_log(path)
-    wanted = [t for t in log.topics if t in _REPLAY_TOPICS or (keep_raw and t.startswith("/raw/"))]
+    if keep_raw:
+        raw_topics = {Topic.raw(d) for d in _COST_DEVICES}
+        wanted = [t for t in log.topics
+                  if (t in _REPLAY_TOPICS and t not in _SENSOR_TOPICS) or t in raw_topics]
+    else:
+        wanted = [t for t in log.topics if t in _REPLAY_TOPICS]
     recovered = ""
     if not log.complete:
         pct = 100.0 * log.bytes_read / max(log.bytes_total, 1)
@@ -138,11 +149,10 @@ def samples_from_raw(td: TrialData, converter: Any, devices: Any) -> tuple[
     """Decode the logged raw device bytes again, with fresh decoders, into samples."""
     from fieldnav.devices.cola import ColaDecoder
     from fieldnav.devices.mip import MipDecoder
-    from fieldnav.devices.nmea import NmeaDecoder
     from fieldnav.devices.puma import PumaDecoder, PumaStatus
 
-    decoders: dict[str, Any] = {"gnss": NmeaDecoder(), "imu": MipDecoder(),
-                                "lidar": ColaDecoder("auto"), "motors": PumaDecoder()}
+    decoders: dict[str, Any] = {"imu": MipDecoder(), "lidar": ColaDecoder("auto"),
+                                "motors": PumaDecoder()}  # the _COST_DEVICES
     motors: list[MotorSample] = []
     scans: list[ScanSample] = []
     imu: list[ImuSample] = []
