@@ -91,7 +91,7 @@ def drive(site: Any, world: Any, seed: int, seconds: float, one_cpu: bool) -> di
     sim_s = s1 - s0
     wall_s = w2 - w1
     return {
-        "one_cpu": cpu,
+        "pinned_cpu": cpu,  # None: spread over all CPUs
         "simulated_s": round(sim_s, 3),
         "wall_s": round(wall_s, 3),
         "sim_per_wall": round(sim_s / wall_s, 2),
