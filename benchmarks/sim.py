@@ -1,14 +1,14 @@
 """Simulator benchmark: a scripted drive with all four devices streaming through the real drivers.
 
 LiDAR 50 Hz (CoLa B, or A with --cola a), IMU 100 Hz (two MIP streams), GNSS 10 Hz (GGA + RMC),
-motors polled at 50 Hz by the driver, drive commands at 10 Hz, on Aldrich Park. Prints one JSON
-object: simulated seconds per wall second (target >= 20 on 2 cores) and messages per device, as
-the drivers decoded them. Baselines in the same run: the same drive with the simulation's threads
-spread over all CPUs (``comparison_all_cpus``; the simulator pins them to one, see
-fieldnav.sim.affinity), and the physics and sensor models alone (no bytes, no drivers), the
-ceiling the lockstep machinery is measured against.
+motors polled at 50 Hz by the driver, drive commands at 10 Hz, on Aldrich Park (or --site
+university-hills). Prints one JSON object: simulated seconds per wall second (target >= 20 on 2
+cores) and messages per device, as the drivers decoded them. Baselines in the same run: the
+same drive with the simulation's threads spread over all CPUs (``comparison_all_cpus``; the
+simulator pins them to one, see fieldnav.sim.affinity), and the physics and sensor models alone
+(no bytes, no drivers), the ceiling the lockstep machinery is measured against.
 
-    python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1]
+    python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1] [--site aldrich-park]
 """
 
 from __future__ import annotations
@@ -111,9 +111,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--cola", choices=("a", "b"), default="b")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--site", choices=("aldrich-park", "university-hills"), default="aldrich-park")
     args = ap.parse_args()
 
-    site = load_site(ROOT / "sites" / "aldrich-park.yaml")
+    site = load_site(ROOT / "sites" / f"{args.site}.yaml")
     site = type(site)(**{**site.__dict__,
                          "devices": {**site.devices,
                                      "lidar": {**site.devices.get("lidar", {}),
