@@ -500,3 +500,20 @@ def test_error_reply_sfa() -> None:
     assert encode(a, "a") == b"\x02sFA 5\x03"
     (b,) = ColaDecoder("b").feed(frame(b"sFA\x00\x05", "b"))
     assert isinstance(b, Reply) and b.method == "sFA" and b.params == {"extra": "0005"}
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.text(st.sampled_from("0123456789abcdefABCDEF+-x \t\n_"), max_size=6),
+                min_size=1, max_size=40),
+       st.sampled_from([2, 4]))
+def test_fixed_width_hex_fast_path_is_exact_or_declines(toks: list[str], width: int) -> None:
+    import re
+
+    from fieldnav.devices.cola import _hex_fixed
+
+    got = _hex_fixed(toks, width)
+    plain = all(re.fullmatch(f"[0-9A-Fa-f]{{1,{width}}}", t) for t in toks)
+    if got is None:
+        assert not plain  # it only declines what the careful parser must look at
+    else:
+        assert plain and got.tolist() == [int(t, 16) for t in toks]
