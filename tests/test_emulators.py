@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import socket
-import threading
 from functools import cache
 from typing import Any
 
@@ -35,6 +34,7 @@ from fieldnav.sim.sensors import ImuModel
 from fieldnav.sim.world import World
 from fieldnav.site import Site, load_site
 from tests.conftest import SITES
+from tests.helpers import Received
 
 
 @cache
@@ -45,20 +45,7 @@ def aldrich() -> tuple[Site, World]:
     return site, world
 
 
-class Recorder:
-    """on_message for the drivers: every (device, t, message), thread-safe."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.items: list[tuple[str, float, Any]] = []
-
-    def __call__(self, name: str, t: float, msg: Any, raw: bytes) -> None:
-        with self.lock:
-            self.items.append((name, t, msg))
-
-    def of(self, kind: type) -> list[tuple[float, Any]]:
-        with self.lock:
-            return [(t, m) for _, t, m in self.items if isinstance(m, kind)]
+Recorder = Received  # the name the simulator tests use
 
 
 def sim(seed: int = 1, start: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -273,9 +260,6 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
 
 
 def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:
-    from fieldnav.devices.gnss import GnssConfig, GnssDriver
-    from fieldnav.devices.nmea import Fix
-
     rec = Recorder()
     with sim() as rt:
         driver = GnssDriver(GnssConfig(port=rt.gnss.path, setup=("unlogall",

@@ -15,6 +15,7 @@ from fieldnav.config import Section
 from fieldnav.devices.cola import ColaDecoder, Framing, Reply, Scan, encode
 from fieldnav.devices.lidar import LidarConfig, LidarDriver
 from fieldnav.errors import FieldnavError
+from tests.helpers import Received
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -154,20 +155,6 @@ class CountingClock:
         time.sleep(max(0.0, min(seconds, 0.05)))
 
 
-class Sink:
-    def __init__(self) -> None:
-        self.items: list[tuple[str, float, Any, bytes]] = []
-        self.lock = threading.Lock()
-
-    def __call__(self, name: str, ts: float, msg: Any, raw: bytes) -> None:
-        with self.lock:
-            self.items.append((name, ts, msg, raw))
-
-    def scans(self) -> list[Scan]:
-        with self.lock:
-            return [m for _, _, m, _ in self.items if isinstance(m, Scan)]
-
-
 def wait_for(cond: Callable[[], bool], limit: float = 10.0) -> None:
     end = time.monotonic() + limit
     while not cond():
@@ -186,12 +173,12 @@ def make_config(port: int, **kw: Any) -> LidarConfig:
 @pytest.mark.parametrize("framing", ["b", "a"])
 def test_startup_sequence_and_streaming(framing: Framing) -> None:
     server = FakeLms111(framing)
-    sink = Sink()
+    sink = Received()
     clock = CountingClock()
     driver = LidarDriver(make_config(server.port, cola=framing), sink, clock)
     try:
         driver.start()
-        wait_for(lambda: len(sink.scans()) >= 10)
+        wait_for(lambda: len(sink.messages(Scan)) >= 10)
         names = [(r.method, r.name) for r in server.requests]
         assert names[:3] == [("sMN", "SetAccessMode"), ("sRN", "LMPscancfg"),
                              ("sMN", "LMCstartmeas")]
@@ -203,7 +190,7 @@ def test_startup_sequence_and_streaming(framing: Framing) -> None:
         name, ts, msg, raw = next(i for i in sink.items if isinstance(i[2], Scan))
         assert name == "lidar" and ts >= 1000.0
         assert ColaDecoder(framing).feed(raw) == [msg]
-        scans = sink.scans()
+        scans = sink.messages(Scan)
         counters = [s.scan_counter for s in scans]
         assert counters == sorted(counters) and counters[0] == 1
         assert scans[0].ranges_m[0] == pytest.approx(2.5)
@@ -220,17 +207,17 @@ def test_startup_sequence_and_streaming(framing: Framing) -> None:
 
 def test_reconnects_after_a_dropped_connection() -> None:
     server = FakeLms111("b", not_ready_polls=0, drop_after_scans=5)
-    sink = Sink()
+    sink = Received()
     driver = LidarDriver(make_config(server.port), sink, CountingClock())
     try:
         driver.start()
-        wait_for(lambda: any(s.ranges_m[0] == pytest.approx(3.5) for s in sink.scans()))
+        wait_for(lambda: any(s.ranges_m[0] == pytest.approx(3.5) for s in sink.messages(Scan)))
         assert server.connections == 2
         assert driver.health.reconnects == 1
         assert driver.health.errors >= 1 and "connection lost" in (driver.health.last_error or "")
         logins = [r for r in server.requests if r.name == "SetAccessMode"]
         assert len(logins) == 2  # the start-up sequence ran again
-        first = [s for s in sink.scans() if s.ranges_m[0] == pytest.approx(2.5)]
+        first = [s for s in sink.messages(Scan) if s.ranges_m[0] == pytest.approx(2.5)]
         assert len(first) == 5
         assert driver.health.connected
     finally:
@@ -243,7 +230,7 @@ def test_refused_host_names_device_and_settings() -> None:
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()  # nothing listens there now
-    driver = LidarDriver(make_config(port), Sink())
+    driver = LidarDriver(make_config(port), Received())
     with pytest.raises(FieldnavError) as exc:
         driver.start()
     msg = str(exc.value)
@@ -253,7 +240,7 @@ def test_refused_host_names_device_and_settings() -> None:
 
 def test_never_ready_times_out_with_a_clear_error() -> None:
     server = FakeLms111("b", never_ready=True)
-    driver = LidarDriver(make_config(server.port, ready_timeout_s=0.1), Sink())
+    driver = LidarDriver(make_config(server.port, ready_timeout_s=0.1), Received())
     try:
         with pytest.raises(FieldnavError, match="did not become ready"):
             driver.start()
@@ -264,7 +251,7 @@ def test_never_ready_times_out_with_a_clear_error() -> None:
 
 def test_refused_login() -> None:
     server = FakeLms111("b", refuse_login=True)
-    driver = LidarDriver(make_config(server.port), Sink())
+    driver = LidarDriver(make_config(server.port), Received())
     try:
         with pytest.raises(FieldnavError, match="refused the login"):
             driver.start()
@@ -275,7 +262,7 @@ def test_refused_login() -> None:
 
 def test_wrong_framing_gives_no_answer_error() -> None:
     server = FakeLms111("a")
-    driver = LidarDriver(make_config(server.port, cola="b", reply_timeout_s=0.3), Sink())
+    driver = LidarDriver(make_config(server.port, cola="b", reply_timeout_s=0.3), Received())
     try:
         with pytest.raises(FieldnavError, match=r"devices\.lidar\.cola"):
             driver.start()
@@ -303,7 +290,7 @@ def test_config_from_section() -> None:
 @pytest.mark.parametrize("framing", ["b", "a"])
 def test_sensor_error_reply_names_the_request(framing: Framing) -> None:
     server = FakeLms111(framing, error_for="LMCstartmeas")
-    driver = LidarDriver(make_config(server.port, cola=framing), Sink())
+    driver = LidarDriver(make_config(server.port, cola=framing), Received())
     try:
         with pytest.raises(FieldnavError, match=r"rejected 'sMN LMCstartmeas' \(sFA 05\)"):
             driver.start()
@@ -329,7 +316,7 @@ def test_timeouts_hold_in_simulated_time() -> None:
     server = FakeLms111("b", never_ready=True)
     clock = SimClock()
     driver = LidarDriver(make_config(server.port, ready_timeout_s=5.0, ready_poll_s=0.5),
-                         Sink(), clock)
+                         Received(), clock)
     try:
         with pytest.raises(FieldnavError, match="did not become ready"):
             driver.start()

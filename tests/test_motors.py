@@ -21,7 +21,6 @@ from fieldnav.devices.motors import (
     DbcDecoder,
     MotorsConfig,
     MotorsDriver,
-    MotorStatus,
     body_twist,
     rad_s_to_rpm,
     wheel_speeds,
@@ -35,6 +34,7 @@ from fieldnav.devices.puma import (
     status_frame,
 )
 from fieldnav.errors import FieldnavError
+from tests.helpers import Received
 
 pytestmark = pytest.mark.timeout(60)
 DBC = Path(__file__).resolve().parent.parent / "fixtures" / "fieldnav-test-motors.dbc"
@@ -87,20 +87,6 @@ class PumaNode:
         self.bus.shutdown()
 
 
-class Sink:
-    def __init__(self) -> None:
-        self.items: list[tuple[str, float, Any, bytes]] = []
-        self.lock = threading.Lock()
-
-    def __call__(self, name: str, ts: float, msg: Any, raw: bytes) -> None:
-        with self.lock:
-            self.items.append((name, ts, msg, raw))
-
-    def statuses(self) -> list[MotorStatus]:
-        with self.lock:
-            return [m for _, _, m, _ in self.items]
-
-
 class OffsetClock:
     def now(self) -> float:
         return 5000.0 + time.monotonic()
@@ -128,11 +114,11 @@ def puma_config(chan: str, **kw: Any) -> MotorsConfig:
 def test_puma_poll_status_and_raw_bytes() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES)
-    sink = Sink()
+    sink = Received()
     driver = MotorsDriver(puma_config(chan, gear_ratio=2.0), sink, OffsetClock())
     try:
         driver.start()
-        wait_for(lambda: len(sink.statuses()) >= 5)
+        wait_for(lambda: len(sink.messages()) >= 5)
         name, ts, status, raw = sink.items[0]
         assert name == "motors" and ts > 5000.0 and status.timestamp == ts
         assert status.left_current_a == 1.25 and status.right_current_a == 2.5
@@ -155,7 +141,7 @@ def test_puma_poll_status_and_raw_bytes() -> None:
 def test_commands_differential_drive_and_zero_on_close() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES)
-    driver = MotorsDriver(puma_config(chan, right_invert=True), Sink(), OffsetClock())
+    driver = MotorsDriver(puma_config(chan, right_invert=True), Received(), OffsetClock())
     try:
         driver.start()
         driver.command(0.5, 0.0)
@@ -182,7 +168,7 @@ def test_commands_differential_drive_and_zero_on_close() -> None:
 def test_command_watchdog_stops_the_motors() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES)
-    driver = MotorsDriver(puma_config(chan, command_timeout_s=0.05), Sink(), OffsetClock())
+    driver = MotorsDriver(puma_config(chan, command_timeout_s=0.05), Received(), OffsetClock())
     try:
         driver.start()
         driver.command(0.3, 0.0)
@@ -196,13 +182,13 @@ def test_command_watchdog_stops_the_motors() -> None:
 def test_wrong_length_answer_is_dropped_and_counted() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES, bad_length_once=True)
-    sink = Sink()
+    sink = Received()
     driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
     try:
         driver.start()
-        wait_for(lambda: len(sink.statuses()) >= 3)
+        wait_for(lambda: len(sink.messages()) >= 3)
         assert driver.stats.reasons.get("bad length") == 1
-        assert all(s.left_current_a == 1.25 for s in sink.statuses())
+        assert all(s.left_current_a == 1.25 for s in sink.messages())
     finally:
         driver.close()
         node.close()
@@ -211,12 +197,12 @@ def test_wrong_length_answer_is_dropped_and_counted() -> None:
 def test_missing_answers_are_counted_as_errors() -> None:
     chan = channel()
     node = PumaNode(chan, {("current", 1): 1.0})  # the rest never answers
-    sink = Sink()
+    sink = Received()
     driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
     try:
         driver.start()
         wait_for(lambda: driver.health.errors >= 2)
-        assert sink.statuses() == []
+        assert sink.messages() == []
         assert "no answer for" in (driver.health.last_error or "")
     finally:
         driver.close()
@@ -225,7 +211,7 @@ def test_missing_answers_are_counted_as_errors() -> None:
 
 def test_unopenable_interface_names_the_settings() -> None:
     cfg = MotorsConfig(interface="no-such-interface", channel="can9")
-    driver = MotorsDriver(cfg, Sink())
+    driver = MotorsDriver(cfg, Received())
     with pytest.raises(FieldnavError) as exc:
         driver.start()
     msg = str(exc.value)
@@ -259,7 +245,7 @@ def test_dbc_path_status_and_commands() -> None:
     cfg = MotorsConfig.from_section(dbc_section(chan))
     assert cfg.dbc is not None and cfg.dbc.file == DBC
     node = can.Bus(interface="virtual", channel=chan)
-    sink = Sink()
+    sink = Received()
     driver = MotorsDriver(cfg, sink, OffsetClock())
     stop = threading.Event()
     got: list[dict[str, float]] = []
@@ -283,8 +269,8 @@ def test_dbc_path_status_and_commands() -> None:
     t.start()
     try:
         driver.start()
-        wait_for(lambda: len(sink.statuses()) >= 3)
-        s = sink.statuses()[0]
+        wait_for(lambda: len(sink.messages()) >= 3)
+        s = sink.messages()[0]
         assert s.left_current_a == pytest.approx(3.5) and s.right_current_a == pytest.approx(1.0)
         assert s.left_speed_rad_s == pytest.approx(95.5 * 2 * math.pi / 60)
         assert s.right_speed_rad_s == pytest.approx(-95.5 * 2 * math.pi / 60)
@@ -309,12 +295,12 @@ def test_dbc_path_status_and_commands() -> None:
 def test_dbc_config_errors_name_the_setting() -> None:
     with pytest.raises(FieldnavError, match=r"dbc\.left_speed\.signal"):
         MotorsDriver(MotorsConfig.from_section(dbc_section(
-            "x", left_speed={"message": "MotorStatusLeft", "signal": "Nope"})), Sink())
+            "x", left_speed={"message": "MotorStatusLeft", "signal": "Nope"})), Received())
     with pytest.raises(FieldnavError, match=r"dbc\.right_command\.message"):
         MotorsDriver(MotorsConfig.from_section(dbc_section(
-            "x", right_command={"message": "Nope", "signal": "RightSpeed"})), Sink())
+            "x", right_command={"message": "Nope", "signal": "RightSpeed"})), Received())
     with pytest.raises(FieldnavError, match=r"devices\.motors\.dbc\.file"):
-        MotorsDriver(MotorsConfig.from_section(dbc_section("x", file="missing.dbc")), Sink())
+        MotorsDriver(MotorsConfig.from_section(dbc_section("x", file="missing.dbc")), Received())
     with pytest.raises(FieldnavError, match=r"missing field devices\.motors\.dbc\.left_command"):
         sec = dbc_section("x")
         del sec.data["dbc"]["left_command"]  # type: ignore[attr-defined]

@@ -11,7 +11,6 @@ import time
 import tty
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -29,11 +28,11 @@ from fieldnav.devices.mip import (
 )
 from fieldnav.devices.nmea import BestPos, Fix, encode_gga, encode_rmc
 from fieldnav.errors import FieldnavError
+from tests.helpers import GUARD_S, Received
 
 FIXTURES = Path(__file__).parent.parent / "fixtures"
 NMEA = (FIXTURES / "novatel-nmea-and-ascii.txt").read_bytes()
 MIP = (FIXTURES / "microstrain-mip-stream.bin").read_bytes()
-GUARD_S = 10.0  # generous guard against hangs; never asserted as a duration
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -80,28 +79,6 @@ def pty_pair() -> Iterator[Pty]:
     p = Pty()
     yield p
     p.close()
-
-
-class Collector:
-    """The ``on_message`` callback: remembers everything, thread-safe."""
-
-    def __init__(self) -> None:
-        self.items: list[tuple[str, float, Any, bytes]] = []
-        self.lock = threading.Lock()
-
-    def __call__(self, name: str, t: float, msg: Any, raw: bytes) -> None:
-        with self.lock:
-            self.items.append((name, t, msg, raw))
-
-    def messages(self) -> list[Any]:
-        with self.lock:
-            return [m for _, _, m, _ in self.items]
-
-    def wait_for(self, pred: Callable[[list[Any]], bool]) -> list[Any]:
-        deadline = time.monotonic() + GUARD_S
-        while not pred(self.messages()) and time.monotonic() < deadline:
-            time.sleep(0.005)
-        return self.messages()
 
 
 class ManualClock:
@@ -155,9 +132,9 @@ def test_port_that_cannot_be_opened_gives_clear_error(kind: str, tmp_path: Path)
     missing = str(tmp_path / "no-such-tty")
     driver: GnssDriver | ImuDriver
     if kind == "gnss":
-        driver = GnssDriver(GnssConfig(port=missing), Collector(), clock=MonotonicClock())
+        driver = GnssDriver(GnssConfig(port=missing), Received(), clock=MonotonicClock())
     else:
-        driver = ImuDriver(ImuConfig(port=missing), Collector(), clock=MonotonicClock())
+        driver = ImuDriver(ImuConfig(port=missing), Received(), clock=MonotonicClock())
     with pytest.raises(FieldnavError) as err:
         driver.connect()
     msg = str(err.value)
@@ -171,7 +148,7 @@ def test_port_that_cannot_be_opened_gives_clear_error(kind: str, tmp_path: Path)
 
 def test_gnss_sends_setup_lines_and_streams_the_capture(pty_pair: Pty) -> None:
     clock = ManualClock(500.0)
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path), got, clock=clock)
     driver.connect()
     try:
@@ -199,7 +176,7 @@ def test_gnss_sends_setup_lines_and_streams_the_capture(pty_pair: Pty) -> None:
 def test_gnss_garbage_and_bad_checksums_dropped_counted_logged(
     pty_pair: Pty, caplog: pytest.LogCaptureFixture
 ) -> None:
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
     caplog.set_level(logging.WARNING)
     driver.connect()
@@ -221,7 +198,7 @@ def test_gnss_garbage_and_bad_checksums_dropped_counted_logged(
 
 def test_gnss_rate_from_the_injected_clock(pty_pair: Pty) -> None:
     clock = ManualClock(0.0)
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=clock)
     driver.connect()
     try:
@@ -290,7 +267,7 @@ def test_imu_startup_handshake_then_stream(pty_pair: Pty) -> None:
         stream_end += MIP[stream_end + 3] + 6
     stream = MIP[10:stream_end]  # the capture starts with a resume ACK of its own: leave it out
     n -= 1
-    got = Collector()
+    got = Received()
     driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(pty_pair, stream=stream) as dev:
@@ -322,7 +299,7 @@ def test_imu_startup_handshake_then_stream(pty_pair: Pty) -> None:
 
 
 def test_imu_nack_names_the_command_and_code(pty_pair: Pty) -> None:
-    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), Collector(),
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), Received(),
                        clock=MonotonicClock())
     with Responder(pty_pair, codes={"filter_message_format": 3}) as dev, \
             pytest.raises(FieldnavError) as err:
@@ -336,7 +313,7 @@ def test_imu_nack_names_the_command_and_code(pty_pair: Pty) -> None:
 
 def test_imu_ack_timeout_by_the_injected_clock(pty_pair: Pty) -> None:
     clock = ManualClock()
-    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=1.0), Collector(),
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=1.0), Received(),
                        clock=clock)
     with Responder(pty_pair, codes={"set_idle": None}), pytest.raises(FieldnavError) as err:
         driver.connect()  # the simulated second passes as fast as the polls run
@@ -347,7 +324,7 @@ def test_imu_ack_timeout_by_the_injected_clock(pty_pair: Pty) -> None:
 
 
 def test_imu_ack_timeout_mid_startup_real_clock(pty_pair: Pty) -> None:
-    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=0.3), Collector(),
+    driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=0.3), Received(),
                        clock=MonotonicClock())
     with Responder(pty_pair, codes={"enable_stream": None}) as dev, \
             pytest.raises(FieldnavError, match="no reply to the enable_stream command"):
@@ -360,7 +337,7 @@ def test_imu_garbage_and_bad_packets_dropped_and_counted(pty_pair: Pty) -> None:
     bad = bytearray(good)
     bad[8] ^= 0xFF
     stream = b"\x00\x75junk" + bytes(bad) + good
-    got = Collector()
+    got = Received()
     driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(pty_pair, stream=stream):
@@ -384,7 +361,7 @@ def test_select_heading() -> None:
 
 
 def test_gnss_close_delivers_the_pending_epoch(pty_pair: Pty) -> None:
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
     driver.connect()
     gga = encode_gga(utc_s=7.5, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
@@ -401,7 +378,7 @@ def test_gnss_close_delivers_the_pending_epoch(pty_pair: Pty) -> None:
 
 
 def test_device_unplugged_is_counted_and_close_still_returns(pty_pair: Pty) -> None:
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
     driver.connect()
     try:
@@ -504,7 +481,7 @@ def _wait(pred: Callable[[], bool]) -> bool:
 
 def test_gnss_sends_its_setup_again_after_a_replug(replug: Replug) -> None:
     setup = ("unlogall", "log gpgga ontime 0.1")
-    got = Collector()
+    got = Received()
     driver = GnssDriver(GnssConfig(port=replug.path, setup=setup), got, clock=MonotonicClock())
     driver.connect()
     try:
@@ -527,7 +504,7 @@ def test_imu_runs_its_start_up_again_after_a_replug(replug: Replug) -> None:
     for _ in range(20):
         stream_end += MIP[stream_end + 3] + 6
     stream = MIP[10:stream_end]
-    got = Collector()
+    got = Received()
     driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(replug.pty, stream=stream) as first:
@@ -549,7 +526,7 @@ def test_imu_runs_its_start_up_again_after_a_replug(replug: Replug) -> None:
 
 
 def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) -> None:
-    driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=0.3), Collector(),
+    driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=0.3), Received(),
                        clock=MonotonicClock())
     with Responder(replug.pty):
         driver.connect()

@@ -60,7 +60,7 @@ def run_recorded(seed: int) -> tuple[dict[str, bytes], list[tuple[str, float, st
         wire = {"gnss": bytes(rt.gnss.record or b""), "imu": bytes(rt.imu.record or b""),
                 "lidar": bytes(rt.lidar.record or b""),
                 "motors": bytes(rt.motors.record or b"")}
-    stamps = [(name, t, type(m).__name__) for name, t, m in rec.items]
+    stamps = [(name, t, type(m).__name__) for name, t, m, _ in rec.items]
     return wire, sorted(stamps)
 
 
@@ -187,7 +187,7 @@ def run_with_drop(seed: int) -> tuple[bytes, list[tuple[str, float, str]]]:
             rt.garbage("gnss", 50)
             rt.run_for(2.0, lambda t: drivers.motors.command(0.4, 0.2))
         wire = bytes(rt.lidar.record or b"") + bytes(rt.gnss.record or b"")
-    return wire, sorted((n, t, type(m).__name__) for n, t, m in rec.items)
+    return wire, sorted((n, t, type(m).__name__) for n, t, m, _ in rec.items)
 
 
 def test_faults_are_deterministic_too() -> None:
