@@ -27,9 +27,11 @@ from typing import Any
 import numpy as np
 
 from fieldnav.sim.emulators.base import WorldSnapshot
+from fieldnav.sim.physics import JackalModel
 from fieldnav.sim.runtime import SimRuntime, rng_for, world_of
 from fieldnav.sim.sensors import Datum, GnssErrorModel, ImuModel, LidarModel
-from fieldnav.site import load_site
+from fieldnav.sim.world import World
+from fieldnav.site import Site, load_site
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -39,20 +41,21 @@ def control(t: float) -> tuple[float, float]:
     return 0.5, 0.1 + 0.05 * math.sin(0.3 * t)
 
 
-def models_only(rt: SimRuntime, seconds: float) -> float:
+def models_only(site: Site, world: World, seconds: float, dt: float = 0.01) -> float:
     """Wall seconds for the world models alone over the same simulated span."""
-    snap = WorldSnapshot(0.0, rt.physics.initial_state(rt.world, 10.0, 10.0, 0.0))
-    lidar, imu, gnss = LidarModel(rt.world), ImuModel(), GnssErrorModel()
+    physics = JackalModel()
+    snap = WorldSnapshot(0.0, physics.initial_state(world, 10.0, 10.0, 0.0))
+    lidar, imu, gnss = LidarModel(world), ImuModel(), GnssErrorModel()
     rng = rng_for(0, "baseline")
-    datum = Datum(*rt.site.grid.datum)
-    steps = round(seconds / rt.dt)
+    datum = Datum(*site.grid.datum)
+    steps = round(seconds / dt)
     t0 = time.perf_counter()
     for k in range(steps):
-        t = k * rt.dt
+        t = k * dt
         v, w = control(t)
         half = w * 0.376 / 2
-        snap.state, snap.currents = rt.physics.step(snap.state, (v + half) / 0.098,
-                                                    (v - half) / 0.098, rt.dt, rt.world, rng)
+        snap.state, snap.currents = physics.step(snap.state, (v + half) / 0.098,
+                                                 (v - half) / 0.098, dt, world, rng)
         imu.sample(snap.state, t, rng)
         if k % 2 == 0:
             lidar.scan(snap.state, t, rng)
@@ -61,7 +64,7 @@ def models_only(rt: SimRuntime, seconds: float) -> float:
     return time.perf_counter() - t0
 
 
-def drive(site: Any, world: Any, seed: int, seconds: float, one_cpu: bool) -> dict[str, Any]:
+def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool) -> dict[str, Any]:
     """The scripted drive through the real drivers; what it cost and what came through."""
     counts: collections.Counter[str] = collections.Counter()
     lock = threading.Lock()
@@ -124,16 +127,13 @@ def main() -> None:
 
     run = drive(site, world, args.seed, args.seconds, one_cpu=True)
     spread = drive(site, world, args.seed, min(args.seconds, 60.0), one_cpu=False)
-    with SimRuntime(site, args.seed, world=world, start=(10.0, 10.0, 0.0)) as rt:
-        rt.clock.release()
-        baseline_s = models_only(rt, min(args.seconds, 60.0))
+    baseline_s = models_only(site, world, min(args.seconds, 60.0))
     baseline_factor = min(args.seconds, 60.0) / baseline_s
     print(json.dumps({
         "benchmark": "sim",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "site": site.name, "cola": args.cola, "seed": args.seed,
-        **{k: v for k, v in run.items() if k != "sim_per_wall"},
-        "sim_per_wall": run["sim_per_wall"],
+        **run,
         "target_sim_per_wall": 20.0,
         "baseline_models_only_sim_per_wall": round(baseline_factor, 1),
         "comparison_all_cpus": {k: spread[k] for k in ("simulated_s", "wall_s", "cpu_s",

@@ -124,20 +124,6 @@ class SimRuntime:
                  physics_dt: float = 0.01, gnss_bestpos: bool = False, record: bool = False,
                  stall_timeout_s: float = 30.0, participant: bool = True,
                  one_cpu: bool = True) -> None:
-        # first, so every thread of the simulation starts there (see fieldnav.sim.affinity)
-        self.cpu = affinity.pin() if one_cpu else None
-        self._pinned = one_cpu
-        try:
-            self._setup(site, seed, world, start, physics_dt, gnss_bestpos, record,
-                        stall_timeout_s, participant)
-        except BaseException:
-            if one_cpu:
-                affinity.unpin()
-            raise
-
-    def _setup(self, site: Site, seed: int, world: World | None,
-               start: tuple[float, float, float], physics_dt: float, gnss_bestpos: bool,
-               record: bool, stall_timeout_s: float, participant: bool) -> None:
         self.site = site
         self.seed = seed
         self.world = world if world is not None else world_of(site)
@@ -186,6 +172,10 @@ class SimRuntime:
         self._k = 0  # index of the next physics tick
         self._closing = False
         self.error: BaseException | None = None
+        # every thread of the process (the emulators' too) onto one CPU, and the threads started
+        # from here on with it; last, so a failure above leaves nothing to undo (see affinity)
+        self.cpu = affinity.pin() if one_cpu else None
+        self._pinned = one_cpu
         self._thread = threading.Thread(target=self._run, name="fieldnav-sim-runtime",
                                         daemon=True)
         self._thread.start()
