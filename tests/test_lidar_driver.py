@@ -5,7 +5,6 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,7 +14,7 @@ from fieldnav.config import Section
 from fieldnav.devices.cola import ColaDecoder, Framing, Reply, Scan, encode
 from fieldnav.devices.lidar import LidarConfig, LidarDriver
 from fieldnav.errors import FieldnavError
-from tests.helpers import Received
+from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -155,14 +154,6 @@ class CountingClock:
         time.sleep(max(0.0, min(seconds, 0.05)))
 
 
-def wait_for(cond: Callable[[], bool], limit: float = 10.0) -> None:
-    end = time.monotonic() + limit
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError("condition not met in time")
-        time.sleep(0.01)
-
-
 def make_config(port: int, **kw: Any) -> LidarConfig:
     base: dict[str, Any] = {"host": "127.0.0.1", "port": port, "ready_poll_s": 0.01,
                             "reconnect_backoff_s": 0.05, "reply_timeout_s": 2.0}
@@ -178,7 +169,7 @@ def test_startup_sequence_and_streaming(framing: Framing) -> None:
     driver = LidarDriver(make_config(server.port, cola=framing), sink, clock)
     try:
         driver.start()
-        wait_for(lambda: len(sink.messages(Scan)) >= 10)
+        wait_until(lambda: len(sink.messages(Scan)) >= 10)
         names = [(r.method, r.name) for r in server.requests]
         assert names[:3] == [("sMN", "SetAccessMode"), ("sRN", "LMPscancfg"),
                              ("sMN", "LMCstartmeas")]
@@ -211,7 +202,7 @@ def test_reconnects_after_a_dropped_connection() -> None:
     driver = LidarDriver(make_config(server.port), sink, CountingClock())
     try:
         driver.start()
-        wait_for(lambda: any(s.ranges_m[0] == pytest.approx(3.5) for s in sink.messages(Scan)))
+        wait_until(lambda: any(s.ranges_m[0] == pytest.approx(3.5) for s in sink.messages(Scan)))
         assert server.connections == 2
         assert driver.health.reconnects == 1
         assert driver.health.errors >= 1 and "connection lost" in (driver.health.last_error or "")

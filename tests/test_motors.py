@@ -6,7 +6,6 @@ import itertools
 import math
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +33,7 @@ from fieldnav.devices.puma import (
     status_frame,
 )
 from fieldnav.errors import FieldnavError
-from tests.helpers import Received
+from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 DBC = Path(__file__).resolve().parent.parent / "fixtures" / "fieldnav-test-motors.dbc"
@@ -96,14 +95,6 @@ class OffsetClock:
             time.sleep(seconds)
 
 
-def wait_for(cond: Callable[[], bool], limit: float = 10.0) -> None:
-    end = time.monotonic() + limit
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError("condition not met in time")
-        time.sleep(0.005)
-
-
 VALUES = {("current", 1): 1.25, ("current", 2): 2.5, ("speed", 1): 120.0, ("speed", 2): -60.0}
 
 
@@ -118,7 +109,7 @@ def test_puma_poll_status_and_raw_bytes() -> None:
     driver = MotorsDriver(puma_config(chan, gear_ratio=2.0), sink, OffsetClock())
     try:
         driver.start()
-        wait_for(lambda: len(sink.messages()) >= 5)
+        wait_until(lambda: len(sink.messages()) >= 5)
         name, ts, status, raw = sink.items[0]
         assert name == "motors" and ts > 5000.0 and status.timestamp == ts
         assert status.left_current_a == 1.25 and status.right_current_a == 2.5
@@ -145,7 +136,7 @@ def test_commands_differential_drive_and_zero_on_close() -> None:
     try:
         driver.start()
         driver.command(0.5, 0.0)
-        wait_for(lambda: len(node.commands) >= 2)
+        wait_until(lambda: len(node.commands) >= 2)
         left, right = node.commands[0], node.commands[1]
         assert left.device == 1 and right.device == 2
         rpm = 0.5 / 0.098 * 60 / (2 * math.pi)
@@ -153,7 +144,7 @@ def test_commands_differential_drive_and_zero_on_close() -> None:
         assert right.value == pytest.approx(-rpm, abs=1e-4)  # right motor mounted mirrored
         n = len(node.commands)
         driver.command(0.0, 1.0)  # turn left in place: left wheel back, right forward
-        wait_for(lambda: len(node.commands) >= n + 2)
+        wait_until(lambda: len(node.commands) >= n + 2)
         turn = node.commands[n:n + 2]
         w = 1.0 * 0.376 / 2 / 0.098
         assert turn[0].value == pytest.approx(-rad_s_to_rpm(w), abs=1e-4)
@@ -172,7 +163,7 @@ def test_command_watchdog_stops_the_motors() -> None:
     try:
         driver.start()
         driver.command(0.3, 0.0)
-        wait_for(lambda: any(c.value == 0.0 for c in node.commands))
+        wait_until(lambda: any(c.value == 0.0 for c in node.commands))
         assert driver.watchdog_stops == 1 and driver.health.errors >= 1
     finally:
         driver.close()
@@ -186,7 +177,7 @@ def test_wrong_length_answer_is_dropped_and_counted() -> None:
     driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
     try:
         driver.start()
-        wait_for(lambda: len(sink.messages()) >= 3)
+        wait_until(lambda: len(sink.messages()) >= 3)
         assert driver.stats.reasons.get("bad length") == 1
         assert all(s.left_current_a == 1.25 for s in sink.messages())
     finally:
@@ -201,7 +192,7 @@ def test_missing_answers_are_counted_as_errors() -> None:
     driver = MotorsDriver(puma_config(chan), sink, OffsetClock())
     try:
         driver.start()
-        wait_for(lambda: driver.health.errors >= 2)
+        wait_until(lambda: driver.health.errors >= 2)
         assert sink.messages() == []
         assert "no answer for" in (driver.health.last_error or "")
     finally:
@@ -269,7 +260,7 @@ def test_dbc_path_status_and_commands() -> None:
     t.start()
     try:
         driver.start()
-        wait_for(lambda: len(sink.messages()) >= 3)
+        wait_until(lambda: len(sink.messages()) >= 3)
         s = sink.messages()[0]
         assert s.left_current_a == pytest.approx(3.5) and s.right_current_a == pytest.approx(1.0)
         assert s.left_speed_rad_s == pytest.approx(95.5 * 2 * math.pi / 60)
@@ -279,7 +270,7 @@ def test_dbc_path_status_and_commands() -> None:
         assert names == ["MotorStatusLeft", "MotorStatusRight"]
         assert driver.stats.reasons.get("unknown id", 0) >= 1  # the 0x7FF frame
         driver.command(0.2, 0.0)
-        wait_for(lambda: len(got) >= 1)
+        wait_until(lambda: len(got) >= 1)
         rpm = 0.2 / 0.098 * 60 / (2 * math.pi)
         assert got[0]["LeftSpeed"] == pytest.approx(rpm, abs=0.05)
         assert got[0]["RightSpeed"] == pytest.approx(rpm, abs=0.05)

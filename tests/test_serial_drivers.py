@@ -28,7 +28,7 @@ from fieldnav.devices.mip import (
 )
 from fieldnav.devices.nmea import BestPos, Fix, encode_gga, encode_rmc
 from fieldnav.errors import FieldnavError
-from tests.helpers import GUARD_S, Received
+from tests.helpers import GUARD_S, Received, wait_until
 
 FIXTURES = Path(__file__).parent.parent / "fixtures"
 NMEA = (FIXTURES / "novatel-nmea-and-ascii.txt").read_bytes()
@@ -472,13 +472,6 @@ def replug(tmp_path: Path) -> Iterator[Replug]:
     r.close()
 
 
-def _wait(pred: Callable[[], bool]) -> bool:
-    deadline = time.monotonic() + GUARD_S
-    while not pred() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    return pred()
-
-
 def test_gnss_sends_its_setup_again_after_a_replug(replug: Replug) -> None:
     setup = ("unlogall", "log gpgga ontime 0.1")
     got = Received()
@@ -488,7 +481,7 @@ def test_gnss_sends_its_setup_again_after_a_replug(replug: Replug) -> None:
         first = replug.pty.read_until(lambda b: b.count(b"\r\n") >= 2)
         assert first == b"unlogall\r\nlog gpgga ontime 0.1\r\n"
         replug.unplug()
-        assert _wait(lambda: not driver.health.connected)
+        wait_until(lambda: not driver.health.connected)
         fresh = replug.plug()
         again = fresh.read_until(lambda b: b.count(b"\r\n") >= 2)
         assert again == first  # the receiver is told its logs anew
@@ -513,7 +506,7 @@ def test_imu_runs_its_start_up_again_after_a_replug(replug: Replug) -> None:
     try:
         assert [c.name for c in first.commands] == STARTUP
         replug.unplug()
-        assert _wait(lambda: not driver.health.connected)
+        wait_until(lambda: not driver.health.connected)
         before = sum(isinstance(x, MipData) for x in got.messages())
         with Responder(replug.plug(), stream=stream) as second:
             assert got.wait_for(lambda m: sum(isinstance(x, MipData) for x in m) >= before + 20)
@@ -532,9 +525,9 @@ def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) 
         driver.connect()
     try:
         replug.unplug()
-        assert _wait(lambda: not driver.health.connected)
+        wait_until(lambda: not driver.health.connected)
         replug.plug()  # nobody answers on the new port
-        assert _wait(lambda: "start-up after reconnecting failed" in
+        wait_until(lambda: "start-up after reconnecting failed" in
                      (driver.health.last_error or ""))
         assert "no reply to the set_idle command" in (driver.health.last_error or "")
     finally:
