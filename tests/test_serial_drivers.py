@@ -527,8 +527,7 @@ def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) 
         replug.unplug()
         wait_until(lambda: not driver.health.connected)
         replug.plug()  # nobody answers on the new port
-        wait_until(lambda: "start-up after reconnecting failed" in
-                     (driver.health.last_error or ""))
+        wait_until(lambda: "start-up after reconnecting failed" in (driver.health.last_error or ""))
         assert "no reply to the set_idle command" in (driver.health.last_error or "")
     finally:
         driver.close()
