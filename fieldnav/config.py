@@ -19,13 +19,21 @@ T = TypeVar("T")
 _MISSING: Any = object()
 
 
+def read_input(path: Path) -> bytes:
+    """A file the user named, or one sentence saying why it cannot be read."""
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise FieldnavError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise FieldnavError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+
+
 def load_yaml_mapping(path: Path) -> dict[str, Any]:
     """Read a YAML file whose top level must be a mapping."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FieldnavError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        text = read_input(path).decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise FieldnavError(f"{path}: cannot be read ({exc})") from None
     try:
         data = yaml.safe_load(text)

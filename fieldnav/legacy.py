@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from fieldnav.config import read_input
 from fieldnav.errors import FieldnavError
 from fieldnav.geo import to_geodetic, to_local
 from fieldnav.grid import Grid
@@ -176,12 +177,7 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
 
 
 def load_legacy(path: Path) -> LegacyCheckpoint:
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise FieldnavError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise FieldnavError(f"{path}: cannot be read ({exc.strerror})") from None
+    data = read_input(path)
     m = re.search(r"(\d+)", path.stem)
     ckpt = parse_legacy(safe_unpickle(data, str(path)), str(path), int(m.group(1)) if m else None)
     ckpt.weights.provenance.update(

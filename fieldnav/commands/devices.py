@@ -15,6 +15,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from fieldnav.config import read_input
 from fieldnav.errors import FieldnavError
 from fieldnav.jsonable import jsonable
 
@@ -78,12 +79,7 @@ def decode(
 
     Example: fieldnav decode cola fixtures/sick-lms111-colab.hex --json
     """
-    try:
-        data = file.read_bytes()
-    except FileNotFoundError:
-        raise FieldnavError(f"{file}: no such file") from None
-    except OSError as exc:
-        raise FieldnavError(f"{file}: cannot be read ({exc.strerror})") from None
+    data = read_input(file)
     decoders: dict[str | None, Any] = {}
     counts: Counter[str] = Counter()
 
