@@ -12,8 +12,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from fieldnav.devices.cola import ColaDecoder, Scan, encode
-from fieldnav.devices.puma import PumaDecoder, pack_frames, request_frame, status_frame
+from fieldnav.devices.lidar.cola import ColaDecoder, Scan, encode
+from fieldnav.devices.motors.puma import PumaDecoder, pack_frames, request_frame, status_frame
 
 FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "sick-lms111-colab.hex"
 LIDAR_HZ = 50.0

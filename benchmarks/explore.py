@@ -21,12 +21,12 @@ from typing import Any
 
 from fieldnav import explore as explore_mod
 from fieldnav import triallog
-from fieldnav.display import render
-from fieldnav.explore import LiveStatus, explore
+from fieldnav.app.display import render
+from fieldnav.trial.explore import LiveStatus, explore
 from fieldnav.log import TrialLogWriter
 from fieldnav.sim.harness import SimRig
-from fieldnav.site import load_site
-from fieldnav.weights import load_weights
+from fieldnav.core.site import load_site
+from fieldnav.core.weights import load_weights
 
 ROOT = Path(__file__).resolve().parent.parent
 

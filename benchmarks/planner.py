@@ -20,10 +20,10 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from fieldnav.analysis import analyze
-from fieldnav.grid import Grid
-from fieldnav.planner import event_wave, plan, stepped_wave
-from fieldnav.weights import Weights
+from fieldnav.core.analysis import analyze
+from fieldnav.core.grid import Grid
+from fieldnav.core.planner import event_wave, plan, stepped_wave
+from fieldnav.core.weights import Weights
 
 
 def best_of(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:

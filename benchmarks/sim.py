@@ -31,7 +31,7 @@ from fieldnav.sim.physics import JackalModel
 from fieldnav.sim.runtime import SimRuntime, rng_for, world_of
 from fieldnav.sim.sensors import Datum, GnssErrorModel, ImuModel, LidarModel
 from fieldnav.sim.world import World
-from fieldnav.site import Site, load_site
+from fieldnav.core.site import Site, load_site
 
 ROOT = Path(__file__).resolve().parent.parent
 

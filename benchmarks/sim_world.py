@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fieldnav.config import load_yaml_mapping  # noqa: E402
+from fieldnav.core.config import load_yaml_mapping  # noqa: E402
 from fieldnav.sim.physics import JackalModel, teleport  # noqa: E402
 from fieldnav.sim.sensors import Datum, GnssErrorModel, ImuModel, LidarModel  # noqa: E402
 from fieldnav.sim.world import world_from_mapping  # noqa: E402

@@ -1,3 +1,3 @@
-from fieldnav.cli import main
+from fieldnav.app.cli import main
 
 main()

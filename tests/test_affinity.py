@@ -11,7 +11,7 @@ import pytest
 
 from fieldnav.sim import affinity
 from fieldnav.sim.runtime import SimRuntime
-from fieldnav.site import load_site
+from fieldnav.core.site import load_site
 
 ROOT = Path(__file__).resolve().parent.parent
 

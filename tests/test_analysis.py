@@ -6,10 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from fieldnav.analysis import analyze, ks_2samp_pvalue
-from fieldnav.grid import Grid
-from fieldnav.planner import plan
-from fieldnav.weights import Weights
+from fieldnav.core.analysis import analyze, ks_2samp_pvalue
+from fieldnav.core.grid import Grid
+from fieldnav.core.planner import plan
+from fieldnav.core.weights import Weights
 
 
 @pytest.mark.parametrize(

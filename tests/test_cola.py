@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fieldnav.devices.base import CodecError
-from fieldnav.devices.cola import (
+from fieldnav.devices.lidar.cola import (
     Channel,
     ColaDecoder,
     Encoder,
@@ -509,7 +509,7 @@ def test_error_reply_sfa() -> None:
 def test_fixed_width_hex_fast_path_is_exact_or_declines(toks: list[str], width: int) -> None:
     import re
 
-    from fieldnav.devices.cola import _hex_fixed
+    from fieldnav.devices.lidar.cola import _hex_fixed
 
     got = _hex_fixed(toks, width)
     plain = all(re.fullmatch(f"[0-9A-Fa-f]{{1,{width}}}", t) for t in toks)

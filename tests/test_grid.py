@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from fieldnav.errors import FieldnavError
-from fieldnav.geo import to_geodetic, to_local
-from fieldnav.grid import Grid
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.geo import to_geodetic, to_local
+from fieldnav.core.grid import Grid
 
 
 def test_edge_counts_8_connected() -> None:

@@ -3,13 +3,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fieldnav.errors import FieldnavError
-from fieldnav.grid import Grid
-from fieldnav.learning import eprop_update
-from fieldnav.levy import levy_destination, mantegna_sigma
-from fieldnav.params import ExplorationParams, LearningParams
-from fieldnav.planner import plan
-from fieldnav.weights import Weights
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.learning import eprop_update
+from fieldnav.core.levy import levy_destination, mantegna_sigma
+from fieldnav.core.params import ExplorationParams, LearningParams
+from fieldnav.core.planner import plan
+from fieldnav.core.weights import Weights
 
 
 def _setup() -> tuple[Grid, Weights]:

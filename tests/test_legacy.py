@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fieldnav.errors import FieldnavError
-from fieldnav.geo import to_geodetic
-from fieldnav.legacy import LEGACY_MAPS, load_legacy
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.geo import to_geodetic
+from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
 
 DATUM = (33.6459, -117.8427)
 

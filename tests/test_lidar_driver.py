@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fieldnav.config import Section
-from fieldnav.devices.cola import ColaDecoder, Framing, Reply, Scan, encode
-from fieldnav.devices.lidar import LidarConfig, LidarDriver
-from fieldnav.errors import FieldnavError
+from fieldnav.core.config import Section
+from fieldnav.devices.lidar.cola import ColaDecoder, Framing, Reply, Scan, encode
+from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
+from fieldnav.core.errors import FieldnavError
 from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 from fieldnav.log import (
     FIELDNAV_SCHEMAS,
     FOXGLOVE_SCHEMAS,

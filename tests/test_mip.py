@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fieldnav.devices.base import CodecError
-from fieldnav.devices.mip import (
+from fieldnav.devices.imu.mip import (
     FIELDS,
     SET_FILTER,
     SET_IMU,

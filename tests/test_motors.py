@@ -15,8 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fieldnav.config import Section
-from fieldnav.devices.motors import (
+from fieldnav.core.config import Section
+from fieldnav.devices.motors.driver import (
     DbcDecoder,
     MotorsConfig,
     MotorsDriver,
@@ -24,7 +24,7 @@ from fieldnav.devices.motors import (
     rad_s_to_rpm,
     wheel_speeds,
 )
-from fieldnav.devices.puma import (
+from fieldnav.devices.motors.puma import (
     CanFrame,
     PumaCommand,
     PumaDecoder,
@@ -32,7 +32,7 @@ from fieldnav.devices.puma import (
     PumaStatus,
     status_frame,
 )
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)

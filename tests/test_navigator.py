@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fieldnav.navigator import (
+from fieldnav.trial.navigator import (
     Aborted,
     Arrived,
     Finished,
@@ -26,8 +26,8 @@ from fieldnav.navigator import (
     UserResumed,
     WaypointTimeout,
 )
-from fieldnav.params import NavigationParams, ObstacleCostParams
-from fieldnav.state import (
+from fieldnav.core.params import NavigationParams, ObstacleCostParams
+from fieldnav.rig.state import (
     HeadingSample,
     MotorSample,
     PositionSample,

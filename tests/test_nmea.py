@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fieldnav.devices.base import CodecError
-from fieldnav.devices.nmea import (
+from fieldnav.devices.gnss.nmea import (
     KNOT_M_S,
     BestPos,
     Fix,

@@ -5,9 +5,9 @@ from hypothesis import strategies as st
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from fieldnav.errors import FieldnavError
-from fieldnav.grid import Grid
-from fieldnav.planner import (
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.planner import (
     NOT_FIRED,
     delays_from_weights,
     eligibility_at,

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fieldnav.devices.base import CodecError
-from fieldnav.devices.puma import (
+from fieldnav.devices.motors.puma import (
     CMD_DUTY,
     CMD_SPEED,
     STATUS_CURRENT,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fieldnav.weights import load_weights, save_weights
+from fieldnav.core.weights import load_weights, save_weights
 
 from .conftest import run_cli
 

@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 
 from fieldnav.clock import MonotonicClock
-from fieldnav.config import Section
-from fieldnav.devices.gnss import DEFAULT_SETUP, GnssConfig, GnssDriver
-from fieldnav.devices.imu import ImuConfig, ImuDriver, select_heading
-from fieldnav.devices.mip import (
+from fieldnav.core.config import Section
+from fieldnav.devices.gnss.driver import DEFAULT_SETUP, GnssConfig, GnssDriver
+from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
+from fieldnav.devices.imu.mip import (
     MipCommand,
     MipData,
     MipDecoder,
@@ -26,8 +26,8 @@ from fieldnav.devices.mip import (
     encode_ack,
     encode_data,
 )
-from fieldnav.devices.nmea import BestPos, Fix, encode_gga, encode_rmc
-from fieldnav.errors import FieldnavError
+from fieldnav.devices.gnss.nmea import BestPos, Fix, encode_gga, encode_rmc
+from fieldnav.core.errors import FieldnavError
 from tests.helpers import GUARD_S, Received, wait_until
 
 FIXTURES = Path(__file__).parent.parent / "fixtures"
@@ -398,7 +398,7 @@ def test_device_unplugged_is_counted_and_close_still_returns(pty_pair: Pty) -> N
 
 
 def test_serial_port_reads_a_burst_at_once_and_returns_empty_on_silence(pty_pair: Pty) -> None:
-    from fieldnav.devices.serial_port import SerialPort
+    from fieldnav.devices.transport import SerialPort
 
     port = SerialPort("imu", pty_pair.path, 115200, read_timeout_s=0.02)
     port.open()

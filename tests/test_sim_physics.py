@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fieldnav.config import load_yaml_mapping
+from fieldnav.core.config import load_yaml_mapping
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
 from fieldnav.sim.world import World, world_from_mapping
 

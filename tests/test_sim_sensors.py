@@ -11,7 +11,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from fieldnav.config import load_yaml_mapping
+from fieldnav.core.config import load_yaml_mapping
 from fieldnav.sim.physics import JackalModel, JackalState
 from fieldnav.sim.sensors import (
     HIT_FOLIAGE,

@@ -12,8 +12,8 @@ import typer
 import yaml
 from typer.testing import CliRunner
 
-from fieldnav.config import load_yaml_mapping
-from fieldnav.errors import FieldnavError
+from fieldnav.core.config import load_yaml_mapping
+from fieldnav.core.errors import FieldnavError
 from fieldnav.sim.world import World, world_from_mapping
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -245,7 +245,7 @@ def test_render_writes_a_png(tmp_path: Path, aldrich: World) -> None:
 
 
 def _app() -> typer.Typer:
-    from fieldnav.commands.sim import register
+    from fieldnav.app.commands.sim import register
 
     app = typer.Typer()
 

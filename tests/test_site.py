@@ -3,9 +3,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fieldnav.errors import FieldnavError
-from fieldnav.params import Parameters
-from fieldnav.site import load_site, render_site_yaml
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.params import Parameters
+from fieldnav.core.site import load_site, render_site_yaml
 
 from .conftest import SITES
 

@@ -4,9 +4,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fieldnav.errors import FieldnavError
-from fieldnav.grid import Grid
-from fieldnav.weights import Weights, check_matches_grid, load_weights, save_weights
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 
 def _weights() -> Weights:

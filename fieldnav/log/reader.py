@@ -43,7 +43,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 from fieldnav.log.writer import PARTIAL_SUFFIX
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"

@@ -12,7 +12,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any, Final
 
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 
 FOXGLOVE_SCHEMAS: Final = (
     "foxglove.LocationFix",

@@ -30,7 +30,7 @@ from typing import Any, Final
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.clock import Clock
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 from fieldnav.log.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,

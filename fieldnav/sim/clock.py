@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any
 
-from fieldnav.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError
 
 _THREADING_FILE = threading.__file__
 _JOIN_FUNCS = frozenset({"join", "_wait_for_tstate_lock"})

@@ -46,8 +46,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from fieldnav.config import Section
-from fieldnav.errors import FieldnavError
+from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 
 FloatArray = NDArray[np.float64]
 Traversability = Literal["free", "slow", "impassable"]

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from fieldnav.devices.nmea import BestPos, encode_bestposa, encode_gga, encode_rmc
+from fieldnav.devices.gnss.nmea import BestPos, encode_bestposa, encode_gga, encode_rmc
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
 from fieldnav.sim.sensors import Datum, GnssErrorModel, GnssFix, GnssParams

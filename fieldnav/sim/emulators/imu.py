@@ -14,7 +14,7 @@ import struct
 
 import numpy as np
 
-from fieldnav.devices.mip import (
+from fieldnav.devices.imu.mip import (
     FIELDS,
     SET_3DM,
     SET_BASE,

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from fieldnav.devices.base import CodecError
-from fieldnav.devices.cola import (
+from fieldnav.devices.lidar.cola import (
     LOGIN_PASSWORD_AUTHORIZED_CLIENT,
     SCAN_NAME,
     STLMS_READY,

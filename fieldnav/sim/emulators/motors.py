@@ -22,7 +22,7 @@ from typing import Any
 import can
 from can.interfaces import virtual
 
-from fieldnav.devices.puma import (
+from fieldnav.devices.motors.puma import (
     CanFrame,
     PumaCommand,
     PumaDecoder,

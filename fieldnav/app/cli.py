@@ -1,0 +1,58 @@
+"""The ``fieldnav`` command line: parsing and rendering only; the work lives in the layers below."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+
+from fieldnav.app.commands import core, devices, session, sim
+from fieldnav.core.errors import FieldnavError
+
+app = typer.Typer(
+    name="fieldnav",
+    help="Field trials of a learning spiking-wavefront navigation system on a Clearpath Jackal.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from fieldnav import __version__
+
+        typer.echo(f"fieldnav {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """Field trials of a learning spiking-wavefront navigation system on a Clearpath Jackal."""
+
+
+# One module per group of subcommands; each exposes register(app).
+for _commands in (core, devices, session, sim):
+    _commands.register(app)
+
+err_console = Console(stderr=True)
+
+
+def main() -> None:
+    """Entry point: user errors become one red sentence and a non-zero exit, never a traceback."""
+    try:
+        app()  # standalone mode: typer handles --help, usage errors and exit codes
+    except FieldnavError as exc:
+        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/]")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,344 @@
+"""Core commands: site-init, plan, analyze, import-legacy."""
+
+from __future__ import annotations
+
+import json
+import math
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.site import Site, atomic_write_text, load_site, parse_site, render_site_yaml
+from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
+
+console = Console()
+err = Console(stderr=True)
+
+
+# ------------------------------------------------------------------------------- helpers
+def parse_cell(text: str, option: str) -> tuple[int, int]:
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2 or not all(p.lstrip("-").isdigit() for p in parts):
+        raise FieldnavError(f"{option} must be ROW,COL (two whole numbers), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def parse_latlon(text: str) -> tuple[float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        lat, lon = (float(p) for p in parts)
+    except ValueError:
+        raise FieldnavError(f"--datum must be LAT,LON in degrees, got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180) or not all(map(math.isfinite, (lat, lon))):
+        raise FieldnavError(f"--datum {text!r} is not a valid latitude,longitude")
+    return lat, lon
+
+
+def latest_checkpoint(directory: Path) -> Path:
+    found = sorted(directory.glob("trial-*.weights.npz"))
+    if not found:
+        raise FieldnavError(f"{directory}: holds no trial-*.weights.npz checkpoint")
+    return found[-1]
+
+
+def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
+    """A site file (uniform weights), a weights file, or a session directory (its last checkpoint)."""
+    if path.is_dir():
+        path = latest_checkpoint(path)
+    if path.suffix in (".yaml", ".yml"):
+        site = load_site(path)
+        p = site.params
+        w = Weights.uniform(site.grid, p.costs.maps, p.learning.initial_weight, site.name)
+        return w, f"{site.name} (uniform weights)", site
+    if path.suffix == ".npz":
+        w = load_weights(path)
+        trial = w.provenance.get("trial")
+        label = f"{w.site or path.stem}" + (f" after trial {trial}" if trial is not None else "")
+        return w, label, None
+    if not path.exists():
+        raise FieldnavError(f"{path}: no such file")
+    raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
+
+
+def print_json(obj: Any) -> None:
+    """Exactly one JSON object on stdout, nothing else."""
+    typer.echo(json.dumps(obj, allow_nan=True))
+
+
+# ------------------------------------------------------------------------------ commands
+def site_init(
+    name: Annotated[str, typer.Argument(help="Site name: lower-case letters, digits, - or _.")],
+    datum: Annotated[str, typer.Option(help="LAT,LON of cell (0, 0) in degrees.")],
+    rows: Annotated[int, typer.Option(help="Grid rows (south to north).")],
+    cols: Annotated[int, typer.Option(help="Grid columns (west to east).")],
+    spacing: Annotated[float, typer.Option(help="Metres between neighbouring waypoints.")],
+    rotation: Annotated[float, typer.Option(help="Grid rotation, degrees CCW from east.")] = 0.0,
+    exclude: Annotated[list[str] | None, typer.Option(help="R,C of a cell to leave out (repeat).")] = None,
+    obstacle_avoidance: Annotated[bool, typer.Option(help="Turn away from LiDAR obstacles.")] = True,
+    heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw (compass).")] = 0.0,
+    out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing file.")] = False,
+) -> None:
+    """Write a validated, commented site file.
+
+    Example: fieldnav site-init my-park --datum 33.6459,-117.8427 --rows 7 --cols 7 --spacing 4.7
+    """
+    lat, lon = parse_latlon(datum)
+    cells = [parse_cell(e, "--exclude") for e in exclude or []]
+    if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
+        raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
+    target = out or Path("sites") / f"{name}.yaml"
+    if target.exists() and not force:
+        raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
+    text = render_site_yaml(name, lat, lon, rows, cols, spacing, rotation, cells,
+                            obstacle_avoidance=obstacle_avoidance,
+                            heading_offset_deg=heading_offset)
+    import yaml
+
+    site = parse_site(yaml.safe_load(text), str(target))  # validate before writing anything
+    atomic_write_text(target, text)
+    active = int(site.grid.active.sum())
+    console.print(f"wrote [bold]{target}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
+                  f"{active} active cells, {site.grid.n_edges} edges")
+
+
+def plan_cmd(
+    source: Annotated[Path, typer.Argument(help="Site file (uniform weights), weights file or session.")],
+    from_: Annotated[str, typer.Option("--from", help="Start cell R,C.")],
+    to: Annotated[str, typer.Option("--to", help="Goal cell R,C.")],
+    cost: Annotated[str | None, typer.Option(help="Cost map to plan on (default: the first).")] = None,
+    engine: Annotated[str, typer.Option(help="event (default) or stepped (the oracle).")] = "event",
+    raster: Annotated[Path | None, typer.Option(
+        help="Write the wave's spike raster: .csv (step, node, row, col, eligibility at goal "
+             "time) or .png (a raster plot).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Plan a route with the spiking wavefront.
+
+    Example: fieldnav plan sites/aldrich-park.yaml --from 0,0 --to 6,6 --json
+    """
+    from fieldnav.core.planner import plan
+
+    if engine not in ("event", "stepped"):
+        raise FieldnavError(f"--engine must be event or stepped, got {engine!r}")
+    weights, label, _site = resolve_weights(source)
+    name = cost or weights.maps[0]
+    w = weights.of(name)
+    g = weights.grid
+    start = g.require_active(*parse_cell(from_, "--from"), what="start cell")
+    goal = g.require_active(*parse_cell(to, "--to"), what="goal cell")
+    if raster is not None and raster.suffix not in (".csv", ".png"):
+        raise FieldnavError(f"--raster must name a .csv or .png file, got {raster}")
+    p = plan(g, w, start, goal, engine=engine)
+    path = [list(g.cell(n)) for n in p.path]
+    if raster is not None:
+        tau = _site.params.learning.tau if _site is not None else 25.0
+        write_raster(g, p, tau, raster, f"{label}, {name} map")
+    if as_json:
+        print_json({"path": path, "goal_time": p.goal_time, "cost": p.cost, "length": p.length})
+        return
+    console.print(f"[bold]{label}[/], {name} map: {g.cell(start)} -> {g.cell(goal)}")
+    console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
+    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {p.length} waypoints")
+    console.print(render_path(g, p.path))
+
+
+def write_raster(g: Grid, p: Any, tau: float, out: Path, title: str) -> None:
+    """The spike raster of the planning wave: when each neuron fired (the oracle's view)."""
+    import numpy as np
+
+    times = p.wave.times
+    fired = np.nonzero(times >= 0)[0]
+    fired = fired[np.argsort(times[fired], kind="stable")]
+    elig = p.wave.eligibility(tau)
+    if out.suffix == ".csv":
+        lines = ["step,node,row,col,eligibility"]
+        lines += [f"{int(times[n])},{int(n)},{g.cell(int(n))[0]},{g.cell(int(n))[1]},{elig[n]:.17g}"
+                  for n in fired]
+        atomic_write_text(out, "\n".join(lines) + "\n")
+        return
+    from fieldnav import figures  # selects the Agg backend before pyplot loads
+
+    plt = figures.pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    on_path = np.isin(fired, p.path)
+    ax.scatter(times[fired][~on_path], fired[~on_path], s=9, c="0.55", marker="|", label="spike")
+    ax.scatter(times[fired][on_path], fired[on_path], s=40, c="tab:red", marker="|",
+               label="on the traced path")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("neuron (row * cols + col)")
+    ax.set_title(f"spike raster: {title}, goal at step {p.goal_time}")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    figures.save_figure(fig, out)
+
+
+def render_path(g: Grid, path: list[int]) -> str:
+    """A small text picture of the grid (north up) with the path drawn on it."""
+    if g.rows > 40 or g.cols > 40:
+        return ""
+    on = {n: k for k, n in enumerate(path)}
+    lines = []
+    for r in reversed(range(g.rows)):
+        row = []
+        for c in range(g.cols):
+            n = g.index(r, c)
+            if n == path[0]:
+                row.append("[green]S[/]")
+            elif n == path[-1]:
+                row.append("[yellow]G[/]")
+            elif n in on:
+                row.append("[cyan]o[/]")
+            elif not g.active[n]:
+                row.append("[dim]x[/]")
+            else:
+                row.append("[dim].[/]")
+        lines.append(f"{r:>3} " + " ".join(row))
+    lines.append("    " + " ".join(str(c % 10) for c in range(g.cols)))
+    return "\n".join(lines)
+
+
+def default_maps(weights: Weights) -> list[str]:
+    """Maps that learned something (any weight away from uniform); all maps if none did."""
+    learned = [m for m in weights.maps if np.ptp(weights.of(m)) > 0]
+    return learned or list(weights.maps)
+
+
+def analyze_cmd(
+    source: Annotated[Path, typer.Argument(help="Weights file, session directory or site file.")],
+    cost: Annotated[
+        list[str] | None, typer.Option(help="Cost map to analyse (repeatable; default: every learned map).")
+    ] = None,
+    min_separation: Annotated[int, typer.Option(help="Minimum Chebyshev distance of a pair.")] = 4,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    out: Annotated[Path | None, typer.Option(help="Directory for PNG figures and analysis.json.")] = None,
+) -> None:
+    """Naive-versus-learned analysis over every pair of cells (the paper's Tables I and II).
+
+    Example: fieldnav analyze runs/aldrich-park/SESSION --out figures/
+    """
+    from fieldnav.core.analysis import analyze
+
+    if min_separation < 1:
+        raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
+    weights, label, _ = resolve_weights(source)
+    maps = cost or default_maps(weights)
+    for m in maps:
+        weights.map_index(m)
+    with console.status("planning every pair ...", spinner="dots") if not as_json else nullcontext():
+        results = analyze(weights, maps, min_separation)
+    empty = [m for m, r in results.items() if r.pairs == 0]
+    if empty:
+        raise FieldnavError(
+            f"no pair of cells is {min_separation} or more apart on this grid; "
+            "lower --min-separation"
+        )
+    summary = {"min_separation": min_separation,
+               "maps": {m: r.summary() for m, r in results.items()}}
+    if out is not None:
+        write_analysis_outputs(weights, label, results, summary, out)
+    if as_json:
+        print_json(summary)
+        return
+    console.print(analysis_table(label, summary))
+    if len(maps) > 1 and weights.grid.n <= 400:
+        from fieldnav.core.analysis import routes_differ
+
+        differ, total = routes_differ(weights, maps, min_separation)
+        console.print(f"learned routes differ between the {' and '.join(maps)} maps for "
+                      f"{differ} of {total} pairs")
+    if out is not None:
+        console.print(f"figures and analysis.json written to [bold]{out}[/]")
+
+
+def analysis_table(label: str, summary: dict[str, Any]) -> Table:
+    """The layout of the paper's Tables I and II."""
+    first = next(iter(summary["maps"].values()))
+    t = Table(title=f"{label}: learned vs naive planner "
+              f"({first['pairs']} pairs, Chebyshev >= {summary['min_separation']})")
+    t.add_column("Percentile")
+    for col in ("25th", "50th", "75th", "p <"):
+        t.add_column(col, justify="right")
+    for measure in ("cost", "length"):
+        for m, s in summary["maps"].items():
+            title = m.replace("_", " ").title()
+            p = s["ks_p"][measure]
+            p_text = "< 1e-300" if p == 0.0 else f"{p:.4g}"
+            t.add_row(f"{title} {measure.title()}", *(f"{v:.4f}" for v in s["learned"][measure]), "")
+            t.add_row(f"Naive-{title} {measure.title()}",
+                      *(f"{v:.4f}" for v in s["naive"][measure]), p_text,
+                      end_section=True)
+    return t
+
+
+def write_analysis_outputs(
+    weights: Weights, label: str, results: dict[str, Any], summary: dict[str, Any], out: Path
+) -> None:
+    from fieldnav import figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    maps = list(results)
+    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights"),
+                        out / "weights.png")
+    figures.save_figure(figures.distributions_figure(results, f"{label}: learned vs naive"),
+                        out / "distributions.png")
+    figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes"),
+                        out / "example-paths.png")
+    atomic_write_text(out / "analysis.json", json.dumps(summary, indent=2) + "\n")
+
+
+def import_legacy(
+    file: Annotated[Path, typer.Argument(help="A wp_N.pkl checkpoint of the original field code.")],
+    out: Annotated[Path, typer.Option(help="Directory for the site file and the weights file.")],
+    name: Annotated[str, typer.Option(help="Name of the imported site.")] = "aldrich-park-legacy",
+) -> None:
+    """Import a legacy checkpoint (never executes code from the pickle).
+
+    Example: fieldnav import-legacy wp_350.pkl --out imported/
+    """
+    from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
+
+    ckpt = load_legacy(file)
+    g = ckpt.grid
+    w = ckpt.weights
+    w.site = name
+    surveyed = [(r, c, float(g.surveyed[g.index(r, c), 0]), float(g.surveyed[g.index(r, c), 1]))
+                for r in range(g.rows) for c in range(g.cols)
+                if g.surveyed is not None and g.active[g.index(r, c)]]
+    exclude = [g.cell(int(n)) for n in np.nonzero(~g.active)[0]]
+    text = render_site_yaml(
+        name, g.datum[0], g.datum[1], g.rows, g.cols, round(g.spacing_m, 3),
+        round(g.rotation_deg, 3), exclude, surveyed, maps=tuple(LEGACY_MAPS[: len(w.maps)]),
+        header=f"Imported from {file.name} (original lab's field code); cell positions surveyed.",
+    )
+    import yaml
+
+    site_path = out / f"{name}.yaml"
+    site = parse_site(yaml.safe_load(text), str(site_path))
+    check_matches_grid(w, site.grid, str(file), str(site_path))
+    weights_path = out / f"{file.stem}.weights.npz"
+    atomic_write_text(site_path, text)
+    save_weights(w, weights_path)
+    console.print(f"imported {file} (trip {ckpt.trip}): {g.rows} x {g.cols} grid, "
+                  f"{int(g.active.sum())} active cells, {g.n_edges} edges, "
+                  f"{len(w.maps)} cost maps ({', '.join(w.maps)})")
+    if ckpt.edges_missing or ckpt.edges_extra:
+        console.print(f"[yellow]note:[/] {ckpt.edges_missing} grid edges missing from the file "
+                      f"(kept at 1.0), {ckpt.edges_extra} file edges ignored")
+    console.print(f"wrote [bold]{site_path}[/] and [bold]{weights_path}[/]")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("site-init")(site_init)
+    app.command("plan")(plan_cmd)
+    app.command("analyze")(analyze_cmd)
+    app.command("import-legacy")(import_legacy)

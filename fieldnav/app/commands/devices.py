@@ -1,0 +1,183 @@
+"""Device commands: ``decode`` (raw byte dumps) and ``doctor`` (pre-flight check of a site)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections import Counter
+from collections.abc import Iterator
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from fieldnav.core.config import read_input
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.jsonable import jsonable
+
+err = Console(stderr=True)
+console = Console()
+
+CHUNK = 1 << 16
+_HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")
+
+
+class Protocol(StrEnum):
+    nmea = "nmea"
+    mip = "mip"
+    cola = "cola"
+
+
+def _decoder(protocol: Protocol) -> Any:
+    if protocol is Protocol.nmea:
+        from fieldnav.devices.gnss.nmea import NmeaDecoder
+
+        return NmeaDecoder()
+    if protocol is Protocol.mip:
+        from fieldnav.devices.imu.mip import MipDecoder
+
+        return MipDecoder()
+    from fieldnav.devices.lidar.cola import ColaDecoder
+
+    return ColaDecoder("auto")
+
+
+def _is_hex_capture(head: bytes) -> bool:
+    lines = [ln for ln in head.splitlines()[:20] if ln.strip()]
+    return bool(lines) and all(_HEX_LINE.match(ln) for ln in lines[:-1] or lines)
+
+
+def _streams(data: bytes) -> Iterator[tuple[str | None, bytes]]:
+    """(direction, chunk) pieces: a hex capture (`> HEX` client->device, `< HEX` device->client,
+    one TCP payload per line) is split by direction; anything else is one raw stream."""
+    if not _is_hex_capture(data[:4096]):
+        for i in range(0, len(data), CHUNK):
+            yield None, data[i : i + CHUNK]
+        return
+    for number, line in enumerate(data.splitlines(), 1):
+        if not line.strip():
+            continue
+        if not _HEX_LINE.match(line):
+            raise FieldnavError(f"line {number} of the hex capture is not '> HEX' or '< HEX'")
+        direction = "to_device" if line[:1] == b">" else "from_device"
+        try:
+            yield direction, bytes.fromhex(line[2:].decode().strip())
+        except ValueError:
+            raise FieldnavError(f"line {number} of the hex capture has an odd hex string") from None
+
+
+def decode(
+    protocol: Annotated[Protocol, typer.Argument(help="nmea (GNSS), mip (IMU) or cola (LiDAR).")],
+    file: Annotated[Path, typer.Argument(help="Raw byte dump, or a '> HEX' / '< HEX' capture.")],
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object per message on stdout.")] = False,
+) -> None:
+    """Decode a raw byte dump of a device's traffic; a summary goes to stderr.
+
+    Example: fieldnav decode cola fixtures/sick-lms111-colab.hex --json
+    """
+    data = read_input(file)
+    decoders: dict[str | None, Any] = {}
+    counts: Counter[str] = Counter()
+
+    def emit(direction: str | None, messages: list[Any]) -> None:
+        for msg in messages:
+            counts[msg.kind] += 1
+            if as_json:
+                obj = jsonable(msg.to_json())
+                if direction is not None:
+                    obj["direction"] = direction
+                typer.echo(json.dumps(obj))
+            else:
+                console.print(_one_line(msg, direction), highlight=False, soft_wrap=True)
+
+    for direction, chunk in _streams(data):
+        dec = decoders.setdefault(direction, _decoder(protocol))
+        emit(direction, dec.feed(chunk))
+    for direction, dec in decoders.items():
+        emit(direction, dec.flush())
+    dropped = sum(d.stats.dropped for d in decoders.values())
+    skipped = sum(d.stats.bytes_skipped for d in decoders.values())
+    reasons: Counter[str] = Counter()
+    for d in decoders.values():
+        reasons.update(d.stats.reasons)
+    kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
+    why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
+    err.print(f"{file.name}: {len(data)} bytes: {kinds}; {dropped} frames dropped{why}, "
+              f"{skipped} bytes skipped", highlight=False)
+
+
+def _one_line(msg: Any, direction: str | None) -> str:
+    j = msg.to_json()
+    arrow = {"to_device": "> ", "from_device": "< "}.get(direction or "", "")
+    kind = j.get("kind")
+    if kind == "fix":
+        return (f"{arrow}fix  lat {j['lat']} lon {j['lon']} alt {j['alt']} q {j['quality']} "
+                f"sats {j['sats']} hdop {j['hdop']}")
+    if kind == "scan":
+        r = np.asarray(j["ranges_m"], dtype=float)
+        hits = r[r > 0]
+        near = f"{hits.min():.3f}" if hits.size else "-"
+        return (f"{arrow}scan #{j['scan_counter']}  {len(r)} beams from {j['start_angle_deg']:g} "
+                f"deg step {j['step_deg']:g}, {j['frequency_hz']:g} Hz, nearest {near} m")
+    fields = {k: v for k, v in j.items() if k != "kind" and not isinstance(v, list | dict)}
+    text = " ".join(f"{k}={v}" for k, v in list(fields.items())[:8])
+    return f"{arrow}{kind}  {text}"
+
+
+
+
+def doctor(
+    site_file: Annotated[Path, typer.Argument(help="Site file whose devices to check.")],
+    seconds: Annotated[float, typer.Option(help="How long to watch each device stream.")] = 3.0,
+    sim: Annotated[bool, typer.Option("--sim", help="Check the simulated devices instead.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Pre-flight check: every device answers and streams at its expected rate.
+
+    Example: fieldnav doctor sites/aldrich-park.yaml
+    """
+    from rich.table import Table
+
+    from fieldnav.clock import MonotonicClock
+    from fieldnav.rig.doctor import FAIL, check_devices
+    from fieldnav.rig.robot import site_devices
+    from fieldnav.core.site import load_site
+
+    if not (math.isfinite(seconds) and 0.2 <= seconds <= 600):
+        raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")
+    site = load_site(site_file)
+    if sim:
+        from fieldnav.sim.harness import check_sim_site, simulated_rig
+
+        check_sim_site(site)
+        with simulated_rig(site, seed=0) as rig:
+            reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,
+                                    rig.clock, seconds, rig.attach)
+    else:
+        devices = site_devices(site.devices, site.source)
+        reports = check_devices(devices, site.grid.datum, site.heading_offset_deg,
+                                MonotonicClock(), seconds)
+    failed = [n for n, r in reports.items() if r.verdict == FAIL]
+    if as_json:
+        typer.echo(json.dumps({"site": site.name, "ok": not failed,
+                               "devices": {n: r.as_dict() for n, r in reports.items()}}))
+    else:
+        table = Table(title=f"{site.name}: device check" + (" (simulated)" if sim else ""))
+        for col in ("device", "verdict", "rate", "details"):
+            table.add_column(col)
+        colour = {"PASS": "green", "WARN": "yellow", "FAIL": "red"}
+        for n, r in reports.items():
+            table.add_row(n, f"[{colour[r.verdict]}]{r.verdict}[/]",
+                          f"{r.rate_hz:.1f} / {r.expected_hz:g} Hz", "; ".join(r.details))
+        console.print(table)
+    if failed:
+        raise FieldnavError(f"{len(failed)} device(s) failed: {', '.join(failed)}", exit_code=1)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("decode")(decode)
+    app.command("doctor")(doctor)

@@ -1,0 +1,78 @@
+"""`fieldnav sim ...`: look at a site's simulated world."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.site import load_site
+
+sim_app = typer.Typer(name="sim", help="The simulated world of a site.", no_args_is_help=True)
+
+
+def grid_cells(grid: Grid) -> dict[tuple[int, int], tuple[float, float]]:
+    """(row, col) -> local (x, y) metres of every active cell."""
+    xy = grid.xy
+    return {grid.cell(k): (float(xy[k, 0]), float(xy[k, 1]))
+            for k in range(grid.n) if grid.active[k]}
+
+
+def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
+          rotation: float) -> tuple[Any, dict[tuple[int, int], tuple[float, float]]]:
+    """A site file (via fieldnav.core.site.load_site) or a bare `sim:` snippet, and its grid."""
+    from fieldnav.sim.world import parse_world
+
+    data = load_yaml_mapping(path)
+    grid: Grid | None = None
+    if "sim" in data or "grid" in data:
+        site = load_site(path)
+        side = path.with_name(f"{path.stem}.sim.yaml")  # the runtime's fallback, too
+        if site.sim is not None:
+            world = parse_world(Section(site.sim, site.sim_source or str(path), "sim."))
+        elif side.exists():
+            world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
+        else:
+            raise FieldnavError(f"{path}: has no sim section (add `sim:` with the simulated "
+                                f"world, or write {side.name} next to it)")
+        grid = site.grid
+    elif "surfaces" in data:  # a bare sim snippet such as sites/<name>.sim.yaml
+        world = parse_world(Section(data, str(path), "sim."))
+    else:
+        raise FieldnavError(f"{path}: has no sim section (add `sim:` with the simulated world)")
+    if rows is not None or cols is not None or spacing is not None:
+        if rows is None or cols is None or spacing is None:
+            raise FieldnavError("--rows, --cols and --spacing go together")
+        grid = Grid.create(rows, cols, spacing, rotation)
+    return world, (grid_cells(grid) if grid is not None else {})
+
+
+@sim_app.command("show")
+def show(
+    site: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml) or a sim snippet.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")] = Path("world.png"),
+    rows: Annotated[int | None, typer.Option(help="Grid rows (overrides the site grid).")] = None,
+    cols: Annotated[int | None, typer.Option(help="Grid columns.")] = None,
+    spacing: Annotated[float | None, typer.Option(help="Grid spacing (m).")] = None,
+    rotation: Annotated[float, typer.Option(help="Grid rotation (deg, anticlockwise).")] = 0.0,
+) -> None:
+    """Draw a site's simulated world with its waypoint grid.
+
+    Example: fieldnav sim show sites/aldrich-park.yaml --out aldrich.png
+    """
+    from fieldnav.sim.render import render_world
+
+    world, cells = _load(site, rows, cols, spacing, rotation)
+    render_world(world, cells, out, title=site.stem.replace(".sim", ""),
+                 times_s=(0.0, 20.0))
+    Console().print(f"wrote {out}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the `sim` sub-app to the CLI."""
+    app.add_typer(sim_app, name="sim")

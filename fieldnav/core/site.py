@@ -1,0 +1,249 @@
+"""A field site: datum, waypoint grid, parameters, devices and (optionally) its simulated world.
+
+Sites are YAML files (``sites/<name>.yaml``).  Loading validates every field and names the file
+and field of the first problem; nothing downstream needs to re-check them.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.grid import Grid
+from fieldnav.core.params import Parameters, parse_parameters
+
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+
+@dataclass(frozen=True, eq=False)
+class Site:
+    name: str
+    grid: Grid
+    params: Parameters
+    heading_offset_deg: float = 0.0
+    devices: dict[str, Any] = field(default_factory=dict)  # validated by the device layer
+    sim: dict[str, Any] | None = None  # the simulated world, validated by fieldnav.sim
+    path: Path | None = None
+    sim_source: str | None = None  # the file the world came from (the site file or its sim file)
+
+    @property
+    def source(self) -> str:
+        return str(self.path) if self.path else self.name
+
+
+def _cell_pair(sec: Section, key: str, value: Any) -> tuple[int, int]:
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise sec.fail(key, f"entries must be [row, col] pairs of whole numbers, got {value!r}")
+    return int(value[0]), int(value[1])
+
+
+def parse_grid(root: Section) -> Grid:
+    datum_sec = root.section("datum", required=True)
+    lat = datum_sec.number("lat", minimum=-90, maximum=90)
+    lon = datum_sec.number("lon", minimum=-180, maximum=180)
+    datum_sec.reject_unknown()
+    g = root.section("grid", required=True)
+    rows = g.integer("rows", minimum=1, maximum=4096)
+    cols = g.integer("cols", minimum=1, maximum=4096)
+    spacing = g.number("spacing_m", minimum=0.0, exclusive_minimum=True)
+    rotation = g.number("rotation_deg", 0.0, minimum=-360, maximum=360)
+    exclude = [_cell_pair(g, "exclude", v) for v in g.sequence("exclude", [])]
+    for r, c in exclude:
+        if not (0 <= r < rows and 0 <= c < cols):
+            raise g.fail("exclude", f"names cell ({r}, {c}) outside the {rows} x {cols} grid")
+    surveyed: dict[tuple[int, int], tuple[float, float]] = {}
+    for entry in g.sequence("surveyed", []):
+        if (
+            not isinstance(entry, list)
+            or len(entry) != 4
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in entry)
+        ):
+            raise g.fail("surveyed", f"entries must be [row, col, lat, lon], got {entry!r}")
+        r, c = int(entry[0]), int(entry[1])
+        if not (0 <= r < rows and 0 <= c < cols):
+            raise g.fail("surveyed", f"names cell ({r}, {c}) outside the {rows} x {cols} grid")
+        surveyed[(r, c)] = (float(entry[2]), float(entry[3]))
+    g.reject_unknown()
+    grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
+    if int(grid.active.sum()) < 2:
+        raise g.fail("exclude", "leaves fewer than two active cells")
+    return grid
+
+
+def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> Site:
+    root = Section(data, source)
+    name = root.string("name")
+    if not NAME_RE.match(name):
+        raise root.fail("name", f"must be lower-case letters, digits, '-' or '_', got {name!r}")
+    grid = parse_grid(root)
+    params = parse_parameters(root)
+    heading_offset = root.number("heading_offset_deg", 0.0, minimum=-360, maximum=360)
+    devices = root.section("devices")
+    sim_raw = root.raw("sim", None)
+    sim_source = source
+    if isinstance(sim_raw, str):  # the world lives in its own file, relative to the site file
+        sim_path = Path(sim_raw)
+        if not sim_path.is_absolute() and path is not None:
+            sim_path = path.parent / sim_path
+        sim_raw = load_yaml_mapping(sim_path)
+        sim_source = str(sim_path)
+    if sim_raw is not None and not isinstance(sim_raw, dict):
+        raise root.fail("sim", "must be a mapping describing the simulated world, or a file name")
+    root.reject_unknown()
+    return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_source)
+
+
+def load_site(path: Path) -> Site:
+    """Load and validate a site file; every problem is one sentence naming file and field."""
+    return parse_site(load_yaml_mapping(path), str(path), path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a text file so that readers see either the old file or the whole new one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o644)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _flow(values: list[Any]) -> str:
+    return "[" + ", ".join(_flow(v) if isinstance(v, list) else str(v) for v in values) + "]"
+
+
+def _align_comments(lines: list[str], column: int = 34) -> list[str]:
+    """Line up trailing comments so the file reads like a hand-written one."""
+    out = []
+    for line in lines:
+        body, sep, comment = line.partition(" # ")
+        if sep and body.strip() and not body.lstrip().startswith("#"):
+            out.append(f"{body.rstrip():<{column}}# {comment.strip()}")
+        else:
+            out.append(line)
+    return out
+
+
+def render_site_yaml(
+    name: str,
+    lat: float,
+    lon: float,
+    rows: int,
+    cols: int,
+    spacing_m: float,
+    rotation_deg: float = 0.0,
+    exclude: list[tuple[int, int]] | None = None,
+    surveyed: list[tuple[int, int, float, float]] | None = None,
+    obstacle_avoidance: bool = True,
+    heading_offset_deg: float = 0.0,
+    maps: tuple[str, ...] = ("current", "obstacle"),
+    header: str = "",
+) -> str:
+    """A commented site file with every parameter at its SPEC default, ready to edit."""
+    p = Parameters()
+    ex = _flow([[r, c] for r, c in (exclude or [])])
+    lines = [
+        f"# fieldnav site file: {name}",
+        *(f"# {h}" for h in header.splitlines() if h),
+        "# Cells are (row, col); row 0 is the southern edge, col 0 the western edge before rotation.",
+        "# Every parameter below is at its SPEC default unless noted; see README for their meaning.",
+        f"name: {name}",
+        "",
+        "# Latitude/longitude (WGS-84, degrees) of cell (0, 0).",
+        "datum:",
+        f"  lat: {lat:.9f}",
+        f"  lon: {lon:.9f}",
+        "",
+        "# Added to the IMU's yaw to get a compass heading (magnetic declination + mounting).",
+        f"heading_offset_deg: {heading_offset_deg:g}",
+        "",
+        "grid:",
+        f"  rows: {rows}",
+        f"  cols: {cols}",
+        f"  spacing_m: {spacing_m:g}          # distance between neighbouring waypoints",
+        f"  rotation_deg: {rotation_deg:g}       # counter-clockwise from east, about cell (0, 0)",
+        f"  exclude: {ex}           # [row, col] cells that cannot be visited (buildings, ponds)",
+    ]
+    if surveyed:
+        lines.append("  # Surveyed positions win over the computed ones: [row, col, lat, lon].")
+        lines.append("  surveyed:")
+        lines += [f"    - [{r}, {c}, {la:.9f}, {lo:.9f}]" for r, c, la, lo in surveyed]
+    lines += [
+        "",
+        "costs:",
+        f"  maps: {_flow(list(maps))}   # cost maps learned; one is chosen at random per trial",
+        "  current:",
+        f"    scale: {p.costs.current.scale:g}            # eq. 7: (mean(min(I_left, I_right)) * scale)^2",
+        "  obstacle:                # eq. 8: 4 * (time with an obstacle / segment time) + 1",
+        f"    fov_deg: {p.costs.obstacle.fov_deg:g}         # front field of view, centred ahead",
+        f"    min_consecutive: {p.costs.obstacle.min_consecutive}   # beams in a row that make an obstacle",
+        f"    min_range: {p.costs.obstacle.min_range:g}",
+        f"    max_range: {p.costs.obstacle.max_range:g}         # metres",
+        "",
+        "learning:",
+        f"  rate: {p.learning.rate:g}               # delta of the E-Prop rule (eq. 5)",
+        f"  tau: {p.learning.tau:g}                # eligibility time constant in steps (eq. 6)",
+        f"  eligibility: {p.learning.eligibility}      # target (e of the entered cell, eq. 5) or source",
+        f"  initial_weight: {p.learning.initial_weight:g}",
+        "",
+        "exploration:               # Lévy-flight destinations (Mantegna)",
+        f"  beta: {p.exploration.beta:g}",
+        f"  step_scale: {p.exploration.step_scale:g}          # cells",
+        f"  max_draws: {p.exploration.max_draws}",
+        "",
+        "navigation:",
+        f"  obstacle_avoidance: {'true' if obstacle_avoidance else 'false'}",
+        f"  speed: {p.navigation.speed:g}              # m/s",
+        f"  turn_rate: {p.navigation.turn_rate:g}         # rad/s, rotating in place",
+        f"  steer_rate: {p.navigation.steer_rate:g}        # rad/s while driving",
+        f"  arrival_radius: {p.navigation.arrival_radius:g}      # m",
+        f"  waypoint_timeout: {p.navigation.waypoint_timeout:g}     # s; the trial ends early",
+        f"  stale_after: {p.navigation.stale_after:g}        # s without fresh data stops the robot",
+        "  require_lidar: true             # a LiDAR silent for stale_after stops the robot too",
+        "",
+        "analysis:",
+        f"  min_separation: {p.analysis.min_separation}       # Chebyshev distance of analysed pairs",
+        "",
+        "# The robot's devices (used by explore and doctor; explore --sim replaces the endpoints).",
+        "devices:",
+        "  gnss:                           # NovAtel receiver, NMEA 0183",
+        "    port: /dev/ttyUSB0",
+        "    baud: 115200",
+        "    setup: [unlogall thisport_all, log gpgga ontime 0.1, log gprmc ontime 0.1]",
+        "    expected_hz: 10",
+        "  imu:                            # MicroStrain 3DM-GX5, MIP",
+        "    port: /dev/ttyACM0",
+        "    baud: 115200",
+        "    rate_hz: 100",
+        "    expected_hz: 100",
+        "  lidar:                          # SICK LMS111",
+        "    host: 192.168.131.20",
+        "    port: 2111",
+        "    cola: b                       # a (ASCII) or b (binary)",
+        "    mount_yaw_deg: 0              # yaw of the sensor's 90-degree beam from robot forward",
+        "    expected_hz: 50",
+        "  motors:                         # CAN motor controllers",
+        "    interface: socketcan          # python-can interface: socketcan, pcan, virtual, ...",
+        "    channel: can0",
+        "    protocol: puma                # puma (built in) or dbc (with a dbc: section)",
+        "    left_device: 1",
+        "    right_device: 2",
+        "    expected_hz: 50",
+        "",
+    ]
+    return "\n".join(_align_comments(lines))

@@ -1,0 +1,318 @@
+"""SICK LMS111 driver over TCP: start-up sequence, reader thread, reconnect with back-off.
+
+The driver owns the socket only; every byte goes through :class:`ColaDecoder`. Each decoded
+telegram (scans and replies) is delivered as ``on_message(device_name, timestamp, message, raw)``
+with ``raw`` = that telegram's bytes as received and ``timestamp`` from the injected clock.
+
+Start-up (also re-run after every reconnect): log in (``sMN SetAccessMode 03 F4724744``), read
+the scan config (``sRN LMPscancfg``), start measuring (``sMN LMCstartmeas``), poll ``sRN STlms``
+until 7 (ready), ``sMN Run``, then ``sEN LMDscandata 1``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fieldnav.clock import Clock, MonotonicClock
+from fieldnav.core.config import Section
+from fieldnav.devices.base import DeviceHealth
+from fieldnav.devices.lidar.cola import (
+    LOGIN_PASSWORD_AUTHORIZED_CLIENT,
+    SCAN_NAME,
+    STLMS_READY,
+    ColaDecoder,
+    Framing,
+    Message,
+    Reply,
+    encode,
+)
+from fieldnav.core.errors import FieldnavError
+
+OnMessage = Callable[[str, float, Any, bytes], None]
+_ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
+_RECV_SLICE_S = 0.1  # real-time socket timeout, so close() and stale checks stay responsive
+
+
+@dataclass(frozen=True, slots=True)
+class LidarConfig:
+    host: str
+    port: int = 2111
+    cola: str = "b"
+    mount_yaw_deg: float = 0.0  # robot-frame angle of the sensor's 90-deg beam (CCW positive)
+    expected_hz: float = 50.0
+    connect_timeout_s: float = 3.0
+    reply_timeout_s: float = 2.0
+    ready_timeout_s: float = 30.0
+    ready_poll_s: float = 0.2
+    stale_after_s: float = 1.0  # streaming but silent this long = connection lost
+    reconnect_backoff_s: float = 0.5
+    reconnect_backoff_max_s: float = 5.0
+    prefix: str = "devices.lidar."
+
+    @property
+    def framing(self) -> Framing:
+        return "a" if self.cola == "a" else "b"
+
+    @staticmethod
+    def from_section(sec: Section) -> LidarConfig:
+        def pos(key: str, default: float) -> float:
+            return sec.number(key, default, minimum=0, exclusive_minimum=True)
+
+        cfg = LidarConfig(
+            host=sec.string("host"),
+            port=sec.integer("port", 2111, minimum=1, maximum=65535),
+            cola=sec.string("cola", "b", choices=("a", "b")),
+            mount_yaw_deg=sec.number("mount_yaw_deg", 0.0, minimum=-360.0, maximum=360.0),
+            expected_hz=pos("expected_hz", 50.0),
+            connect_timeout_s=pos("connect_timeout_s", 3.0),
+            reply_timeout_s=pos("reply_timeout_s", 2.0),
+            ready_timeout_s=pos("ready_timeout_s", 30.0),
+            ready_poll_s=pos("ready_poll_s", 0.2),
+            stale_after_s=pos("stale_after_s", 1.0),
+            reconnect_backoff_s=pos("reconnect_backoff_s", 0.5),
+            reconnect_backoff_max_s=pos("reconnect_backoff_max_s", 5.0),
+            prefix=sec.prefix,
+        )
+        sec.reject_unknown()
+        return cfg
+
+    def robot_angles_deg(
+        self, sensor_angles_deg: Sequence[float] | npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.float64]:
+        """Sensor angles (0 = its right, 90 = its front) -> robot frame (0 = forward, CCW+)."""
+        return np.asarray(sensor_angles_deg, dtype=np.float64) - 90.0 + self.mount_yaw_deg
+
+
+class LidarDriver:
+    """Connects, runs the start-up sequence, streams scans on a thread, reconnects on drops."""
+
+    def __init__(self, config: LidarConfig, on_message: OnMessage, clock: Clock | None = None,
+                 name: str = "lidar") -> None:
+        self.config = config
+        self.on_message = on_message
+        self.clock: Clock = clock or MonotonicClock()
+        self.name = name
+        self.health = DeviceHealth(name)
+        self.decoder = ColaDecoder(config.framing)
+        self.scan_config: Reply | None = None
+        self._sock: socket.socket | None = None
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_data_at = 0.0
+
+    # -- life cycle
+
+    def start(self) -> None:
+        """Connect and start streaming; FieldnavError if the sensor is unreachable or refuses."""
+        self._connect()
+        try:
+            self._startup()
+        except BaseException:
+            self._drop_socket()
+            raise
+        self._thread = threading.Thread(target=self._run, name=f"{self.name}-reader",
+                                        daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stream off (best effort), close the socket, join the reader thread."""
+        self._stop.set()
+        sock = self._sock
+        if sock is not None:
+            try:
+                with self._send_lock:
+                    sock.sendall(encode(Reply("sEN", SCAN_NAME, {"enable": 0}),
+                                        self.config.framing))
+            except OSError:
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self._drop_socket()
+
+    def __enter__(self) -> LidarDriver:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- connection
+
+    def _where(self) -> str:
+        c = self.config
+        return f"{c.host}:{c.port}"
+
+    def _connect(self) -> None:
+        c = self.config
+        try:
+            sock = socket.create_connection((c.host, c.port), timeout=c.connect_timeout_s)
+        except OSError as exc:
+            raise FieldnavError(
+                f"{self.name}: cannot connect to the LiDAR at {self._where()} ({exc}); "
+                f"check {c.prefix}host and {c.prefix}port"
+            ) from None
+        sock.settimeout(_RECV_SLICE_S)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = sock
+        self._last_data_at = self.clock.now()
+        self.health.connected = True
+
+    def _drop_socket(self) -> None:
+        sock, self._sock = self._sock, None
+        self.health.connected = False
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+        self.decoder.flush()  # a telegram cut by the drop is counted, not glued to the next
+
+    def _send(self, msg: Reply) -> None:
+        sock = self._sock
+        if sock is None:
+            raise ConnectionError("not connected")
+        with self._send_lock:
+            sock.sendall(encode(msg, self.config.framing))
+
+    def _pump(self) -> list[tuple[Message, bytes]]:
+        """Read once (up to the slice timeout) and deliver every decoded telegram."""
+        sock = self._sock
+        if sock is None:
+            raise ConnectionError("not connected")
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            return []
+        if not data:
+            raise ConnectionError("connection closed by the sensor")
+        now = self.clock.now()
+        self._last_data_at = now
+        got = self.decoder.feed_raw(data)
+        for msg, raw in got:
+            self._deliver(now, msg, raw)
+        return got
+
+    def _deliver(self, now: float, msg: Message, raw: bytes) -> None:
+        h = self.health
+        if msg.kind == "scan":
+            if h.last_message_at is not None and now > h.last_message_at:
+                inst = 1.0 / (now - h.last_message_at)
+                h.rate_hz = inst if h.rate_hz == 0.0 else 0.9 * h.rate_hz + 0.1 * inst
+            h.last_message_at = now
+        h.messages += 1
+        self.on_message(self.name, now, msg, raw)
+
+    # -- start-up sequence
+
+    def _request(self, method: str, command: str, **params: Any) -> Reply:
+        """Send one request and wait for its answer (other telegrams are still delivered)."""
+        self._send(Reply(method, command, params))
+        answer = _ANSWER[method]
+        timeout = self.config.reply_timeout_s
+        start = self.clock.now()
+        slices = 0
+        while True:
+            for msg, _ in self._pump():
+                if isinstance(msg, Reply):
+                    if msg.method == answer and msg.name == command:
+                        return msg
+                    if msg.method == "sFA":
+                        raise FieldnavError(
+                            f"{self.name}: the LiDAR at {self._where()} rejected "
+                            f"'{method} {command}' (sFA {msg.params.get('extra', '')})"
+                        )
+            slices += 1
+            waited = max(self.clock.now() - start, slices * _RECV_SLICE_S)
+            if waited > timeout:
+                raise FieldnavError(
+                    f"{self.name}: no answer to '{method} {command}' from the LiDAR at "
+                    f"{self._where()} within {timeout:g} s; check {self.config.prefix}host and "
+                    f"that it speaks CoLa {self.config.cola.upper()} "
+                    f"({self.config.prefix}cola)"
+                )
+
+    def _startup(self) -> None:
+        c = self.config
+        r = self._request("sMN", "SetAccessMode", user_level=3,
+                          password_hash=LOGIN_PASSWORD_AUTHORIZED_CLIENT)
+        if r.params.get("success") != 1:
+            raise FieldnavError(f"{self.name}: the LiDAR at {self._where()} refused the login")
+        self.scan_config = self._request("sRN", "LMPscancfg")
+        r = self._request("sMN", "LMCstartmeas")
+        if r.params.get("error_code", 0) != 0:
+            raise FieldnavError(f"{self.name}: the LiDAR at {self._where()} cannot start "
+                                f"measuring (error {r.params.get('error_code')})")
+        start = self.clock.now()
+        polls = 0
+        while True:
+            r = self._request("sRN", "STlms")
+            if r.params.get("status") == STLMS_READY:
+                break
+            polls += 1
+            if max(self.clock.now() - start, polls * c.ready_poll_s) > c.ready_timeout_s:
+                raise FieldnavError(
+                    f"{self.name}: the LiDAR at {self._where()} did not become ready "
+                    f"(STlms {r.params.get('status')}) within {c.ready_timeout_s:g} s; "
+                    f"check {c.prefix}ready_timeout_s"
+                )
+            self.clock.sleep(c.ready_poll_s)
+        r = self._request("sMN", "Run")
+        if r.params.get("success") != 1:
+            raise FieldnavError(f"{self.name}: the LiDAR at {self._where()} refused 'Run'")
+        self._request("sEN", SCAN_NAME, enable=1)
+
+    # -- reader thread
+
+    def _run(self) -> None:
+        c = self.config
+        while not self._stop.is_set():
+            try:
+                self._pump()
+                if self.clock.now() - self._last_data_at > c.stale_after_s:
+                    raise ConnectionError(f"no data for {c.stale_after_s:g} s")
+            except (OSError, ConnectionError) as exc:
+                if self._stop.is_set():
+                    break
+                self._lost(str(exc) or type(exc).__name__)
+                self._reconnect()
+
+    def _lost(self, why: str) -> None:
+        self.health.errors += 1
+        self.health.last_error = f"connection lost: {why}"
+        self._drop_socket()
+
+    def _sleep(self, seconds: float) -> None:
+        end = self.clock.now() + seconds
+        while not self._stop.is_set():
+            left = end - self.clock.now()
+            if left <= 0:
+                return
+            self.clock.sleep(min(left, 0.05))
+
+    def _reconnect(self) -> None:
+        c = self.config
+        backoff = c.reconnect_backoff_s
+        while not self._stop.is_set():
+            self._sleep(backoff)
+            if self._stop.is_set():
+                return
+            try:
+                self._connect()
+                self._startup()
+            except (FieldnavError, OSError, ConnectionError) as exc:
+                self.health.errors += 1
+                self.health.last_error = str(exc)
+                self._drop_socket()
+                backoff = min(backoff * 2.0, c.reconnect_backoff_max_s)
+                continue
+            self.health.reconnects += 1
+            return

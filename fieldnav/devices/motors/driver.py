@@ -1,0 +1,530 @@
+"""Motor controllers over CAN (python-can): Puma polling or a DBC description (cantools).
+
+The driver owns the bus and a poll thread at ``expected_hz``: with Puma it requests current and
+speed of both sides every tick and turns the four answers into one :class:`MotorStatus`; with a
+DBC it listens for the configured status signals. ``command(v, omega)`` converts a body twist to
+wheel speeds (differential drive). Each status is delivered as
+``on_message(device_name, timestamp, status, raw)`` where ``raw`` is the answer frames serialised
+with :func:`fieldnav.devices.motors.puma.pack_frames` (``can_id u32 BE | dlc | data`` per frame).
+
+Safety: a command older than ``command_timeout_s`` is replaced by zero by the poll thread, and
+``close()`` sends zero before shutting the bus down.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+
+from fieldnav.clock import Clock, MonotonicClock
+from fieldnav.core.config import Section
+from fieldnav.devices.base import CodecStats, DeviceHealth
+from fieldnav.devices.motors.puma import (
+    CanFrame,
+    FrameStream,
+    PumaDecoder,
+    PumaStatus,
+    command_frame,
+    pack_frames,
+    request_frame,
+)
+from fieldnav.core.errors import FieldnavError
+
+OnMessage = Callable[[str, float, Any, bytes], None]
+SPEED_UNITS = ("rpm", "rad_s", "m_s")
+ROLES = ("left_current", "right_current", "left_speed", "right_speed")
+COMMAND_ROLES = ("left_command", "right_command")
+
+# ----------------------------------------------------------------------------------------------
+# Kinematics and messages
+
+
+def wheel_speeds(v_m_s: float, omega_rad_s: float, track_m: float,
+                 wheel_radius_m: float) -> tuple[float, float]:
+    """Differential drive: body twist -> (left, right) wheel angular speed in rad/s."""
+    half = omega_rad_s * track_m / 2.0
+    return (v_m_s - half) / wheel_radius_m, (v_m_s + half) / wheel_radius_m
+
+
+def body_twist(left_rad_s: float, right_rad_s: float, track_m: float,
+               wheel_radius_m: float) -> tuple[float, float]:
+    """Inverse of :func:`wheel_speeds`: (v m/s, omega rad/s)."""
+    vl, vr = left_rad_s * wheel_radius_m, right_rad_s * wheel_radius_m
+    return (vl + vr) / 2.0, (vr - vl) / track_m
+
+
+def rad_s_to_rpm(w: float) -> float:
+    return w * 60.0 / (2.0 * math.pi)
+
+
+def rpm_to_rad_s(rpm: float) -> float:
+    return rpm * 2.0 * math.pi / 60.0
+
+
+@dataclass(frozen=True, slots=True)
+class MotorStatus:
+    """Both sides at one instant: motor current (A) and wheel speed (rad/s and m/s)."""
+
+    timestamp: float
+    left_current_a: float
+    right_current_a: float
+    left_speed_rad_s: float
+    right_speed_rad_s: float
+    left_speed_m_s: float
+    right_speed_m_s: float
+
+    @property
+    def kind(self) -> str:
+        return "motor_status"
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind, "timestamp": self.timestamp,
+            "left_current_a": self.left_current_a, "right_current_a": self.right_current_a,
+            "left_speed_rad_s": self.left_speed_rad_s, "right_speed_rad_s": self.right_speed_rad_s,
+            "left_speed_m_s": self.left_speed_m_s, "right_speed_m_s": self.right_speed_m_s,
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+
+
+@dataclass(frozen=True, slots=True)
+class SignalRef:
+    message: str
+    signal: str
+
+
+@dataclass(frozen=True, slots=True)
+class DbcConfig:
+    file: Path
+    speed_unit: str
+    signals: dict[str, SignalRef]  # ROLES + COMMAND_ROLES
+
+
+@dataclass(frozen=True, slots=True)
+class MotorsConfig:
+    interface: str
+    channel: str
+    protocol: str = "puma"
+    bitrate: int | None = None
+    left_device: int = 1
+    right_device: int = 2
+    left_invert: bool = False
+    right_invert: bool = False
+    gear_ratio: float = 1.0  # motor revolutions per wheel revolution
+    track_m: float = 0.376
+    wheel_radius_m: float = 0.098
+    expected_hz: float = 50.0
+    reply_timeout_s: float = 0.02
+    command_timeout_s: float = 0.5
+    dbc: DbcConfig | None = None
+    prefix: str = "devices.motors."
+
+    @staticmethod
+    def from_section(sec: Section) -> MotorsConfig:
+        protocol = sec.string("protocol", "puma", choices=("puma", "dbc"))
+        dbc = None
+        if protocol == "dbc":
+            d = sec.section("dbc", required=True)
+            file = Path(d.string("file"))
+            if not file.is_absolute():
+                file = Path(sec.source).parent / file
+            signals = {}
+            for role in (*ROLES, *COMMAND_ROLES):
+                s = d.section(role, required=True)
+                signals[role] = SignalRef(s.string("message"), s.string("signal"))
+                s.reject_unknown()
+            dbc = DbcConfig(file, d.string("speed_unit", "rpm", choices=SPEED_UNITS), signals)
+            d.reject_unknown()
+        bitrate = sec.integer("bitrate", minimum=1) if sec.has("bitrate") else None
+        sec.raw("bitrate", None)
+        cfg = MotorsConfig(
+            interface=sec.string("interface"),
+            channel=str(sec.raw("channel")),
+            protocol=protocol,
+            bitrate=bitrate,
+            left_device=sec.integer("left_device", 1, minimum=0, maximum=63),
+            right_device=sec.integer("right_device", 2, minimum=0, maximum=63),
+            left_invert=sec.boolean("left_invert", False),
+            right_invert=sec.boolean("right_invert", False),
+            gear_ratio=sec.number("gear_ratio", 1.0, minimum=0, exclusive_minimum=True),
+            track_m=sec.number("track_m", 0.376, minimum=0, exclusive_minimum=True),
+            wheel_radius_m=sec.number("wheel_radius_m", 0.098, minimum=0, exclusive_minimum=True),
+            expected_hz=sec.number("expected_hz", 50.0, minimum=0, exclusive_minimum=True),
+            reply_timeout_s=sec.number("reply_timeout_s", 0.02, minimum=0,
+                                       exclusive_minimum=True),
+            command_timeout_s=sec.number("command_timeout_s", 0.5, minimum=0,
+                                         exclusive_minimum=True),
+            dbc=dbc,
+            prefix=sec.prefix,
+        )
+        if protocol == "puma" and cfg.left_device == cfg.right_device:
+            raise sec.fail("right_device", "must differ from left_device")
+        sec.reject_unknown()
+        return cfg
+
+
+# ----------------------------------------------------------------------------------------------
+# DBC codec (pure)
+
+
+@dataclass(frozen=True, slots=True)
+class DbcMessage:
+    """A frame decoded with the DBC: message name and all its signals."""
+
+    name: str
+    arbitration_id: int
+    signals: dict[str, float]
+
+    @property
+    def kind(self) -> str:
+        return "dbc_message"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": self.kind, "name": self.name, "arbitration_id": self.arbitration_id,
+                "signals": dict(self.signals)}
+
+
+def load_dbc(cfg: DbcConfig, prefix: str = "devices.motors.") -> Any:
+    """Load and check the DBC: every configured message and signal must exist."""
+    try:
+        db: Any = cantools.database.load_file(str(cfg.file))
+    except FileNotFoundError:
+        raise FieldnavError(f"{cfg.file}: no such DBC file (set {prefix}dbc.file)") from None
+    except Exception as exc:  # cantools raises many types for a malformed file
+        raise FieldnavError(f"{cfg.file}: not a valid DBC file ({exc}); check {prefix}dbc.file"
+                            ) from None
+    for role, ref in cfg.signals.items():
+        try:
+            msg = db.get_message_by_name(ref.message)
+        except KeyError:
+            raise FieldnavError(
+                f"{cfg.file}: no message {ref.message!r} (set {prefix}dbc.{role}.message)"
+            ) from None
+        if ref.signal not in [s.name for s in msg.signals]:
+            raise FieldnavError(
+                f"{cfg.file}: message {ref.message} has no signal {ref.signal!r} "
+                f"(set {prefix}dbc.{role}.signal)"
+            )
+    return db
+
+
+class DbcDecoder:
+    """Total decoder of CAN frames with a DBC; unknown or malformed frames are counted."""
+
+    def __init__(self, db: Any) -> None:
+        self.db = db
+        self.stats = CodecStats()
+        self._stream = FrameStream(self.stats)
+
+    def decode_frame(self, frame: CanFrame) -> DbcMessage | None:
+        try:
+            msg = self.db.get_message_by_frame_id(frame.arbitration_id)
+        except KeyError:
+            self.stats.drop("unknown id")
+            return None
+        if len(frame.data) != msg.length:
+            self.stats.drop("bad length")
+            return None
+        try:
+            values = msg.decode(frame.data, decode_choices=False)
+        except Exception:  # cantools' DecodeError and struct errors
+            self.stats.drop("bad frame")
+            return None
+        self.stats.frames += 1
+        return DbcMessage(msg.name, frame.arbitration_id,
+                          {k: float(v) for k, v in values.items()})
+
+    def feed(self, data: bytes) -> list[DbcMessage]:
+        out = []
+        for frame in self._stream.feed(data):
+            m = self.decode_frame(frame)
+            if m is not None:
+                out.append(m)
+        return out
+
+    def flush(self) -> list[DbcMessage]:
+        self._stream.flush()
+        return []
+
+
+def dbc_command_frames(db: Any, cfg: DbcConfig, left: float, right: float) -> list[CanFrame]:
+    """Frames carrying the left/right speed commands (one frame if they share a message)."""
+    per_msg: dict[str, dict[str, float]] = {}
+    for role, value in (("left_command", left), ("right_command", right)):
+        ref = cfg.signals[role]
+        per_msg.setdefault(ref.message, {})[ref.signal] = value
+    frames = []
+    for name, values in per_msg.items():
+        msg = db.get_message_by_name(name)
+        data = {s.name: values.get(s.name, s.initial if s.initial is not None else 0)
+                for s in msg.signals}
+        frames.append(CanFrame(msg.frame_id, bytes(msg.encode(data)), msg.is_extended_frame))
+    return frames
+
+
+# ----------------------------------------------------------------------------------------------
+# Driver
+
+
+class MotorsDriver:
+    """python-can driver: poll thread, status callback, drive commands, stop on exit."""
+
+    def __init__(self, config: MotorsConfig, on_message: OnMessage, clock: Clock | None = None,
+                 name: str = "motors") -> None:
+        self.config = config
+        self.on_message = on_message
+        self.clock: Clock = clock or MonotonicClock()
+        self.name = name
+        self.health = DeviceHealth(name)
+        self.puma = PumaDecoder()
+        self.db: Any = None
+        self.dbc_decoder: DbcDecoder | None = None
+        if config.protocol == "dbc":
+            assert config.dbc is not None
+            self.db = load_dbc(config.dbc, config.prefix)
+            self.dbc_decoder = DbcDecoder(self.db)
+        self._bus: Any = None
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._command: tuple[float, float] = (0.0, 0.0)  # wheel rad/s
+        self._command_at: float | None = None
+        self._latest: dict[str, float] = {}
+        self._fresh: set[str] = set()
+        self._raw: list[CanFrame] = []
+        self.watchdog_stops = 0  # times the poll loop zeroed a stale command
+
+    @property
+    def stats(self) -> CodecStats:
+        return self.dbc_decoder.stats if self.dbc_decoder is not None else self.puma.stats
+
+    # -- life cycle
+
+    def start(self) -> None:
+        """Open the bus (FieldnavError naming the setting if it cannot) and start polling."""
+        cfg = self.config
+        kwargs: dict[str, Any] = {"interface": cfg.interface, "channel": cfg.channel}
+        if cfg.bitrate is not None:
+            kwargs["bitrate"] = cfg.bitrate
+        try:
+            self._bus = can.Bus(**kwargs)
+        except Exception as exc:  # python-can raises CanError, OSError, ValueError, ImportError
+            raise FieldnavError(
+                f"{self.name}: cannot open CAN interface {cfg.interface!r} channel "
+                f"{cfg.channel!r} ({exc}); check {cfg.prefix}interface and {cfg.prefix}channel"
+            ) from None
+        self.health.connected = True
+        self._thread = threading.Thread(target=self._run, name=f"{self.name}-poll", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop polling, command zero, shut the bus down."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._bus is not None:
+            self._command = (0.0, 0.0)
+            try:
+                self._send_command(0.0, 0.0)
+            finally:
+                self._bus.shutdown()
+                self._bus = None
+                self.health.connected = False
+
+    def __enter__(self) -> MotorsDriver:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- commands
+
+    def command(self, v_m_s: float, omega_rad_s: float) -> None:
+        """Drive at a body twist; sent at once and kept alive by the poll loop."""
+        cfg = self.config
+        left, right = wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m)
+        self._command = (left, right)
+        self._command_at = self.clock.now()
+        self._send_command(left, right)
+
+    def stop(self) -> None:
+        self.command(0.0, 0.0)
+
+    def _to_wire_speed(self, wheel_rad_s: float, invert: bool) -> float:
+        """Wheel rad/s -> the controller's unit (motor rpm by default), with the side's sign."""
+        cfg = self.config
+        w = -wheel_rad_s if invert else wheel_rad_s
+        unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
+        if unit == "rad_s":
+            return w * cfg.gear_ratio
+        if unit == "m_s":
+            return w * cfg.wheel_radius_m
+        return rad_s_to_rpm(w) * cfg.gear_ratio
+
+    def _from_wire_speed(self, value: float, invert: bool) -> float:
+        """Inverse of _to_wire_speed: controller unit -> wheel rad/s."""
+        cfg = self.config
+        unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
+        if unit == "rad_s":
+            w = value / cfg.gear_ratio
+        elif unit == "m_s":
+            w = value / cfg.wheel_radius_m
+        else:
+            w = rpm_to_rad_s(value / cfg.gear_ratio)
+        return -w if invert else w
+
+    def _send_command(self, left_rad_s: float, right_rad_s: float) -> None:
+        cfg = self.config
+        lw = self._to_wire_speed(left_rad_s, cfg.left_invert)
+        rw = self._to_wire_speed(right_rad_s, cfg.right_invert)
+        if self.db is not None and cfg.dbc is not None:
+            frames = dbc_command_frames(self.db, cfg.dbc, lw, rw)
+        else:
+            frames = [command_frame("speed", cfg.left_device, lw),
+                      command_frame("speed", cfg.right_device, rw)]
+        for f in frames:
+            self._send(f)
+
+    def _send(self, frame: CanFrame) -> None:
+        bus = self._bus
+        if bus is None:
+            return
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                          is_extended_id=frame.is_extended)
+        with self._send_lock:
+            try:
+                bus.send(msg)
+            except Exception as exc:  # a full TX queue or a bus-off must not kill the loop
+                self._error(f"send failed: {exc}")
+
+    def _error(self, what: str) -> None:
+        self.health.errors += 1
+        self.health.last_error = what
+
+    # -- poll loop
+
+    def _run(self) -> None:
+        period = 1.0 / self.config.expected_hz
+        next_t = self.clock.now()
+        while not self._stop.is_set():
+            try:
+                self._tick()
+            except Exception as exc:  # keep polling whatever one tick hit
+                self._error(f"poll failed: {exc}")
+            next_t += period
+            now = self.clock.now()
+            if next_t < now - period:
+                next_t = now  # fell behind: do not burst
+            self.clock.sleep(max(0.0, next_t - now))
+
+    def _tick(self) -> None:
+        cfg = self.config
+        now = self.clock.now()
+        if self._command_at is not None and now - self._command_at > cfg.command_timeout_s:
+            if self._command != (0.0, 0.0):
+                self._command = (0.0, 0.0)
+                self.watchdog_stops += 1
+                self._error("command timeout: motors stopped")
+            self._send_command(0.0, 0.0)
+            self._command_at = None
+        if cfg.protocol == "puma":
+            self._fresh.clear()
+            self._raw = []
+            for item in ("current", "speed"):
+                for dev in (cfg.left_device, cfg.right_device):
+                    self._send(request_frame(item, dev))
+        emitted = self._collect(
+            cfg.reply_timeout_s if cfg.protocol == "puma" else 1.0 / cfg.expected_hz)
+        if cfg.protocol == "puma" and not emitted:
+            missing = sorted(set(ROLES) - self._fresh)
+            self._error(f"no answer for {', '.join(missing)}")
+
+    def _collect(self, timeout: float) -> bool:
+        """Receive until every role is fresh or the (real-time) timeout passes."""
+        deadline = time.monotonic() + timeout
+        bus = self._bus
+        emitted = False
+        while not self._stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                self._error("CAN error frame")
+                continue
+            frame = CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
+                             bool(msg.is_remote_frame))
+            self._absorb(frame)
+            if len(self._fresh) == len(ROLES):
+                self._emit()
+                emitted = True
+                if self.config.protocol == "puma":
+                    break
+        return emitted
+
+    def _absorb(self, frame: CanFrame) -> None:
+        cfg = self.config
+        if self.dbc_decoder is not None and cfg.dbc is not None:
+            m = self.dbc_decoder.decode_frame(frame)
+            if m is None:
+                return
+            used = False
+            for role in ROLES:
+                ref = cfg.dbc.signals[role]
+                if ref.message == m.name and ref.signal in m.signals:
+                    self._latest[role] = m.signals[ref.signal]
+                    self._fresh.add(role)
+                    used = True
+            if used:
+                self._raw.append(frame)
+            return
+        p = self.puma.decode_frame(frame)
+        if not isinstance(p, PumaStatus) or p.item not in ("current", "speed"):
+            return
+        side = ("left" if p.device == cfg.left_device
+                else "right" if p.device == cfg.right_device else None)
+        if side is None:
+            return
+        role = f"{side}_{p.item}"
+        self._latest[role] = p.value
+        self._fresh.add(role)
+        self._raw.append(frame)
+
+    def _emit(self) -> None:
+        cfg = self.config
+        lv = self._from_wire_speed(self._latest["left_speed"], cfg.left_invert)
+        rv = self._from_wire_speed(self._latest["right_speed"], cfg.right_invert)
+        ts = self.clock.now()
+        status = MotorStatus(
+            timestamp=ts,
+            left_current_a=self._latest["left_current"],
+            right_current_a=self._latest["right_current"],
+            left_speed_rad_s=lv, right_speed_rad_s=rv,
+            left_speed_m_s=lv * cfg.wheel_radius_m, right_speed_m_s=rv * cfg.wheel_radius_m,
+        )
+        raw = pack_frames(self._raw)
+        self._fresh = set()
+        self._raw = []
+        h = self.health
+        if h.last_message_at is not None and ts > h.last_message_at:
+            inst = 1.0 / (ts - h.last_message_at)
+            h.rate_hz = inst if h.rate_hz == 0.0 else 0.9 * h.rate_hz + 0.1 * inst
+        h.last_message_at = ts
+        h.messages += 1
+        h.connected = True
+        self.on_message(self.name, ts, status, raw)

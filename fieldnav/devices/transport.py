@@ -1,0 +1,262 @@
+"""The serial transport both serial drivers share: a thin pyserial wrapper and its reader thread.
+
+A driver owns only this: open the port (one clear error naming the device and the setting to fix
+when it cannot), write, and a thread that reads with a timeout, feeds the codec, stamps every
+message with the injected clock and keeps the device's health.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import logging
+import os
+import select
+import threading
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import serial
+
+from fieldnav.clock import Clock
+from fieldnav.devices.base import CodecStats, DeviceHealth
+from fieldnav.core.errors import FieldnavError
+
+OnMessage = Callable[[str, float, Any, bytes], None]
+"""``on_message(device_name, timestamp, message, raw_bytes)``, called on the reader thread."""
+
+LOG_FIRST_ERRORS = 5  # log the first few errors of a device; count all of them
+RATE_WINDOW_S = 2.0
+RECONNECT_S = 0.5
+
+
+class SerialPort:
+    """pyserial with the device name attached, so every failure says which setting to fix."""
+
+    def __init__(self, device: str, port: str, baud: int, read_timeout_s: float = 0.05) -> None:
+        self.device = device
+        self.port = port
+        self.baud = baud
+        self.read_timeout_s = read_timeout_s
+        self._serial: serial.Serial | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
+    def open(self) -> None:
+        try:
+            self._serial = serial.Serial(
+                self.port, self.baud, timeout=self.read_timeout_s, write_timeout=1.0
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise FieldnavError(
+                f"{self.device}: cannot open serial port {self.port!r} at {self.baud} baud "
+                f"({reason}); check devices.{self.device}.port in the site file"
+            ) from None
+
+    def _require(self) -> serial.Serial:
+        if self._serial is None:
+            raise FieldnavError(f"{self.device}: serial port {self.port!r} is not open")
+        return self._serial
+
+    def read(self, max_bytes: int = 4096) -> bytes:
+        """Whatever has arrived (one burst, one decode), waiting at most ``read_timeout_s``.
+
+        On POSIX this waits on the port's descriptor and reads what is there in one call:
+        pyserial's ``read(n)`` asks for an exact count, so "whatever has arrived" costs it an
+        ``in_waiting`` query and a lone first byte before the rest of the burst.
+        """
+        ser = self._require()
+        try:
+            fd = ser.fileno()
+        except (AttributeError, NotImplementedError, serial.SerialException):
+            fd = -1
+        try:
+            if fd < 0:  # no descriptor (not POSIX): pyserial's own calls
+                return bytes(ser.read(min(max(ser.in_waiting, 1), max_bytes)))
+            ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
+            if not ready:
+                return b""
+            try:
+                data = os.read(fd, max_bytes)
+            except BlockingIOError:
+                return b""
+            if not data:  # readable yet empty: the device went away (as pyserial reports it)
+                raise serial.SerialException("device reports readiness to read but returned "
+                                             "no data (device disconnected?)")
+            return data
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise FieldnavError(
+                f"{self.device}: reading serial port {self.port!r} failed ({exc}); "
+                f"check the cable and devices.{self.device}.port"
+            ) from None
+
+    def write(self, data: bytes) -> None:
+        ser = self._require()
+        try:
+            ser.write(data)
+            ser.flush()
+        except (serial.SerialException, OSError) as exc:
+            raise FieldnavError(
+                f"{self.device}: writing serial port {self.port!r} failed ({exc}); "
+                f"check the cable and devices.{self.device}.port"
+            ) from None
+
+    def close(self) -> None:
+        ser, self._serial = self._serial, None
+        if ser is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                ser.close()  # a port that vanished: nothing left to release
+
+
+class _Decoder(Protocol):
+    @property
+    def stats(self) -> CodecStats: ...
+
+    def feed(self, data: bytes) -> list[Any]: ...
+
+    def flush(self) -> list[Any]: ...
+
+
+class SerialReader:
+    """Reader thread: bytes -> codec -> ``on_message``; keeps :class:`DeviceHealth`.
+
+    ``rate_kind`` picks the messages that count towards ``rate_hz`` (e.g. only fixes), so the
+    rate compares directly with the device's ``expected_hz``. A read error marks the device
+    disconnected and the thread retries opening the port until closed; ``on_reconnect`` (called
+    on the reader thread once the port is open again) lets the driver set the device up anew,
+    since a device that was unplugged has usually lost its configuration.
+    """
+
+    def __init__(
+        self,
+        port: SerialPort,
+        decoder: _Decoder,
+        clock: Clock,
+        on_message: OnMessage,
+        *,
+        rate_kind: Callable[[Any], bool] = lambda m: True,
+        logger: logging.Logger | None = None,
+        on_reconnect: Callable[[], None] | None = None,
+    ) -> None:
+        self.port = port
+        self.on_reconnect = on_reconnect
+        self.decoder = decoder
+        self.clock = clock
+        self.on_message = on_message
+        self.rate_kind = rate_kind
+        self.log = logger or logging.getLogger(f"fieldnav.devices.{port.device}")
+        self._health = DeviceHealth(name=port.device)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rate_times: collections.deque[float] = collections.deque()
+        self._first_at: float | None = None
+        self._dropped_seen = 0
+
+    # -- health -----------------------------------------------------------------------------
+    def health(self) -> DeviceHealth:
+        """A snapshot, with the rate over the last couple of seconds as of now."""
+        now = self.clock.now()
+        with self._lock:
+            h = dataclasses.replace(self._health)
+            times = self._rate_times
+            while times and times[0] <= now - RATE_WINDOW_S:
+                times.popleft()
+            span = RATE_WINDOW_S if self._first_at is None else min(
+                RATE_WINDOW_S, now - self._first_at
+            )
+            h.rate_hz = len(times) / span if span > 0 and times else 0.0
+        return h
+
+    def error(self, what: str) -> None:
+        with self._lock:
+            self._health.errors += 1
+            self._health.last_error = what
+            n = self._health.errors
+        if n <= LOG_FIRST_ERRORS:
+            self.log.warning("%s: %s", self.port.device, what)
+            if n == LOG_FIRST_ERRORS:
+                self.log.warning("%s: further errors are counted, not logged", self.port.device)
+
+    # -- thread -----------------------------------------------------------------------------
+    def start(self) -> None:
+        with self._lock:
+            self._health.connected = self.port.is_open
+        self._thread = threading.Thread(
+            target=self._run, name=f"fieldnav-{self.port.device}-reader", daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stop(self) -> None:
+        """Stop the thread, then deliver what the codec still holds (nothing is lost)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        msgs = self.decoder.flush()
+        # a sentence cut short by closing the port is not a device error: count it, don't report it
+        self._dropped_seen = self.decoder.stats.dropped
+        self._deliver(msgs, self.clock.now())
+        with self._lock:
+            self._health.connected = False
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.port.is_open:
+                if self._stop.wait(RECONNECT_S):
+                    break
+                try:
+                    self.port.open()
+                except FieldnavError as exc:
+                    self.error(str(exc))
+                    continue
+                with self._lock:
+                    self._health.connected = True
+                    self._health.reconnects += 1
+                if self.on_reconnect is not None:
+                    try:
+                        self.on_reconnect()
+                    except Exception as exc:  # the next read reports a dead port again
+                        self.error(f"setting the device up after reconnecting failed: {exc}")
+            try:
+                data = self.port.read()
+            except FieldnavError as exc:
+                if self._stop.is_set():
+                    break
+                self.error(str(exc))
+                with self._lock:
+                    self._health.connected = False
+                self.port.close()
+                continue
+            if data:
+                self._deliver(self.decoder.feed(data), self.clock.now())
+
+    def _deliver(self, msgs: list[Any], now: float) -> None:
+        stats = self.decoder.stats
+        if stats.dropped != self._dropped_seen:
+            new = stats.dropped - self._dropped_seen
+            self._dropped_seen = stats.dropped
+            reasons = ", ".join(f"{k}={v}" for k, v in sorted(stats.reasons.items()))
+            self.error(f"dropped {new} bad frame(s) (so far: {reasons})")
+        for msg in msgs:
+            with self._lock:
+                self._health.messages += 1
+                self._health.last_message_at = now
+                if self.rate_kind(msg):
+                    if self._first_at is None:
+                        self._first_at = now
+                    self._rate_times.append(now)
+                    while self._rate_times[0] <= now - RATE_WINDOW_S:
+                        self._rate_times.popleft()
+            try:
+                self.on_message(self.port.device, now, msg, getattr(msg, "raw", b""))
+            except Exception as exc:  # a consumer's bug must not kill the device's reader
+                self.error(f"on_message raised {type(exc).__name__}: {exc}")

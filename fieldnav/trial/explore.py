@@ -1,0 +1,520 @@
+"""``fieldnav explore``: field trials end to end (SPEC 7).
+
+Each trial: a Lévy-flight destination, a cost map chosen at random, a plan on that map, the
+path driven waypoint by waypoint, every map's cost measured per segment, E-Prop on all maps
+with the planning wave's eligibility, a checkpoint, the closed log.  The next trial starts where
+the robot stands.  The loop runs the same on the robot and in the simulator: the only
+difference is the *rig* that provides the devices' endpoints and the clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from fieldnav import __version__
+from fieldnav.clock import Clock
+from fieldnav.core.config import Section
+from fieldnav.trial.costs import SegmentCosts, segment_costs
+from fieldnav.devices.base import DeviceHealth
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.jsonable import jsonable
+from fieldnav.core.learning import eprop_update
+from fieldnav.core.levy import levy_destination
+from fieldnav.log import TrialLogWriter
+from fieldnav.log.schemas import Topic
+from fieldnav.trial.navigator import (
+    Arrived,
+    Navigator,
+    NavStatus,
+    SegmentStarted,
+    WaypointTimeout,
+)
+from fieldnav.core.params import parse_parameters
+from fieldnav.core.planner import Plan, plan
+from fieldnav.rig.robot import DevicesConfig, Record, Robot
+from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
+from fieldnav.core.site import Site
+from fieldnav.rig.state import (
+    HeadingSample,
+    ImuSample,
+    MotorSample,
+    PositionSample,
+    RobotState,
+    ScanSample,
+)
+from fieldnav.trial.record import (
+    cell_list,
+    ns,
+    quantize,
+    write_eprop,
+    write_plan,
+    write_pose,
+    write_record,
+    write_weights,
+)
+from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
+
+log = logging.getLogger("fieldnav.trial.explore")
+
+
+class Rig(Protocol):
+    """Where the devices are: the robot's hardware, or the simulator's emulators."""
+
+    clock: Clock
+    devices: DevicesConfig
+
+    def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
+        """Called before each trial (the simulator re-seeds and, on resume, restores its world)."""
+
+    def snapshot(self) -> dict[str, Any] | None:
+        """State to put in the checkpoint so a resumed session continues identically."""
+
+    def attach(self, driver: Any) -> None:
+        """Told of each driver before it connects."""
+
+    def close(self) -> None: ...
+
+
+class HardwareRig:
+    """The robot itself: the site's device endpoints and the monotonic wall clock."""
+
+    def __init__(self, devices: DevicesConfig) -> None:
+        from fieldnav.clock import MonotonicClock
+
+        self.devices = devices
+        self.clock: Clock = MonotonicClock()
+
+    def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
+        return None
+
+    def snapshot(self) -> dict[str, Any] | None:
+        return None
+
+    def attach(self, driver: Any) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+@dataclass
+class Controls:
+    """What the user asked for, set from the key reader thread."""
+
+    paused: bool = False
+    finish_after_trial: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass
+class LiveStatus:
+    """Everything the live display shows; updated every control tick."""
+
+    trial: int = 0
+    trials: int = 0
+    cost_map: str = ""
+    start: tuple[int, int] = (0, 0)
+    goal: tuple[int, int] = (0, 0)
+    nav: NavStatus | None = None
+    current_a: float | None = None
+    obstacle: bool = False
+    sim_time: float = 0.0
+    started_wall: float = field(default_factory=time.monotonic)
+    completed: int = 0
+    ended_early: int = 0
+    health: dict[str, DeviceHealth] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+    paused: bool = False
+
+    def event(self, text: str) -> None:
+        self.events = [*self.events[-5:], text]
+
+
+@dataclass
+class TrialOutcome:
+    trial: int
+    status: str  # completed | waypoint_timeout | interrupted
+    reached: list[int]
+    checkpoint: Path | None
+
+
+class Interrupted(Exception):
+    """Ctrl-C: stop the robot now, keep every completed trial."""
+
+
+class SessionRunner:
+    def __init__(
+        self,
+        site: Site,
+        session: SessionDir,
+        rig: Rig,
+        status: LiveStatus | None = None,
+        controls: Controls | None = None,
+    ) -> None:
+        self.site = site
+        self.params = site.params
+        self.session = session
+        self.rig = rig
+        self.status = status or LiveStatus()
+        self.controls = controls or Controls()
+        self._inbox: list[Record] = []
+        self._inbox_lock = threading.Lock()
+        self._latest: dict[str, Any] = {}
+        self.robot = self._new_robot()
+
+    def _new_robot(self) -> Robot:
+        return Robot(self.rig.devices, self.site.grid.datum, self.site.heading_offset_deg,
+                     self.rig.clock, self._on_record, self.rig.attach)
+
+    @property
+    def clock(self) -> Clock:
+        """The rig's clock (the simulator gives every trial a fresh one)."""
+        return self.rig.clock
+
+    # ------------------------------------------------------------------ intake
+    def _on_record(self, rec: Record) -> None:
+        with self._inbox_lock:
+            self._inbox.append(rec)
+
+    def _drain(self, before: float) -> list[Record]:
+        """Records stamped before ``before`` (the current tick), in a thread-independent order,
+        their times quantised to the log's integer nanoseconds so replay sees the same floats.
+
+        Records stamped at the tick itself wait for the next tick: threads woken at the same
+        instant run in any order, so whether they are in yet is chance.  Only what is drained
+        reaches the navigator, the meters and the log, so all three see the same samples.
+        """
+        with self._inbox_lock:
+            take = [r for r in self._inbox if quantize(r.t) < before]
+            self._inbox = [r for r in self._inbox if quantize(r.t) >= before]
+        order = {"gnss": 0, "imu": 1, "lidar": 2, "motors": 3}
+        take.sort(key=lambda r: (quantize(r.t), order.get(r.device, 9)))  # stable per device
+        out = [Record(r.device, quantize(r.t), r.message, r.raw,
+                      tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
+               for r in take]
+        for r in out:
+            for s in r.samples:
+                if isinstance(s, PositionSample):
+                    self._latest["position"] = s
+                elif isinstance(s, HeadingSample):
+                    self._latest["heading"] = s
+                elif isinstance(s, MotorSample):
+                    self._latest["motors"] = s
+                elif isinstance(s, ScanSample):
+                    self._latest["scan"] = s
+        return out
+
+    def _state(self, now: float) -> RobotState:
+        """The navigator's view: the latest drained sample of each kind."""
+        L = self._latest
+        return RobotState(now, L.get("position"), L.get("heading"), L.get("motors"),
+                          L.get("scan"))
+
+    # ------------------------------------------------------------------ the session
+    def run(self, trials: int, rng: np.random.Generator, weights: Weights, first_trial: int,
+            start_cell: int | None, restore: dict[str, Any] | None) -> tuple[Weights, int]:
+        """Run trials first_trial..trials; returns the final weights and the last trial done.
+
+        The devices are started afresh for every trial, so a trial depends only on where it
+        starts (cell, rig snapshot, generator state): a resumed session continues exactly as an
+        uninterrupted one, and every trial's log holds its devices' start-up exchange.
+        """
+        last = first_trial - 1
+        cell = start_cell
+        for n in range(first_trial, trials + 1):
+            self.rig.begin_trial(n, restore if n == first_trial else None)
+            self.robot = self._new_robot()
+            with self._inbox_lock:
+                self._inbox = []
+            self._latest = {}
+            try:
+                self.robot.start()
+                if cell is None:
+                    cell = self._locate()
+                outcome, weights, cell = self.run_trial(n, trials, rng, weights, cell)
+            finally:
+                self.robot.close()
+            last = n
+            if outcome.status == "completed":
+                self.status.completed += 1
+            else:
+                self.status.ended_early += 1
+            with self.controls.lock:
+                if self.controls.finish_after_trial:
+                    break
+        return weights, last
+
+    def _locate(self, timeout: float = 30.0) -> int:
+        """The active cell nearest to the robot's first valid GNSS position."""
+        deadline = self.clock.now() + timeout
+        while self.clock.now() < deadline:
+            self._drain(quantize(self.clock.now()))
+            pos = self._latest.get("position")
+            if pos is not None and pos.valid:
+                g = self.site.grid
+                d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)
+                d[~g.active] = np.inf
+                return int(np.argmin(d))
+            self.clock.sleep(0.1)
+        raise FieldnavError("gnss: no valid position fix within 30 s; check the receiver's sky view")
+
+    # ------------------------------------------------------------------ one trial
+    def run_trial(self, n: int, trials: int, rng: np.random.Generator, weights: Weights,
+                  start: int) -> tuple[TrialOutcome, Weights, int]:
+        p = self.params
+        g = self.site.grid
+        goal = levy_destination(g, start, rng, p.exploration)
+        cost_map = p.costs.maps[int(rng.integers(len(p.costs.maps)))]
+        route: Plan = plan(g, weights.of(cost_map), start, goal)
+        prev = self.session.checkpoint(n - 1) if n > 1 else None
+        st = self.status
+        st.trial, st.trials, st.cost_map = n, trials, cost_map
+        st.start, st.goal = g.cell(start), g.cell(goal)
+        st.event(f"trial {n}: {g.cell(start)} -> {g.cell(goal)} on the {cost_map} map, "
+                 f"{len(route.path)} waypoints")
+
+        path_log = self.session.log(n)
+        writer = TrialLogWriter(path_log, self.clock, metadata={
+            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True)
+        t0 = quantize(self.clock.now())
+        rng_state = rng.bit_generator.state
+        writer.write(Topic.TRIAL_START, "fieldnav.TrialStart", {
+            "trial": n, "session": self.session.path.name, "parameters": p.as_dict(),
+            "weights_hash": weights.content_hash(),
+            "previous_checkpoint": prev.name if prev is not None else None,
+            "start": list(g.cell(start)), "goal": list(g.cell(goal)), "cost_map": cost_map,
+            "rng_state": {"bit_generator": str(rng_state["bit_generator"]),
+                          "state": jsonable(rng_state)},
+            "seed": int(self.session.meta["seed"]), "software_version": __version__,
+        }, ns(t0))
+        write_weights(writer, n, weights, t0)
+        write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
+
+        waypoints = [(float(g.xy[c, 0]), float(g.xy[c, 1])) for c in route.path[1:]]
+        nav = Navigator(p.navigation, p.costs.obstacle, waypoints, t0)
+        motors: list[MotorSample] = []
+        scans: list[ScanSample] = []
+        imu: list[ImuSample] = []
+        seg_start: float | None = None
+        observed: dict[str, list[float | None]] = {m: [] for m in p.costs.maps}
+        reached = [start]
+        status = "completed"
+        reason = "reached the goal"
+        dt = 1.0 / p.navigation.control_hz
+        tick = 0
+        try:
+            while not nav.done:
+                tick += 1
+                self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
+                now = quantize(self.clock.now())
+                for rec in self._drain(now):
+                    write_record(writer, rec, g)
+                    for s in rec.samples:
+                        if isinstance(s, MotorSample):
+                            motors.append(s)
+                        elif isinstance(s, ScanSample):
+                            scans.append(s)
+                        elif isinstance(s, ImuSample):
+                            imu.append(s)
+                with self.controls.lock:
+                    paused = self.controls.paused
+                if paused != st.paused:
+                    st.paused = paused
+                    (nav.pause if paused else nav.resume)()
+                state = self._state(now)
+                out = nav.step(state, now)
+                self.robot.command(out.command.v, out.command.omega)
+                writer.write(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", {
+                    "timestamp": {"sec": ns(now) // 1_000_000_000, "nsec": ns(now) % 1_000_000_000},
+                    "linear_m_s": out.command.v, "angular_rad_s": out.command.omega,
+                    "source": "navigator"}, ns(now))
+                if state.position is not None and state.position.valid and state.heading:
+                    write_pose(writer, now, state.position.east, state.position.north,
+                               state.heading.heading)
+                st.nav, st.sim_time = out.status, now
+                st.obstacle = out.status.obstacle
+                st.current_a = (min(state.motors.current_left, state.motors.current_right)
+                                if state.motors else None)
+                for ev in out.events:
+                    writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
+                               f"{ev.kind}: {_describe(ev)}", log_time_ns=ns(now))
+                    if ev.kind in ("stale", "resumed", "waypoint_timeout", "obstacle_avoiding"):
+                        st.event(f"t={now:.1f}s {ev.kind}: {_describe(ev)}")
+                    if isinstance(ev, SegmentStarted):
+                        seg_start = ev.t
+                    elif isinstance(ev, Arrived):
+                        t_seg = seg_start if seg_start is not None else ev.t
+                        costs = segment_costs(motors, scans, imu, t_seg, ev.t, p.costs.maps,
+                                              p.costs)
+                        cell = route.path[ev.index + 1]
+                        self._log_segment(writer, n, ev.index, g, route.path[ev.index], cell, costs)
+                        for m in p.costs.maps:
+                            observed[m].append(costs.cost(m))
+                        reached.append(cell)
+                        motors = [s for s in motors if s.t >= ev.t]
+                        scans = [s for s in scans if s.t >= ev.t]
+                        imu = [s for s in imu if s.t >= ev.t]
+                        seg_start = None
+                        writer.flush()
+                    elif isinstance(ev, WaypointTimeout):
+                        status = "waypoint_timeout"
+                        reason = (f"waypoint {ev.index + 1} {g.cell(route.path[ev.index + 1])} "
+                                  f"not reached within {p.navigation.waypoint_timeout:g} s")
+                st.health = self.robot.health()
+        except KeyboardInterrupt:
+            self.robot.stop()
+            writer.write(Topic.TRIAL_END, "fieldnav.TrialEnd", {
+                "trial": n, "status": "interrupted", "reason": "stopped by the user (Ctrl-C)",
+                "reached": cell_list(g, reached)}, writer.now_ns())
+            writer.abort()  # keeps the .partial: this trial did not complete
+            raise Interrupted() from None
+        except BaseException:
+            self.robot.stop()
+            writer.abort()
+            raise
+        self.robot.stop()
+
+        # learn from the reached part, with the wave that planned the trial
+        t_end = quantize(self.clock.now())
+        eligibility = route.wave.eligibility(p.learning.tau)
+        new, changes = eprop_update(weights, reached, observed, eligibility, p.learning)
+        write_eprop(writer, n, g, changes, p.learning.eligibility, p.learning.rate, t_end)
+        end_cell = reached[-1]
+        snapshot = self.rig.snapshot()
+        new.site = self.site.name
+        new.provenance = {
+            "trial": n, "session": self.session.path.name, "status": status,
+            "cost_map": cost_map, "start": list(g.cell(start)), "goal": list(g.cell(goal)),
+            "reached": cell_list(g, reached), "end_cell": list(g.cell(end_cell)),
+            "parent": prev.name if prev is not None else None,
+            "parent_sha256": file_sha256(prev) if prev is not None and prev.exists() else None,
+            "started_from_hash": weights.content_hash(),
+            "rng_state": jsonable(rng.bit_generator.state),
+            "seed": int(self.session.meta["seed"]), "parameters": p.flat(),
+            "sim": snapshot, "versions": versions(),
+        }
+        writer.write(Topic.TRIAL_END, "fieldnav.TrialEnd", {
+            "trial": n, "status": status, "reason": reason, "reached": cell_list(g, reached),
+            "end_cell": list(g.cell(end_cell))}, ns(t_end))
+        ckpt = self.session.checkpoint(n)
+        save_weights(new, ckpt)  # the trial is complete from here on
+        writer.close()
+        self.session.write_meta(completed=n)
+        return TrialOutcome(n, status, reached, ckpt), new, end_cell
+
+    def _log_segment(self, writer: TrialLogWriter, n: int, index: int, g: Any, src: int, dst: int,
+                     costs: SegmentCosts) -> None:
+        writer.write(Topic.SEGMENT_COST, "fieldnav.SegmentCost", {
+            "trial": n, "index": index,
+            "from_cell": list(g.cell(src)), "cell": list(g.cell(dst)),
+            "start_time_ns": ns(costs.t_start), "end_time_ns": ns(costs.t_end),
+            **costs.log_fields()}, ns(costs.t_end))
+
+
+def _describe(ev: Any) -> str:
+    fields = {k: getattr(ev, k) for k in getattr(ev, "__slots__", ()) if k != "t"}
+    return ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items())
+
+
+def restore_rng(state: dict[str, Any]) -> np.random.Generator:
+    """The session generator exactly as it was after a checkpointed trial."""
+    name = str(state.get("bit_generator", ""))
+    if name not in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64"):
+        raise FieldnavError(f"checkpoint has an unknown random generator {name!r}")
+    bg = getattr(np.random, name)()
+    bg.state = state
+    return np.random.Generator(bg)
+
+
+@dataclass
+class ExploreResult:
+    session: Path
+    trials: int
+    completed: int
+    ended_early: int
+    weights: Path | None
+    interrupted: bool = False
+
+    def as_json(self) -> dict[str, Any]:
+        return {"session": str(self.session), "trials": self.trials, "completed": self.completed,
+                "ended_early": self.ended_early,
+                "weights": str(self.weights) if self.weights else None}
+
+
+def explore(
+    site: Site,
+    rig_factory: Callable[[int], Rig],
+    trials: int,
+    seed: int,
+    runs_dir: Path,
+    resume: Path | None = None,
+    status: LiveStatus | None = None,
+    controls: Controls | None = None,
+    sim: bool = False,
+) -> ExploreResult:
+    """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial."""
+    if resume is not None:
+        session = open_session(resume)
+        if session.meta["site"] != site.name:
+            raise FieldnavError(f"{resume}: belongs to site {session.meta['site']!r}, "
+                                f"not {site.name!r}")
+        if bool(session.meta.get("sim", False)) != sim:
+            kind = "simulated" if session.meta.get("sim") else "robot"
+            raise FieldnavError(f"{resume}: is a {kind} session; resume it "
+                                f"{'with' if kind == 'simulated' else 'without'} --sim")
+        # a session goes on with the parameters it recorded, whatever the site file says now
+        site = dataclasses.replace(site, params=parse_parameters(Section(
+            session.meta["parameters"], str(resume / "session.yaml"), "parameters.")))
+        seed = int(session.meta["seed"])
+        total = trials if trials > 0 else int(session.meta["trials"])
+        last = session.last_checkpoint()
+        session.discard_incomplete(last[0] if last else 0)
+        if last is None:
+            weights = Weights.uniform(site.grid, site.params.costs.maps,
+                                      site.params.learning.initial_weight, site.name)
+            rng, first, start_cell, restore = np.random.default_rng(seed), 1, None, None
+        else:
+            n_done, weights = last
+            prov = weights.provenance
+            rng = restore_rng(prov["rng_state"])
+            r, c = prov["end_cell"]
+            first, start_cell, restore = n_done + 1, site.grid.index(r, c), prov.get("sim")
+        session.write_meta(trials=total, status="running")
+    else:
+        session = create_session(site, seed, trials, sim, runs_dir)
+        total = trials
+        weights = Weights.uniform(site.grid, site.params.costs.maps,
+                                  site.params.learning.initial_weight, site.name)
+        rng, first, start_cell, restore = np.random.default_rng(seed), 1, None, None
+    st = status or LiveStatus()
+    st.trials = total
+    if first > total:
+        finish_meta(session, "completed", first - 1)
+        return ExploreResult(session.path, total, 0, 0, session.checkpoint(first - 1))
+    rig = rig_factory(seed)
+    runner = SessionRunner(site, session, rig, st, controls)
+    interrupted = False
+    try:
+        runner.run(total, rng, weights, first, start_cell, restore)
+    except Interrupted:
+        interrupted = True
+    finally:
+        rig.close()
+    done = max(session.completed(), default=0)
+    finish_meta(session, "interrupted" if interrupted else
+                ("completed" if done >= total else "stopped"), done)
+    final = session.checkpoint(done) if done else None
+    statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
+                for n in session.completed()]
+    completed = sum(1 for s in statuses if s == "completed")
+    return ExploreResult(session.path, total, completed, len(statuses) - completed, final,
+                         interrupted)

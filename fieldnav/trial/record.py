@@ -1,0 +1,138 @@
+"""What a trial writes to its MCAP log: sensor messages with their raw bytes, the plan, segment
+costs, the E-Prop changes and trial events, in Foxglove's schemas where one fits."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from fieldnav.core.grid import Grid
+from fieldnav.core.learning import EdgeChange
+from fieldnav.log import TrialLogWriter
+from fieldnav.log.schemas import Topic
+from fieldnav.log.writer import line_string_geojson, points_geojson, quaternion_from_yaw, to_time
+from fieldnav.core.planner import Plan
+from fieldnav.rig.robot import Record
+from fieldnav.rig.state import HeadingSample, ImuSample, MotorSample, PositionSample, ScanSample
+from fieldnav.core.weights import Weights
+
+
+def ns(t: float) -> int:
+    """Clock seconds -> integer nanoseconds (the log's time base)."""
+    return round(t * 1e9)
+
+
+def quantize(t: float) -> float:
+    """A clock time as the log stores it (integer nanoseconds), back as seconds."""
+    return ns(t) / 1e9
+
+
+def cell_list(grid: Grid, nodes: list[int]) -> list[list[int]]:
+    return [list(grid.cell(n)) for n in nodes]
+
+
+def write_record(log: TrialLogWriter, rec: Record, grid: Grid) -> None:
+    """One decoded device message: its raw bytes, its Foxglove/fieldnav view, and the pose."""
+    t = ns(rec.t)
+    log.raw_bytes(rec.device, rec.raw, log_time_ns=t)
+    msg = rec.message
+    kind = getattr(msg, "kind", "")
+    if rec.device == "gnss" and kind == "fix" and msg.lat is not None and msg.lon is not None:
+        hdop = msg.hdop if msg.hdop is not None else 0.0
+        var = (1.2 * max(hdop, 1.0)) ** 2
+        log.location_fix(msg.lat, msg.lon, msg.alt or 0.0,
+                         position_covariance=[var, 0, 0, 0, var, 0, 0, 0, 4 * var],
+                         position_covariance_type=1 if msg.has_position else 0,
+                         log_time_ns=t, timestamp_ns=t)
+    for s in rec.samples:
+        if isinstance(s, ScanSample):
+            log.laser_scan(s.ranges_m, float(s.angles_rad[0]), float(s.angles_rad[-1]),
+                           frame_id="base_link", log_time_ns=t, timestamp_ns=t)
+        elif isinstance(s, MotorSample):
+            log.write(Topic.MOTOR_STATUS, "fieldnav.MotorStatus", {
+                "timestamp": to_time(t), "left_current_a": s.current_left,
+                "right_current_a": s.current_right,
+                "left_speed_rpm": _rpm(s.speed_left), "right_speed_rpm": _rpm(s.speed_right),
+            }, t)
+        elif isinstance(s, ImuSample):
+            ax, ay, az = s.accel_g
+            gx, gy, gz = s.gyro_rad_s
+            log.write(Topic.IMU, "fieldnav.ImuSample", {
+                "timestamp": to_time(t), "frame_id": "base_link",
+                "linear_acceleration_g": {"x": ax, "y": ay, "z": az},
+                "angular_velocity_rad_s": {"x": gx, "y": gy, "z": gz},
+            }, t)
+        elif isinstance(s, HeadingSample | PositionSample):
+            pass  # the pose is written by the control loop, once per tick
+
+
+def _rpm(speed_m_s: float, wheel_radius_m: float = 0.098) -> float:
+    return speed_m_s / wheel_radius_m * 60.0 / (2 * math.pi)
+
+
+def write_pose(log: TrialLogWriter, t: float, east: float, north: float, heading: float) -> None:
+    """The robot in the site frame (ENU: yaw counter-clockwise from east)."""
+    q = quaternion_from_yaw(math.pi / 2 - heading)
+    log.pose_in_frame("site", (east, north, 0.0), q, log_time_ns=ns(t), timestamp_ns=ns(t))
+    log.frame_transform("site", "base_link", (east, north, 0.0), q, log_time_ns=ns(t),
+                        timestamp_ns=ns(t))
+
+
+def write_plan(log: TrialLogWriter, trial: int, grid: Grid, plan: Plan, cost_map: str,
+               tau: float, t: float) -> None:
+    wave = plan.wave
+    times = [int(v) if v >= 0 else None for v in wave.times]  # null: did not fire
+    log.write(Topic.WAVE, "fieldnav.Wave", {
+        "trial": trial, "cost_map": cost_map, "rows": grid.rows, "cols": grid.cols,
+        "start": list(grid.cell(wave.start)), "goal": list(grid.cell(wave.goal)),
+        "goal_time": plan.goal_time, "tau": tau, "spike_times": times,
+        "eligibility": [float(e) for e in wave.eligibility(tau)],
+        "path": cell_list(grid, plan.path),
+    }, ns(t))
+    latlon = [tuple(grid.latlon[n]) for n in plan.path]
+    log.geojson(line_string_geojson(latlon, {"trial": trial, "cost_map": cost_map}),
+                topic=Topic.PATH, log_time_ns=ns(t))
+    log.geojson(points_geojson(latlon, [{"cell": f"{r},{c}", "index": k}
+                                        for k, (r, c) in enumerate(cell_list(grid, plan.path))]),
+                topic=Topic.WAYPOINTS, log_time_ns=ns(t))
+
+
+def write_weights(log: TrialLogWriter, trial: int, weights: Weights, t: float) -> None:
+    g = weights.grid
+    log.write(Topic.WEIGHTS, "fieldnav.Weights", {
+        "trial": trial, "hash": weights.content_hash(), "rows": g.rows, "cols": g.cols,
+        "edges": [[int(a), int(b)] for a, b in zip(g.edge_src, g.edge_dst, strict=True)],
+        "maps": [{"name": m, "values": [float(v) for v in weights.of(m)]} for m in weights.maps],
+    }, ns(t))
+    for m in weights.maps:
+        write_costmap(log, weights, m, t)
+
+
+def write_costmap(log: TrialLogWriter, weights: Weights, name: str, t: float) -> None:
+    """foxglove.Grid of the mean incoming weight per cell (NaN for excluded cells)."""
+    g = weights.grid
+    means = weights.incoming_means(name).reshape(g.rows, g.cols)
+    theta = math.radians(g.rotation_deg)
+    half = g.spacing_m / 2
+    # the pose is the corner of cell (0, 0): half a cell south-west of it, rotated with the grid
+    ox = -half * math.cos(theta) + half * math.sin(theta)
+    oy = -half * math.sin(theta) - half * math.cos(theta)
+    log.grid(means, cell_size=(g.spacing_m, g.spacing_m), name=name, frame_id="site",
+             position=(ox, oy, 0.0), orientation=quaternion_from_yaw(theta),
+             topic=Topic.costmap(name), log_time_ns=ns(t), timestamp_ns=ns(t))
+
+
+def write_eprop(log: TrialLogWriter, trial: int, grid: Grid, changes: list[EdgeChange],
+                mode: str, delta: float, t: float) -> None:
+    by_map: dict[str, list[dict[str, Any]]] = {}
+    src, dst = grid.edge_src, grid.edge_dst
+    for ch in changes:
+        by_map.setdefault(ch.map, []).append({
+            "source": int(src[ch.edge]), "target": int(dst[ch.edge]), "before": ch.before,
+            "after": ch.after, "eligibility": ch.trace, "cost": ch.cost,
+        })
+    for m, items in by_map.items():
+        log.write(Topic.EPROP, "fieldnav.EProp", {
+            "trial": trial, "cost_map": m, "delta": delta, "eligibility_mode": mode,
+            "changes": items,
+        }, ns(t))

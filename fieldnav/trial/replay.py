@@ -1,0 +1,489 @@
+"""Re-derive a session from its logs (``replay``) and learn again with other parameters
+(``retrain``).
+
+Per trial, from its MCAP log alone: the weights the trial started from, the planning wave and
+its eligibility (SPEC 3-4), every segment's costs from the logged sensor samples (SPEC 6) -- or,
+with ``from_raw``, from the raw device bytes decoded again -- and the E-Prop update (SPEC 5).
+Replay compares each with what the session logged and checkpointed; retrain runs the same
+chain with changed parameters.  The session writes every time as integer nanoseconds and every
+sample as an exact float, so the comparison is exact (``==``), not approximate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fieldnav.core.config import Section
+from fieldnav.trial.costs import segment_costs
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.grid import Grid
+from fieldnav.core.learning import eprop_update
+from fieldnav.log import read_trial_log
+from fieldnav.log.schemas import Topic
+from fieldnav.core.params import Parameters, parse_parameters
+from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
+from fieldnav.trial.session import SessionDir, open_session
+from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
+from fieldnav.core.weights import Weights, load_weights
+
+# what replay reads (the rest of a log -- poses, fixes, commands, maps -- it does not need)
+_REPLAY_TOPICS = frozenset({
+    Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU, Topic.SEGMENT_COST, Topic.TRIAL_START,
+    Topic.WEIGHTS, Topic.WAVE, Topic.EPROP, Topic.TRIAL_END, Topic.LOG,
+})
+_SENSOR_TOPICS = frozenset({Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU})
+_COST_DEVICES = ("motors", "lidar", "imu")  # what segment costs are computed from (not GNSS)
+
+
+@dataclass
+class Segment:
+    index: int
+    cell: tuple[int, int]
+    t_start: float
+    t_end: float
+    costs: dict[str, float]
+    missing: dict[str, str]
+
+
+@dataclass
+class TrialData:
+    """Everything replay needs from one trial's log."""
+
+    number: int
+    path: Path
+    complete: bool
+    recovered: str  # one sentence on how much of a truncated log was read
+    start_msg: dict[str, Any] | None = None
+    weights_msg: dict[str, Any] | None = None
+    wave_msg: dict[str, Any] | None = None
+    end_msg: dict[str, Any] | None = None
+    segments: list[Segment] = field(default_factory=list)
+    eprop: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    motors: list[MotorSample] = field(default_factory=list)
+    scans: list[ScanSample] = field(default_factory=list)
+    imu: list[ImuSample] = field(default_factory=list)
+    raw: list[tuple[str, int, bytes]] = field(default_factory=list)
+    events: list[tuple[int, str]] = field(default_factory=list)
+
+    @property
+    def ended_early(self) -> bool:
+        return self.end_msg is None or self.end_msg.get("status") != "completed"
+
+
+def _t(ns: int) -> float:
+    return ns / 1e9
+
+
+def _stamp(msg: dict[str, Any]) -> int:
+    ts = msg["timestamp"]
+    return int(ts["sec"]) * 1_000_000_000 + int(ts["nsec"])
+
+
+def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
+    """Read one trial log (salvaging a truncated one) into :class:`TrialData`.
+
+    With ``keep_raw`` the raw bytes of the devices the costs come from are read instead of their
+    decoded messages (which the raw bytes, decoded again, replace).
+    """
+    import base64
+
+    log = read_trial_log(path)
+    if keep_raw:
+        raw_topics = {Topic.raw(d) for d in _COST_DEVICES}
+        wanted = [t for t in log.topics
+                  if (t in _REPLAY_TOPICS and t not in _SENSOR_TOPICS) or t in raw_topics]
+    else:
+        wanted = [t for t in log.topics if t in _REPLAY_TOPICS]
+    recovered = ""
+    if not log.complete:
+        pct = 100.0 * log.bytes_read / max(log.bytes_total, 1)
+        recovered = (f"{path.name}: truncated log, recovered {log.messages_recovered} messages "
+                     f"({pct:.0f}% of {log.bytes_total} bytes): {log.reason}")
+    td = TrialData(number, path, log.complete, recovered)
+    for m in log.messages(topics=wanted):
+        topic, msg, t_ns = m.topic, m.message, m.log_time_ns
+        if topic == Topic.MOTOR_STATUS:
+            td.motors.append(MotorSample(_t(_stamp(msg)), msg["left_current_a"],
+                                         msg["right_current_a"]))
+        elif topic == Topic.LIDAR_SCAN:
+            ranges = np.asarray([np.nan if r is None else r for r in msg["ranges"]], dtype=float)
+            n = ranges.size
+            angles = np.linspace(msg["start_angle"], msg["end_angle"], n) if n > 1 else \
+                np.array([msg["start_angle"]])
+            td.scans.append(ScanSample(_t(_stamp(msg)), ranges, angles))
+        elif topic == Topic.IMU:
+            a, g = msg["linear_acceleration_g"], msg["angular_velocity_rad_s"]
+            td.imu.append(ImuSample(_t(_stamp(msg)), (a["x"], a["y"], a["z"]),
+                                    (g["x"], g["y"], g["z"])))
+        elif topic.startswith("/raw/") and keep_raw:
+            td.raw.append((msg["device"], t_ns, base64.b64decode(msg["data"])))
+        elif topic == Topic.SEGMENT_COST:
+            td.segments.append(Segment(int(msg["index"]), (msg["cell"][0], msg["cell"][1]),
+                                       _t(msg["start_time_ns"]), _t(msg["end_time_ns"]),
+                                       dict(msg["costs"]), dict(msg["missing"])))
+        elif topic == Topic.TRIAL_START:
+            td.start_msg = msg
+        elif topic == Topic.WEIGHTS:
+            td.weights_msg = msg
+        elif topic == Topic.WAVE:
+            td.wave_msg = msg
+        elif topic == Topic.EPROP:
+            td.eprop[msg["cost_map"]] = msg["changes"]
+        elif topic == Topic.TRIAL_END:
+            td.end_msg = msg
+        elif topic == Topic.LOG:
+            td.events.append((t_ns, msg["message"]))
+    if td.start_msg is None or td.weights_msg is None or td.wave_msg is None:
+        raise FieldnavError(f"{path}: holds no trial start (too little of it survived to replay)")
+    return td
+
+
+def samples_from_raw(td: TrialData, converter: Any, devices: Any) -> tuple[
+        list[MotorSample], list[ScanSample], list[ImuSample]]:
+    """Decode the logged raw device bytes again, with fresh decoders, into samples."""
+    from fieldnav.devices.lidar.cola import ColaDecoder
+    from fieldnav.devices.imu.mip import MipDecoder
+    from fieldnav.devices.motors.puma import PumaDecoder, PumaStatus
+
+    decoders: dict[str, Any] = {"imu": MipDecoder(), "lidar": ColaDecoder("auto"),
+                                "motors": PumaDecoder()}  # the _COST_DEVICES
+    motors: list[MotorSample] = []
+    scans: list[ScanSample] = []
+    imu: list[ImuSample] = []
+    left, right = devices.motors.left_device, devices.motors.right_device
+    for device, t_ns, data in td.raw:
+        t = _t(t_ns)
+        msgs = decoders[device].feed(data)
+        if device == "motors":
+            cur = {p.device: p.value for p in msgs
+                   if isinstance(p, PumaStatus) and p.item == "current"}
+            if left in cur and right in cur:
+                motors.append(MotorSample(t, float(cur[left]), float(cur[right])))
+            continue
+        for msg in msgs:
+            for s in converter.samples(device, t, msg):
+                if isinstance(s, ScanSample):
+                    scans.append(s)
+                elif isinstance(s, ImuSample):
+                    imu.append(s)
+    return motors, scans, imu
+
+
+def weights_from_msg(msg: dict[str, Any], grid: Grid, site: str) -> Weights:
+    edges = np.asarray(msg["edges"], dtype=np.int64).reshape(-1, 2)
+    if (msg["rows"], msg["cols"]) != (grid.rows, grid.cols) or not (
+        np.array_equal(edges[:, 0], grid.edge_src) and np.array_equal(edges[:, 1], grid.edge_dst)
+    ):
+        raise FieldnavError(f"the logged weights are for a {msg['rows']} x {msg['cols']} grid "
+                            f"that does not match the session's grid")
+    names = tuple(m["name"] for m in msg["maps"])
+    values = np.array([m["values"] for m in msg["maps"]], dtype=np.float64)
+    return Weights(grid, names, values, site)
+
+
+@dataclass
+class TrialCheck:
+    trial: int
+    costs_ok: bool = True
+    wave_ok: bool = True
+    weights_ok: bool = True
+    notes: list[str] = field(default_factory=list)
+    mismatches: list[str] = field(default_factory=list)
+    ended_early: bool = False
+    path: list[tuple[int, int]] = field(default_factory=list)
+    segment_costs: list[dict[str, float]] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+
+    @property
+    def verified(self) -> bool:
+        return not self.mismatches
+
+    def mismatch(self, text: str) -> None:
+        self.mismatches.append(text)
+
+
+def _first_diff(a: list[Any], b: list[Any]) -> str:
+    for k, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            return f"index {k}: logged {x!r}, recomputed {y!r}"
+    return f"lengths differ: logged {len(a)}, recomputed {len(b)}"
+
+
+def session_logs(session: SessionDir) -> list[tuple[int, Path]]:
+    found: dict[int, Path] = {}
+    for p in session.path.iterdir():
+        name = p.name
+        if name.startswith("trial-") and (name.endswith(".mcap") or name.endswith(".mcap.partial")):
+            n = int(name[6:].split(".")[0])
+            if n not in found or name.endswith(".mcap"):
+                found[n] = p
+    return sorted(found.items())
+
+
+@dataclass
+class Chain:
+    """A session's trials as replay and retrain walk them."""
+
+    session: SessionDir
+    grid: Grid
+    site: str
+    params: Parameters
+    logs: list[tuple[int, Path]]
+
+
+def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
+    """A session directory (every trial) or explicit logs (their session is their directory)."""
+    session_dir = source if source.is_dir() else source.parent
+    session = open_session(session_dir)
+    chain_logs = session_logs(session)
+    if logs:
+        wanted = {p.resolve() for p in logs}
+        chain_logs = [(n, p) for n, p in chain_logs if p.resolve() in wanted]
+        if not chain_logs:
+            raise FieldnavError(f"{logs[0]}: is not a trial log of {session_dir}")
+    if not chain_logs:
+        raise FieldnavError(f"{session_dir}: holds no trial logs")
+    numbers = [n for n, _ in chain_logs]
+    if not logs and numbers != list(range(1, len(numbers) + 1)):
+        missing = sorted(set(range(1, max(numbers) + 1)) - set(numbers))
+        raise FieldnavError(f"{session_dir}: the log of trial {missing[0]} is missing from the chain")
+    ckpts = session.completed()
+    if not ckpts:
+        raise FieldnavError(f"{session_dir}: holds no checkpoint, so its grid is unknown")
+    grid = load_weights(session.checkpoint(ckpts[0])).grid
+    params = parse_parameters(Section(session.meta["parameters"], str(session_dir / "session.yaml"),
+                                      "parameters."))
+    return Chain(session, grid, str(session.meta["site"]), params, chain_logs)
+
+
+def _trial_params(td: TrialData, source: str) -> Parameters:
+    assert td.start_msg is not None
+    return parse_parameters(Section(td.start_msg["parameters"], source, "parameters."))
+
+
+def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
+           workers: int | None = None) -> Iterator[TrialCheck]:
+    """Verify each trial of a session; yields one :class:`TrialCheck` per trial, in order.
+
+    Trials are independent given the files (each one's start weights are checked against the
+    previous checkpoint), so long sessions are checked on every core.
+    """
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    chain = open_chain(source, logs)
+    jobs = [(chain, n, path, from_raw) for n, path in chain.logs]
+    count = workers if workers is not None else min(os.cpu_count() or 1, 4)
+    if count <= 1 or len(jobs) < 8:
+        for job in jobs:
+            yield check_trial(*job)
+        return
+    with ProcessPoolExecutor(max_workers=count) as pool:
+        yield from pool.map(_check_job, jobs, chunksize=4)
+
+
+def _check_job(job: tuple[Chain, int, Path, bool]) -> TrialCheck:
+    return check_trial(*job)
+
+
+def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
+    """Re-derive one trial from its log and compare it with what the session recorded."""
+    g = chain.grid
+    session = chain.session
+    converter = devices = None
+    if from_raw:
+        converter, devices = _raw_tools(chain)
+    td = read_trial(path, n, keep_raw=from_raw)
+    assert td.start_msg is not None and td.weights_msg is not None and td.wave_msg is not None
+    chk = TrialCheck(n, ended_early=td.ended_early)
+    if td.recovered:
+        chk.notes.append(td.recovered + "; treated as ended early")
+        chk.ended_early = True
+    if td.start_msg.get("trial") != n:
+        chk.mismatch(f"trial {n}: its log says it is trial {td.start_msg.get('trial')}")
+    if td.start_msg.get("session") != session.path.name:
+        chk.mismatch(f"trial {n}: {path.name} was logged by session "
+                     f"{td.start_msg.get('session')!r}, not {session.path.name!r}")
+    params = _trial_params(td, str(path))
+    start_w = weights_from_msg(td.weights_msg, g, chain.site)
+    if start_w.content_hash() != td.start_msg["weights_hash"]:
+        chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
+    # the chain: the start weights are the previous checkpoint (or the initial weights)
+    if n > 1 and session.checkpoint(n - 1).exists():
+        prev = load_weights(session.checkpoint(n - 1))
+        if not np.array_equal(prev.values, start_w.values):
+            chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
+    elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
+        chk.mismatch("trial 1: did not start from the initial weights")
+    # the wave
+    cost_map = td.start_msg["cost_map"]
+    start = g.index(*td.start_msg["start"])
+    goal = g.index(*td.start_msg["goal"])
+    route = plan(g, start_w.of(cost_map), start, goal)
+    wave = td.wave_msg
+    times = [int(v) if v >= 0 else None for v in route.wave.times]
+    elig = [float(v) for v in route.wave.eligibility(params.learning.tau)]
+    if wave["spike_times"] != times:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: spike times differ at {_first_diff(wave['spike_times'], times)}")
+    if wave["eligibility"] != elig:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: eligibility differs at {_first_diff(wave['eligibility'], elig)}")
+    cells = [list(g.cell(c)) for c in route.path]
+    if wave["path"] != cells:
+        chk.wave_ok = False
+        chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
+    # the segments
+    if from_raw:
+        motors, scans, imu = samples_from_raw(td, converter, devices)
+    else:
+        motors, scans, imu = td.motors, td.scans, td.imu
+    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
+    reached = [start]
+    for seg in td.segments:
+        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
+                          params.costs)
+        chk.segment_costs.append(dict(c.costs))
+        for m in params.costs.maps:
+            logged = seg.costs.get(m)
+            if logged != c.cost(m):
+                chk.costs_ok = False
+                chk.mismatch(f"trial {n} segment {seg.index + 1} {seg.cell}: {m} cost "
+                             f"logged {logged!r}, recomputed {c.cost(m)!r}")
+            observed[m].append(c.cost(m))
+        reached.append(g.index(*seg.cell))
+    chk.path = [g.cell(c) for c in reached]
+    chk.events = [text for _, text in td.events]
+    # E-Prop and the checkpoint
+    new, _changes = eprop_update(start_w, reached, observed,
+                                 route.wave.eligibility(params.learning.tau), params.learning)
+    ckpt = session.checkpoint(n)
+    if ckpt.exists() and not td.recovered:
+        saved = load_weights(ckpt)
+        if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
+            chk.weights_ok = False
+            diff = np.argwhere(saved.values != new.values)
+            where = ""
+            if diff.size:
+                m_i, e = diff[0]
+                where = (f": {saved.maps[m_i]} edge {g.cell(int(g.edge_src[e]))}->"
+                         f"{g.cell(int(g.edge_dst[e]))} checkpoint {saved.values[m_i, e]!r}, "
+                         f"recomputed {new.values[m_i, e]!r}")
+            chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
+    elif not td.recovered and not ckpt.exists():
+        chk.notes.append(f"trial {n}: has no checkpoint (it did not complete)")
+    return chk
+
+
+
+
+def _raw_tools(chain: Chain) -> tuple[Any, Any]:
+    """A sample converter and device settings as the session used them."""
+    from fieldnav.rig.robot import SampleConverter, parse_devices
+
+    meta = chain.session.meta
+    devices_raw = meta.get("devices")
+    if not isinstance(devices_raw, dict):
+        raise FieldnavError(f"{chain.session.path}/session.yaml: records no devices section, "
+                            "so raw bytes cannot be decoded again")
+    devices = parse_devices(devices_raw, str(chain.session.path / "session.yaml"))
+    site_meta = meta.get("datum") or [chain.grid.datum[0], chain.grid.datum[1]]
+    converter = SampleConverter((float(site_meta[0]), float(site_meta[1])),
+                                float(meta.get("heading_offset_deg", 0.0)), devices.lidar)
+    return converter, devices
+
+
+# ------------------------------------------------------------------------------------ retrain
+RETRAIN_KEYS = (
+    "learning.rate", "learning.tau", "learning.eligibility", "learning.initial_weight",
+    "costs.current.scale", "costs.obstacle.max_range", "costs.obstacle.min_range",
+    "costs.obstacle.fov_deg", "costs.obstacle.min_consecutive", "costs.roughness.scale",
+    "costs.maps",
+)
+
+
+@dataclass
+class RetrainResult:
+    weights: Weights
+    trials: int
+    changed: dict[str, Any]
+
+
+def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> RetrainResult:
+    """Learn the session again with changed parameters.
+
+    The driven paths and segment boundaries are what they were.  Each trial's eligibility is
+    recomputed from its *logged* spike times with the new ``tau`` (read at the logged goal time:
+    ``e_i = (1 - 1/tau) ** (t_goal - t_i)``), each segment's costs from the logged samples with
+    the new cost parameters (maps may be added, e.g. ``roughness`` from the IMU), and E-Prop
+    runs over all trials in order from the new initial weights.
+    """
+    for key in overrides:
+        if key not in RETRAIN_KEYS:
+            raise FieldnavError(f"--set: {key!r} cannot be changed by retrain "
+                                f"(choose from {', '.join(RETRAIN_KEYS)})")
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    chain = open_chain(source)
+    g = chain.grid
+    params = chain.params.with_overrides(overrides)
+    jobs = [(chain, params, n, path, from_raw) for n, path in chain.logs]
+    # what each trial observed does not depend on the weights: derive it on every core, then
+    # learn in trial order
+    if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
+        with ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, 4)) as pool:
+            observations = list(pool.map(_observe_job, jobs, chunksize=4))
+    else:
+        observations = [_observe_job(job) for job in jobs]
+    weights = Weights.uniform(g, params.costs.maps, params.learning.initial_weight, chain.site)
+    done = 0
+    for reached, observed, eligibility in observations:
+        weights, _ = eprop_update(weights, reached, observed, eligibility, params.learning)
+        done += 1
+    weights.provenance = {"source": "retrain", "session": chain.session.path.name,
+                          "trial": done, "overrides": {k: _plain(v) for k, v in overrides.items()},
+                          "parameters": params.flat()}
+    return RetrainResult(weights, done, {k: _plain(v) for k, v in overrides.items()})
+
+
+def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
+        list[int], dict[str, list[float | None]], np.ndarray]:
+    """One trial as retrain sees it: the reached cells, each map's segment costs recomputed
+    with the new parameters, and the eligibility from the logged spike times with the new tau."""
+    chain, params, n, path, from_raw = job
+    g = chain.grid
+    td = read_trial(path, n, keep_raw=from_raw)
+    assert td.wave_msg is not None and td.start_msg is not None
+    times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
+                       dtype=np.int64)
+    eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
+    if from_raw:
+        converter, devices = _raw_tools(chain)
+        motors, scans, imu = samples_from_raw(td, converter, devices)
+    else:
+        motors, scans, imu = td.motors, td.scans, td.imu
+    reached = [g.index(*td.start_msg["start"])]
+    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
+    for seg in td.segments:
+        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
+                          params.costs)
+        for m in params.costs.maps:
+            observed[m].append(c.cost(m))
+        reached.append(g.index(*seg.cell))
+    return reached, observed, eligibility
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return list(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    return v
+
