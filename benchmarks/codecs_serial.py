@@ -21,8 +21,8 @@ from pathlib import Path
 
 from pynmeagps import NMEAReader
 
-from fieldnav.devices.imu.mip import MipDecoder
 from fieldnav.devices.gnss.nmea import NmeaDecoder
+from fieldnav.devices.imu.mip import MipDecoder
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 

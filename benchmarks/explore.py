@@ -22,11 +22,11 @@ from typing import Any
 from fieldnav import explore as explore_mod
 from fieldnav import triallog
 from fieldnav.app.display import render
-from fieldnav.trial.explore import LiveStatus, explore
-from fieldnav.log import TrialLogWriter
-from fieldnav.sim.harness import SimRig
 from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights
+from fieldnav.log import TrialLogWriter
+from fieldnav.sim.harness import SimRig
+from fieldnav.trial.explore import LiveStatus, explore
 
 ROOT = Path(__file__).resolve().parent.parent
 

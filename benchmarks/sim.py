@@ -26,12 +26,12 @@ from typing import Any
 
 import numpy as np
 
+from fieldnav.core.site import Site, load_site
 from fieldnav.sim.emulators.base import WorldSnapshot
 from fieldnav.sim.physics import JackalModel
 from fieldnav.sim.runtime import SimRuntime, rng_for, world_of
 from fieldnav.sim.sensors import Datum, GnssErrorModel, ImuModel, LidarModel
 from fieldnav.sim.world import World
-from fieldnav.core.site import Site, load_site
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from fieldnav.core.site import load_site
 from fieldnav.sim import affinity
 from fieldnav.sim.runtime import SimRuntime
-from fieldnav.core.site import load_site
 
 ROOT = Path(__file__).resolve().parent.parent
 

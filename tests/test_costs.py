@@ -12,14 +12,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fieldnav.core.params import CostParams, ObstacleCostParams
+from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
 from fieldnav.trial.costs import (
     SegmentMeter,
     motor_value,
     obstacle_in_scan,
     segment_costs,
 )
-from fieldnav.core.params import CostParams, ObstacleCostParams
-from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
 
 ALL = ("current", "obstacle", "roughness")
 P = CostParams(maps=ALL)

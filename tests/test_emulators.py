@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 
 from fieldnav.core.config import Section
-from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, telegram
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.geo import to_local
+from fieldnav.core.site import Site, load_site
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
+from fieldnav.devices.gnss.nmea import Fix
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
-from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.imu.mip import (
     FIELDS,
     SET_FILTER,
@@ -24,15 +26,13 @@ from fieldnav.devices.imu.mip import (
     MipDecoder,
     encode_packet,
 )
+from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, telegram
+from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver, MotorStatus
-from fieldnav.devices.gnss.nmea import Fix
-from fieldnav.core.errors import FieldnavError
-from fieldnav.core.geo import to_local
 from fieldnav.sim.emulators.imu import ImuEmulator
 from fieldnav.sim.runtime import SimRuntime, world_of
 from fieldnav.sim.sensors import ImuModel
 from fieldnav.sim.world import World
-from fieldnav.core.site import Site, load_site
 from tests.conftest import SITES
 from tests.helpers import Received
 

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fieldnav.trial.explore import explore
-from fieldnav.log import read_trial_log, validate_message
 from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights
+from fieldnav.log import read_trial_log, validate_message
+from fieldnav.trial.explore import explore
 
 from .conftest import ROOT, SITES, run_cli
 

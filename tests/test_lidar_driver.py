@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.lidar.cola import ColaDecoder, Framing, Reply, Scan, encode
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
-from fieldnav.core.errors import FieldnavError
 from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)

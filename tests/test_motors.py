@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.motors.driver import (
     DbcDecoder,
     MotorsConfig,
@@ -32,7 +33,6 @@ from fieldnav.devices.motors.puma import (
     PumaStatus,
     status_frame,
 )
-from fieldnav.core.errors import FieldnavError
 from tests.helpers import Received, wait_until
 
 pytestmark = pytest.mark.timeout(60)

@@ -10,6 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fieldnav.core.params import NavigationParams, ObstacleCostParams
+from fieldnav.rig.state import (
+    HeadingSample,
+    MotorSample,
+    PositionSample,
+    RobotState,
+    ScanSample,
+    wrap_pi,
+)
 from fieldnav.trial.navigator import (
     Aborted,
     Arrived,
@@ -25,15 +34,6 @@ from fieldnav.trial.navigator import (
     UserPaused,
     UserResumed,
     WaypointTimeout,
-)
-from fieldnav.core.params import NavigationParams, ObstacleCostParams
-from fieldnav.rig.state import (
-    HeadingSample,
-    MotorSample,
-    PositionSample,
-    RobotState,
-    ScanSample,
-    wrap_pi,
 )
 
 NAV = NavigationParams()

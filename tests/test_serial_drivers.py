@@ -16,7 +16,9 @@ import pytest
 
 from fieldnav.clock import MonotonicClock
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.gnss.driver import DEFAULT_SETUP, GnssConfig, GnssDriver
+from fieldnav.devices.gnss.nmea import BestPos, Fix, encode_gga, encode_rmc
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
 from fieldnav.devices.imu.mip import (
     MipCommand,
@@ -26,8 +28,6 @@ from fieldnav.devices.imu.mip import (
     encode_ack,
     encode_data,
 )
-from fieldnav.devices.gnss.nmea import BestPos, Fix, encode_gga, encode_rmc
-from fieldnav.core.errors import FieldnavError
 from tests.helpers import GUARD_S, Received, wait_until
 
 FIXTURES = Path(__file__).parent.parent / "fixtures"

@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fieldnav.devices.lidar.cola import Scan
-from fieldnav.devices.imu.mip import SET_IMU, MipData
-from fieldnav.devices.motors.driver import MotorStatus
 from fieldnav.devices.gnss.nmea import Fix
+from fieldnav.devices.imu.mip import SET_IMU, MipData
+from fieldnav.devices.lidar.cola import Scan
+from fieldnav.devices.motors.driver import MotorStatus
 from fieldnav.sim.clock import SimStallError
 from fieldnav.sim.runtime import rng_for
 from tests.test_emulators import Recorder, aldrich, sim

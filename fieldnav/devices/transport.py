@@ -20,8 +20,8 @@ from typing import Any, Protocol
 import serial
 
 from fieldnav.clock import Clock
-from fieldnav.devices.base import CodecStats, DeviceHealth
 from fieldnav.core.errors import FieldnavError
+from fieldnav.devices.base import CodecStats, DeviceHealth
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 """``on_message(device_name, timestamp, message, raw_bytes)``, called on the reader thread."""

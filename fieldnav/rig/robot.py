@@ -21,13 +21,13 @@ import numpy as np
 
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.geo import to_local
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
-from fieldnav.core.errors import FieldnavError
-from fieldnav.core.geo import to_local
 from fieldnav.rig.state import (
     HeadingSample,
     ImuSample,

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from fieldnav.clock import Clock
+from fieldnav.core.site import Site
 from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.sim.runtime import SimRuntime, world_of
-from fieldnav.core.site import Site
 
 SETTLE_S = 1.0  # simulated seconds between trials: every trial starts on a whole second
 

@@ -32,11 +32,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.site import Site
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
-from fieldnav.core.errors import FieldnavError
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock, SimStallError
 from fieldnav.sim.emulators.base import WorldSnapshot, attach_lidar, attach_serial
@@ -47,7 +48,6 @@ from fieldnav.sim.emulators.motors import MotorsEmulator
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
 from fieldnav.sim.sensors import Datum, LidarParams
 from fieldnav.sim.world import World, parse_world
-from fieldnav.core.site import Site
 
 if TYPE_CHECKING:
     from types import FrameType

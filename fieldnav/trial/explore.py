@@ -23,26 +23,18 @@ import numpy as np
 from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
-from fieldnav.trial.costs import SegmentCosts, segment_costs
-from fieldnav.devices.base import DeviceHealth
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.learning import eprop_update
 from fieldnav.core.levy import levy_destination
-from fieldnav.log import TrialLogWriter
-from fieldnav.log.schemas import Topic
-from fieldnav.trial.navigator import (
-    Arrived,
-    Navigator,
-    NavStatus,
-    SegmentStarted,
-    WaypointTimeout,
-)
 from fieldnav.core.params import parse_parameters
 from fieldnav.core.planner import Plan, plan
-from fieldnav.rig.robot import DevicesConfig, Record, Robot
-from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
 from fieldnav.core.site import Site
+from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
+from fieldnav.devices.base import DeviceHealth
+from fieldnav.log import TrialLogWriter
+from fieldnav.log.schemas import Topic
+from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.rig.state import (
     HeadingSample,
     ImuSample,
@@ -50,6 +42,14 @@ from fieldnav.rig.state import (
     PositionSample,
     RobotState,
     ScanSample,
+)
+from fieldnav.trial.costs import SegmentCosts, segment_costs
+from fieldnav.trial.navigator import (
+    Arrived,
+    Navigator,
+    NavStatus,
+    SegmentStarted,
+    WaypointTimeout,
 )
 from fieldnav.trial.record import (
     cell_list,
@@ -61,7 +61,7 @@ from fieldnav.trial.record import (
     write_record,
     write_weights,
 )
-from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
+from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
 
 log = logging.getLogger("fieldnav.trial.explore")
 

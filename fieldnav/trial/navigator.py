@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import ClassVar
 
-from fieldnav.trial.costs import ObstacleHit, obstacle_in_scan
 from fieldnav.core.params import NavigationParams, ObstacleCostParams
 from fieldnav.rig.state import DriveCommand, RobotState, ScanSample, wrap_pi
+from fieldnav.trial.costs import ObstacleHit, obstacle_in_scan
 
 
 class Mode(StrEnum):

@@ -8,13 +8,13 @@ from typing import Any
 
 from fieldnav.core.grid import Grid
 from fieldnav.core.learning import EdgeChange
+from fieldnav.core.planner import Plan
+from fieldnav.core.weights import Weights
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.log.writer import line_string_geojson, points_geojson, quaternion_from_yaw, to_time
-from fieldnav.core.planner import Plan
 from fieldnav.rig.robot import Record
 from fieldnav.rig.state import HeadingSample, ImuSample, MotorSample, PositionSample, ScanSample
-from fieldnav.core.weights import Weights
 
 
 def ns(t: float) -> int:

@@ -20,17 +20,17 @@ from typing import Any
 import numpy as np
 
 from fieldnav.core.config import Section
-from fieldnav.trial.costs import segment_costs
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.learning import eprop_update
-from fieldnav.log import read_trial_log
-from fieldnav.log.schemas import Topic
 from fieldnav.core.params import Parameters, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
-from fieldnav.trial.session import SessionDir, open_session
-from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
 from fieldnav.core.weights import Weights, load_weights
+from fieldnav.log import read_trial_log
+from fieldnav.log.schemas import Topic
+from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
+from fieldnav.trial.costs import segment_costs
+from fieldnav.trial.session import SessionDir, open_session
 
 # what replay reads (the rest of a log -- poses, fixes, commands, maps -- it does not need)
 _REPLAY_TOPICS = frozenset({
@@ -147,8 +147,8 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
 def samples_from_raw(td: TrialData, converter: Any, devices: Any) -> tuple[
         list[MotorSample], list[ScanSample], list[ImuSample]]:
     """Decode the logged raw device bytes again, with fresh decoders, into samples."""
-    from fieldnav.devices.lidar.cola import ColaDecoder
     from fieldnav.devices.imu.mip import MipDecoder
+    from fieldnav.devices.lidar.cola import ColaDecoder
     from fieldnav.devices.motors.puma import PumaDecoder, PumaStatus
 
     decoders: dict[str, Any] = {"imu": MipDecoder(), "lidar": ColaDecoder("auto"),

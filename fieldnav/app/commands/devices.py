@@ -143,9 +143,9 @@ def doctor(
     from rich.table import Table
 
     from fieldnav.clock import MonotonicClock
+    from fieldnav.core.site import load_site
     from fieldnav.rig.doctor import FAIL, check_devices
     from fieldnav.rig.robot import site_devices
-    from fieldnav.core.site import load_site
 
     if not (math.isfinite(seconds) and 0.2 <= seconds <= 600):
         raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")

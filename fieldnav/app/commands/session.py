@@ -31,8 +31,8 @@ def explore_cmd(
     Example: fieldnav explore sites/aldrich-park.yaml --sim --trials 20 --seed 1
     """
     from fieldnav.app.display import KeyReader, render
-    from fieldnav.trial.explore import Controls, LiveStatus, explore
     from fieldnav.core.site import load_site
+    from fieldnav.trial.explore import Controls, LiveStatus, explore
 
     if trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {trials}")
@@ -47,8 +47,8 @@ def explore_cmd(
         def rig_factory(s: int) -> Any:
             return SimRig(site, s)
     else:
-        from fieldnav.trial.explore import HardwareRig
         from fieldnav.rig.robot import site_devices
+        from fieldnav.trial.explore import HardwareRig
 
         devices = site_devices(site.devices, site.source)
 
@@ -159,8 +159,8 @@ def retrain_cmd(
     """
     import yaml
 
-    from fieldnav.trial.replay import retrain
     from fieldnav.core.weights import save_weights
+    from fieldnav.trial.replay import retrain
 
     overrides: dict[str, Any] = {}
     for item in set_ or []:

@@ -16,6 +16,7 @@ from typing import Any
 
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.framing import StreamStats
 from fieldnav.devices.imu.mip import (
@@ -35,7 +36,6 @@ from fieldnav.devices.imu.mip import (
     command_name,
 )
 from fieldnav.devices.transport import OnMessage, SerialPort, SerialReader
-from fieldnav.core.errors import FieldnavError
 
 IMU_FIELDS = (0x04, 0x05, 0x06, 0x0C, 0xD5)  # accel, gyro, mag, Euler, reference time
 FILTER_FIELDS = (0x05, 0x10, 0xD5)  # Euler + valid, filter status, reference time

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from fieldnav.clock import Clock, MonotonicClock
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.lidar.cola import (
     LOGIN_PASSWORD_AUTHORIZED_CLIENT,
@@ -34,7 +35,6 @@ from fieldnav.devices.lidar.cola import (
     Reply,
     encode,
 )
-from fieldnav.core.errors import FieldnavError
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 _ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}

@@ -26,6 +26,7 @@ import cantools
 
 from fieldnav.clock import Clock, MonotonicClock
 from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import CodecStats, DeviceHealth
 from fieldnav.devices.motors.puma import (
     CanFrame,
@@ -36,7 +37,6 @@ from fieldnav.devices.motors.puma import (
     pack_frames,
     request_frame,
 )
-from fieldnav.core.errors import FieldnavError
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 SPEED_UNITS = ("rpm", "rad_s", "m_s")
