@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fieldnav import explore as explore_mod
-from fieldnav import triallog
+from fieldnav.trial import explore as explore_mod
+from fieldnav.trial import record as triallog
 from fieldnav.app.display import render
 from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights

@@ -166,7 +166,7 @@ def write_raster(g: Grid, p: Any, tau: float, out: Path, title: str) -> None:
                   for n in fired]
         atomic_write_text(out, "\n".join(lines) + "\n")
         return
-    from fieldnav import figures  # selects the Agg backend before pyplot loads
+    from fieldnav.app import figures  # selects the Agg backend before pyplot loads
 
     plt = figures.pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -283,7 +283,7 @@ def analysis_table(label: str, summary: dict[str, Any]) -> Table:
 def write_analysis_outputs(
     weights: Weights, label: str, results: dict[str, Any], summary: dict[str, Any], out: Path
 ) -> None:
-    from fieldnav import figures
+    from fieldnav.app import figures
 
     out.mkdir(parents=True, exist_ok=True)
     maps = list(results)
