@@ -19,13 +19,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fieldnav.trial import explore as explore_mod
-from fieldnav.trial import record as triallog
 from fieldnav.app.display import render
 from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights
 from fieldnav.log import TrialLogWriter
 from fieldnav.sim.harness import SimRig
+from fieldnav.trial import explore as explore_mod
+from fieldnav.trial import record as triallog
 from fieldnav.trial.explore import LiveStatus, explore
 
 ROOT = Path(__file__).resolve().parent.parent
