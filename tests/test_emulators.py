@@ -65,8 +65,8 @@ def section(rt: SimRuntime, name: str) -> Section:
 def test_gnss_fixes_match_the_simulated_pose() -> None:
     rec = Recorder()
     with sim(start=(3.0, 4.0, 0.0)) as rt:
-        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock)
-        rt.attach(drv)
+        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock,
+                         observer=rt.observer("gnss"))
         drv.connect()
         rt.run_for(3.0)
         drv.close()
@@ -86,8 +86,8 @@ def test_gnss_fixes_match_the_simulated_pose() -> None:
 def test_gnss_faults_no_fix_silence_and_garbage() -> None:
     rec = Recorder()
     with sim() as rt:
-        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock)
-        rt.attach(drv)
+        drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock,
+                         observer=rt.observer("gnss"))
         drv.connect()
         rt.run_for(1.0)
         rt.gnss_lose_fix(1.0)
@@ -113,8 +113,8 @@ def test_imu_handshake_then_100_hz_streams() -> None:
     rec = Recorder()
     site, _ = aldrich()
     with sim(start=(0.0, 0.0, 90.0)) as rt:
-        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock)
-        rt.attach(drv)
+        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock,
+                        observer=rt.observer("imu"))
         drv.connect()
         assert rt.imu.commands == ["set_idle", "imu_message_format", "filter_message_format",
                                    "enable_stream", "enable_stream", "resume"]
@@ -142,8 +142,8 @@ def test_imu_handshake_then_100_hz_streams() -> None:
 def test_imu_nacks_unknown_commands_and_stops_when_idle() -> None:
     rec = Recorder()
     with sim() as rt:
-        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock)
-        rt.attach(drv)
+        drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock,
+                        observer=rt.observer("imu"))
         drv.connect()
         with pytest.raises(FieldnavError, match="code 1"):
             drv.command(encode_packet(0x0C, [(0x55, b"")]))
@@ -170,8 +170,7 @@ def test_lidar_startup_then_50_hz_scans_see_the_tree(cola: str) -> None:
     with sim(start=(6.4, 3.0, 0.0), devices=devices) as rt:
         cfg = LidarConfig.from_section(section(rt, "lidar"))
         assert cfg.cola == cola
-        drv = LidarDriver(cfg, rec, rt.clock)
-        rt.attach(drv)
+        drv = LidarDriver(cfg, rec, rt.clock, observer=rt.observer("lidar"))
         drv.start()
         assert drv.scan_config is not None and drv.scan_config.params["frequency_hz"] == 50.0
         t0 = rt.now()
@@ -264,8 +263,7 @@ def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:
     with sim() as rt:
         driver = GnssDriver(GnssConfig(port=rt.gnss.path, setup=("unlogall",
                                                                  "log com1 gpgga ontime 0.5")),
-                            rec, clock=rt.clock)
-        rt.attach(driver)
+                            rec, clock=rt.clock, observer=rt.observer("gnss"))
         with driver:
             rt.run_for(3.0)
             first = rec.of(Fix)

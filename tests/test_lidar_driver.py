@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fieldnav.clock import PolledClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.lidar.cola import ColaDecoder, Framing, Reply, Scan, encode
@@ -139,7 +140,7 @@ class FakeLms111:
             conn.close()
 
 
-class CountingClock:
+class CountingClock(PolledClock):
     """An injected clock: 1000 s + real elapsed time, so timestamps are provably from it."""
 
     def __init__(self) -> None:
@@ -290,7 +291,7 @@ def test_sensor_error_reply_names_the_request(framing: Framing) -> None:
         server.close()
 
 
-class SimClock:
+class SimClock(PolledClock):
     """Simulated time: only sleep() advances it (as in the simulator)."""
 
     def __init__(self) -> None:

@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from fieldnav.clock import PolledClock
 from fieldnav.core.errors import FieldnavError
 from fieldnav.log import (
     FIELDNAV_SCHEMAS,
@@ -44,7 +45,7 @@ REPO = Path(__file__).resolve().parent.parent
 S = 1_000_000_000
 
 
-class FakeClock:
+class FakeClock(PolledClock):
     """Simulated time: moves only when the test says so."""
 
     def __init__(self, t: float = 0.0) -> None:

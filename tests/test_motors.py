@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fieldnav.clock import PolledClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.motors.driver import (
@@ -86,7 +87,7 @@ class PumaNode:
         self.bus.shutdown()
 
 
-class OffsetClock:
+class OffsetClock(PolledClock):
     def now(self) -> float:
         return 5000.0 + time.monotonic()
 

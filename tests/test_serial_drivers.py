@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fieldnav.clock import MonotonicClock
+from fieldnav.clock import MonotonicClock, PolledClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.gnss.driver import DEFAULT_SETUP, GnssConfig, GnssDriver
@@ -81,7 +81,7 @@ def pty_pair() -> Iterator[Pty]:
     p.close()
 
 
-class ManualClock:
+class ManualClock(PolledClock):
     """Time set by the test; ``sleep`` advances it without waiting (simulated time)."""
 
     def __init__(self, t: float = 1000.0) -> None:

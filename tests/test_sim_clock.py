@@ -108,53 +108,93 @@ def test_no_advance_while_a_participant_is_busy() -> None:
     assert clock.now() == pytest.approx(0.2)
 
 
-def test_a_thread_joining_a_sleeper_does_not_block_time() -> None:
-    """close() of a driver joins its poll thread, which needs time to move to see the stop."""
+def test_a_stop_event_wakes_its_sleeper_at_once_without_time_moving() -> None:
+    """close() of a driver sets its stop event and joins its poll thread: no time must pass."""
     clock = SimClock()
     clock.register()  # this thread is a participant, like the one that builds the drivers
-    stop = threading.Event()
+    stop = clock.event()
+    woke_at: list[float] = []
 
     def poll() -> None:
-        while not stop.is_set():
-            clock.sleep(0.02)
+        while not stop.wait(0.02):
+            pass
+        woke_at.append(clock.now())
 
     t = threading.Thread(target=poll)
     t.start()
-    runner = threading.Thread(target=drive, args=(clock, 100.0))
+    while clock.sleeping == 0:
+        time.sleep(0.001)
     stop.set()
-    runner.start()
-    t.join(5.0)  # the joined thread wakes because the joiner counts as idle
+    t.join(5.0)
     assert not t.is_alive()
+    assert woke_at == [0.0] and clock.now() == 0.0
+    assert stop.wait(1.0)  # set: returns at once, no sleep
+    clock.close()
+
+
+def test_a_stop_event_wait_times_out_in_simulated_time() -> None:
+    clock = SimClock()
+    stop = clock.event()
+    result: list[tuple[bool, float]] = []
+    t = threading.Thread(target=lambda: result.append((stop.wait(0.25), clock.now())))
+    t.start()
+    runner = threading.Thread(target=drive, args=(clock, 1.0))
+    runner.start()
+    t.join(5.0)
     clock.close()
     runner.join(5.0)
-    assert not runner.is_alive()
+    assert result == [(False, pytest.approx(0.25))]
 
 
-def test_after_the_join_the_joiner_is_in_lockstep_again() -> None:
+def test_io_wait_lets_time_move_and_the_thread_is_busy_after() -> None:
     clock = SimClock()
     clock.register()
-    stop_poll, stop_tick = threading.Event(), threading.Event()
+    release_io = threading.Event()
+    seen: list[float] = []
 
-    def loop(stop: threading.Event, period: float) -> None:
-        while not stop.is_set():
-            clock.sleep(period)
+    def reader() -> None:
+        clock.sleep(0.01)  # a participant from now on
+        with clock.io_wait():
+            release_io.wait(5.0)  # "blocked in recv"
+        seen.append(clock.now())
+        clock.sleep(0.01)
 
-    poll = threading.Thread(target=loop, args=(stop_poll, 0.02))
-    ticker = threading.Thread(target=loop, args=(stop_tick, 0.01))
-    poll.start()
-    ticker.start()
-    runner = threading.Thread(target=drive, args=(clock, 1000.0))
+    def ticker() -> None:
+        for _ in range(5):
+            clock.sleep(0.1)
+
+    t = threading.Thread(target=reader)
+    t.start()
+    tick = threading.Thread(target=ticker)
+    tick.start()
+    clock.release()
+    runner = threading.Thread(target=drive, args=(clock, 0.5))
     runner.start()
-    stop_poll.set()
-    poll.join(5.0)
-    assert not poll.is_alive()
-    t_after = clock.now()
-    time.sleep(0.05)  # wall time: the ticker would make simulated time run if it could
-    assert clock.now() == t_after
-    stop_tick.set()
+    runner.join(5.0)  # time reached 0.5 while the reader waited on I/O
+    tick.join(5.0)
+    assert clock.now() == pytest.approx(0.5)
+    release_io.set()
+    t.join(5.0)
     clock.close()
-    ticker.join(5.0)
+    assert seen == [pytest.approx(0.5)]
+
+
+def test_poll_io_times_out_on_the_clock_and_answers_at_once() -> None:
+    clock = SimClock()
+    out: list[tuple[object, float]] = []
+
+    def worker() -> None:
+        out.append((clock.poll_io(lambda block_s: None, 0.02), clock.now()))
+        out.append((clock.poll_io(lambda block_s: "reply", 0.02), clock.now()))
+
+    t = threading.Thread(target=worker)
+    t.start()
+    runner = threading.Thread(target=drive, args=(clock, 1.0))
+    runner.start()
+    t.join(5.0)
+    clock.close()
     runner.join(5.0)
+    assert out == [(None, pytest.approx(0.02)), ("reply", pytest.approx(0.02))]
 
 
 def test_close_wakes_sleepers_and_later_sleeps_return() -> None:

@@ -1,8 +1,14 @@
-"""The serial transport both serial drivers share: a thin pyserial wrapper and its reader thread.
+"""The transport seam: what every driver's bytes pass through, and who may watch them.
 
-A driver owns only this: open the port (one clear error naming the device and the setting to fix
-when it cannot), write, and a thread that reads with a timeout, feeds the codec, stamps every
-message with the injected clock and keeps the device's health.
+:class:`TransportObserver` is the one place a stand-in for the hardware (the simulator) joins a
+driver: the driver reports what it writes, when its end opens and closes, what it read and
+decoded, and each message it delivered. The simulator's lockstep is built on those reports
+alone; nothing outside a driver reaches into it.
+
+The serial transport both serial drivers share lives here too: a thin pyserial wrapper
+(:class:`SerialPort`, one clear error naming the device and the setting to fix) and its reader
+thread (:class:`SerialReader`: reads, feeds the codec, stamps every message with the injected
+clock, keeps the device's health, reconnects with a back-off on the clock).
 """
 
 from __future__ import annotations
@@ -26,6 +32,53 @@ from fieldnav.devices.base import CodecStats, DeviceHealth
 OnMessage = Callable[[str, float, Any, bytes], None]
 """``on_message(device_name, timestamp, message, raw_bytes)``, called on the reader thread."""
 
+
+class TransportObserver(Protocol):
+    """What a driver tells whoever stands in for its device (all calls on the driver's threads)."""
+
+    def opened(self) -> None:
+        """The driver's end of the transport is open (a new connection)."""
+
+    def closed(self) -> None:
+        """The driver's end is closed: bytes sent to it now are lost, as on a real line."""
+
+    def sending(self, data: bytes) -> None:
+        """``data`` is about to go to the device (reported first: the answer may be quick)."""
+
+    def send_failed(self, data: bytes) -> None:
+        """What :meth:`sending` announced did not go out."""
+
+    def decoded(self, n_bytes: int, n_messages: int) -> None:
+        """``n_bytes`` read were fed to the codec, which made ``n_messages`` to deliver."""
+
+    def delivered(self) -> None:
+        """One decoded message was handed to ``on_message`` (or its handler failed)."""
+
+
+class NoObserver:
+    """Nobody watches (the robot)."""
+
+    def opened(self) -> None:
+        pass
+
+    def closed(self) -> None:
+        pass
+
+    def sending(self, data: bytes) -> None:
+        pass
+
+    def send_failed(self, data: bytes) -> None:
+        pass
+
+    def decoded(self, n_bytes: int, n_messages: int) -> None:
+        pass
+
+    def delivered(self) -> None:
+        pass
+
+
+NO_OBSERVER: TransportObserver = NoObserver()
+
 LOG_FIRST_ERRORS = 5  # log the first few errors of a device; count all of them
 RATE_WINDOW_S = 2.0
 RECONNECT_S = 0.5
@@ -34,11 +87,13 @@ RECONNECT_S = 0.5
 class SerialPort:
     """pyserial with the device name attached, so every failure says which setting to fix."""
 
-    def __init__(self, device: str, port: str, baud: int, read_timeout_s: float = 0.05) -> None:
+    def __init__(self, device: str, port: str, baud: int, read_timeout_s: float = 0.05,
+                 observer: TransportObserver = NO_OBSERVER) -> None:
         self.device = device
         self.port = port
         self.baud = baud
-        self.read_timeout_s = read_timeout_s
+        self.read_timeout_s = read_timeout_s  # a real-time slice, so close() is noticed
+        self.observer = observer
         self._serial: serial.Serial | None = None
 
     @property
@@ -56,6 +111,7 @@ class SerialPort:
                 f"{self.device}: cannot open serial port {self.port!r} at {self.baud} baud "
                 f"({reason}); check devices.{self.device}.port in the site file"
             ) from None
+        self.observer.opened()
 
     def _require(self) -> serial.Serial:
         if self._serial is None:
@@ -96,10 +152,12 @@ class SerialPort:
 
     def write(self, data: bytes) -> None:
         ser = self._require()
+        self.observer.sending(data)
         try:
             ser.write(data)
             ser.flush()
         except (serial.SerialException, OSError) as exc:
+            self.observer.send_failed(data)
             raise FieldnavError(
                 f"{self.device}: writing serial port {self.port!r} failed ({exc}); "
                 f"check the cable and devices.{self.device}.port"
@@ -108,6 +166,7 @@ class SerialPort:
     def close(self) -> None:
         ser, self._serial = self._serial, None
         if ser is not None:
+            self.observer.closed()
             with contextlib.suppress(serial.SerialException, OSError):
                 ser.close()  # a port that vanished: nothing left to release
 
@@ -151,7 +210,7 @@ class SerialReader:
         self.log = logger or logging.getLogger(f"fieldnav.devices.{port.device}")
         self._health = DeviceHealth(name=port.device)
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = clock.event()
         self._thread: threading.Thread | None = None
         self._rate_times: collections.deque[float] = collections.deque()
         self._first_at: float | None = None
@@ -204,6 +263,7 @@ class SerialReader:
         msgs = self.decoder.flush()
         # a sentence cut short by closing the port is not a device error: count it, don't report it
         self._dropped_seen = self.decoder.stats.dropped
+        self.port.observer.decoded(0, len(msgs))
         self._deliver(msgs, self.clock.now())
         with self._lock:
             self._health.connected = False
@@ -227,7 +287,8 @@ class SerialReader:
                     except Exception as exc:  # the next read reports a dead port again
                         self.error(f"setting the device up after reconnecting failed: {exc}")
             try:
-                data = self.port.read()
+                with self.clock.io_wait():
+                    data = self.port.read()
             except FieldnavError as exc:
                 if self._stop.is_set():
                     break
@@ -237,7 +298,9 @@ class SerialReader:
                 self.port.close()
                 continue
             if data:
-                self._deliver(self.decoder.feed(data), self.clock.now())
+                msgs = self.decoder.feed(data)
+                self.port.observer.decoded(len(data), len(msgs))
+                self._deliver(msgs, self.clock.now())
 
     def _deliver(self, msgs: list[Any], now: float) -> None:
         stats = self.decoder.stats
@@ -260,3 +323,5 @@ class SerialReader:
                 self.on_message(self.port.device, now, msg, getattr(msg, "raw", b""))
             except Exception as exc:  # a consumer's bug must not kill the device's reader
                 self.error(f"on_message raised {type(exc).__name__}: {exc}")
+            finally:
+                self.port.observer.delivered()

@@ -5,13 +5,12 @@ from __future__ import annotations
 import math
 import threading
 from collections import defaultdict
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
-from fieldnav.rig.robot import DEVICE_NAMES, DevicesConfig, Record, Robot
+from fieldnav.rig.robot import DEVICE_NAMES, DevicesConfig, ObserverFor, Record, Robot
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 
@@ -61,12 +60,12 @@ def check_devices(
     heading_offset_deg: float,
     clock: Clock,
     seconds: float = 3.0,
-    attach: Callable[[Any], None] | None = None,
+    observers: ObserverFor | None = None,
 ) -> dict[str, DeviceReport]:
     """Open each device on its own (one dead device does not hide the others), watch them for
     ``seconds`` on ``clock``, and judge each one."""
     collector = _Collector()
-    robot = Robot(devices, datum, heading_offset_deg, clock, collector, attach)
+    robot = Robot(devices, datum, heading_offset_deg, clock, collector, observers)
     reports = {n: DeviceReport(n) for n in DEVICE_NAMES}
     expected = {"gnss": devices.gnss.expected_hz, "imu": devices.imu.expected_hz,
                 "lidar": devices.lidar.expected_hz, "motors": devices.motors.expected_hz}

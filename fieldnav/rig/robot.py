@@ -28,6 +28,7 @@ from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
+from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
 from fieldnav.rig.state import (
     HeadingSample,
     ImuSample,
@@ -83,6 +84,8 @@ class _Driver(Protocol):
 
 
 Listener = Callable[[Record], None]
+ObserverFor = Callable[[str], TransportObserver | None]
+"""The transport observer for a device's driver, or None (see fieldnav.devices.transport)."""
 
 
 class SampleConverter:
@@ -158,10 +161,11 @@ class Robot:
         heading_offset_deg: float,
         clock: Clock,
         listener: Listener | None = None,
-        attach: Callable[[Any], None] | None = None,
+        observers: ObserverFor | None = None,
     ) -> None:
         self.config = devices
-        self.attach = attach  # told of each driver before it connects (the simulator's barrier)
+        # who watches each device's transport (the simulator's barrier); nobody on the robot
+        self.observers: ObserverFor = observers or (lambda device: None)
         self.datum = datum
         self.converter = SampleConverter(datum, heading_offset_deg, devices.lidar)
         self.clock = clock
@@ -199,19 +203,18 @@ class Robot:
     def _start_device(self, name: str) -> None:
         cb = self._on_message
         c = self.config
+        obs = self.observers(name) or NO_OBSERVER
         driver: Any
         if name == "gnss":
-            driver = GnssDriver(c.gnss, cb, clock=self.clock, name="gnss")
+            driver = GnssDriver(c.gnss, cb, clock=self.clock, name="gnss", observer=obs)
         elif name == "imu":
-            driver = ImuDriver(c.imu, cb, clock=self.clock, name="imu")
+            driver = ImuDriver(c.imu, cb, clock=self.clock, name="imu", observer=obs)
         elif name == "lidar":
-            driver = LidarDriver(c.lidar, cb, clock=self.clock, name="lidar")
+            driver = LidarDriver(c.lidar, cb, clock=self.clock, name="lidar", observer=obs)
         elif name == "motors":
             driver = MotorsDriver(c.motors, cb, clock=self.clock, name="motors")
         else:
             raise FieldnavError(f"unknown device {name!r} (known: {', '.join(DEVICE_NAMES)})")
-        if self.attach is not None:
-            self.attach(driver)
         self._drivers[name] = driver
         if name in ("gnss", "imu"):
             driver.connect()

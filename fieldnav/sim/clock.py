@@ -2,31 +2,31 @@
 
 A *participant* is any thread that has slept on the clock (or called :meth:`SimClock.register`).
 It is *busy* from the moment the runtime wakes it until it sleeps again (or exits, or calls
-:meth:`SimClock.release`). The runtime (:class:`fieldnav.sim.runtime.SimRuntime`, or a test)
-drives the clock with :meth:`SimClock.wait_idle`, :meth:`SimClock.next_wake` and
-:meth:`SimClock.advance_to`; nothing else ever moves time, so the same inputs give the same
-timestamps however fast the CPU is.
+:meth:`SimClock.release`, or blocks in :meth:`SimClock.io_wait`). The runtime
+(:class:`fieldnav.sim.runtime.SimRuntime`, or a test) drives the clock with
+:meth:`SimClock.wait_idle`, :meth:`SimClock.next_wake` and :meth:`SimClock.advance_to`; nothing
+else ever moves time, so the same inputs give the same timestamps however fast the CPU is.
 
-A participant blocked in ``Thread.join`` on a thread that sleeps on this clock counts as idle:
-a driver's ``close()`` joins its poll thread, which needs time to move to notice it should stop.
+Nothing here looks at threads from outside: a thread says what it waits for through the
+:class:`fieldnav.clock.Clock` interface (a sleep, a stop event, an I/O wait), and a stop event
+set by one participant wakes its waiter at once, so ``close()`` joining a driver's thread never
+needs time to move.
 """
 
 from __future__ import annotations
 
 import contextlib
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from types import FrameType
-from typing import Any
+from typing import TypeVar
 
 from fieldnav.core.errors import FieldnavError
 
-_THREADING_FILE = threading.__file__
-_JOIN_FUNCS = frozenset({"join", "_wait_for_tstate_lock"})
-SLOW_PATH_S = 0.005  # wall seconds between checks for exited or joining participants
+T = TypeVar("T")
+SLOW_PATH_S = 0.005  # wall seconds between checks for exited participants
+POLL_IO_STEP_S = 0.001  # simulated seconds between attempts of poll_io
 
 
 class SimStallError(FieldnavError):
@@ -36,7 +36,32 @@ class SimStallError(FieldnavError):
 @dataclass(slots=True)
 class _Sleeper:
     wake: float
+    until: SimEvent | None = None  # a stop event that ends the sleep early when set
     event: threading.Event = field(default_factory=threading.Event)
+
+
+class SimEvent:
+    """A stop flag of the simulated clock: ``wait(timeout)`` sleeps in simulated time and
+    ``set()`` wakes the waiter at once (it becomes busy at the current simulated time)."""
+
+    def __init__(self, clock: SimClock) -> None:
+        self._clock = clock
+        self._flag = False
+
+    def set(self) -> None:
+        self._clock._set_event(self)
+
+    def clear(self) -> None:
+        with self._clock.cond:
+            self._flag = False
+
+    def is_set(self) -> bool:
+        return self._flag
+
+    def wait(self, timeout: float | None = None) -> bool:
+        if not self._flag:
+            self._clock._sleep(timeout, self)
+        return self._flag
 
 
 class SimClock:
@@ -49,8 +74,6 @@ class SimClock:
         self._busy: set[int] = set()
         self._threads: dict[int, threading.Thread] = {}
         self._closed = False
-        self._probes: list[Callable[[FrameType], bool]] = []
-        self._joining: dict[int, threading.Thread] = {}  # joiner -> the clock sleeper it joins
 
     # -- Clock protocol -------------------------------------------------------------------------
     def now(self) -> float:
@@ -58,23 +81,65 @@ class SimClock:
 
     def sleep(self, seconds: float) -> None:
         """Block until the runtime has moved time ``seconds`` on (returns at once if <= 0)."""
-        if seconds <= 0:
-            return
+        if seconds > 0:
+            self._sleep(seconds, None)
+
+    def event(self) -> SimEvent:
+        return SimEvent(self)
+
+    def poll_io(self, attempt: Callable[[float], T | None], timeout_s: float) -> T | None:
+        """Attempts that never block, ``POLL_IO_STEP_S`` of simulated time apart.
+
+        For transports whose simulated device answers in the sender's thread (the CAN
+        emulators): an answer is there at the first attempt or never, so the outcome and the
+        time it takes are the same on any host.
+        """
+        deadline = round(self._now + timeout_s, 9)
+        while True:
+            got = attempt(0.0)
+            if got is not None or self._now >= deadline or self._closed:
+                return got
+            self.sleep(min(POLL_IO_STEP_S, deadline - self._now))
+
+    @contextlib.contextmanager
+    def io_wait(self) -> Iterator[None]:
+        """Not busy while blocked on I/O: the runtime's byte accounting (see
+        :mod:`fieldnav.sim.emulators.base`) keeps time still until what arrives is handled."""
+        self.release()
+        try:
+            yield
+        finally:
+            self.register()
+
+    def _sleep(self, seconds: float | None, until: SimEvent | None) -> None:
         ident = threading.get_ident()
         with self.cond:
+            if until is not None and until.is_set():
+                return
             if self._closed:
                 closed = True
             else:
                 closed = False
                 self._threads.setdefault(ident, threading.current_thread())
-                rec = _Sleeper(round(self._now + seconds, 9))
+                wake = float("inf") if seconds is None else round(self._now + seconds, 9)
+                rec = _Sleeper(wake, until)
                 self._sleepers[ident] = rec
                 self._busy.discard(ident)
                 self.cond.notify_all()
         if closed:  # after close: behave like a frozen clock that still lets threads exit
-            time.sleep(min(seconds, 0.05))
+            time.sleep(0.05 if seconds is None else min(seconds, 0.05))
             return
         rec.event.wait()
+
+    def _set_event(self, ev: SimEvent) -> None:
+        with self.cond:
+            ev._flag = True
+            for ident, rec in list(self._sleepers.items()):
+                if rec.until is ev:
+                    del self._sleepers[ident]
+                    self._busy.add(ident)
+                    rec.event.set()
+            self.cond.notify_all()
 
     # -- participants ---------------------------------------------------------------------------
     def register(self) -> None:
@@ -101,14 +166,6 @@ class SimClock:
         finally:
             self.register()
 
-    def add_idle_probe(self, probe: Callable[[FrameType], bool]) -> None:
-        """``probe(innermost frame)`` (called with ``cond`` held) may declare a busy thread idle.
-
-        For a participant that, after sleeping once, waits on a socket for data only the
-        runtime will send (the LiDAR driver's reader after a reconnect).
-        """
-        self._probes.append(probe)
-
     def busy_threads(self) -> list[str]:
         with self.cond:
             return sorted(self._threads[i].name for i in self._busy if i in self._threads)
@@ -123,36 +180,12 @@ class SimClock:
 
     # -- driving (the runtime's side) -------------------------------------------------------------
     def _prune(self) -> None:
-        """Slow path: forget exited threads; a thread joining another counts as idle."""
-        frames = sys._current_frames()
-        for joiner, joined in list(self._joining.items()):
-            if not joined.is_alive():  # the join is over: the joiner works again, in lockstep
-                del self._joining[joiner]
-                th = self._threads.get(joiner)
-                if th is not None and th.is_alive():
-                    self._busy.add(joiner)
+        """Slow path: forget participants whose thread has exited."""
         for ident in list(self._busy):
             th = self._threads.get(ident)
             if th is None or not th.is_alive():
                 self._busy.discard(ident)
                 self._threads.pop(ident, None)
-                continue
-            f = frames.get(ident)
-            if f is not None and any(probe(f) for probe in self._probes):
-                self._busy.discard(ident)
-                continue
-            while f is not None:
-                code = f.f_code
-                if code.co_filename == _THREADING_FILE and code.co_name in _JOIN_FUNCS:
-                    target: Any = f.f_locals.get("self")
-                    # only a join on a thread that waits for simulated time lets time move:
-                    # one blocked on I/O ends by itself, and time standing still meanwhile
-                    # keeps shutdown deterministic too
-                    if isinstance(target, threading.Thread) and target.ident in self._sleepers:
-                        self._busy.discard(ident)  # busy again once the joined thread is gone
-                        self._joining[ident] = target
-                    break
-                f = f.f_back
 
     def wait_idle(self, extra: Callable[[], bool] | None = None, timeout_s: float = 30.0,
                   what: Callable[[], str] | None = None) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from fieldnav.clock import Clock
 from fieldnav.core.site import Site
+from fieldnav.devices.transport import TransportObserver
 from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.sim.runtime import SimRuntime, world_of
 
@@ -67,9 +68,9 @@ class SimRig:
         self.devices: DevicesConfig = parse_devices(rt.device_settings(),
                                                     f"{self.site.source} (simulated)")
 
-    def attach(self, driver: Any) -> None:
+    def observer(self, device: str) -> TransportObserver | None:
         assert self.runtime is not None
-        self.runtime.attach(driver)
+        return self.runtime.observer(device)
 
     def snapshot(self) -> dict[str, Any]:
         """The simulated robot at the end of a trial (stored in the checkpoint)."""

@@ -18,7 +18,6 @@ or call ``runtime.clock.release()`` from the creating thread.
 from __future__ import annotations
 
 import copy
-import inspect
 import itertools
 import math
 import os
@@ -27,7 +26,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -38,9 +37,10 @@ from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
+from fieldnav.devices.transport import NO_OBSERVER
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock, SimStallError
-from fieldnav.sim.emulators.base import WorldSnapshot, attach_lidar, attach_serial
+from fieldnav.sim.emulators.base import Link, WorldSnapshot
 from fieldnav.sim.emulators.gnss import GnssEmulator
 from fieldnav.sim.emulators.imu import ImuEmulator
 from fieldnav.sim.emulators.lidar import LidarEmulator
@@ -48,9 +48,6 @@ from fieldnav.sim.emulators.motors import MotorsEmulator
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
 from fieldnav.sim.sensors import Datum, LidarParams
 from fieldnav.sim.world import World, parse_world
-
-if TYPE_CHECKING:
-    from types import FrameType
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 _CHANNELS = itertools.count(1)
@@ -61,19 +58,6 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     """An independent stream per named consumer: adding a consumer never shifts the others."""
     ss = np.random.SeedSequence(entropy=seed, spawn_key=(zlib.crc32(name.encode()),))
     return np.random.default_rng(ss)
-
-
-def _recv_line() -> int:
-    """The line of LidarDriver._pump that blocks in ``sock.recv`` (for the idle probe)."""
-    lines, first = inspect.getsourcelines(LidarDriver._pump)
-    for i, text in enumerate(lines):
-        if ".recv(" in text:
-            return first + i
-    return -1
-
-
-_PUMP_CODE = LidarDriver._pump.__code__
-_PUMP_RECV_LINE = _recv_line()
 
 
 def world_of(site: Site) -> World:
@@ -168,7 +152,6 @@ class SimRuntime:
         self._settings["imu"]["port"] = self.imu.path
         self._settings["lidar"]["host"] = "127.0.0.1"
         self._settings["lidar"]["port"] = self.lidar.port
-        self.clock.add_idle_probe(self._lidar_waiting)
         self._k = 0  # index of the next physics tick
         self._closing = False
         self.error: BaseException | None = None
@@ -215,29 +198,27 @@ class SimRuntime:
         return copy.deepcopy(self._settings)
 
     # -- drivers ----------------------------------------------------------------------------------
-    def attach(self, driver: Any) -> None:
-        """Let the barrier wait for ``driver`` (call before connecting it)."""
-        if isinstance(driver, GnssDriver):
-            attach_serial(self.gnss.link, driver)
-        elif isinstance(driver, ImuDriver):
-            attach_serial(self.imu.link, driver)
-        elif isinstance(driver, LidarDriver):
-            attach_lidar(self.lidar.link, driver)
-        elif not isinstance(driver, MotorsDriver):  # CAN answers are synchronous: nothing to do
-            raise TypeError(f"cannot attach {type(driver).__name__} to the simulator")
+    def observer(self, device: str) -> Link | None:
+        """The transport observer for the driver of ``device`` about to be built (the barrier
+        waits for what it reports); None for a device whose emulator answers in the sender's
+        thread (CAN), which needs no accounting."""
+        links = {"gnss": self.gnss.link, "imu": self.imu.link, "lidar": self.lidar.link}
+        link = links.get(device)
+        return link.attach() if link is not None else None
 
     def make_drivers(self, on_message: OnMessage) -> SimDrivers:
         """The four real drivers on the simulated clock, built from :meth:`device_settings`."""
         s = {name: self._section_of(name) for name in ("gnss", "imu", "lidar", "motors")}
-        drivers = SimDrivers(
-            gnss=GnssDriver(GnssConfig.from_section(s["gnss"]), on_message, clock=self.clock),
-            imu=ImuDriver(ImuConfig.from_section(s["imu"]), on_message, clock=self.clock),
-            lidar=LidarDriver(LidarConfig.from_section(s["lidar"]), on_message, self.clock),
+        obs = {name: self.observer(name) or NO_OBSERVER for name in s}
+        return SimDrivers(
+            gnss=GnssDriver(GnssConfig.from_section(s["gnss"]), on_message, clock=self.clock,
+                            observer=obs["gnss"]),
+            imu=ImuDriver(ImuConfig.from_section(s["imu"]), on_message, clock=self.clock,
+                          observer=obs["imu"]),
+            lidar=LidarDriver(LidarConfig.from_section(s["lidar"]), on_message, self.clock,
+                              observer=obs["lidar"]),
             motors=MotorsDriver(MotorsConfig.from_section(s["motors"]), on_message, self.clock),
         )
-        for d in (drivers.gnss, drivers.imu, drivers.lidar, drivers.motors):
-            self.attach(d)
-        return drivers
 
     def _section_of(self, name: str) -> Section:
         return Section(self.device_settings()[name], f"{self.site.source} (simulated)",
@@ -270,11 +251,6 @@ class SimRuntime:
             self.clock.cond.notify_all()
 
     # -- lockstep ---------------------------------------------------------------------------------
-    def _lidar_waiting(self, frame: FrameType) -> bool:
-        """A LiDAR reader blocked in recv with nothing owed to it is waiting for the next scan."""
-        return (frame.f_code is _PUMP_CODE and frame.f_lineno == _PUMP_RECV_LINE
-                and self.lidar.link.idle())
-
     def _stuck(self) -> str:
         links = [x.link for x in (self.gnss, self.imu, self.lidar)]
         with self.clock.cond:

@@ -32,6 +32,7 @@ from fieldnav.core.planner import Plan, plan
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
 from fieldnav.devices.base import DeviceHealth
+from fieldnav.devices.transport import TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
@@ -78,8 +79,8 @@ class Rig(Protocol):
     def snapshot(self) -> dict[str, Any] | None:
         """State to put in the checkpoint so a resumed session continues identically."""
 
-    def attach(self, driver: Any) -> None:
-        """Told of each driver before it connects."""
+    def observer(self, device: str) -> TransportObserver | None:
+        """Who watches the transport of ``device``'s driver (the simulator's barrier)."""
 
     def close(self) -> None: ...
 
@@ -99,7 +100,7 @@ class HardwareRig:
     def snapshot(self) -> dict[str, Any] | None:
         return None
 
-    def attach(self, driver: Any) -> None:
+    def observer(self, device: str) -> TransportObserver | None:
         return None
 
     def close(self) -> None:
@@ -173,7 +174,7 @@ class SessionRunner:
 
     def _new_robot(self) -> Robot:
         return Robot(self.rig.devices, self.site.grid.datum, self.site.heading_offset_deg,
-                     self.rig.clock, self._on_record, self.rig.attach)
+                     self.rig.clock, self._on_record, self.rig.observer)
 
     @property
     def clock(self) -> Clock:

@@ -156,7 +156,7 @@ def doctor(
         check_sim_site(site)
         with simulated_rig(site, seed=0) as rig:
             reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,
-                                    rig.clock, seconds, rig.attach)
+                                    rig.clock, seconds, rig.observer)
     else:
         devices = site_devices(site.devices, site.source)
         reports = check_devices(devices, site.grid.datum, site.heading_offset_deg,

@@ -17,7 +17,13 @@ from fieldnav.core.config import Section
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.framing import StreamStats
 from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
-from fieldnav.devices.transport import OnMessage, SerialPort, SerialReader
+from fieldnav.devices.transport import (
+    NO_OBSERVER,
+    OnMessage,
+    SerialPort,
+    SerialReader,
+    TransportObserver,
+)
 
 DEFAULT_SETUP = ("unlogall thisport_all", "log gpgga ontime 0.1", "log gprmc ontime 0.1")
 
@@ -56,11 +62,12 @@ class GnssDriver:
         clock: Clock,
         name: str = "gnss",
         logger: logging.Logger | None = None,
+        observer: TransportObserver = NO_OBSERVER,
     ) -> None:
         self.config = config
         self.name = name
         self.decoder = NmeaDecoder()
-        self.port = SerialPort(name, config.port, config.baud)
+        self.port = SerialPort(name, config.port, config.baud, observer=observer)
         self._latest: Fix | None = None
         self._user_callback = on_message
         self.reader = SerialReader(

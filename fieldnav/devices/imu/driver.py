@@ -35,7 +35,13 @@ from fieldnav.devices.imu.mip import (
     cmd_set_idle,
     command_name,
 )
-from fieldnav.devices.transport import OnMessage, SerialPort, SerialReader
+from fieldnav.devices.transport import (
+    NO_OBSERVER,
+    OnMessage,
+    SerialPort,
+    SerialReader,
+    TransportObserver,
+)
 
 IMU_FIELDS = (0x04, 0x05, 0x06, 0x0C, 0xD5)  # accel, gyro, mag, Euler, reference time
 FILTER_FIELDS = (0x05, 0x10, 0xD5)  # Euler + valid, filter status, reference time
@@ -120,12 +126,13 @@ class ImuDriver:
         clock: Clock,
         name: str = "imu",
         logger: logging.Logger | None = None,
+        observer: TransportObserver = NO_OBSERVER,
     ) -> None:
         self.config = config
         self.name = name
         self.clock = clock
         self.decoder = MipDecoder()
-        self.port = SerialPort(name, config.port, config.baud)
+        self.port = SerialPort(name, config.port, config.baud, observer=observer)
         self._user_callback = on_message
         self._replies: queue.Queue[MipReply] = queue.Queue()
         self._filter: tuple[float, list[float], bool] | None = None
@@ -139,7 +146,7 @@ class ImuDriver:
             logger=logger,
             on_reconnect=self._start_up_again,
         )
-        self._closing = threading.Event()
+        self._closing = clock.event()  # set by close(): ends an ACK wait at once
         self._setup_thread: threading.Thread | None = None
 
     def _on_message(self, name: str, t: float, msg: Any, raw: bytes) -> None:
@@ -221,7 +228,7 @@ class ImuDriver:
                         f"{self.config.port!r}; check devices.{self.name}.port and "
                         f"devices.{self.name}.baud"
                     ) from None
-                self.clock.sleep(POLL_S)
+                self._closing.wait(POLL_S)
                 continue
             if reply.descriptor_set != dset or reply.command != desc:
                 continue

@@ -35,10 +35,11 @@ from fieldnav.devices.lidar.cola import (
     Reply,
     encode,
 )
+from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 _ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
-_RECV_SLICE_S = 0.1  # real-time socket timeout, so close() and stale checks stay responsive
+_RECV_SLICE_S = 0.1  # real-time socket slice, so close() is noticed (not a protocol timeout)
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,17 +96,18 @@ class LidarDriver:
     """Connects, runs the start-up sequence, streams scans on a thread, reconnects on drops."""
 
     def __init__(self, config: LidarConfig, on_message: OnMessage, clock: Clock | None = None,
-                 name: str = "lidar") -> None:
+                 name: str = "lidar", observer: TransportObserver = NO_OBSERVER) -> None:
         self.config = config
         self.on_message = on_message
         self.clock: Clock = clock or MonotonicClock()
+        self.observer = observer
         self.name = name
         self.health = DeviceHealth(name)
         self.decoder = ColaDecoder(config.framing)
         self.scan_config: Reply | None = None
         self._sock: socket.socket | None = None
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = self.clock.event()
         self._thread: threading.Thread | None = None
         self._last_data_at = 0.0
 
@@ -127,13 +129,9 @@ class LidarDriver:
         """Stream off (best effort), close the socket, join the reader thread."""
         self._stop.set()
         sock = self._sock
-        if sock is not None:
-            try:
-                with self._send_lock:
-                    sock.sendall(encode(Reply("sEN", SCAN_NAME, {"enable": 0}),
-                                        self.config.framing))
-            except OSError:
-                pass
+        if sock is not None:  # best effort, and no answer awaited: not reported as a request
+            with contextlib.suppress(OSError), self._send_lock:
+                sock.sendall(encode(Reply("sEN", SCAN_NAME, {"enable": 0}), self.config.framing))
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
@@ -166,11 +164,13 @@ class LidarDriver:
         self._sock = sock
         self._last_data_at = self.clock.now()
         self.health.connected = True
+        self.observer.opened()
 
     def _drop_socket(self) -> None:
         sock, self._sock = self._sock, None
         self.health.connected = False
         if sock is not None:
+            self.observer.closed()
             with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
             sock.close()
@@ -180,8 +180,14 @@ class LidarDriver:
         sock = self._sock
         if sock is None:
             raise ConnectionError("not connected")
-        with self._send_lock:
-            sock.sendall(encode(msg, self.config.framing))
+        data = encode(msg, self.config.framing)
+        self.observer.sending(data)
+        try:
+            with self._send_lock:
+                sock.sendall(data)
+        except BaseException:
+            self.observer.send_failed(data)
+            raise
 
     def _pump(self) -> list[tuple[Message, bytes]]:
         """Read once (up to the slice timeout) and deliver every decoded telegram."""
@@ -189,7 +195,8 @@ class LidarDriver:
         if sock is None:
             raise ConnectionError("not connected")
         try:
-            data = sock.recv(65536)
+            with self.clock.io_wait():
+                data = sock.recv(65536)
         except TimeoutError:
             return []
         if not data:
@@ -197,8 +204,12 @@ class LidarDriver:
         now = self.clock.now()
         self._last_data_at = now
         got = self.decoder.feed_raw(data)
+        self.observer.decoded(len(data), len(got))
         for msg, raw in got:
-            self._deliver(now, msg, raw)
+            try:
+                self._deliver(now, msg, raw)
+            finally:
+                self.observer.delivered()
         return got
 
     def _deliver(self, now: float, msg: Message, raw: bytes) -> None:
@@ -219,7 +230,6 @@ class LidarDriver:
         answer = _ANSWER[method]
         timeout = self.config.reply_timeout_s
         start = self.clock.now()
-        slices = 0
         while True:
             for msg, _ in self._pump():
                 if isinstance(msg, Reply):
@@ -230,9 +240,7 @@ class LidarDriver:
                             f"{self.name}: the LiDAR at {self._where()} rejected "
                             f"'{method} {command}' (sFA {msg.params.get('extra', '')})"
                         )
-            slices += 1
-            waited = max(self.clock.now() - start, slices * _RECV_SLICE_S)
-            if waited > timeout:
+            if self.clock.now() - start > timeout:
                 raise FieldnavError(
                     f"{self.name}: no answer to '{method} {command}' from the LiDAR at "
                     f"{self._where()} within {timeout:g} s; check {self.config.prefix}host and "
@@ -252,19 +260,18 @@ class LidarDriver:
             raise FieldnavError(f"{self.name}: the LiDAR at {self._where()} cannot start "
                                 f"measuring (error {r.params.get('error_code')})")
         start = self.clock.now()
-        polls = 0
         while True:
             r = self._request("sRN", "STlms")
             if r.params.get("status") == STLMS_READY:
                 break
-            polls += 1
-            if max(self.clock.now() - start, polls * c.ready_poll_s) > c.ready_timeout_s:
+            if self.clock.now() - start > c.ready_timeout_s:
                 raise FieldnavError(
                     f"{self.name}: the LiDAR at {self._where()} did not become ready "
                     f"(STlms {r.params.get('status')}) within {c.ready_timeout_s:g} s; "
                     f"check {c.prefix}ready_timeout_s"
                 )
-            self.clock.sleep(c.ready_poll_s)
+            if self._stop.wait(c.ready_poll_s):
+                raise FieldnavError(f"{self.name}: closed while waiting for the LiDAR to be ready")
         r = self._request("sMN", "Run")
         if r.params.get("success") != 1:
             raise FieldnavError(f"{self.name}: the LiDAR at {self._where()} refused 'Run'")
@@ -290,20 +297,11 @@ class LidarDriver:
         self.health.last_error = f"connection lost: {why}"
         self._drop_socket()
 
-    def _sleep(self, seconds: float) -> None:
-        end = self.clock.now() + seconds
-        while not self._stop.is_set():
-            left = end - self.clock.now()
-            if left <= 0:
-                return
-            self.clock.sleep(min(left, 0.05))
-
     def _reconnect(self) -> None:
         c = self.config
         backoff = c.reconnect_backoff_s
         while not self._stop.is_set():
-            self._sleep(backoff)
-            if self._stop.is_set():
+            if self._stop.wait(backoff):
                 return
             try:
                 self._connect()

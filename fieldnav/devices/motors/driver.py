@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -296,7 +295,7 @@ class MotorsDriver:
             self.dbc_decoder = DbcDecoder(self.db)
         self._bus: Any = None
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = self.clock.event()
         self._thread: threading.Thread | None = None
         self._command: tuple[float, float] = (0.0, 0.0)  # wheel rad/s
         self._command_at: float | None = None
@@ -428,7 +427,7 @@ class MotorsDriver:
             now = self.clock.now()
             if next_t < now - period:
                 next_t = now  # fell behind: do not burst
-            self.clock.sleep(max(0.0, next_t - now))
+            self._stop.wait(max(0.0, next_t - now))
 
     def _tick(self) -> None:
         cfg = self.config
@@ -453,15 +452,15 @@ class MotorsDriver:
             self._error(f"no answer for {', '.join(missing)}")
 
     def _collect(self, timeout: float) -> bool:
-        """Receive until every role is fresh or the (real-time) timeout passes."""
-        deadline = time.monotonic() + timeout
+        """Receive until every role is fresh or ``timeout`` passes on the clock."""
+        deadline = self.clock.now() + timeout
         bus = self._bus
         emitted = False
         while not self._stop.is_set():
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.clock.now()
             if remaining <= 0:
                 break
-            msg = bus.recv(timeout=remaining)
+            msg = self.clock.poll_io(lambda block_s: bus.recv(timeout=block_s), remaining)
             if msg is None:
                 break
             if msg.is_error_frame:

@@ -1,11 +1,10 @@
-"""What the four emulators share: the world snapshot they read, byte accounting, a pty port.
+"""What the emulators share: the world snapshot they read, byte accounting, a pty port.
 
 The lockstep barrier needs to know when a driver has *read and decoded* every byte an emulator
-wrote. The drivers already funnel every received byte through their codec object and every
-decoded message through one callback, so :func:`attach_serial` / :func:`attach_lidar` wrap those
-two (from the simulator's side, without touching the driver's code): the wrapped decoder counts
-bytes fed and messages produced, the wrapped callback counts messages delivered. A link is idle
-when bytes fed == bytes written and every produced message has been delivered.
+wrote. Each driver reports that through its transport seam
+(:class:`fieldnav.devices.transport.TransportObserver`): a :class:`Link` is the observer the
+simulator hands to the driver it builds. A link is idle when the bytes the driver decoded equal
+the bytes written to it and every decoded message has been delivered.
 """
 
 from __future__ import annotations
@@ -18,7 +17,6 @@ import threading
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.physics import JackalState, MotorCurrents
@@ -40,20 +38,75 @@ class Link:
     whenever the link may have become idle.
     """
 
-    def __init__(self, clock: SimClock, name: str, count_requests: bool = False) -> None:
+    def __init__(self, clock: SimClock, name: str, count_requests: bool = False,
+                 connected: Callable[[], bool] | None = None) -> None:
         self.clock = clock
         self.name = name
-        self.count_requests = count_requests  # idle also needs every request answered
+        # a request-answering device (the LiDAR): idle also needs every request answered
+        self.count_requests = count_requests
+        # a device that tracks its connections itself (a TCP server) says whether one is up;
+        # otherwise the line is active while the driver's port is open (else bytes are lost)
+        self._connected = connected
         self.attached = False
+        self.open = False
         self.sent = 0  # bytes written that the driver is expected to decode
         self.fed = 0  # bytes the driver fed to its codec
         self.pending = 0  # messages decoded but not yet delivered to on_message
-        self.active: Callable[[], bool] = lambda: True  # is the driver's end open?
         self.reader_ident: int | None = None  # the driver thread that feeds the codec
         self.reaction_pending = False  # we cut the connection: wait for the driver to notice
         self.host_sent = 0  # bytes (serial) or requests (LiDAR) the driver sent the device
         self.host_answered = 0  # LiDAR requests answered
 
+    def active(self) -> bool:
+        """Is the driver's end open?"""
+        return self._connected() if self._connected is not None else self.open
+
+    def attach(self) -> Link:
+        """A driver is about to be built with this link as its observer: count from zero."""
+        with self.clock.cond:
+            self.sent = self.fed = self.pending = 0
+            self.host_sent = self.host_answered = 0
+            self.open = False
+            self.attached = True
+        return self
+
+    # -- TransportObserver (called on the driver's threads) -------------------------------------
+    def opened(self) -> None:
+        with self.clock.cond:
+            self.open = True
+            self.clock.cond.notify_all()
+
+    def closed(self) -> None:
+        with self.clock.cond:
+            self.open = False
+            self.clock.cond.notify_all()
+
+    def sending(self, data: bytes) -> None:
+        with self.clock.cond:  # counted first: the answer may come before the write returns
+            self.host_sent += 1 if self.count_requests else len(data)
+
+    def send_failed(self, data: bytes) -> None:
+        with self.clock.cond:
+            self.host_sent -= 1 if self.count_requests else len(data)
+
+    def decoded(self, n_bytes: int, n_messages: int) -> None:
+        cond = self.clock.cond
+        with cond:
+            self.fed += n_bytes
+            self.pending += n_messages
+            self.reader_ident = threading.get_ident()
+            if self.pending == 0 and self.fed >= self.sent:
+                cond.notify_all()
+
+    def delivered(self) -> None:
+        cond = self.clock.cond
+        with cond:
+            self.pending -= 1
+            if self.pending <= 0 and self.fed >= self.sent:
+                self.pending = max(0, self.pending)
+                cond.notify_all()
+
+    # -- the barrier's side ---------------------------------------------------------------------
     def idle(self) -> bool:
         """Call with the clock's condition held."""
         if not self.attached:
@@ -86,114 +139,6 @@ class Link:
             self.pending = 0
             self.reaction_pending = False
             self.clock.cond.notify_all()
-
-    def _fed(self, n: int, msgs: int) -> None:
-        cond = self.clock.cond
-        with cond:
-            self.fed += n
-            self.pending += msgs
-            self.reader_ident = threading.get_ident()
-            if self.pending == 0 and self.fed >= self.sent:
-                cond.notify_all()
-
-    def _delivered(self) -> None:
-        cond = self.clock.cond
-        with cond:
-            self.pending -= 1
-            if self.pending <= 0 and self.fed >= self.sent:
-                self.pending = max(0, self.pending)
-                cond.notify_all()
-
-
-class _CountingDecoder:
-    """Wraps a driver's codec: counts bytes fed and messages produced, changes nothing else."""
-
-    def __init__(self, inner: Any, link: Link, deliver_flush: bool) -> None:
-        self._inner = inner
-        self._link = link
-        self._deliver_flush = deliver_flush
-
-    @property
-    def stats(self) -> Any:
-        return self._inner.stats
-
-    def feed(self, data: bytes) -> list[Any]:
-        msgs: list[Any] = self._inner.feed(data)
-        self._link._fed(len(data), len(msgs))
-        return msgs
-
-    def feed_raw(self, data: bytes) -> list[tuple[Any, bytes]]:
-        got: list[tuple[Any, bytes]] = self._inner.feed_raw(data)
-        self._link._fed(len(data), len(got))
-        return got
-
-    def flush(self) -> list[Any]:
-        msgs: list[Any] = self._inner.flush()
-        if self._deliver_flush and msgs:
-            self._link._fed(0, len(msgs))
-        return msgs
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._inner, name)
-
-
-OnMessage = Callable[[str, float, Any, bytes], None]
-
-
-def _counting_callback(inner: OnMessage, link: Link) -> OnMessage:
-    def on_message(name: str, t: float, msg: Any, raw: bytes) -> None:
-        try:
-            inner(name, t, msg, raw)
-        finally:
-            link._delivered()
-    return on_message
-
-
-def attach_serial(link: Link, driver: Any) -> None:
-    """Hook a GnssDriver/ImuDriver (their SerialReader) into ``link``'s accounting."""
-    reader = driver.reader
-    if isinstance(reader.decoder, _CountingDecoder):
-        return
-    with link.clock.cond:
-        reader.decoder = _CountingDecoder(reader.decoder, link, deliver_flush=True)
-        reader.on_message = _counting_callback(reader.on_message, link)
-        port = driver.port
-        link.active = lambda: bool(port.is_open)
-        write = port.write
-
-        def counted_write(data: bytes) -> None:
-            write(data)
-            with link.clock.cond:
-                link.host_sent += len(data)
-
-        setattr(port, "write", counted_write)  # noqa: B010 - an instance hook, not a rebinding
-        link.sent = link.fed = link.pending = 0
-        link.attached = True
-
-
-def attach_lidar(link: Link, driver: Any) -> None:
-    """Hook a LidarDriver (its ColaDecoder and on_message) into ``link``'s accounting."""
-    if isinstance(driver.decoder, _CountingDecoder):
-        return
-    with link.clock.cond:
-        driver.decoder = _CountingDecoder(driver.decoder, link, deliver_flush=False)
-        driver.on_message = _counting_callback(driver.on_message, link)
-        send = driver._send
-
-        def counted_send(msg: Any) -> None:
-            with link.clock.cond:  # counted first: the answer may come before sendall returns
-                link.host_sent += 1
-            try:
-                send(msg)
-            except BaseException:
-                with link.clock.cond:
-                    link.host_sent -= 1
-                raise
-
-        setattr(driver, "_send", counted_send)  # noqa: B010 - an instance hook
-        link.sent = link.fed = link.pending = 0
-        link.host_sent = link.host_answered = 0
-        link.attached = True
 
 
 class PtyPort:

@@ -70,7 +70,7 @@ class LidarEmulator:
         self.model = LidarModel(world, params)
         self.rate_hz = rate_hz
         self.warmup_s = warmup_s
-        self.link = Link(clock, "lidar", count_requests=True)
+        self.link = Link(clock, "lidar", count_requests=True, connected=self._active)
         self.record: bytearray | None = bytearray() if record else None
         self._record_lock = threading.Lock()
         self.server = socket.create_server(("127.0.0.1", 0))
@@ -86,7 +86,6 @@ class LidarEmulator:
         self.connections = 0
         self.last_ranges: np.ndarray[Any, Any] | None = None
         self._outgoing: tuple[_Connection, bytes] | None = None
-        self.link.active = self._active
         t = threading.Thread(target=self._accept, name="fieldnav-sim-lidar-accept", daemon=True)
         t.start()
         self._threads.append(t)
