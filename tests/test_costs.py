@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fieldnav.core.params import CostParams, ObstacleCostParams
-from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
+from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 from fieldnav.trial.costs import (
     SegmentMeter,
     motor_value,

@@ -67,7 +67,7 @@ def test_gnss_fixes_match_the_simulated_pose() -> None:
     with sim(start=(3.0, 4.0, 0.0)) as rt:
         drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock,
                          observer=rt.observer("gnss"))
-        drv.connect()
+        drv.start()
         rt.run_for(3.0)
         drv.close()
         assert rt.gnss.logs == {"gpgga": 0.1, "gprmc": 0.1}  # the driver's set-up lines
@@ -88,7 +88,7 @@ def test_gnss_faults_no_fix_silence_and_garbage() -> None:
     with sim() as rt:
         drv = GnssDriver(GnssConfig.from_section(section(rt, "gnss")), rec, clock=rt.clock,
                          observer=rt.observer("gnss"))
-        drv.connect()
+        drv.start()
         rt.run_for(1.0)
         rt.gnss_lose_fix(1.0)
         rt.run_for(1.5)
@@ -115,7 +115,7 @@ def test_imu_handshake_then_100_hz_streams() -> None:
     with sim(start=(0.0, 0.0, 90.0)) as rt:
         drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock,
                         observer=rt.observer("imu"))
-        drv.connect()
+        drv.start()
         assert rt.imu.commands == ["set_idle", "imu_message_format", "filter_message_format",
                                    "enable_stream", "enable_stream", "resume"]
         assert not rec.of(MipData)  # nothing streams before resume
@@ -144,7 +144,7 @@ def test_imu_nacks_unknown_commands_and_stops_when_idle() -> None:
     with sim() as rt:
         drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock,
                         observer=rt.observer("imu"))
-        drv.connect()
+        drv.start()
         with pytest.raises(FieldnavError, match="code 1"):
             drv.command(encode_packet(0x0C, [(0x55, b"")]))
         with pytest.raises(FieldnavError, match="code 3"):  # decimation 0 is invalid

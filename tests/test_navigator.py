@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fieldnav.core.params import NavigationParams, ObstacleCostParams
-from fieldnav.rig.state import (
+from fieldnav.devices.samples import (
     HeadingSample,
     MotorSample,
     PositionSample,

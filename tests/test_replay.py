@@ -91,3 +91,39 @@ def test_retrain_rejects_unknown_keys(sim_session: Path) -> None:
     assert r.returncode != 0 and "cannot be changed by retrain" in r.stderr
     r = run_cli("retrain", str(sim_session), "--set", "learning.rate=fast")
     assert r.returncode != 0 and "learning.rate must be a number" in r.stderr
+
+
+def test_replay_from_raw_decodes_a_dbc_motors_session(tmp_path: Path) -> None:
+    """A site whose motor controllers are described by a DBC: the simulator speaks the DBC,
+    the session records it, and replay decodes the raw CAN frames with it (not with Puma)."""
+    import yaml
+
+    from .conftest import FIXTURES, SITES
+
+    data = yaml.safe_load((SITES / "aldrich-park.yaml").read_text())
+    data["devices"]["motors"].update({"protocol": "dbc", "dbc": {
+        "file": str(FIXTURES / "fieldnav-test-motors.dbc"),
+        "left_current": {"message": "MotorStatusLeft", "signal": "Current"},
+        "right_current": {"message": "MotorStatusRight", "signal": "Current"},
+        "left_speed": {"message": "MotorStatusLeft", "signal": "Speed"},
+        "right_speed": {"message": "MotorStatusRight", "signal": "Speed"},
+        "left_command": {"message": "DriveCommand", "signal": "LeftSpeed"},
+        "right_command": {"message": "DriveCommand", "signal": "RightSpeed"},
+    }})
+    site = tmp_path / "aldrich-park.yaml"
+    site.write_text(yaml.safe_dump(data))
+    shutil.copy(SITES / "aldrich-park.sim.yaml", tmp_path / "aldrich-park.sim.yaml")
+    r = run_cli("explore", str(site), "--sim", "--trials", "2", "--seed", "4", "--runs",
+                str(tmp_path / "runs"), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    session = Path(json.loads(r.stdout)["session"])
+    meta = yaml.safe_load((session / "session.yaml").read_text())
+    assert meta["devices"]["motors"]["protocol"] == "dbc"
+    from fieldnav.log import read_trial_log
+
+    log = read_trial_log(session / "trial-0001.mcap")
+    assert log.topic_counts.get("/motors/status", 0) > 50  # status decoded live from the DBC
+    for extra in ([], ["--from-raw"]):
+        r = run_cli("replay", str(session), "--json", *extra)
+        assert r.returncode == 0, r.stderr
+        assert _one(r.stdout) == {"trials": 2, "verified": 2, "mismatches": []}

@@ -136,7 +136,7 @@ def test_port_that_cannot_be_opened_gives_clear_error(kind: str, tmp_path: Path)
     else:
         driver = ImuDriver(ImuConfig(port=missing), Received(), clock=MonotonicClock())
     with pytest.raises(FieldnavError) as err:
-        driver.connect()
+        driver.start()
     msg = str(err.value)
     assert msg.startswith(f"{kind}: cannot open serial port")
     assert missing in msg and f"devices.{kind}.port" in msg
@@ -150,7 +150,7 @@ def test_gnss_sends_setup_lines_and_streams_the_capture(pty_pair: Pty) -> None:
     clock = ManualClock(500.0)
     got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path), got, clock=clock)
-    driver.connect()
+    driver.start()
     try:
         want = b"".join(line.encode() + b"\r\n" for line in DEFAULT_SETUP)
         assert pty_pair.read_until(lambda b: len(b) >= len(want)) == want
@@ -179,7 +179,7 @@ def test_gnss_garbage_and_bad_checksums_dropped_counted_logged(
     got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
     caplog.set_level(logging.WARNING)
-    driver.connect()
+    driver.start()
     try:
         gga = encode_gga(utc_s=1.0, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
         bad = gga.replace(b",05,", b",06,")
@@ -200,7 +200,7 @@ def test_gnss_rate_from_the_injected_clock(pty_pair: Pty) -> None:
     clock = ManualClock(0.0)
     got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=clock)
-    driver.connect()
+    driver.start()
     try:
         for k in range(10):
             clock.t = k * 0.1
@@ -271,7 +271,7 @@ def test_imu_startup_handshake_then_stream(pty_pair: Pty) -> None:
     driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(pty_pair, stream=stream) as dev:
-        driver.connect()
+        driver.start()
         try:
             msgs = got.wait_for(lambda m: len(m) >= len(STARTUP) + n)
         finally:
@@ -303,7 +303,7 @@ def test_imu_nack_names_the_command_and_code(pty_pair: Pty) -> None:
                        clock=MonotonicClock())
     with Responder(pty_pair, codes={"filter_message_format": 3}) as dev, \
             pytest.raises(FieldnavError) as err:
-        driver.connect()
+        driver.start()
     assert str(err.value) == (
         "imu: the device rejected the filter_message_format command with code 3 "
         "(invalid parameter); check the devices.imu settings")
@@ -316,7 +316,7 @@ def test_imu_ack_timeout_by_the_injected_clock(pty_pair: Pty) -> None:
     driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=1.0), Received(),
                        clock=clock)
     with Responder(pty_pair, codes={"set_idle": None}), pytest.raises(FieldnavError) as err:
-        driver.connect()  # the simulated second passes as fast as the polls run
+        driver.start()  # the simulated second passes as fast as the polls run
     assert "no reply to the set_idle command within 1 s" in str(err.value)
     assert "devices.imu.port" in str(err.value)
     assert clock.now() >= 1001.0
@@ -328,7 +328,7 @@ def test_imu_ack_timeout_mid_startup_real_clock(pty_pair: Pty) -> None:
                        clock=MonotonicClock())
     with Responder(pty_pair, codes={"enable_stream": None}) as dev, \
             pytest.raises(FieldnavError, match="no reply to the enable_stream command"):
-        driver.connect()
+        driver.start()
     assert [c.name for c in dev.commands] == STARTUP[:4]
 
 
@@ -341,7 +341,7 @@ def test_imu_garbage_and_bad_packets_dropped_and_counted(pty_pair: Pty) -> None:
     driver = ImuDriver(ImuConfig(port=pty_pair.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(pty_pair, stream=stream):
-        driver.connect()
+        driver.start()
         try:
             got.wait_for(lambda m: any(isinstance(x, MipData) for x in m))
         finally:
@@ -363,7 +363,7 @@ def test_select_heading() -> None:
 def test_gnss_close_delivers_the_pending_epoch(pty_pair: Pty) -> None:
     got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
-    driver.connect()
+    driver.start()
     gga = encode_gga(utc_s=7.5, lat=1.0, lon=2.0, alt=3.0, quality=1, sats=5, hdop=1.0)
     try:
         pty_pair.write(gga)  # its RMC never comes: held until the epoch can be closed
@@ -380,7 +380,7 @@ def test_gnss_close_delivers_the_pending_epoch(pty_pair: Pty) -> None:
 def test_device_unplugged_is_counted_and_close_still_returns(pty_pair: Pty) -> None:
     got = Received()
     driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
-    driver.connect()
+    driver.start()
     try:
         pty_pair.write(NMEA[:300])
         got.wait_for(lambda m: len(m) >= 1)
@@ -476,7 +476,7 @@ def test_gnss_sends_its_setup_again_after_a_replug(replug: Replug) -> None:
     setup = ("unlogall", "log gpgga ontime 0.1")
     got = Received()
     driver = GnssDriver(GnssConfig(port=replug.path, setup=setup), got, clock=MonotonicClock())
-    driver.connect()
+    driver.start()
     try:
         first = replug.pty.read_until(lambda b: b.count(b"\r\n") >= 2)
         assert first == b"unlogall\r\nlog gpgga ontime 0.1\r\n"
@@ -501,7 +501,7 @@ def test_imu_runs_its_start_up_again_after_a_replug(replug: Replug) -> None:
     driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=GUARD_S), got,
                        clock=MonotonicClock())
     with Responder(replug.pty, stream=stream) as first:
-        driver.connect()
+        driver.start()
         assert got.wait_for(lambda m: sum(isinstance(x, MipData) for x in m) >= 20)
     try:
         assert [c.name for c in first.commands] == STARTUP
@@ -522,7 +522,7 @@ def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) 
     driver = ImuDriver(ImuConfig(port=replug.path, ack_timeout_s=0.3), Received(),
                        clock=MonotonicClock())
     with Responder(replug.pty):
-        driver.connect()
+        driver.start()
     try:
         replug.unplug()
         wait_until(lambda: not driver.health.connected)

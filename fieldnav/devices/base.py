@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+import threading
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from fieldnav.clock import Clock
 
 
 class CodecError(Exception):
@@ -68,3 +74,64 @@ class DeviceHealth:
 
     def age(self, now: float) -> float | None:
         return None if self.last_message_at is None else now - self.last_message_at
+
+
+RATE_WINDOW_S = 2.0
+
+
+class HealthMeter:
+    """One device's health as every driver keeps it: counts, errors, connection state and the
+    epoch rate over the last ``window_s`` of clock time. Thread-safe; :meth:`snapshot` copies.
+
+    Only the device's *epochs* count towards the rate (fixes, IMU packets, scans, statuses), so
+    it compares directly with the device's ``expected_hz``.
+    """
+
+    def __init__(self, name: str, clock: Clock, window_s: float = RATE_WINDOW_S) -> None:
+        self.clock = clock
+        self.window_s = window_s
+        self._h = DeviceHealth(name=name)
+        self._lock = threading.Lock()
+        self._times: collections.deque[float] = collections.deque()
+        self._first_at: float | None = None
+
+    def snapshot(self) -> DeviceHealth:
+        """A copy, with the rate as of now."""
+        now = self.clock.now()
+        with self._lock:
+            h = dataclasses.replace(self._h)
+            self._forget(now)
+            span = self.window_s if self._first_at is None else min(self.window_s,
+                                                                     now - self._first_at)
+            h.rate_hz = len(self._times) / span if span > 0 and self._times else 0.0
+        return h
+
+    def _forget(self, now: float) -> None:
+        while self._times and self._times[0] <= now - self.window_s:
+            self._times.popleft()
+
+    def message(self, now: float, epoch: bool) -> None:
+        with self._lock:
+            self._h.messages += 1
+            self._h.last_message_at = now
+            if epoch:
+                if self._first_at is None:
+                    self._first_at = now
+                self._times.append(now)
+                self._forget(now)
+
+    def error(self, what: str) -> int:
+        """Count an error; returns how many there were so far."""
+        with self._lock:
+            self._h.errors += 1
+            self._h.last_error = what
+            return self._h.errors
+
+    def connected(self, up: bool) -> None:
+        with self._lock:
+            self._h.connected = up
+
+    def reconnected(self) -> None:
+        with self._lock:
+            self._h.connected = True
+            self._h.reconnects += 1

@@ -13,9 +13,7 @@ clock, keeps the device's health, reconnects with a back-off on the clock).
 
 from __future__ import annotations
 
-import collections
 import contextlib
-import dataclasses
 import logging
 import os
 import select
@@ -27,7 +25,7 @@ import serial
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import CodecStats, DeviceHealth
+from fieldnav.devices.base import Decoder, DeviceHealth, HealthMeter
 
 OnMessage = Callable[[str, float, Any, bytes], None]
 """``on_message(device_name, timestamp, message, raw_bytes)``, called on the reader thread."""
@@ -80,7 +78,6 @@ class NoObserver:
 NO_OBSERVER: TransportObserver = NoObserver()
 
 LOG_FIRST_ERRORS = 5  # log the first few errors of a device; count all of them
-RATE_WINDOW_S = 2.0
 RECONNECT_S = 0.5
 
 
@@ -171,15 +168,6 @@ class SerialPort:
                 ser.close()  # a port that vanished: nothing left to release
 
 
-class _Decoder(Protocol):
-    @property
-    def stats(self) -> CodecStats: ...
-
-    def feed(self, data: bytes) -> list[Any]: ...
-
-    def flush(self) -> list[Any]: ...
-
-
 class SerialReader:
     """Reader thread: bytes -> codec -> ``on_message``; keeps :class:`DeviceHealth`.
 
@@ -193,7 +181,7 @@ class SerialReader:
     def __init__(
         self,
         port: SerialPort,
-        decoder: _Decoder,
+        decoder: Decoder,
         clock: Clock,
         on_message: OnMessage,
         *,
@@ -208,34 +196,18 @@ class SerialReader:
         self.on_message = on_message
         self.rate_kind = rate_kind
         self.log = logger or logging.getLogger(f"fieldnav.devices.{port.device}")
-        self._health = DeviceHealth(name=port.device)
-        self._lock = threading.Lock()
+        self.meter = HealthMeter(port.device, clock)
         self._stop = clock.event()
         self._thread: threading.Thread | None = None
-        self._rate_times: collections.deque[float] = collections.deque()
-        self._first_at: float | None = None
         self._dropped_seen = 0
 
     # -- health -----------------------------------------------------------------------------
     def health(self) -> DeviceHealth:
         """A snapshot, with the rate over the last couple of seconds as of now."""
-        now = self.clock.now()
-        with self._lock:
-            h = dataclasses.replace(self._health)
-            times = self._rate_times
-            while times and times[0] <= now - RATE_WINDOW_S:
-                times.popleft()
-            span = RATE_WINDOW_S if self._first_at is None else min(
-                RATE_WINDOW_S, now - self._first_at
-            )
-            h.rate_hz = len(times) / span if span > 0 and times else 0.0
-        return h
+        return self.meter.snapshot()
 
     def error(self, what: str) -> None:
-        with self._lock:
-            self._health.errors += 1
-            self._health.last_error = what
-            n = self._health.errors
+        n = self.meter.error(what)
         if n <= LOG_FIRST_ERRORS:
             self.log.warning("%s: %s", self.port.device, what)
             if n == LOG_FIRST_ERRORS:
@@ -243,8 +215,7 @@ class SerialReader:
 
     # -- thread -----------------------------------------------------------------------------
     def start(self) -> None:
-        with self._lock:
-            self._health.connected = self.port.is_open
+        self.meter.connected(self.port.is_open)
         self._thread = threading.Thread(
             target=self._run, name=f"fieldnav-{self.port.device}-reader", daemon=True
         )
@@ -265,8 +236,7 @@ class SerialReader:
         self._dropped_seen = self.decoder.stats.dropped
         self.port.observer.decoded(0, len(msgs))
         self._deliver(msgs, self.clock.now())
-        with self._lock:
-            self._health.connected = False
+        self.meter.connected(False)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -278,9 +248,7 @@ class SerialReader:
                 except FieldnavError as exc:
                     self.error(str(exc))
                     continue
-                with self._lock:
-                    self._health.connected = True
-                    self._health.reconnects += 1
+                self.meter.reconnected()
                 if self.on_reconnect is not None:
                     try:
                         self.on_reconnect()
@@ -293,8 +261,7 @@ class SerialReader:
                 if self._stop.is_set():
                     break
                 self.error(str(exc))
-                with self._lock:
-                    self._health.connected = False
+                self.meter.connected(False)
                 self.port.close()
                 continue
             if data:
@@ -310,15 +277,7 @@ class SerialReader:
             reasons = ", ".join(f"{k}={v}" for k, v in sorted(stats.reasons.items()))
             self.error(f"dropped {new} bad frame(s) (so far: {reasons})")
         for msg in msgs:
-            with self._lock:
-                self._health.messages += 1
-                self._health.last_message_at = now
-                if self.rate_kind(msg):
-                    if self._first_at is None:
-                        self._first_at = now
-                    self._rate_times.append(now)
-                    while self._rate_times[0] <= now - RATE_WINDOW_S:
-                        self._rate_times.popleft()
+            self.meter.message(now, self.rate_kind(msg))
             try:
                 self.on_message(self.port.device, now, msg, getattr(msg, "raw", b""))
             except Exception as exc:  # a consumer's bug must not kill the device's reader

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import threading
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -10,6 +9,7 @@ from typing import Any
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
+from fieldnav.devices.registry import kind
 from fieldnav.rig.robot import DEVICE_NAMES, DevicesConfig, ObserverFor, Record, Robot
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
@@ -36,15 +36,13 @@ class _Collector:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.times: dict[str, list[float]] = defaultdict(list)
-        self.last: dict[tuple[str, str], Any] = {}
+        self.last: dict[str, dict[str, Any]] = defaultdict(dict)
 
     def __call__(self, rec: Record) -> None:
-        kind = getattr(rec.message, "kind", "")
         with self.lock:
-            imu_epoch = kind == "mip" and getattr(rec.message, "descriptor_set", 0) == 0x80
-            if kind in ("fix", "scan", "motor_status") or imu_epoch:  # one per device epoch
+            if kind(rec.device).is_epoch(rec.message):  # one per device epoch
                 self.times[rec.device].append(rec.t)
-            self.last[(rec.device, kind)] = rec.message
+            self.last[rec.device][getattr(rec.message, "kind", "")] = rec.message
 
 
 def _rate(times: list[float], window: float) -> float:
@@ -67,11 +65,9 @@ def check_devices(
     collector = _Collector()
     robot = Robot(devices, datum, heading_offset_deg, clock, collector, observers)
     reports = {n: DeviceReport(n) for n in DEVICE_NAMES}
-    expected = {"gnss": devices.gnss.expected_hz, "imu": devices.imu.expected_hz,
-                "lidar": devices.lidar.expected_hz, "motors": devices.motors.expected_hz}
     try:
         for name in DEVICE_NAMES:
-            reports[name].expected_hz = expected[name]
+            reports[name].expected_hz = kind(name).expected_hz(devices.of(name))
             try:
                 robot.start_device(name)
             except FieldnavError as exc:
@@ -80,7 +76,7 @@ def check_devices(
         clock.sleep(seconds)
         window = clock.now() - started
         health = robot.health()
-        heading = robot.state().heading
+        state = robot.state()
     finally:
         robot.close()
     for name, rep in reports.items():
@@ -96,42 +92,12 @@ def check_devices(
         rep.details.append(f"{rep.messages} messages in {window:.1f} s")
         if not ok_rate:
             rep.details.append(f"rate {rep.rate_hz:.1f} Hz is below 80% of {rep.expected_hz:g} Hz")
-        specific_ok = _specific(name, collector, rep, heading)
+        with collector.lock:
+            last = dict(collector.last.get(name, {}))
+        specific_ok, details = kind(name).check(last, state)
+        rep.details.extend(details)
         rep.verdict = PASS if ok_rate and specific_ok else FAIL
         if rep.verdict == PASS and rep.errors:
             rep.verdict = WARN
             rep.details.append(f"{rep.errors} dropped frames")
     return reports
-
-
-def _specific(name: str, c: _Collector, rep: DeviceReport, heading: Any) -> bool:
-    if name == "gnss":
-        fix = c.last.get(("gnss", "fix"))
-        if fix is None:
-            rep.details.append("no position fix")
-            return False
-        rep.details.append(f"fix quality {fix.quality}, {fix.sats} satellites, HDOP {fix.hdop}")
-        if not fix.has_position:
-            rep.details.append("the receiver reports no position (quality 0 or RMC 'V')")
-            return False
-        return True
-    if name == "imu":
-        if heading is None:
-            rep.details.append("no heading (neither filter nor AHRS Euler angles)")
-            return False
-        rep.details.append(f"heading {math.degrees(heading.heading):.1f} deg")
-        return True
-    if name == "lidar":
-        scan = c.last.get(("lidar", "scan"))
-        if scan is None:
-            rep.details.append("no scan")
-            return False
-        beams = len(scan.ranges_m)
-        rep.details.append(f"{beams} beams, {scan.frequency_hz:g} Hz configured")
-        return beams > 0
-    status = c.last.get(("motors", "motor_status"))
-    if status is None:
-        rep.details.append("no motor status")
-        return False
-    rep.details.append(f"current L {status.left_current_a:.2f} A, R {status.right_current_a:.2f} A")
-    return True

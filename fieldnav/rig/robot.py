@@ -1,68 +1,61 @@
-"""One facade over the four devices: latest timestamped state plus a stream of every message.
+"""One facade over the site's devices: latest timestamped state plus a stream of every message.
 
-The robot starts the GNSS, IMU, LiDAR and motor drivers from a site's ``devices:`` section,
-turns their messages into device-independent samples (``fieldnav.rig.state``), keeps the latest of
-each for the navigator, hands every decoded message with its raw bytes to a listener (the trial
-log), reports per-device health and commands zero velocity when stopped or closed.  It does not
-know whether the devices are real or simulated.
+The robot starts every device kind of the registry (:mod:`fieldnav.devices.registry`) from a
+site's ``devices:`` section, turns their messages into device-independent samples
+(``fieldnav.devices.samples``) with each kind's converter, keeps the latest of each for the
+navigator, hands every decoded message with its raw bytes to a listener (the trial log), reports
+per-device health and commands zero velocity when stopped or closed. It does not know whether
+the devices are real or simulated, nor which devices there are.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
-import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
-
-import numpy as np
+from typing import Any, cast
 
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.geo import to_local
 from fieldnav.devices.base import DeviceHealth
-from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
-from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
-from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
-from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
-from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
-from fieldnav.rig.state import (
+from fieldnav.devices.kind import Converter, Drive, Driver, Sample, SiteFrame
+from fieldnav.devices.registry import KINDS, NAMES, kind
+from fieldnav.devices.samples import (
     HeadingSample,
-    ImuSample,
     MotorSample,
     PositionSample,
     RobotState,
     ScanSample,
 )
+from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
 
 log = logging.getLogger("fieldnav.rig.robot")
-DEVICE_NAMES = ("gnss", "imu", "lidar", "motors")
-Sample = PositionSample | HeadingSample | ImuSample | MotorSample | ScanSample
+DEVICE_NAMES = NAMES
 
 
 @dataclass(frozen=True)
 class DevicesConfig:
-    gnss: GnssConfig
-    imu: ImuConfig
-    lidar: LidarConfig
-    motors: MotorsConfig
+    """Every device's parsed config, and the ``devices:`` mapping they came from (recorded in
+    the session, so replay decodes with the protocols the session used)."""
+
+    configs: Mapping[str, Any]
+    settings: Mapping[str, Any]
+
+    def of(self, name: str) -> Any:
+        return self.configs[name]
 
 
-def parse_devices(devices: dict[str, Any], source: str) -> DevicesConfig:
+def parse_devices(devices: Mapping[str, Any], source: str) -> DevicesConfig:
     """Validate a site's ``devices:`` mapping; every bad field is named with its file."""
-    root = Section({"devices": devices}, source)
+    root = Section({"devices": dict(devices)}, source)
     sec = root.section("devices", required=True)
-    cfg = DevicesConfig(
-        GnssConfig.from_section(sec.section("gnss", required=True)),
-        ImuConfig.from_section(sec.section("imu", required=True)),
-        LidarConfig.from_section(sec.section("lidar", required=True)),
-        MotorsConfig.from_section(sec.section("motors", required=True)),
-    )
+    configs = {k.name: k.parse(sec.section(k.name, required=True)) for k in KINDS}
     sec.reject_unknown()
-    return cfg
+    return DevicesConfig(configs, copy.deepcopy(dict(devices)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,78 +70,21 @@ class Record:
     samples: tuple[Sample, ...]
 
 
-class _Driver(Protocol):
-    health: DeviceHealth
-
-    def close(self) -> None: ...
-
-
 Listener = Callable[[Record], None]
 ObserverFor = Callable[[str], TransportObserver | None]
 """The transport observer for a device's driver, or None (see fieldnav.devices.transport)."""
 
 
 class SampleConverter:
-    """Turns decoded device messages into device-independent samples (``fieldnav.rig.state``).
+    """Every device's converter (decoded message -> samples), as the robot and replay use them."""
 
-    Stateful only for the IMU (the heading comes from the latest filter or AHRS angles), so the
-    robot and replay convert the same message sequence into the same samples.
-    """
-
-    def __init__(
-        self, datum: tuple[float, float], heading_offset_deg: float, lidar: LidarConfig
-    ) -> None:
-        self.datum = datum
-        self.heading_offset = math.radians(heading_offset_deg)
-        self.lidar = lidar
-        self._filter: tuple[list[float], bool] | None = None
-        self._ahrs: list[float] | None = None
+    def __init__(self, devices: DevicesConfig, frame: SiteFrame) -> None:
+        self._by_device: dict[str, Converter] = {
+            k.name: k.converter(devices.of(k.name), frame) for k in KINDS}
 
     def samples(self, device: str, t: float, msg: Any) -> tuple[Sample, ...]:
-        kind = getattr(msg, "kind", "")
-        if device == "gnss" and kind == "fix":
-            if msg.has_position and msg.lat is not None and msg.lon is not None:
-                e, n = (float(v) for v in to_local(msg.lat, msg.lon, self.datum))
-                hdop = float(msg.hdop) if msg.hdop is not None else float("nan")
-                return (PositionSample(t, e, n, True, hdop),)
-            return (PositionSample(t, float("nan"), float("nan"), False),)
-        if device == "imu" and kind == "mip":
-            return self._imu_samples(t, msg.descriptor_set, msg.values)
-        if device == "lidar" and kind == "scan":
-            return (self.scan_sample(t, msg.ranges_m, msg.start_angle_deg, msg.step_deg),)
-        if device == "motors" and kind == "motor_status":
-            return (MotorSample(t, msg.left_current_a, msg.right_current_a,
-                                msg.left_speed_m_s, msg.right_speed_m_s),)
-        return ()
-
-    def scan_sample(
-        self, t: float, ranges_m: Any, start_angle_deg: float, step_deg: float
-    ) -> ScanSample:
-        """Beam angles in the robot frame (0 ahead, CCW positive), from the sensor's start/step."""
-        ranges = np.asarray(ranges_m, dtype=np.float64)
-        start = float(self.lidar.robot_angles_deg([start_angle_deg])[0])
-        angles = np.deg2rad(start + step_deg * np.arange(ranges.size))
-        return ScanSample(t, ranges, angles)
-
-    def _imu_samples(self, t: float, dset: int, v: dict[str, Any]) -> tuple[Sample, ...]:
-        out: list[Sample] = []
-        if dset == 0x82 and "filter_euler_rad" in v:
-            self._filter = (list(v["filter_euler_rad"]), bool(v.get("filter_euler_valid", False)))
-        if dset == 0x80 and "euler_rad" in v:
-            self._ahrs = list(v["euler_rad"])
-        if ("filter_euler_rad" in v) or ("euler_rad" in v):
-            f_euler, f_valid = self._filter if self._filter else (None, False)
-            chosen = select_heading(f_euler, f_valid, self._ahrs)
-            if chosen is not None:
-                euler = f_euler if chosen[1] == "filter" and f_euler else self._ahrs or [0, 0, 0]
-                heading = (chosen[0] + self.heading_offset) % (2 * math.pi)
-                out.append(HeadingSample(t, heading, float(euler[0]), float(euler[1])))
-        if dset == 0x80 and "accel_g" in v and "gyro_rad_s" in v:
-            ax, ay, az = (float(x) for x in v["accel_g"])
-            gx, gy, gz = (float(x) for x in v["gyro_rad_s"])
-            # MicroStrain's frame is x forward, y right, z down; ours is x forward, y left, z up
-            out.append(ImuSample(t, (ax, -ay, -az), (gx, -gy, -gz)))
-        return tuple(out)
+        convert = self._by_device.get(device)
+        return convert(t, msg) if convert is not None else ()
 
 
 class Robot:
@@ -167,7 +103,7 @@ class Robot:
         # who watches each device's transport (the simulator's barrier); nobody on the robot
         self.observers: ObserverFor = observers or (lambda device: None)
         self.datum = datum
-        self.converter = SampleConverter(datum, heading_offset_deg, devices.lidar)
+        self.converter = SampleConverter(devices, SiteFrame(datum, heading_offset_deg))
         self.clock = clock
         self.listener = listener
         self._lock = threading.Lock()
@@ -175,8 +111,8 @@ class Robot:
         self._heading: HeadingSample | None = None
         self._motors: MotorSample | None = None
         self._scan: ScanSample | None = None
-        self._drivers: dict[str, _Driver] = {}
-        self._motor_driver: MotorsDriver | None = None
+        self._drivers: dict[str, Driver] = {}
+        self._drive: Drive | None = None
         self._closed = False
 
     # ------------------------------------------------------------------ life cycle
@@ -201,27 +137,13 @@ class Robot:
             ) from None
 
     def _start_device(self, name: str) -> None:
-        cb = self._on_message
-        c = self.config
-        obs = self.observers(name) or NO_OBSERVER
-        driver: Any
-        if name == "gnss":
-            driver = GnssDriver(c.gnss, cb, clock=self.clock, name="gnss", observer=obs)
-        elif name == "imu":
-            driver = ImuDriver(c.imu, cb, clock=self.clock, name="imu", observer=obs)
-        elif name == "lidar":
-            driver = LidarDriver(c.lidar, cb, clock=self.clock, name="lidar", observer=obs)
-        elif name == "motors":
-            driver = MotorsDriver(c.motors, cb, clock=self.clock, name="motors")
-        else:
-            raise FieldnavError(f"unknown device {name!r} (known: {', '.join(DEVICE_NAMES)})")
+        k = kind(name)
+        driver = k.driver(self.config.of(name), self._on_message, self.clock,
+                          self.observers(name) or NO_OBSERVER)
         self._drivers[name] = driver
-        if name in ("gnss", "imu"):
-            driver.connect()
-        else:
-            driver.start()
-        if name == "motors":
-            self._motor_driver = driver
+        driver.start()
+        if k.drives:
+            self._drive = cast(Drive, driver)
 
     def close(self) -> None:
         """Command zero velocity, then close every driver (motors last)."""
@@ -229,7 +151,8 @@ class Robot:
             return
         self._closed = True
         self.stop()
-        for name in ("lidar", "gnss", "imu", "motors"):
+        last = [k.name for k in KINDS if k.drives]  # the drive last: zero after everything
+        for name in [n for n in reversed(NAMES) if n not in last] + last:
             driver = self._drivers.pop(name, None)
             if driver is None:
                 continue
@@ -246,14 +169,14 @@ class Robot:
 
     # ------------------------------------------------------------------ driving
     def command(self, v: float, omega: float) -> None:
-        if self._motor_driver is None:
+        if self._drive is None:
             raise FieldnavError("the motors are not started; cannot drive")
-        self._motor_driver.command(v, omega)
+        self._drive.command(v, omega)
 
     def stop(self) -> None:
-        if self._motor_driver is not None:
+        if self._drive is not None:
             try:
-                self._motor_driver.stop()
+                self._drive.stop()
             except Exception as exc:
                 log.warning("stopping the motors failed: %s", exc)
 
@@ -285,5 +208,5 @@ class Robot:
 def site_devices(site_devices_raw: dict[str, Any], source: str | Path) -> DevicesConfig:
     """The devices of a site file, with a clear error when the section is missing."""
     if not site_devices_raw:
-        raise FieldnavError(f"{source}: has no devices: section (gnss, imu, lidar, motors)")
+        raise FieldnavError(f"{source}: has no devices: section ({', '.join(NAMES)})")
     return parse_devices(site_devices_raw, str(source))

@@ -84,8 +84,8 @@ class SimDrivers:
 
     def connect(self) -> None:
         self.motors.start()
-        self.gnss.connect()
-        self.imu.connect()
+        self.gnss.start()
+        self.imu.start()
         self.lidar.start()
 
     def close(self) -> None:
@@ -147,7 +147,9 @@ class SimRuntime:
             right_invert=mcfg.right_invert, gear_ratio=mcfg.gear_ratio,
             wheel_radius_m=self.physics.params.wheel_radius_m,
             max_wheel_rad_s=self.physics.params.max_speed_mps / self.physics.params.wheel_radius_m,
-            command_timeout_s=mcfg.command_timeout_s, record=record)
+            command_timeout_s=mcfg.command_timeout_s, record=record,
+            dbc=mcfg if mcfg.protocol == "dbc" else None)
+        self.motors_every = max(1, round(1.0 / (mcfg.expected_hz * physics_dt)))
         self._settings["gnss"]["port"] = self.gnss.path
         self._settings["imu"]["port"] = self.imu.path
         self._settings["lidar"]["host"] = "127.0.0.1"
@@ -178,9 +180,11 @@ class SimRuntime:
         m["interface"] = "virtual"
         m["channel"] = "<virtual>"
         m.pop("bitrate", None)
-        if m.get("protocol") == "dbc":  # the emulator speaks the built-in Puma protocol
-            m["protocol"] = "puma"
-            m.pop("dbc", None)
+        dbc = m.get("dbc")
+        if isinstance(dbc, dict) and isinstance(dbc.get("file"), str):
+            # absolute, so the settings recorded in a session parse wherever they are read
+            base = Path(self.site.source).parent if self.site.path is None else self.site.path.parent
+            dbc["file"] = str((base / dbc["file"]).resolve())
         return out
 
     def _section(self, name: str) -> Section:
@@ -293,6 +297,8 @@ class SimRuntime:
         self.gnss.step(t, snap)
         self.imu.flush()
         self.gnss.flush()
+        if k % self.motors_every == 0:
+            self.motors.broadcast()  # DBC controllers send their status unasked
         if k % self.lidar_every == 0:
             self.lidar.step(t, snap)
             self.lidar.flush()

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from fieldnav.core.params import CostParams, ObstacleCostParams
-from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
+from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 
 _FOV_EPS = 1e-9  # rad: a beam exactly on the FOV edge (50.0 deg) is inside despite rounding
 

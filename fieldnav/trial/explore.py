@@ -9,6 +9,7 @@ difference is the *rig* that provides the devices' endpoints and the clock.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import threading
@@ -32,11 +33,8 @@ from fieldnav.core.planner import Plan, plan
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
 from fieldnav.devices.base import DeviceHealth
-from fieldnav.devices.transport import TransportObserver
-from fieldnav.log import TrialLogWriter
-from fieldnav.log.schemas import Topic
-from fieldnav.rig.robot import DevicesConfig, Record, Robot
-from fieldnav.rig.state import (
+from fieldnav.devices.registry import NAMES
+from fieldnav.devices.samples import (
     HeadingSample,
     ImuSample,
     MotorSample,
@@ -44,6 +42,10 @@ from fieldnav.rig.state import (
     RobotState,
     ScanSample,
 )
+from fieldnav.devices.transport import TransportObserver
+from fieldnav.log import TrialLogWriter
+from fieldnav.log.schemas import Topic
+from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.trial.costs import SegmentCosts, segment_costs
 from fieldnav.trial.navigator import (
     Arrived,
@@ -65,6 +67,7 @@ from fieldnav.trial.record import (
 from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
 
 log = logging.getLogger("fieldnav.trial.explore")
+DEVICE_ORDER = {name: i for i, name in enumerate(NAMES)}  # ties at one instant: stable order
 
 
 class Rig(Protocol):
@@ -197,8 +200,7 @@ class SessionRunner:
         with self._inbox_lock:
             take = [r for r in self._inbox if quantize(r.t) < before]
             self._inbox = [r for r in self._inbox if quantize(r.t) >= before]
-        order = {"gnss": 0, "imu": 1, "lidar": 2, "motors": 3}
-        take.sort(key=lambda r: (quantize(r.t), order.get(r.device, 9)))  # stable per device
+        take.sort(key=lambda r: (quantize(r.t), DEVICE_ORDER.get(r.device, len(DEVICE_ORDER))))
         out = [Record(r.device, quantize(r.t), r.message, r.raw,
                       tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
                for r in take]
@@ -502,6 +504,8 @@ def explore(
         finish_meta(session, "completed", first - 1)
         return ExploreResult(session.path, total, 0, 0, session.checkpoint(first - 1))
     rig = rig_factory(seed)
+    if resume is None:  # the devices as used (the simulator's endpoints and protocols)
+        session.write_meta(devices=copy.deepcopy(dict(rig.devices.settings)))
     runner = SessionRunner(site, session, rig, st, controls)
     interrupted = False
     try:

@@ -1,7 +1,7 @@
 """Waypoint following (SPEC 8): a pure state machine stepped by the caller's control ticks.
 
 No threads, no clock: ``step(state, now)`` returns the drive command for this tick, the events it
-caused and the status for the display. Sign conventions are those of ``fieldnav.rig.state``: compass
+caused and the status for the display. Sign conventions are those of ``fieldnav.devices.samples``: compass
 heading (clockwise), REP-103 ``omega`` (counter-clockwise), so a heading error > 0 (waypoint to the
 right) is corrected with ``omega < 0``.
 
@@ -39,7 +39,7 @@ from enum import StrEnum
 from typing import ClassVar
 
 from fieldnav.core.params import NavigationParams, ObstacleCostParams
-from fieldnav.rig.state import DriveCommand, RobotState, ScanSample, wrap_pi
+from fieldnav.devices.samples import DriveCommand, RobotState, ScanSample, wrap_pi
 from fieldnav.trial.costs import ObstacleHit, obstacle_in_scan
 
 

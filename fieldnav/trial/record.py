@@ -10,11 +10,11 @@ from fieldnav.core.grid import Grid
 from fieldnav.core.learning import EdgeChange
 from fieldnav.core.planner import Plan
 from fieldnav.core.weights import Weights
+from fieldnav.devices.registry import kind
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
-from fieldnav.log.writer import line_string_geojson, points_geojson, quaternion_from_yaw, to_time
+from fieldnav.log.writer import line_string_geojson, points_geojson, quaternion_from_yaw
 from fieldnav.rig.robot import Record
-from fieldnav.rig.state import HeadingSample, ImuSample, MotorSample, PositionSample, ScanSample
 
 
 def ns(t: float) -> int:
@@ -32,42 +32,10 @@ def cell_list(grid: Grid, nodes: list[int]) -> list[list[int]]:
 
 
 def write_record(log: TrialLogWriter, rec: Record, grid: Grid) -> None:
-    """One decoded device message: its raw bytes, its Foxglove/fieldnav view, and the pose."""
+    """One decoded device message: its raw bytes, then the device's own view of it."""
     t = ns(rec.t)
     log.raw_bytes(rec.device, rec.raw, log_time_ns=t)
-    msg = rec.message
-    kind = getattr(msg, "kind", "")
-    if rec.device == "gnss" and kind == "fix" and msg.lat is not None and msg.lon is not None:
-        hdop = msg.hdop if msg.hdop is not None else 0.0
-        var = (1.2 * max(hdop, 1.0)) ** 2
-        log.location_fix(msg.lat, msg.lon, msg.alt or 0.0,
-                         position_covariance=[var, 0, 0, 0, var, 0, 0, 0, 4 * var],
-                         position_covariance_type=1 if msg.has_position else 0,
-                         log_time_ns=t, timestamp_ns=t)
-    for s in rec.samples:
-        if isinstance(s, ScanSample):
-            log.laser_scan(s.ranges_m, float(s.angles_rad[0]), float(s.angles_rad[-1]),
-                           frame_id="base_link", log_time_ns=t, timestamp_ns=t)
-        elif isinstance(s, MotorSample):
-            log.write(Topic.MOTOR_STATUS, "fieldnav.MotorStatus", {
-                "timestamp": to_time(t), "left_current_a": s.current_left,
-                "right_current_a": s.current_right,
-                "left_speed_rpm": _rpm(s.speed_left), "right_speed_rpm": _rpm(s.speed_right),
-            }, t)
-        elif isinstance(s, ImuSample):
-            ax, ay, az = s.accel_g
-            gx, gy, gz = s.gyro_rad_s
-            log.write(Topic.IMU, "fieldnav.ImuSample", {
-                "timestamp": to_time(t), "frame_id": "base_link",
-                "linear_acceleration_g": {"x": ax, "y": ay, "z": az},
-                "angular_velocity_rad_s": {"x": gx, "y": gy, "z": gz},
-            }, t)
-        elif isinstance(s, HeadingSample | PositionSample):
-            pass  # the pose is written by the control loop, once per tick
-
-
-def _rpm(speed_m_s: float, wheel_radius_m: float = 0.098) -> float:
-    return speed_m_s / wheel_radius_m * 60.0 / (2 * math.pi)
+    kind(rec.device).log(log, t, rec.message, rec.samples)
 
 
 def write_pose(log: TrialLogWriter, t: float, east: float, north: float, heading: float) -> None:

@@ -26,9 +26,12 @@ from fieldnav.core.learning import eprop_update
 from fieldnav.core.params import Parameters, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
 from fieldnav.core.weights import Weights, load_weights
+from fieldnav.devices.kind import SiteFrame
+from fieldnav.devices.registry import KINDS, kind
+from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 from fieldnav.log import read_trial_log
 from fieldnav.log.schemas import Topic
-from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
+from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.trial.costs import segment_costs
 from fieldnav.trial.session import SessionDir, open_session
 
@@ -38,7 +41,7 @@ _REPLAY_TOPICS = frozenset({
     Topic.WEIGHTS, Topic.WAVE, Topic.EPROP, Topic.TRIAL_END, Topic.LOG,
 })
 _SENSOR_TOPICS = frozenset({Topic.MOTOR_STATUS, Topic.LIDAR_SCAN, Topic.IMU})
-_COST_DEVICES = ("motors", "lidar", "imu")  # what segment costs are computed from (not GNSS)
+_COST_DEVICES = tuple(k.name for k in KINDS if k.costs_from)  # what segment costs come from
 
 
 @dataclass
@@ -144,34 +147,22 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
     return td
 
 
-def samples_from_raw(td: TrialData, converter: Any, devices: Any) -> tuple[
+def samples_from_raw(td: TrialData, devices: DevicesConfig, frame: SiteFrame) -> tuple[
         list[MotorSample], list[ScanSample], list[ImuSample]]:
-    """Decode the logged raw device bytes again, with fresh decoders, into samples."""
-    from fieldnav.devices.imu.mip import MipDecoder
-    from fieldnav.devices.lidar.cola import ColaDecoder
-    from fieldnav.devices.motors.puma import PumaDecoder, PumaStatus
-
-    decoders: dict[str, Any] = {"imu": MipDecoder(), "lidar": ColaDecoder("auto"),
-                                "motors": PumaDecoder()}  # the _COST_DEVICES
+    """Decode the logged raw device bytes again, with fresh decoders of the protocols the
+    session recorded, into samples (each device kind's own decoding, as its driver does it)."""
+    decoders = {name: kind(name).raw_samples(devices.of(name), frame) for name in _COST_DEVICES}
     motors: list[MotorSample] = []
     scans: list[ScanSample] = []
     imu: list[ImuSample] = []
-    left, right = devices.motors.left_device, devices.motors.right_device
     for device, t_ns, data in td.raw:
-        t = _t(t_ns)
-        msgs = decoders[device].feed(data)
-        if device == "motors":
-            cur = {p.device: p.value for p in msgs
-                   if isinstance(p, PumaStatus) and p.item == "current"}
-            if left in cur and right in cur:
-                motors.append(MotorSample(t, float(cur[left]), float(cur[right])))
-            continue
-        for msg in msgs:
-            for s in converter.samples(device, t, msg):
-                if isinstance(s, ScanSample):
-                    scans.append(s)
-                elif isinstance(s, ImuSample):
-                    imu.append(s)
+        for s in decoders[device](_t(t_ns), data):
+            if isinstance(s, MotorSample):
+                motors.append(MotorSample(s.t, s.current_left, s.current_right))
+            elif isinstance(s, ScanSample):
+                scans.append(s)
+            elif isinstance(s, ImuSample):
+                imu.append(s)
     return motors, scans, imu
 
 
@@ -296,9 +287,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     """Re-derive one trial from its log and compare it with what the session recorded."""
     g = chain.grid
     session = chain.session
-    converter = devices = None
-    if from_raw:
-        converter, devices = _raw_tools(chain)
+    raw_tools = _raw_tools(chain) if from_raw else None
     td = read_trial(path, n, keep_raw=from_raw)
     assert td.start_msg is not None and td.weights_msg is not None and td.wave_msg is not None
     chk = TrialCheck(n, ended_early=td.ended_early)
@@ -341,7 +330,8 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
     # the segments
     if from_raw:
-        motors, scans, imu = samples_from_raw(td, converter, devices)
+        assert raw_tools is not None
+        motors, scans, imu = samples_from_raw(td, *raw_tools)
     else:
         motors, scans, imu = td.motors, td.scans, td.imu
     observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
@@ -383,10 +373,8 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
 
 
 
-def _raw_tools(chain: Chain) -> tuple[Any, Any]:
-    """A sample converter and device settings as the session used them."""
-    from fieldnav.rig.robot import SampleConverter, parse_devices
-
+def _raw_tools(chain: Chain) -> tuple[DevicesConfig, SiteFrame]:
+    """The devices as the session used them (its recorded settings) and the site frame."""
     meta = chain.session.meta
     devices_raw = meta.get("devices")
     if not isinstance(devices_raw, dict):
@@ -394,9 +382,9 @@ def _raw_tools(chain: Chain) -> tuple[Any, Any]:
                             "so raw bytes cannot be decoded again")
     devices = parse_devices(devices_raw, str(chain.session.path / "session.yaml"))
     site_meta = meta.get("datum") or [chain.grid.datum[0], chain.grid.datum[1]]
-    converter = SampleConverter((float(site_meta[0]), float(site_meta[1])),
-                                float(meta.get("heading_offset_deg", 0.0)), devices.lidar)
-    return converter, devices
+    frame = SiteFrame((float(site_meta[0]), float(site_meta[1])),
+                      float(meta.get("heading_offset_deg", 0.0)))
+    return devices, frame
 
 
 # ------------------------------------------------------------------------------------ retrain
@@ -465,8 +453,7 @@ def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
                        dtype=np.int64)
     eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
     if from_raw:
-        converter, devices = _raw_tools(chain)
-        motors, scans, imu = samples_from_raw(td, converter, devices)
+        motors, scans, imu = samples_from_raw(td, *_raw_tools(chain))
     else:
         motors, scans, imu = td.motors, td.scans, td.imu
     reached = [g.index(*td.start_msg["start"])]

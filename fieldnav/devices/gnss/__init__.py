@@ -1,0 +1,3 @@
+from fieldnav.devices.gnss.kind import KIND
+
+__all__ = ["KIND"]

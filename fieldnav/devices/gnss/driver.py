@@ -52,7 +52,7 @@ class GnssConfig:
 
 
 class GnssDriver:
-    """``connect()`` opens the port and starts streaming; ``close()`` stops cleanly."""
+    """``start()`` opens the port and starts streaming; ``close()`` stops cleanly."""
 
     def __init__(
         self,
@@ -85,7 +85,7 @@ class GnssDriver:
             self._latest = msg
         self._user_callback(name, t, msg, raw)
 
-    def connect(self) -> None:
+    def start(self) -> None:
         """Open the port, send the set-up lines (CRLF), start the reader thread."""
         self.port.open()
         try:
@@ -104,7 +104,7 @@ class GnssDriver:
         self.port.close()
 
     def __enter__(self) -> GnssDriver:
-        self.connect()
+        self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -1,0 +1,3 @@
+from fieldnav.devices.imu.kind import KIND
+
+__all__ = ["KIND"]

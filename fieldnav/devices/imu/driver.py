@@ -111,7 +111,7 @@ def select_heading(
 
 
 class ImuDriver:
-    """``connect()`` opens the port, runs the ACKed start-up, then streams to ``on_message``.
+    """``start()`` opens the port, runs the ACKed start-up, then streams to ``on_message``.
 
     After the port is lost and opened again (a cable pulled and pushed back: the IMU restarts
     with its saved settings), the start-up runs again on a thread of its own, because its ACKs
@@ -173,7 +173,7 @@ class ImuDriver:
             ("resume", cmd_resume()),
         ]
 
-    def connect(self) -> None:
+    def start(self) -> None:
         """Open, start reading, run the start-up handshake; on failure leave nothing open."""
         self._closing.clear()
         self.port.open()
@@ -250,7 +250,7 @@ class ImuDriver:
         self.port.close()
 
     def __enter__(self) -> ImuDriver:
-        self.connect()
+        self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:

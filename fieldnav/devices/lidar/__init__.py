@@ -1,0 +1,3 @@
+from fieldnav.devices.lidar.kind import KIND
+
+__all__ = ["KIND"]

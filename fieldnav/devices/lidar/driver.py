@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +24,7 @@ import numpy.typing as npt
 from fieldnav.clock import Clock, MonotonicClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import DeviceHealth
+from fieldnav.devices.base import DeviceHealth, HealthMeter
 from fieldnav.devices.lidar.cola import (
     LOGIN_PASSWORD_AUTHORIZED_CLIENT,
     SCAN_NAME,
@@ -35,9 +35,8 @@ from fieldnav.devices.lidar.cola import (
     Reply,
     encode,
 )
-from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
+from fieldnav.devices.transport import NO_OBSERVER, OnMessage, TransportObserver
 
-OnMessage = Callable[[str, float, Any, bytes], None]
 _ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
 _RECV_SLICE_S = 0.1  # real-time socket slice, so close() is noticed (not a protocol timeout)
 
@@ -102,7 +101,7 @@ class LidarDriver:
         self.clock: Clock = clock or MonotonicClock()
         self.observer = observer
         self.name = name
-        self.health = DeviceHealth(name)
+        self.meter = HealthMeter(name, self.clock)
         self.decoder = ColaDecoder(config.framing)
         self.scan_config: Reply | None = None
         self._sock: socket.socket | None = None
@@ -163,12 +162,12 @@ class LidarDriver:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock = sock
         self._last_data_at = self.clock.now()
-        self.health.connected = True
+        self.meter.connected(True)
         self.observer.opened()
 
     def _drop_socket(self) -> None:
         sock, self._sock = self._sock, None
-        self.health.connected = False
+        self.meter.connected(False)
         if sock is not None:
             self.observer.closed()
             with contextlib.suppress(OSError):
@@ -213,14 +212,12 @@ class LidarDriver:
         return got
 
     def _deliver(self, now: float, msg: Message, raw: bytes) -> None:
-        h = self.health
-        if msg.kind == "scan":
-            if h.last_message_at is not None and now > h.last_message_at:
-                inst = 1.0 / (now - h.last_message_at)
-                h.rate_hz = inst if h.rate_hz == 0.0 else 0.9 * h.rate_hz + 0.1 * inst
-            h.last_message_at = now
-        h.messages += 1
+        self.meter.message(now, msg.kind == "scan")
         self.on_message(self.name, now, msg, raw)
+
+    @property
+    def health(self) -> DeviceHealth:
+        return self.meter.snapshot()
 
     # -- start-up sequence
 
@@ -293,8 +290,7 @@ class LidarDriver:
                 self._reconnect()
 
     def _lost(self, why: str) -> None:
-        self.health.errors += 1
-        self.health.last_error = f"connection lost: {why}"
+        self.meter.error(f"connection lost: {why}")
         self._drop_socket()
 
     def _reconnect(self) -> None:
@@ -307,10 +303,9 @@ class LidarDriver:
                 self._connect()
                 self._startup()
             except (FieldnavError, OSError, ConnectionError) as exc:
-                self.health.errors += 1
-                self.health.last_error = str(exc)
+                self.meter.error(str(exc))
                 self._drop_socket()
                 backoff = min(backoff * 2.0, c.reconnect_backoff_max_s)
                 continue
-            self.health.reconnects += 1
+            self.meter.reconnected()
             return

@@ -1,0 +1,3 @@
+from fieldnav.devices.motors.kind import KIND
+
+__all__ = ["KIND"]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ import cantools
 from fieldnav.clock import Clock, MonotonicClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import CodecStats, DeviceHealth
+from fieldnav.devices.base import CodecStats, DeviceHealth, HealthMeter
 from fieldnav.devices.motors.puma import (
     CanFrame,
     FrameStream,
@@ -36,8 +35,8 @@ from fieldnav.devices.motors.puma import (
     pack_frames,
     request_frame,
 )
+from fieldnav.devices.transport import OnMessage
 
-OnMessage = Callable[[str, float, Any, bytes], None]
 SPEED_UNITS = ("rpm", "rad_s", "m_s")
 ROLES = ("left_current", "right_current", "left_speed", "right_speed")
 COMMAND_ROLES = ("left_command", "right_command")
@@ -273,6 +272,103 @@ def dbc_command_frames(db: Any, cfg: DbcConfig, left: float, right: float) -> li
 
 
 # ----------------------------------------------------------------------------------------------
+# From answer frames to one status (pure: the driver and replay --from-raw share it)
+
+
+def to_wire_speed(cfg: MotorsConfig, wheel_rad_s: float, invert: bool) -> float:
+    """Wheel rad/s -> the controller's unit (motor rpm by default), with the side's sign."""
+    w = -wheel_rad_s if invert else wheel_rad_s
+    unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
+    if unit == "rad_s":
+        return w * cfg.gear_ratio
+    if unit == "m_s":
+        return w * cfg.wheel_radius_m
+    return rad_s_to_rpm(w) * cfg.gear_ratio
+
+
+def from_wire_speed(cfg: MotorsConfig, value: float, invert: bool) -> float:
+    """Inverse of :func:`to_wire_speed`: controller unit -> wheel rad/s."""
+    unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
+    if unit == "rad_s":
+        w = value / cfg.gear_ratio
+    elif unit == "m_s":
+        w = value / cfg.wheel_radius_m
+    else:
+        w = rpm_to_rad_s(value / cfg.gear_ratio)
+    return -w if invert else w
+
+
+class StatusAssembler:
+    """Answer frames (Puma) or status frames (DBC) -> one :class:`MotorStatus` once current and
+    speed of both sides are fresh. Keeps the frames that made it (the raw bytes logged)."""
+
+    def __init__(self, config: MotorsConfig, db: Any = None) -> None:
+        self.config = config
+        self.puma = PumaDecoder()
+        self.dbc = DbcDecoder(db) if db is not None else None
+        self.latest: dict[str, float] = {}
+        self.fresh: set[str] = set()
+        self.frames: list[CanFrame] = []
+
+    @property
+    def stats(self) -> CodecStats:
+        return self.dbc.stats if self.dbc is not None else self.puma.stats
+
+    def reset(self) -> None:
+        """A new poll: forget what the last one had."""
+        self.fresh = set()
+        self.frames = []
+
+    def absorb(self, frame: CanFrame) -> None:
+        cfg = self.config
+        if self.dbc is not None and cfg.dbc is not None:
+            m = self.dbc.decode_frame(frame)
+            if m is None:
+                return
+            used = False
+            for role in ROLES:
+                ref = cfg.dbc.signals[role]
+                if ref.message == m.name and ref.signal in m.signals:
+                    self.latest[role] = m.signals[ref.signal]
+                    self.fresh.add(role)
+                    used = True
+            if used:
+                self.frames.append(frame)
+            return
+        p = self.puma.decode_frame(frame)
+        if not isinstance(p, PumaStatus) or p.item not in ("current", "speed"):
+            return
+        side = ("left" if p.device == cfg.left_device
+                else "right" if p.device == cfg.right_device else None)
+        if side is None:
+            return
+        role = f"{side}_{p.item}"
+        self.latest[role] = p.value
+        self.fresh.add(role)
+        self.frames.append(frame)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.fresh) == len(ROLES)
+
+    def take(self, t: float) -> tuple[MotorStatus, list[CanFrame]]:
+        """The status as of ``t`` and the frames it came from (call when :attr:`complete`);
+        starts the next one."""
+        cfg = self.config
+        lv = from_wire_speed(cfg, self.latest["left_speed"], cfg.left_invert)
+        rv = from_wire_speed(cfg, self.latest["right_speed"], cfg.right_invert)
+        frames = self.frames
+        self.reset()
+        return MotorStatus(
+            timestamp=t,
+            left_current_a=self.latest["left_current"],
+            right_current_a=self.latest["right_current"],
+            left_speed_rad_s=lv, right_speed_rad_s=rv,
+            left_speed_m_s=lv * cfg.wheel_radius_m, right_speed_m_s=rv * cfg.wheel_radius_m,
+        ), frames
+
+
+# ----------------------------------------------------------------------------------------------
 # Driver
 
 
@@ -285,28 +381,27 @@ class MotorsDriver:
         self.on_message = on_message
         self.clock: Clock = clock or MonotonicClock()
         self.name = name
-        self.health = DeviceHealth(name)
-        self.puma = PumaDecoder()
+        self.meter = HealthMeter(name, self.clock)
         self.db: Any = None
-        self.dbc_decoder: DbcDecoder | None = None
         if config.protocol == "dbc":
             assert config.dbc is not None
             self.db = load_dbc(config.dbc, config.prefix)
-            self.dbc_decoder = DbcDecoder(self.db)
+        self.assembler = StatusAssembler(config, self.db)
         self._bus: Any = None
         self._send_lock = threading.Lock()
         self._stop = self.clock.event()
         self._thread: threading.Thread | None = None
         self._command: tuple[float, float] = (0.0, 0.0)  # wheel rad/s
         self._command_at: float | None = None
-        self._latest: dict[str, float] = {}
-        self._fresh: set[str] = set()
-        self._raw: list[CanFrame] = []
         self.watchdog_stops = 0  # times the poll loop zeroed a stale command
 
     @property
     def stats(self) -> CodecStats:
-        return self.dbc_decoder.stats if self.dbc_decoder is not None else self.puma.stats
+        return self.assembler.stats
+
+    @property
+    def health(self) -> DeviceHealth:
+        return self.meter.snapshot()
 
     # -- life cycle
 
@@ -323,7 +418,7 @@ class MotorsDriver:
                 f"{self.name}: cannot open CAN interface {cfg.interface!r} channel "
                 f"{cfg.channel!r} ({exc}); check {cfg.prefix}interface and {cfg.prefix}channel"
             ) from None
-        self.health.connected = True
+        self.meter.connected(True)
         self._thread = threading.Thread(target=self._run, name=f"{self.name}-poll", daemon=True)
         self._thread.start()
 
@@ -340,7 +435,7 @@ class MotorsDriver:
             finally:
                 self._bus.shutdown()
                 self._bus = None
-                self.health.connected = False
+                self.meter.connected(False)
 
     def __enter__(self) -> MotorsDriver:
         self.start()
@@ -362,33 +457,10 @@ class MotorsDriver:
     def stop(self) -> None:
         self.command(0.0, 0.0)
 
-    def _to_wire_speed(self, wheel_rad_s: float, invert: bool) -> float:
-        """Wheel rad/s -> the controller's unit (motor rpm by default), with the side's sign."""
-        cfg = self.config
-        w = -wheel_rad_s if invert else wheel_rad_s
-        unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
-        if unit == "rad_s":
-            return w * cfg.gear_ratio
-        if unit == "m_s":
-            return w * cfg.wheel_radius_m
-        return rad_s_to_rpm(w) * cfg.gear_ratio
-
-    def _from_wire_speed(self, value: float, invert: bool) -> float:
-        """Inverse of _to_wire_speed: controller unit -> wheel rad/s."""
-        cfg = self.config
-        unit = cfg.dbc.speed_unit if cfg.dbc is not None else "rpm"
-        if unit == "rad_s":
-            w = value / cfg.gear_ratio
-        elif unit == "m_s":
-            w = value / cfg.wheel_radius_m
-        else:
-            w = rpm_to_rad_s(value / cfg.gear_ratio)
-        return -w if invert else w
-
     def _send_command(self, left_rad_s: float, right_rad_s: float) -> None:
         cfg = self.config
-        lw = self._to_wire_speed(left_rad_s, cfg.left_invert)
-        rw = self._to_wire_speed(right_rad_s, cfg.right_invert)
+        lw = to_wire_speed(cfg, left_rad_s, cfg.left_invert)
+        rw = to_wire_speed(cfg, right_rad_s, cfg.right_invert)
         if self.db is not None and cfg.dbc is not None:
             frames = dbc_command_frames(self.db, cfg.dbc, lw, rw)
         else:
@@ -407,11 +479,7 @@ class MotorsDriver:
             try:
                 bus.send(msg)
             except Exception as exc:  # a full TX queue or a bus-off must not kill the loop
-                self._error(f"send failed: {exc}")
-
-    def _error(self, what: str) -> None:
-        self.health.errors += 1
-        self.health.last_error = what
+                self.meter.error(f"send failed: {exc}")
 
     # -- poll loop
 
@@ -422,7 +490,7 @@ class MotorsDriver:
             try:
                 self._tick()
             except Exception as exc:  # keep polling whatever one tick hit
-                self._error(f"poll failed: {exc}")
+                self.meter.error(f"poll failed: {exc}")
             next_t += period
             now = self.clock.now()
             if next_t < now - period:
@@ -436,20 +504,19 @@ class MotorsDriver:
             if self._command != (0.0, 0.0):
                 self._command = (0.0, 0.0)
                 self.watchdog_stops += 1
-                self._error("command timeout: motors stopped")
+                self.meter.error("command timeout: motors stopped")
             self._send_command(0.0, 0.0)
             self._command_at = None
         if cfg.protocol == "puma":
-            self._fresh.clear()
-            self._raw = []
+            self.assembler.reset()
             for item in ("current", "speed"):
                 for dev in (cfg.left_device, cfg.right_device):
                     self._send(request_frame(item, dev))
         emitted = self._collect(
             cfg.reply_timeout_s if cfg.protocol == "puma" else 1.0 / cfg.expected_hz)
         if cfg.protocol == "puma" and not emitted:
-            missing = sorted(set(ROLES) - self._fresh)
-            self._error(f"no answer for {', '.join(missing)}")
+            missing = sorted(set(ROLES) - self.assembler.fresh)
+            self.meter.error(f"no answer for {', '.join(missing)}")
 
     def _collect(self, timeout: float) -> bool:
         """Receive until every role is fresh or ``timeout`` passes on the clock."""
@@ -464,66 +531,19 @@ class MotorsDriver:
             if msg is None:
                 break
             if msg.is_error_frame:
-                self._error("CAN error frame")
+                self.meter.error("CAN error frame")
                 continue
-            frame = CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
-                             bool(msg.is_remote_frame))
-            self._absorb(frame)
-            if len(self._fresh) == len(ROLES):
+            self.assembler.absorb(CanFrame(msg.arbitration_id, bytes(msg.data),
+                                           bool(msg.is_extended_id), bool(msg.is_remote_frame)))
+            if self.assembler.complete:
                 self._emit()
                 emitted = True
                 if self.config.protocol == "puma":
                     break
         return emitted
 
-    def _absorb(self, frame: CanFrame) -> None:
-        cfg = self.config
-        if self.dbc_decoder is not None and cfg.dbc is not None:
-            m = self.dbc_decoder.decode_frame(frame)
-            if m is None:
-                return
-            used = False
-            for role in ROLES:
-                ref = cfg.dbc.signals[role]
-                if ref.message == m.name and ref.signal in m.signals:
-                    self._latest[role] = m.signals[ref.signal]
-                    self._fresh.add(role)
-                    used = True
-            if used:
-                self._raw.append(frame)
-            return
-        p = self.puma.decode_frame(frame)
-        if not isinstance(p, PumaStatus) or p.item not in ("current", "speed"):
-            return
-        side = ("left" if p.device == cfg.left_device
-                else "right" if p.device == cfg.right_device else None)
-        if side is None:
-            return
-        role = f"{side}_{p.item}"
-        self._latest[role] = p.value
-        self._fresh.add(role)
-        self._raw.append(frame)
-
     def _emit(self) -> None:
-        cfg = self.config
-        lv = self._from_wire_speed(self._latest["left_speed"], cfg.left_invert)
-        rv = self._from_wire_speed(self._latest["right_speed"], cfg.right_invert)
         ts = self.clock.now()
-        status = MotorStatus(
-            timestamp=ts,
-            left_current_a=self._latest["left_current"],
-            right_current_a=self._latest["right_current"],
-            left_speed_rad_s=lv, right_speed_rad_s=rv,
-            left_speed_m_s=lv * cfg.wheel_radius_m, right_speed_m_s=rv * cfg.wheel_radius_m,
-        )
-        raw = pack_frames(self._raw)
-        self._fresh = set()
-        self._raw = []
-        h = self.health
-        if h.last_message_at is not None and ts > h.last_message_at:
-            inst = 1.0 / (ts - h.last_message_at)
-            h.rate_hz = inst if h.rate_hz == 0.0 else 0.9 * h.rate_hz + 0.1 * inst
-        h.last_message_at = ts
-        h.messages += 1
-        h.connected = True
-        self.on_message(self.name, ts, status, raw)
+        status, frames = self.assembler.take(ts)
+        self.meter.message(ts, True)
+        self.on_message(self.name, ts, status, pack_frames(frames))

@@ -1,13 +1,15 @@
-"""Puma motor-driver emulator: one node on python-can's ``virtual`` bus for both sides.
+"""Motor-controller emulator: one node on python-can's ``virtual`` bus for both sides.
 
-Answers each zero-length status request (current, speed, voltage, position) with the value of
-the last physics step and takes speed/duty commands as the wheel set-points of the kinematics.
+Puma (built in): answers each zero-length status request (current, speed, voltage, position)
+with the value of the last physics step and takes speed/duty commands as the wheel set-points of
+the kinematics. DBC (a site's own controllers): broadcasts the DBC's status messages (currents
+and speeds) at the status rate and takes the DBC's command message as the set-points.
 If no command arrives for ``command_timeout_s`` simulated seconds the set-points drop to zero
 (the drivers' own watchdog, so a dead host cannot leave the robot driving).
 
-Frames are handled the moment they are put on the bus, in the sender's thread: the driver waits
-for answers with a *wall-clock* timeout, so an answer must not depend on another thread being
-scheduled. The virtual bus delivers a frame by ``queue.put`` on each receiver's queue; our
+Frames are handled the moment they are put on the bus, in the sender's thread, so an answer is
+there when the driver looks (it waits with ``Clock.poll_io``) however the threads are scheduled.
+The virtual bus delivers a frame by ``queue.put`` on each receiver's queue; our
 node's queue is a subclass whose ``put`` runs the handler.
 """
 
@@ -16,12 +18,12 @@ from __future__ import annotations
 import math
 import queue
 import threading
-import time
 from typing import Any
 
 import can
 from can.interfaces import virtual
 
+from fieldnav.devices.motors.driver import MotorsConfig, from_wire_speed, load_dbc, to_wire_speed
 from fieldnav.devices.motors.puma import (
     CanFrame,
     PumaCommand,
@@ -50,7 +52,8 @@ class MotorsEmulator:
                  left_device: int = 1, right_device: int = 2, left_invert: bool = False,
                  right_invert: bool = False, gear_ratio: float = 1.0,
                  wheel_radius_m: float = 0.098, max_wheel_rad_s: float = 20.4,
-                 command_timeout_s: float = 0.5, record: bool = False) -> None:
+                 command_timeout_s: float = 0.5, record: bool = False,
+                 dbc: MotorsConfig | None = None) -> None:
         self.name = "motors"
         self.clock = clock
         self.world = world
@@ -70,6 +73,11 @@ class MotorsEmulator:
         self.requests = 0
         self.commands = 0
         self.watchdog_stops = 0
+        self.dbc = dbc if dbc is not None and dbc.dbc is not None else None
+        self.db: Any = None
+        if dbc is not None and dbc.dbc is not None:
+            self.db = load_dbc(dbc.dbc, dbc.prefix)
+        self.broadcasts = 0
         self.bus = can.Bus(interface="virtual", channel=channel)
         bus: Any = self.bus
         hook = _HandlerQueue(self._on_frame)
@@ -87,6 +95,9 @@ class MotorsEmulator:
             return
         frame = CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
                          bool(msg.is_remote_frame))
+        if self.dbc is not None:
+            self._on_dbc_frame(frame)
+            return
         m = self.decoder.decode_frame(frame)
         if m is None:
             return
@@ -110,14 +121,58 @@ class MotorsEmulator:
                 self._target[side] = w
                 self._command_at[side] = self.clock.now()
 
+    def _on_dbc_frame(self, frame: CanFrame) -> None:
+        cfg = self.dbc
+        assert cfg is not None and cfg.dbc is not None
+        try:
+            msg = self.db.get_message_by_frame_id(frame.arbitration_id)
+            values = msg.decode(frame.data, decode_choices=False)
+        except Exception:  # not ours, or malformed: a real controller ignores it too
+            return
+        for side in ("left", "right"):
+            ref = cfg.dbc.signals[f"{side}_command"]
+            if ref.message == msg.name and ref.signal in values:
+                self.commands += 1
+                w = from_wire_speed(cfg, float(values[ref.signal]), self.invert[side])
+                with self._lock:
+                    self._target[side] = w
+                    self._command_at[side] = self.clock.now()
+
+    def broadcast(self) -> None:
+        """DBC: put the status messages (current and speed of both sides) on the bus."""
+        cfg = self.dbc
+        if cfg is None or cfg.dbc is None:
+            return
+        w = self.world
+        with self._lock:
+            value = {
+                "left_current": float(w.currents.left), "right_current": float(w.currents.right),
+                "left_speed": to_wire_speed(cfg, w.state.wheel_left, self.invert["left"]),
+                "right_speed": to_wire_speed(cfg, w.state.wheel_right, self.invert["right"]),
+            }
+        per_msg: dict[str, dict[str, float]] = {}
+        for role, v in value.items():
+            ref = cfg.dbc.signals[role]
+            per_msg.setdefault(ref.message, {})[ref.signal] = v
+        for name, signals in per_msg.items():
+            msg = self.db.get_message_by_name(name)
+            data = {s.name: signals.get(s.name, s.initial if s.initial is not None else 0)
+                    for s in msg.signals}
+            frame = CanFrame(msg.frame_id, bytes(msg.encode(data, strict=False)),
+                             msg.is_extended_frame)
+            if self.record is not None:
+                self.record += pack_frame(frame)
+            self._reply(frame)
+        self.broadcasts += 1
+
     def _reply(self, frame: CanFrame) -> None:
         """What ``VirtualBus.send`` does, minus its deep copy: each receiver gets a new message."""
         bus: Any = self.bus
         for q in list(bus.channel):
             if q is not bus.queue:
                 q.put(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                                  is_extended_id=True, channel=self.channel, is_rx=True,
-                                  timestamp=time.time()))
+                                  is_extended_id=frame.is_extended, channel=self.channel,
+                                  is_rx=True, timestamp=self.clock.now()))
 
     def _status(self, item: str, side: str) -> float:
         w = self.world

@@ -1,0 +1,71 @@
+"""The SICK LMS111 LiDAR as a device kind (see :mod:`fieldnav.devices.kind`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fieldnav.clock import Clock
+from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
+from fieldnav.devices.lidar.cola import ColaDecoder, Scan
+from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
+from fieldnav.devices.samples import RobotState, ScanSample
+from fieldnav.devices.transport import OnMessage, TransportObserver
+from fieldnav.log import TrialLogWriter
+
+NAME = "lidar"
+
+
+def _driver(cfg: LidarConfig, on_message: OnMessage, clock: Clock,
+            observer: TransportObserver) -> LidarDriver:
+    return LidarDriver(cfg, on_message, clock, name=NAME, observer=observer)
+
+
+def scan_sample(cfg: LidarConfig, t: float, ranges_m: Any, start_angle_deg: float,
+                step_deg: float) -> ScanSample:
+    """Beam angles in the robot frame (0 ahead, CCW positive), from the sensor's start/step."""
+    ranges = np.asarray(ranges_m, dtype=np.float64)
+    start = float(cfg.robot_angles_deg([start_angle_deg])[0])
+    angles = np.deg2rad(start + step_deg * np.arange(ranges.size))
+    return ScanSample(t, ranges, angles)
+
+
+def _converter(cfg: LidarConfig, frame: SiteFrame) -> Converter:
+    def convert(t: float, msg: Any) -> tuple[Sample, ...]:
+        if not isinstance(msg, Scan):
+            return ()
+        return (scan_sample(cfg, t, msg.ranges_m, msg.start_angle_deg, msg.step_deg),)
+    return convert
+
+
+def _raw_samples(cfg: LidarConfig, frame: SiteFrame) -> RawSamples:
+    decoder = ColaDecoder(cfg.framing)  # the framing the session recorded
+    convert = _converter(cfg, frame)
+
+    def decode(t: float, raw: bytes) -> tuple[Sample, ...]:
+        return tuple(s for m in decoder.feed(raw) for s in convert(t, m))
+    return decode
+
+
+def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
+    scan = last.get("scan")
+    if scan is None:
+        return False, ["no scan"]
+    beams = len(scan.ranges_m)
+    return beams > 0, [f"{beams} beams, {scan.frequency_hz:g} Hz configured"]
+
+
+def _log(log: TrialLogWriter, t_ns: int, msg: Any, samples: tuple[Sample, ...]) -> None:
+    for s in samples:
+        if isinstance(s, ScanSample):
+            log.laser_scan(s.ranges_m, float(s.angles_rad[0]), float(s.angles_rad[-1]),
+                           frame_id="base_link", log_time_ns=t_ns, timestamp_ns=t_ns)
+
+
+KIND = DeviceKind(
+    name=NAME, title="LiDAR (SICK LMS111, CoLa)", parse=LidarConfig.from_section,
+    driver=_driver, converter=_converter, raw_samples=_raw_samples,
+    is_epoch=lambda m: isinstance(m, Scan), expected_hz=lambda cfg: float(cfg.expected_hz),
+    check=_check, log=_log,
+)

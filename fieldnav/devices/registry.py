@@ -1,0 +1,19 @@
+"""The device kinds fieldnav knows, in the order the robot starts them (it closes them in the
+reverse order, the drive last, so the motors are commanded to zero after everything else)."""
+
+from __future__ import annotations
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.devices import gnss, imu, lidar, motors
+from fieldnav.devices.kind import DeviceKind
+
+KINDS: tuple[DeviceKind, ...] = (gnss.KIND, imu.KIND, lidar.KIND, motors.KIND)
+BY_NAME: dict[str, DeviceKind] = {k.name: k for k in KINDS}
+NAMES: tuple[str, ...] = tuple(BY_NAME)
+
+
+def kind(name: str) -> DeviceKind:
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise FieldnavError(f"unknown device {name!r} (known: {', '.join(NAMES)})") from None
