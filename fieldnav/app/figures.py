@@ -3,6 +3,7 @@ distributions, and example learned and naive routes on the site (Figs 5, 7)."""
 
 from __future__ import annotations
 
+import io
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from fieldnav.core.analysis import MapAnalysis, example_pair
+from fieldnav.core.files import atomic_write_bytes
 from fieldnav.core.planner import plan
 from fieldnav.core.weights import Weights
 
@@ -162,9 +164,8 @@ def pyplot() -> Any:
 
 
 def save_figure(fig: Figure, path: Path) -> None:
-    """Render to a temporary file and rename, so a PNG on disk is always complete."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=130, format="png")
+    """Render in memory, then replace the file atomically: a PNG on disk is always complete."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=130, format="png")
     plt.close(fig)
-    tmp.replace(path)
+    atomic_write_bytes(path, buf.getvalue())

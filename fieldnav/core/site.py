@@ -6,9 +6,7 @@ and field of the first problem; nothing downstream needs to re-check them.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -105,22 +103,6 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
 def load_site(path: Path) -> Site:
     """Load and validate a site file; every problem is one sentence naming file and field."""
     return parse_site(load_yaml_mapping(path), str(path), path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file so that readers see either the old file or the whole new one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _flow(values: list[Any]) -> str:

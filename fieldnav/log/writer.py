@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
+from fieldnav.core.files import fsync_dir
 from fieldnav.log.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
@@ -152,20 +153,6 @@ def _pose(position: Sequence[float], orientation: Sequence[float]) -> dict[str, 
     return {"position": _vec3(position), "orientation": _quat(orientation)}
 
 
-def _fsync_dir(directory: Path) -> None:
-    # Makes a create/rename durable; not every platform lets you open a directory.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _version() -> str:
     try:
         return importlib_metadata.version("fieldnav")
@@ -243,7 +230,7 @@ class TrialLogWriter:
             ) from None
         except OSError as exc:
             raise self._os_error("create", exc) from exc
-        _fsync_dir(self.path.parent)
+        fsync_dir(self.path.parent)
         self._last_flush_clock = clock.now()
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -306,7 +293,7 @@ class TrialLogWriter:
                 with contextlib.suppress(OSError):
                     self._file.close()
                 raise self._os_error("finish", exc) from exc
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
 
     def abort(self) -> None:
         """Make what was written durable and leave the unfinished `.partial` for salvage."""

@@ -17,7 +17,8 @@ import yaml
 from fieldnav import __version__
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.site import Site, atomic_write_text
+from fieldnav.core.files import atomic_write_text
+from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, load_weights
 
 _CKPT = re.compile(r"^trial-(\d{4,})\.weights\.npz$")

@@ -14,8 +14,9 @@ from rich.console import Console
 from rich.table import Table
 
 from fieldnav.core.errors import FieldnavError
+from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import Site, atomic_write_text, load_site, parse_site, render_site_yaml
+from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 console = Console()
