@@ -26,7 +26,6 @@ from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
-from fieldnav.core.learning import eprop_update
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import parse_parameters
 from fieldnav.core.planner import Plan, plan
@@ -36,7 +35,6 @@ from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.registry import NAMES
 from fieldnav.devices.samples import (
     HeadingSample,
-    ImuSample,
     MotorSample,
     PositionSample,
     RobotState,
@@ -46,7 +44,7 @@ from fieldnav.devices.transport import TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
-from fieldnav.trial.costs import SegmentCosts, segment_costs
+from fieldnav.trial.costs import SegmentCosts
 from fieldnav.trial.navigator import (
     Arrived,
     Navigator,
@@ -54,14 +52,19 @@ from fieldnav.trial.navigator import (
     SegmentStarted,
     WaypointTimeout,
 )
+from fieldnav.trial.observe import Samples, TrialObservation
 from fieldnav.trial.record import (
+    TrialEnd,
+    TrialStart,
     cell_list,
     ns,
     quantize,
+    write_end,
     write_eprop,
     write_plan,
     write_pose,
     write_record,
+    write_start,
     write_weights,
 )
 from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
@@ -290,26 +293,23 @@ class SessionRunner:
             "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True)
         t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
-        writer.write(Topic.TRIAL_START, "fieldnav.TrialStart", {
-            "trial": n, "session": self.session.path.name, "parameters": p.as_dict(),
-            "weights_hash": weights.content_hash(),
-            "previous_checkpoint": prev.name if prev is not None else None,
-            "start": list(g.cell(start)), "goal": list(g.cell(goal)), "cost_map": cost_map,
-            "rng_state": {"bit_generator": str(rng_state["bit_generator"]),
-                          "state": jsonable(rng_state)},
-            "seed": int(self.session.meta["seed"]), "software_version": __version__,
-        }, ns(t0))
+        write_start(writer, TrialStart(
+            trial=n, session=self.session.path.name, parameters=p.as_dict(),
+            weights_hash=weights.content_hash(),
+            previous_checkpoint=prev.name if prev is not None else None,
+            start=g.cell(start), goal=g.cell(goal), cost_map=cost_map,
+            rng_state={"bit_generator": str(rng_state["bit_generator"]),
+                       "state": jsonable(rng_state)},
+            seed=int(self.session.meta["seed"]), software_version=__version__), t0)
         write_weights(writer, n, weights, t0)
         write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
 
         waypoints = [(float(g.xy[c, 0]), float(g.xy[c, 1])) for c in route.path[1:]]
         nav = Navigator(p.navigation, p.costs.obstacle, waypoints, t0)
-        motors: list[MotorSample] = []
-        scans: list[ScanSample] = []
-        imu: list[ImuSample] = []
+        samples = Samples()
         seg_start: float | None = None
-        observed: dict[str, list[float | None]] = {m: [] for m in p.costs.maps}
-        reached = [start]
+        obs = TrialObservation(start, p.costs.maps)
+        reached = obs.reached
         status = "completed"
         reason = "reached the goal"
         dt = 1.0 / p.navigation.control_hz
@@ -322,12 +322,7 @@ class SessionRunner:
                 for rec in self._drain(now):
                     write_record(writer, rec, g)
                     for s in rec.samples:
-                        if isinstance(s, MotorSample):
-                            motors.append(s)
-                        elif isinstance(s, ScanSample):
-                            scans.append(s)
-                        elif isinstance(s, ImuSample):
-                            imu.append(s)
+                        samples.add(s)
                 with self.controls.lock:
                     paused = self.controls.paused
                 if paused != st.paused:
@@ -356,16 +351,10 @@ class SessionRunner:
                         seg_start = ev.t
                     elif isinstance(ev, Arrived):
                         t_seg = seg_start if seg_start is not None else ev.t
-                        costs = segment_costs(motors, scans, imu, t_seg, ev.t, p.costs.maps,
-                                              p.costs)
                         cell = route.path[ev.index + 1]
+                        costs = obs.segment(cell, samples, t_seg, ev.t, p.costs)
                         self._log_segment(writer, n, ev.index, g, route.path[ev.index], cell, costs)
-                        for m in p.costs.maps:
-                            observed[m].append(costs.cost(m))
-                        reached.append(cell)
-                        motors = [s for s in motors if s.t >= ev.t]
-                        scans = [s for s in scans if s.t >= ev.t]
-                        imu = [s for s in imu if s.t >= ev.t]
+                        samples.drop_before(ev.t)
                         seg_start = None
                         writer.flush()
                     elif isinstance(ev, WaypointTimeout):
@@ -375,9 +364,8 @@ class SessionRunner:
                 st.health = self.robot.health()
         except KeyboardInterrupt:
             self.robot.stop()
-            writer.write(Topic.TRIAL_END, "fieldnav.TrialEnd", {
-                "trial": n, "status": "interrupted", "reason": "stopped by the user (Ctrl-C)",
-                "reached": cell_list(g, reached)}, writer.now_ns())
+            write_end(writer, TrialEnd(n, "interrupted", "stopped by the user (Ctrl-C)",
+                                       cell_list(g, reached)), writer.now_ns())
             writer.abort()  # keeps the .partial: this trial did not complete
             raise Interrupted() from None
         except BaseException:
@@ -389,7 +377,7 @@ class SessionRunner:
         # learn from the reached part, with the wave that planned the trial
         t_end = quantize(self.clock.now())
         eligibility = route.wave.eligibility(p.learning.tau)
-        new, changes = eprop_update(weights, reached, observed, eligibility, p.learning)
+        new, changes = obs.learn(weights, eligibility, p.learning)
         write_eprop(writer, n, g, changes, p.learning.eligibility, p.learning.rate, t_end)
         end_cell = reached[-1]
         snapshot = self.rig.snapshot()
@@ -405,12 +393,14 @@ class SessionRunner:
             "seed": int(self.session.meta["seed"]), "parameters": p.flat(),
             "sim": snapshot, "versions": versions(),
         }
-        writer.write(Topic.TRIAL_END, "fieldnav.TrialEnd", {
-            "trial": n, "status": status, "reason": reason, "reached": cell_list(g, reached),
-            "end_cell": list(g.cell(end_cell))}, ns(t_end))
+        write_end(writer, TrialEnd(n, status, reason, cell_list(g, reached),
+                                   list(g.cell(end_cell))), ns(t_end))
+        # the log is finished (renamed from .partial) before the checkpoint makes the trial
+        # complete: a crash in between leaves a trial that resume runs again, never a
+        # completed trial whose log is unfinished
+        writer.close()
         ckpt = self.session.checkpoint(n)
         save_weights(new, ckpt)  # the trial is complete from here on
-        writer.close()
         self.session.write_meta(completed=n)
         return TrialOutcome(n, status, reached, ckpt), new, end_cell
 

@@ -4,6 +4,7 @@ costs, the E-Prop changes and trial events, in Foxglove's schemas where one fits
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 from fieldnav.core.grid import Grid
@@ -104,3 +105,71 @@ def write_eprop(log: TrialLogWriter, trial: int, grid: Grid, changes: list[EdgeC
             "trial": trial, "cost_map": m, "delta": delta, "eligibility_mode": mode,
             "changes": items,
         }, ns(t))
+
+
+@dataclass(frozen=True)
+class TrialStart:
+    """``/trial/start``: what a trial started from. Written by explore, read by replay; this
+    class owns the field names."""
+
+    trial: int
+    session: str
+    parameters: dict[str, Any]
+    weights_hash: str
+    previous_checkpoint: str | None
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    cost_map: str
+    rng_state: dict[str, Any]
+    seed: int
+    software_version: str
+
+    def message(self) -> dict[str, Any]:
+        return {
+            "trial": self.trial, "session": self.session, "parameters": self.parameters,
+            "weights_hash": self.weights_hash, "previous_checkpoint": self.previous_checkpoint,
+            "start": list(self.start), "goal": list(self.goal), "cost_map": self.cost_map,
+            "rng_state": self.rng_state, "seed": self.seed,
+            "software_version": self.software_version,
+        }
+
+    @classmethod
+    def from_message(cls, msg: dict[str, Any]) -> TrialStart:
+        return cls(int(msg["trial"]), str(msg["session"]), dict(msg["parameters"]),
+                   str(msg["weights_hash"]), msg.get("previous_checkpoint"),
+                   (int(msg["start"][0]), int(msg["start"][1])),
+                   (int(msg["goal"][0]), int(msg["goal"][1])), str(msg["cost_map"]),
+                   dict(msg.get("rng_state") or {}), int(msg.get("seed", 0)),
+                   str(msg.get("software_version", "")))
+
+
+@dataclass(frozen=True)
+class TrialEnd:
+    """``/trial/end``: how a trial ended (``status`` "completed" is the only full success)."""
+
+    trial: int
+    status: str
+    reason: str
+    reached: list[list[int]]
+    end_cell: list[int] | None = None
+
+    def message(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"trial": self.trial, "status": self.status, "reason": self.reason,
+                               "reached": self.reached}
+        if self.end_cell is not None:
+            out["end_cell"] = self.end_cell
+        return out
+
+    @classmethod
+    def from_message(cls, msg: dict[str, Any]) -> TrialEnd:
+        end = msg.get("end_cell")
+        return cls(int(msg["trial"]), str(msg["status"]), str(msg.get("reason", "")),
+                   [list(c) for c in msg.get("reached", [])], list(end) if end else None)
+
+
+def write_start(log: TrialLogWriter, start: TrialStart, t: float) -> None:
+    log.write(Topic.TRIAL_START, "fieldnav.TrialStart", start.message(), ns(t))
+
+
+def write_end(log: TrialLogWriter, end: TrialEnd, t_ns: int) -> None:
+    log.write(Topic.TRIAL_END, "fieldnav.TrialEnd", end.message(), t_ns)

@@ -22,7 +22,6 @@ import numpy as np
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
-from fieldnav.core.learning import eprop_update
 from fieldnav.core.params import Parameters, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
 from fieldnav.core.weights import Weights, load_weights
@@ -32,7 +31,8 @@ from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 from fieldnav.log import read_trial_log
 from fieldnav.log.schemas import Topic
 from fieldnav.rig.robot import DevicesConfig, parse_devices
-from fieldnav.trial.costs import segment_costs
+from fieldnav.trial.observe import Samples, TrialObservation
+from fieldnav.trial.record import TrialEnd, TrialStart
 from fieldnav.trial.session import SessionDir, open_session
 
 # what replay reads (the rest of a log -- poses, fixes, commands, maps -- it does not need)
@@ -62,10 +62,10 @@ class TrialData:
     path: Path
     complete: bool
     recovered: str  # one sentence on how much of a truncated log was read
-    start_msg: dict[str, Any] | None = None
+    start: TrialStart | None = None
     weights_msg: dict[str, Any] | None = None
     wave_msg: dict[str, Any] | None = None
-    end_msg: dict[str, Any] | None = None
+    end: TrialEnd | None = None
     segments: list[Segment] = field(default_factory=list)
     eprop: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     motors: list[MotorSample] = field(default_factory=list)
@@ -76,7 +76,7 @@ class TrialData:
 
     @property
     def ended_early(self) -> bool:
-        return self.end_msg is None or self.end_msg.get("status") != "completed"
+        return self.end is None or self.end.status != "completed"
 
 
 def _t(ns: int) -> float:
@@ -131,7 +131,7 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
                                        _t(msg["start_time_ns"]), _t(msg["end_time_ns"]),
                                        dict(msg["costs"]), dict(msg["missing"])))
         elif topic == Topic.TRIAL_START:
-            td.start_msg = msg
+            td.start = TrialStart.from_message(msg)
         elif topic == Topic.WEIGHTS:
             td.weights_msg = msg
         elif topic == Topic.WAVE:
@@ -139,31 +139,32 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
         elif topic == Topic.EPROP:
             td.eprop[msg["cost_map"]] = msg["changes"]
         elif topic == Topic.TRIAL_END:
-            td.end_msg = msg
+            td.end = TrialEnd.from_message(msg)
         elif topic == Topic.LOG:
             td.events.append((t_ns, msg["message"]))
-    if td.start_msg is None or td.weights_msg is None or td.wave_msg is None:
+    if td.start is None or td.weights_msg is None or td.wave_msg is None:
         raise FieldnavError(f"{path}: holds no trial start (too little of it survived to replay)")
     return td
 
 
-def samples_from_raw(td: TrialData, devices: DevicesConfig, frame: SiteFrame) -> tuple[
-        list[MotorSample], list[ScanSample], list[ImuSample]]:
+def samples_from_raw(td: TrialData, devices: DevicesConfig, frame: SiteFrame) -> Samples:
     """Decode the logged raw device bytes again, with fresh decoders of the protocols the
     session recorded, into samples (each device kind's own decoding, as its driver does it)."""
     decoders = {name: kind(name).raw_samples(devices.of(name), frame) for name in _COST_DEVICES}
-    motors: list[MotorSample] = []
-    scans: list[ScanSample] = []
-    imu: list[ImuSample] = []
+    out = Samples()
     for device, t_ns, data in td.raw:
         for s in decoders[device](_t(t_ns), data):
-            if isinstance(s, MotorSample):
-                motors.append(MotorSample(s.t, s.current_left, s.current_right))
-            elif isinstance(s, ScanSample):
-                scans.append(s)
-            elif isinstance(s, ImuSample):
-                imu.append(s)
-    return motors, scans, imu
+            if isinstance(s, MotorSample):  # as the log's motor status holds it: no speeds
+                s = MotorSample(s.t, s.current_left, s.current_right)
+            out.add(s)
+    return out
+
+
+def trial_samples(td: TrialData, raw_tools: tuple[DevicesConfig, SiteFrame] | None) -> Samples:
+    """The cost meters' inputs: the logged samples, or the raw bytes decoded again."""
+    if raw_tools is not None:
+        return samples_from_raw(td, *raw_tools)
+    return Samples(td.motors, td.scans, td.imu)
 
 
 def weights_from_msg(msg: dict[str, Any], grid: Grid, site: str) -> Weights:
@@ -254,8 +255,8 @@ def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
 
 
 def _trial_params(td: TrialData, source: str) -> Parameters:
-    assert td.start_msg is not None
-    return parse_parameters(Section(td.start_msg["parameters"], source, "parameters."))
+    assert td.start is not None
+    return parse_parameters(Section(td.start.parameters, source, "parameters."))
 
 
 def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
@@ -289,19 +290,19 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     session = chain.session
     raw_tools = _raw_tools(chain) if from_raw else None
     td = read_trial(path, n, keep_raw=from_raw)
-    assert td.start_msg is not None and td.weights_msg is not None and td.wave_msg is not None
+    assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None
     chk = TrialCheck(n, ended_early=td.ended_early)
     if td.recovered:
         chk.notes.append(td.recovered + "; treated as ended early")
         chk.ended_early = True
-    if td.start_msg.get("trial") != n:
-        chk.mismatch(f"trial {n}: its log says it is trial {td.start_msg.get('trial')}")
-    if td.start_msg.get("session") != session.path.name:
+    if td.start.trial != n:
+        chk.mismatch(f"trial {n}: its log says it is trial {td.start.trial}")
+    if td.start.session != session.path.name:
         chk.mismatch(f"trial {n}: {path.name} was logged by session "
-                     f"{td.start_msg.get('session')!r}, not {session.path.name!r}")
+                     f"{td.start.session!r}, not {session.path.name!r}")
     params = _trial_params(td, str(path))
     start_w = weights_from_msg(td.weights_msg, g, chain.site)
-    if start_w.content_hash() != td.start_msg["weights_hash"]:
+    if start_w.content_hash() != td.start.weights_hash:
         chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
     # the chain: the start weights are the previous checkpoint (or the initial weights)
     if n > 1 and session.checkpoint(n - 1).exists():
@@ -311,9 +312,9 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
         chk.mismatch("trial 1: did not start from the initial weights")
     # the wave
-    cost_map = td.start_msg["cost_map"]
-    start = g.index(*td.start_msg["start"])
-    goal = g.index(*td.start_msg["goal"])
+    cost_map = td.start.cost_map
+    start = g.index(*td.start.start)
+    goal = g.index(*td.start.goal)
     route = plan(g, start_w.of(cost_map), start, goal)
     wave = td.wave_msg
     times = [int(v) if v >= 0 else None for v in route.wave.times]
@@ -329,16 +330,10 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.wave_ok = False
         chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
     # the segments
-    if from_raw:
-        assert raw_tools is not None
-        motors, scans, imu = samples_from_raw(td, *raw_tools)
-    else:
-        motors, scans, imu = td.motors, td.scans, td.imu
-    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
-    reached = [start]
+    samples = trial_samples(td, raw_tools)
+    obs = TrialObservation(start, params.costs.maps)
     for seg in td.segments:
-        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
-                          params.costs)
+        c = obs.segment(g.index(*seg.cell), samples, seg.t_start, seg.t_end, params.costs)
         chk.segment_costs.append(dict(c.costs))
         for m in params.costs.maps:
             logged = seg.costs.get(m)
@@ -346,13 +341,11 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
                 chk.costs_ok = False
                 chk.mismatch(f"trial {n} segment {seg.index + 1} {seg.cell}: {m} cost "
                              f"logged {logged!r}, recomputed {c.cost(m)!r}")
-            observed[m].append(c.cost(m))
-        reached.append(g.index(*seg.cell))
-    chk.path = [g.cell(c) for c in reached]
+    chk.path = [g.cell(c) for c in obs.reached]
     chk.events = [text for _, text in td.events]
     # E-Prop and the checkpoint
-    new, _changes = eprop_update(start_w, reached, observed,
-                                 route.wave.eligibility(params.learning.tau), params.learning)
+    new, _changes = obs.learn(start_w, route.wave.eligibility(params.learning.tau),
+                              params.learning)
     ckpt = session.checkpoint(n)
     if ckpt.exists() and not td.recovered:
         saved = load_weights(ckpt)
@@ -432,8 +425,8 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
         observations = [_observe_job(job) for job in jobs]
     weights = Weights.uniform(g, params.costs.maps, params.learning.initial_weight, chain.site)
     done = 0
-    for reached, observed, eligibility in observations:
-        weights, _ = eprop_update(weights, reached, observed, eligibility, params.learning)
+    for obs, eligibility in observations:
+        weights, _ = obs.learn(weights, eligibility, params.learning)
         done += 1
     weights.provenance = {"source": "retrain", "session": chain.session.path.name,
                           "trial": done, "overrides": {k: _plain(v) for k, v in overrides.items()},
@@ -442,29 +435,21 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
 
 
 def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
-        list[int], dict[str, list[float | None]], np.ndarray]:
+        TrialObservation, np.ndarray]:
     """One trial as retrain sees it: the reached cells, each map's segment costs recomputed
     with the new parameters, and the eligibility from the logged spike times with the new tau."""
     chain, params, n, path, from_raw = job
     g = chain.grid
     td = read_trial(path, n, keep_raw=from_raw)
-    assert td.wave_msg is not None and td.start_msg is not None
+    assert td.wave_msg is not None and td.start is not None
     times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
                        dtype=np.int64)
     eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
-    if from_raw:
-        motors, scans, imu = samples_from_raw(td, *_raw_tools(chain))
-    else:
-        motors, scans, imu = td.motors, td.scans, td.imu
-    reached = [g.index(*td.start_msg["start"])]
-    observed: dict[str, list[float | None]] = {m: [] for m in params.costs.maps}
+    samples = trial_samples(td, _raw_tools(chain) if from_raw else None)
+    obs = TrialObservation(g.index(*td.start.start), params.costs.maps)
     for seg in td.segments:
-        c = segment_costs(motors, scans, imu, seg.t_start, seg.t_end, params.costs.maps,
-                          params.costs)
-        for m in params.costs.maps:
-            observed[m].append(c.cost(m))
-        reached.append(g.index(*seg.cell))
-    return reached, observed, eligibility
+        obs.segment(g.index(*seg.cell), samples, seg.t_start, seg.t_end, params.costs)
+    return obs, eligibility
 
 
 def _plain(v: Any) -> Any:
