@@ -5,7 +5,8 @@ The hog runs one process per core that spins in bursts at a higher priority than
 (when allowed: lowering a nice value needs privilege), so the simulator's threads are preempted
 at arbitrary instants. The fingerprint hashes every checkpoint (its weights and
 its provenance) and every MCAP message of a session (topic, log and publish time, data), with
-the session's own name, which holds its start time, replaced by a placeholder.
+the session's own name, which holds its start time, replaced by a placeholder (and the hash of
+the parent checkpoint's file, which contains that name, left out).
 """
 
 from __future__ import annotations
@@ -62,7 +63,9 @@ def session_fingerprint(session: Path) -> dict[str, str]:
     for ckpt in sorted(session.glob("trial-*.weights.npz")):
         w = load_weights(ckpt)
         h = hashlib.sha256(w.values.tobytes())
-        h.update(json.dumps(w.provenance, sort_keys=True, default=str).encode().replace(
+        # the parent's file hash covers the parent's provenance, which names the session
+        prov = {k: v for k, v in w.provenance.items() if k != "parent_sha256"}
+        h.update(json.dumps(prov, sort_keys=True, default=str).encode().replace(
             name, b"<session>"))
         out[ckpt.name] = h.hexdigest()
     for log in sorted(session.glob("trial-*.mcap")):
