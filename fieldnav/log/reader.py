@@ -84,6 +84,7 @@ class TrialLog:
     reason: str
     topics: Mapping[str, str] = field(default_factory=dict)  # topic -> schema name
     topic_counts: Mapping[str, int] = field(default_factory=dict)
+    metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)  # name -> record
     _channels: Mapping[int, tuple[str, str]] = field(default_factory=dict, repr=False)
     _blocks: tuple[_Block, ...] = field(default=(), repr=False)
 
@@ -234,6 +235,7 @@ def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
     channels: dict[int, tuple[str, str]] = {}
     blocks: list[_Block] = []
     counts: Counter[str] = Counter()
+    metadata: dict[str, dict[str, str]] = {}
     good = len(MCAP_MAGIC)
     complete = False
     damage: BaseException | None = None
@@ -281,6 +283,8 @@ def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
                         loose=((record.log_time, record.channel_id, record.data),),
                     )
                 )
+            elif isinstance(record, Metadata):
+                metadata.setdefault(record.name, dict(record.metadata))
             elif isinstance(record, DataEnd):
                 in_data = False
             elif isinstance(record, Footer):
@@ -318,6 +322,7 @@ def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
         reason=reason,
         topics={topic: schema for topic, schema in channels.values()},
         topic_counts=dict(counts),
+        metadata=metadata,
         _channels=channels,
         _blocks=tuple(blocks),
     )

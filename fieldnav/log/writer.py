@@ -40,6 +40,7 @@ from fieldnav.log.schemas import (
     schema_bytes,
     validate_message,
 )
+from fieldnav.log.timebase import TimeBase
 
 PARTIAL_SUFFIX: Final = ".partial"
 DEFAULT_CHUNK_SIZE: Final = 4 * 1024 * 1024
@@ -163,7 +164,9 @@ def _version() -> str:
 class TrialLogWriter:
     """Writes one trial's MCAP log to `<path>.partial`; `close()` renames it to `path`.
 
-    Thread-safe. Log times are integer nanoseconds of the injected clock's timeline. Leaving a
+    Thread-safe. Log times are Unix-epoch integer nanoseconds: the injected clock's seconds
+    through ``timebase`` (see :mod:`fieldnav.log.timebase`), which the file's metadata records
+    so a reader gets clock seconds back exactly. Leaving a
     `with` block by an exception calls `abort()`: data made durable, `.partial` kept (not a clean
     finish); call `close()` yourself (e.g. after logging a TrialEnd) to finish such a trial.
     """
@@ -178,6 +181,7 @@ class TrialLogWriter:
         overwrite: bool = False,
         metadata: Mapping[str, str] | None = None,
         validate: bool = False,
+        timebase: TimeBase | None = None,
     ) -> None:
         """`validate=True` checks every message against its schema (needs jsonschema; tests)."""
         self.path = Path(path)
@@ -198,6 +202,7 @@ class TrialLogWriter:
                         "session, logs are never overwritten."
                     )
         self._clock = clock
+        self.timebase = timebase or TimeBase()
         self._validate = validate
         # One lock: device threads may log concurrently and mcap's Writer is not thread-safe.
         self._lock = threading.RLock()
@@ -219,8 +224,9 @@ class TrialLogWriter:
                 self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD
             )
             self._mcap.start(profile="", library=f"fieldnav {_version()}")
-            if metadata:
-                self._mcap.add_metadata("fieldnav", {str(k): str(v) for k, v in metadata.items()})
+            meta = {str(k): str(v) for k, v in (metadata or {}).items()}
+            if metadata or timebase is not None:
+                self._mcap.add_metadata("fieldnav", {**meta, **self.timebase.metadata()})
             self._file.flush()
             os.fsync(self._file.fileno())
         except FileExistsError:
@@ -348,8 +354,12 @@ class TrialLogWriter:
                 self.flush()
 
     def now_ns(self) -> int:
-        """The clock's time in integer nanoseconds, the default log time of the helpers."""
-        return self._check_time(round(self._clock.now() * _NS), "(clock)")
+        """The clock's time in log nanoseconds, the default log time of the helpers."""
+        return self._check_time(self.timebase.ns(self._clock.now()), "(clock)")
+
+    def ns(self, t: float) -> int:
+        """Clock seconds -> this log's nanoseconds (Unix epoch, see the class docstring)."""
+        return self.timebase.ns(t)
 
     # -- typed helpers (each returns the message it wrote) -----------------------------------------
 

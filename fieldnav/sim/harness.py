@@ -19,6 +19,7 @@ import numpy as np
 from fieldnav.clock import Clock
 from fieldnav.core.site import Site
 from fieldnav.devices.transport import TransportObserver
+from fieldnav.log.timebase import SIM_EPOCH_NS, TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.sim.runtime import SimRuntime, world_of
 
@@ -43,9 +44,10 @@ def trial_seed(seed: int, trial: int) -> int:
 
 
 class SimRig:
-    def __init__(self, site: Site, seed: int) -> None:
+    def __init__(self, site: Site, seed: int, epoch_ns: int = SIM_EPOCH_NS) -> None:
         self.site = site
         self.seed = seed
+        self.timebase = TimeBase.simulated(epoch_ns)  # deterministic: same seed, same bytes
         self._world = world_of(site)
         self._last: dict[str, Any] | None = None
         self.runtime: SimRuntime | None = None

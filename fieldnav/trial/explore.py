@@ -43,6 +43,8 @@ from fieldnav.devices.samples import (
 from fieldnav.devices.transport import TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
+from fieldnav.log.timebase import TimeBase
+from fieldnav.log.writer import to_time
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.trial.costs import SegmentCosts
 from fieldnav.trial.navigator import (
@@ -57,7 +59,6 @@ from fieldnav.trial.record import (
     TrialEnd,
     TrialStart,
     cell_list,
-    ns,
     quantize,
     write_end,
     write_eprop,
@@ -78,6 +79,7 @@ class Rig(Protocol):
 
     clock: Clock
     devices: DevicesConfig
+    timebase: TimeBase  # clock seconds -> the logs' Unix-epoch nanoseconds
 
     def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
         """Called before each trial (the simulator re-seeds and, on resume, restores its world)."""
@@ -99,6 +101,7 @@ class HardwareRig:
 
         self.devices = devices
         self.clock: Clock = MonotonicClock()
+        self.timebase = TimeBase.of_wall_clock(self.clock)  # the real-time clock, read once
 
     def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
         return None
@@ -290,7 +293,8 @@ class SessionRunner:
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
-            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True)
+            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
+            timebase=self.rig.timebase)
         t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
         write_start(writer, TrialStart(
@@ -332,9 +336,9 @@ class SessionRunner:
                 out = nav.step(state, now)
                 self.robot.command(out.command.v, out.command.omega)
                 writer.write(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", {
-                    "timestamp": {"sec": ns(now) // 1_000_000_000, "nsec": ns(now) % 1_000_000_000},
+                    "timestamp": to_time(writer.ns(now)),
                     "linear_m_s": out.command.v, "angular_rad_s": out.command.omega,
-                    "source": "navigator"}, ns(now))
+                    "source": "navigator"}, writer.ns(now))
                 if state.position is not None and state.position.valid and state.heading:
                     write_pose(writer, now, state.position.east, state.position.north,
                                state.heading.heading)
@@ -344,7 +348,7 @@ class SessionRunner:
                                 if state.motors else None)
                 for ev in out.events:
                     writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
-                               f"{ev.kind}: {_describe(ev)}", log_time_ns=ns(now))
+                               f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
                     if ev.kind in ("stale", "resumed", "waypoint_timeout", "obstacle_avoiding"):
                         st.event(f"t={now:.1f}s {ev.kind}: {_describe(ev)}")
                     if isinstance(ev, SegmentStarted):
@@ -394,7 +398,7 @@ class SessionRunner:
             "sim": snapshot, "versions": versions(),
         }
         write_end(writer, TrialEnd(n, status, reason, cell_list(g, reached),
-                                   list(g.cell(end_cell))), ns(t_end))
+                                   list(g.cell(end_cell))), writer.ns(t_end))
         # the log is finished (renamed from .partial) before the checkpoint makes the trial
         # complete: a crash in between leaves a trial that resume runs again, never a
         # completed trial whose log is unfinished
@@ -409,8 +413,8 @@ class SessionRunner:
         writer.write(Topic.SEGMENT_COST, "fieldnav.SegmentCost", {
             "trial": n, "index": index,
             "from_cell": list(g.cell(src)), "cell": list(g.cell(dst)),
-            "start_time_ns": ns(costs.t_start), "end_time_ns": ns(costs.t_end),
-            **costs.log_fields()}, ns(costs.t_end))
+            "start_time_ns": writer.ns(costs.t_start), "end_time_ns": writer.ns(costs.t_end),
+            **costs.log_fields()}, writer.ns(costs.t_end))
 
 
 def _describe(ev: Any) -> str:
@@ -496,6 +500,7 @@ def explore(
     rig = rig_factory(seed)
     if resume is None:  # the devices as used (the simulator's endpoints and protocols)
         session.write_meta(devices=copy.deepcopy(dict(rig.devices.settings)))
+    session.write_meta(time_base=rig.timebase.record())  # this run's clock origin
     runner = SessionRunner(site, session, rig, st, controls)
     interrupted = False
     try:

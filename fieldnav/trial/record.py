@@ -18,14 +18,10 @@ from fieldnav.log.writer import line_string_geojson, points_geojson, quaternion_
 from fieldnav.rig.robot import Record
 
 
-def ns(t: float) -> int:
-    """Clock seconds -> integer nanoseconds (the log's time base)."""
-    return round(t * 1e9)
-
-
 def quantize(t: float) -> float:
-    """A clock time as the log stores it (integer nanoseconds), back as seconds."""
-    return ns(t) / 1e9
+    """A clock time as the log stores it (integer nanoseconds past the time base's epoch), back
+    as clock seconds: what replay reads back, so explore uses exactly these floats too."""
+    return round(t * 1e9) / 1e9
 
 
 def cell_list(grid: Grid, nodes: list[int]) -> list[list[int]]:
@@ -34,7 +30,7 @@ def cell_list(grid: Grid, nodes: list[int]) -> list[list[int]]:
 
 def write_record(log: TrialLogWriter, rec: Record, grid: Grid) -> None:
     """One decoded device message: its raw bytes, then the device's own view of it."""
-    t = ns(rec.t)
+    t = log.ns(rec.t)
     log.raw_bytes(rec.device, rec.raw, log_time_ns=t)
     kind(rec.device).log(log, t, rec.message, rec.samples)
 
@@ -42,9 +38,10 @@ def write_record(log: TrialLogWriter, rec: Record, grid: Grid) -> None:
 def write_pose(log: TrialLogWriter, t: float, east: float, north: float, heading: float) -> None:
     """The robot in the site frame (ENU: yaw counter-clockwise from east)."""
     q = quaternion_from_yaw(math.pi / 2 - heading)
-    log.pose_in_frame("site", (east, north, 0.0), q, log_time_ns=ns(t), timestamp_ns=ns(t))
-    log.frame_transform("site", "base_link", (east, north, 0.0), q, log_time_ns=ns(t),
-                        timestamp_ns=ns(t))
+    t_ns = log.ns(t)
+    log.pose_in_frame("site", (east, north, 0.0), q, log_time_ns=t_ns, timestamp_ns=t_ns)
+    log.frame_transform("site", "base_link", (east, north, 0.0), q, log_time_ns=t_ns,
+                        timestamp_ns=t_ns)
 
 
 def write_plan(log: TrialLogWriter, trial: int, grid: Grid, plan: Plan, cost_map: str,
@@ -57,13 +54,13 @@ def write_plan(log: TrialLogWriter, trial: int, grid: Grid, plan: Plan, cost_map
         "goal_time": plan.goal_time, "tau": tau, "spike_times": times,
         "eligibility": [float(e) for e in wave.eligibility(tau)],
         "path": cell_list(grid, plan.path),
-    }, ns(t))
+    }, log.ns(t))
     latlon = [tuple(grid.latlon[n]) for n in plan.path]
     log.geojson(line_string_geojson(latlon, {"trial": trial, "cost_map": cost_map}),
-                topic=Topic.PATH, log_time_ns=ns(t))
+                topic=Topic.PATH, log_time_ns=log.ns(t))
     log.geojson(points_geojson(latlon, [{"cell": f"{r},{c}", "index": k}
                                         for k, (r, c) in enumerate(cell_list(grid, plan.path))]),
-                topic=Topic.WAYPOINTS, log_time_ns=ns(t))
+                topic=Topic.WAYPOINTS, log_time_ns=log.ns(t))
 
 
 def write_weights(log: TrialLogWriter, trial: int, weights: Weights, t: float) -> None:
@@ -72,7 +69,7 @@ def write_weights(log: TrialLogWriter, trial: int, weights: Weights, t: float) -
         "trial": trial, "hash": weights.content_hash(), "rows": g.rows, "cols": g.cols,
         "edges": [[int(a), int(b)] for a, b in zip(g.edge_src, g.edge_dst, strict=True)],
         "maps": [{"name": m, "values": [float(v) for v in weights.of(m)]} for m in weights.maps],
-    }, ns(t))
+    }, log.ns(t))
     for m in weights.maps:
         write_costmap(log, weights, m, t)
 
@@ -88,7 +85,7 @@ def write_costmap(log: TrialLogWriter, weights: Weights, name: str, t: float) ->
     oy = -half * math.sin(theta) - half * math.cos(theta)
     log.grid(means, cell_size=(g.spacing_m, g.spacing_m), name=name, frame_id="site",
              position=(ox, oy, 0.0), orientation=quaternion_from_yaw(theta),
-             topic=Topic.costmap(name), log_time_ns=ns(t), timestamp_ns=ns(t))
+             topic=Topic.costmap(name), log_time_ns=log.ns(t), timestamp_ns=log.ns(t))
 
 
 def write_eprop(log: TrialLogWriter, trial: int, grid: Grid, changes: list[EdgeChange],
@@ -104,7 +101,7 @@ def write_eprop(log: TrialLogWriter, trial: int, grid: Grid, changes: list[EdgeC
         log.write(Topic.EPROP, "fieldnav.EProp", {
             "trial": trial, "cost_map": m, "delta": delta, "eligibility_mode": mode,
             "changes": items,
-        }, ns(t))
+        }, log.ns(t))
 
 
 @dataclass(frozen=True)
@@ -168,7 +165,7 @@ class TrialEnd:
 
 
 def write_start(log: TrialLogWriter, start: TrialStart, t: float) -> None:
-    log.write(Topic.TRIAL_START, "fieldnav.TrialStart", start.message(), ns(t))
+    log.write(Topic.TRIAL_START, "fieldnav.TrialStart", start.message(), log.ns(t))
 
 
 def write_end(log: TrialLogWriter, end: TrialEnd, t_ns: int) -> None:

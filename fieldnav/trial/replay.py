@@ -30,6 +30,7 @@ from fieldnav.devices.registry import KINDS, kind
 from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 from fieldnav.log import read_trial_log
 from fieldnav.log.schemas import Topic
+from fieldnav.log.timebase import TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.trial.observe import Samples, TrialObservation
 from fieldnav.trial.record import TrialEnd, TrialStart
@@ -71,16 +72,12 @@ class TrialData:
     motors: list[MotorSample] = field(default_factory=list)
     scans: list[ScanSample] = field(default_factory=list)
     imu: list[ImuSample] = field(default_factory=list)
-    raw: list[tuple[str, int, bytes]] = field(default_factory=list)
+    raw: list[tuple[str, float, bytes]] = field(default_factory=list)  # device, clock s, bytes
     events: list[tuple[int, str]] = field(default_factory=list)
 
     @property
     def ended_early(self) -> bool:
         return self.end is None or self.end.status != "completed"
-
-
-def _t(ns: int) -> float:
-    return ns / 1e9
 
 
 def _stamp(msg: dict[str, Any]) -> int:
@@ -109,6 +106,7 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
         recovered = (f"{path.name}: truncated log, recovered {log.messages_recovered} messages "
                      f"({pct:.0f}% of {log.bytes_total} bytes): {log.reason}")
     td = TrialData(number, path, log.complete, recovered)
+    _t = TimeBase.from_metadata(log.metadata).seconds  # log ns -> clock seconds, exactly
     for m in log.messages(topics=wanted):
         topic, msg, t_ns = m.topic, m.message, m.log_time_ns
         if topic == Topic.MOTOR_STATUS:
@@ -125,7 +123,7 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
             td.imu.append(ImuSample(_t(_stamp(msg)), (a["x"], a["y"], a["z"]),
                                     (g["x"], g["y"], g["z"])))
         elif topic.startswith("/raw/") and keep_raw:
-            td.raw.append((msg["device"], t_ns, base64.b64decode(msg["data"])))
+            td.raw.append((msg["device"], _t(t_ns), base64.b64decode(msg["data"])))
         elif topic == Topic.SEGMENT_COST:
             td.segments.append(Segment(int(msg["index"]), (msg["cell"][0], msg["cell"][1]),
                                        _t(msg["start_time_ns"]), _t(msg["end_time_ns"]),
@@ -152,8 +150,8 @@ def samples_from_raw(td: TrialData, devices: DevicesConfig, frame: SiteFrame) ->
     session recorded, into samples (each device kind's own decoding, as its driver does it)."""
     decoders = {name: kind(name).raw_samples(devices.of(name), frame) for name in _COST_DEVICES}
     out = Samples()
-    for device, t_ns, data in td.raw:
-        for s in decoders[device](_t(t_ns), data):
+    for device, t, data in td.raw:
+        for s in decoders[device](t, data):
             if isinstance(s, MotorSample):  # as the log's motor status holds it: no speeds
                 s = MotorSample(s.t, s.current_left, s.current_right)
             out.add(s)
