@@ -11,7 +11,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fieldnav.devices.base import CodecError
 from fieldnav.devices.gnss.nmea import (
     KNOT_M_S,
     BestPos,
@@ -159,14 +158,15 @@ def test_bad_checksum_dropped_counted_never_used() -> None:
     assert dec.stream_stats.accounted() == len(corrupt + corrupt_best + gga)
 
 
-def test_garbage_lines_dropped_and_counted_prefix_noise_skipped() -> None:
+def test_noise_between_frames_is_skipped_and_named_never_dropped() -> None:
     gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
     data = b"\x00\xffnoise\r\n" + b"junk" + gga + b"\r\n" + b"more junk\n"
     msgs, dec = decode_all(data)
-    assert dec.stream_stats.reasons == {"garbage": 2}
-    assert dec.stream_stats.bytes_skipped == 4 + 2  # "junk" + the blank CRLF
+    s = dec.stream_stats
+    assert s.dropped == 0 and s.reasons == {}  # noise is not a frame: nothing was dropped
+    assert s.bytes_skipped == len(data) - len(gga) == s.skipped_bytes["noise"]
     assert len(msgs) == 1 and isinstance(msgs[0], Fix) and msgs[0].raw == gga
-    assert dec.stream_stats.accounted() == len(data)
+    assert s.accounted() == len(data)
 
 
 def test_any_talker_accepted() -> None:
@@ -212,7 +212,7 @@ def test_line_without_newline_at_end_and_truncation() -> None:
 
 def test_overlong_line_dropped_whole_in_any_chunking() -> None:
     gga = next(x for x in LINES if x.startswith(b"$GPGGA"))
-    data = b"$" + b"A" * 10000 + b"\r\n" + gga
+    data = b"$GPGGA," + b"A" * 10000 + b"\r\n" + gga
     for step in (1, 7, 4096, len(data)):
         dec = NmeaDecoder()
         msgs: list[NmeaMessage] = []
@@ -259,7 +259,7 @@ lon_st = st.floats(-179.9, 179.9)
     course=st.floats(0, 359.99),
     valid=st.booleans(),
     date=st.dates(min_value=__import__("datetime").date(2000, 1, 1),
-                  max_value=__import__("datetime").date(2099, 12, 31)),
+                  max_value=__import__("datetime").date(2079, 12, 31)),  # two-digit years
     talker=st.sampled_from(["GP", "GN", "GL"]),
 )
 def test_round_trip_fix(utc: float, lat: float, lon: float, alt: float, quality: int, sats: int,
@@ -279,6 +279,7 @@ def test_round_trip_fix(utc: float, lat: float, lon: float, alt: float, quality:
     assert back.speed_m_s == pytest.approx(speed, abs=1e-4 * KNOT_M_S)
     assert back.course_deg == pytest.approx(course, abs=0.01)
     assert (back.rmc_status, back.has_position) == (fix.rmc_status, fix.has_position)
+    assert back.date_trusted
 
 
 @FAST
@@ -310,21 +311,24 @@ def test_other_novatel_logs_and_sentences_skipped_cleanly() -> None:
     assert dec.stream_stats.bytes_framed == len(data)
 
 
-# -- fuzzing: only ever CodecError, always terminates, every byte accounted ---------------------
+# -- fuzzing: never raises, always terminates, every byte accounted --------------------------
 
 
 def check_total(data: bytes, chunk: int = 0) -> None:
+    """Total: no exception of any kind (a CodecError on stream input is a bug too), every byte
+    framed, dropped or skipped (and every skipped byte named), and the chunking changes nothing."""
+    whole, dec_whole = decode_all(data)
     dec = NmeaDecoder()
-    try:
-        if chunk:
-            for i in range(0, len(data), chunk):
-                dec.feed(data[i : i + chunk])
-        else:
-            dec.feed(data)
-        dec.flush()
-    except CodecError:
-        pass
-    assert dec.stream_stats.accounted() == len(data)
+    out: list[NmeaMessage] = []
+    step = chunk or len(data) or 1
+    for i in range(0, len(data), step):
+        out += dec.feed(data[i : i + step])
+    out += dec.flush()
+    s = dec.stream_stats
+    assert s.accounted() == len(data)
+    assert sum(s.skipped_bytes.values()) == s.bytes_skipped
+    assert out == whole and s.as_dict() == dec_whole.stream_stats.as_dict()
+    assert sum(len(m.raw) for m in out) <= s.bytes_framed
 
 
 @FAST
@@ -347,9 +351,12 @@ def test_fuzz_concatenations_truncations_bitflips(picks: list[bytes], draw: st.D
 
 @FAST
 @given(st.lists(st.sampled_from([b"$", b"#", b"*", b",", b";", b"\r", b"\n", b"GPGGA", b"RMC",
-                                 b"BESTPOSA", b"00", b"ff", b"\xff", b"1.5", b""]), max_size=60))
-def test_fuzz_structured_tokens(tokens: list[bytes]) -> None:
-    check_total(b"".join(tokens))
+                                 b"BESTPOSA", b"00", b"ff", b"\xff", b"1.5", b"",
+                                 b"\xb5b", b"\xb5", b"\xd3\x00", b"\x13", b"# Name: x",
+                                 b"\xc3\xa9", b"*4F", LINES[0], LINES[1]]), max_size=60),
+       st.integers(0, 20))
+def test_fuzz_structured_tokens(tokens: list[bytes], chunk: int) -> None:
+    check_total(b"".join(tokens), chunk)
 
 
 @FAST

@@ -1,15 +1,27 @@
 """GNSS codec: NMEA 0183 (GGA + RMC merged into one fix per epoch) and NovAtel ASCII logs.
 
-Bytes in, messages out, no IO. The stream is cut into lines at ``\\n``; each line is one frame:
+Bytes in, messages out, no IO. Real receivers do not send clean lines: a u-blox port interleaves
+UBX (``B5 62 ...``) and RTCM3 (``D3 ...``) binary packets with its sentences, often without a line
+break between them, and binary data holds ``$``, ``#`` and ``\\n`` bytes like any other. So the
+framer does not cut lines; it looks for frames wherever they start:
 
-* ``$...*hh``  an NMEA sentence. The XOR checksum is verified here first (a cheap pre-filter that
-  also lets us count bad sentences ourselves); GGA and RMC of any talker (GP, GN, GL, ...) are then
-  parsed by ``pynmeagps`` (told not to verify the checksum a second time: its per-character loop
-  cost 5-10% of the throughput). Other sentence types are valid but ignored, and counted.
-* ``#...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed (position with
-  standard deviations), any other log (TIMEA, ...) is ignored and counted.
-* anything else is garbage: dropped and counted. Noise in front of a ``$``/``#`` on the same line
-  is skipped (counted in ``bytes_skipped``) and the frame after it is still used.
+* ``$<address>,...*hh``  an NMEA sentence: the address (2-15 letters/digits) and printable ASCII up
+  to ``*`` and two hex digits, then an optional CR/LF. The XOR checksum is verified here first (a
+  cheap pre-filter that also lets us count bad sentences ourselves); GGA and RMC of any talker
+  (GP, GN, GL, ...) are then parsed by ``pynmeagps`` (told not to verify the checksum a second
+  time: its per-character loop cost 5-10% of the throughput). Other sentence types are valid but
+  ignored, and counted.
+* ``#<NAME>,...;...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed
+  (position with standard deviations), any other log (TIMEA, ...) is ignored and counted.
+* a frame's content never contains ``$``, ``#`` or ``*`` (NMEA reserves them; NovAtel logs do not
+  use them), so a frame cut short by the start of the next one -- a truncated sentence directly
+  followed by a complete one -- is dropped as ``truncated`` and the next one is still used; and a
+  ``$``/``#`` inside binary data, which is not followed by an address and printable text, costs one
+  skipped byte, never the sentence after it.
+* everything between frames is skipped and counted (``bytes_skipped``), and named in
+  :class:`NmeaStats`: whole UBX packets and RTCM3 messages whose checksums verify, ``#`` comment
+  lines (gpsd's test logs start with ``# Name: ...``; a ``#`` at the start of a line that is not a
+  NovAtel log is one), and noise. Every byte fed ends up framed, dropped or skipped.
 
 **When a fix is emitted.** GGA and RMC of the same UTC time are one epoch and become one
 :class:`Fix`. The fix is emitted as soon as the epoch has both sentences; an epoch that is still
@@ -19,11 +31,19 @@ valid GGA/RMC ends up in exactly one fix, and no fix is emitted twice. NovAtel's
 lat/lon with 7 decimals of minutes against 4 in GGA (0.2 m), so a fix takes lat/lon from a valid
 RMC when it has one, else from GGA. ``has_position`` is false for GGA quality 0 (or empty) or RMC
 status ``V``: the navigator must treat such a fix as stale.
+
+**The RMC date.** Its year has two digits: 80-99 are 1980-1999, 00-79 are 2000-2079. A receiver
+that has no date yet reports its cold-boot default (1980-01-05/06: the GPS epoch, as MediaTek,
+SiRF and u-blox chips do) and a receiver hit by the 1024-week rollover reports 1999; no real fix
+of this software is older than 2000, so ``date_trusted`` is false for any date before 2000 (and
+for no date at all): such a fix must not be used as wall time.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import operator
+import re
 import zlib
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,7 +54,8 @@ from fieldnav.devices.base import CodecStats
 from fieldnav.devices.framing import StreamStats
 
 KNOT_M_S = 1852.0 / 3600.0
-MAX_LINE = 4096  # longer "lines" are dropped whole (NMEA allows 82 bytes; NovAtel logs < 2 kB)
+MAX_LINE = 4096  # longer frames are dropped whole (NMEA allows 82 bytes; NovAtel logs < 2 kB)
+TRUSTED_FROM_YEAR = 2000  # RMC dates before it are receiver defaults or rollover victims
 
 _HEX2: dict[bytes, int] = {}
 for _i in range(256):
@@ -86,10 +107,19 @@ class Fix:
     talker: str
     sentences: tuple[str, ...]  # e.g. ("GGA", "RMC")
     raw: bytes = field(default=b"", repr=False)
+    date_trusted: bool = False  # a real date (not a cold-boot default), usable as wall time
 
     @property
     def kind(self) -> str:
         return "fix"
+
+    @property
+    def utc_datetime(self) -> _dt.datetime | None:
+        """Date and time of the fix in UTC, only when the date is trusted (see the module doc)."""
+        if not self.date_trusted or self.date is None or self.utc_s is None:
+            return None
+        day = _dt.datetime.fromisoformat(self.date).replace(tzinfo=_dt.UTC)
+        return day + _dt.timedelta(microseconds=round(self.utc_s * 1e6))
 
     @property
     def utc_time(self) -> str | None:
@@ -113,6 +143,7 @@ class Fix:
             "utc_s": self.utc_s,
             "utc_time": self.utc_time,
             "date": self.date,
+            "date_trusted": self.date_trusted,
             "rmc_status": self.rmc_status,
             "has_position": self.has_position,
             "talker": self.talker,
@@ -214,6 +245,7 @@ class _Rmc:
     speed_m_s: float | None
     course_deg: float | None
     date: str | None
+    date_trusted: bool
 
 
 @dataclass(slots=True)
@@ -256,103 +288,330 @@ class _Epoch:
             talker=self.talker,
             sentences=tuple(self.order),
             raw=b"".join(self.raw),
+            date_trusted=r.date_trusted if r else False,
         )
 
 
+# -- framing ------------------------------------------------------------------------------------
+
+# A frame candidate: "$" or "#" and the run of bytes that may follow it inside a sentence or log
+# (printable ASCII except the three framing characters). The run ends at the first other byte: "*"
+# (the checksum follows), CR/LF, binary data, or the next "$"/"#" -- so a frame never swallows the
+# start of the next one, and a "$" or "#" inside binary data costs one skipped byte.
+_RUN = re.compile(rb"[$#][^\x00-\x1f\x7f-\xff$#*]*")
+_CONTENT = re.compile(rb"[^\x00-\x1f\x7f-\xff$#*]*")
+# what makes a candidate a frame (so that its failure is a drop, not noise): an address field of
+# 2-15 letters/digits followed by "," (or "*" for a bare NMEA address)
+_HEADER = re.compile(rb"[A-Za-z0-9]{2,15}(,?)")
+_ADDRESS_SO_FAR = re.compile(rb"[A-Za-z0-9]{0,15}")
+# the rest of a comment line ("# Name: ..." in gpsd's logs): anything but control bytes and "$"
+_COMMENT = re.compile(rb"[^\x00-\x08\x0a-\x1f$]*")
+_BINARY = re.compile(rb"\xb5(?:b|\Z)|\xd3")  # a lone B5 at the end may be a header cut in two
+UBX_MAX_PAYLOAD = 8192  # larger claimed lengths are not taken as UBX packets (RXM-RAWX: < 2 kB)
+
+_CRC24Q_TABLE: list[int] = []
+for _i in range(256):
+    _c = _i << 16
+    for _ in range(8):
+        _c <<= 1
+        if _c & 0x1000000:
+            _c ^= 0x1864CFB
+    _CRC24Q_TABLE.append(_c & 0xFFFFFF)
+
+
+def crc24q(data: bytes | bytearray | memoryview) -> int:
+    """RTCM3's CRC-24Q (polynomial 0x1864CFB, init 0), over the header and the message."""
+    crc = 0
+    table = _CRC24Q_TABLE
+    for b in data:
+        crc = ((crc << 8) & 0xFFFFFF) ^ table[(crc >> 16) ^ b]
+    return crc
+
+
+def ubx_checksum(data: bytes | bytearray | memoryview) -> tuple[int, int]:
+    """UBX's 8-bit Fletcher (CK_A, CK_B) over class, id, length and payload.
+
+    ``CK_B`` is the sum of the running ``CK_A``: byte ``k`` of ``n`` is counted ``n - k`` times,
+    which ``sum(map(mul, ...))`` computes in C rather than a per-byte Python loop.
+    """
+    n = len(data)
+    return sum(data) & 0xFF, sum(map(operator.mul, data, range(n, 0, -1))) & 0xFF
+
+
+@dataclass
+class NmeaStats(StreamStats):
+    """:class:`StreamStats` plus what the skipped bytes were (they sum to ``bytes_skipped``).
+
+    ``skipped_bytes``/``skipped_counts`` per kind: ``ubx`` and ``rtcm3`` (whole packets whose
+    checksum verified: a u-blox port's binary output), ``comment`` (``#`` lines that are not
+    NovAtel logs), ``noise`` (anything else, e.g. line breaks between frames, partial packets).
+    """
+
+    skipped_bytes: dict[str, int] = field(default_factory=dict)
+    skipped_counts: dict[str, int] = field(default_factory=dict)
+
+    def skip(self, kind: str, nbytes: int, count: int = 1) -> None:
+        self.skipped_bytes[kind] = self.skipped_bytes.get(kind, 0) + nbytes
+        if count:
+            self.skipped_counts[kind] = self.skipped_counts.get(kind, 0) + count
+
+    def as_dict(self) -> dict[str, Any]:
+        out = super().as_dict()
+        out.update(skipped_bytes=dict(self.skipped_bytes),
+                   skipped_counts=dict(self.skipped_counts))
+        return out
+
+
+class _BinaryTally:
+    """Names the bytes the framer skipped: UBX packets, RTCM3 messages, or noise.
+
+    Only for the accounting: it sees the skipped bytes after the framer has decided, so a binary
+    packet can never hide a sentence, and a bogus length field can never delay one. Skipped bytes
+    on either side of a frame are never joined (``boundary``): packets do not span frames.
+    """
+
+    def __init__(self, stats: NmeaStats) -> None:
+        self._stats = stats
+        self._buf = bytearray()
+
+    def feed(self, data: bytes | bytearray) -> None:
+        self._buf += data
+        self._scan(final=False)
+
+    def boundary(self) -> None:
+        if self._buf:
+            self._scan(final=True)
+
+    def _size(self, j: int, final: bool) -> tuple[str, int] | None:
+        """Kind and length of a verified packet at ``j``, ("", 0) if none, None: need more bytes."""
+        buf = self._buf
+        n = len(buf)
+        if buf[j] == 0xB5:
+            if j + 6 > n:
+                return ("", 0) if final else None
+            length = buf[j + 4] | buf[j + 5] << 8
+            if length > UBX_MAX_PAYLOAD:
+                return "", 0
+            end = j + 6 + length
+            if end + 2 > n:
+                return ("", 0) if final else None
+            if ubx_checksum(memoryview(buf)[j + 2 : end]) == (buf[end], buf[end + 1]):
+                return "ubx", length + 8
+            return "", 0
+        if j + 3 > n:
+            return ("", 0) if final else None
+        if buf[j + 1] & 0xFC:
+            return "", 0
+        end = j + 3 + ((buf[j + 1] & 0x03) << 8 | buf[j + 2])
+        if end + 3 > n:
+            return ("", 0) if final else None
+        if crc24q(memoryview(buf)[j:end]) == int.from_bytes(buf[end : end + 3], "big"):
+            return "rtcm3", end + 3 - j
+        return "", 0
+
+    def _scan(self, final: bool) -> None:
+        buf = self._buf
+        n = len(buf)
+        i = noise = 0
+        while i < n:
+            m = _BINARY.search(buf, i)
+            if m is None:
+                noise += n - i
+                i = n
+                break
+            j = m.start()
+            noise += j - i
+            i = j
+            got = self._size(j, final)
+            if got is None:
+                break
+            kind, size = got
+            if size:
+                self._stats.skip(kind, size)
+                i = j + size
+            else:
+                noise += 1
+                i = j + 1
+        if noise:
+            self._stats.skip("noise", noise, count=0)
+        del buf[:i]
+
+
 class NmeaDecoder:
-    """Incremental decoder for a NovAtel serial port: ``feed(bytes) -> list[Fix | BestPos]``."""
+    """Incremental decoder for a GNSS receiver's port: ``feed(bytes) -> list[Fix | BestPos]``."""
 
     def __init__(self) -> None:
-        self.stream_stats = StreamStats()
+        self.stream_stats = NmeaStats()
         self.stats: CodecStats = self.stream_stats  # the shared Decoder contract's view
         self._buf = bytearray()
-        self._discarding = False  # inside an overlong line: drop up to the next newline
+        self._overlong = False  # inside an overlong frame: the rest of its run is dropped too
+        self._line_start = True  # the last byte consumed ended a line: a "#" may start a comment
         self._pending: _Epoch | None = None
+        self._binary = _BinaryTally(self.stream_stats)
 
     # -- public interface -------------------------------------------------------------------
     def feed(self, data: bytes) -> list[NmeaMessage]:
         out: list[NmeaMessage] = []
-        buf = self._buf
-        if self._discarding:
-            nl = data.find(b"\n")
-            if nl < 0:
-                self.stream_stats.bytes_dropped += len(data)
-                return out
-            self.stream_stats.bytes_dropped += nl + 1
-            data = data[nl + 1 :]
-            self._discarding = False
-        buf += data
-        start = 0
-        find = buf.find
-        while True:
-            nl = find(b"\n", start)
-            if nl < 0:
-                break
-            self._line(bytes(buf[start : nl + 1]), out, final=False)
-            start = nl + 1
-        if start:
-            del buf[:start]
-        if len(buf) > MAX_LINE:
-            self.stream_stats.drop("overlong")
-            self.stream_stats.bytes_dropped += len(buf)
-            buf.clear()
-            self._discarding = True
+        self._buf += data
+        self._scan(out, final=False)
         return out
 
     def flush(self) -> list[NmeaMessage]:
-        """End of stream: a last line without newline is tried, then the pending epoch emitted."""
+        """End of stream: what is left is framed as far as it goes, then the pending epoch."""
         out: list[NmeaMessage] = []
-        if self._buf:
-            rest = bytes(self._buf)
-            self._buf.clear()
-            self._line(rest, out, final=True)
-        self._discarding = False
+        self._scan(out, final=True)
+        self._overlong = False
+        self._line_start = True
+        self._binary.boundary()
         self._emit_pending(out)
         return out
 
-    # -- frames -----------------------------------------------------------------------------
+    # -- framing ----------------------------------------------------------------------------
+    def _noise(self, buf: bytearray, a: int, b: int) -> None:
+        self.stream_stats.bytes_skipped += b - a
+        self._binary.feed(buf[a:b])
+        self._line_start = buf[b - 1] in (0x0A, 0x0D)
+
     def _drop(self, reason: str, nbytes: int) -> None:
+        self._binary.boundary()
         self.stream_stats.drop(reason)
         self.stream_stats.bytes_dropped += nbytes
+        self._line_start = False
 
-    def _line(self, line: bytes, out: list[NmeaMessage], final: bool) -> None:
+    @staticmethod
+    def _terminator(buf: bytearray, i: int, final: bool) -> int | None:
+        """End of an optional CRLF / LF / CR at ``i``; None if the next byte is still to come."""
+        n = len(buf)
+        if i >= n:
+            return i if final else None
+        c = buf[i]
+        if c == 0x0A:
+            return i + 1
+        if c != 0x0D:
+            return i
+        if i + 1 >= n:
+            return i + 1 if final else None
+        return i + 2 if buf[i + 1] == 0x0A else i + 1
+
+    def _comment_end(
+        self, buf: bytearray, s: int, ce: int, cap: int, final: bool
+    ) -> int | None:
+        """End of the comment line at ``s`` (its text ends at ``ce``), ``s`` if it is not one.
+
+        A comment is ``#`` at the start of a line, then UTF-8 text up to a line end (or a ``$``:
+        a sentence after it is still framed). Binary data rarely passes that, and when it does
+        the bytes are still only skipped.
+        """
+        if ce == cap or (ce < len(buf) and buf[ce] not in (0x0A, 0x0D, 0x24)):
+            return s
+        try:
+            bytes(buf[s + 1 : ce]).decode("utf-8")
+        except UnicodeDecodeError:
+            return s
+        return self._terminator(buf, ce, final)
+
+    def _scan(self, out: list[NmeaMessage], final: bool) -> None:
+        buf = self._buf
+        n = len(buf)
         stats = self.stream_stats
-        if len(line) > MAX_LINE:
-            self._drop("overlong", len(line))
-            return
-        body = line.rstrip(b"\r\n")
-        if not body.strip():
-            stats.bytes_skipped += len(line)  # blank line or bare terminator: noise, not a frame
-            return
-        first = body[0]
-        if first != 0x24 and first != 0x23:  # "$", "#"
-            d, h = body.find(b"$"), body.find(b"#")
-            idx = min(i for i in (d, h) if i >= 0) if (d >= 0 or h >= 0) else -1
-            if idx < 0:
-                self._drop("truncated" if final else "garbage", len(line))
-                return
-            stats.bytes_skipped += idx
-            line = line[idx:]
-            body = body[idx:]
-            first = body[0]
-        if first == 0x24:
-            self._nmea(body, line, out, final)
-        else:
-            self._novatel(body, line, out, final)
+        pos = 0
+        if self._overlong:
+            cont = _CONTENT.match(buf)
+            pos = cont.end() if cont else 0
+            stats.bytes_dropped += pos
+            if pos < n or final:
+                self._overlong = False
+        search = _RUN.search
+        while pos < n:
+            m = search(buf, pos)
+            if m is None:
+                self._noise(buf, pos, n)
+                pos = n
+                break
+            s, e = m.span()
+            if s > pos:
+                self._noise(buf, pos, s)
+                pos = s
+            more = e == n and not final  # the run may go on in the next chunk
+            if more and _ADDRESS_SO_FAR.fullmatch(buf, s + 1, e):
+                break  # too early to tell whether an address follows
+            marker = buf[s]
+            t = buf[e] if e < n else -1
+            h = _HEADER.match(buf, s + 1, e)
+            if h is not None and (h.group(1) or (h.end() == e and t == 0x2A and marker == 0x24)):
+                if more:
+                    if e - s > MAX_LINE:
+                        self._drop("overlong", e - s)
+                        self._overlong = True
+                        pos = e
+                    break
+            else:
+                if marker == 0x23 and self._line_start:
+                    cap = s + 1 + MAX_LINE
+                    cm = _COMMENT.match(buf, s + 1, cap)
+                    ce = cm.end() if cm else s + 1
+                    if ce == n and not final and ce < cap:
+                        break
+                    fe = self._comment_end(buf, s, ce, cap, final)
+                    if fe is None:
+                        break
+                    if fe > s:
+                        self._binary.boundary()
+                        stats.bytes_skipped += fe - s
+                        stats.skip("comment", fe - s)
+                        self._line_start = fe > ce
+                        pos = fe
+                        continue
+                self._noise(buf, s, s + 1)  # a "$" or "#" that starts nothing: one byte of noise
+                pos = s + 1
+                continue
+            if e - s > MAX_LINE:
+                self._drop("overlong", e - s)
+                pos = e
+                continue
+            if t != 0x2A:  # cut short: by the next frame, binary data, a line end or the end
+                self._drop("truncated", e - s)
+                pos = e
+                continue
+            ce = e + (3 if marker == 0x24 else 9)
+            if ce > n:
+                if not final:
+                    break
+                self._drop("truncated", n - s)
+                pos = n
+                break
+            check = bytes(buf[e + 1 : ce])
+            if marker == 0x24:
+                if check not in _HEX2:
+                    self._drop("nmea_malformed", e + 1 - s)
+                    pos = e + 1
+                    continue
+            elif not all(c in _HEXCHARS for c in check):
+                self._drop("novatel_malformed", e + 1 - s)
+                pos = e + 1
+                continue
+            te = self._terminator(buf, ce, final)
+            if te is None:
+                break
+            self._binary.boundary()
+            body = bytes(buf[s:ce])
+            line = body + bytes(buf[ce:te]) if te > ce else body
+            if marker == 0x24:
+                self._nmea(body, line, out)
+            else:
+                self._novatel(body, line, out)
+            self._line_start = te > ce
+            pos = te
+        if pos:
+            del buf[:pos]
 
-    def _nmea(self, body: bytes, line: bytes, out: list[NmeaMessage], final: bool) -> None:
+    # -- frames -----------------------------------------------------------------------------
+    def _nmea(self, body: bytes, line: bytes, out: list[NmeaMessage]) -> None:
         stats = self.stream_stats
         n = len(body)
-        if n < 4 or body[n - 3] != 0x2A:  # "*"
-            self._drop("truncated" if final else "nmea_malformed", len(line))
-            return
-        want = _HEX2.get(body[n - 2 :])
         content = body[1 : n - 3]
-        if want is None:
-            self._drop("nmea_malformed", len(line))
-            return
-        if nmea_checksum(content) != want:
-            self._drop("truncated" if final else "nmea_checksum", len(line))
+        if nmea_checksum(content) != _HEX2[body[n - 2 :]]:
+            self._drop("nmea_checksum", len(line))
             return
         comma = content.find(b",")
         header = content if comma < 0 else content[:comma]
@@ -389,9 +648,12 @@ class NmeaDecoder:
             else:
                 status = msg.status if msg.status in ("A", "V") else None
                 date = None
-                if isinstance(msg.date, _dt.date):  # two-digit year: receivers post-date 2000
-                    d = msg.date
-                    date = (d.replace(year=d.year + 100) if d.year < 2000 else d).isoformat()
+                trusted = False
+                if isinstance(msg.date, _dt.date):  # two-digit year: 80-99 -> 19xx, else 20xx
+                    yy = msg.date.year % 100
+                    d = msg.date.replace(year=(1900 if yy >= 80 else 2000) + yy)
+                    date = d.isoformat()
+                    trusted = d.year >= TRUSTED_FROM_YEAR
                 speed = _opt_float(msg.spd)
                 rmc = _Rmc(
                     _seconds_of_day(msg.time),
@@ -401,6 +663,7 @@ class NmeaDecoder:
                     None if speed is None else speed * KNOT_M_S,
                     _opt_float(msg.cog),
                     date,
+                    trusted,
                 )
                 gga = None
                 utc_s = rmc.utc_s
@@ -435,19 +698,12 @@ class NmeaDecoder:
             out.append(self._pending.to_fix())
             self._pending = None
 
-    def _novatel(self, body: bytes, line: bytes, out: list[NmeaMessage], final: bool) -> None:
+    def _novatel(self, body: bytes, line: bytes, out: list[NmeaMessage]) -> None:
         stats = self.stream_stats
         n = len(body)
-        if n < 10 or body[n - 9] != 0x2A:
-            self._drop("truncated" if final else "novatel_malformed", len(line))
-            return
-        crc_hex = body[n - 8 :]
         content = body[1 : n - 9]
-        if not all(c in _HEXCHARS for c in crc_hex):
-            self._drop("novatel_malformed", len(line))
-            return
-        if novatel_crc32(content) != int(crc_hex, 16):
-            self._drop("truncated" if final else "novatel_crc", len(line))
+        if novatel_crc32(content) != int(body[n - 8 :], 16):
+            self._drop("novatel_crc", len(line))
             return
         header, sep, data = content.partition(b";")
         hdr = header.split(b",")
