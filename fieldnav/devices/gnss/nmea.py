@@ -372,19 +372,19 @@ class _BinaryTally:
 
     def __init__(self, stats: NmeaStats) -> None:
         self._stats = stats
-        self._buf = bytearray()
+        self.buf = bytearray()  # skipped bytes not yet named (a packet may still be arriving)
 
     def feed(self, data: bytes | bytearray) -> None:
-        self._buf += data
+        self.buf += data
         self._scan(final=False)
 
     def boundary(self) -> None:
-        if self._buf:
+        if self.buf:
             self._scan(final=True)
 
     def _size(self, j: int, final: bool) -> tuple[str, int] | None:
         """Kind and length of a verified packet at ``j``, ("", 0) if none, None: need more bytes."""
-        buf = self._buf
+        buf = self.buf
         n = len(buf)
         if buf[j] == 0xB5:
             if j + 6 > n:
@@ -410,7 +410,7 @@ class _BinaryTally:
         return "", 0
 
     def _scan(self, final: bool) -> None:
-        buf = self._buf
+        buf = self.buf
         n = len(buf)
         i = noise = 0
         while i < n:
@@ -522,6 +522,7 @@ class NmeaDecoder:
             if pos < n or final:
                 self._overlong = False
         search = _RUN.search
+        tally = self._binary
         while pos < n:
             m = search(buf, pos)
             if m is None:
@@ -581,36 +582,43 @@ class NmeaDecoder:
                 pos = n
                 break
             check = bytes(buf[e + 1 : ce])
+            want = 0
             if marker == 0x24:
-                if check not in _HEX2:
+                got_want = _HEX2.get(check)
+                if got_want is None:
                     self._drop("nmea_malformed", e + 1 - s)
                     pos = e + 1
                     continue
+                want = got_want
             elif not all(c in _HEXCHARS for c in check):
                 self._drop("novatel_malformed", e + 1 - s)
                 pos = e + 1
                 continue
-            te = self._terminator(buf, ce, final)
-            if te is None:
-                break
-            self._binary.boundary()
-            body = bytes(buf[s:ce])
-            line = body + bytes(buf[ce:te]) if te > ce else body
-            if marker == 0x24:
-                self._nmea(body, line, out)
+            if ce + 1 < n and buf[ce] == 0x0D and buf[ce + 1] == 0x0A:
+                te = ce + 2  # the usual CRLF, without a call
             else:
-                self._novatel(body, line, out)
+                got_te = self._terminator(buf, ce, final)
+                if got_te is None:
+                    break
+                te = got_te
+            if tally.buf:
+                tally.boundary()
+            line = bytes(buf[s:te])
+            if marker == 0x24:
+                self._nmea(line, ce - s, want, out)
+            else:
+                self._novatel(line[: ce - s], line, out)
             self._line_start = te > ce
             pos = te
         if pos:
             del buf[:pos]
 
     # -- frames -----------------------------------------------------------------------------
-    def _nmea(self, body: bytes, line: bytes, out: list[NmeaMessage]) -> None:
+    def _nmea(self, line: bytes, n: int, want: int, out: list[NmeaMessage]) -> None:
+        """``line[:n]`` is ``$...*hh`` (``hh`` = ``want``), the rest of ``line`` its CR/LF."""
         stats = self.stream_stats
-        n = len(body)
-        content = body[1 : n - 3]
-        if nmea_checksum(content) != _HEX2[body[n - 2 :]]:
+        content = line[1 : n - 3]
+        if nmea_checksum(content) != want:
             self._drop("nmea_checksum", len(line))
             return
         comma = content.find(b",")
@@ -632,7 +640,7 @@ class NmeaDecoder:
             return
         try:
             # checksum already verified above: don't pay for pynmeagps' per-char loop twice
-            msg = NMEAReader.parse(body, validate=VALNONE)
+            msg = NMEAReader.parse(line[:n] if len(line) > n else line, validate=VALNONE)
             if name == "GGA":
                 gga = _Gga(
                     _seconds_of_day(msg.time),
