@@ -343,3 +343,16 @@ def test_gga_alone_has_no_trusted_date() -> None:
     (fix,), _ = decode_all(encode_rmc(utc_s=1.0, valid=True, lat=1.0, lon=2.0, speed_m_s=0.0,
                                       course_deg=0.0, date=None))
     assert isinstance(fix, Fix) and not fix.date_trusted
+
+
+@pytest.mark.parametrize("name", ["neo-m9n", "gp-320fw", "novatel"])
+def test_one_byte_at_a_time_same_as_whole(name: str) -> None:
+    """Fed whole, most sentences take the one-match fast path; fed byte by byte, none can."""
+    data = STREAMS[name]
+    whole, dec_whole = decode_all(data)
+    dec = NmeaDecoder()
+    out: list[NmeaMessage] = []
+    for i in range(len(data)):
+        out += dec.feed(data[i : i + 1])
+    out += dec.flush()
+    assert out == whole and dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()

@@ -300,6 +300,8 @@ class _Epoch:
 # start of the next one, and a "$" or "#" inside binary data costs one skipped byte.
 _RUN = re.compile(rb"[$#][^\x00-\x1f\x7f-\xff$#*]*")
 _CONTENT = re.compile(rb"[^\x00-\x1f\x7f-\xff$#*]*")
+# the common case of the rules below in one match: address, comma, content, checksum, CRLF
+_SENTENCE = re.compile(rb"\$[A-Za-z0-9]{2,15},[^\x00-\x1f\x7f-\xff$#*]*\*([0-9A-Fa-f]{2})\r\n")
 # what makes a candidate a frame (so that its failure is a drop, not noise): an address field of
 # 2-15 letters/digits followed by "," (or "*" for a bare NMEA address)
 _HEADER = re.compile(rb"[A-Za-z0-9]{2,15}(,?)")
@@ -522,8 +524,19 @@ class NmeaDecoder:
             if pos < n or final:
                 self._overlong = False
         search = _RUN.search
+        fast = _SENTENCE.match
         tally = self._binary
         while pos < n:
+            if buf[pos] == 0x24:  # the usual case, a whole sentence in one match: same result
+                f = fast(buf, pos)
+                if f is not None and f.end() - 5 - pos <= MAX_LINE:
+                    if tally.buf:
+                        tally.boundary()
+                    te = f.end()
+                    self._nmea(bytes(buf[pos:te]), te - 2 - pos, _HEX2[f.group(1)], out)
+                    self._line_start = True
+                    pos = te
+                    continue
             m = search(buf, pos)
             if m is None:
                 self._noise(buf, pos, n)
