@@ -4,7 +4,6 @@ private names, and the CLI's commands are imported statically (tools see every a
 from __future__ import annotations
 
 import ast
-from pathlib import Path
 
 from .conftest import ROOT
 

@@ -48,9 +48,57 @@ def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
     (copy / "trial-0003.mcap.partial").write_bytes(data[: len(data) * 2 // 3])
     r = run_cli("replay", str(copy), "--json")
     assert r.returncode == 0, r.stderr
-    assert _one(r.stdout)["trials"] == 3
+    # the unfinished trial had no checkpoint to compare: not counted as verified
+    assert _one(r.stdout) == {"trials": 3, "verified": 2, "mismatches": []}
     r = run_cli("replay", str(copy))
     assert "truncated log, recovered" in r.stdout and "treated as ended early" in r.stdout
+    assert "not verified, nothing to verify" in r.stdout
+
+
+def test_a_completed_trial_with_a_damaged_log_is_not_verified(sim_session: Path,
+                                                              tmp_path: Path) -> None:
+    """One flipped bit in a finished log: its checkpoint can no longer be checked, so the trial
+    is a mismatch (and a tampered checkpoint cannot hide behind the damage)."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    log = copy / "trial-0002.mcap"
+    data = bytearray(log.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    log.write_bytes(bytes(data))
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1
+    out = _one(r.stdout)
+    assert out["verified"] == 2 and len(out["mismatches"]) == 1
+    assert "trial 2: completed" in out["mismatches"][0] and "cannot be verified" in \
+        out["mismatches"][0]
+
+
+def test_one_unreadable_log_does_not_hide_the_others(sim_session: Path, tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0001.mcap").write_bytes(b"not an mcap file at all")
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    out = _one(r.stdout)
+    assert out["trials"] == 3 and out["verified"] == 1  # trial 2 starts from trial 1's checkpoint
+    assert "trial 1:" in out["mismatches"][0] and "not an MCAP file" in out["mismatches"][0]
+
+
+def test_retrain_learns_only_from_completed_trials(sim_session: Path, tmp_path: Path) -> None:
+    """A killed, not yet resumed session: the unfinished trial's partial log teaches nothing."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0003.weights.npz").unlink()
+    log = copy / "trial-0003.mcap"
+    data = log.read_bytes()
+    log.unlink()
+    (copy / "trial-0003.mcap.partial").write_bytes(data[: len(data) * 2 // 3])
+    out = tmp_path / "retrained.npz"
+    r = run_cli("retrain", str(copy), "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    retrained = load_weights(out)
+    assert retrained.provenance["trial"] == 2
+    assert np.array_equal(retrained.values, load_weights(copy / "trial-0002.weights.npz").values)
 
 
 def test_missing_trial_in_the_chain_is_reported(sim_session: Path, tmp_path: Path) -> None:

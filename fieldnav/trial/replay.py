@@ -189,10 +189,12 @@ class TrialCheck:
     path: list[tuple[int, int]] = field(default_factory=list)
     segment_costs: list[dict[str, float]] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
+    compared: bool = False  # its checkpoint was recomputed and compared
 
     @property
     def verified(self) -> bool:
-        return not self.mismatches
+        """Only a trial whose checkpoint was recomputed from its log and found equal."""
+        return self.compared and not self.mismatches
 
     def mismatch(self, text: str) -> None:
         self.mismatches.append(text)
@@ -287,7 +289,12 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     g = chain.grid
     session = chain.session
     raw_tools = _raw_tools(chain) if from_raw else None
-    td = read_trial(path, n, keep_raw=from_raw)
+    try:
+        td = read_trial(path, n, keep_raw=from_raw)
+    except FieldnavError as exc:  # one unreadable log: say so, and go on with the others
+        chk = TrialCheck(n)
+        chk.mismatch(f"trial {n}: {exc}")
+        return chk
     assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None
     chk = TrialCheck(n, ended_early=td.ended_early)
     if td.recovered:
@@ -345,7 +352,11 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     new, _changes = obs.learn(start_w, route.wave.eligibility(params.learning.tau),
                               params.learning)
     ckpt = session.checkpoint(n)
-    if ckpt.exists() and not td.recovered:
+    if ckpt.exists() and td.recovered:
+        chk.mismatch(f"trial {n}: completed (it has a checkpoint) but its log is damaged or "
+                     f"unfinished, so the checkpoint cannot be verified: {td.recovered}")
+    elif ckpt.exists():
+        chk.compared = True
         saved = load_weights(ckpt)
         if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
             chk.weights_ok = False
@@ -357,8 +368,9 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
                          f"{g.cell(int(g.edge_dst[e]))} checkpoint {saved.values[m_i, e]!r}, "
                          f"recomputed {new.values[m_i, e]!r}")
             chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
-    elif not td.recovered and not ckpt.exists():
-        chk.notes.append(f"trial {n}: has no checkpoint (it did not complete)")
+    else:
+        chk.notes.append(f"trial {n}: has no checkpoint (it did not complete): not verified, "
+                         "nothing to verify")
     return chk
 
 
@@ -413,7 +425,9 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     chain = open_chain(source)
     g = chain.grid
     params = chain.params.with_overrides(overrides)
-    jobs = [(chain, params, n, path, from_raw) for n, path in chain.logs]
+    # only completed trials: an unfinished one (killed, not yet resumed) taught nothing yet
+    jobs = [(chain, params, n, path, from_raw) for n, path in chain.logs
+            if chain.session.checkpoint(n).exists()]
     # what each trial observed does not depend on the weights: derive it on every core, then
     # learn in trial order
     if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
