@@ -174,3 +174,59 @@ def test_resume_refuses_a_mismatched_session(sim_session: Path) -> None:
     r = run_cli("explore", str(SITES / "university-hills.yaml"), "--sim", "--trials", "4",
                 "--resume", str(sim_session))
     assert r.returncode != 0 and "belongs to site 'aldrich-park'" in r.stderr
+
+
+def _stuck_site(tmp_path: Path, learn_failed: bool) -> Path:
+    """Aldrich Park with a waypoint timeout too short to reach any waypoint (4.7 m away)."""
+    import shutil
+
+    import yaml
+
+    data = yaml.safe_load((SITES / "aldrich-park.yaml").read_text())
+    data["navigation"]["waypoint_timeout"] = 4
+    data["learning"]["learn_failed"] = learn_failed
+    site = tmp_path / "aldrich-park.yaml"
+    site.write_text(yaml.safe_dump(data))
+    shutil.copy(SITES / "aldrich-park.sim.yaml", tmp_path / "aldrich-park.sim.yaml")
+    return site
+
+
+@pytest.mark.parametrize("learn_failed", [True, False])
+def test_a_stuck_robot_learns_the_cell_it_could_not_reach(tmp_path: Path,
+                                                          learn_failed: bool) -> None:
+    """SPEC 5 and 8 (amended): the timed-out attempt's costs teach the target cell (unless
+    learning.learn_failed is off), the robot drives back, and replay reproduces it bit for bit."""
+    site = _stuck_site(tmp_path, learn_failed)
+    r = run_cli("explore", str(site), "--sim", "--trials", "1", "--seed", "2", "--runs",
+                str(tmp_path / "runs"), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    session = Path(json.loads(r.stdout)["session"])
+    ckpt = load_weights(session / "trial-0001.weights.npz")
+    assert ckpt.provenance["status"] == "waypoint_timeout"
+    log = read_trial_log(session / "trial-0001.mcap")
+    segments = [m.message for m in log.messages(topics=["/trial/segment_cost"])]
+    assert [s.get("failed", False) for s in segments] == [True]  # the attempt, measured
+    failed = segments[0]
+    texts = [m.message["message"] for m in log.messages(topics=["/log"])]
+    assert any(t.startswith("drive_back:") for t in texts)
+    start = tuple(ckpt.provenance["start"])
+    target = tuple(failed["cell"])
+    g = ckpt.grid
+    into_target = g.edge_dst == g.index(*target)
+    changed = ckpt.values[:, into_target] != 1.0
+    if learn_failed:
+        assert ckpt.provenance["reached"] == [list(start), list(target)]
+        assert changed.any()  # the stuck cell is no longer at its untouched initial weight
+    else:
+        assert ckpt.provenance["reached"] == [list(start)]
+        assert not (ckpt.values != 1.0).any()  # nothing reached, nothing learnt
+    end = tuple(ckpt.provenance["end_cell"])
+    gave_up = [t for t in texts if "could not get back" in t]
+    if gave_up:  # the drive back timed out too: the next trial starts from the nearest cell
+        assert f"nearest active cell {end}" in gave_up[0]
+    else:
+        assert end == start
+    for extra in ([], ["--from-raw"]):
+        rr = run_cli("replay", str(session), "--json", *extra)
+        assert rr.returncode == 0, rr.stderr
+        assert json.loads(rr.stdout.strip().splitlines()[-1])["verified"] == 1

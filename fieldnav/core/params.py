@@ -23,6 +23,7 @@ class LearningParams:
     tau: float = 25.0  # eligibility time constant of eq. 6, in time steps
     eligibility: str = "target"  # SPEC 5: e of the entered cell (target) or of the sender (source)
     initial_weight: float = 1.0
+    learn_failed: bool = True  # SPEC 5 (amended): a timed-out attempt teaches the cell it aimed at
 
 
 @dataclass(frozen=True)

@@ -313,63 +313,47 @@ class SessionRunner:
         samples = Samples()
         seg_start: float | None = None
         obs = TrialObservation(start, p.costs.maps)
-        reached = obs.reached
         status = "completed"
         reason = "reached the goal"
-        dt = 1.0 / p.navigation.control_hz
-        tick = 0
+        failed_from: int | None = None  # the waypoint the robot left when it got stuck
+
+        def on_event(ev: Any) -> None:
+            nonlocal seg_start, status, reason, failed_from
+            if isinstance(ev, SegmentStarted):
+                seg_start = ev.t
+            elif isinstance(ev, Arrived):
+                t_seg = seg_start if seg_start is not None else ev.t
+                cell = route.path[ev.index + 1]
+                costs = obs.segment(cell, samples, t_seg, ev.t, p.costs)
+                self._log_segment(writer, n, ev.index, g, route.path[ev.index], cell, costs)
+                samples.drop_before(ev.t)
+                seg_start = None
+                writer.flush()
+            elif isinstance(ev, WaypointTimeout):
+                status = "waypoint_timeout"
+                reason = (f"waypoint {ev.index + 1} {g.cell(route.path[ev.index + 1])} "
+                          f"not reached within {p.navigation.waypoint_timeout:g} s")
+                # SPEC 5 (amended): the failed attempt teaches the cell it was trying to reach
+                t_seg = seg_start if seg_start is not None else ev.t
+                cell = route.path[ev.index + 1]
+                costs = obs.attempt(cell, samples, t_seg, ev.t, p.costs,
+                                    learn=p.learning.learn_failed)
+                self._log_segment(writer, n, ev.index, g, route.path[ev.index], cell, costs,
+                                  failed=True)
+                failed_from = route.path[ev.index]
+                writer.flush()
+
         try:
-            while not nav.done:
-                tick += 1
-                self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
-                now = quantize(self.clock.now())
-                for rec in self._drain(now):
-                    write_record(writer, rec, g)
-                    for s in rec.samples:
-                        samples.add(s)
-                with self.controls.lock:
-                    paused = self.controls.paused
-                if paused != st.paused:
-                    st.paused = paused
-                    (nav.pause if paused else nav.resume)()
-                state = self._state(now)
-                out = nav.step(state, now)
-                self.robot.command(out.command.v, out.command.omega)
-                writer.write(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", {
-                    "timestamp": to_time(writer.ns(now)),
-                    "linear_m_s": out.command.v, "angular_rad_s": out.command.omega,
-                    "source": "navigator"}, writer.ns(now))
-                if state.position is not None and state.position.valid and state.heading:
-                    write_pose(writer, now, state.position.east, state.position.north,
-                               state.heading.heading)
-                st.nav, st.sim_time = out.status, now
-                st.obstacle = out.status.obstacle
-                st.current_a = (min(state.motors.current_left, state.motors.current_right)
-                                if state.motors else None)
-                for ev in out.events:
-                    writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
-                               f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
-                    if ev.kind in ("stale", "resumed", "waypoint_timeout", "obstacle_avoiding"):
-                        st.event(f"t={now:.1f}s {ev.kind}: {_describe(ev)}")
-                    if isinstance(ev, SegmentStarted):
-                        seg_start = ev.t
-                    elif isinstance(ev, Arrived):
-                        t_seg = seg_start if seg_start is not None else ev.t
-                        cell = route.path[ev.index + 1]
-                        costs = obs.segment(cell, samples, t_seg, ev.t, p.costs)
-                        self._log_segment(writer, n, ev.index, g, route.path[ev.index], cell, costs)
-                        samples.drop_before(ev.t)
-                        seg_start = None
-                        writer.flush()
-                    elif isinstance(ev, WaypointTimeout):
-                        status = "waypoint_timeout"
-                        reason = (f"waypoint {ev.index + 1} {g.cell(route.path[ev.index + 1])} "
-                                  f"not reached within {p.navigation.waypoint_timeout:g} s")
-                st.health = self.robot.health()
+            self._drive(writer, nav, t0, samples, on_event)
+            end_cell = obs.reached[-1]
+            if failed_from is not None:
+                # SPEC 8 (amended): drive back to the last waypoint reached, so the next trial
+                # starts from a waypoint, not from inside the obstacle
+                end_cell = self._drive_back(writer, failed_from, samples)
         except KeyboardInterrupt:
             self.robot.stop()
             write_end(writer, TrialEnd(n, "interrupted", "stopped by the user (Ctrl-C)",
-                                       cell_list(g, reached)), writer.now_ns())
+                                       cell_list(g, obs.reached)), writer.now_ns())
             writer.abort()  # keeps the .partial: this trial did not complete
             raise Interrupted() from None
         except BaseException:
@@ -377,13 +361,13 @@ class SessionRunner:
             writer.abort()
             raise
         self.robot.stop()
+        reached = obs.reached
 
         # learn from the reached part, with the wave that planned the trial
         t_end = quantize(self.clock.now())
         eligibility = route.wave.eligibility(p.learning.tau)
         new, changes = obs.learn(weights, eligibility, p.learning)
         write_eprop(writer, n, g, changes, p.learning.eligibility, p.learning.rate, t_end)
-        end_cell = reached[-1]
         snapshot = self.rig.snapshot()
         new.site = self.site.name
         new.provenance = {
@@ -408,12 +392,85 @@ class SessionRunner:
         self.session.write_meta(completed=n)
         return TrialOutcome(n, status, reached, ckpt), new, end_cell
 
+    def _drive(self, writer: TrialLogWriter, nav: Navigator, t0: float, samples: Samples,
+               on_event: Callable[[Any], None]) -> None:
+        """Follow ``nav`` to its end at the control rate: drain and log the devices' records,
+        command the robot, log its commands, pose and the navigator's events (each also handed
+        to ``on_event``)."""
+        p = self.params
+        g = self.site.grid
+        st = self.status
+        dt = 1.0 / p.navigation.control_hz
+        tick = 0
+        while not nav.done:
+            tick += 1
+            self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
+            now = quantize(self.clock.now())
+            for rec in self._drain(now):
+                write_record(writer, rec, g)
+                for s in rec.samples:
+                    samples.add(s)
+            with self.controls.lock:
+                paused = self.controls.paused
+            if paused != st.paused:
+                st.paused = paused
+                (nav.pause if paused else nav.resume)()
+            state = self._state(now)
+            out = nav.step(state, now)
+            self.robot.command(out.command.v, out.command.omega)
+            writer.write(Topic.DRIVE_COMMAND, "fieldnav.DriveCommand", {
+                "timestamp": to_time(writer.ns(now)),
+                "linear_m_s": out.command.v, "angular_rad_s": out.command.omega,
+                "source": "navigator"}, writer.ns(now))
+            if state.position is not None and state.position.valid and state.heading:
+                write_pose(writer, now, state.position.east, state.position.north,
+                           state.heading.heading)
+            st.nav, st.sim_time = out.status, now
+            st.obstacle = out.status.obstacle
+            st.current_a = (min(state.motors.current_left, state.motors.current_right)
+                            if state.motors else None)
+            for ev in out.events:
+                writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
+                           f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
+                if ev.kind in ("stale", "resumed", "waypoint_timeout", "obstacle_avoiding"):
+                    st.event(f"t={now:.1f}s {ev.kind}: {_describe(ev)}")
+                on_event(ev)
+            st.health = self.robot.health()
+
+    def _drive_back(self, writer: TrialLogWriter, cell: int, samples: Samples) -> int:
+        """Back to ``cell`` (same controller, one more timeout); returns where the next trial
+        starts: ``cell``, or the active cell nearest the robot if it could not get back."""
+        g = self.site.grid
+        self.robot.stop()
+        t0 = quantize(self.clock.now())
+        writer.log("INFO", f"drive_back: to the last waypoint reached {g.cell(cell)}",
+                   log_time_ns=writer.ns(t0))
+        back = Navigator(self.params.navigation, self.params.costs.obstacle,
+                         [(float(g.xy[cell, 0]), float(g.xy[cell, 1]))], t0)
+        outcome: list[str] = []
+        self._drive(writer, back, t0, samples,
+                    lambda ev: outcome.append(ev.kind) if isinstance(
+                        ev, Arrived | WaypointTimeout) else None)
+        samples.drop_before(quantize(self.clock.now()))
+        if outcome == ["arrived"]:
+            return cell
+        pos = self._latest.get("position")
+        if pos is None or not pos.valid:
+            return cell
+        d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)
+        d[~g.active] = np.inf
+        nearest = int(np.argmin(d))
+        writer.log("WARNING", f"drive_back: could not get back; the next trial starts from the "
+                   f"nearest active cell {g.cell(nearest)}", log_time_ns=writer.now_ns())
+        return nearest
+
     def _log_segment(self, writer: TrialLogWriter, n: int, index: int, g: Any, src: int, dst: int,
-                     costs: SegmentCosts) -> None:
+                     costs: SegmentCosts, failed: bool = False) -> None:
         writer.write(Topic.SEGMENT_COST, "fieldnav.SegmentCost", {
             "trial": n, "index": index,
             "from_cell": list(g.cell(src)), "cell": list(g.cell(dst)),
             "start_time_ns": writer.ns(costs.t_start), "end_time_ns": writer.ns(costs.t_end),
+            **({"failed": True} if failed else {}),
             **costs.log_fields()}, writer.ns(costs.t_end))
 
 

@@ -66,6 +66,15 @@ class TrialObservation:
         self.reached.append(cell)
         return costs
 
+    def attempt(self, cell: int, samples: Samples, t_start: float, t_end: float,
+                params: CostParams, learn: bool) -> SegmentCosts:
+        """The robot tried to reach ``cell`` over ``[t_start, t_end)`` and timed out: measure
+        it, and remember it as if entered when ``learn`` (``learning.learn_failed``, SPEC 5)."""
+        if learn:
+            return self.segment(cell, samples, t_start, t_end, params)
+        return segment_costs(samples.motors, samples.scans, samples.imu, t_start, t_end,
+                             self.maps, params)
+
     def learn(self, weights: Weights, eligibility: NDArray[np.float64],
               params: LearningParams) -> tuple[Weights, list[EdgeChange]]:
         """E-Prop over the reached cells with the eligibility of the wave that planned them."""

@@ -32,6 +32,7 @@ from fieldnav.log import read_trial_log
 from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
+from fieldnav.trial.costs import SegmentCosts
 from fieldnav.trial.observe import Samples, TrialObservation
 from fieldnav.trial.record import TrialEnd, TrialStart
 from fieldnav.trial.session import SessionDir, open_session
@@ -53,6 +54,16 @@ class Segment:
     t_end: float
     costs: dict[str, float]
     missing: dict[str, str]
+    failed: bool = False  # the attempt that timed out (SPEC 5: learnt when learn_failed)
+
+    def observe(self, obs: TrialObservation, grid: Grid, samples: Samples,
+                params: Parameters) -> SegmentCosts:
+        """Feed this logged segment to the learning chain, as explore fed it."""
+        cell = grid.index(*self.cell)
+        if self.failed:
+            return obs.attempt(cell, samples, self.t_start, self.t_end, params.costs,
+                               learn=params.learning.learn_failed)
+        return obs.segment(cell, samples, self.t_start, self.t_end, params.costs)
 
 
 @dataclass
@@ -127,7 +138,8 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
         elif topic == Topic.SEGMENT_COST:
             td.segments.append(Segment(int(msg["index"]), (msg["cell"][0], msg["cell"][1]),
                                        _t(msg["start_time_ns"]), _t(msg["end_time_ns"]),
-                                       dict(msg["costs"]), dict(msg["missing"])))
+                                       dict(msg["costs"]), dict(msg["missing"]),
+                                       bool(msg.get("failed", False))))
         elif topic == Topic.TRIAL_START:
             td.start = TrialStart.from_message(msg)
         elif topic == Topic.WEIGHTS:
@@ -338,7 +350,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     samples = trial_samples(td, raw_tools)
     obs = TrialObservation(start, params.costs.maps)
     for seg in td.segments:
-        c = obs.segment(g.index(*seg.cell), samples, seg.t_start, seg.t_end, params.costs)
+        c = seg.observe(obs, g, samples, params)
         chk.segment_costs.append(dict(c.costs))
         for m in params.costs.maps:
             logged = seg.costs.get(m)
@@ -393,6 +405,7 @@ def _raw_tools(chain: Chain) -> tuple[DevicesConfig, SiteFrame]:
 # ------------------------------------------------------------------------------------ retrain
 RETRAIN_KEYS = (
     "learning.rate", "learning.tau", "learning.eligibility", "learning.initial_weight",
+    "learning.learn_failed",
     "costs.current.scale", "costs.obstacle.max_range", "costs.obstacle.min_range",
     "costs.obstacle.fov_deg", "costs.obstacle.min_consecutive", "costs.roughness.scale",
     "costs.maps",
@@ -460,7 +473,7 @@ def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
     samples = trial_samples(td, _raw_tools(chain) if from_raw else None)
     obs = TrialObservation(g.index(*td.start.start), params.costs.maps)
     for seg in td.segments:
-        obs.segment(g.index(*seg.cell), samples, seg.t_start, seg.t_end, params.costs)
+        seg.observe(obs, g, samples, params)
     return obs, eligibility
 
 
