@@ -18,6 +18,7 @@ import pytest
 from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights
 from fieldnav.log import read_trial_log, validate_message
+from fieldnav.log.timebase import SIM_EPOCH_NS, TimeBase
 from fieldnav.trial.explore import explore
 
 from .conftest import ROOT, SITES, run_cli
@@ -155,7 +156,8 @@ def test_device_dropout_stops_the_robot_then_recovers(tmp_path: Path, fault: str
     assert result.completed + result.ended_early == 1
     (t_fault, _), = holder["rig"].injected
     log = read_trial_log(result.session / "trial-0001.mcap")
-    t_ns = int(t_fault * 1e9)
+    t_ns = TimeBase.from_metadata(log.metadata).ns(t_fault)  # the log's Unix-epoch time
+    assert t_ns > 1_700_000_000 * 10**9  # a simulated log is stamped at its epoch, not 1970
     cmds = [(m.log_time_ns, m.message) for m in log.messages(topics=["/drive/command"])]
     after = [(t, c) for t, c in cmds if t > t_ns]
     stopped = next(t for t, c in after if c["linear_m_s"] == 0.0 and c["angular_rad_s"] == 0.0)
@@ -230,3 +232,27 @@ def test_a_stuck_robot_learns_the_cell_it_could_not_reach(tmp_path: Path,
         rr = run_cli("replay", str(session), "--json", *extra)
         assert rr.returncode == 0, rr.stderr
         assert json.loads(rr.stdout.strip().splitlines()[-1])["verified"] == 1
+
+
+def test_logs_are_stamped_in_unix_time(sim_session: Path) -> None:
+    """A simulated log opens at the simulated epoch (2025-01-01T00:00:00Z), not at 1970; the
+    time base is in the log's metadata and in session.yaml, and replay subtracts it exactly."""
+    import time
+
+    import yaml
+
+    from fieldnav.clock import MonotonicClock
+
+    log = read_trial_log(sim_session / "trial-0001.mcap")
+    tb = TimeBase.from_metadata(log.metadata)
+    assert tb.epoch_ns == SIM_EPOCH_NS and tb.source == "simulated"
+    first = next(iter(log.messages()))
+    assert SIM_EPOCH_NS <= first.log_time_ns < SIM_EPOCH_NS + 3600 * 10**9
+    meta = yaml.safe_load((sim_session / "session.yaml").read_text())
+    assert meta["time_base"] == {"epoch_ns": SIM_EPOCH_NS, "source": "simulated",
+                                 "epoch_utc": "2025-01-01T00:00:00Z"}
+    # the robot's time base: the real-time clock read once, the monotonic clock after it
+    clock = MonotonicClock()
+    robot = TimeBase.of_wall_clock(clock)
+    assert abs(robot.ns(clock.now()) - time.time_ns()) < 10**9
+    assert robot.seconds(robot.ns(12.345678901)) == 12.345678901
