@@ -1,0 +1,322 @@
+"""JackalMcuDriver against the MCU emulator over a real pseudo-terminal.
+
+The emulator runs on its own thread in wall time (a small loop: read the host's bytes, set the
+wheels to its targets, publish what is due); the driver runs on the monotonic clock. Nothing
+asserts a duration: every wait is "until this happens" with a generous guard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldnav.clock import MonotonicClock
+from fieldnav.core.errors import FieldnavError
+from fieldnav.devices.gnss.nmea import Fix
+from fieldnav.devices.jackal_mcu import ros1
+from fieldnav.devices.jackal_mcu.driver import JackalMcuConfig, JackalMcuDriver
+from fieldnav.devices.jackal_mcu.topics import McuMessage, McuStreamDecoder, NegotiationError
+from fieldnav.devices.motors.driver import MotorStatus, wheel_speeds
+from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.base import PtyPort, WorldSnapshot
+from fieldnav.sim.emulators.jackal_mcu import JackalMcuEmulator
+from fieldnav.sim.physics import JackalState, MotorCurrents
+from fieldnav.sim.sensors import Datum
+
+from .helpers import Received, wait_until
+
+UNIX_T = 1_780_000_000.5  # what the test's "wall clock" answers to time requests
+
+
+def f32(x: float) -> float:
+    return float(np.float32(x))
+
+
+class Bench:
+    """The emulator on a thread; faults are run on that thread through :meth:`do`."""
+
+    def __init__(self, **kw: Any) -> None:
+        self.world = WorldSnapshot(0.0, JackalState(0.0, 0.0, 0.0))
+        self.emu = JackalMcuEmulator(SimClock(), self.world, np.random.default_rng(3), **kw)
+        self.t0 = time.monotonic()
+        self._actions: queue.Queue[Callable[[float], None]] = queue.Queue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def do(self, action: Callable[[float], object]) -> None:
+        done = threading.Event()
+
+        def run(t: float) -> None:
+            action(t)
+            done.set()
+        self._actions.put(run)
+        assert done.wait(10.0)
+
+    def _run(self) -> None:
+        last = self.now()
+        while not self._stop.is_set():
+            t = self.now()
+            while not self._actions.empty():
+                self._actions.get()(t)
+            self.emu.poll_host(t)
+            left, right = self.emu.wheel_targets(t)  # ideal wheels: speed = target
+            self.world.t = t
+            self.world.state = dataclasses.replace(self.world.state, wheel_left=left,
+                                                   wheel_right=right)
+            self.world.currents = MotorCurrents(0.2 + 0.1 * abs(left), 0.2 + 0.1 * abs(right))
+            self.emu.advance(t - last)
+            last = t
+            self.emu.step(t, self.world)
+            time.sleep(0.004)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.emu.close()
+
+
+@pytest.fixture
+def bench() -> Iterator[Bench]:
+    b = Bench()
+    yield b
+    b.close()
+
+
+def make_driver(path: str, rec: Received, **cfg: Any) -> JackalMcuDriver:
+    config = JackalMcuConfig(port=path, **cfg)
+    return JackalMcuDriver(config, rec, clock=MonotonicClock(), time_source=lambda: UNIX_T)
+
+
+def statuses(rec: Received) -> list[MotorStatus]:
+    return [m for m in rec.messages(MotorStatus)]
+
+
+def test_negotiation_time_and_feedback(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec)
+    drv.connect()
+    try:
+        report = drv.link_report()
+        assert report["negotiated"]
+        assert report["topics"]["feedback"] == {"id": 125, "type": "jackal_msgs/Feedback"}
+        assert report["topics"]["cmd_drive"] == {"id": 100, "type": "jackal_msgs/Drive"}
+        assert set(report["topics"]) == {"feedback", "status", "imu/data_raw",
+                                         "navsat/nmea_sentence", "cmd_drive", "wifi_connected"}
+        wait_until(lambda: len(bench.emu.time_replies) >= 1)
+        assert bench.emu.time_replies[0] == ros1.Time(1_780_000_000, 500_000_000)
+        rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= 5)
+        s = statuses(rec)[-1]
+        assert (s.left_speed_rad_s, s.right_speed_rad_s) == (0.0, 0.0)
+        assert s.left_current_a == f32(0.2) and s.right_current_a == f32(0.2)
+        wait_until(lambda: drv.latest_status is not None)
+        assert drv.latest_status is not None and drv.latest_status.hardware_id == "fieldnav-sim"
+        assert drv.health.connected and drv.health.rate_hz > 0
+    finally:
+        drv.close()
+
+
+def test_commands_reach_the_mcu_as_wheel_speeds_and_come_back_as_feedback(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
+    drv.connect()
+    try:
+        drv.command(0.5, 0.4)
+        left, right = wheel_speeds(0.5, 0.4, 0.376, 0.098)
+        assert left < right  # turning left (counter-clockwise): the right wheel runs faster
+        want = (f32(left), f32(right))
+        wait_until(lambda: any((d.left, d.right) == want for d in bench.emu.drives))
+        d = next(d for d in bench.emu.drives if (d.left, d.right) == want)
+        assert d.mode == ros1.MODE_VELOCITY
+        n = len(bench.emu.drives)
+        wait_until(lambda: len(bench.emu.drives) >= n + 10)  # repeated every control tick
+        assert all((d.left, d.right) == want for d in bench.emu.drives[n:])
+        msgs = rec.wait_for(lambda ms: any(isinstance(m, MotorStatus)
+                                           and m.left_speed_rad_s == want[0] for m in ms))
+        s = next(m for m in msgs if isinstance(m, MotorStatus) and m.left_speed_rad_s == want[0])
+        assert s.right_speed_rad_s == want[1]
+        assert s.left_speed_m_s == pytest.approx(0.5 - 0.4 * 0.188, rel=1e-6)
+        assert s.right_current_a == pytest.approx(0.2 + 0.1 * right, rel=1e-6)
+    finally:
+        drv.close()
+    # zero on close, then TX stop: the MCU is unconfigured and its wheels are stopped
+    wait_until(lambda: not bench.emu.configured)
+    assert (bench.emu.drives[-1].left, bench.emu.drives[-1].right) == (0.0, 0.0)
+    assert bench.emu.wheel_targets(bench.now()) == (0.0, 0.0)
+
+
+def test_watchdog_zeroes_when_commands_stop(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=0.3)
+    drv.connect()
+    try:
+        drv.command(0.4, 0.0)
+        wait_until(lambda: bool(bench.emu.drives) and bench.emu.drives[-1].left > 0)
+        wait_until(lambda: drv.watchdog_stops == 1)
+        wait_until(lambda: bench.emu.drives[-1].left == 0.0)
+        n = len(bench.emu.drives)
+        wait_until(lambda: len(bench.emu.drives) >= n + 5)  # zeros keep coming
+        assert all(d.left == 0.0 and d.right == 0.0 for d in bench.emu.drives[n:])
+        assert drv.health.last_error is not None
+    finally:
+        drv.close()
+
+
+def test_reset_mid_trial_renegotiates_and_drive_resumes(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0, feedback_timeout_s=0.2,
+                      resync_after_s=0.5)
+    drv.connect()
+    stop = threading.Event()
+
+    def navigator() -> None:  # commands every tick, as explore does
+        while not stop.is_set():
+            drv.command(0.3, 0.0)
+            time.sleep(0.02)
+    nav = threading.Thread(target=navigator, daemon=True)
+    nav.start()
+    try:
+        wait_until(lambda: bench.emu.wheel_targets(bench.now())[0] > 0)
+        before = drv.negotiations
+        bench.do(lambda t: bench.emu.reset(t))  # cut mid-frame, unconfigured, wheels stopped
+        assert bench.emu.wheel_targets(bench.now()) == (0.0, 0.0)
+        wait_until(lambda: bench.emu.negotiations >= 2 and drv.negotiations > before)
+        assert bench.emu.boots == 2
+        wait_until(lambda: bench.emu.wheel_targets(bench.now())[0] > 0)  # driving again
+        assert drv.stale_stops >= 1  # feedback went stale during the reset: zeros were sent
+        assert drv.stats.reasons  # the frame cut by the reset was counted, not delivered
+        wait_until(lambda: drv.mcu_resets >= 1 or drv.latest_status is not None)
+    finally:
+        stop.set()
+        nav.join(5.0)
+        drv.close()
+
+
+def test_silence_shows_in_health_and_zeroes_then_recovers(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0, feedback_timeout_s=0.2,
+                      resync_after_s=0.5)
+    drv.connect()
+    stop = threading.Event()
+
+    def navigator() -> None:
+        while not stop.is_set():
+            drv.command(0.3, 0.0)
+            time.sleep(0.02)
+    nav = threading.Thread(target=navigator, daemon=True)
+    nav.start()
+    try:
+        wait_until(lambda: bench.emu.wheel_targets(bench.now())[0] > 0)
+        bench.do(lambda t: bench.emu.silence(t, 1.5))
+        wait_until(lambda: (drv.health.age(time.monotonic()) or 0.0) > 0.3)
+        wait_until(lambda: bench.emu.drives[-1].left == 0.0)  # stale feedback: zero
+        assert drv.stale_stops >= 1
+        wait_until(lambda: drv.topic_requests >= 2)  # it asked the quiet MCU for its topics again
+        wait_until(lambda: bench.emu.drives[-1].left > 0)  # back after the silence
+        age = drv.health.age(time.monotonic())
+        assert age is not None and age < 0.5
+    finally:
+        stop.set()
+        nav.join(5.0)
+        drv.close()
+
+
+def test_garbage_on_the_line_is_skipped(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec)
+    drv.connect()
+    try:
+        n0 = len(statuses(rec))
+        bench.do(lambda t: bench.emu.garbage(500))
+        rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= n0 + 20)
+        assert drv.stats.bytes_skipped + drv.stats.bytes_dropped > 0
+    finally:
+        drv.close()
+    st = drv.stats
+    assert st.accounted() == st.bytes_framed + st.bytes_dropped + st.bytes_skipped
+
+
+def test_wrong_md5_is_a_clear_error_naming_the_topic() -> None:
+    b = Bench(md5_overrides={"feedback": "72a3312f4afbd42671fdfd5e40a4109e"})
+    try:
+        drv = make_driver(b.emu.path, Received())
+        with pytest.raises(NegotiationError, match=r"topic 'feedback'.*md5"):
+            drv.connect()
+        assert not drv.port.is_open
+    finally:
+        b.close()
+
+
+def test_silent_port_fails_connect_with_one_sentence() -> None:
+    pty = PtyPort()
+    try:
+        drv = make_driver(pty.path, Received(), negotiate_timeout_s=0.3)
+        with pytest.raises(FieldnavError, match=r"sent nothing within 0\.3 s.*jackal_node"):
+            drv.connect()
+        assert pty.read().startswith(b"\xff\xfe\x00\x00\xff\x00\x00\xff")  # it did ask
+    finally:
+        pty.close()
+
+
+def test_missing_port_names_the_setting(tmp_path: Any) -> None:
+    drv = make_driver(os.fspath(tmp_path / "no-such-tty"), Received())
+    with pytest.raises(FieldnavError, match=r"devices\.motors\.port"):
+        drv.connect()
+
+
+def test_mcu_imu_and_nmea_relay() -> None:
+    b = Bench(datum=Datum(33.6459, -117.8427, 20.0))
+    rec = Received()
+    drv = JackalMcuDriver(JackalMcuConfig(port=b.emu.path, imu=True, gnss=True), rec,
+                          clock=MonotonicClock())
+    drv.connect()
+    try:
+        rec.wait_for(lambda ms: sum(isinstance(m, Fix) for m in ms) >= 3
+                     and any(isinstance(m, ros1.Imu) for m in ms))
+        with rec.lock:
+            names = {(n, type(m).__name__) for n, _, m, _ in rec.items}
+        assert ("gnss", "Fix") in names and ("imu", "Imu") in names
+        fix = rec.messages(Fix)[-1]
+        assert fix.has_position and fix.sentences == ("GGA", "RMC")
+        assert fix.lat == pytest.approx(33.6459, abs=1e-3)
+        imu = rec.messages(ros1.Imu)[-1]
+        assert imu.linear_acceleration[2] == pytest.approx(9.8, abs=0.5)  # FLU: z up
+        assert drv.gnss_stats.dropped == 0
+    finally:
+        drv.close()
+        b.close()
+
+
+def test_raw_bytes_redecode_to_the_same_messages(bench: Bench) -> None:
+    """What replay --from-raw needs: the raw bytes logged with each McuMessage are the stream."""
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec)
+    drv.connect()
+    try:
+        rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= 10)
+    finally:
+        drv.close()
+    with rec.lock:
+        live = [(m, raw) for n, _, m, raw in rec.items if isinstance(m, McuMessage)]
+        derived_raw = [raw for _, _, m, raw in rec.items if not isinstance(m, McuMessage)]
+    assert all(raw == m.raw and raw for m, raw in live)
+    assert not any(derived_raw)  # derived samples carry no bytes: nothing is logged twice
+    stream = b"".join(raw for _, raw in live)
+    dec = McuStreamDecoder()
+    again = dec.feed(stream) + dec.flush()
+    assert again == [m for m, _ in live]
+    feedback = [m.msg for m in again if isinstance(m.msg, ros1.Feedback)]
+    assert len(feedback) == len(statuses(rec))
+    assert all(math.isfinite(f.left.measured_velocity) for f in feedback)
