@@ -24,7 +24,13 @@ from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.gnss.nmea import Fix
 from fieldnav.devices.jackal_mcu import ros1
 from fieldnav.devices.jackal_mcu.driver import JackalMcuConfig, JackalMcuDriver
-from fieldnav.devices.jackal_mcu.topics import McuMessage, McuStreamDecoder, NegotiationError
+from fieldnav.devices.jackal_mcu.rosserial import REQUEST_TOPICS, encode_frame
+from fieldnav.devices.jackal_mcu.topics import (
+    HostStreamDecoder,
+    McuMessage,
+    McuStreamDecoder,
+    NegotiationError,
+)
 from fieldnav.devices.motors.driver import MotorStatus, wheel_speeds
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import PtyPort, WorldSnapshot
@@ -44,9 +50,9 @@ def f32(x: float) -> float:
 class Bench:
     """The emulator on a thread; faults are run on that thread through :meth:`do`."""
 
-    def __init__(self, **kw: Any) -> None:
+    def __init__(self, cls: type[JackalMcuEmulator] = JackalMcuEmulator, **kw: Any) -> None:
         self.world = WorldSnapshot(0.0, JackalState(0.0, 0.0, 0.0))
-        self.emu = JackalMcuEmulator(SimClock(), self.world, np.random.default_rng(3), **kw)
+        self.emu = cls(SimClock(), self.world, np.random.default_rng(3), **kw)
         self.t0 = time.monotonic()
         self._actions: queue.Queue[Callable[[float], None]] = queue.Queue()
         self._stop = threading.Event()
@@ -320,3 +326,89 @@ def test_raw_bytes_redecode_to_the_same_messages(bench: Bench) -> None:
     feedback = [m.msg for m in again if isinstance(m.msg, ros1.Feedback)]
     assert len(feedback) == len(statuses(rec))
     assert all(math.isfinite(f.left.measured_velocity) for f in feedback)
+
+
+def _scripted_run(seed: int) -> bytes:
+    """The emulator alone on a fixed time grid with fixed host bytes: its output bytes."""
+    world = WorldSnapshot(0.0, JackalState(0.0, 0.0, 0.0))
+    emu = JackalMcuEmulator(SimClock(), world, np.random.default_rng(seed),
+                            datum=Datum(33.6459, -117.8427), record=True)
+    host = os.open(emu.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)  # the computer's end
+    got = bytearray()
+    try:
+        for k in range(300):
+            t = round(k * 0.01, 9)
+            if k == 2:
+                emu.on_host_bytes(t, REQUEST_TOPICS)
+            if k >= 5:
+                emu.on_host_bytes(t, encode_frame(100, ros1.Drive(0, 2.0, 3.0).encode()))
+            if k == 150:
+                emu.reset(t)
+            if k == 200:
+                emu.on_host_bytes(t, REQUEST_TOPICS)
+            left, right = emu.wheel_targets(t)
+            world.state = dataclasses.replace(world.state, wheel_left=left, wheel_right=right)
+            emu.advance(0.01)
+            emu.step(t, world)
+            while len(got) < emu.bytes_written:
+                try:
+                    got += os.read(host, 65536)
+                except BlockingIOError:
+                    time.sleep(0.001)
+        assert emu.record is not None and bytes(emu.record) == bytes(got)
+        return bytes(got)
+    finally:
+        os.close(host)
+        emu.close()
+
+
+def test_emulator_is_deterministic() -> None:
+    a, b, c = _scripted_run(7), _scripted_run(7), _scripted_run(8)
+    assert a == b
+    assert a != c  # the sensor noise depends on the seed: the comparison can fail
+    dec = McuStreamDecoder()
+    msgs = dec.feed(a) + dec.flush()
+    assert dec.stream_stats.reasons == {"truncated": 1} or dec.stream_stats.reasons == {
+        "checksum": 1}  # the one frame the reset cut
+    kinds = [m.kind for m in msgs]
+    assert kinds.count("topic_info") == 12  # 6 topics, negotiated twice
+    fb = [m.msg for m in msgs if isinstance(m.msg, ros1.Feedback)]
+    assert fb[-1].left.measured_velocity == 2.0 and fb[-1].right.measured_velocity == 3.0
+    assert fb[-1].left.measured_travel < fb[0].left.measured_travel + 2.0 * 3.0  # reset to zero
+
+
+def test_both_directions_of_a_session_decode() -> None:
+    """A two-way capture as `fieldnav decode rosserial` would see it."""
+    host_bytes = bytearray()
+
+    class Tap(JackalMcuEmulator):
+        def on_host_bytes(self, t: float, data: bytes) -> None:
+            host_bytes.extend(data)
+            super().on_host_bytes(t, data)
+
+    bench = Bench(Tap, record=True)
+    try:
+        rec = Received()
+        drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
+        drv.connect()
+        drv.command(0.2, 0.0)
+        rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= 10)
+        drv.close()
+        wait_until(lambda: not bench.emu.configured)  # the TX stop has been read
+    finally:
+        bench.close()
+    mcu = McuStreamDecoder()
+    assert bench.emu.record is not None
+    up = mcu.feed(bytes(bench.emu.record)) + mcu.flush()
+    host = HostStreamDecoder(peer=mcu)
+    down = host.feed(bytes(host_bytes)) + host.flush()
+    kinds = [m.kind for m in down]
+    assert kinds[0] == "topic_request" and kinds[-1] == "tx_stop"
+    assert "ros_time" in kinds
+    drives = [m.msg for m in down if isinstance(m.msg, ros1.Drive)]
+    w = f32(0.2 / 0.098)
+    assert any((d.left, d.right) == (w, w) for d in drives)
+    assert (drives[-1].left, drives[-1].right) == (0.0, 0.0)
+    assert host.stream_stats.accounted() == len(host_bytes)
+    assert mcu.stream_stats.accounted() == len(bench.emu.record)
+    assert any(m.kind == "jackal_feedback" for m in up)

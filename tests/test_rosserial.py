@@ -27,6 +27,7 @@ from fieldnav.devices.jackal_mcu.rosserial import (
 from fieldnav.devices.jackal_mcu.topics import (
     PUBLISHER,
     SUBSCRIBER,
+    HostStreamDecoder,
     McuMessage,
     McuStreamDecoder,
     check_announcement,
@@ -369,3 +370,23 @@ def test_shipped_stock_site_parses() -> None:
     cfg = JackalMcuConfig.from_section(motors, gnss=gnss_source_is_mcu(
         Section(site["devices"]["gnss"], "jackal-stock.yaml", "devices.gnss.")))
     assert (cfg.port, cfg.baud) == ("/dev/jackal", 115200)
+
+
+def test_host_stream_decoder_uses_the_peer_ids() -> None:
+    mcu = McuStreamDecoder()
+    mcu.feed(encode_frame(1, ros1.TopicInfo(100, "cmd_drive", ros1.Drive.TYPE,
+                                            ros1.Drive.MD5).encode()))
+    data = (REQUEST_TOPICS + encode_frame(ID_TIME, ros1.Time(5, 6).encode())
+            + encode_frame(100, ros1.Drive(0, 1.5, -1.5).encode()) + b"junk"
+            + encode_frame(100, b"\x00")  # too short for a Drive
+            + encode_frame(103, b"?") + TX_STOP)
+    host = HostStreamDecoder(peer=mcu)
+    out = host.feed(data) + host.flush()
+    assert [m.kind for m in out] == ["topic_request", "ros_time", "jackal_drive",
+                                     "rosserial_unknown_topic", "tx_stop"]
+    assert out[2].to_json() == {"kind": "jackal_drive", "topic_id": 100, "topic": "cmd_drive",
+                                "mode": 0, "left": 1.5, "right": -1.5}
+    assert host.stream_stats.reasons == {"bad frame body": 1}
+    assert host.stream_stats.accounted() == len(data)
+    alone = HostStreamDecoder()
+    assert [m.kind for m in alone.feed(data)][2] == "rosserial_unknown_topic"

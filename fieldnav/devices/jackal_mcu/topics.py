@@ -26,6 +26,7 @@ from fieldnav.devices.jackal_mcu.rosserial import (
     ID_PUBLISHER,
     ID_SUBSCRIBER,
     ID_TIME,
+    ID_TX_STOP,
     MAX_BODY,
     RosserialDecoder,
     RosserialFrame,
@@ -112,9 +113,10 @@ class McuMessage:
         return "rosserial_unknown_topic" if self.msg is None else str(self.msg.kind)
 
     def to_json(self) -> dict[str, Any]:
+        """The message's own fields, flat, after ``kind``, ``topic_id`` and ``topic``."""
         out: dict[str, Any] = {"kind": self.kind, "topic_id": self.topic_id, "topic": self.topic}
         if self.msg is not None:
-            out["msg"] = self.msg.to_json()
+            out.update((k, v) for k, v in self.msg.to_json().items() if k != "kind")
         if self.error is not None:
             out["error"] = self.error
         if self.warning is not None:
@@ -204,3 +206,78 @@ class McuStreamDecoder:
         msg = ros1.decode_as(cls, f.body)
         self.stream_stats.count(name)
         return McuMessage(tid, name, msg, f.raw)
+
+
+class HostStreamDecoder:
+    """Incremental, total decoder of the computer -> MCU stream (what ``fieldnav decode`` shows
+    for ``>`` lines): topic requests, time answers, TX stop and the MCU's subscriptions.
+
+    The ids of ``cmd_drive`` and ``wifi_connected`` are announced in the *other* direction:
+    pass that direction's :class:`McuStreamDecoder` as ``peer`` to use what it learned; without
+    it a user topic comes out as an unknown id.
+    """
+
+    def __init__(self, peer: McuStreamDecoder | None = None, max_body: int = MAX_BODY) -> None:
+        self.frames = RosserialDecoder(max_body)
+        self.stream_stats: StreamStats = self.frames.stream_stats
+        self.stats: CodecStats = self.stream_stats
+        self.peer = peer
+
+    def feed(self, data: bytes) -> list[McuMessage]:
+        return self._decode(self.frames.feed(data))
+
+    def flush(self) -> list[McuMessage]:
+        return self._decode(self.frames.flush())
+
+    def _decode(self, frames: list[RosserialFrame]) -> list[McuMessage]:
+        out: list[McuMessage] = []
+        subs = {v: k for k, v in self.peer.subscribers.items()} if self.peer is not None else {}
+        for f in frames:
+            tid = f.topic_id
+            try:
+                if tid == ID_PUBLISHER and not f.body:
+                    out.append(McuMessage(tid, "(topic request)", TopicRequest(), f.raw))
+                elif tid == ID_TX_STOP and not f.body:
+                    out.append(McuMessage(tid, "(tx stop)", TxStop(), f.raw))
+                elif tid == ID_TIME:
+                    out.append(McuMessage(tid, "(time)", ros1.Time.decode(f.body), f.raw))
+                elif tid in subs and subs[tid] in TOPICS:
+                    cls = TOPICS[subs[tid]].type
+                    out.append(McuMessage(tid, subs[tid], ros1.decode_as(cls, f.body), f.raw))
+                elif tid >= FIRST_USER_ID:
+                    self.stream_stats.count("unknown topic id")
+                    out.append(McuMessage(tid, f"(id {tid})", None, f.raw))
+                else:
+                    self.stream_stats.ignored += 1
+            except CodecError:
+                st = self.stream_stats
+                st.frames -= 1
+                st.bytes_framed -= len(f.raw)
+                st.bytes_dropped += len(f.raw)
+                st.drop("bad frame body")
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class TopicRequest:
+    """Topic 0 with an empty body, from the server: "announce your topics"."""
+
+    @property
+    def kind(self) -> str:
+        return "topic_request"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": self.kind}
+
+
+@dataclass(frozen=True, slots=True)
+class TxStop:
+    """Topic 11, from the server: the client drops its configuration (rosserial_python sends
+    it on Ctrl-C; fieldnav on close)."""
+
+    @property
+    def kind(self) -> str:
+        return "tx_stop"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": self.kind}
