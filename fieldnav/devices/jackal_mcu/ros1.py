@@ -36,6 +36,10 @@ _F32 = struct.Struct("<f")
 _F64 = struct.Struct("<d")
 _TIME = struct.Struct("<II")
 _DURATION = struct.Struct("<ii")
+# the fixed-size tails after the header (and strings), unpacked in one call
+_FEEDBACK_TAIL = struct.Struct("<6fB6fBffbb")
+_STATUS_TAIL = struct.Struct("<iiiiBBB8fd")
+_IMU_TAIL = struct.Struct("<37d")
 
 
 class _Reader:
@@ -89,12 +93,8 @@ class _Reader:
         sec, nsec = self._take(_TIME)
         return int(sec), int(nsec)
 
-    def duration(self) -> tuple[int, int]:
-        sec, nsec = self._take(_DURATION)
-        return int(sec), int(nsec)
-
-    def f64s(self, n: int) -> tuple[float, ...]:
-        return tuple(self.f64() for _ in range(n))
+    def fixed(self, s: struct.Struct) -> tuple[Any, ...]:
+        return self._take(s)
 
     def header(self) -> Header:
         seq = self.u32()
@@ -409,10 +409,6 @@ class DriveFeedback:
             w.f32(v)
         w.boolean(self.driver_fault)
 
-    @classmethod
-    def _read(cls, r: _Reader) -> DriveFeedback:
-        return cls(r.f32(), r.f32(), r.f32(), r.f32(), r.f32(), r.f32(), r.boolean())
-
     def to_json(self) -> dict[str, Any]:
         return {"current": self.current, "duty_cycle": self.duty_cycle,
                 "bridge_temperature": self.bridge_temperature,
@@ -453,10 +449,12 @@ class Feedback:
     @classmethod
     def decode(cls, data: bytes) -> Feedback:
         r = _Reader(data, cls.TYPE)
-        out = cls(r.header(), DriveFeedback._read(r), DriveFeedback._read(r), r.f32(), r.f32(),
-                  r.i8(), r.i8())
+        h = r.header()
+        v = r.fixed(_FEEDBACK_TAIL)
         r.done()
-        return out
+        left = DriveFeedback(v[0], v[1], v[2], v[3], v[4], v[5], v[6] != 0)
+        right = DriveFeedback(v[7], v[8], v[9], v[10], v[11], v[12], v[13] != 0)
+        return cls(h, left, right, v[14], v[15], v[16], v[17])
 
     def to_json(self) -> dict[str, Any]:
         return {"kind": self.kind, "header": self.header.to_json(), "left": self.left.to_json(),
@@ -511,11 +509,10 @@ class Status:
     @classmethod
     def decode(cls, data: bytes) -> Status:
         r = _Reader(data, cls.TYPE)
-        out = cls(r.header(), r.string(), r.duration(), r.duration(), r.boolean(), r.boolean(),
-                  r.boolean(), r.f32(), r.f32(), r.f32(), r.f32(), r.f32(), r.f32(), r.f32(),
-                  r.f32(), r.f64())
+        h, hw = r.header(), r.string()
+        v = r.fixed(_STATUS_TAIL)
         r.done()
-        return out
+        return cls(h, hw, (v[0], v[1]), (v[2], v[3]), v[4] != 0, v[5] != 0, v[6] != 0, *v[7:16])
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -570,15 +567,10 @@ class Imu:
     def decode(cls, data: bytes) -> Imu:
         r = _Reader(data, cls.TYPE)
         h = r.header()
-        o = r.f64s(4)
-        oc = r.f64s(9)
-        av = r.f64s(3)
-        avc = r.f64s(9)
-        la = r.f64s(3)
-        lac = r.f64s(9)
+        v = r.fixed(_IMU_TAIL)
         r.done()
-        return cls(h, (o[0], o[1], o[2], o[3]), oc, (av[0], av[1], av[2]), avc,
-                   (la[0], la[1], la[2]), lac)
+        return cls(h, (v[0], v[1], v[2], v[3]), v[4:13], (v[13], v[14], v[15]), v[16:25],
+                   (v[25], v[26], v[27]), v[28:37])
 
     def to_json(self) -> dict[str, Any]:
         return {"kind": self.kind, "header": self.header.to_json(),
