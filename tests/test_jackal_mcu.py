@@ -412,3 +412,26 @@ def test_both_directions_of_a_session_decode() -> None:
     assert host.stream_stats.accounted() == len(host_bytes)
     assert mcu.stream_stats.accounted() == len(bench.emu.record)
     assert any(m.kind == "jackal_feedback" for m in up)
+
+
+def test_faults_reported_by_the_mcu(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec)
+    drv.connect()
+    try:
+        wait_until(lambda: drv.latest_status is not None)
+        assert drv.faults() == []
+        report = drv.link_report()
+        assert report["battery_v"] == 27.5 and report["faults"] == []
+
+        def engage(t: float) -> None:
+            bench.emu.estop = True
+            bench.emu.driver_fault = (False, True)
+            bench.emu.rates["status"] = 50.0  # a change is published at once, as the MCU does
+        bench.do(engage)
+        wait_until(lambda: len(drv.faults()) == 2)
+        faults = drv.faults()
+        assert any("external stop" in f for f in faults)
+        assert any("right motor driver" in f for f in faults)
+    finally:
+        drv.close()

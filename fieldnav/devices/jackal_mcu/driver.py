@@ -441,9 +441,33 @@ class JackalMcuDriver:
         with self._state_lock:
             return self._command
 
+    def faults(self) -> list[str]:
+        """What stops the robot driving, as ``doctor`` should say it: one sentence each."""
+        out: list[str] = []
+        if self._negotiation_error is not None:
+            out.append(self._negotiation_error)
+        elif not self.negotiated:
+            out.append(f"{self.name}: the MCU has not announced feedback and cmd_drive")
+        st, fb = self.latest_status, self.latest_feedback
+        if st is not None:
+            if st.driver_external_stop_stopped:
+                out.append(f"{self.name}: the MCU reports the external stop engaged")
+            elif not st.drivers_active:
+                out.append(f"{self.name}: the MCU reports its motor drivers inactive")
+        if fb is not None:
+            for side, d in (("left", fb.left), ("right", fb.right)):
+                if d.driver_fault:
+                    out.append(f"{self.name}: the MCU reports a fault in the {side} motor driver")
+        if self.mcu_resets:
+            out.append(f"{self.name}: the MCU restarted {self.mcu_resets} time(s)")
+        return out
+
     def link_report(self) -> dict[str, Any]:
         """What ``doctor`` shows: negotiated topics, counters, faults."""
+        st = self.latest_status
         return {
+            "faults": self.faults(),
+            "battery_v": None if st is None else st.measured_battery,
             "negotiated": self.negotiated,
             "topics": {k: {"id": v.topic_id, "type": v.message_type}
                        for k, v in sorted(self.announced.items())},

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, TypeVar
 
 from fieldnav.devices.base import CodecError
@@ -591,7 +591,6 @@ class Sentence:
     MD5: ClassVar[str] = "9f221efc5f4b3bac7ce4af102b32308b"
     header: Header
     sentence: str
-    raw: bytes = field(default=b"", repr=False, compare=False)
 
     @property
     def kind(self) -> str:

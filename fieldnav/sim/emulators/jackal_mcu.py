@@ -76,6 +76,8 @@ class JackalMcuEmulator(SerialEmulator):
         self._lock = threading.Lock()
         self._travel = [0.0, 0.0]  # wheel rad, since power-on
         self.silent_until = -math.inf
+        self.estop = False  # the external stop is engaged: no drive, status says so
+        self.driver_fault = (False, False)  # left, right: as the bridges report it
         self.boots = 0
         self.negotiations = 0
         self.time_requests = 0
@@ -213,20 +215,24 @@ class JackalMcuEmulator(SerialEmulator):
         w = self.world
         s = w.state
         if name == "feedback":
-            def side(current: float, speed: float, travel: float) -> ros1.DriveFeedback:
+            def side(current: float, speed: float, travel: float,
+                     fault: bool) -> ros1.DriveFeedback:
                 duty = max(-1.0, min(1.0, speed / self.max_wheel_rad_s))
-                return ros1.DriveFeedback(current, duty, 30.0, 30.0, speed, travel, False)
+                return ros1.DriveFeedback(current, duty, 30.0, 30.0, speed, travel, fault)
+            actual = ros1.MODE_NONE if self.estop else ros1.MODE_VELOCITY
             return ros1.Feedback(
-                self._header(t, ""), side(w.currents.left, s.wheel_left, self._travel[0]),
-                side(w.currents.right, s.wheel_right, self._travel[1]), 35.0, 40.0,
-                ros1.MODE_VELOCITY, ros1.MODE_VELOCITY).encode()
+                self._header(t, ""),
+                side(w.currents.left, s.wheel_left, self._travel[0], self.driver_fault[0]),
+                side(w.currents.right, s.wheel_right, self._travel[1], self.driver_fault[1]),
+                35.0, 40.0, ros1.MODE_VELOCITY, actual).encode()
         if name == "status":
             up = ros1.split_time(t - self.boot_t)
             conn = ros1.split_time(t - (self.connected_at if self.connected_at is not None
                                         else t))
             drive_i = abs(w.currents.left) + abs(w.currents.right)
             return ros1.Status(
-                self._header(t, ""), "fieldnav-sim", up, conn, True, False, False, 27.5, 12.0,
+                self._header(t, ""), "fieldnav-sim", up, conn, not self.estop, True, self.estop,
+                27.5, 12.0,
                 5.0, drive_i, 0.0, 1.5, drive_i + 1.5, drive_i + 2.0, 0.0).encode()
         if name == "imu/data_raw":
             smp = self.imu_model.sample(s, t, self.rng)
@@ -258,7 +264,10 @@ class JackalMcuEmulator(SerialEmulator):
 
     # -- the runtime's side ---------------------------------------------------------------------
     def wheel_targets(self, t: float) -> tuple[float, float]:
-        """Set-points for the next physics step; zero once commands stopped coming."""
+        """Set-points for the next physics step; zero once commands stopped coming (or with
+        the external stop engaged)."""
+        if self.estop:
+            return 0.0, 0.0
         with self._lock:
             at = self._command_at
             if at is not None and t - at > self.command_timeout_s + 1e-9:
