@@ -435,3 +435,22 @@ def test_faults_reported_by_the_mcu(bench: Bench) -> None:
         assert any("right motor driver" in f for f in faults)
     finally:
         drv.close()
+
+
+def test_non_finite_or_huge_commands_send_zero(bench: Bench) -> None:
+    rec = Received()
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
+    drv.connect()
+    try:
+        drv.command(0.5, 0.0)
+        wait_until(lambda: bool(bench.emu.drives) and bench.emu.drives[-1].left > 0)
+        drv.command(math.nan, 0.0)
+        wait_until(lambda: bench.emu.drives[-1].left == 0.0)
+        assert "not finite" in (drv.health.last_error or "")
+        drv.command(1e39, 0.0)  # finite, but no float32 holds it
+        n = len(bench.emu.drives)
+        wait_until(lambda: len(bench.emu.drives) > n + 3)
+        assert all(d.left == 0.0 and d.right == 0.0 for d in bench.emu.drives[n:])
+        assert "not encodable" in (drv.health.last_error or "")
+    finally:
+        drv.close()

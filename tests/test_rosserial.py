@@ -191,6 +191,11 @@ def test_fuzz_session_decoder(noise: bytes) -> None:
     assert all(isinstance(m, McuMessage) for m in out)
     assert dec.stream_stats.accounted() == len(data)
     assert fb in [m.msg for m in out]
+    host = HostStreamDecoder(peer=dec)
+    down = host.feed(noise + REQUEST_TOPICS + noise) + host.flush()
+    assert all(isinstance(m, McuMessage) for m in down)
+    assert "topic_request" in [m.kind for m in down]
+    assert host.stream_stats.accounted() == 2 * len(noise) + len(REQUEST_TOPICS)
 
 
 @FAST

@@ -35,6 +35,7 @@ use the injected clock.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ from typing import Any
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import DeviceHealth
+from fieldnav.devices.base import CodecError, DeviceHealth
 from fieldnav.devices.framing import StreamStats
 from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
 from fieldnav.devices.jackal_mcu import ros1
@@ -235,8 +236,8 @@ class JackalMcuDriver:
             self._command = (0.0, 0.0)
             self._command_at = None
         if self.port.is_open:
+            self._send_drive(0.0, 0.0)
             try:
-                self._send_drive(0.0, 0.0)
                 self._write(TX_STOP)
             except FieldnavError as exc:  # a port that vanished cannot be told anything
                 self.reader.error(str(exc))
@@ -255,6 +256,9 @@ class JackalMcuDriver:
         """Drive at a body twist: sent at once and every control tick until it goes stale."""
         cfg = self.config
         left, right = wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m)
+        if not (math.isfinite(left) and math.isfinite(right)):
+            self.reader.error(f"command({v_m_s!r}, {omega_rad_s!r}) is not finite: sent zero")
+            left = right = 0.0
         with self._state_lock:
             self._command = (left, right)
             self._command_at = self.clock.now()
@@ -277,7 +281,16 @@ class JackalMcuDriver:
         tid = self._cmd_drive_id
         if tid is None or not self.port.is_open:
             return
-        self._write(encode_frame(tid, ros1.Drive(ros1.MODE_VELOCITY, left, right).encode()))
+        try:
+            body = ros1.Drive(ros1.MODE_VELOCITY, left, right).encode()
+        except CodecError as exc:  # a speed float32 cannot hold: never send it, stop instead
+            self.reader.error(f"cmd_drive not encodable ({exc}): sent zero")
+            body = ros1.Drive(ros1.MODE_VELOCITY, 0.0, 0.0).encode()
+        try:
+            self._write(encode_frame(tid, body))
+        except FieldnavError as exc:  # the port went away: the reader reconnects
+            self.reader.error(str(exc))
+            return
         self.drives_sent += 1
 
     def _effective_command(self, now: float) -> tuple[float, float]:
