@@ -300,7 +300,8 @@ def test_md5_constants_match_the_published_ones() -> None:
 
 
 def test_md5_recomputed_from_the_msg_definitions() -> None:
-    typesys = pytest.importorskip("rosbags.typesys")
+    from rosbags import typesys
+
     store = typesys.get_typestore(typesys.Stores.ROS1_NOETIC)
     for name, text in ros1.DEFINITIONS.items():
         pkg, msg = name.split("/")
