@@ -23,7 +23,7 @@ from fieldnav.clock import MonotonicClock
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.gnss.nmea import Fix
 from fieldnav.devices.jackal_mcu import ros1
-from fieldnav.devices.jackal_mcu.driver import JackalMcuConfig, JackalMcuDriver
+from fieldnav.devices.jackal_mcu.driver import JackalMcuConfig, JackalMcuDriver, motor_status
 from fieldnav.devices.jackal_mcu.rosserial import REQUEST_TOPICS, encode_frame
 from fieldnav.devices.jackal_mcu.topics import (
     HostStreamDecoder,
@@ -323,9 +323,12 @@ def test_raw_bytes_redecode_to_the_same_messages(bench: Bench) -> None:
     dec = McuStreamDecoder()
     again = dec.feed(stream) + dec.flush()
     assert again == [m for m, _ in live]
-    feedback = [m.msg for m in again if isinstance(m.msg, ros1.Feedback)]
-    assert len(feedback) == len(statuses(rec))
-    assert all(math.isfinite(f.left.measured_velocity) for f in feedback)
+    with rec.lock:
+        stamped = [(t, m) for _, t, m, _ in rec.items
+                   if isinstance(m, McuMessage) and isinstance(m.msg, ros1.Feedback)]
+    replayed = [motor_status(t, m.msg, 0.098) for (t, _), m in zip(
+        stamped, [m for m in again if isinstance(m.msg, ros1.Feedback)], strict=True)]
+    assert replayed == statuses(rec)  # the same samples, derived from the bytes alone
 
 
 def _scripted_run(seed: int) -> bytes:

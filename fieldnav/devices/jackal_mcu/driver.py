@@ -118,6 +118,16 @@ def gnss_source_is_mcu(gnss_sec: Section) -> bool:
     return gnss_sec.string("source", "port", choices=("port", PROTOCOL)) == PROTOCOL
 
 
+def motor_status(t: float, fb: ros1.Feedback, wheel_radius_m: float) -> MotorStatus:
+    """The motor sample of one ``feedback`` (pure: replay derives it from the logged frames the
+    same way): drivers[0] is left, drivers[1] right; speeds positive forward."""
+    lv, rv = fb.left.measured_velocity, fb.right.measured_velocity
+    return MotorStatus(
+        timestamp=t, left_current_a=fb.left.current, right_current_a=fb.right.current,
+        left_speed_rad_s=lv, right_speed_rad_s=rv,
+        left_speed_m_s=lv * wheel_radius_m, right_speed_m_s=rv * wheel_radius_m)
+
+
 def split_unix(seconds: float) -> ros1.Time:
     sec, nsec = ros1.split_time(seconds)
     return ros1.Time(sec, nsec)
@@ -406,12 +416,7 @@ class JackalMcuDriver:
         cfg = self.config
         self._last_feedback_at = t
         self.latest_feedback = fb
-        lv, rv = fb.left.measured_velocity, fb.right.measured_velocity
-        status = MotorStatus(
-            timestamp=t, left_current_a=fb.left.current, right_current_a=fb.right.current,
-            left_speed_rad_s=lv, right_speed_rad_s=rv,
-            left_speed_m_s=lv * cfg.wheel_radius_m, right_speed_m_s=rv * cfg.wheel_radius_m)
-        self._user_callback(self.name, t, status, b"")
+        self._user_callback(self.name, t, motor_status(t, fb, cfg.wheel_radius_m), b"")
 
     def _status(self, st: ros1.Status) -> None:
         uptime = st.mcu_uptime[0] + st.mcu_uptime[1] * 1e-9
