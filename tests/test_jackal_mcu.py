@@ -113,7 +113,7 @@ def statuses(rec: Received) -> list[MotorStatus]:
 def test_negotiation_time_and_feedback(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec)
-    drv.connect()
+    drv.start()
     try:
         report = drv.link_report()
         assert report["negotiated"]
@@ -137,7 +137,7 @@ def test_negotiation_time_and_feedback(bench: Bench) -> None:
 def test_commands_reach_the_mcu_as_wheel_speeds_and_come_back_as_feedback(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
-    drv.connect()
+    drv.start()
     try:
         drv.command(0.5, 0.4)
         left, right = wheel_speeds(0.5, 0.4, 0.376, 0.098)
@@ -166,7 +166,7 @@ def test_commands_reach_the_mcu_as_wheel_speeds_and_come_back_as_feedback(bench:
 def test_watchdog_zeroes_when_commands_stop(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec, command_timeout_s=0.3)
-    drv.connect()
+    drv.start()
     try:
         drv.command(0.4, 0.0)
         wait_until(lambda: bool(bench.emu.drives) and bench.emu.drives[-1].left > 0)
@@ -184,7 +184,7 @@ def test_reset_mid_trial_renegotiates_and_drive_resumes(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0, feedback_timeout_s=0.2,
                       resync_after_s=0.5)
-    drv.connect()
+    drv.start()
     stop = threading.Event()
 
     def navigator() -> None:  # commands every tick, as explore does
@@ -214,7 +214,7 @@ def test_silence_shows_in_health_and_zeroes_then_recovers(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0, feedback_timeout_s=0.2,
                       resync_after_s=0.5)
-    drv.connect()
+    drv.start()
     stop = threading.Event()
 
     def navigator() -> None:
@@ -242,7 +242,7 @@ def test_silence_shows_in_health_and_zeroes_then_recovers(bench: Bench) -> None:
 def test_garbage_on_the_line_is_skipped(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec)
-    drv.connect()
+    drv.start()
     try:
         n0 = len(statuses(rec))
         bench.do(lambda t: bench.emu.garbage(500))
@@ -259,7 +259,7 @@ def test_wrong_md5_is_a_clear_error_naming_the_topic() -> None:
     try:
         drv = make_driver(b.emu.path, Received())
         with pytest.raises(NegotiationError, match=r"topic 'feedback'.*md5"):
-            drv.connect()
+            drv.start()
         assert not drv.port.is_open
     finally:
         b.close()
@@ -270,7 +270,7 @@ def test_silent_port_fails_connect_with_one_sentence() -> None:
     try:
         drv = make_driver(pty.path, Received(), negotiate_timeout_s=0.3)
         with pytest.raises(FieldnavError, match=r"sent nothing within 0\.3 s.*jackal_node"):
-            drv.connect()
+            drv.start()
         assert pty.read().startswith(b"\xff\xfe\x00\x00\xff\x00\x00\xff")  # it did ask
     finally:
         pty.close()
@@ -279,7 +279,7 @@ def test_silent_port_fails_connect_with_one_sentence() -> None:
 def test_missing_port_names_the_setting(tmp_path: Any) -> None:
     drv = make_driver(os.fspath(tmp_path / "no-such-tty"), Received())
     with pytest.raises(FieldnavError, match=r"devices\.motors\.port"):
-        drv.connect()
+        drv.start()
 
 
 def test_mcu_imu_and_nmea_relay() -> None:
@@ -287,7 +287,7 @@ def test_mcu_imu_and_nmea_relay() -> None:
     rec = Received()
     drv = JackalMcuDriver(JackalMcuConfig(port=b.emu.path, imu=True, gnss=True), rec,
                           clock=MonotonicClock())
-    drv.connect()
+    drv.start()
     try:
         rec.wait_for(lambda ms: sum(isinstance(m, Fix) for m in ms) >= 3
                      and any(isinstance(m, ros1.Imu) for m in ms))
@@ -309,7 +309,7 @@ def test_raw_bytes_redecode_to_the_same_messages(bench: Bench) -> None:
     """What replay --from-raw needs: the raw bytes logged with each McuMessage are the stream."""
     rec = Received()
     drv = make_driver(bench.emu.path, rec)
-    drv.connect()
+    drv.start()
     try:
         rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= 10)
     finally:
@@ -393,7 +393,7 @@ def test_both_directions_of_a_session_decode() -> None:
     try:
         rec = Received()
         drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
-        drv.connect()
+        drv.start()
         drv.command(0.2, 0.0)
         rec.wait_for(lambda ms: sum(isinstance(m, MotorStatus) for m in ms) >= 10)
         drv.close()
@@ -420,7 +420,7 @@ def test_both_directions_of_a_session_decode() -> None:
 def test_faults_reported_by_the_mcu(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec)
-    drv.connect()
+    drv.start()
     try:
         wait_until(lambda: drv.latest_status is not None)
         assert drv.faults() == []
@@ -443,7 +443,7 @@ def test_faults_reported_by_the_mcu(bench: Bench) -> None:
 def test_non_finite_or_huge_commands_send_zero(bench: Bench) -> None:
     rec = Received()
     drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
-    drv.connect()
+    drv.start()
     try:
         drv.command(0.5, 0.0)
         wait_until(lambda: bool(bench.emu.drives) and bench.emu.drives[-1].left > 0)

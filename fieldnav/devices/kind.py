@@ -82,3 +82,29 @@ class DeviceKind:
     """Write the device's own view of one message (its raw bytes are logged for every kind)."""
     costs_from: bool = True  # segment costs are computed from this device's samples
     drives: bool = False  # the driver is a :class:`Drive`
+    relayed_by: Callable[[Any], str | None] = lambda config: None
+    """The device whose link carries this one's data (e.g. a stock Jackal's GNSS comes through
+    its MCU, the ``motors`` device), or None: its own transport."""
+    carry: Callable[[Any, str], Any] | None = None
+    """``carry(config, device)``: this device's config, now also delivering ``device``'s
+    messages (under that device's name); raises FieldnavError if it cannot."""
+
+
+class RelayedDriver:
+    """The driver of a device whose messages another device's driver delivers: nothing to open;
+    its health is what arrived under its name (the robot counts that)."""
+
+    def __init__(self, name: str, relay: str) -> None:
+        self.name = name
+        self.relay = relay
+        self._health = DeviceHealth(name=name, connected=True)
+
+    def start(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def health(self) -> DeviceHealth:
+        return self._health

@@ -55,6 +55,17 @@ def parse_devices(devices: Mapping[str, Any], source: str) -> DevicesConfig:
     sec = root.section("devices", required=True)
     configs = {k.name: k.parse(sec.section(k.name, required=True)) for k in KINDS}
     sec.reject_unknown()
+    for k in KINDS:  # a device whose data another device's link carries (see DeviceKind)
+        relay = k.relayed_by(configs[k.name])
+        if relay is not None:
+            carrier = kind(relay)
+            if carrier.carry is None:
+                raise FieldnavError(f"{source}: devices.{k.name} cannot come through "
+                                    f"devices.{relay}")
+            try:
+                configs[relay] = carrier.carry(configs[relay], k.name)
+            except FieldnavError as exc:
+                raise FieldnavError(f"{source}: {exc}") from None
     return DevicesConfig(configs, copy.deepcopy(dict(devices)))
 
 

@@ -35,14 +35,16 @@ from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import Site
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
+from fieldnav.devices.jackal_mcu.driver import PROTOCOL as JACKAL_MCU
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
 from fieldnav.devices.transport import NO_OBSERVER
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock, SimStallError
-from fieldnav.sim.emulators.base import Link, WorldSnapshot
+from fieldnav.sim.emulators.base import Link, SerialEmulator, WorldSnapshot
 from fieldnav.sim.emulators.gnss import GnssEmulator
 from fieldnav.sim.emulators.imu import ImuEmulator
+from fieldnav.sim.emulators.jackal_mcu import JackalMcuEmulator
 from fieldnav.sim.emulators.lidar import LidarEmulator
 from fieldnav.sim.emulators.motors import MotorsEmulator
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
@@ -139,18 +141,37 @@ class SimRuntime:
         self.lidar_every = max(1, round(1.0 / (50.0 * physics_dt)))
         mot = self._settings["motors"]
         self.channel = f"fieldnav-sim-{os.getpid()}-{next(_CHANNELS)}"
-        mot["channel"] = self.channel
-        mcfg: MotorsConfig = self._config("motors")
-        self.motors = MotorsEmulator(
-            self.clock, self.snapshot, self.channel, left_device=mcfg.left_device,
-            right_device=mcfg.right_device, left_invert=mcfg.left_invert,
-            right_invert=mcfg.right_invert, gear_ratio=mcfg.gear_ratio,
-            wheel_radius_m=self.physics.params.wheel_radius_m,
-            max_wheel_rad_s=self.physics.params.max_speed_mps / self.physics.params.wheel_radius_m,
-            command_timeout_s=mcfg.command_timeout_s, record=record,
-            dbc=mcfg if mcfg.protocol == "dbc" else None)
-        self.motors_every = max(1, round(1.0 / (mcfg.expected_hz * physics_dt)))
-        self._settings["gnss"]["port"] = self.gnss.path
+        max_wheel = self.physics.params.max_speed_mps / self.physics.params.wheel_radius_m
+        # a GNSS the MCU relays (devices.gnss.source: jackal-mcu) has no port of its own
+        self.gnss_relayed = self._settings["gnss"].get("source", "port") != "port"
+        self.mcu: JackalMcuEmulator | None = None
+        self.motors: MotorsEmulator | JackalMcuEmulator
+        if mot.get("protocol") == JACKAL_MCU:
+            self.mcu = JackalMcuEmulator(
+                self.clock, self.snapshot, self.rng["motors"],
+                datum=Datum(lat, lon) if self.gnss_relayed else None,
+                max_wheel_rad_s=max_wheel, tick_s=physics_dt, record=record)
+            self.motors = self.mcu
+            mot["port"] = self.mcu.path
+            self.motors_every = 1
+        else:
+            mot["channel"] = self.channel
+            mcfg: MotorsConfig = self._config("motors")
+            self.motors = MotorsEmulator(
+                self.clock, self.snapshot, self.channel, left_device=mcfg.left_device,
+                right_device=mcfg.right_device, left_invert=mcfg.left_invert,
+                right_invert=mcfg.right_invert, gear_ratio=mcfg.gear_ratio,
+                wheel_radius_m=self.physics.params.wheel_radius_m, max_wheel_rad_s=max_wheel,
+                command_timeout_s=mcfg.command_timeout_s, record=record,
+                dbc=mcfg if mcfg.protocol == "dbc" else None)
+            self.motors_every = max(1, round(1.0 / (mcfg.expected_hz * physics_dt)))
+        # the serial lines in use, in the order their bytes go out each tick
+        self.serial: list[SerialEmulator] = [self.imu]
+        if not self.gnss_relayed:
+            self.serial.append(self.gnss)
+            self._settings["gnss"]["port"] = self.gnss.path
+        if self.mcu is not None:
+            self.serial.append(self.mcu)
         self._settings["imu"]["port"] = self.imu.path
         self._settings["lidar"]["host"] = "127.0.0.1"
         self._settings["lidar"]["port"] = self.lidar.port
@@ -177,6 +198,11 @@ class SimRuntime:
         out["lidar"].setdefault("cola", "b")
         out["lidar"]["host"] = "127.0.0.1"
         m = out["motors"]
+        if m.get("protocol") == JACKAL_MCU:  # a stock Jackal's MCU on a pty
+            m["port"] = "<pty>"
+            if out["gnss"].get("source", "port") != "port":
+                out["gnss"].pop("port", None)
+            return out
         m["interface"] = "virtual"
         m["channel"] = "<virtual>"
         m.pop("bitrate", None)
@@ -207,6 +233,8 @@ class SimRuntime:
         waits for what it reports); None for a device whose emulator answers in the sender's
         thread (CAN), which needs no accounting."""
         links = {"gnss": self.gnss.link, "imu": self.imu.link, "lidar": self.lidar.link}
+        if self.mcu is not None:
+            links["motors"] = self.mcu.link
         link = links.get(device)
         return link.attach() if link is not None else None
 
@@ -256,7 +284,7 @@ class SimRuntime:
 
     # -- lockstep ---------------------------------------------------------------------------------
     def _stuck(self) -> str:
-        links = [x.link for x in (self.gnss, self.imu, self.lidar)]
+        links = [em.link for em in self.serial] + [self.lidar.link]
         with self.clock.cond:
             busy = [lk.describe() for lk in links if not lk.idle()]
         return f"; devices: {'; '.join(busy)}" if busy else ""
@@ -269,7 +297,7 @@ class SimRuntime:
                 return
             now = self.clock.now()
             got = False
-            for em in (self.gnss, self.imu):
+            for em in self.serial:
                 if em.host_pending():
                     got = em.poll_host(now) or got
             if not got:
@@ -277,9 +305,8 @@ class SimRuntime:
 
     def _links_idle_or_host(self) -> bool:
         # serial host bytes not yet read end the wait too: _settle handles them
-        return (self.gnss.link.idle() and self.imu.link.idle() and self.lidar.link.idle()) \
-            or self.gnss.host_read < self.gnss.link.host_sent \
-            or self.imu.host_read < self.imu.link.host_sent
+        return (all(em.link.idle() for em in self.serial) and self.lidar.link.idle()) \
+            or any(em.host_read < em.link.host_sent for em in self.serial)
 
     def _tick(self, k: int, t: float) -> None:
         snap = self.snapshot
@@ -292,12 +319,13 @@ class SimRuntime:
         snap.t = t
         # the serial devices' bytes go out first: their drivers decode them while the LiDAR
         # ray-casts (a numba kernel that releases the GIL), on the other core if not one_cpu
-        self.imu.hold = self.gnss.hold = True
-        self.imu.step(t, snap)
-        self.gnss.step(t, snap)
-        self.imu.flush()
-        self.gnss.flush()
-        if k % self.motors_every == 0:
+        for em in self.serial:
+            em.hold = True
+        for em in self.serial:
+            em.step(t, snap)
+        for em in self.serial:
+            em.flush()
+        if k % self.motors_every == 0 and isinstance(self.motors, MotorsEmulator):
             self.motors.broadcast()  # DBC controllers send their status unasked
         if k % self.lidar_every == 0:
             self.lidar.step(t, snap)
@@ -375,7 +403,7 @@ class SimRuntime:
 
     def garbage(self, device: str, nbytes: int = 64) -> bytes:
         """Write ``nbytes`` of noise on a serial line (``gnss`` or ``imu``) now."""
-        em = {"gnss": self.gnss, "imu": self.imu}.get(device)
+        em = {"gnss": self.gnss, "imu": self.imu, "motors": self.mcu}.get(device)
         if em is None:
             raise ValueError(f"garbage goes on a serial line (gnss or imu), not {device!r}")
         noise = self.rng["faults"].integers(0, 256, nbytes, dtype=np.uint8).tobytes()
@@ -409,5 +437,8 @@ class SimRuntime:
     def counts(self) -> dict[str, int]:
         """What each emulator has emitted (messages on the wire)."""
         return {"gnss_epochs": self.gnss.epochs, "imu_packets": self.imu.packets,
-                "lidar_scans": self.lidar.scans, "motors_requests": self.motors.requests,
-                "motors_commands": self.motors.commands}
+                "lidar_scans": self.lidar.scans,
+                "motors_requests": self.motors.requests if isinstance(self.motors, MotorsEmulator)
+                else 0,
+                "motors_commands": self.motors.commands if isinstance(self.motors, MotorsEmulator)
+                else len(self.motors.drives)}

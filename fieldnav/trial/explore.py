@@ -266,9 +266,13 @@ class SessionRunner:
         """The active cell nearest to the robot's first valid GNSS position."""
         deadline = self.clock.now() + timeout
         while self.clock.now() < deadline:
-            self._drain(quantize(self.clock.now()))
-            pos = self._latest.get("position")
-            if pos is not None and pos.valid:
+            # look, do not take: every record goes to the trial's log (a device's start-up
+            # exchange among them, which replay --from-raw needs to decode the rest)
+            with self._inbox_lock:
+                fixes = [s for r in self._inbox for s in r.samples
+                         if isinstance(s, PositionSample) and s.valid]
+            pos = max(fixes, key=lambda s: s.t) if fixes else None
+            if pos is not None:
                 g = self.site.grid
                 d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)
                 d[~g.active] = np.inf

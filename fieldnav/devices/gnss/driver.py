@@ -25,6 +25,7 @@ from fieldnav.devices.transport import (
     TransportObserver,
 )
 
+SOURCES = ("port", "jackal-mcu")  # its own serial port, or relayed by the Jackal's MCU
 DEFAULT_SETUP = ("unlogall thisport_all", "log gpgga ontime 0.1", "log gprmc ontime 0.1")
 
 
@@ -36,18 +37,21 @@ class GnssConfig:
     baud: int = 115200
     setup: tuple[str, ...] = DEFAULT_SETUP
     expected_hz: float = 10.0
+    source: str = "port"  # or "jackal-mcu": the NMEA arrives through a stock Jackal's MCU
 
     @classmethod
     def from_section(cls, sec: Section) -> GnssConfig:
+        source = sec.string("source", "port", choices=SOURCES)
         setup = sec.sequence("setup", list(DEFAULT_SETUP))
         for line in setup:
             if not isinstance(line, str) or not line.isascii() or "\r" in line or "\n" in line:
                 raise sec.fail("setup", f"must be a list of one-line ASCII strings, got {line!r}")
         return cls(
-            port=sec.string("port"),
+            port=sec.string("port") if source == "port" else sec.string("port", ""),
             baud=sec.integer("baud", 115200, minimum=1),
             setup=tuple(setup),
             expected_hz=sec.number("expected_hz", 10.0, minimum=0.0, exclusive_minimum=True),
+            source=source,
         )
 
 

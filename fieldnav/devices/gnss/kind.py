@@ -8,7 +8,14 @@ from fieldnav.clock import Clock
 from fieldnav.core.geo import to_local
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
-from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
+from fieldnav.devices.kind import (
+    Converter,
+    DeviceKind,
+    RawSamples,
+    RelayedDriver,
+    Sample,
+    SiteFrame,
+)
 from fieldnav.devices.samples import PositionSample, RobotState
 from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
@@ -17,8 +24,14 @@ NAME = "gnss"
 UERE_M = 1.2  # user equivalent range error: horizontal sigma = UERE * HDOP (at least 1)
 
 
+RELAYS = {"jackal-mcu": "motors"}  # devices.gnss.source -> the device whose link carries it
+
+
 def _driver(cfg: GnssConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> GnssDriver:
+            observer: TransportObserver) -> GnssDriver | RelayedDriver:
+    relay = RELAYS.get(cfg.source)
+    if relay is not None:
+        return RelayedDriver(NAME, relay)
     return GnssDriver(cfg, on_message, clock=clock, name=NAME, observer=observer)
 
 
@@ -71,4 +84,5 @@ KIND = DeviceKind(
     parse=GnssConfig.from_section, driver=_driver, converter=_converter,
     raw_samples=_raw_samples, is_epoch=lambda m: isinstance(m, Fix),
     expected_hz=lambda cfg: float(cfg.expected_hz), check=_check, log=_log, costs_from=False,
+    relayed_by=lambda cfg: RELAYS.get(cfg.source),
 )

@@ -62,7 +62,13 @@ from fieldnav.devices.jackal_mcu.topics import (
     NegotiationError,
 )
 from fieldnav.devices.motors.driver import MotorStatus, wheel_speeds
-from fieldnav.devices.transport import OnMessage, SerialPort, SerialReader
+from fieldnav.devices.transport import (
+    NO_OBSERVER,
+    OnMessage,
+    SerialPort,
+    SerialReader,
+    TransportObserver,
+)
 
 PROTOCOL = "jackal-mcu"
 POLL_S = 0.01
@@ -134,7 +140,7 @@ def split_unix(seconds: float) -> ros1.Time:
 
 
 class JackalMcuDriver:
-    """``connect()`` opens the port and negotiates; ``command(v, omega)``; ``close()`` stops.
+    """``start()`` opens the port and negotiates; ``command(v, omega)``; ``close()`` stops.
 
     ``time_source`` gives the Unix time answered to the MCU's time requests (default: the
     injected clock, which is what the simulator wants; on the robot pass the session's wall
@@ -152,6 +158,7 @@ class JackalMcuDriver:
         gnss_name: str = "gnss",
         time_source: Callable[[], float] | None = None,
         logger: logging.Logger | None = None,
+        observer: TransportObserver = NO_OBSERVER,
     ) -> None:
         self.config = config
         self.name = name
@@ -162,7 +169,7 @@ class JackalMcuDriver:
         self.log = logger or logging.getLogger(f"fieldnav.devices.{name}")
         self.decoder = McuStreamDecoder()
         self.nmea = NmeaDecoder()
-        self.port = SerialPort(name, config.port, config.baud)
+        self.port = SerialPort(name, config.port, config.baud, observer=observer)
         self._user_callback = on_message
         self.reader = SerialReader(
             self.port, self.decoder, clock, self._on_message,
@@ -171,7 +178,7 @@ class JackalMcuDriver:
         )
         self._write_lock = threading.Lock()
         self._state_lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = clock.event()  # set by close(): the control loop ends at once
         self._thread: threading.Thread | None = None
         self._command: tuple[float, float] = (0.0, 0.0)  # wheel rad/s
         self._command_at: float | None = None
@@ -198,7 +205,7 @@ class JackalMcuDriver:
         self.announced: dict[str, ros1.TopicInfo] = {}
 
     # -- life cycle ---------------------------------------------------------------------------
-    def connect(self) -> None:
+    def start(self) -> None:
         """Open, start reading, ask for topics, start the control loop, wait for negotiation.
 
         Fails (leaving nothing open) with one sentence if the MCU does not announce
@@ -255,7 +262,7 @@ class JackalMcuDriver:
         self.port.close()
 
     def __enter__(self) -> JackalMcuDriver:
-        self.connect()
+        self.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -335,7 +342,7 @@ class JackalMcuDriver:
             now = self.clock.now()
             if next_t < now - period:
                 next_t = now  # fell behind: do not burst
-            self.clock.sleep(max(0.0, next_t - now))
+            self._stop.wait(max(0.0, next_t - now))
 
     def _tick(self, now: float) -> None:
         cfg = self.config

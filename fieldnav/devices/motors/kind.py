@@ -1,13 +1,28 @@
-"""The motor controllers on CAN (Puma or a DBC) as a device kind (see
-:mod:`fieldnav.devices.kind`)."""
+"""The drive as a device kind (see :mod:`fieldnav.devices.kind`): motor controllers on CAN
+(Puma, or a DBC), or a stock Jackal's MCU over its USB serial link (rosserial, protocol
+``jackal-mcu``, :mod:`fieldnav.devices.jackal_mcu`). Either delivers
+:class:`~fieldnav.devices.motors.driver.MotorStatus`, so eq. 7 works unchanged."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 from fieldnav.clock import Clock
+from fieldnav.core.config import Section
+from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import CodecStats
+from fieldnav.devices.jackal_mcu import ros1
+from fieldnav.devices.jackal_mcu.driver import (
+    PROTOCOL as MCU,
+)
+from fieldnav.devices.jackal_mcu.driver import (
+    JackalMcuConfig,
+    JackalMcuDriver,
+    motor_status,
+)
+from fieldnav.devices.jackal_mcu.topics import McuStreamDecoder
 from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
 from fieldnav.devices.motors.driver import (
     MotorsConfig,
@@ -24,11 +39,28 @@ from fieldnav.log.schemas import Topic
 from fieldnav.log.writer import to_time
 
 NAME = "motors"
+PROTOCOLS = ("puma", "dbc", MCU)
 
 
-def _driver(cfg: MotorsConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> MotorsDriver:
+def _parse(sec: Section) -> MotorsConfig | JackalMcuConfig:
+    if sec.string("protocol", "puma", choices=PROTOCOLS) == MCU:
+        return JackalMcuConfig.from_section(sec)
+    return MotorsConfig.from_section(sec)
+
+
+def _driver(cfg: MotorsConfig | JackalMcuConfig, on_message: OnMessage, clock: Clock,
+            observer: TransportObserver) -> MotorsDriver | JackalMcuDriver:
+    if isinstance(cfg, JackalMcuConfig):
+        return JackalMcuDriver(cfg, on_message, clock=clock, name=NAME, observer=observer)
     return MotorsDriver(cfg, on_message, clock, name=NAME)  # CAN: answers come synchronously
+
+
+def _carry(cfg: MotorsConfig | JackalMcuConfig, device: str) -> JackalMcuConfig:
+    """A stock Jackal's MCU relays the GPS option's NMEA (devices.gnss.source: jackal-mcu)."""
+    if isinstance(cfg, JackalMcuConfig) and device == "gnss":
+        return dataclasses.replace(cfg, gnss=True)
+    raise FieldnavError(f"devices.{device}.source: {MCU} needs devices.motors.protocol: {MCU} "
+                        f"(the GNSS can only come through a stock Jackal's MCU)")
 
 
 def motor_sample(t: float, status: MotorStatus) -> MotorSample:
@@ -42,9 +74,11 @@ def _converter(cfg: MotorsConfig, frame: SiteFrame) -> Converter:
     return convert
 
 
-def _raw_samples(cfg: MotorsConfig, frame: SiteFrame) -> RawSamples:
-    """The logged frames of each status, through the driver's own assembler and the protocol
-    (Puma or the DBC) the session recorded."""
+def _raw_samples(cfg: MotorsConfig | JackalMcuConfig, frame: SiteFrame) -> RawSamples:
+    """The logged bytes again, in the protocol the session recorded: CAN frames of each status
+    through the driver's own assembler (Puma or the DBC), or the MCU's rosserial stream."""
+    if isinstance(cfg, JackalMcuConfig):
+        return _mcu_raw_samples(cfg)
     assembler = StatusAssembler(cfg, load_dbc(cfg.dbc, cfg.prefix) if cfg.dbc else None)
     frames = FrameStream(CodecStats())
 
@@ -56,6 +90,18 @@ def _raw_samples(cfg: MotorsConfig, frame: SiteFrame) -> RawSamples:
             return ()
         status, _ = assembler.take(t)
         return (motor_sample(t, status),)
+    return decode
+
+
+def _mcu_raw_samples(cfg: JackalMcuConfig) -> RawSamples:
+    decoder = McuStreamDecoder()
+
+    def decode(t: float, raw: bytes) -> tuple[Sample, ...]:
+        out: list[Sample] = []
+        for m in decoder.feed(raw):
+            if isinstance(m.msg, ros1.Feedback):
+                out.append(motor_sample(t, motor_status(t, m.msg, cfg.wheel_radius_m)))
+        return tuple(out)
     return decode
 
 
@@ -81,8 +127,8 @@ def _log(log: TrialLogWriter, t_ns: int, msg: Any, samples: tuple[Sample, ...]) 
 
 
 KIND = DeviceKind(
-    name=NAME, title="motor controllers (CAN: Puma or DBC)", parse=MotorsConfig.from_section,
+    name=NAME, title="drive (CAN motor controllers, or a stock Jackal's MCU)", parse=_parse,
     driver=_driver, converter=_converter, raw_samples=_raw_samples,
     is_epoch=lambda m: isinstance(m, MotorStatus), expected_hz=lambda cfg: float(cfg.expected_hz),
-    check=_check, log=_log, drives=True,
+    check=_check, log=_log, drives=True, carry=_carry,
 )

@@ -266,6 +266,9 @@ class SerialEmulator:
             if not r:
                 return got  # the driver closed its end with bytes in flight
 
+    def step(self, t: float, world: WorldSnapshot) -> None:
+        """Override: send what is due at simulated time ``t`` (one physics tick)."""
+
     def on_host_bytes(self, t: float, data: bytes) -> None:
         """Override: what the device does with bytes from the host."""
 
