@@ -255,4 +255,7 @@ def test_logs_are_stamped_in_unix_time(sim_session: Path) -> None:
     clock = MonotonicClock()
     robot = TimeBase.of_wall_clock(clock)
     assert abs(robot.ns(clock.now()) - time.time_ns()) < 10**9
+    # GNSS UTC beside the log time, so the host clock can be checked against it
+    gt = [m.message for m in log.messages(topics=["/gnss/time"])]
+    assert gt and all(m["utc_of_day_s"] is not None and m["date"] for m in gt)
     assert robot.seconds(robot.ns(12.345678901)) == 12.345678901

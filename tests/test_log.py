@@ -171,6 +171,13 @@ def fieldnav_samples(t: int) -> dict[str, dict[str, Any]]:
                 {"name": "obstacle", "values": [1.0, 1.0]},
             ],
         },
+        "fieldnav.GnssTime": {
+            "timestamp": stamp(t),
+            "utc_of_day_s": 58245.5,
+            "date": "2025-01-01",
+            "date_trusted": True,
+            "utc_ns": 1_735_747_845_500_000_000,
+        },
     }
 
 

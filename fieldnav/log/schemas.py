@@ -34,6 +34,7 @@ FIELDNAV_SCHEMAS: Final = (
     "fieldnav.TrialEnd",
     "fieldnav.RawBytes",
     "fieldnav.Weights",
+    "fieldnav.GnssTime",
 )
 SCHEMA_NAMES: Final = FOXGLOVE_SCHEMAS + FIELDNAV_SCHEMAS
 
@@ -50,6 +51,7 @@ class Topic:
     """The topics a trial log uses, with the schema each carries (see `TOPIC_SCHEMAS`)."""
 
     GNSS_FIX: Final = "/gnss/fix"
+    GNSS_TIME: Final = "/gnss/time"
     LIDAR_SCAN: Final = "/lidar/scan"
     IMU: Final = "/imu"
     MOTOR_STATUS: Final = "/motors/status"
@@ -79,6 +81,7 @@ class Topic:
 
 TOPIC_SCHEMAS: Final[dict[str, str]] = {
     Topic.GNSS_FIX: "foxglove.LocationFix",
+    Topic.GNSS_TIME: "fieldnav.GnssTime",
     Topic.LIDAR_SCAN: "foxglove.LaserScan",
     Topic.IMU: "fieldnav.ImuSample",
     Topic.MOTOR_STATUS: "fieldnav.MotorStatus",

@@ -225,8 +225,10 @@ class TrialLogWriter:
             )
             self._mcap.start(profile="", library=f"fieldnav {_version()}")
             meta = {str(k): str(v) for k, v in (metadata or {}).items()}
-            if metadata or timebase is not None:
-                self._mcap.add_metadata("fieldnav", {**meta, **self.timebase.metadata()})
+            if timebase is not None:  # recorded, so readers get clock seconds back exactly
+                meta.update(timebase.metadata())
+            if meta:
+                self._mcap.add_metadata("fieldnav", meta)
             self._file.flush()
             os.fsync(self._file.fileno())
         except FileExistsError:

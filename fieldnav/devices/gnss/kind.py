@@ -19,6 +19,9 @@ from fieldnav.devices.kind import (
 from fieldnav.devices.samples import PositionSample, RobotState
 from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
+from fieldnav.log.schemas import Topic
+from fieldnav.log.timebase import unix_ns
+from fieldnav.log.writer import to_time
 
 NAME = "gnss"
 UERE_M = 1.2  # user equivalent range error: horizontal sigma = UERE * HDOP (at least 1)
@@ -70,6 +73,13 @@ def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
 
 
 def _log(log: TrialLogWriter, t_ns: int, msg: Any, samples: tuple[Sample, ...]) -> None:
+    if isinstance(msg, Fix) and (msg.utc_s is not None or msg.date is not None):
+        utc = msg.utc_datetime
+        log.write(Topic.GNSS_TIME, "fieldnav.GnssTime", {
+            "timestamp": to_time(t_ns), "utc_of_day_s": msg.utc_s, "date": msg.date,
+            "date_trusted": bool(msg.date_trusted),
+            "utc_ns": None if utc is None else unix_ns(utc),
+        }, t_ns)
     if isinstance(msg, Fix) and msg.lat is not None and msg.lon is not None:
         hdop = msg.hdop if msg.hdop is not None else 0.0
         var = (UERE_M * max(hdop, 1.0)) ** 2
