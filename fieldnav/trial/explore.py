@@ -61,7 +61,15 @@ from fieldnav.trial.record import (
     write_record,
     write_weights,
 )
-from fieldnav.trial.session import SessionDir, create_session, finish_meta, open_session, versions
+from fieldnav.trial.session import (
+    SessionDir,
+    create_session,
+    fail_session,
+    finish_meta,
+    mark_running,
+    open_session,
+    versions,
+)
 
 log = logging.getLogger("fieldnav.trial.explore")
 
@@ -134,6 +142,8 @@ class LiveStatus:
     health: dict[str, DeviceHealth] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
     paused: bool = False
+    # told of every finished trial: the CLI prints one line per trial when there is no live display
+    on_trial_end: Callable[[TrialOutcome, LiveStatus], None] | None = None
 
     def event(self, text: str) -> None:
         self.events = [*self.events[-5:], text]
@@ -145,6 +155,8 @@ class TrialOutcome:
     status: str  # completed | waypoint_timeout | interrupted
     reached: list[int]
     checkpoint: Path | None
+    waypoints: int = 0  # of the planned route, after its start cell
+    reason: str = ""
 
 
 class Interrupted(Exception):
@@ -248,6 +260,8 @@ class SessionRunner:
                 self.status.completed += 1
             else:
                 self.status.ended_early += 1
+            if self.status.on_trial_end is not None:
+                self.status.on_trial_end(outcome, self.status)
             with self.controls.lock:
                 if self.controls.finish_after_trial:
                     break
@@ -280,7 +294,7 @@ class SessionRunner:
         st.trial, st.trials, st.cost_map = n, trials, cost_map
         st.start, st.goal = g.cell(start), g.cell(goal)
         st.event(f"trial {n}: {g.cell(start)} -> {g.cell(goal)} on the {cost_map} map, "
-                 f"{len(route.path)} waypoints")
+                 f"{len(route.path) - 1} waypoints")
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
@@ -409,7 +423,7 @@ class SessionRunner:
         save_weights(new, ckpt)  # the trial is complete from here on
         writer.close()
         self.session.write_meta(completed=n)
-        return TrialOutcome(n, status, reached, ckpt), new, end_cell
+        return TrialOutcome(n, status, reached, ckpt, len(route.path) - 1, reason), new, end_cell
 
     def _log_segment(self, writer: TrialLogWriter, n: int, index: int, g: Any, src: int, dst: int,
                      costs: SegmentCosts) -> None:
@@ -443,6 +457,7 @@ class ExploreResult:
     ended_early: int
     weights: Path | None
     interrupted: bool = False
+    ran: int = 0  # trials run by this invocation (0: a resumed session that was already done)
 
     def as_json(self) -> dict[str, Any]:
         return {"session": str(self.session), "trials": self.trials, "completed": self.completed,
@@ -450,10 +465,21 @@ class ExploreResult:
                 "weights": str(self.weights) if self.weights else None}
 
 
+DEFAULT_TRIALS = 20
+
+
+def _outcomes(session: SessionDir) -> tuple[int, int]:
+    """(completed, ended early) over every checkpointed trial of the session."""
+    statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
+                for n in session.completed()]
+    completed = sum(1 for s in statuses if s == "completed")
+    return completed, len(statuses) - completed
+
+
 def explore(
     site: Site,
     rig_factory: Callable[[int], Rig],
-    trials: int,
+    trials: int | None,
     seed: int,
     runs_dir: Path,
     resume: Path | None = None,
@@ -461,7 +487,11 @@ def explore(
     controls: Controls | None = None,
     sim: bool = False,
 ) -> ExploreResult:
-    """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial."""
+    """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial.
+
+    ``trials`` is the session's total; None means the resumed session's own total (or
+    DEFAULT_TRIALS for a new one), so a plain ``--resume`` finishes what was planned.
+    """
     if resume is not None:
         session = open_session(resume)
         if session.meta["site"] != site.name:
@@ -475,8 +505,11 @@ def explore(
         site = dataclasses.replace(site, params=parse_parameters(Section(
             session.meta["parameters"], str(resume / "session.yaml"), "parameters.")))
         seed = int(session.meta["seed"])
-        total = trials if trials > 0 else int(session.meta["trials"])
+        total = trials if trials is not None else int(session.meta["trials"])
         last = session.last_checkpoint()
+        if last is not None and total < last[0]:
+            raise FieldnavError(f"{resume}: already has {last[0]} completed trials; --trials is the "
+                                f"session's new total and cannot be {total}")
         session.discard_incomplete(last[0] if last else 0)
         if last is None:
             weights = Weights.uniform(site.grid, site.params.costs.maps,
@@ -488,33 +521,36 @@ def explore(
             rng = restore_rng(prov["rng_state"])
             r, c = prov["end_cell"]
             first, start_cell, restore = n_done + 1, site.grid.index(r, c), prov.get("sim")
-        session.write_meta(trials=total, status="running")
+        if first <= total:
+            mark_running(session, total)
     else:
-        session = create_session(site, seed, trials, sim, runs_dir)
-        total = trials
+        total = trials if trials is not None else DEFAULT_TRIALS
+        session = create_session(site, seed, total, sim, runs_dir)
         weights = Weights.uniform(site.grid, site.params.costs.maps,
                                   site.params.learning.initial_weight, site.name)
         rng, first, start_cell, restore = np.random.default_rng(seed), 1, None, None
     st = status or LiveStatus()
     st.trials = total
-    if first > total:
-        finish_meta(session, "completed", first - 1)
-        return ExploreResult(session.path, total, 0, 0, session.checkpoint(first - 1))
-    rig = rig_factory(seed)
-    runner = SessionRunner(site, session, rig, st, controls)
+    if first > total:  # nothing left to run: the session stays as it is
+        completed, early = _outcomes(session)
+        return ExploreResult(session.path, total, completed, early, session.checkpoint(first - 1))
     interrupted = False
     try:
-        runner.run(total, rng, weights, first, start_cell, restore)
-    except Interrupted:
-        interrupted = True
-    finally:
-        rig.close()
+        rig = rig_factory(seed)
+        try:
+            runner = SessionRunner(site, session, rig, st, controls)
+            runner.run(total, rng, weights, first, start_cell, restore)
+        except Interrupted:
+            interrupted = True
+        finally:
+            rig.close()
+    except BaseException as exc:  # no hardware, a device gone for good, a bug: not "running"
+        fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
+        raise
     done = max(session.completed(), default=0)
     finish_meta(session, "interrupted" if interrupted else
                 ("completed" if done >= total else "stopped"), done)
     final = session.checkpoint(done) if done else None
-    statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
-                for n in session.completed()]
-    completed = sum(1 for s in statuses if s == "completed")
-    return ExploreResult(session.path, total, completed, len(statuses) - completed, final,
-                         interrupted)
+    completed, early = _outcomes(session)
+    return ExploreResult(session.path, total, completed, early, final, interrupted,
+                         ran=max(0, done - first + 1))

@@ -5,8 +5,11 @@ intact.  A trial is *completed* exactly when its checkpoint exists."""
 from __future__ import annotations
 
 import datetime as dt
+import os
 import platform
 import re
+import shutil
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,7 +93,13 @@ def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path
     while path.exists():
         k += 1
         path = base.with_name(f"{base.name}-{k}")
-    path.mkdir(parents=True)
+    if runs_dir.exists() and not runs_dir.is_dir():
+        raise FieldnavError(f"{runs_dir}: is a file; --runs must name a directory for sessions")
+    try:
+        path.mkdir(parents=True)
+    except OSError as exc:
+        raise FieldnavError(f"{path}: cannot create the session directory "
+                            f"({exc.strerror or exc})") from None
     session = SessionDir(path, {})
     session.write_meta(
         site=site.name,
@@ -107,8 +116,14 @@ def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path
         ended=None,
         status="running",
         completed=0,
+        **_owner(),
     )
     return session
+
+
+def _owner() -> dict[str, Any]:
+    """Who runs the session now, so ``fieldnav sessions`` can tell a live run from a dead one."""
+    return {"pid": os.getpid(), "host": socket.gethostname()}
 
 
 def open_session(path: Path) -> SessionDir:
@@ -122,5 +137,89 @@ def open_session(path: Path) -> SessionDir:
     return SessionDir(path, meta)
 
 
-def finish_meta(session: SessionDir, status: str, completed: int) -> None:
-    session.write_meta(status=status, completed=completed, ended=_now())
+def finish_meta(session: SessionDir, status: str, completed: int, error: str | None = None) -> None:
+    extra = {"error": error} if error is not None else {}
+    session.write_meta(status=status, completed=completed, ended=_now(), **extra)
+
+
+def mark_running(session: SessionDir, total: int) -> None:
+    """A resumed session is running again, in this process."""
+    session.write_meta(trials=total, status="running", ended=None, **_owner())
+
+
+def fail_session(session: SessionDir, error: str, created: bool) -> None:
+    """A session that could not go on: a new one without a single trial is removed (it would
+    only look like the newest run); any other is marked ``failed`` with the reason."""
+    if created and not session.completed():
+        shutil.rmtree(session.path, ignore_errors=True)
+        return
+    finish_meta(session, "failed", max(session.completed(), default=0), error)
+
+
+@dataclass
+class SessionInfo:
+    """One line of ``fieldnav sessions``."""
+
+    path: Path
+    site: str
+    status: str
+    done: int
+    planned: int
+    seed: int | None
+    sim: bool
+    started: str | None
+    last_checkpoint: Path | None
+    error: str | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        return {"session": str(self.path), "site": self.site, "status": self.status,
+                "done": self.done, "planned": self.planned, "seed": self.seed, "sim": self.sim,
+                "started": self.started,
+                "last_checkpoint": str(self.last_checkpoint) if self.last_checkpoint else None,
+                "error": self.error}
+
+
+def _alive(meta: dict[str, Any]) -> bool:
+    """Whether the process that marked a session ``running`` still exists (same host only)."""
+    pid, host = meta.get("pid"), meta.get("host")
+    if not isinstance(pid, int) or host != socket.gethostname():
+        return True  # cannot tell from here: believe the file
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def session_info(path: Path) -> SessionInfo | None:
+    """A session directory's summary, or None if ``path`` holds no readable session.yaml."""
+    try:
+        session = open_session(path)
+    except FieldnavError:
+        return None
+    meta = session.meta
+    done = session.completed()
+    status = str(meta.get("status", "unknown"))
+    if status == "running" and not _alive(meta):
+        status = "died"  # killed (SIGKILL, power loss): resume it
+    seed = meta.get("seed")
+    return SessionInfo(path, str(meta.get("site", "?")), status, len(done),
+                       int(meta.get("trials", 0)), int(seed) if isinstance(seed, int) else None,
+                       bool(meta.get("sim", False)), meta.get("started"),
+                       session.checkpoint(done[-1]) if done else None, meta.get("error"))
+
+
+def list_sessions(runs_dir: Path, site: str | None = None) -> list[SessionInfo]:
+    """Every session under ``runs_dir`` (of one site, if given), oldest first."""
+    if runs_dir.exists() and not runs_dir.is_dir():
+        raise FieldnavError(f"{runs_dir}: is a file, not a directory of sessions")
+    if site is not None and not (runs_dir / site).is_dir():
+        return []
+    sites = [runs_dir / site] if site is not None else sorted(
+        p for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
+    found = [info for d in sites for p in sorted(d.iterdir()) if p.is_dir()
+             if (info := session_info(p)) is not None]
+    found.sort(key=lambda i: (i.started or "", i.path.name))
+    return found

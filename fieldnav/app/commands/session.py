@@ -20,7 +20,9 @@ err = Console(stderr=True)
 def explore_cmd(
     site_file: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml).")],
     sim: Annotated[bool, typer.Option("--sim", help="Run against the built-in simulator.")] = False,
-    trials: Annotated[int, typer.Option(help="Trials to run (with --resume: the new total).")] = 20,
+    trials: Annotated[int | None, typer.Option(
+        help="Trials in the session [default: 20; with --resume: the session's own total].",
+        show_default=False)] = None,
     seed: Annotated[int, typer.Option(help="Seed of the session's random generator.")] = 0,
     resume: Annotated[Path | None, typer.Option(help="Continue this session directory.")] = None,
     runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
@@ -34,8 +36,10 @@ def explore_cmd(
     from fieldnav.core.site import load_site
     from fieldnav.trial.explore import Controls, LiveStatus, explore
 
-    if trials < 1:
+    if trials is not None and trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {trials}")
+    if runs.exists() and not runs.is_dir():
+        raise FieldnavError(f"--runs {runs}: is a file; it must name a directory for sessions")
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
     site = load_site(site_file)
@@ -57,6 +61,9 @@ def explore_cmd(
 
     status = LiveStatus()
     controls = Controls()
+    if not err.is_terminal:  # piped (nohup, CI): no live display, so one line per trial instead
+        status.on_trial_end = lambda outcome, st: err.print(
+            trial_line(outcome, st), soft_wrap=True, highlight=False, markup=False)
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,
@@ -74,16 +81,98 @@ def explore_cmd(
     except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
         err.print("[yellow]interrupted[/]")
         raise typer.Exit(130) from None
-    summary = result.as_json()
     if as_json:
-        typer.echo(json.dumps(summary))
+        typer.echo(json.dumps(result.as_json()))
     else:
-        word = "interrupted" if result.interrupted else "finished"
-        err.print(f"session {word}: {result.completed} trials completed, {result.ended_early} "
-                  f"ended early; final weights {summary['weights']}")
-        err.print(f"logs: {result.session}/trial-*.mcap (open them in Foxglove)")
+        for line in end_summary(result, site_file, sim, resume is not None):
+            err.print(line, soft_wrap=True, highlight=False, markup=False)
     if result.interrupted:
         raise typer.Exit(130)
+
+
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``1 trial``, ``2 trials``."""
+    return f"{n} {word if n == 1 else many or word + 's'}"
+
+
+def trial_line(outcome: Any, st: Any) -> str:
+    """One line per finished trial, for logs and pipes (never wrapped: paths stay whole)."""
+    reached = len(outcome.reached) - 1
+    what = ("reached the goal" if outcome.status == "completed"
+            else f"ended early ({outcome.reason})" if outcome.reason else "ended early")
+    return (f"trial {outcome.trial}/{st.trials}: {st.start} -> {st.goal} on the {st.cost_map} map, "
+            f"{reached}/{plural(outcome.waypoints, 'waypoint')}, {what}; robot time "
+            f"{st.sim_time:.1f} s")
+
+
+def end_summary(result: Any, site_file: Path, sim: bool, resumed: bool) -> list[str]:
+    """What a session ended with, and what to do next: analyse it, or resume it."""
+    total = result.completed + result.ended_early
+    if result.ran == 0 and resumed and not result.interrupted:
+        head = (f"nothing to run: {result.session} already has all its "
+                f"{plural(result.trials, 'trial')}; give --trials N (a larger total) to extend it")
+    else:
+        word = "interrupted" if result.interrupted else "finished"
+        head = (f"session {word}: {total} of {plural(result.trials, 'trial')} done, "
+                f"{result.completed} reached the goal and {result.ended_early} ended early")
+    lines = [head, f"session: {result.session}"]
+    if result.weights is not None:
+        lines.append(f"weights: {result.weights}")
+        lines.append(f"analyse: fieldnav analyze {result.session} --out figures")
+    lines.append(f"logs:    {result.session}/trial-*.mcap (open them in Foxglove)")
+    if total < result.trials:
+        lines.append(f"resume:  fieldnav explore {site_file}{' --sim' if sim else ''} "
+                     f"--resume {result.session}")
+    return lines
+
+
+def sessions_cmd(
+    site: Annotated[str | None, typer.Argument(
+        help="A site name or site file (default: every site).", show_default=False)] = None,
+    runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
+    latest: Annotated[bool, typer.Option(
+        "--latest", help="Print only the newest session's directory (for scripts).")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """List sessions: status, trials done/planned, seed, site, start time, last checkpoint.
+
+    Example: fieldnav sessions aldrich-park
+    """
+    from fieldnav.trial.session import list_sessions
+
+    name = site
+    if site is not None and site.endswith((".yaml", ".yml")):
+        from fieldnav.core.site import load_site
+
+        name = load_site(Path(site)).name
+    found = list_sessions(runs, name)
+    if latest:
+        if not found:
+            raise FieldnavError(f"{runs}: holds no session" + (f" of site {name}" if name else ""))
+        typer.echo(str(found[-1].path))
+        return
+    if as_json:
+        typer.echo(json.dumps({"runs": str(runs), "site": name,
+                               "sessions": [i.as_json() for i in found]}))
+        return
+    console = Console()
+    if not found:
+        console.print(f"no sessions in {runs}" + (f" for site {name}" if name else ""),
+                      highlight=False, soft_wrap=True)
+        return
+    # plain aligned columns, never wrapped or folded (a session name must stay whole to be pasted)
+    rows = [("session", "site", "status", "trials", "seed", "started", "last checkpoint")]
+    rows += [(str(i.path), i.site, i.status, f"{i.done}/{i.planned}",
+              "-" if i.seed is None else str(i.seed), i.started or "-",
+              i.last_checkpoint.name if i.last_checkpoint else "-") for i in found]
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+    for r in rows:
+        console.print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip(),
+                      highlight=False, soft_wrap=True, markup=False)
+    for i in found:
+        if i.error:
+            console.print(f"{i.path.name}: {i.error}", highlight=False, soft_wrap=True,
+                          markup=False)
 
 
 def replay_cmd(
@@ -184,5 +273,6 @@ def retrain_cmd(
 
 def register(app: typer.Typer) -> None:
     app.command("explore")(explore_cmd)
+    app.command("sessions")(sessions_cmd)
     app.command("replay")(replay_cmd)
     app.command("retrain")(retrain_cmd)

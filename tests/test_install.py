@@ -1,0 +1,43 @@
+"""The installed command line: numba's cache stays out of the package (issue 11)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_PROBE = """
+import numpy as np
+from fieldnav.core.grid import Grid
+from fieldnav.core.planner import plan
+g = Grid.create(3, 3, 1.0, 0.0)
+plan(g, np.ones(g.n_edges), 0, g.n - 1)  # compiles (and caches) the event kernel
+import numba
+print(numba.config.CACHE_DIR)
+"""
+
+
+def _run(code: str, **env: str) -> subprocess.CompletedProcess[str]:
+    base = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          env={**base, **env}, timeout=300)
+
+
+def test_numba_caches_in_the_user_cache_not_in_the_package(tmp_path: Path) -> None:
+    r = _run(_PROBE, XDG_CACHE_HOME=str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    cache = tmp_path / "fieldnav" / "numba"
+    assert r.stdout.strip() == str(cache)
+    # the kernels compiled at import (cache=True) were written there
+    assert list(cache.rglob("*.nbi")), sorted(cache.rglob("*"))
+
+
+def test_a_users_numba_cache_dir_wins(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    r = _run(_PROBE, XDG_CACHE_HOME=str(tmp_path / "xdg"), NUMBA_CACHE_DIR=str(mine))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(mine)
+    assert not (tmp_path / "xdg").exists()

@@ -1,0 +1,121 @@
+"""Sessions as a newcomer meets them (issue 11): a failed start leaves nothing that looks like a
+run, --resume keeps the session's own total, `fieldnav sessions` lists them, and piped output
+says something after every trial."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from .conftest import SITES, run_cli
+
+ALDRICH = str(SITES / "aldrich-park.yaml")
+
+
+def _explore(runs: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return run_cli("explore", ALDRICH, "--sim", "--runs", str(runs), *args, timeout=600)
+
+
+def _meta(session: Path) -> dict:  # type: ignore[type-arg]
+    return yaml.safe_load((session / "session.yaml").read_text())  # type: ignore[no-any-return]
+
+
+def _sessions(runs: Path, *args: str) -> list[dict]:  # type: ignore[type-arg]
+    r = run_cli("sessions", *args, "--runs", str(runs), "--json")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)["sessions"]  # type: ignore[no-any-return]
+
+
+def test_a_failed_start_leaves_no_running_session(tmp_path: Path) -> None:
+    site = yaml.safe_load(Path(ALDRICH).read_text())
+    site["devices"]["gnss"]["port"] = str(tmp_path / "no-such-port")
+    site["sim"] = str(SITES / "aldrich-park.sim.yaml")
+    path = tmp_path / "aldrich-park.yaml"
+    path.write_text(yaml.safe_dump(site))
+    runs = tmp_path / "runs"
+    r = run_cli("explore", str(path), "--trials", "2", "--runs", str(runs))
+    assert r.returncode != 0
+    assert "no-such-port" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert _sessions(runs) == []  # the empty session is gone, so it is not "the newest"
+    assert not (runs / "aldrich-park").exists() or not any((runs / "aldrich-park").iterdir())
+
+
+def test_resume_keeps_the_sessions_own_total_and_sessions_lists_it(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    r = _explore(runs, "--trials", "1", "--seed", "4")
+    assert r.returncode == 0, r.stderr
+    # piped: one line per trial and a summary, paths never split across lines
+    assert "trial 1/1: " in r.stderr, r.stderr
+    latest = run_cli("sessions", "aldrich-park", "--runs", str(runs), "--latest")
+    session = Path(latest.stdout.strip())
+    assert latest.returncode == 0 and (session / "session.yaml").exists(), latest
+    lines = r.stderr.splitlines()
+    assert f"session: {session}" in lines, r.stderr
+    assert f"analyse: fieldnav analyze {session} --out figures" in lines, r.stderr
+    assert "1 of 1 trial done" in r.stderr  # singular
+
+    # a session planned for 2 that stopped after 1 (as after Ctrl-C): a bare --resume runs
+    # the one that is left, not the --trials default of 20
+    meta = _meta(session)
+    meta.update(trials=2, status="interrupted")
+    (session / "session.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    listed = _sessions(runs, "aldrich-park")
+    assert [(s["status"], s["done"], s["planned"], s["seed"]) for s in listed] == \
+        [("interrupted", 1, 2, 4)]
+    r = _explore(runs, "--resume", str(session), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert (out["trials"], out["completed"] + out["ended_early"]) == (2, 2)
+    assert _meta(session)["trials"] == 2 and _meta(session)["status"] == "completed"
+
+    # resumed again: nothing to do, and the file is left as it was
+    before = (session / "session.yaml").read_bytes()
+    r = _explore(runs, "--resume", str(session))
+    assert r.returncode == 0 and "nothing to run" in r.stderr, r.stderr
+    assert (session / "session.yaml").read_bytes() == before
+    # a total below what is done is refused, with the file untouched
+    r = _explore(runs, "--resume", str(session), "--trials", "1")
+    assert r.returncode != 0 and "already has 2 completed trials" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert (session / "session.yaml").read_bytes() == before
+
+    listed = _sessions(runs)
+    assert [(s["status"], s["done"], s["planned"], s["site"]) for s in listed] == \
+        [("completed", 2, 2, "aldrich-park")]
+    assert listed[0]["last_checkpoint"].endswith("trial-0002.weights.npz")
+    text = run_cli("sessions", "--runs", str(runs))
+    assert str(session) in text.stdout.splitlines()[1], text.stdout
+
+
+def test_a_killed_session_is_listed_as_died(tmp_path: Path) -> None:
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    import socket
+
+    session = tmp_path / "runs" / "x" / "20260101-000000-seed0"
+    session.mkdir(parents=True)
+    (session / "session.yaml").write_text(yaml.safe_dump({
+        "site": "x", "seed": 0, "trials": 5, "parameters": {}, "status": "running",
+        "started": "2026-01-01T00:00:00Z", "pid": int(dead.stdout), "host": socket.gethostname()}))
+    mine = session.with_name("20260101-000001-seed0")
+    mine.mkdir()
+    (mine / "session.yaml").write_text(yaml.safe_dump({
+        "site": "x", "seed": 0, "trials": 5, "parameters": {}, "status": "running",
+        "started": "2026-01-01T00:00:01Z", "pid": os.getpid(), "host": socket.gethostname()}))
+    assert [s["status"] for s in _sessions(tmp_path / "runs", "x")] == ["died", "running"]
+
+
+def test_sessions_errors_are_one_sentence(tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("")
+    r = run_cli("sessions", "--runs", str(f))
+    assert r.returncode != 0 and "is a file" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("sessions", "--runs", str(tmp_path), "--latest")
+    assert r.returncode != 0 and "holds no session" in r.stderr
+    r = run_cli("sessions", "--runs", str(tmp_path))
+    assert r.returncode == 0 and "no sessions" in r.stdout
