@@ -3,12 +3,38 @@
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import typer
 from rich.console import Console
 
 from fieldnav.app.commands import core, devices, session, sim
 from fieldnav.core.errors import FieldnavError
+
+
+def _quiet_flags() -> None:
+    """Help without ``<bool>`` after every flag.
+
+    Newer typer releases print a type after each option, flags included, where ``--sim <bool>``
+    reads as if the flag took a value.  A flag takes none, so it shows no type.  (Only the help
+    text changes; typer versions without this hook are left alone.)
+    """
+    from typer.core import TyperOption
+
+    original = getattr(TyperOption, "display_type_rich", None)
+    if original is None:
+        return
+
+    def display_type_rich(self: TyperOption, ctx: Any) -> str | None:
+        if getattr(self, "is_flag", False) and getattr(self, "metavar", None) is None:
+            return None
+        result: str | None = original(self, ctx)
+        return result
+
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+
+
+_quiet_flags()
 
 app = typer.Typer(
     name="fieldnav",

@@ -30,7 +30,7 @@ def render(st: LiveStatus) -> Any:
     wp = f"{nav.index + 1 if nav and nav.index < nav.count else nav.count if nav else 0}/" \
          f"{nav.count if nav else 0}"
     dist = f"{nav.distance:.1f} m" if nav and nav.distance is not None else "-"
-    err = (f"{math.degrees(nav.heading_error):+.0f} deg"
+    err = (f"{round(math.degrees(nav.heading_error)) + 0:+d} deg"  # never "-0 deg"
            if nav and nav.heading_error is not None else "-")
     mode = ("PAUSED" if st.paused else nav.mode.value.upper()) if nav else "starting"
     top.add_row("trial", f"[bold]{st.trial}/{st.trials}[/]", "cost map", f"[bold]{st.cost_map}[/]")
@@ -43,6 +43,8 @@ def render(st: LiveStatus) -> Any:
     health = Table("device", "rate", "age", "errors", box=None, padding=(0, 2))
     for name, h in st.health.items():
         age = h.age(st.sim_time)
+        if age is not None:  # a message stamped after the display's tick is fresh, not from the future
+            age = max(0.0, age)
         health.add_row(name, f"{h.rate_hz:.0f} Hz", f"{age:.2f} s" if age is not None else "-",
                        str(h.errors))
     events = Text("\n".join(st.events[-4:]), style="dim")

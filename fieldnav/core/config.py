@@ -6,6 +6,7 @@ Every reader raises :class:`FieldnavError` with one sentence such as
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -69,9 +70,19 @@ class Section:
         self._read.add(key)
         if key not in self.data or self.data[key] is None:
             if default is _MISSING:
+                typo = self._typo_of(key)
+                if typo is not None:  # `spacng_m` is the problem, not a missing `spacing_m`
+                    raise FieldnavError(f"{self.source}: unknown field {self.name(typo)} "
+                                        f"(did you mean {self.name(key)}?)")
                 raise FieldnavError(f"{self.source}: missing field {self.name(key)}")
             return default
         return self.data[key]
+
+    def _typo_of(self, key: str) -> str | None:
+        """A field present here, not read yet, that looks like a misspelling of ``key``."""
+        unread = [str(k) for k in self.data if k not in self._read and k != key]
+        close = difflib.get_close_matches(key, unread, n=1, cutoff=0.75)
+        return close[0] if close else None
 
     def section(self, key: str, required: bool = False) -> Section:
         value = self.raw(key, _MISSING if required else {})

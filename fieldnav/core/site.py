@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, parse_parameters
 
@@ -153,6 +154,7 @@ def render_site_yaml(
     heading_offset_deg: float = 0.0,
     maps: tuple[str, ...] = ("current", "obstacle"),
     header: str = "",
+    sim_file: str | None = None,
 ) -> str:
     """A commented site file with every parameter at its SPEC default, ready to edit."""
     p = Parameters()
@@ -245,5 +247,23 @@ def render_site_yaml(
         "    right_device: 2",
         "    expected_hz: 50",
         "",
+        "# The simulated world (fieldnav explore --sim, fieldnav sim show): a file beside this one",
+        "# or the mapping itself (format: fieldnav/sim/world.py).",
+        f"sim: {sim_file}" if sim_file else
+        "# sim: NAME.sim.yaml      (make one: fieldnav sim init THIS-FILE --template flat)",
+        "",
     ]
     return "\n".join(_align_comments(lines))
+
+
+def require_sim_world(site: Site) -> None:
+    """The one message for a site without a simulated world, saying how to make one."""
+    if site.sim is not None:
+        return
+    if site.path is not None and site.path.with_name(f"{site.path.stem}.sim.yaml").exists():
+        return  # the simulator reads NAME.sim.yaml beside the site file
+    side = site.path.with_name(f"{site.path.stem}.sim.yaml").name if site.path else "NAME.sim.yaml"
+    raise FieldnavError(
+        f"{site.source}: has no simulated world (no sim: section, no {side} beside it); make "
+        f"one with `fieldnav sim init {site.source} --template flat` (or aldrich-park, "
+        "university-hills), or start a new site with `fieldnav site-init ... --sim-template flat`")

@@ -139,6 +139,13 @@ def load_weights(path: Path) -> Weights:
     if not path.exists():
         raise FieldnavError(f"{path}: no such weights file")
     try:
+        with path.open("rb") as f:
+            magic = f.read(4)
+    except OSError as exc:
+        raise FieldnavError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if magic != b"PK\x03\x04":  # else numpy would take it for a pickle and advise loading it so
+        raise FieldnavError(f"{path}: is not a fieldnav weights file (not an .npz archive)")
+    try:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in _REQUIRED if k not in z.files]
             if missing:

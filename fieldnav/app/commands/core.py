@@ -67,6 +67,13 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
 
 
+def require_dir_target(out: Path, option: str = "--out") -> None:
+    """An output directory that exists as a file is the user's slip: say so before any work."""
+    if out.exists() and not out.is_dir():
+        raise FieldnavError(f"{option} {out}: is a file; it must name a directory (it is created "
+                            "if missing)")
+
+
 def print_json(obj: Any) -> None:
     """Exactly one JSON object on stdout, nothing else."""
     typer.echo(json.dumps(obj, allow_nan=True))
@@ -85,30 +92,61 @@ def site_init(
     heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw (compass).")] = 0.0,
     out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
     force: Annotated[bool, typer.Option(help="Overwrite an existing file.")] = False,
+    sim_template: Annotated[str | None, typer.Option(
+        help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
+             "university-hills.", show_default=False)] = None,
 ) -> None:
-    """Write a validated, commented site file.
+    """Write a validated, commented site file (and, with --sim-template, its simulated world).
 
     Example: fieldnav site-init my-park --datum 33.6459,-117.8427 --rows 7 --cols 7 --spacing 4.7
+    --sim-template flat
     """
+    from fieldnav.sim.templates import TEMPLATES, sim_path_for, template_names, world_text
+
     lat, lon = parse_latlon(datum)
     cells = [parse_cell(e, "--exclude") for e in exclude or []]
     if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
         raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
     if not (math.isfinite(spacing) and spacing > 0):
         raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
+    if sim_template is not None and sim_template not in TEMPLATES:
+        raise FieldnavError(f"--sim-template must be one of {template_names()}, got {sim_template!r}")
     target = out or Path("sites") / f"{name}.yaml"
+    if target.exists() and target.is_dir():
+        raise FieldnavError(f"--out {target}: is a directory; name the site file (NAME.yaml)")
     if target.exists() and not force:
         raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
+    sim_target = sim_path_for(target) if sim_template is not None else None
+    if sim_target is not None and sim_target.exists() and not force:
+        raise FieldnavError(f"{sim_target}: already exists (use --force to overwrite)")
     text = render_site_yaml(name, lat, lon, rows, cols, spacing, rotation, cells,
                             obstacle_avoidance=obstacle_avoidance,
-                            heading_offset_deg=heading_offset)
+                            heading_offset_deg=heading_offset,
+                            sim_file=sim_target.name if sim_target is not None else None)
     import yaml
 
-    site = parse_site(yaml.safe_load(text), str(target))  # validate before writing anything
+    site = parse_site(yaml.safe_load(text) | {"sim": None}, str(target))  # validate first
+    world = world_text(sim_template, site.grid) if sim_template is not None else None
+    if world is not None and sim_target is not None:
+        _check_world(world, sim_target)
+        atomic_write_text(sim_target, world)
     atomic_write_text(target, text)
     active = int(site.grid.active.sum())
     console.print(f"wrote [bold]{target}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
-                  f"{active} active cells, {site.grid.n_edges} edges")
+                  f"{active} active cells, {site.grid.n_edges} edges", soft_wrap=True)
+    if sim_target is not None:
+        console.print(f"wrote [bold]{sim_target}[/]: the {sim_template} world; try `fieldnav "
+                      f"explore {target} --sim --trials 3`", soft_wrap=True)
+
+
+def _check_world(text: str, source: Path) -> None:
+    """A template is valid YAML the simulator accepts (checked before anything is written)."""
+    import yaml
+
+    from fieldnav.core.config import Section
+    from fieldnav.sim.world import parse_world
+
+    parse_world(Section(yaml.safe_load(text), str(source), "sim."))
 
 
 def plan_cmd(
@@ -230,6 +268,8 @@ def analyze_cmd(
 
     if min_separation < 1:
         raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
+    if out is not None:
+        require_dir_target(out)
     weights, label, _ = resolve_weights(source)
     maps = cost or default_maps(weights)
     for m in maps:
@@ -307,6 +347,7 @@ def import_legacy(
     """
     from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
 
+    require_dir_target(out)
     ckpt = load_legacy(file)
     g = ckpt.grid
     w = ckpt.weights

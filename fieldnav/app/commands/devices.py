@@ -107,7 +107,34 @@ def decode(
     kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
     why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
     err.print(f"{file.name}: {len(data)} bytes: {kinds}; {dropped} frames dropped{why}, "
-              f"{skipped} bytes skipped", highlight=False)
+              f"{skipped} bytes skipped", highlight=False, soft_wrap=True)
+    if not counts and data.strip():
+        hint = _guess_protocol(data, protocol)
+        raise FieldnavError(
+            f"{file}: nothing in its {len(data)} bytes looks like {_NAMES[protocol]}"
+            + (f"; it decodes as {_NAMES[hint]}: try `fieldnav decode {hint.value} {file}`"
+               if hint is not None else ""), exit_code=1)
+
+
+_NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
+          Protocol.cola: "SICK CoLa A/B"}
+
+
+def _guess_protocol(data: bytes, tried: Protocol) -> Protocol | None:
+    """The other protocol a dump decodes as (on its first 64 KiB), to point the user at it."""
+    best: tuple[int, Protocol | None] = (0, None)
+    for other in Protocol:
+        if other is tried:
+            continue
+        n = 0
+        try:
+            for _direction, chunk in _streams(data[:CHUNK]):
+                dec = _decoder(other)
+                n += len(dec.feed(chunk)) + len(dec.flush())
+        except FieldnavError:
+            continue
+        best = max(best, (n, other), key=lambda b: b[0])
+    return best[1] if best[0] > 0 else None
 
 
 def _one_line(msg: Any, direction: str | None) -> str:
@@ -123,9 +150,33 @@ def _one_line(msg: Any, direction: str | None) -> str:
         near = f"{hits.min():.3f}" if hits.size else "-"
         return (f"{arrow}scan #{j['scan_counter']}  {len(r)} beams from {j['start_angle_deg']:g} "
                 f"deg step {j['step_deg']:g}, {j['frequency_hz']:g} Hz, nearest {near} m")
-    fields = {k: v for k, v in j.items() if k != "kind" and not isinstance(v, list | dict)}
-    text = " ".join(f"{k}={v}" for k, v in list(fields.items())[:8])
+    if kind == "reply" and isinstance(j.get("method"), str):
+        kind = _cola_role(j["method"])
+    fields = {k: v for k, v in j.items() if k != "kind" and not isinstance(v, dict)}
+    text = " ".join(f"{k}={_short(v)}" for k, v in list(fields.items())[:10])
     return f"{arrow}{kind}  {text}"
+
+
+# CoLa command types: a request (read, write, method, event subscription), its answer, an event
+_COLA_ROLES = {"sRN": "request", "sWN": "request", "sMN": "request", "sEN": "request",
+               "sRA": "reply", "sWA": "reply", "sAN": "reply", "sEA": "reply", "sSN": "event",
+               "sFA": "error"}
+
+
+def _cola_role(method: str) -> str:
+    """What a CoLa telegram is, from its command type: the codec calls all of them replies."""
+    return _COLA_ROLES.get(method, "telegram")
+
+
+def _short(v: Any) -> str:
+    """A value for a text line: floats to 5 significant digits, short lists in full."""
+    if isinstance(v, float):
+        return f"{v:.5g}"
+    if isinstance(v, list):
+        if len(v) > 9:
+            return f"[{len(v)} values]"
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return str(v)
 
 
 
@@ -151,8 +202,10 @@ def doctor(
         raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")
     site = load_site(site_file)
     if sim:
+        from fieldnav.core.site import require_sim_world
         from fieldnav.sim.harness import check_sim_site, simulated_rig
 
+        require_sim_world(site)
         check_sim_site(site)
         with simulated_rig(site, seed=0) as rig:
             reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,

@@ -44,8 +44,10 @@ def explore_cmd(
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
     site = load_site(site_file)
     if sim:
+        from fieldnav.core.site import require_sim_world
         from fieldnav.sim.harness import SimRig, check_sim_site
 
+        require_sim_world(site)
         check_sim_site(site)
 
         def rig_factory(s: int) -> Any:
@@ -190,6 +192,12 @@ def replay_cmd(
     from fieldnav.trial.replay import replay
 
     console = Console()
+    for p in sources:
+        if not p.exists():
+            raise FieldnavError(f"{p}: no such file or directory (give a session directory or "
+                                "its trial-NNNN.mcap logs)")
+    if len(sources) > 1 and any(p.is_dir() for p in sources):
+        raise FieldnavError("give either one session directory or trial log files, not both")
     first = sources[0]
     logs = [p for p in sources if p.is_file()] if not (len(sources) == 1 and first.is_dir()) else None
     if logs is not None and len(logs) != len(sources):
@@ -233,7 +241,8 @@ def replay_cmd(
 def retrain_cmd(
     session: Annotated[Path, typer.Argument(help="A session directory.")],
     set_: Annotated[
-        list[str] | None, typer.Option("--set", help="KEY=VALUE (repeatable), e.g. learning.rate=0.3")
+        list[str] | None, typer.Option("--set", metavar="KEY=VALUE",
+                                   help="A parameter to change (repeatable), e.g. learning.rate=0.3")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Weights file to write (default: SESSION/retrained.weights.npz).")
@@ -241,10 +250,10 @@ def retrain_cmd(
     from_raw: Annotated[bool, typer.Option("--from-raw", help="Decode the raw device bytes again.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Learn a session again from its logs with other parameters.
+    r"""Learn a session again from its logs with other parameters.
 
     Example: fieldnav retrain runs/aldrich-park/SESSION --set learning.tau=10
-    --set costs.maps=[current,obstacle,roughness]
+    --set 'costs.maps=\[current, obstacle, roughness]' --out tau10.weights.npz
     """
     import yaml
 
@@ -260,6 +269,8 @@ def retrain_cmd(
             overrides[key.strip()] = yaml.safe_load(value)
         except yaml.YAMLError:
             raise FieldnavError(f"--set {key}: {value!r} is not a valid value") from None
+    if "costs.maps" in overrides:
+        _check_measurable(overrides["costs.maps"])
     result = retrain(session, overrides, from_raw)
     target = out or session / "retrained.weights.npz"
     save_weights(result.weights, target)
@@ -269,6 +280,25 @@ def retrain_cmd(
     else:
         Console().print(f"retrained {result.trials} trials with "
                         f"{result.changed or 'the session parameters'}: wrote [bold]{target}[/]")
+
+
+def _check_measurable(maps: Any) -> None:
+    """A map no meter measures from a log (wifi, slope, ...) would be learned as all 1.0 in
+    silence; refuse it and say which maps retrain can learn."""
+    from fieldnav.core.params import Parameters
+    from fieldnav.trial.costs import segment_costs
+
+    if not isinstance(maps, list) or not all(isinstance(m, str) for m in maps):
+        return  # the parameter parser names the problem
+    probe = segment_costs([], [], [], 0.0, 1.0, maps, Parameters().costs)
+    unmeasured = [m for m, why in probe.missing.items() if why.startswith("no meter")]
+    if unmeasured:
+        known = [m for m in ("current", "obstacle", "roughness")
+                 if not segment_costs([], [], [], 0.0, 1.0, [m], Parameters().costs)
+                 .missing.get(m, "").startswith("no meter")]
+        raise FieldnavError(f"--set costs.maps: nothing in a trial log measures "
+                            f"{unmeasured[0]!r}, so retrain cannot learn it (it can learn "
+                            f"{', '.join(known)})")
 
 
 def register(app: typer.Typer) -> None:

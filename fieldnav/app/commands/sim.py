@@ -11,7 +11,7 @@ from rich.console import Console
 from fieldnav.core.config import Section, load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import load_site
+from fieldnav.core.site import atomic_write_text, load_site, require_sim_world
 
 sim_app = typer.Typer(name="sim", help="The simulated world of a site.", no_args_is_help=True)
 
@@ -33,13 +33,11 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
     if "sim" in data or "grid" in data:
         site = load_site(path)
         side = path.with_name(f"{path.stem}.sim.yaml")  # the runtime's fallback, too
+        require_sim_world(site)
         if site.sim is not None:
             world = parse_world(Section(site.sim, site.sim_source or str(path), "sim."))
-        elif side.exists():
-            world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
         else:
-            raise FieldnavError(f"{path}: has no sim section (add `sim:` with the simulated "
-                                f"world, or write {side.name} next to it)")
+            world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
         grid = site.grid
     elif "surfaces" in data:  # a bare sim snippet such as sites/<name>.sim.yaml
         world = parse_world(Section(data, str(path), "sim."))
@@ -55,7 +53,8 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
 @sim_app.command("show")
 def show(
     site: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml) or a sim snippet.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")] = Path("world.png"),
+    out: Annotated[Path, typer.Option(
+        "--out", "-o", help="PNG to write, or a directory for NAME-world.png.")] = Path("world.png"),
     rows: Annotated[int | None, typer.Option(help="Grid rows (overrides the site grid).")] = None,
     cols: Annotated[int | None, typer.Option(help="Grid columns.")] = None,
     spacing: Annotated[float | None, typer.Option(help="Grid spacing (m).")] = None,
@@ -67,10 +66,45 @@ def show(
     """
     from fieldnav.sim.render import render_world
 
+    name = site.stem.replace(".sim", "")
+    if out.is_dir() or not out.suffix:  # a directory (made if missing): never a stray DIR.png
+        out = out / f"{name}-world.png"
+    elif out.suffix.lower() != ".png":
+        raise FieldnavError(f"--out {out}: must name a .png file or a directory")
     world, cells = _load(site, rows, cols, spacing, rotation)
-    render_world(world, cells, out, title=site.stem.replace(".sim", ""),
-                 times_s=(0.0, 20.0))
-    Console().print(f"wrote {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    render_world(world, cells, out, title=name, times_s=(0.0, 20.0))
+    Console().print(f"wrote {out}", highlight=False, soft_wrap=True)
+
+
+@sim_app.command("init")
+def init(
+    site: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml) to give a world.")],
+    template: Annotated[str, typer.Option(
+        help="flat (bare grass over the grid), aldrich-park or university-hills.")] = "flat",
+    force: Annotated[bool, typer.Option(help="Overwrite an existing NAME.sim.yaml.")] = False,
+) -> None:
+    """Write a simulated world beside a site file (NAME.sim.yaml), to run it with --sim.
+
+    Example: fieldnav sim init sites/my-park.yaml --template flat
+    """
+    import yaml
+
+    from fieldnav.sim.templates import sim_path_for, world_text
+    from fieldnav.sim.world import parse_world
+
+    s = load_site(site)
+    target = sim_path_for(site)
+    if s.sim is not None:
+        raise FieldnavError(f"{site}: already has a simulated world (its sim: names "
+                            f"{s.sim_source or 'a mapping in the file'})")
+    if target.exists() and not force:
+        raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
+    text = world_text(template, s.grid)
+    parse_world(Section(yaml.safe_load(text), str(target), "sim."))
+    atomic_write_text(target, text)
+    Console().print(f"wrote {target}: the {template} world; try `fieldnav explore {site} --sim "
+                    "--trials 3`", highlight=False, soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
