@@ -66,10 +66,10 @@ def test_decode_cola_hex_capture_both_directions() -> None:
 def test_decode_garbage_and_missing_files(tmp_path: Path) -> None:
     junk = tmp_path / "junk.bin"
     junk.write_bytes(bytes(range(256)) * 40)
-    for protocol in ("nmea", "mip", "cola"):
+    for protocol in ("nmea", "mip", "cola"):  # nothing decodes: say so and fail (issue 11)
         r = run_cli("decode", protocol, str(junk), "--json")
-        assert r.returncode == 0 and "Traceback" not in r.stderr
-        assert "junk.bin" in r.stderr
+        assert r.returncode == 1 and "Traceback" not in r.stderr and r.stdout == ""
+        assert "junk.bin" in r.stderr and "nothing in its 10240 bytes looks like" in r.stderr
     r = run_cli("decode", "mip", str(tmp_path / "none.bin"))
     assert r.returncode != 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
 

@@ -1,0 +1,136 @@
+"""Every input a newcomer tripped over (issue 11), through the real CLI: one sentence that names
+the culprit, a non-zero exit, no traceback, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from .conftest import FIXTURES, ROOT, SITES, run_cli
+
+ALDRICH = str(SITES / "aldrich-park.yaml")
+
+
+def _clean_error(r: subprocess.CompletedProcess[str], *needles: str) -> None:
+    assert r.returncode != 0, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
+    assert r.stdout.strip() == "", r.stdout
+    for n in needles:
+        assert n in r.stderr, r.stderr
+
+
+def _file(tmp_path: Path, name: str = "a-file", text: str = "x\n") -> Path:
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def test_an_out_or_runs_option_naming_a_file(tmp_path: Path) -> None:
+    f = _file(tmp_path)
+    _clean_error(run_cli("analyze", ALDRICH, "--out", str(f)), f"--out {f}: is a file")
+    pkl = tmp_path / "wp_1.pkl"
+    pkl.write_bytes(b"\x80\x04N.")
+    _clean_error(run_cli("import-legacy", str(pkl), "--out", str(f)), f"--out {f}: is a file")
+    _clean_error(run_cli("explore", ALDRICH, "--sim", "--trials", "1", "--runs", str(f)),
+                 f"--runs {f}: is a file")
+    assert f.read_text() == "x\n"
+
+
+def test_replay_of_a_missing_log_says_so(tmp_path: Path) -> None:
+    missing = tmp_path / "nonexistent.mcap"
+    _clean_error(run_cli("replay", str(missing)), f"{missing}: no such file or directory")
+
+
+def test_a_weights_file_that_is_not_an_npz(tmp_path: Path) -> None:
+    fake = _file(tmp_path, "fake.npz", "hello\n")
+    r = run_cli("analyze", str(fake))
+    _clean_error(r, "fake.npz: is not a fieldnav weights file")
+    assert "allow_pickle" not in r.stderr
+
+
+def test_a_misspelt_required_field_is_named_as_unknown(tmp_path: Path) -> None:
+    site = _file(tmp_path, "typo.yaml", "name: typo\ndatum: {lat: 33.6, lon: -117.8}\n"
+                 "grid: {rows: 3, cols: 3, spacng_m: 4}\n")
+    r = run_cli("analyze", str(site))
+    _clean_error(r, "unknown field grid.spacng_m", "did you mean grid.spacing_m")
+    assert "missing field" not in r.stderr
+
+
+def test_decoding_a_dump_of_another_protocol() -> None:
+    mip = FIXTURES / "microstrain-mip-stream.bin"
+    r = run_cli("decode", "nmea", str(mip))
+    _clean_error(r, "nothing in its", "looks like NMEA 0183", f"fieldnav decode mip {mip}")
+    assert r.returncode == 1
+
+
+def test_retrain_refuses_a_map_no_log_measures(sim_session: Path, tmp_path: Path) -> None:
+    out = tmp_path / "w.npz"
+    r = run_cli("retrain", str(sim_session), "--set", "costs.maps=[current, wifi]", "--out", str(out))
+    _clean_error(r, "--set costs.maps", "'wifi'", "current, obstacle, roughness")
+    assert not out.exists()
+
+
+def test_a_site_without_a_world_gets_one_actionable_message(tmp_path: Path) -> None:
+    r = run_cli("site-init", "bare", "--datum", "33.6,-117.8", "--rows", "3", "--cols", "3",
+                "--spacing", "4", "--out", str(tmp_path / "bare.yaml"))
+    assert r.returncode == 0, r.stderr
+    site = str(tmp_path / "bare.yaml")
+    advice = f"fieldnav sim init {site} --template flat"
+    for args in (("explore", site, "--sim", "--trials", "1", "--runs", str(tmp_path / "runs")),
+                 ("doctor", site, "--sim", "--seconds", "0.5"),
+                 ("sim", "show", site, "--out", str(tmp_path / "w.png"))):
+        _clean_error(run_cli(*args), f"{site}: has no simulated world", advice)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "w.png").exists()
+    _clean_error(run_cli("site-init", "x", "--datum", "33.6,-117.8", "--rows", "3", "--cols", "3",
+                         "--spacing", "4", "--out", str(tmp_path / "x.yaml"),
+                         "--sim-template", "mars"), "--sim-template must be one of flat")
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_site_init_with_a_sim_template_runs_at_once(tmp_path: Path) -> None:
+    site = tmp_path / "park.yaml"
+    r = run_cli("site-init", "park", "--datum", "33.6,-117.8", "--rows", "3", "--cols", "3",
+                "--spacing", "4", "--out", str(site), "--sim-template", "flat")
+    assert r.returncode == 0, r.stderr
+    assert "sim: park.sim.yaml" in site.read_text() and (tmp_path / "park.sim.yaml").exists()
+    r = run_cli("explore", str(site), "--sim", "--trials", "1", "--runs", str(tmp_path / "runs"),
+                "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["completed"] + json.loads(r.stdout)["ended_early"] == 1
+    # the shipped worlds, too (the installed package carries copies of sites/*.sim.yaml)
+    for name in ("aldrich-park", "university-hills"):
+        out = tmp_path / f"{name}-copy.yaml"
+        r = run_cli("site-init", "copy", "--datum", "33.6,-117.8", "--rows", "3", "--cols", "3",
+                    "--spacing", "4", "--out", str(out), "--sim-template", name)
+        assert r.returncode == 0, r.stderr
+        r = run_cli("sim", "show", str(out), "--out", str(tmp_path / "shown"))
+        assert r.returncode == 0 and (tmp_path / "shown" / f"{name}-copy-world.png").exists(), r
+
+
+@pytest.mark.parametrize("name", ["aldrich-park", "university-hills"])
+def test_packaged_worlds_equal_the_shipped_ones(name: str) -> None:
+    packaged = ROOT / "fieldnav" / "sim" / "worlds" / f"{name}.yaml"
+    assert packaged.read_bytes() == (SITES / f"{name}.sim.yaml").read_bytes()
+
+
+def test_sim_show_out_dir_writes_inside_it_and_says_where(tmp_path: Path) -> None:
+    target = tmp_path / "figs"
+    r = run_cli("sim", "show", ALDRICH, "--out", str(target))
+    assert r.returncode == 0, r.stderr
+    png = target / "aldrich-park-world.png"
+    assert png.read_bytes()[:4] == b"\x89PNG" and f"wrote {png}" in r.stdout
+    assert not target.with_name("figs.png").exists()
+    _clean_error(run_cli("sim", "show", ALDRICH, "--out", str(tmp_path / "w.jpg")), "must name a .png")
+
+
+def test_help_renders_examples_whole_and_flags_without_types() -> None:
+    r = run_cli("retrain", "--help")
+    assert "--set 'costs.maps=[current, obstacle, roughness]'" in r.stdout, r.stdout
+    for cmd in (("explore",), ("analyze",), ("replay",), ("sessions",), ("decode",), ("doctor",),
+                ("site-init",), ("sim", "show"), ("sim", "init"), ("plan",)):
+        r = run_cli(*cmd, "--help")
+        assert r.returncode == 0 and "Example" in r.stdout, cmd
+        assert "<bool>" not in r.stdout, (cmd, r.stdout)
