@@ -70,7 +70,8 @@ def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     for png in ("weights.png", "distributions.png", "example-paths.png"):
         data = (tmp_path / "fig" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
-    assert json.loads((tmp_path / "fig" / "analysis.json").read_text())["maps"]["current"] == s
+    rec = json.loads((tmp_path / "fig" / "analysis.json").read_text())["maps"]["current"]
+    assert {k: v for k, v in rec.items() if k != "ks_statistic"} == s
 
 
 def _assert_clean_error(r, *needles: str) -> None:  # type: ignore[no-untyped-def]

@@ -87,8 +87,8 @@ def check_devices(
     for name, rep in reports.items():
         if rep.details:  # failed to open
             continue
-        with collector.lock:
-            times = list(collector.times.get(name, []))
+        with collector.lock:  # only the watched window: not what came during the start-ups
+            times = [t for t in collector.times.get(name, []) if t >= started]
         rep.messages = len(times)
         rep.rate_hz = _rate(times, window)
         h = health.get(name)

@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.site import Site, atomic_write_text, load_site, parse_site, render_site_yaml
@@ -59,9 +60,7 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
         return w, f"{site.name} (uniform weights)", site
     if path.suffix == ".npz":
         w = load_weights(path)
-        trial = w.provenance.get("trial")
-        label = f"{w.site or path.stem}" + (f" after trial {trial}" if trial is not None else "")
-        return w, label, None
+        return w, weights_label(w, path), None
     if not path.exists():
         raise FieldnavError(f"{path}: no such file")
     raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
@@ -72,6 +71,42 @@ def require_dir_target(out: Path, option: str = "--out") -> None:
     if out.exists() and not out.is_dir():
         raise FieldnavError(f"{option} {out}: is a file; it must name a directory (it is created "
                             "if missing)")
+
+
+def weights_label(w: Weights, path: Path) -> str:
+    """What a weights file is, for titles: its site, its trial, and what a retrain changed."""
+    prov = w.provenance
+    trial = prov.get("trial")
+    label = f"{w.site or path.stem}"
+    if prov.get("source") == "retrain":
+        changed = prov.get("overrides") or {}
+        label += " retrained" + (" with " + ", ".join(f"{k}={_plain_text(v)}"
+                                                      for k, v in changed.items())
+                                 if changed else " with its own parameters")
+    return label + (f" after trial {trial}" if trial is not None else "")
+
+
+def _plain_text(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(map(str, v)) + "]"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def analysis_record(weights: Weights, source: Path, label: str, results: dict[str, Any],
+                    summary: dict[str, Any], site_parameters: Any = None) -> dict[str, Any]:
+    """analysis.json: the tables plus what they were computed from, so the file stands alone."""
+    prov = weights.provenance
+    checkpoint = latest_checkpoint(source) if source.is_dir() else source
+    maps = {m: {**s, "ks_statistic": {k: results[m].ks_statistic(k) for k in ("cost", "length")}}
+            for m, s in summary["maps"].items()}
+    return {
+        "label": label, "site": weights.site, "source": str(source),
+        "weights": str(checkpoint) if checkpoint.suffix == ".npz" else None,
+        "session": prov.get("session"), "trial": prov.get("trial"),
+        "retrained": prov.get("overrides") if prov.get("source") == "retrain" else None,
+        "parameters": prov.get("parameters", site_parameters),
+        "min_separation": summary["min_separation"], "maps": maps,
+    }
 
 
 def print_json(obj: Any) -> None:
@@ -186,7 +221,7 @@ def plan_cmd(
         return
     console.print(f"[bold]{label}[/], {name} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
-    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {p.length} waypoints")
+    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
 
 
@@ -270,7 +305,7 @@ def analyze_cmd(
         raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
     if out is not None:
         require_dir_target(out)
-    weights, label, _ = resolve_weights(source)
+    weights, label, site = resolve_weights(source)
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
@@ -285,7 +320,10 @@ def analyze_cmd(
     summary = {"min_separation": min_separation,
                "maps": {m: r.summary() for m, r in results.items()}}
     if out is not None:
-        write_analysis_outputs(weights, label, results, summary, out)
+        write_analysis_outputs(weights, label, results,
+                               analysis_record(weights, source, label, results, summary,
+                                               site.params.flat() if site is not None else None),
+                               out)
     if as_json:
         print_json(summary)
         return
@@ -371,7 +409,7 @@ def import_legacy(
     save_weights(w, weights_path)
     console.print(f"imported {file} (trip {ckpt.trip}): {g.rows} x {g.cols} grid, "
                   f"{int(g.active.sum())} active cells, {g.n_edges} edges, "
-                  f"{len(w.maps)} cost maps ({', '.join(w.maps)})")
+                  f"{plural(len(w.maps), 'cost map')} ({', '.join(w.maps)})")
     if ckpt.edges_missing or ckpt.edges_extra:
         console.print(f"[yellow]note:[/] {ckpt.edges_missing} grid edges missing from the file "
                       f"(kept at 1.0), {ckpt.edges_extra} file edges ignored")

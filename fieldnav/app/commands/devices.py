@@ -15,6 +15,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from fieldnav.app.text import plural
 from fieldnav.core.config import read_input
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
@@ -106,8 +107,9 @@ def decode(
         reasons.update(d.stats.reasons)
     kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
     why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
-    err.print(f"{file.name}: {len(data)} bytes: {kinds}; {dropped} frames dropped{why}, "
-              f"{skipped} bytes skipped", highlight=False, soft_wrap=True)
+    err.print(f"{file.name}: {plural(len(data), 'byte')}: {kinds}; "
+              f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped",
+              highlight=False, soft_wrap=True, markup=False)
     if not counts and data.strip():
         hint = _guess_protocol(data, protocol)
         raise FieldnavError(

@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 from rich.live import Live
 
+from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 
 err = Console(stderr=True)
@@ -90,11 +91,6 @@ def explore_cmd(
             err.print(line, soft_wrap=True, highlight=False, markup=False)
     if result.interrupted:
         raise typer.Exit(130)
-
-
-def plural(n: int, word: str, many: str | None = None) -> str:
-    """``1 trial``, ``2 trials``."""
-    return f"{n} {word if n == 1 else many or word + 's'}"
 
 
 def trial_line(outcome: Any, st: Any) -> str:
@@ -213,7 +209,7 @@ def replay_cmd(
                                "mismatches": mismatches}))
     else:
         table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
-                      f"{len(checks)} trials verified")
+                      f"{plural(len(checks), 'trial')} verified")
         for col in ("trial", "costs", "wave", "weights", "ended early"):
             table.add_column(col)
         mark = {True: "[green]match[/]", False: "[red]differ[/]"}
@@ -234,7 +230,7 @@ def replay_cmd(
         for m in mismatches[:10]:
             err.print(f"[red]mismatch:[/] {m}")
     if mismatches:
-        raise FieldnavError(f"{len(checks) - verified} of {len(checks)} trials do not match their "
+        raise FieldnavError(f"{len(checks) - verified} of {plural(len(checks), 'trial')} do not match their "
                             f"logs; first: {mismatches[0]}", exit_code=1)
 
 
@@ -278,8 +274,9 @@ def retrain_cmd(
         typer.echo(json.dumps({"trials": result.trials, "weights": str(target),
                                "changed": result.changed}))
     else:
-        Console().print(f"retrained {result.trials} trials with "
-                        f"{result.changed or 'the session parameters'}: wrote [bold]{target}[/]")
+        changed = ", ".join(f"{k}={v}" for k, v in result.changed.items()) or "the session's parameters"
+        Console().print(f"retrained {plural(result.trials, 'trial')} with {changed}: wrote {target}",
+                        highlight=False, soft_wrap=True, markup=False)
 
 
 def _check_measurable(maps: Any) -> None:
