@@ -65,7 +65,7 @@ def _root(
 for _commands in (core, devices, session, sim):
     _commands.register(app)
 
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 
 def main() -> None:

@@ -19,8 +19,8 @@ from fieldnav.core.grid import Grid
 from fieldnav.core.site import Site, atomic_write_text, load_site, parse_site, render_site_yaml
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
-console = Console()
-err = Console(stderr=True)
+console = Console(soft_wrap=True)  # a line is never broken inside a path
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
 
 # ------------------------------------------------------------------------------- helpers
@@ -122,13 +122,14 @@ def site_init(
     cols: Annotated[int, typer.Option(help="Grid columns (west to east).")],
     spacing: Annotated[float, typer.Option(help="Metres between neighbouring waypoints.")],
     rotation: Annotated[float, typer.Option(help="Grid rotation, degrees CCW from east.")] = 0.0,
-    exclude: Annotated[list[str] | None, typer.Option(help="R,C of a cell to leave out (repeat).")] = None,
+    exclude: Annotated[list[str] | None, typer.Option(
+        metavar="R,C", help="A cell to leave out (repeatable).")] = None,
     obstacle_avoidance: Annotated[bool, typer.Option(help="Turn away from LiDAR obstacles.")] = True,
     heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw (compass).")] = 0.0,
     out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
-    force: Annotated[bool, typer.Option(help="Overwrite an existing file.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
     sim_template: Annotated[str | None, typer.Option(
-        help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
+        metavar="TEMPLATE", help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
              "university-hills.", show_default=False)] = None,
 ) -> None:
     """Write a validated, commented site file (and, with --sim-template, its simulated world).

@@ -20,8 +20,8 @@ from fieldnav.core.config import read_input
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
 
-err = Console(stderr=True)
-console = Console()
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
+console = Console(soft_wrap=True)  # a line is never broken inside a path
 
 CHUNK = 1 << 16
 _HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")

@@ -15,7 +15,7 @@ from rich.live import Live
 from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
 
 def explore_cmd(
@@ -153,7 +153,7 @@ def sessions_cmd(
         typer.echo(json.dumps({"runs": str(runs), "site": name,
                                "sessions": [i.as_json() for i in found]}))
         return
-    console = Console()
+    console = Console(soft_wrap=True)
     if not found:
         console.print(f"no sessions in {runs}" + (f" for site {name}" if name else ""),
                       highlight=False, soft_wrap=True)
@@ -187,7 +187,7 @@ def replay_cmd(
 
     from fieldnav.trial.replay import replay
 
-    console = Console()
+    console = Console(soft_wrap=True)
     for p in sources:
         if not p.exists():
             raise FieldnavError(f"{p}: no such file or directory (give a session directory or "

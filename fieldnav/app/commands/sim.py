@@ -82,7 +82,7 @@ def init(
     site: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml) to give a world.")],
     template: Annotated[str, typer.Option(
         help="flat (bare grass over the grid), aldrich-park or university-hills.")] = "flat",
-    force: Annotated[bool, typer.Option(help="Overwrite an existing NAME.sim.yaml.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing NAME.sim.yaml.")] = False,
 ) -> None:
     """Write a simulated world beside a site file (NAME.sim.yaml), to run it with --sim.
 
