@@ -97,8 +97,10 @@ def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, t
     assert session is not None, "the session never reached trial 2"
     assert not (session / "trial-0003.weights.npz").exists()
     assert (session / "trial-0001.weights.npz").exists()
-    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "3",
-                "--resume", str(session), "--json", timeout=600)
+    listed = json.loads(run_cli("sessions", "--runs", str(tmp_path), "--json").stdout)["sessions"]
+    assert [(s["status"], s["done"], s["planned"]) for s in listed] == [("died", 1, 3)]
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim",
+                "--resume", str(session), "--json", timeout=600)  # its own total: 3
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["trials"] == 3 and out["completed"] + out["ended_early"] == 3
