@@ -42,7 +42,7 @@ def test_truncated_and_corrupt_files_are_clear_errors(tmp_path: Path) -> None:
             load_weights(bad)
     text = tmp_path / "text.npz"
     text.write_text("hello")
-    with pytest.raises(FieldnavError, match="not an .npz archive"):  # not numpy's pickle advice
+    with pytest.raises(FieldnavError, match=r"not an \.npz archive"):  # not numpy's pickle advice
         load_weights(text)
 
 

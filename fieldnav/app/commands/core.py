@@ -129,8 +129,9 @@ def site_init(
     out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
     sim_template: Annotated[str | None, typer.Option(
-        metavar="TEMPLATE", help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
-             "university-hills.", show_default=False)] = None,
+        metavar="TEMPLATE", show_default=False,
+        help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
+             "university-hills.")] = None,
 ) -> None:
     """Write a validated, commented site file (and, with --sim-template, its simulated world).
 
