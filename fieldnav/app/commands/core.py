@@ -13,14 +13,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
 from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
-console = Console()
-err = Console(stderr=True)
+console = Console(soft_wrap=True)  # a line is never broken inside a path
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
 
 # ------------------------------------------------------------------------------- helpers
@@ -60,12 +61,53 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
         return w, f"{site.name} (uniform weights)", site
     if path.suffix == ".npz":
         w = load_weights(path)
-        trial = w.provenance.get("trial")
-        label = f"{w.site or path.stem}" + (f" after trial {trial}" if trial is not None else "")
-        return w, label, None
+        return w, weights_label(w, path), None
     if not path.exists():
         raise FieldnavError(f"{path}: no such file")
     raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
+
+
+def require_dir_target(out: Path, option: str = "--out") -> None:
+    """An output directory that exists as a file is the user's slip: say so before any work."""
+    if out.exists() and not out.is_dir():
+        raise FieldnavError(f"{option} {out}: is a file; it must name a directory (it is created "
+                            "if missing)")
+
+
+def weights_label(w: Weights, path: Path) -> str:
+    """What a weights file is, for titles: its site, its trial, and what a retrain changed."""
+    prov = w.provenance
+    trial = prov.get("trial")
+    label = f"{w.site or path.stem}"
+    if prov.get("source") == "retrain":
+        changed = prov.get("overrides") or {}
+        label += " retrained" + (" with " + ", ".join(f"{k}={_plain_text(v)}"
+                                                      for k, v in changed.items())
+                                 if changed else " with its own parameters")
+    return label + (f" after trial {trial}" if trial is not None else "")
+
+
+def _plain_text(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(map(str, v)) + "]"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def analysis_record(weights: Weights, source: Path, label: str, results: dict[str, Any],
+                    summary: dict[str, Any], site_parameters: Any = None) -> dict[str, Any]:
+    """analysis.json: the tables plus what they were computed from, so the file stands alone."""
+    prov = weights.provenance
+    checkpoint = latest_checkpoint(source) if source.is_dir() else source
+    maps = {m: {**s, "ks_statistic": {k: results[m].ks_statistic(k) for k in ("cost", "length")}}
+            for m, s in summary["maps"].items()}
+    return {
+        "label": label, "site": weights.site, "source": str(source),
+        "weights": str(checkpoint) if checkpoint.suffix == ".npz" else None,
+        "session": prov.get("session"), "trial": prov.get("trial"),
+        "retrained": prov.get("overrides") if prov.get("source") == "retrain" else None,
+        "parameters": prov.get("parameters", site_parameters),
+        "min_separation": summary["min_separation"], "maps": maps,
+    }
 
 
 def print_json(obj: Any) -> None:
@@ -81,35 +123,68 @@ def site_init(
     cols: Annotated[int, typer.Option(help="Grid columns (west to east).")],
     spacing: Annotated[float, typer.Option(help="Metres between neighbouring waypoints.")],
     rotation: Annotated[float, typer.Option(help="Grid rotation, degrees CCW from east.")] = 0.0,
-    exclude: Annotated[list[str] | None, typer.Option(help="R,C of a cell to leave out (repeat).")] = None,
+    exclude: Annotated[list[str] | None, typer.Option(
+        metavar="R,C", help="A cell to leave out (repeatable).")] = None,
     obstacle_avoidance: Annotated[bool, typer.Option(help="Turn away from LiDAR obstacles.")] = True,
     heading_offset: Annotated[float, typer.Option(help="Degrees added to IMU yaw (compass).")] = 0.0,
     out: Annotated[Path | None, typer.Option(help="Output file (default sites/NAME.yaml).")] = None,
-    force: Annotated[bool, typer.Option(help="Overwrite an existing file.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
+    sim_template: Annotated[str | None, typer.Option(
+        metavar="TEMPLATE", show_default=False,
+        help="Also write a simulated world beside it (NAME.sim.yaml): flat, aldrich-park or "
+             "university-hills.")] = None,
 ) -> None:
-    """Write a validated, commented site file.
+    """Write a validated, commented site file (and, with --sim-template, its simulated world).
 
     Example: fieldnav site-init my-park --datum 33.6459,-117.8427 --rows 7 --cols 7 --spacing 4.7
+    --sim-template flat
     """
+    from fieldnav.sim.templates import TEMPLATES, sim_path_for, template_names, world_text
+
     lat, lon = parse_latlon(datum)
     cells = [parse_cell(e, "--exclude") for e in exclude or []]
     if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
         raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
     if not (math.isfinite(spacing) and spacing > 0):
         raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
+    if sim_template is not None and sim_template not in TEMPLATES:
+        raise FieldnavError(f"--sim-template must be one of {template_names()}, got {sim_template!r}")
     target = out or Path("sites") / f"{name}.yaml"
+    if target.exists() and target.is_dir():
+        raise FieldnavError(f"--out {target}: is a directory; name the site file (NAME.yaml)")
     if target.exists() and not force:
         raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
+    sim_target = sim_path_for(target) if sim_template is not None else None
+    if sim_target is not None and sim_target.exists() and not force:
+        raise FieldnavError(f"{sim_target}: already exists (use --force to overwrite)")
     text = render_site_yaml(name, lat, lon, rows, cols, spacing, rotation, cells,
                             obstacle_avoidance=obstacle_avoidance,
-                            heading_offset_deg=heading_offset)
+                            heading_offset_deg=heading_offset,
+                            sim_file=sim_target.name if sim_target is not None else None)
     import yaml
 
-    site = parse_site(yaml.safe_load(text), str(target))  # validate before writing anything
+    site = parse_site(yaml.safe_load(text) | {"sim": None}, str(target))  # validate first
+    world = world_text(sim_template, site.grid) if sim_template is not None else None
+    if world is not None and sim_target is not None:
+        _check_world(world, sim_target)
+        atomic_write_text(sim_target, world)
     atomic_write_text(target, text)
     active = int(site.grid.active.sum())
     console.print(f"wrote [bold]{target}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
-                  f"{active} active cells, {site.grid.n_edges} edges")
+                  f"{active} active cells, {site.grid.n_edges} edges", soft_wrap=True)
+    if sim_target is not None:
+        console.print(f"wrote [bold]{sim_target}[/]: the {sim_template} world; try `fieldnav "
+                      f"explore {target} --sim --trials 3`", soft_wrap=True)
+
+
+def _check_world(text: str, source: Path) -> None:
+    """A template is valid YAML the simulator accepts (checked before anything is written)."""
+    import yaml
+
+    from fieldnav.core.config import Section
+    from fieldnav.sim.world import parse_world
+
+    parse_world(Section(yaml.safe_load(text), str(source), "sim."))
 
 
 def plan_cmd(
@@ -149,7 +224,7 @@ def plan_cmd(
         return
     console.print(f"[bold]{label}[/], {name} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
-    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {p.length} waypoints")
+    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
 
 
@@ -231,7 +306,9 @@ def analyze_cmd(
 
     if min_separation < 1:
         raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
-    weights, label, _ = resolve_weights(source)
+    if out is not None:
+        require_dir_target(out)
+    weights, label, site = resolve_weights(source)
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
@@ -246,7 +323,10 @@ def analyze_cmd(
     summary = {"min_separation": min_separation,
                "maps": {m: r.summary() for m, r in results.items()}}
     if out is not None:
-        write_analysis_outputs(weights, label, results, summary, out)
+        write_analysis_outputs(weights, label, results,
+                               analysis_record(weights, source, label, results, summary,
+                                               site.params.flat() if site is not None else None),
+                               out)
     if as_json:
         print_json(summary)
         return
@@ -308,6 +388,7 @@ def import_legacy(
     """
     from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
 
+    require_dir_target(out)
     ckpt = load_legacy(file)
     g = ckpt.grid
     w = ckpt.weights
@@ -331,7 +412,7 @@ def import_legacy(
     save_weights(w, weights_path)
     console.print(f"imported {file} (trip {ckpt.trip}): {g.rows} x {g.cols} grid, "
                   f"{int(g.active.sum())} active cells, {g.n_edges} edges, "
-                  f"{len(w.maps)} cost maps ({', '.join(w.maps)})")
+                  f"{plural(len(w.maps), 'cost map')} ({', '.join(w.maps)})")
     if ckpt.edges_missing or ckpt.edges_extra:
         console.print(f"[yellow]note:[/] {ckpt.edges_missing} grid edges missing from the file "
                       f"(kept at 1.0), {ckpt.edges_extra} file edges ignored")

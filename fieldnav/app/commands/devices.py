@@ -15,12 +15,13 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from fieldnav.app.text import plural
 from fieldnav.core.config import read_input
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
 
-err = Console(stderr=True)
-console = Console()
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
+console = Console(soft_wrap=True)  # a line is never broken inside a path
 
 CHUNK = 1 << 16
 _HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")
@@ -106,8 +107,36 @@ def decode(
         reasons.update(d.stats.reasons)
     kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
     why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
-    err.print(f"{file.name}: {len(data)} bytes: {kinds}; {dropped} frames dropped{why}, "
-              f"{skipped} bytes skipped", highlight=False)
+    err.print(f"{file.name}: {plural(len(data), 'byte')}: {kinds}; "
+              f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped",
+              highlight=False, soft_wrap=True, markup=False)
+    if not counts and data.strip():
+        hint = _guess_protocol(data, protocol)
+        raise FieldnavError(
+            f"{file}: nothing in its {len(data)} bytes looks like {_NAMES[protocol]}"
+            + (f"; it decodes as {_NAMES[hint]}: try `fieldnav decode {hint.value} {file}`"
+               if hint is not None else ""), exit_code=1)
+
+
+_NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
+          Protocol.cola: "SICK CoLa A/B"}
+
+
+def _guess_protocol(data: bytes, tried: Protocol) -> Protocol | None:
+    """The other protocol a dump decodes as (on its first 64 KiB), to point the user at it."""
+    best: tuple[int, Protocol | None] = (0, None)
+    for other in Protocol:
+        if other is tried:
+            continue
+        n = 0
+        try:
+            for _direction, chunk in _streams(data[:CHUNK]):
+                dec = _decoder(other)
+                n += len(dec.feed(chunk)) + len(dec.flush())
+        except FieldnavError:
+            continue
+        best = max(best, (n, other), key=lambda b: b[0])
+    return best[1] if best[0] > 0 else None
 
 
 def _one_line(msg: Any, direction: str | None) -> str:
@@ -123,9 +152,33 @@ def _one_line(msg: Any, direction: str | None) -> str:
         near = f"{hits.min():.3f}" if hits.size else "-"
         return (f"{arrow}scan #{j['scan_counter']}  {len(r)} beams from {j['start_angle_deg']:g} "
                 f"deg step {j['step_deg']:g}, {j['frequency_hz']:g} Hz, nearest {near} m")
-    fields = {k: v for k, v in j.items() if k != "kind" and not isinstance(v, list | dict)}
-    text = " ".join(f"{k}={v}" for k, v in list(fields.items())[:8])
+    if kind == "reply" and isinstance(j.get("method"), str):
+        kind = _cola_role(j["method"])
+    fields = {k: v for k, v in j.items() if k != "kind" and not isinstance(v, dict)}
+    text = " ".join(f"{k}={_short(v)}" for k, v in list(fields.items())[:10])
     return f"{arrow}{kind}  {text}"
+
+
+# CoLa command types: a request (read, write, method, event subscription), its answer, an event
+_COLA_ROLES = {"sRN": "request", "sWN": "request", "sMN": "request", "sEN": "request",
+               "sRA": "reply", "sWA": "reply", "sAN": "reply", "sEA": "reply", "sSN": "event",
+               "sFA": "error"}
+
+
+def _cola_role(method: str) -> str:
+    """What a CoLa telegram is, from its command type: the codec calls all of them replies."""
+    return _COLA_ROLES.get(method, "telegram")
+
+
+def _short(v: Any) -> str:
+    """A value for a text line: floats to 5 significant digits, short lists in full."""
+    if isinstance(v, float):
+        return f"{v:.5g}"
+    if isinstance(v, list):
+        if len(v) > 9:
+            return f"[{len(v)} values]"
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return str(v)
 
 
 
@@ -151,8 +204,10 @@ def doctor(
         raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")
     site = load_site(site_file)
     if sim:
+        from fieldnav.core.site import require_sim_world
         from fieldnav.sim.harness import check_sim_site, simulated_rig
 
+        require_sim_world(site)
         check_sim_site(site)
         with simulated_rig(site, seed=0) as rig:
             reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,

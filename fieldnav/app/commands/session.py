@@ -12,15 +12,18 @@ import typer
 from rich.console import Console
 from rich.live import Live
 
+from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
 
 def explore_cmd(
     site_file: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml).")],
     sim: Annotated[bool, typer.Option("--sim", help="Run against the built-in simulator.")] = False,
-    trials: Annotated[int, typer.Option(help="Trials to run (with --resume: the new total).")] = 20,
+    trials: Annotated[int | None, typer.Option(
+        help="Trials in the session [default: 20; with --resume: the session's own total].",
+        show_default=False)] = None,
     seed: Annotated[int, typer.Option(help="Seed of the session's random generator.")] = 0,
     resume: Annotated[Path | None, typer.Option(help="Continue this session directory.")] = None,
     runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
@@ -34,14 +37,18 @@ def explore_cmd(
     from fieldnav.core.site import load_site
     from fieldnav.trial.explore import Controls, LiveStatus, explore
 
-    if trials < 1:
+    if trials is not None and trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {trials}")
+    if runs.exists() and not runs.is_dir():
+        raise FieldnavError(f"--runs {runs}: is a file; it must name a directory for sessions")
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
     site = load_site(site_file)
     if sim:
+        from fieldnav.core.site import require_sim_world
         from fieldnav.sim.harness import SimRig, check_sim_site
 
+        require_sim_world(site)
         check_sim_site(site)
 
         def rig_factory(s: int) -> Any:
@@ -57,6 +64,9 @@ def explore_cmd(
 
     status = LiveStatus()
     controls = Controls()
+    if not err.is_terminal:  # piped (nohup, CI): no live display, so one line per trial instead
+        status.on_trial_end = lambda outcome, st: err.print(
+            trial_line(outcome, st), soft_wrap=True, highlight=False, markup=False)
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,
@@ -74,16 +84,93 @@ def explore_cmd(
     except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
         err.print("[yellow]interrupted[/]")
         raise typer.Exit(130) from None
-    summary = result.as_json()
     if as_json:
-        typer.echo(json.dumps(summary))
+        typer.echo(json.dumps(result.as_json()))
     else:
-        word = "interrupted" if result.interrupted else "finished"
-        err.print(f"session {word}: {result.completed} trials completed, {result.ended_early} "
-                  f"ended early; final weights {summary['weights']}")
-        err.print(f"logs: {result.session}/trial-*.mcap (open them in Foxglove)")
+        for line in end_summary(result, site_file, sim, resume is not None):
+            err.print(line, soft_wrap=True, highlight=False, markup=False)
     if result.interrupted:
         raise typer.Exit(130)
+
+
+def trial_line(outcome: Any, st: Any) -> str:
+    """One line per finished trial, for logs and pipes (never wrapped: paths stay whole)."""
+    reached = len(outcome.reached) - 1
+    what = ("reached the goal" if outcome.status == "completed"
+            else f"ended early ({outcome.reason})" if outcome.reason else "ended early")
+    return (f"trial {outcome.trial}/{st.trials}: {st.start} -> {st.goal} on the {st.cost_map} map, "
+            f"{reached}/{plural(outcome.waypoints, 'waypoint')}, {what}; robot time "
+            f"{st.sim_time:.1f} s")
+
+
+def end_summary(result: Any, site_file: Path, sim: bool, resumed: bool) -> list[str]:
+    """What a session ended with, and what to do next: analyse it, or resume it."""
+    total = result.completed + result.ended_early
+    if result.ran == 0 and resumed and not result.interrupted:
+        head = (f"nothing to run: {result.session} already has all its "
+                f"{plural(result.trials, 'trial')}; give --trials N (a larger total) to extend it")
+    else:
+        word = "interrupted" if result.interrupted else "finished"
+        head = (f"session {word}: {total} of {plural(result.trials, 'trial')} done, "
+                f"{result.completed} reached the goal and {result.ended_early} ended early")
+    lines = [head, f"session: {result.session}"]
+    if result.weights is not None:
+        lines.append(f"weights: {result.weights}")
+        lines.append(f"analyse: fieldnav analyze {result.session} --out figures")
+    lines.append(f"logs:    {result.session}/trial-*.mcap (open them in Foxglove)")
+    if total < result.trials:
+        lines.append(f"resume:  fieldnav explore {site_file}{' --sim' if sim else ''} "
+                     f"--resume {result.session}")
+    return lines
+
+
+def sessions_cmd(
+    site: Annotated[str | None, typer.Argument(
+        help="A site name or site file (default: every site).", show_default=False)] = None,
+    runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
+    latest: Annotated[bool, typer.Option(
+        "--latest", help="Print only the newest session's directory (for scripts).")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """List sessions: status, trials done/planned, seed, site, start time, last checkpoint.
+
+    Example: fieldnav sessions aldrich-park
+    """
+    from fieldnav.trial.session import list_sessions
+
+    name = site
+    if site is not None and site.endswith((".yaml", ".yml")):
+        from fieldnav.core.site import load_site
+
+        name = load_site(Path(site)).name
+    found = list_sessions(runs, name)
+    if latest:
+        if not found:
+            raise FieldnavError(f"{runs}: holds no session" + (f" of site {name}" if name else ""))
+        typer.echo(str(found[-1].path))
+        return
+    if as_json:
+        typer.echo(json.dumps({"runs": str(runs), "site": name,
+                               "sessions": [i.as_json() for i in found]}))
+        return
+    console = Console(soft_wrap=True)
+    if not found:
+        console.print(f"no sessions in {runs}" + (f" for site {name}" if name else ""),
+                      highlight=False, soft_wrap=True)
+        return
+    # plain aligned columns, never wrapped or folded (a session name must stay whole to be pasted)
+    rows = [("session", "site", "status", "trials", "seed", "started", "last checkpoint")]
+    rows += [(str(i.path), i.site, i.status, f"{i.done}/{i.planned}",
+              "-" if i.seed is None else str(i.seed), i.started or "-",
+              i.last_checkpoint.name if i.last_checkpoint else "-") for i in found]
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+    for r in rows:
+        console.print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip(),
+                      highlight=False, soft_wrap=True, markup=False)
+    for i in found:
+        if i.error:
+            console.print(f"{i.path.name}: {i.error}", highlight=False, soft_wrap=True,
+                          markup=False)
 
 
 def replay_cmd(
@@ -100,7 +187,13 @@ def replay_cmd(
 
     from fieldnav.trial.replay import replay
 
-    console = Console()
+    console = Console(soft_wrap=True)
+    for p in sources:
+        if not p.exists():
+            raise FieldnavError(f"{p}: no such file or directory (give a session directory or "
+                                "its trial-NNNN.mcap logs)")
+    if len(sources) > 1 and any(p.is_dir() for p in sources):
+        raise FieldnavError("give either one session directory or trial log files, not both")
     first = sources[0]
     logs = [p for p in sources if p.is_file()] if not (len(sources) == 1 and first.is_dir()) else None
     if logs is not None and len(logs) != len(sources):
@@ -116,7 +209,7 @@ def replay_cmd(
                                "mismatches": mismatches}))
     else:
         table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
-                      f"{len(checks)} trials verified")
+                      f"{plural(len(checks), 'trial')} verified")
         for col in ("trial", "costs", "wave", "weights", "ended early"):
             table.add_column(col)
         mark = {True: "[green]match[/]", False: "[red]differ[/]"}
@@ -137,14 +230,15 @@ def replay_cmd(
         for m in mismatches[:10]:
             err.print(f"[red]mismatch:[/] {m}")
     if mismatches:
-        raise FieldnavError(f"{len(checks) - verified} of {len(checks)} trials do not match their "
+        raise FieldnavError(f"{len(checks) - verified} of {plural(len(checks), 'trial')} do not match their "
                             f"logs; first: {mismatches[0]}", exit_code=1)
 
 
 def retrain_cmd(
     session: Annotated[Path, typer.Argument(help="A session directory.")],
     set_: Annotated[
-        list[str] | None, typer.Option("--set", help="KEY=VALUE (repeatable), e.g. learning.rate=0.3")
+        list[str] | None, typer.Option("--set", metavar="KEY=VALUE",
+                                   help="A parameter to change (repeatable), e.g. learning.rate=0.3")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Weights file to write (default: SESSION/retrained.weights.npz).")
@@ -152,10 +246,10 @@ def retrain_cmd(
     from_raw: Annotated[bool, typer.Option("--from-raw", help="Decode the raw device bytes again.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Learn a session again from its logs with other parameters.
+    r"""Learn a session again from its logs with other parameters.
 
     Example: fieldnav retrain runs/aldrich-park/SESSION --set learning.tau=10
-    --set costs.maps=[current,obstacle,roughness]
+    --set 'costs.maps=\[current, obstacle, roughness]' --out tau10.weights.npz
     """
     import yaml
 
@@ -171,6 +265,8 @@ def retrain_cmd(
             overrides[key.strip()] = yaml.safe_load(value)
         except yaml.YAMLError:
             raise FieldnavError(f"--set {key}: {value!r} is not a valid value") from None
+    if "costs.maps" in overrides:
+        _check_measurable(overrides["costs.maps"])
     result = retrain(session, overrides, from_raw)
     target = out or session / "retrained.weights.npz"
     save_weights(result.weights, target)
@@ -178,11 +274,32 @@ def retrain_cmd(
         typer.echo(json.dumps({"trials": result.trials, "weights": str(target),
                                "changed": result.changed}))
     else:
-        Console().print(f"retrained {result.trials} trials with "
-                        f"{result.changed or 'the session parameters'}: wrote [bold]{target}[/]")
+        changed = ", ".join(f"{k}={v}" for k, v in result.changed.items()) or "the session's parameters"
+        Console().print(f"retrained {plural(result.trials, 'trial')} with {changed}: wrote {target}",
+                        highlight=False, soft_wrap=True, markup=False)
+
+
+def _check_measurable(maps: Any) -> None:
+    """A map no meter measures from a log (wifi, slope, ...) would be learned as all 1.0 in
+    silence; refuse it and say which maps retrain can learn."""
+    from fieldnav.core.params import Parameters
+    from fieldnav.trial.costs import segment_costs
+
+    if not isinstance(maps, list) or not all(isinstance(m, str) for m in maps):
+        return  # the parameter parser names the problem
+    probe = segment_costs([], [], [], 0.0, 1.0, maps, Parameters().costs)
+    unmeasured = [m for m, why in probe.missing.items() if why.startswith("no meter")]
+    if unmeasured:
+        known = [m for m in ("current", "obstacle", "roughness")
+                 if not segment_costs([], [], [], 0.0, 1.0, [m], Parameters().costs)
+                 .missing.get(m, "").startswith("no meter")]
+        raise FieldnavError(f"--set costs.maps: nothing in a trial log measures "
+                            f"{unmeasured[0]!r}, so retrain cannot learn it (it can learn "
+                            f"{', '.join(known)})")
 
 
 def register(app: typer.Typer) -> None:
     app.command("explore")(explore_cmd)
+    app.command("sessions")(sessions_cmd)
     app.command("replay")(replay_cmd)
     app.command("retrain")(retrain_cmd)
