@@ -108,3 +108,29 @@ def test_doctor_names_a_device_that_cannot_be_opened(tmp_path: Path) -> None:
     assert any("devices.gnss.port" in d for d in out["devices"]["gnss"]["details"])
     assert any("devices.lidar" in d for d in out["devices"]["lidar"]["details"])
     assert "Traceback" not in r.stderr
+
+
+def test_decode_rosserial_of_both_directions_of_a_stock_jackal_link(tmp_path: Path) -> None:
+    """A two-way capture: the computer asks for topics, the MCU announces feedback and
+    publishes it; the computer's cmd_drive is named with the id the MCU announced."""
+    from fieldnav.devices.jackal_mcu import ros1
+    from fieldnav.devices.jackal_mcu.rosserial import ID_PUBLISHER, ID_SUBSCRIBER, REQUEST_TOPICS
+    from fieldnav.devices.jackal_mcu.rosserial import encode_frame as frame
+
+    from .test_rosserial import sample_feedback
+
+    fb, drive = sample_feedback(), ros1.Drive(ros1.MODE_VELOCITY, 1.5, -1.5)
+    mcu = (frame(ID_PUBLISHER, ros1.TopicInfo(125, "feedback", ros1.Feedback.TYPE,
+                                              ros1.Feedback.MD5).encode())
+           + frame(ID_SUBSCRIBER, ros1.TopicInfo(100, "cmd_drive", ros1.Drive.TYPE,
+                                                 ros1.Drive.MD5).encode())
+           + frame(125, fb.encode()))
+    capture = tmp_path / "jackal.hex"
+    capture.write_text(f"> {REQUEST_TOPICS.hex()}\n< {mcu.hex()}\n> {frame(100, drive.encode()).hex()}\n")
+    r = run_cli("decode", "rosserial", str(capture), "--json")
+    assert r.returncode == 0, r.stderr
+    msgs = [json.loads(line) for line in r.stdout.splitlines()]
+    kinds = [(m["direction"], m["kind"]) for m in msgs]
+    assert ("from_device", "jackal_feedback") in kinds and ("to_device", "jackal_drive") in kinds
+    fb_json = next(m for m in msgs if m["kind"] == "jackal_feedback")
+    assert fb_json["topic"] == "feedback" and fb_json["topic_id"] == 125

@@ -4,8 +4,11 @@ reverse order, the drive last, so the motors are commanded to zero after everyth
 from __future__ import annotations
 
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices import gnss, imu, lidar, motors
+from fieldnav.devices.gnss import kind as gnss
+from fieldnav.devices.imu import kind as imu
 from fieldnav.devices.kind import DeviceKind
+from fieldnav.devices.lidar import kind as lidar
+from fieldnav.devices.motors import kind as motors
 
 KINDS: tuple[DeviceKind, ...] = (gnss.KIND, imu.KIND, lidar.KIND, motors.KIND)
 BY_NAME: dict[str, DeviceKind] = {k.name: k for k in KINDS}

@@ -31,9 +31,19 @@ class Protocol(StrEnum):
     nmea = "nmea"
     mip = "mip"
     cola = "cola"
+    rosserial = "rosserial"
 
 
-def _decoder(protocol: Protocol) -> Any:
+def _decoder(protocol: Protocol, direction: str | None = None,
+             decoders: dict[str | None, Any] | None = None) -> Any:
+    if protocol is Protocol.rosserial:  # a stock Jackal's MCU link
+        from fieldnav.devices.jackal_mcu.topics import HostStreamDecoder, McuStreamDecoder
+
+        if direction == "to_device" and decoders is not None:  # the computer's side: with
+            # the ids the MCU's side announces (that decoder may see its bytes only later)
+            peer = decoders.setdefault("from_device", McuStreamDecoder())
+            return HostStreamDecoder(peer=peer)
+        return McuStreamDecoder()
     if protocol is Protocol.nmea:
         from fieldnav.devices.gnss.nmea import NmeaDecoder
 
@@ -72,7 +82,8 @@ def _streams(data: bytes) -> Iterator[tuple[str | None, bytes]]:
 
 
 def decode(
-    protocol: Annotated[Protocol, typer.Argument(help="nmea (GNSS), mip (IMU) or cola (LiDAR).")],
+    protocol: Annotated[Protocol, typer.Argument(
+        help="nmea (GNSS), mip (IMU), cola (LiDAR) or rosserial (a stock Jackal's MCU).")],
     file: Annotated[Path, typer.Argument(help="Raw byte dump, or a '> HEX' / '< HEX' capture.")],
     as_json: Annotated[bool, typer.Option("--json", help="One JSON object per message on stdout.")] = False,
 ) -> None:
@@ -96,7 +107,9 @@ def decode(
                 console.print(_one_line(msg, direction), highlight=False, soft_wrap=True)
 
     for direction, chunk in _streams(data):
-        dec = decoders.setdefault(direction, _decoder(protocol))
+        if direction not in decoders:
+            decoders[direction] = _decoder(protocol, direction, decoders)
+        dec = decoders[direction]
         emit(direction, dec.feed(chunk))
     for direction, dec in decoders.items():
         emit(direction, dec.flush())
@@ -119,7 +132,7 @@ def decode(
 
 
 _NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
-          Protocol.cola: "SICK CoLa A/B"}
+          Protocol.cola: "SICK CoLa A/B", Protocol.rosserial: "rosserial (Jackal MCU)"}
 
 
 def _guess_protocol(data: bytes, tried: Protocol) -> Protocol | None:

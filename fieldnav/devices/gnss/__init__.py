@@ -1,3 +1,1 @@
-from fieldnav.devices.gnss.kind import KIND
-
-__all__ = ["KIND"]
+"""The gnss device kind: see kind.py (its DeviceKind) and fieldnav.devices.registry."""

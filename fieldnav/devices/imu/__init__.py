@@ -1,3 +1,1 @@
-from fieldnav.devices.imu.kind import KIND
-
-__all__ = ["KIND"]
+"""The imu device kind: see kind.py (its DeviceKind) and fieldnav.devices.registry."""

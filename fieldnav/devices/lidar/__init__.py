@@ -1,3 +1,1 @@
-from fieldnav.devices.lidar.kind import KIND
-
-__all__ = ["KIND"]
+"""The lidar device kind: see kind.py (its DeviceKind) and fieldnav.devices.registry."""

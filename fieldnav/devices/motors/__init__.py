@@ -1,3 +1,1 @@
-from fieldnav.devices.motors.kind import KIND
-
-__all__ = ["KIND"]
+"""The motors device kind: see kind.py (its DeviceKind) and fieldnav.devices.registry."""
