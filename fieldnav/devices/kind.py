@@ -23,7 +23,7 @@ from fieldnav.devices.samples import (
     RobotState,
     ScanSample,
 )
-from fieldnav.devices.transport import OnMessage, TransportObserver
+from fieldnav.devices.transport import NO_OBSERVER, OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
 
 Sample = PositionSample | HeadingSample | ImuSample | MotorSample | ScanSample
@@ -57,6 +57,18 @@ class SiteFrame:
     heading_offset_deg: float  # added to the IMU's yaw to get a compass heading
 
 
+@dataclass(frozen=True)
+class DriverContext:
+    """What a driver is built with besides its config."""
+
+    on_message: OnMessage
+    clock: Clock
+    observer: TransportObserver = NO_OBSERVER  # who stands in for the device (the simulator)
+    unix_time: Callable[[], float] | None = None
+    """The session's Unix time in seconds (its time base), for a device that asks the host for
+    the time (a stock Jackal's MCU); None: the clock's own seconds."""
+
+
 Converter = Callable[[float, Any], tuple[Sample, ...]]
 """``converter(t, message)``: the samples one decoded message gives (stateful per device)."""
 
@@ -71,7 +83,7 @@ class DeviceKind:
     name: str  # the site's devices.<name> section, the log's /raw/<name>, the driver's name
     title: str  # for people: "GNSS receiver (NMEA)"
     parse: Callable[[Section], Any]
-    driver: Callable[[Any, OnMessage, Clock, TransportObserver], Driver]
+    driver: Callable[[Any, DriverContext], Driver]
     converter: Callable[[Any, SiteFrame], Converter]
     raw_samples: Callable[[Any, SiteFrame], RawSamples]
     is_epoch: Callable[[Any], bool]  # this message is one of the device's epochs (its rate)

@@ -22,7 +22,7 @@ from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import DeviceHealth
-from fieldnav.devices.kind import Converter, Drive, Driver, Sample, SiteFrame
+from fieldnav.devices.kind import Converter, Drive, Driver, DriverContext, Sample, SiteFrame
 from fieldnav.devices.registry import KINDS, NAMES, kind
 from fieldnav.devices.samples import (
     HeadingSample,
@@ -32,6 +32,7 @@ from fieldnav.devices.samples import (
     ScanSample,
 )
 from fieldnav.devices.transport import NO_OBSERVER, TransportObserver
+from fieldnav.log.timebase import TimeBase
 
 log = logging.getLogger("fieldnav.rig.robot")
 DEVICE_NAMES = NAMES
@@ -109,11 +110,13 @@ class Robot:
         clock: Clock,
         listener: Listener | None = None,
         observers: ObserverFor | None = None,
+        timebase: TimeBase | None = None,
     ) -> None:
         self.config = devices
         # who watches each device's transport (the simulator's barrier); nobody on the robot
         self.observers: ObserverFor = observers or (lambda device: None)
         self.datum = datum
+        self.timebase = timebase  # the session's Unix time, for devices that ask for it
         self.converter = SampleConverter(devices, SiteFrame(datum, heading_offset_deg))
         self.clock = clock
         self.listener = listener
@@ -149,8 +152,10 @@ class Robot:
 
     def _start_device(self, name: str) -> None:
         k = kind(name)
-        driver = k.driver(self.config.of(name), self._on_message, self.clock,
-                          self.observers(name) or NO_OBSERVER)
+        tb = self.timebase
+        driver = k.driver(self.config.of(name), DriverContext(
+            self._on_message, self.clock, self.observers(name) or NO_OBSERVER,
+            None if tb is None else lambda: tb.ns(self.clock.now()) / 1e9))
         self._drivers[name] = driver
         driver.start()
         if k.drives:

@@ -195,7 +195,7 @@ class SessionRunner:
 
     def _new_robot(self) -> Robot:
         return Robot(self.rig.devices, self.site.grid.datum, self.site.heading_offset_deg,
-                     self.rig.clock, self._on_record, self.rig.observer)
+                     self.rig.clock, self._on_record, self.rig.observer, self.rig.timebase)
 
     @property
     def clock(self) -> Clock:

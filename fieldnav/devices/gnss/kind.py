@@ -4,20 +4,19 @@ from __future__ import annotations
 
 from typing import Any
 
-from fieldnav.clock import Clock
 from fieldnav.core.geo import to_local
 from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
 from fieldnav.devices.kind import (
     Converter,
     DeviceKind,
+    DriverContext,
     RawSamples,
     RelayedDriver,
     Sample,
     SiteFrame,
 )
 from fieldnav.devices.samples import PositionSample, RobotState
-from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import unix_ns
@@ -30,12 +29,11 @@ UERE_M = 1.2  # user equivalent range error: horizontal sigma = UERE * HDOP (at 
 RELAYS = {"jackal-mcu": "motors"}  # devices.gnss.source -> the device whose link carries it
 
 
-def _driver(cfg: GnssConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> GnssDriver | RelayedDriver:
+def _driver(cfg: GnssConfig, ctx: DriverContext) -> GnssDriver | RelayedDriver:
     relay = RELAYS.get(cfg.source)
     if relay is not None:
         return RelayedDriver(NAME, relay)
-    return GnssDriver(cfg, on_message, clock=clock, name=NAME, observer=observer)
+    return GnssDriver(cfg, ctx.on_message, clock=ctx.clock, name=NAME, observer=ctx.observer)
 
 
 def position(frame: SiteFrame, t: float, fix: Fix) -> PositionSample:

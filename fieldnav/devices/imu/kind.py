@@ -5,12 +5,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fieldnav.clock import Clock
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver, select_heading
 from fieldnav.devices.imu.mip import SET_FILTER, SET_IMU, MipData, MipDecoder
-from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
+from fieldnav.devices.kind import Converter, DeviceKind, DriverContext, RawSamples, Sample, SiteFrame
 from fieldnav.devices.samples import HeadingSample, ImuSample, RobotState
-from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.log.writer import to_time
@@ -18,9 +16,8 @@ from fieldnav.log.writer import to_time
 NAME = "imu"
 
 
-def _driver(cfg: ImuConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> ImuDriver:
-    return ImuDriver(cfg, on_message, clock=clock, name=NAME, observer=observer)
+def _driver(cfg: ImuConfig, ctx: DriverContext) -> ImuDriver:
+    return ImuDriver(cfg, ctx.on_message, clock=ctx.clock, name=NAME, observer=ctx.observer)
 
 
 class ImuConverter:

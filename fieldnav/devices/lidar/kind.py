@@ -6,20 +6,17 @@ from typing import Any
 
 import numpy as np
 
-from fieldnav.clock import Clock
-from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
+from fieldnav.devices.kind import Converter, DeviceKind, DriverContext, RawSamples, Sample, SiteFrame
 from fieldnav.devices.lidar.cola import ColaDecoder, Scan
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.samples import RobotState, ScanSample
-from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
 
 NAME = "lidar"
 
 
-def _driver(cfg: LidarConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> LidarDriver:
-    return LidarDriver(cfg, on_message, clock, name=NAME, observer=observer)
+def _driver(cfg: LidarConfig, ctx: DriverContext) -> LidarDriver:
+    return LidarDriver(cfg, ctx.on_message, ctx.clock, name=NAME, observer=ctx.observer)
 
 
 def scan_sample(cfg: LidarConfig, t: float, ranges_m: Any, start_angle_deg: float,

@@ -9,7 +9,6 @@ import dataclasses
 import math
 from typing import Any
 
-from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.base import CodecStats
@@ -23,7 +22,7 @@ from fieldnav.devices.jackal_mcu.driver import (
     motor_status,
 )
 from fieldnav.devices.jackal_mcu.topics import McuStreamDecoder
-from fieldnav.devices.kind import Converter, DeviceKind, RawSamples, Sample, SiteFrame
+from fieldnav.devices.kind import Converter, DeviceKind, DriverContext, RawSamples, Sample, SiteFrame
 from fieldnav.devices.motors.driver import (
     MotorsConfig,
     MotorsDriver,
@@ -33,7 +32,6 @@ from fieldnav.devices.motors.driver import (
 )
 from fieldnav.devices.motors.puma import FrameStream
 from fieldnav.devices.samples import MotorSample, RobotState
-from fieldnav.devices.transport import OnMessage, TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.log.writer import to_time
@@ -48,11 +46,12 @@ def _parse(sec: Section) -> MotorsConfig | JackalMcuConfig:
     return MotorsConfig.from_section(sec)
 
 
-def _driver(cfg: MotorsConfig | JackalMcuConfig, on_message: OnMessage, clock: Clock,
-            observer: TransportObserver) -> MotorsDriver | JackalMcuDriver:
-    if isinstance(cfg, JackalMcuConfig):
-        return JackalMcuDriver(cfg, on_message, clock=clock, name=NAME, observer=observer)
-    return MotorsDriver(cfg, on_message, clock, name=NAME)  # CAN: answers come synchronously
+def _driver(cfg: MotorsConfig | JackalMcuConfig,
+            ctx: DriverContext) -> MotorsDriver | JackalMcuDriver:
+    if isinstance(cfg, JackalMcuConfig):  # the MCU asks for the time: the session's Unix time
+        return JackalMcuDriver(cfg, ctx.on_message, clock=ctx.clock, name=NAME,
+                               observer=ctx.observer, time_source=ctx.unix_time)
+    return MotorsDriver(cfg, ctx.on_message, ctx.clock, name=NAME)  # CAN: answers in-thread
 
 
 def _carry(cfg: MotorsConfig | JackalMcuConfig, device: str) -> JackalMcuConfig:
