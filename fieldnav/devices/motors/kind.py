@@ -108,7 +108,24 @@ def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
     status = last.get("motor_status")
     if status is None:
         return False, ["no motor status"]
-    return True, [f"current L {status.left_current_a:.2f} A, R {status.right_current_a:.2f} A"]
+    details = [f"current L {status.left_current_a:.2f} A, R {status.right_current_a:.2f} A"]
+    ok = True
+    mcu_status = last.get("jackal_status")  # a stock Jackal's MCU: its own report too
+    if mcu_status is not None and isinstance(mcu_status.msg, ros1.Status):
+        st = mcu_status.msg
+        details.append(f"MCU {st.hardware_id or '?'}: battery {st.measured_battery:.1f} V, "
+                       f"drivers {'active' if st.drivers_active else 'inactive'}")
+        if st.driver_external_stop_stopped:
+            ok = False
+            details.append("the external stop is engaged: release it to drive")
+    feedback = last.get("jackal_feedback")
+    if feedback is not None and isinstance(feedback.msg, ros1.Feedback):
+        fb = feedback.msg
+        faults = [side for side, d in (("left", fb.left), ("right", fb.right)) if d.driver_fault]
+        if faults:
+            ok = False
+            details.append(f"motor driver fault on the {' and '.join(faults)} side")
+    return ok, details
 
 
 def _rpm(rad_s: float) -> float:
