@@ -5,13 +5,13 @@ UBX (``B5 62 ...``) and RTCM3 (``D3 ...``) binary packets with its sentences, of
 break between them, and binary data holds ``$``, ``#`` and ``\\n`` bytes like any other. So the
 framer does not cut lines; it looks for frames wherever they start:
 
-* ``$<address>,...*hh``  an NMEA sentence: the address (2-15 letters/digits) and printable ASCII up
+* ``$<address>,...*hh``  an NMEA sentence: the address (2-15 capitals/digits) and printable ASCII up
   to ``*`` and two hex digits, then an optional CR/LF. The XOR checksum is verified here first (a
   cheap pre-filter that also lets us count bad sentences ourselves); GGA and RMC of any talker
   (GP, GN, GL, ...) are then parsed by ``pynmeagps`` (told not to verify the checksum a second
   time: its per-character loop cost 5-10% of the throughput). Other sentence types are valid but
   ignored, and counted.
-* ``#<NAME>,...;...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed
+* ``#<NAME>A,...;...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed
   (position with standard deviations), any other log (TIMEA, ...) is ignored and counted.
 * a frame's content never contains ``$``, ``#`` or ``*`` (NMEA reserves them; NovAtel logs do not
   use them), so a frame cut short by the start of the next one -- a truncated sentence directly
@@ -301,11 +301,14 @@ class _Epoch:
 _RUN = re.compile(rb"[$#][^\x00-\x1f\x7f-\xff$#*]*")
 _CONTENT = re.compile(rb"[^\x00-\x1f\x7f-\xff$#*]*")
 # the common case of the rules below in one match: address, comma, content, checksum, CRLF
-_SENTENCE = re.compile(rb"\$[A-Za-z0-9]{2,15},[^\x00-\x1f\x7f-\xff$#*]*\*([0-9A-Fa-f]{2})\r\n")
-# what makes a candidate a frame (so that its failure is a drop, not noise): an address field of
-# 2-15 letters/digits followed by "," (or "*" for a bare NMEA address)
-_HEADER = re.compile(rb"[A-Za-z0-9]{2,15}(,?)")
-_ADDRESS_SO_FAR = re.compile(rb"[A-Za-z0-9]{0,15}")
+_SENTENCE = re.compile(rb"\$[A-Z0-9]{2,15},[^\x00-\x1f\x7f-\xff$#*]*\*([0-9A-Fa-f]{2})\r\n")
+# what makes a candidate a frame (so that its failure is a drop, not noise): an NMEA address of
+# 2-15 capitals/digits followed by "," (or "*" for a bare address); a NovAtel ASCII log name (a
+# capital, capitals/digits, "A" for ASCII) and ",". Binary data rarely looks like that: the whole
+# 1.2 MB ZED-F9P capture of issue 13 has one "#tA," inside a UBX packet, and nothing that passes.
+_HEADER = re.compile(rb"[A-Z0-9]{2,15}(,?)")
+_NOVATEL_HEADER = re.compile(rb"[A-Z][A-Z0-9]{0,30}A,")
+_ADDRESS_SO_FAR = re.compile(rb"[A-Z0-9]{0,32}")
 # the rest of a comment line ("# Name: ..." in gpsd's logs): anything but control bytes and "$"
 _COMMENT = re.compile(rb"[^\x00-\x08\x0a-\x1f$]*")
 _BINARY = re.compile(rb"\xb5(?:b|\Z)|\xd3")  # a lone B5 at the end may be a header cut in two
@@ -551,8 +554,12 @@ class NmeaDecoder:
                 break  # too early to tell whether an address follows
             marker = buf[s]
             t = buf[e] if e < n else -1
-            h = _HEADER.match(buf, s + 1, e)
-            if h is not None and (h.group(1) or (h.end() == e and t == 0x2A and marker == 0x24)):
+            if marker == 0x24:
+                h = _HEADER.match(buf, s + 1, e)
+                frame = h is not None and bool(h.group(1) or (h.end() == e and t == 0x2A))
+            else:
+                frame = _NOVATEL_HEADER.match(buf, s + 1, e) is not None
+            if frame:
                 if more:
                     if e - s > MAX_LINE:
                         self._drop("overlong", e - s)
