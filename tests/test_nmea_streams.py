@@ -290,6 +290,14 @@ def test_comment_lines_are_not_novatel_logs() -> None:
     assert s.skipped_counts["comment"] == 4
 
 
+def test_binary_that_looks_like_a_frame_start_is_not_dropped() -> None:
+    """Bytes met inside real UBX packets: "#tA," (in the full ZED-F9P capture), "$GN", "#\\n"."""
+    for junk in (b"\xb8#tA,\x1bZ", b"\x00$GN\x01", b"#\n\x00", b"$\r\n", b"\xff#\xff$"):
+        msgs, dec = decode_all(junk + RMC + GGA)
+        assert len(msgs) == 1 and dec.stream_stats.dropped == 0
+        assert dec.stream_stats.bytes_skipped == len(junk)
+
+
 def test_hash_inside_a_line_or_binary_is_not_a_comment() -> None:
     pkt = real_ubx_with(b"\n#")  # a "#" right after a 0x0A byte inside binary data
     msgs, dec = decode_all(pkt + RMC + GGA)
