@@ -28,6 +28,8 @@ from fieldnav.devices.gnss.nmea import (
     novatel_log,
 )
 
+from .test_nmea import check_total
+
 FIXTURES = Path(__file__).parent.parent / "fixtures"
 F9P = (FIXTURES / "gpsd-ublox-zed-f9p-hpg1.11-head.log").read_bytes()
 F9T = (FIXTURES / "gpsd-ublox-zed-f9t-rtcm3.log").read_bytes()
@@ -364,3 +366,15 @@ def test_one_byte_at_a_time_same_as_whole(name: str) -> None:
         out += dec.feed(data[i : i + 1])
     out += dec.flush()
     assert out == whole and dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
+
+
+@FAST
+@given(st.sampled_from(["zed-f9p", "zed-f9t", "neo-m9n"]), st.data())
+def test_fuzz_slices_of_real_binary_streams(name: str, draw: st.DataObject) -> None:
+    """Random windows of the real mixed streams, bit-flipped and chunked: total and accounted."""
+    data = STREAMS[name]
+    start = draw.draw(st.integers(0, len(data) - 1))
+    piece = bytearray(data[start : start + draw.draw(st.integers(0, 4000))])
+    for _ in range(draw.draw(st.integers(0, 6)) if piece else 0):
+        piece[draw.draw(st.integers(0, len(piece) - 1))] ^= 1 << draw.draw(st.integers(0, 7))
+    check_total(bytes(piece), draw.draw(st.integers(0, 64)))
