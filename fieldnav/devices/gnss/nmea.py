@@ -647,12 +647,8 @@ class NmeaDecoder:
             talker, stype = header[:2], header[2:]
         else:
             talker, stype = b"", header
-        try:
-            name = stype.decode("ascii")
-            tk = talker.decode("ascii")
-        except UnicodeDecodeError:
-            self._drop("nmea_malformed", len(line))
-            return
+        name = stype.decode("ascii")  # the framer let only capitals and digits through
+        tk = talker.decode("ascii")
         if name not in ("GGA", "RMC"):
             stats.bytes_framed += len(line)
             stats.ignored += 1
