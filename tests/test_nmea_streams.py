@@ -28,6 +28,8 @@ from fieldnav.devices.gnss.nmea import (
     novatel_log,
 )
 
+from .test_nmea import check_total
+
 FIXTURES = Path(__file__).parent.parent / "fixtures"
 F9P = (FIXTURES / "gpsd-ublox-zed-f9p-hpg1.11-head.log").read_bytes()
 F9T = (FIXTURES / "gpsd-ublox-zed-f9t-rtcm3.log").read_bytes()
@@ -290,6 +292,14 @@ def test_comment_lines_are_not_novatel_logs() -> None:
     assert s.skipped_counts["comment"] == 4
 
 
+def test_binary_that_looks_like_a_frame_start_is_not_dropped() -> None:
+    """Bytes met inside real UBX packets: "#tA," (in the full ZED-F9P capture), "$GN", "#\\n"."""
+    for junk in (b"\xb8#tA,\x1bZ", b"\x00$GN\x01", b"#\n\x00", b"$\r\n", b"\xff#\xff$"):
+        msgs, dec = decode_all(junk + RMC + GGA)
+        assert len(msgs) == 1 and dec.stream_stats.dropped == 0
+        assert dec.stream_stats.bytes_skipped == len(junk)
+
+
 def test_hash_inside_a_line_or_binary_is_not_a_comment() -> None:
     pkt = real_ubx_with(b"\n#")  # a "#" right after a 0x0A byte inside binary data
     msgs, dec = decode_all(pkt + RMC + GGA)
@@ -356,3 +366,15 @@ def test_one_byte_at_a_time_same_as_whole(name: str) -> None:
         out += dec.feed(data[i : i + 1])
     out += dec.flush()
     assert out == whole and dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
+
+
+@FAST
+@given(st.sampled_from(["zed-f9p", "zed-f9t", "neo-m9n"]), st.data())
+def test_fuzz_slices_of_real_binary_streams(name: str, draw: st.DataObject) -> None:
+    """Random windows of the real mixed streams, bit-flipped and chunked: total and accounted."""
+    data = STREAMS[name]
+    start = draw.draw(st.integers(0, len(data) - 1))
+    piece = bytearray(data[start : start + draw.draw(st.integers(0, 4000))])
+    for _ in range(draw.draw(st.integers(0, 6)) if piece else 0):
+        piece[draw.draw(st.integers(0, len(piece) - 1))] ^= 1 << draw.draw(st.integers(0, 7))
+    check_total(bytes(piece), draw.draw(st.integers(0, 64)))
