@@ -120,9 +120,13 @@ def decode(
         reasons.update(d.stats.reasons)
     kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
     why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
+    what: Counter[str] = Counter()  # what the skipped bytes were, where the codec names them
+    for d in decoders.values():
+        what.update(getattr(d.stats, "skipped_counts", {}))
+    named = (f" ({', '.join(f'{n} {k}' for k, n in sorted(what.items()))})" if what else "")
     err.print(f"{file.name}: {plural(len(data), 'byte')}: {kinds}; "
-              f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped",
-              highlight=False, soft_wrap=True, markup=False)
+              f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped"
+              f"{named}", highlight=False, soft_wrap=True, markup=False)
     if not counts and data.strip():
         hint = _guess_protocol(data, protocol)
         raise FieldnavError(
