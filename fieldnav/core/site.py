@@ -133,10 +133,32 @@ def _align_comments(lines: list[str], column: int = 34) -> list[str]:
     for line in lines:
         body, sep, comment = line.partition(" # ")
         if sep and body.strip() and not body.lstrip().startswith("#"):
-            out.append(f"{body.rstrip():<{column}}# {comment.strip()}")
+            out.append(f"{body.rstrip():<{column - 1}} # {comment.strip()}")  # never glued on
         else:
             out.append(line)
     return out
+
+
+def exact_float(x: float) -> str:
+    """A float as YAML that reads back as the same double: the shortest form (``5`` stays
+    ``5``), else ``repr`` with the mantissa dot and exponent sign YAML 1.1 needs to see a float.
+
+    Coordinates must survive a site file bit for bit (SPEC 3): nine decimals of a degree move a
+    cell by up to 0.1 mm, enough to change which route wins a tie.
+    """
+    x = float(x)
+    short = f"{x:g}"
+    if float(short) == x and "e" not in short:
+        return short
+    text = repr(x)
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        if "." not in mantissa:
+            mantissa += ".0"
+        if exponent[0] not in "+-":
+            exponent = "+" + exponent
+        text = f"{mantissa}e{exponent}"
+    return text
 
 
 def render_site_yaml(
@@ -166,8 +188,8 @@ def render_site_yaml(
         "",
         "# Latitude/longitude (WGS-84, degrees) of cell (0, 0).",
         "datum:",
-        f"  lat: {lat:.9f}",
-        f"  lon: {lon:.9f}",
+        f"  lat: {exact_float(lat)}",
+        f"  lon: {exact_float(lon)}",
         "",
         "# Added to the IMU's yaw to get a compass heading (magnetic declination + mounting).",
         f"heading_offset_deg: {heading_offset_deg:g}",
@@ -175,14 +197,14 @@ def render_site_yaml(
         "grid:",
         f"  rows: {rows}",
         f"  cols: {cols}",
-        f"  spacing_m: {spacing_m:g}          # distance between neighbouring waypoints",
-        f"  rotation_deg: {rotation_deg:g}       # counter-clockwise from east, about cell (0, 0)",
+        f"  spacing_m: {exact_float(spacing_m)}          # distance between neighbouring waypoints",
+        f"  rotation_deg: {exact_float(rotation_deg)}       # counter-clockwise from east, about cell (0, 0)",
         f"  exclude: {ex}           # [row, col] cells that cannot be visited (buildings, ponds)",
     ]
     if surveyed:
         lines.append("  # Surveyed positions win over the computed ones: [row, col, lat, lon].")
         lines.append("  surveyed:")
-        lines += [f"    - [{r}, {c}, {la:.9f}, {lo:.9f}]" for r, c, la, lo in surveyed]
+        lines += [f"    - [{r}, {c}, {exact_float(la)}, {exact_float(lo)}]" for r, c, la, lo in surveyed]
     lines += [
         "",
         "costs:",

@@ -316,8 +316,8 @@ def import_legacy(
                 if g.surveyed is not None and g.active[g.index(r, c)]]
     exclude = [g.cell(int(n)) for n in np.nonzero(~g.active)[0]]
     text = render_site_yaml(
-        name, g.datum[0], g.datum[1], g.rows, g.cols, round(g.spacing_m, 3),
-        round(g.rotation_deg, 3), exclude, surveyed, maps=tuple(LEGACY_MAPS[: len(w.maps)]),
+        name, g.datum[0], g.datum[1], g.rows, g.cols, g.spacing_m,
+        g.rotation_deg, exclude, surveyed, maps=tuple(LEGACY_MAPS[: len(w.maps)]),
         header=f"Imported from {file.name} (original lab's field code); cell positions surveyed.",
     )
     import yaml
