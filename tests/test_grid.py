@@ -35,7 +35,15 @@ def test_coordinates_rotation_and_lengths() -> None:
     np.testing.assert_allclose(g.xy[g.index(0, 1)], [0.0, 10.0], atol=1e-9)
     np.testing.assert_allclose(g.xy[g.index(1, 0)], [-10.0, 0.0], atol=1e-9)
     diag = g.edge_id(g.index(0, 0), g.index(1, 1))
-    assert g.edge_length_um[diag] == round(1e6 * 10 * math.sqrt(2))
+    assert g.edge_length_cm[diag] == math.floor(100 * 10 * math.sqrt(2) + 0.5) == 1414
+
+
+def test_lengths_are_whole_centimetres_rounded_half_up() -> None:
+    # 0.125 m is exactly 12.5 cm in binary: SPEC 3 rounds it up (numpy's rint would give 12)
+    g = Grid.create(1, 2, 0.125)
+    assert g.edge_length_cm.tolist() == [13, 13]
+    assert g.length8[g.slot8].tolist() == [13, 13]
+    assert g.direction_lengths[1]  # one length per direction: the kernel's regular-grid path
 
 
 def test_surveyed_positions_win() -> None:

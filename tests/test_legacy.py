@@ -6,10 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from fieldnav.core.analysis import analyze
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.geo import to_geodetic
-from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
+from fieldnav.core.grid import Grid
+from fieldnav.core.legacy import LEGACY_MAPS, load_legacy, parse_legacy
 
 DATUM = (33.6459, -117.8427)
 
@@ -94,3 +98,86 @@ def test_object_arrays_and_garbage_are_refused(tmp_path: Path) -> None:
     path.write_bytes(pickle.dumps({"not": "a checkpoint"}))
     with pytest.raises(FieldnavError, match="layout"):
         load_legacy(path)
+
+
+# The geometry of the original campaign's 17 x 17 grid (shared/data/legacy-jackal-melodic,
+# wp_350.pkl): cells on an exact affine lattice in degrees, two excluded blocks.  Only these
+# few fitted numbers are used here, not the file.
+WP350_ORIGIN = (33.6461714, -117.843657)
+WP350_ROW = (4.23284964e-05, 1.54063128e-05)
+WP350_COL = (-1.85066776e-05, 5.08466788e-05)
+WP350_EXCLUDED = tuple((r, c) for r in range(4, 9) for c in range(5)) + tuple(
+    (r, c) for r in range(14, 17) for c in range(10, 17))
+
+
+def make_wp350_like(seed: int = 0) -> list:  # type: ignore[type-arg]
+    """A legacy file with the real campaign's grid geometry and random learned weights."""
+    rng = np.random.default_rng(seed)
+    data = make_legacy(rows=17, cols=17, missing=WP350_EXCLUDED)
+    points = data[2]
+    for cell in data[3]:
+        r, c = points[cell[0]]
+        lat = WP350_ORIGIN[0] + r * WP350_ROW[0] + c * WP350_COL[0]
+        lon = WP350_ORIGIN[1] + r * WP350_ROW[1] + c * WP350_COL[1]
+        cell[1] = (np.float64(lat), np.float64(lon))
+        for ws in cell[2].values():
+            ws[0] = float(1.0 + rng.random() * 6)
+            ws[1] = float(1.0 + rng.random() * 4)
+    return data
+
+
+def _same_analysis(a: dict, b: dict) -> None:  # type: ignore[type-arg]
+    for name in a:
+        for field in ("learned_cost", "naive_cost", "learned_length", "naive_length",
+                      "pair_start", "pair_goal"):
+            np.testing.assert_array_equal(getattr(a[name], field), getattr(b[name], field))
+
+
+def test_a_checkpoint_and_its_site_file_give_identical_analyses(tmp_path: Path) -> None:
+    from fieldnav.app.commands.core import import_legacy
+    from fieldnav.core.site import load_site
+    from fieldnav.core.weights import Weights, load_weights
+
+    pkl = tmp_path / "wp_350.pkl"
+    pkl.write_bytes(pickle.dumps(make_wp350_like(), protocol=4))
+    import_legacy(pkl, tmp_path / "imp", "legacy")
+    w = load_weights(tmp_path / "imp" / "wp_350.weights.npz")
+    site = load_site(tmp_path / "imp" / "legacy.yaml")
+    # every coordinate read back from the site file is the same double
+    assert site.grid.datum == w.grid.datum == load_legacy(pkl).grid.datum
+    np.testing.assert_array_equal(site.grid.surveyed, w.grid.surveyed)
+    np.testing.assert_array_equal(site.grid.xy, w.grid.xy)
+    assert site.grid.spacing_m == w.grid.spacing_m
+    from_site = Weights(site.grid, w.maps, w.values, site="legacy")
+    _same_analysis(analyze(w, ["current", "obstacle"]), analyze(from_site, ["current", "obstacle"]))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 0.35e-3))
+def test_tie_rule_is_stable_to_sub_millimetre_noise_on_a_surveyed_grid(seed, radius) -> None:  # type: ignore[no-untyped-def]
+    """Move every cell of the projected, surveyed grid by up to 0.35 mm: no edge length moves
+    by a centimetre-rounding step, so every naive and learned route is the same.
+
+    (The nearest edge length of this grid is 0.85 mm from a half-centimetre boundary, so
+    0.35 mm per cell keeps every edge within it; the micrometre rule of the first SPEC
+    changes lengths for any noise at all, and routes with them.)
+    """
+    ckpt = parse_legacy(make_wp350_like(), "wp350-like")
+    g = ckpt.grid
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(0, 2 * np.pi, g.n)
+    shift = radius * np.sqrt(rng.random(g.n))[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    moved_xy = g.xy + shift
+    ll = to_geodetic(moved_xy[:, 0], moved_xy[:, 1], g.datum)
+    surveyed = {g.cell(int(i)): (float(ll[i, 0]), float(ll[i, 1])) for i in np.nonzero(g.active)[0]}
+    exclude = [g.cell(int(i)) for i in np.nonzero(~g.active)[0]]
+    moved = Grid.create(g.rows, g.cols, g.spacing_m, g.rotation_deg, g.datum, exclude, surveyed)
+    np.testing.assert_array_equal(moved.edge_length_cm, g.edge_length_cm)
+    if radius > 1e-5:  # the noise is real: micrometre lengths would have moved
+        um = np.rint(1e6 * np.hypot(*(g.xy[g.edge_dst] - g.xy[g.edge_src]).T))
+        um_moved = np.rint(1e6 * np.hypot(*(moved.xy[moved.edge_dst] - moved.xy[moved.edge_src]).T))
+        assert np.any(um != um_moved)
+    from fieldnav.core.weights import Weights
+
+    w_moved = Weights(moved, ckpt.weights.maps, ckpt.weights.values)
+    _same_analysis(analyze(ckpt.weights, ["current"]), analyze(w_moved, ["current"]))

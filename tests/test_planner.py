@@ -12,6 +12,8 @@ from fieldnav.core.planner import (
     delays_from_weights,
     eligibility_at,
     event_wave,
+    kernel_delays,
+    path_cost,
     plan,
     spike_raster,
     stepped_wave,
@@ -45,7 +47,7 @@ def test_event_engine_equals_time_stepped_oracle(case) -> None:  # type: ignore[
     b = stepped_wave(g, delays, start)
     np.testing.assert_array_equal(a.times, b.times)
     np.testing.assert_array_equal(a.pred, b.pred)
-    np.testing.assert_array_equal(a.path_um, b.path_um)
+    np.testing.assert_array_equal(a.path_cm, b.path_cm)
     for goal in np.nonzero(a.times > 0)[0]:
         ga = event_wave(g, delays, start, int(goal))
         gb = stepped_wave(g, delays, start, int(goal))
@@ -83,8 +85,8 @@ def test_traced_paths_are_causal_and_tie_broken(case) -> None:  # type: ignore[n
                 continue
             ek = g.edge_id(k, int(i))
             if w.times[k] + delays[ek] == w.times[i]:
-                key = (w.path_um[k] + g.edge_length_um[ek], k)
-                assert (w.path_um[i], j) <= key
+                key = (w.path_cm[k] + g.edge_length_cm[ek], k)
+                assert (w.path_cm[i], j) <= key
 
 
 def test_uniform_planner_takes_fewest_hops_then_shortest_euclidean() -> None:
@@ -142,3 +144,68 @@ def test_eligibility_formula_matches_step_by_step_decay() -> None:
     raster = spike_raster(wave, tau)
     np.testing.assert_array_equal(raster[-1], e)
     np.testing.assert_array_equal(eligibility_at(wave.times, wave.goal_time, tau), e)
+
+
+def _reference_plan(g: Grid, weights: np.ndarray, start: int, goal: int):  # type: ignore[no-untyped-def]
+    """The composed engine the fused plan kernel replaces: delays, wave, trace-back, cost."""
+    wave = event_wave(g, delays_from_weights(weights), start, goal)
+    path = wave.path_to(goal)
+    return wave, path, path_cost(g, weights, path)
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids_with_delays(max_side=10), st.integers(0, 2**32 - 1))
+def test_fused_plan_is_bit_identical_to_the_composed_engine(case, seed) -> None:  # type: ignore[no-untyped-def]
+    g, delays, start = case
+    rng = np.random.default_rng(seed)
+    # float weights, some exactly on a half (the rounding edge), some below 1
+    w = np.where(rng.random(g.n_edges) < 0.2, delays + 0.5, 0.5 + rng.random(g.n_edges) * 12)
+    reach = event_wave(g, delays_from_weights(w), start)
+    for goal in rng.permutation(np.nonzero(reach.times > 0)[0])[:6]:
+        p = plan(g, w, start, int(goal))
+        wave, path, cost = _reference_plan(g, w, start, int(goal))
+        assert p.path == path
+        assert p.cost == cost  # the same left-to-right float sum, bit for bit
+        np.testing.assert_array_equal(p.wave.times, wave.times)
+        np.testing.assert_array_equal(p.wave.pred, wave.pred)
+        np.testing.assert_array_equal(p.wave.path_cm, wave.path_cm)
+        s = plan(g, w, start, int(goal), engine="stepped")
+        assert s.path == path and s.cost == cost
+
+
+def test_plan_refuses_bad_weights_with_one_sentence() -> None:
+    g = Grid.create(3, 3, 1.0)
+    w = np.ones(g.n_edges)
+    with pytest.raises(FieldnavError, match="expected 40 edge weights"):
+        plan(g, w[:-1], 0, 8)
+    for bad in (np.nan, 2.0**31, np.inf):
+        w2 = w.copy()
+        w2[5] = bad
+        with pytest.raises(FieldnavError, match="too large to be a spike delay"):
+            plan(g, w2, 0, 8)
+    w2 = w.copy()
+    w2[:] = -np.inf  # below 1 is a delay of 1, as in delays_from_weights
+    assert plan(g, w2, 0, 8).path == plan(g, w, 0, 8).path
+
+
+def test_large_delays_use_the_wide_kernel_layout() -> None:
+    g = Grid.create(6, 6, 2.0)
+    rng = np.random.default_rng(5)
+    delays = rng.integers(200, 400, g.n_edges)  # above 255: int32 slots instead of bytes
+    assert kernel_delays(g, delays)[0].dtype == np.int32
+    assert kernel_delays(g, np.minimum(delays, 255))[0].dtype == np.uint8
+    a = event_wave(g, delays, 0)
+    b = stepped_wave(g, delays, 0)
+    np.testing.assert_array_equal(a.times, b.times)
+    np.testing.assert_array_equal(a.pred, b.pred)
+
+
+def test_paths_too_long_for_32_bits_use_the_64_bit_records() -> None:
+    g = Grid.create(4, 4, 1e7)  # 10,000 km cells: path lengths beyond 2**31 cm
+    rng = np.random.default_rng(8)
+    delays = rng.integers(1, 5, g.n_edges)
+    a = event_wave(g, delays, 0)
+    b = stepped_wave(g, delays, 0)
+    assert a.path_cm.max() >= 2**31
+    np.testing.assert_array_equal(a.path_cm, b.path_cm)
+    np.testing.assert_array_equal(a.pred, b.pred)

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.stats import ks_2samp, kstwo
 
 from fieldnav.core.grid import Grid
-from fieldnav.core.planner import _event_wave, _scatter8, delays_from_weights, kernel_delays
+from fieldnav.core.planner import delays_from_weights, kernel_delays, scatter8, wave_kernel
 from fieldnav.core.weights import Weights
 
 FloatArray = NDArray[np.float64]
@@ -41,10 +41,10 @@ def _costs_from(
     n = cost.size
     times = np.empty(n, dtype=np.int64)
     pred = np.empty(n, dtype=np.int64)
-    path_um = np.empty(n, dtype=np.int64)
+    path_cm = np.empty(n, dtype=np.int64)
     order = np.empty(n, dtype=np.int64)
-    fired = _event_wave(offsets8, delay8, length8, dir_length, regular, maxd, start, -1, times,
-                        pred, path_um, order)
+    fired = wave_kernel(offsets8, delay8, length8, dir_length, regular, maxd, start, -1, times,
+                        pred, path_cm, order)
     cost[:] = np.nan
     hops[:] = -1
     cost[start] = 0.0
@@ -213,7 +213,7 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     naive8, _ = kernel_delays(grid, np.ones(grid.n_edges, dtype=np.int32))
     dir_length, regular = grid.direction_lengths
     _exhaustive(grid.offsets8, grid.length8, dir_length, regular, learned8, learned_maxd, naive8,
-                _scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl)
+                scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)
     if not reached.all():

@@ -154,10 +154,14 @@ class Grid:
         return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), order
 
     @cached_property
-    def edge_length_um(self) -> IntArray:
-        """Euclidean edge lengths as exact integer micrometres (the tie-break's currency)."""
+    def edge_length_cm(self) -> IntArray:
+        """Euclidean edge lengths in whole centimetres, ``floor(100 * d + 0.5)`` (SPEC 3).
+
+        The tie-break's currency: a centimetre is below any survey's precision and above the
+        projection and storage artefacts (micrometres) that must not decide between routes.
+        """
         d = self.xy[self.edge_dst] - self.xy[self.edge_src]
-        return np.rint(1e6 * np.hypot(d[:, 0], d[:, 1])).astype(np.int64)
+        return np.floor(100.0 * np.hypot(d[:, 0], d[:, 1]) + 0.5).astype(np.int64)
 
     @cached_property
     def slot8(self) -> IntArray:
@@ -203,17 +207,29 @@ class Grid:
 
     @cached_property
     def length8(self) -> NDArray[np.int32]:
-        """Edge lengths (integer micrometres) in the eight-per-node layout, 0 where no edge."""
+        """Edge lengths (whole centimetres) in the eight-per-node layout, 0 where no edge."""
         out = np.zeros(self.n * 8, dtype=np.int32)
-        out[self.slot8] = self.edge_length_um32
+        out[self.slot8] = self.edge_length_cm32
         return out
 
     @cached_property
-    def edge_length_um32(self) -> NDArray[np.int32]:
-        """Edge lengths as int32 micrometres for the planner kernel (edges are under 2 km)."""
-        if self.edge_length_um.size and self.edge_length_um.max() >= 2**31:
-            raise FieldnavError("grid edges longer than 2 km are not waypoint spacings")
-        return self.edge_length_um.astype(np.int32)
+    def edge_length_cm32(self) -> NDArray[np.int32]:
+        """Edge lengths as int32 centimetres for the planner kernel (a path sum stays in int64)."""
+        if self.edge_length_cm.size and self.edge_length_cm.max() >= 2**31:
+            raise FieldnavError("grid edges longer than 20,000 km are not waypoint spacings")
+        return self.edge_length_cm.astype(np.int32)
+
+    @cached_property
+    def edge8(self) -> NDArray[np.int32]:
+        """Edge id of each slot of the eight-per-node layout, -1 where a node has no such edge."""
+        out = np.full(self.n * 8, -1, dtype=np.int32)
+        out[self.slot8] = np.arange(self.n_edges, dtype=np.int32)
+        return out
+
+    @cached_property
+    def active_list(self) -> list[bool]:
+        """``active`` as a Python list: the planner checks a cell per call without numpy."""
+        return [bool(a) for a in self.active]
 
     def edge_id(self, src: int, dst: int) -> int:
         """Index of edge src -> dst, or a clear error when the cells are not neighbours."""

@@ -3,9 +3,14 @@
 Both engines implement the same semantics: the start neuron fires at t = 0, every neuron fires
 once, at the first step a spike reaches it, a hop on edge j -> i takes ``delay(j -> i)`` steps,
 and each neuron records its causal predecessor with the SPEC tie rule (smallest Euclidean path
-length in integer micrometres, then lowest node index).  First-spike times are therefore
+length in whole centimetres, then lowest node index).  First-spike times are therefore
 shortest-path distances; the event engine is a bucket queue over time steps (Dial's algorithm),
 which is exactly how spikes in flight behave, and the oracle steps eqs 1-4 one tick at a time.
+
+Other numba code (the exhaustive analysis) runs waves through the public kernel API:
+``wave_kernel`` on a grid's eight-slot arrays (``Grid.offsets8``, ``Grid.length8``,
+``Grid.direction_lengths``) with delays from ``kernel_delays`` and per-slot values from
+``scatter8``.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ class Wave:
     goal: int  # -1 for a full wave (analysis)
     times: IntArray
     pred: IntArray  # predecessor node, -1 for the start and for neurons that did not fire
-    path_um: IntArray  # Euclidean length of each neuron's traced path, integer micrometres
+    path_cm: IntArray  # Euclidean length of each neuron's traced path, whole centimetres
 
     @property
     def goal_time(self) -> int:
@@ -76,8 +81,11 @@ def eligibility_at(times: IntArray, t_read: int, tau: float) -> FloatArray:
 
 # ------------------------------------------------------------------------- event-driven engine
 @numba.njit(cache=True, nogil=True)
-def _scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
-    """Per-edge values -> the eight-per-node layout (zero where a node has no such edge)."""
+def scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
+    """Per-edge values -> the eight-per-node layout (zero where a node has no such edge).
+
+    ``slot8`` is ``Grid.slot8``; part of the kernel API, callable from Python and numba alike.
+    """
     out = np.zeros(n * 8, dtype=values.dtype)
     for e in range(slot8.size):
         out[slot8[e]] = values[e]
@@ -86,23 +94,40 @@ def _scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
 
 @numba.njit(cache=True, parallel=True)
 def _scatter_delays(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
-                    delays: NDArray[np.int32], n: int) -> NDArray[np.int32]:
+                    delays: NDArray[Any], out: NDArray[Any]) -> None:
     """Edge delays -> the eight-per-node layout (0 in the slots without an edge), on every core."""
-    out = np.empty(n * 8, dtype=np.int32)
     for i in numba.prange(missing8.size):
         out[missing8[i]] = 0
     for e in numba.prange(slot8.size):
         out[slot8[e]] = delays[e]
-    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _scatter_into(slot8: IntArray, delays: NDArray[Any], out: NDArray[Any]) -> None:
+    """``_scatter_delays`` on one core, for grids too small to pay for threads."""
+    out[:] = 0
+    for e in range(slot8.size):
+        out[slot8[e]] = delays[e]
+
+
+@numba.njit(cache=True, parallel=True)
+def _min_max_parallel(x: NDArray[Any]) -> tuple[int, int]:
+    """Smallest and largest delay in one pass on every core (numpy's min and max are two)."""
+    lo: Any = np.iinfo(np.int64).max
+    hi: Any = np.iinfo(np.int64).min
+    for i in numba.prange(x.size):
+        lo = min(lo, np.int64(x[i]))
+        hi = max(hi, np.int64(x[i]))
+    return int(lo), int(hi)
 
 
 SPIKES_PER_CHUNK = 32
 
 
 @numba.njit(cache=True, nogil=True)
-def _event_wave(
+def wave_kernel(
     offsets8: IntArray,
-    delay8: NDArray[np.int32],
+    delay8: NDArray[Any],
     length8: NDArray[np.int32],
     dir_length: NDArray[np.int32],
     regular: bool,
@@ -111,31 +136,72 @@ def _event_wave(
     goal: int,
     times: IntArray,
     pred: IntArray,
-    path_um: IntArray,
+    path_cm: IntArray,
     order: IntArray,
 ) -> int:
-    """The wave as spikes in flight; fills times/pred/path_um/order in place.
+    """The wave as spikes in flight; fills times/pred/path_cm/order in place (kernel API).
 
-    A neuron that fires sends one spike along each out-edge, except where an earlier spike is
-    already on its way to the target (it could not be the first); the spike is filed under its
-    arrival step in one of ``> maxd`` circular buckets (chunks of
-    32 spikes, recycled).  At each step the spikes due are delivered: a neuron fires on its first
-    delivery, and among deliveries on the same step keeps the predecessor with the shortest
-    path (integer micrometres), then the lowest index.  There is no decrease-key at all.
-    Edges are read in an eight-slot-per-node layout (``delay8[8 * u + k]``, 0 for no edge); a
-    spike stores only its target and direction.  Returns the number of neurons that fired;
-    ``order[:fired]`` lists them in firing order.
+    ``delay8`` holds integer delays in the eight-slot layout (0 = no edge; ``kernel_delays``,
+    uint8 or int32),
+    ``maxd`` the largest.  Only the earliest spike on its way to a neuron can make it fire, so
+    each neuron keeps just that one: when a neuron fires, each spike it sends either arrives
+    later than the one already on its way (dropped), earlier (it replaces it, and the neuron is
+    filed under the new arrival step), or at the same step, where the SPEC tie rule (shorter
+    path in whole centimetres, then lower source index) picks which of the two it keeps.  All
+    spikes arriving at step t come from neurons that fired before t (delays are >= 1), so when
+    step t is delivered every competitor has been seen: a neuron fires at its kept spike's
+    step with the kept predecessor — the same result as delivering every spike (the stepped
+    oracle), without storing the spikes that lose.  Steps are circular buckets (> maxd of
+    them) of recycled 32-entry chunks; no priority queue, no decrease-key.  Returns the number
+    of neurons that fired; ``order[:fired]`` lists them in firing order.  With ``goal >= 0``
+    the wave stops at the end of the step in which the goal fires.
     """
     n = times.size
-    times[:] = -1
-    tent = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)  # earliest spike on its way
+    longest = 1
+    for k in range(8):
+        longest = max(longest, dir_length[k])
+    if not regular:
+        for x in range(length8.size):
+            longest = max(longest, length8[x])
+    if n * max(longest, maxd) < 2**31 - 1:  # every time and path length fits in 32 bits
+        rec32 = np.full(4 * n, 2**31 - 1, dtype=np.int32)
+        return _wave(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times,
+                     pred, path_cm, order, rec32)
+    rec64 = np.full(4 * n, np.iinfo(np.int64).max, dtype=np.int64)
+    return _wave(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times,
+                 pred, path_cm, order, rec64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _wave(
+    offsets8: IntArray,
+    delay8: NDArray[Any],
+    length8: NDArray[np.int32],
+    dir_length: NDArray[np.int32],
+    regular: bool,
+    maxd: int,
+    start: int,
+    goal: int,
+    times: IntArray,
+    pred: IntArray,
+    path_cm: IntArray,
+    order: IntArray,
+    rec: NDArray[Any],
+) -> int:
+    """``wave_kernel`` on one record per neuron, ``rec[4v:4v+3]`` = (arrival of the kept spike,
+    its source, its path length), in one cache line; a neuron that fired holds ``-1 - t``.
+
+    A record of 32-bit numbers when they cannot overflow: the wave is bound by memory traffic
+    on large grids, and this is a quarter of four separate int64 arrays' traffic.
+    """
+    n = times.size
     nb = 1
     while nb <= maxd:  # a power of two, so the bucket of step t is t & mask
         nb *= 2
     mask = nb - 1
     ch = SPIKES_PER_CHUNK
     nchunks = delay8.size // ch + 2 * nb + 16
-    data = np.empty(nchunks * ch, dtype=np.int32)  # (target << 3) | direction
+    data = np.empty(nchunks * ch, dtype=np.int32)  # neurons filed under an arrival step
     nextc = np.empty(nchunks, dtype=np.int32)
     fill = np.zeros(nchunks, dtype=np.int32)
     recycled = np.empty(nchunks, dtype=np.int32)
@@ -143,28 +209,38 @@ def _event_wave(
     fresh = 0
     head = np.full(nb, -1, dtype=np.int32)  # newest chunk of each bucket
     pending = 0
-    times[start] = 0
-    pred[start] = -1
-    path_um[start] = 0
+    rec[4 * start] = -1
+    rec[4 * start + 1] = -1
+    rec[4 * start + 2] = 0
     order[0] = start
     fired = 1
     first = 0
     now = 0
-    if goal == start:
-        return fired
-    while True:
+    while goal != start:
         for q in range(first, fired):  # the neurons that fired now send their spikes
             u = order[q]
             base = u * 8
+            lu = rec[4 * u + 2]
             for k in range(8):
                 d = delay8[base + k]
                 if d == 0:
                     continue  # no edge in this direction
                 v = u + offsets8[k]
                 t_new = now + d
-                if t_new > tent[v]:
-                    continue  # an earlier spike is on its way (or it fired): this one is moot
-                tent[v] = t_new  # equal arrivals are all kept: they compete in the tie rule
+                r = 4 * v
+                tv = rec[r]
+                if t_new > tv:
+                    continue  # a spike that arrives earlier is on its way (or v fired)
+                l_new = lu + (dir_length[k] if regular else length8[base + k])
+                if t_new == tv:  # the same arrival step: the tie rule keeps one of them
+                    lv = rec[r + 2]
+                    if l_new < lv or (l_new == lv and u < rec[r + 1]):
+                        rec[r + 1] = u
+                        rec[r + 2] = l_new
+                    continue
+                rec[r] = t_new
+                rec[r + 1] = u
+                rec[r + 2] = l_new
                 slot = t_new & mask
                 c = head[slot]
                 if c == -1 or fill[c] == ch:
@@ -178,7 +254,7 @@ def _event_wave(
                     fill[new_c] = 0
                     head[slot] = new_c
                     c = new_c
-                data[c * ch + fill[c]] = (v << 3) | k
+                data[c * ch + fill[c]] = v
                 fill[c] += 1
                 pending += 1
         if pending == 0:
@@ -188,53 +264,61 @@ def _event_wave(
         c = head[b]
         head[b] = -1
         first = fired
-        while c != -1:  # deliver the spikes due now
+        while c != -1:  # the neurons whose kept spike arrives now fire
             off = c * ch
             for j in range(fill[c]):
-                x = data[off + j]
-                v = x >> 3
-                tv = times[v]
-                if tv == -1 or tv == now:
-                    k = x & 7
-                    u = v - offsets8[k]
-                    length = dir_length[k] if regular else length8[u * 8 + k]
-                    l_new = path_um[u] + length
-                    if tv == -1:
-                        times[v] = now
-                        pred[v] = u
-                        path_um[v] = l_new
-                        order[fired] = v
-                        fired += 1
-                    elif l_new < path_um[v] or (l_new == path_um[v] and u < pred[v]):
-                        pred[v] = u
-                        path_um[v] = l_new
+                v = data[off + j]
+                if rec[4 * v] == now:  # else: replaced by an earlier spike, or fired
+                    rec[4 * v] = -1 - now
+                    order[fired] = v
+                    fired += 1
             pending -= fill[c]
             recycled[n_recycled] = c
             n_recycled += 1
             c = nextc[c]
-        if goal >= 0 and times[goal] != -1:
+        if goal >= 0 and rec[4 * goal] < 0:
             break
-    for v in range(n):  # neurons that had not fired when the wave stopped
-        if times[v] == -1:
+    for v in range(n):  # the outputs; neurons that had not fired get -1 / -1 / 0
+        t = rec[4 * v]
+        if t < 0:
+            times[v] = -1 - t
+            pred[v] = rec[4 * v + 1]
+            path_cm[v] = rec[4 * v + 2]
+        else:
+            times[v] = -1
             pred[v] = -1
-            path_um[v] = 0
+            path_cm[v] = 0
     return fired
 
 
-def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray[np.int32], int]:
-    """Checked edge delays in the kernel's eight-slot layout, and the largest one."""
+def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray[Any], int]:
+    """Checked edge delays in the kernel's eight-slot layout, and the largest one.
+
+    One byte per slot when every delay is below 256 (the usual case: weights are costs of a few
+    units): on a large grid the wave reads each neuron's eight delays once, from memory, and a
+    quarter of the bytes is a measurable part of its time.
+    """
     d = np.asarray(delays)
     if d.shape != (grid.n_edges,):
         raise FieldnavError(f"expected {grid.n_edges} edge delays, got an array of shape {d.shape}")
-    lo, hi = (int(d.min()), int(d.max())) if d.size else (1, 1)
+    if d.dtype.kind not in "iu":
+        d = d.astype(np.int64)
+    d = np.ascontiguousarray(d)
+    big = d.size > 200_000  # threads pay off only on large grids
+    if not d.size:
+        lo, hi = 1, 1
+    elif big:
+        lo, hi = _min_max_parallel(d)
+    else:
+        lo, hi = int(d.min()), int(d.max())
     if lo < 1 or hi >= MAX_DELAY:
         raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
-    d32 = np.ascontiguousarray(d, dtype=np.int32)
-    if d.size > 200_000:  # threads pay off only on large grids
-        delay8 = _scatter_delays(grid.slot8_32, grid.missing8, d32, grid.n)
+    delay8 = np.empty(grid.n * 8, dtype=np.uint8 if hi < 256 else np.int32)
+    if big:
+        _scatter_delays(grid.slot8_32, grid.missing8, d, delay8)
     else:
-        delay8 = _scatter8(grid.slot8, d32, grid.n)
-    return delay8, hi
+        _scatter_into(grid.slot8, d, delay8)
+    return delay8, int(hi)
 
 
 def _check_nodes(grid: Grid, start: int, goal: int) -> None:
@@ -251,17 +335,17 @@ def event_wave(grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: i
     _check_nodes(grid, start, goal)
     times = np.empty(grid.n, dtype=np.int64)
     pred = np.empty(grid.n, dtype=np.int64)
-    path_um = np.empty(grid.n, dtype=np.int64)
+    path_cm = np.empty(grid.n, dtype=np.int64)
     order = np.empty(grid.n, dtype=np.int64)
     delay8, maxd = kernel_delays(grid, delays)
     dir_length, regular = grid.direction_lengths
-    _event_wave(grid.offsets8, delay8, grid.length8, dir_length, regular, maxd, int(start),
-                int(goal), times, pred, path_um, order)
+    wave_kernel(grid.offsets8, delay8, grid.length8, dir_length, regular, maxd, int(start),
+                int(goal), times, pred, path_cm, order)
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
             f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
         )
-    return Wave(int(start), int(goal), times, pred, path_um)
+    return Wave(int(start), int(goal), times, pred, path_cm)
 
 
 # --------------------------------------------------------------------- time-stepped oracle
@@ -277,10 +361,10 @@ def stepped_wave(
     n = grid.n
     src, dst = grid.edge_src, grid.edge_dst
     delays = np.asarray(delays, dtype=np.int64)
-    length = grid.edge_length_um
+    length = grid.edge_length_cm
     times = np.full(n, NOT_FIRED, dtype=np.int64)
     pred = np.full(n, -1, dtype=np.int64)
-    path_um = np.zeros(n, dtype=np.int64)
+    path_cm = np.zeros(n, dtype=np.int64)
     counter = np.zeros(src.size, dtype=np.int64)  # 0 = no spike in flight
     times[start] = 0
     counter[src == start] = delays[src == start]
@@ -299,7 +383,7 @@ def stepped_wave(
         if arrived.size == 0:
             continue
         # choose, per receiving neuron, the delivery with the smallest (path length, source)
-        cand_len = path_um[src[arrived]] + length[arrived]
+        cand_len = path_cm[src[arrived]] + length[arrived]
         order = np.lexsort((src[arrived], cand_len, dst[arrived]))
         arrived, cand_len = arrived[order], cand_len[order]
         first = np.concatenate([[True], dst[arrived][1:] != dst[arrived][:-1]])
@@ -307,14 +391,14 @@ def stepped_wave(
         newly = dst[winners]
         times[newly] = t
         pred[newly] = src[winners]
-        path_um[newly] = win_len
+        path_cm[newly] = win_len
         sending = np.isin(src, newly)
         counter[sending] = delays[sending]
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
             f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
         )
-    return Wave(int(start), int(goal), times, pred, path_um)
+    return Wave(int(start), int(goal), times, pred, path_cm)
 
 
 def spike_raster(wave: Wave, tau: float, t_end: int | None = None) -> FloatArray:
@@ -352,11 +436,108 @@ def path_cost(grid: Grid, weights: FloatArray, path: list[int]) -> float:
     return total
 
 
+@numba.njit(cache=True, nogil=True)
+def _plan_kernel(
+    offsets8: IntArray,
+    edge8: NDArray[np.int32],
+    length8: NDArray[np.int32],
+    dir_length: NDArray[np.int32],
+    regular: bool,
+    weights: FloatArray,
+    start: int,
+    goal: int,
+    times: IntArray,
+    pred: IntArray,
+    path_cm: IntArray,
+    order: IntArray,
+    route: IntArray,
+) -> tuple[int, float, int]:
+    """One whole plan in one call: delays, the wave, the trace-back and the path's cost.
+
+    The same arithmetic as ``delays_from_weights`` + ``event_wave`` + ``Wave.path_to`` +
+    ``path_cost`` (so the same path and the same float cost, bit for bit), without the per-call
+    conversions and allocations between them.  Returns (status, value, route length): status 1
+    = a weight too large to be a delay (value = the largest), 2 = goal not reached, 0 = ok
+    (value = the cost, ``route[:length]`` = the path).
+    """
+    worst = -np.inf
+    for e in range(weights.size):  # one pass to size the buckets and to refuse bad weights
+        x = weights[e]
+        if x > worst:
+            worst = x
+        elif x != x:
+            return 1, x, 0  # NaN
+    worst = np.floor(worst + 0.5)
+    if not worst < MAX_DELAY:
+        return 1, worst, 0
+    maxd = max(int(worst), 1) if weights.size else 1
+    n = times.size
+    delay8 = np.empty(n * 8, dtype=np.int32)
+    for slot in range(n * 8):
+        e = edge8[slot]
+        if e < 0:
+            delay8[slot] = 0
+        else:
+            f = np.floor(weights[e] + 0.5)
+            delay8[slot] = np.int32(f) if f >= 1.0 else np.int32(1)
+    wave_kernel(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times, pred,
+                path_cm, order)
+    if times[goal] == -1:
+        return 2, 0.0, 0
+    m = 0
+    v = goal
+    while True:
+        route[m] = v
+        m += 1
+        if v == start:
+            break
+        v = pred[v]
+    for a in range(m // 2):
+        route[a], route[m - 1 - a] = route[m - 1 - a], route[a]
+    cost = 0.0
+    for a in range(m - 1):
+        u = route[a]
+        step = route[a + 1] - u
+        for k in range(8):
+            if offsets8[k] == step and edge8[u * 8 + k] >= 0:
+                cost += weights[edge8[u * 8 + k]]
+                break
+    return 0, cost, m
+
+
 def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "event") -> Plan:
-    """Plan from start to goal on one cost map's float weights."""
+    """Plan from start to goal on one cost map's float weights.
+
+    The event engine runs as one kernel call (``_plan_kernel``); ``engine="stepped"`` composes
+    the time-stepped oracle with the same trace-back and costing, for tests.
+    """
     if start == goal:
         raise FieldnavError(f"start and goal are the same cell {grid.cell(start)}")
-    delays = delays_from_weights(weights)
-    wave = (event_wave if engine == "event" else stepped_wave)(grid, delays, start, goal)
-    path = wave.path_to(goal)
-    return Plan(wave, path, path_cost(grid, weights, path))
+    if engine != "event":
+        delays = delays_from_weights(weights)
+        wave = stepped_wave(grid, delays, start, goal)
+        path = wave.path_to(goal)
+        return Plan(wave, path, path_cost(grid, weights, path))
+    start, goal = int(start), int(goal)
+    active = grid.active_list
+    n = len(active)
+    if not (0 <= start < n and active[start] and 0 <= goal < n and active[goal]):
+        _check_nodes(grid, start, goal)
+    w = weights if type(weights) is np.ndarray and weights.dtype == np.float64 else \
+        np.asarray(weights, dtype=np.float64)
+    if w.shape != (grid.n_edges,):
+        raise FieldnavError(f"expected {grid.n_edges} edge weights, got an array of shape {w.shape}")
+    times = np.empty(n, dtype=np.int64)
+    pred = np.empty(n, dtype=np.int64)
+    path_cm = np.empty(n, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    dir_length, regular = grid.direction_lengths
+    status, value, m = _plan_kernel(grid.offsets8, grid.edge8, grid.length8, dir_length, regular,
+                                    w, start, goal, times, pred, path_cm, order, order)
+    if status == 1:
+        raise FieldnavError(f"a weight of {value:g} is too large to be a spike delay")
+    if status == 2:
+        raise FieldnavError(
+            f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
+        )
+    return Plan(Wave(start, goal, times, pred, path_cm), order[:m].tolist(), value)
