@@ -1,19 +1,31 @@
-"""Planner benchmark: fieldnav's event engine against scipy's Dijkstra and the stepped oracle.
+"""Planner benchmark: fieldnav's event engine against its baselines, in one run.
 
-Prints one JSON object.  Baselines run in the same process on the same graphs:
-8-connected W x W grids with random integer delays 1..255.  Each timing is the best of a few
-repeats (the machine is shared; the minimum is the least noisy estimate).
+Prints one JSON object.  Every timing is the median of several repeats, baseline and engine
+interleaved in the same process (the machine is shared; medians of interleaved runs are what
+the README reports):
 
-    python benchmarks/planner.py [--quick]
+- full waves on 8-connected W x W grids with random integer delays 1..255 against scipy's
+  Dijkstra (single source, full tree with predecessors), W = 64 / 256 / 1024;
+- one ``plan`` on the real 243-cell grid of the original campaign (``wp_350.pkl``, imported
+  with ``fieldnav.core.legacy``) for random pairs, against a re-implementation of the original
+  lab's planner (its algorithm, not its code: a time-stepped loop over every cell and every
+  delay buffer per step, then a trace-back through the spike table), with the paths checked
+  identical to the composed engine (``event_wave`` + ``Wave.path_to`` + ``path_cost``);
+- the exhaustive naive-versus-learned analysis of a 64 x 64 grid.
+
+    python benchmarks/planner.py [--quick] [--legacy PATH]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,37 +34,46 @@ from scipy.sparse.csgraph import dijkstra
 
 from fieldnav.core.analysis import analyze
 from fieldnav.core.grid import Grid
-from fieldnav.core.planner import event_wave, plan, stepped_wave
+from fieldnav.core.legacy import load_legacy
+from fieldnav.core.planner import delays_from_weights, event_wave, path_cost, plan, stepped_wave
 from fieldnav.core.weights import Weights
 
+LEGACY = (Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+          / "legacy-jackal-melodic" / "wp_350.pkl")
 
-def best_of(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
-    best, result = float("inf"), None
+
+def medians(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
+    """Median wall time of each function, the functions interleaved repeat by repeat."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, result
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def wave_vs_scipy(width: int, repeats: int, rng: np.random.Generator) -> dict[str, Any]:
     g = Grid.create(width, width, 1.0)
-    delays = rng.integers(1, 256, g.n_edges).astype(np.int32)  # the engine's native dtype
+    delays = rng.integers(1, 256, g.n_edges).astype(np.int32)
     graph = csr_matrix((delays.astype(np.float64), (g.edge_src, g.edge_dst)), shape=(g.n, g.n))
     source = int(g.index(width // 2, width // 2))
-    event_wave(g, delays, source)  # compile and build the grid's CSR once, outside the timing
-    t_event, wave = best_of(lambda: event_wave(g, delays, source), repeats)
-    t_scipy, (dist, _pred) = best_of(
-        lambda: dijkstra(graph, directed=True, indices=source, return_predecessors=True), repeats
-    )
+    wave = event_wave(g, delays, source)  # compile and build the grid's layout outside the timing
+    dist, _pred = dijkstra(graph, directed=True, indices=source, return_predecessors=True)
     assert np.array_equal(wave.times, dist.astype(np.int64)), "first-spike times differ"
-    out = {"W": width, "nodes": g.n, "edges": g.n_edges, "event_s": t_event, "scipy_s": t_scipy,
-           "speedup_vs_scipy": t_scipy / t_event, "identical_times": True}
+    t = medians({"event": lambda: event_wave(g, delays, source),
+                 "scipy": lambda: dijkstra(graph, directed=True, indices=source,
+                                           return_predecessors=True)}, repeats)
+    out: dict[str, Any] = {"W": width, "nodes": g.n, "edges": g.n_edges, "repeats": repeats,
+                           "event_s": t["event"], "scipy_s": t["scipy"],
+                           "speedup_vs_scipy": t["scipy"] / t["event"], "identical_times": True}
     if width <= 64:
-        t_oracle, oracle = best_of(lambda: stepped_wave(g, delays, source), 1)
+        t0 = time.perf_counter()
+        oracle = stepped_wave(g, delays, source)
+        t_oracle = time.perf_counter() - t0
         assert np.array_equal(oracle.times, wave.times), "oracle times differ"
         assert np.array_equal(oracle.pred, wave.pred), "oracle predecessors differ"
-        out.update(oracle_s=t_oracle, speedup_vs_oracle=t_oracle / t_event,
+        out.update(oracle_s=t_oracle, speedup_vs_oracle=t_oracle / t["event"],
                    identical_to_oracle=True)
     return out
 
@@ -62,50 +83,129 @@ def exhaustive_analysis(width: int, repeats: int, rng: np.random.Generator) -> d
     w = Weights.uniform(g, ("current",))
     w.values[0] = 1.0 + rng.random(g.n_edges) * 9.0
     analyze(Weights.uniform(Grid.create(8, 8, 1.0), ("current",)))  # compile
-
-    def run() -> dict[str, Any]:
-        result = analyze(w)["current"]
-        return result.summary()
-
-    t, summary = best_of(run, repeats)
-    return {"W": width, "pairs": summary["pairs"], "waves": 2 * int(g.active.sum()),
-            "seconds_incl_percentiles_and_ks": t}
-
-
-def site_plan(repeats: int) -> dict[str, Any]:
-    g = Grid.create(7, 7, 4.7)
-    w = 1.0 + np.random.default_rng(0).random(g.n_edges) * 20
-    pairs = [(g.index(0, 0), g.index(6, 6)), (g.index(0, 6), g.index(6, 0)),
-             (g.index(3, 0), g.index(3, 6))]
-    plan(g, w, *pairs[0])
-    n = 2000
+    summary: dict[str, Any] = {}
 
     def run() -> None:
-        for _ in range(n // len(pairs)):
-            for s, t in pairs:
-                plan(g, w, s, t)
+        summary.update(analyze(w)["current"].summary())
 
-    t, _ = best_of(run, repeats)
-    return {"grid": "7x7", "us_per_plan": 1e6 * t / (n // len(pairs) * len(pairs))}
+    t = medians({"analysis": run}, repeats)["analysis"]
+    return {"W": width, "pairs": summary["pairs"], "waves": 2 * int(g.active.sum()),
+            "repeats": repeats, "seconds_incl_percentiles_and_ks": t}
+
+
+def original_lab_plan(g: Grid, weights: np.ndarray, start: int, goal: int) -> list[int]:
+    """The original lab's planner, re-implemented from its description (``placecell.py``,
+    ``spikeWave`` / ``getPath`` of bainro/jackal_melodic): every step visits every cell and
+    every delay buffer in Python, the spikes go into a table, and the path is traced back from
+    the goal through the spike table (earliest-spiking neighbour, nearest first)."""
+    n = g.n
+    nbrs: list[dict[int, int]] = [{} for _ in range(n)]
+    for e in range(g.n_edges):
+        nbrs[int(g.edge_src[e])][int(g.edge_dst[e])] = int(np.floor(weights[e] + 0.5)) or 1
+    active = [bool(a) for a in g.active]
+    v = [0] * n
+    refractory = [0] * n
+    buffers: list[dict[int, int]] = [dict.fromkeys(nbrs[i], 0) for i in range(n)]
+    v[start] = 1
+    spikes: list[tuple[int, int]] = []
+    fired_at = [-1] * n
+    t = 0
+    found = False
+    while not found and t < 100_000:
+        t += 1
+        fired = [i for i in range(n) if active[i] and v[i] >= 1]
+        for i in fired:
+            spikes.append((t, i))
+            fired_at[i] = t
+            refractory[i] = -(10**9)
+            for j in buffers[i]:
+                buffers[i][j] = nbrs[i][j]
+            found = found or i == goal
+        if found:
+            break
+        current = [refractory[i] for i in range(n)]
+        for i in range(n):
+            for j, left in buffers[i].items():
+                if left == 1:
+                    current[j] += 1
+                buffers[i][j] = max(0, left - 1)
+        v = current
+    into: list[list[int]] = [[] for _ in range(n)]
+    for i in range(n):
+        for j in nbrs[i]:
+            into[j].append(i)
+    xy = g.xy.tolist()
+    path = [goal]
+    while path[-1] != start:
+        here = path[-1]
+        cand = [j for j in into[here] if 0 <= fired_at[j] < fired_at[here]]
+        first = min(fired_at[j] for j in cand)
+        best = [j for j in cand if fired_at[j] == first]
+        hx, hy = xy[here]
+        path.append(min(best, key=lambda j: ((xy[j][0] - hx) ** 2 + (xy[j][1] - hy) ** 2, j)))
+    return path[::-1]
+
+
+def legacy_plan(path: Path, repeats: int, rng: np.random.Generator) -> dict[str, Any]:
+    ckpt = load_legacy(path)
+    g = ckpt.grid
+    cur = np.ascontiguousarray(ckpt.weights.of("current"))
+    obs = np.ascontiguousarray(ckpt.weights.of("obstacle"))
+    active = np.nonzero(g.active)[0]
+    pairs = [(int(a), int(b)) for a, b in rng.choice(active, (4000, 2)) if a != b]
+    for k, (s, t) in enumerate(pairs):  # bit-identical to the composed engine
+        w = cur if k % 2 else obs
+        p = plan(g, w, s, t)
+        wave = event_wave(g, delays_from_weights(w), s, t)
+        assert p.path == wave.path_to(t) and p.cost == path_cost(g, w, p.path), (s, t)
+        assert np.array_equal(p.wave.times, wave.times) and np.array_equal(p.wave.pred, wave.pred)
+
+    def same_map() -> None:  # the analysis and the CLI: many plans on one map
+        for s, t in pairs:
+            plan(g, cur, s, t)
+
+    def alternating() -> None:  # maps changing between plans (a campaign): no reuse at all
+        for k, (s, t) in enumerate(pairs):
+            plan(g, cur if k % 2 else obs, s, t)
+
+    lab_pairs = pairs[:8]
+
+    def lab() -> None:
+        for s, t in lab_pairs:
+            original_lab_plan(g, cur, s, t)
+
+    t = medians({"same_map": same_map, "alternating": alternating}, repeats)
+    t_lab = medians({"lab": lab}, max(1, repeats // 2))["lab"] / len(lab_pairs)
+    us, us_alt = 1e6 * t["same_map"] / len(pairs), 1e6 * t["alternating"] / len(pairs)
+    return {"grid": f"{g.rows}x{g.cols}, {int(g.active.sum())} active cells, {g.n_edges} edges",
+            "pairs": len(pairs), "repeats": repeats, "us_per_plan": us,
+            "us_per_plan_maps_alternating": us_alt, "original_lab_us_per_plan": 1e6 * t_lab,
+            "speedup_vs_original_lab": 1e6 * t_lab / us, "identical_paths": True}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="W = 64 and 256 only, one repeat")
+    ap.add_argument("--quick", action="store_true", help="W = 64 and 256 only, fewer repeats")
+    ap.add_argument("--legacy", type=Path, default=LEGACY, help="the wp_350.pkl checkpoint")
     args = ap.parse_args()
     rng = np.random.default_rng(2024)
-    repeats = 1 if args.quick else 3
+    repeats = 3 if args.quick else 7
     widths = (64, 256) if args.quick else (64, 256, 1024)
-    waves = [wave_vs_scipy(w, repeats, rng) for w in widths]
-    result = {
+    result: dict[str, Any] = {
         "benchmark": "planner",
-        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
-        "single_source_full_wave": waves,
-        "exhaustive_analysis": exhaustive_analysis(64, 1 if args.quick else 2, rng),
-        "site_plan": site_plan(repeats),
-        "targets": {"speedup_vs_scipy_at_256_and_1024": 3.0, "exhaustive_64x64_s": 5.0,
-                    "us_per_plan_7x7": 50.0},
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "load_average_1min_at_start": os.getloadavg()[0]},
+        "single_source_full_wave": [wave_vs_scipy(w, repeats if w < 1024 else 5, rng)
+                                    for w in widths],
+        "exhaustive_analysis": exhaustive_analysis(64, 3 if args.quick else 5, rng),
     }
+    if args.legacy.exists():
+        result["legacy_plan"] = legacy_plan(args.legacy, repeats, rng)
+    else:
+        result["legacy_plan"] = f"skipped: {args.legacy} not found"
+    result["targets"] = {"speedup_vs_scipy_at_256_and_1024": 5.0, "exhaustive_64x64_s": 2.0,
+                         "us_per_plan_legacy": 10.0}
+    result["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     print(json.dumps(result, indent=2))
 
 

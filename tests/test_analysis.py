@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from fieldnav.core.analysis import analyze, ks_2samp_pvalue
+from fieldnav.core.analysis import analyze, ks_2samp_pvalue, quartiles_of_sorted, sorted_lengths
 from fieldnav.core.grid import Grid
 from fieldnav.core.planner import plan
 from fieldnav.core.weights import Weights
@@ -71,3 +71,17 @@ def test_small_samples_use_scipy_exactly() -> None:
     a = np.array([1.0, 2.0, 3.0, 4.0])
     b = np.array([2.5, 3.5, 9.0])
     assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0, 1e6, allow_nan=False), min_size=1, max_size=60))
+def test_quartiles_of_a_sorted_sample_are_numpys_bit_for_bit(values) -> None:  # type: ignore[no-untyped-def]
+    x = np.sort(np.array(values))
+    assert quartiles_of_sorted(x) == [float(v) for v in np.percentile(x, [25, 50, 75])]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=200))
+def test_lengths_sorted_by_counting_equal_a_sort(values) -> None:  # type: ignore[no-untyped-def]
+    x = np.array(values, dtype=np.int64)
+    np.testing.assert_array_equal(sorted_lengths(x), np.sort(x).astype(np.float64))

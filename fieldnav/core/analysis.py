@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numba
 import numpy as np
@@ -17,7 +18,14 @@ from numpy.typing import NDArray
 from scipy.stats import ks_2samp, kstwo
 
 from fieldnav.core.grid import Grid
-from fieldnav.core.planner import delays_from_weights, kernel_delays, scatter8, wave_kernel
+from fieldnav.core.planner import (
+    delays_from_weights,
+    kernel_delays,
+    record_bits,
+    scatter8,
+    wave_buffers,
+    wave_into,
+)
 from fieldnav.core.weights import Weights
 
 FloatArray = NDArray[np.float64]
@@ -27,7 +35,7 @@ IntArray = NDArray[np.int64]
 @numba.njit(cache=True, nogil=True)
 def _costs_from(
     offsets8: IntArray,
-    delay8: NDArray[np.int32],
+    delay8: NDArray[Any],
     length8: NDArray[np.int32],
     dir_length: NDArray[np.int32],
     regular: bool,
@@ -36,20 +44,24 @@ def _costs_from(
     start: int,
     cost: FloatArray,
     hops: IntArray,
+    work: IntArray,
+    rec: NDArray[Any],
+    buffers: tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32], NDArray[np.int32],
+                   NDArray[np.int32]],
 ) -> None:
-    """Full wave from ``start``; then each node's path cost (left-to-right sum) and hop count."""
-    n = cost.size
-    times = np.empty(n, dtype=np.int64)
-    pred = np.empty(n, dtype=np.int64)
-    path_cm = np.empty(n, dtype=np.int64)
-    order = np.empty(n, dtype=np.int64)
-    fired = wave_kernel(offsets8, delay8, length8, dir_length, regular, maxd, start, -1, times,
-                        pred, path_cm, order)
+    """Full wave from ``start``; then each node's path cost (left-to-right sum) and hop count.
+
+    ``work`` (4 x n) and ``rec``/``buffers`` are the wave's scratch, reused from start to start.
+    """
+    times, pred, path_cm, order = work[0], work[1], work[2], work[3]
+    data, nextc, fill, recycled, head = buffers
+    fired = wave_into(offsets8, delay8, length8, dir_length, regular, maxd, start, -1, times,
+                      pred, path_cm, order, rec, data, nextc, fill, recycled, head)
     cost[:] = np.nan
     hops[:] = -1
     cost[start] = 0.0
     hops[start] = 0
-    for q in range(1, fired):  # settle order: a predecessor always comes first
+    for q in range(1, fired):  # firing order: a predecessor always comes first
         v = order[q]
         u = pred[v]
         for k in range(8):
@@ -65,9 +77,9 @@ def _exhaustive(
     length8: NDArray[np.int32],
     dir_length: NDArray[np.int32],
     regular: bool,
-    learned_delay8: NDArray[np.int32],
+    learned_delay8: NDArray[Any],
     learned_maxd: int,
-    naive_delay8: NDArray[np.int32],
+    naive_delay8: NDArray[Any],
     cost8: FloatArray,
     starts: IntArray,
     offsets: IntArray,
@@ -76,27 +88,36 @@ def _exhaustive(
     naive_cost: FloatArray,
     learned_len: IntArray,
     naive_len: IntArray,
+    rec: NDArray[Any],
 ) -> None:
     """Per start (in parallel): learned and naive full waves, written out for its goals.
 
     The goals of start s are ``goals[offsets[s]:offsets[s + 1]]``; unreached pairs get length 0.
+    The starts are split into one contiguous share per thread, so that each thread allocates
+    its scratch once (``rec`` is one ``4 n`` record array per thread, in rows).
     """
     n = length8.size // 8
-    for s in numba.prange(starts.size):
+    shares = rec.shape[0]
+    for t in numba.prange(shares):
+        lo = starts.size * t // shares
+        hi = starts.size * (t + 1) // shares
         lc = np.empty(n, dtype=np.float64)
         lh = np.empty(n, dtype=np.int64)
         nc = np.empty(n, dtype=np.float64)
         nh = np.empty(n, dtype=np.int64)
-        _costs_from(offsets8, learned_delay8, length8, dir_length, regular, learned_maxd, cost8,
-                    starts[s], lc, lh)
-        _costs_from(offsets8, naive_delay8, length8, dir_length, regular, 1, cost8, starts[s],
-                    nc, nh)
-        for k in range(offsets[s], offsets[s + 1]):
-            g = goals[k]
-            learned_cost[k] = lc[g]
-            naive_cost[k] = nc[g]
-            learned_len[k] = lh[g] + 1
-            naive_len[k] = nh[g] + 1
+        work = np.empty((4, n), dtype=np.int64)
+        buffers = wave_buffers(length8.size, learned_maxd)
+        for s in range(lo, hi):
+            _costs_from(offsets8, learned_delay8, length8, dir_length, regular, learned_maxd,
+                        cost8, starts[s], lc, lh, work, rec[t], buffers)
+            _costs_from(offsets8, naive_delay8, length8, dir_length, regular, 1, cost8,
+                        starts[s], nc, nh, work, rec[t], buffers)
+            for k in range(offsets[s], offsets[s + 1]):
+                g = goals[k]
+                learned_cost[k] = lc[g]
+                naive_cost[k] = nc[g]
+                learned_len[k] = lh[g] + 1
+                naive_len[k] = nh[g] + 1
 
 
 @numba.njit(cache=True)
@@ -117,25 +138,63 @@ def _ks_statistic(a: FloatArray, b: FloatArray) -> float:
     return min(d, 1.0)
 
 
-def ks_2samp_pvalue(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray) -> float:
+def ks_2samp_pvalue(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray,
+                    presorted: bool = False) -> float:
     """``scipy.stats.ks_2samp(a, b).pvalue`` (two-sided, method 'auto'), fast for large samples.
 
     scipy uses the exact distribution up to 10,000 samples and Smirnov's asymptotic formula
     beyond; for the large case this computes the same statistic with one merge of the sorted
     samples instead of two searchsorted passes over their concatenation, and the same formula.
+    ``presorted`` skips the check that both samples are already in ascending order.
     """
     if max(a.size, b.size) <= 10000:
         return float(ks_2samp(a, b).pvalue)
     a_sorted = np.asarray(a, dtype=np.float64)
     b_sorted = np.asarray(b, dtype=np.float64)
-    if np.any(a_sorted[1:] < a_sorted[:-1]):
+    if not presorted and np.any(a_sorted[1:] < a_sorted[:-1]):
         a_sorted = np.sort(a_sorted)
-    if np.any(b_sorted[1:] < b_sorted[:-1]):
+    if not presorted and np.any(b_sorted[1:] < b_sorted[:-1]):
         b_sorted = np.sort(b_sorted)
     d = _ks_statistic(a_sorted, b_sorted)
     m, n = sorted([float(a.size), float(b.size)], reverse=True)
     en = m * n / (m + n)
     return float(np.clip(kstwo.sf(d, np.round(en)), 0, 1))
+
+
+def sorted_lengths(x: IntArray) -> FloatArray:
+    """Path lengths (small whole numbers) sorted by counting, as float64: O(n), not a sort."""
+    if x.size == 0:
+        return np.zeros(0)
+    counts = np.bincount(x)
+    return np.repeat(np.arange(counts.size, dtype=np.float64), counts)
+
+
+_QUARTILES = np.array([25.0, 50.0, 75.0]) / 100
+
+
+def quartiles_of_sorted(x: FloatArray) -> list[float]:
+    """``np.percentile(x, [25, 50, 75])`` for an already sorted sample, bit for bit.
+
+    numpy's linear method step by step (virtual index, neighbours, its two-sided lerp) on the
+    few elements it needs, instead of a copy and a partition of millions of costs.
+    """
+    n = x.size
+    q = _QUARTILES
+    virtual = (n - 1) * q
+    prev = np.floor(virtual)
+    nxt = prev + 1
+    above = virtual >= n - 1
+    prev[above] = -1
+    nxt[above] = -1
+    prev[virtual < 0] = 0
+    nxt[virtual < 0] = 0
+    pi, ni = prev.astype(np.intp), nxt.astype(np.intp)
+    gamma = virtual - pi
+    a, b = x[pi], x[ni]
+    diff = b - a
+    out = a + diff * gamma
+    out = np.where(gamma >= 0.5, b - diff * (1 - gamma), out)
+    return [float(v) for v in out]
 
 
 def pair_goals(grid: Grid, min_separation: int) -> tuple[IntArray, IntArray, IntArray]:
@@ -164,28 +223,29 @@ class MapAnalysis:
     pair_goal: IntArray
 
     @cached_property
-    def _sorted(self) -> dict[str, NDArray[np.float64]]:
-        """Each sample sorted once: the quartiles and the KS test both read these."""
+    def sorted_samples(self) -> dict[str, NDArray[np.float64]]:
+        """Each sample sorted once (lengths by counting): the quartiles and the KS test read
+        these."""
         return {
             "learned_cost": np.sort(self.learned_cost),
             "naive_cost": np.sort(self.naive_cost),
-            "learned_length": np.sort(self.learned_length).astype(np.float64),
-            "naive_length": np.sort(self.naive_length).astype(np.float64),
+            "learned_length": sorted_lengths(self.learned_length),
+            "naive_length": sorted_lengths(self.naive_length),
         }
 
     def quartiles(self, planner: str, measure: str) -> list[float]:
         """25th/50th/75th percentiles (numpy's default linear interpolation)."""
-        x = self._sorted[f"{planner}_{measure}"]
+        x = self.sorted_samples[f"{planner}_{measure}"]
         if x.size == 0:
             return [float("nan")] * 3
-        return [float(v) for v in np.percentile(x, [25, 50, 75])]
+        return quartiles_of_sorted(x)
 
     def ks_p(self, measure: str) -> float:
         """Two-sided two-sample KS p-value, learned against naive."""
-        a, b = self._sorted[f"learned_{measure}"], self._sorted[f"naive_{measure}"]
+        a, b = self.sorted_samples[f"learned_{measure}"], self.sorted_samples[f"naive_{measure}"]
         if a.size == 0:
             return float("nan")
-        return ks_2samp_pvalue(a, b)
+        return ks_2samp_pvalue(a, b, presorted=True)
 
     def summary(self) -> dict[str, object]:
         return {
@@ -212,8 +272,12 @@ def analyze_map(weights: Weights, name: str, min_separation: int = 4) -> MapAnal
     learned8, learned_maxd = kernel_delays(grid, delays_from_weights(learned_w))
     naive8, _ = kernel_delays(grid, np.ones(grid.n_edges, dtype=np.int32))
     dir_length, regular = grid.direction_lengths
+    bits = record_bits(grid.length8, dir_length, regular, learned_maxd, grid.n)
+    shares = max(1, min(numba.get_num_threads(), starts.size))
+    rec = np.empty((shares, 4 * grid.n), dtype=np.int32 if bits == 32 else np.int64)
     _exhaustive(grid.offsets8, grid.length8, dir_length, regular, learned8, learned_maxd, naive8,
-                scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl)
+                scatter8(grid.slot8, learned_w, grid.n), starts, offsets, goals, lc, nc, ll, nl,
+                rec)
     pair_start = np.repeat(starts, np.diff(offsets))
     reached = (ll > 0) & (nl > 0)
     if not reached.all():

@@ -15,6 +15,8 @@ Other numba code (the exhaustive analysis) runs waves through the public kernel 
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -43,9 +45,13 @@ def delays_from_weights(weights: FloatArray) -> NDArray[np.int32]:
     return np.maximum(d, 1.0).astype(np.int32)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class Wave:
-    """One wave: spike times (-1 = did not fire), causal predecessors, and the goal it reached."""
+    """One wave: spike times (-1 = did not fire), causal predecessors, and the goal it reached.
+
+    A plain slotted dataclass (treat it as read-only): building a frozen one costs more than
+    the whole wave on a site's grid.
+    """
 
     start: int
     goal: int  # -1 for a full wave (analysis)
@@ -129,7 +135,7 @@ def wave_kernel(
     offsets8: IntArray,
     delay8: NDArray[Any],
     length8: NDArray[np.int32],
-    dir_length: NDArray[np.int32],
+    dir_length: NDArray[np.integer[Any]],
     regular: bool,
     maxd: int,
     start: int,
@@ -157,27 +163,49 @@ def wave_kernel(
     the wave stops at the end of the step in which the goal fires.
     """
     n = times.size
+    if record_bits(length8, dir_length, regular, maxd, n) == 32:
+        rec32 = np.empty(4 * n, dtype=np.int32)
+        return wave_into(offsets8, delay8, length8, dir_length, regular, maxd, start, goal,
+                         times, pred, path_cm, order, rec32, *wave_buffers(delay8.size, maxd))
+    rec64 = np.empty(4 * n, dtype=np.int64)
+    return wave_into(offsets8, delay8, length8, dir_length, regular, maxd, start, goal,
+                     times, pred, path_cm, order, rec64, *wave_buffers(delay8.size, maxd))
+
+
+@numba.njit(cache=True, nogil=True)
+def record_bits(length8: NDArray[np.int32], dir_length: NDArray[Any], regular: bool, maxd: int,
+                n: int) -> int:
+    """32 when every spike time and path length of a wave fits in an int32 record, else 64."""
     longest = 1
     for k in range(8):
         longest = max(longest, dir_length[k])
     if not regular:
         for x in range(length8.size):
             longest = max(longest, length8[x])
-    if n * max(longest, maxd) < 2**31 - 1:  # every time and path length fits in 32 bits
-        rec32 = np.full(4 * n, 2**31 - 1, dtype=np.int32)
-        return _wave(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times,
-                     pred, path_cm, order, rec32)
-    rec64 = np.full(4 * n, np.iinfo(np.int64).max, dtype=np.int64)
-    return _wave(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times,
-                 pred, path_cm, order, rec64)
+    return 32 if n * max(longest, maxd) < 2**31 - 1 else 64
 
 
 @numba.njit(cache=True, nogil=True)
-def _wave(
+def wave_buffers(n_slots: int, maxd: int) -> tuple[NDArray[np.int32], NDArray[np.int32],
+                                                   NDArray[np.int32], NDArray[np.int32],
+                                                   NDArray[np.int32]]:
+    """The spike buckets of ``wave_into`` (kernel API): allocate once, reuse for many waves of
+    the same grid with delays up to ``maxd`` — a fresh 100 kB buffer per wave costs page faults.
+    """
+    nb = 1
+    while nb <= maxd:
+        nb *= 2
+    nchunks = n_slots // SPIKES_PER_CHUNK + 2 * nb + 16
+    return (np.empty(nchunks * SPIKES_PER_CHUNK, dtype=np.int32), np.empty(nchunks, np.int32),
+            np.empty(nchunks, np.int32), np.empty(nchunks, np.int32), np.empty(nb, np.int32))
+
+
+@numba.njit(cache=True, nogil=True)
+def wave_into(
     offsets8: IntArray,
     delay8: NDArray[Any],
     length8: NDArray[np.int32],
-    dir_length: NDArray[np.int32],
+    dir_length: NDArray[np.integer[Any]],
     regular: bool,
     maxd: int,
     start: int,
@@ -187,27 +215,32 @@ def _wave(
     path_cm: IntArray,
     order: IntArray,
     rec: NDArray[Any],
+    data: NDArray[np.int32],
+    nextc: NDArray[np.int32],
+    fill: NDArray[np.int32],
+    recycled: NDArray[np.int32],
+    head: NDArray[np.int32],
 ) -> int:
-    """``wave_kernel`` on one record per neuron, ``rec[4v:4v+3]`` = (arrival of the kept spike,
-    its source, its path length), in one cache line; a neuron that fired holds ``-1 - t``.
+    """``wave_kernel`` in caller-owned buffers (kernel API): ``rec`` holds 4 numbers per neuron,
+    int32 if ``record_bits`` says 32 else int64; the rest comes from ``wave_buffers``.
 
-    A record of 32-bit numbers when they cannot overflow: the wave is bound by memory traffic
-    on large grids, and this is a quarter of four separate int64 arrays' traffic.
+    One record per neuron, ``rec[4v:4v+3]`` = (arrival of the kept spike, its source, its path
+    length), in one cache line; a neuron that fired holds ``-1 - t``.  32-bit records when
+    they cannot overflow: on large grids the wave is bound by memory traffic, and this is a
+    quarter of four separate int64 arrays' traffic.
     """
     n = times.size
+    big = 2**31 - 1 if rec.itemsize == 4 else np.iinfo(np.int64).max
+    for v in range(n):
+        rec[4 * v] = big
     nb = 1
     while nb <= maxd:  # a power of two, so the bucket of step t is t & mask
         nb *= 2
     mask = nb - 1
     ch = SPIKES_PER_CHUNK
-    nchunks = delay8.size // ch + 2 * nb + 16
-    data = np.empty(nchunks * ch, dtype=np.int32)  # neurons filed under an arrival step
-    nextc = np.empty(nchunks, dtype=np.int32)
-    fill = np.zeros(nchunks, dtype=np.int32)
-    recycled = np.empty(nchunks, dtype=np.int32)
+    head[:nb] = -1  # newest chunk of each bucket
     n_recycled = 0
     fresh = 0
-    head = np.full(nb, -1, dtype=np.int32)  # newest chunk of each bucket
     pending = 0
     rec[4 * start] = -1
     rec[4 * start + 1] = -1
@@ -411,9 +444,12 @@ def spike_raster(wave: Wave, tau: float, t_end: int | None = None) -> FloatArray
 
 
 # ------------------------------------------------------------------------------- planning
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Plan:
-    """A planned route: its path, the wave that produced it and its cost under the plan's map."""
+    """A planned route: its path, the wave that produced it and its cost under the plan's map.
+
+    Slotted and not frozen for the same reason as ``Wave``; treat it as read-only.
+    """
 
     wave: Wave
     path: list[int]
@@ -438,52 +474,62 @@ def path_cost(grid: Grid, weights: FloatArray, path: list[int]) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def _plan_kernel(
-    offsets8: IntArray,
+    geom: IntArray,
     edge8: NDArray[np.int32],
     length8: NDArray[np.int32],
-    dir_length: NDArray[np.int32],
-    regular: bool,
     weights: FloatArray,
+    cached_weights: FloatArray,
+    cached_delay8: NDArray[np.int32],
+    meta: IntArray,
     start: int,
     goal: int,
-    times: IntArray,
-    pred: IntArray,
-    path_cm: IntArray,
-    order: IntArray,
-    route: IntArray,
-) -> tuple[int, float, int]:
+) -> tuple[int, float, int, IntArray]:
     """One whole plan in one call: delays, the wave, the trace-back and the path's cost.
 
     The same arithmetic as ``delays_from_weights`` + ``event_wave`` + ``Wave.path_to`` +
     ``path_cost`` (so the same path and the same float cost, bit for bit), without the per-call
-    conversions and allocations between them.  Returns (status, value, route length): status 1
-    = a weight too large to be a delay (value = the largest), 2 = goal not reached, 0 = ok
-    (value = the cost, ``route[:length]`` = the path).
+    conversions and allocations between them.  ``geom`` = the grid's eight offsets, eight
+    direction lengths and its regular flag.  The delays of the last weights planned on are kept
+    (``cached_*``, ``meta`` = [valid, largest delay]) and reused only when the weights are the
+    same bits, which is checked every call.  Returns (status, value, route length, block):
+    status 1 = a weight too large to be a delay (value = the largest), 2 = goal not reached,
+    0 = ok (value = the cost); ``block`` rows are times, pred, path_cm and the route.
     """
-    worst = -np.inf
-    for e in range(weights.size):  # one pass to size the buckets and to refuse bad weights
-        x = weights[e]
-        if x > worst:
-            worst = x
-        elif x != x:
-            return 1, x, 0  # NaN
-    worst = np.floor(worst + 0.5)
-    if not worst < MAX_DELAY:
-        return 1, worst, 0
-    maxd = max(int(worst), 1) if weights.size else 1
-    n = times.size
-    delay8 = np.empty(n * 8, dtype=np.int32)
-    for slot in range(n * 8):
-        e = edge8[slot]
-        if e < 0:
-            delay8[slot] = 0
-        else:
+    n = edge8.size // 8
+    offsets8 = geom[:8]
+    dir_length = geom[8:16]
+    regular = geom[16] != 0
+    block = np.empty((4, n), dtype=np.int64)
+    wb = weights.view(np.int64)
+    same = meta[0] == 1 and wb.size == cached_weights.size
+    if same:
+        cb = cached_weights.view(np.int64)
+        diff = 0
+        for e in range(wb.size):  # no early exit: this loop vectorizes
+            diff |= wb[e] ^ cb[e]
+        same = diff == 0
+    if not same:
+        meta[0] = 0
+        worst = -np.inf
+        for slot in range(n * 8):
+            e = edge8[slot]
+            if e < 0:
+                cached_delay8[slot] = 0
+                continue
             f = np.floor(weights[e] + 0.5)
-            delay8[slot] = np.int32(f) if f >= 1.0 else np.int32(1)
-    wave_kernel(offsets8, delay8, length8, dir_length, regular, maxd, start, goal, times, pred,
-                path_cm, order)
+            if not f < MAX_DELAY:  # too large, or NaN
+                return 1, f, 0, block
+            if f > worst:
+                worst = f
+            cached_delay8[slot] = np.int32(f) if f >= 1.0 else np.int32(1)
+        cached_weights[:] = weights
+        meta[1] = max(int(worst), 1) if weights.size else 1
+        meta[0] = 1
+    times, pred, path_cm, route = block[0], block[1], block[2], block[3]
+    wave_kernel(offsets8, cached_delay8, length8, dir_length, regular, meta[1], start, goal,
+                times, pred, path_cm, route)
     if times[goal] == -1:
-        return 2, 0.0, 0
+        return 2, 0.0, 0, block
     m = 0
     v = goal
     while True:
@@ -502,7 +548,25 @@ def _plan_kernel(
             if offsets8[k] == step and edge8[u * 8 + k] >= 0:
                 cost += weights[edge8[u * 8 + k]]
                 break
-    return 0, cost, m
+    return 0, cost, m, block
+
+
+class _PlanCache:
+    """Per grid: the kernel's geometry array and the delays of the last weights planned on."""
+
+    __slots__ = ("active", "delay8", "geom", "lock", "meta", "weights")
+
+    def __init__(self, grid: Grid) -> None:
+        dir_length, regular = grid.direction_lengths
+        self.geom = np.concatenate([grid.offsets8, dir_length.astype(np.int64), [int(regular)]])
+        self.active = grid.active_list
+        self.weights = np.empty(grid.n_edges)
+        self.delay8 = np.empty(grid.n * 8, dtype=np.int32)
+        self.meta = np.zeros(2, dtype=np.int64)
+        self.lock = threading.Lock()  # the kernel releases the GIL; the cache is shared
+
+
+_plan_caches: weakref.WeakKeyDictionary[Grid, _PlanCache] = weakref.WeakKeyDictionary()
 
 
 def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "event") -> Plan:
@@ -518,8 +582,11 @@ def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "
         wave = stepped_wave(grid, delays, start, goal)
         path = wave.path_to(goal)
         return Plan(wave, path, path_cost(grid, weights, path))
+    cache = _plan_caches.get(grid)
+    if cache is None:
+        cache = _plan_caches.setdefault(grid, _PlanCache(grid))
     start, goal = int(start), int(goal)
-    active = grid.active_list
+    active = cache.active
     n = len(active)
     if not (0 <= start < n and active[start] and 0 <= goal < n and active[goal]):
         _check_nodes(grid, start, goal)
@@ -527,17 +594,15 @@ def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "
         np.asarray(weights, dtype=np.float64)
     if w.shape != (grid.n_edges,):
         raise FieldnavError(f"expected {grid.n_edges} edge weights, got an array of shape {w.shape}")
-    times = np.empty(n, dtype=np.int64)
-    pred = np.empty(n, dtype=np.int64)
-    path_cm = np.empty(n, dtype=np.int64)
-    order = np.empty(n, dtype=np.int64)
-    dir_length, regular = grid.direction_lengths
-    status, value, m = _plan_kernel(grid.offsets8, grid.edge8, grid.length8, dir_length, regular,
-                                    w, start, goal, times, pred, path_cm, order, order)
+    if not w.flags.c_contiguous:
+        w = np.ascontiguousarray(w)
+    with cache.lock:
+        status, value, m, block = _plan_kernel(cache.geom, grid.edge8, grid.length8, w,
+                                               cache.weights, cache.delay8, cache.meta, start, goal)
     if status == 1:
         raise FieldnavError(f"a weight of {value:g} is too large to be a spike delay")
     if status == 2:
         raise FieldnavError(
             f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
         )
-    return Plan(Wave(start, goal, times, pred, path_cm), order[:m].tolist(), value)
+    return Plan(Wave(start, goal, block[0], block[1], block[2]), block[3, :m].tolist(), value)
