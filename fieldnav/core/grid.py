@@ -181,13 +181,6 @@ class Grid:
         return self.slot8.astype(np.int32)
 
     @cached_property
-    def missing8(self) -> NDArray[np.int32]:
-        """The slots of the eight-per-node layout that hold no edge."""
-        has = np.zeros(self.n * 8, dtype=np.bool_)
-        has[self.slot8] = True
-        return np.nonzero(~has)[0].astype(np.int32)
-
-    @cached_property
     def direction_lengths(self) -> tuple[NDArray[np.int32], bool]:
         """(length per direction, True if every edge of a direction has that length): on a
         regular grid the kernel reads eight numbers instead of a length per edge."""

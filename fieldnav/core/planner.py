@@ -98,32 +98,18 @@ def scatter8(slot8: IntArray, values: NDArray[Any], n: int) -> NDArray[Any]:
     return out
 
 
-@numba.njit(cache=True, parallel=True)
-def _scatter_delays(slot8: NDArray[np.int32], missing8: NDArray[np.int32],
-                    delays: NDArray[Any], out: NDArray[Any]) -> None:
-    """Edge delays -> the eight-per-node layout (0 in the slots without an edge), on every core."""
-    for i in numba.prange(missing8.size):
-        out[missing8[i]] = 0
-    for e in numba.prange(slot8.size):
-        out[slot8[e]] = delays[e]
-
-
 @numba.njit(cache=True, nogil=True)
-def _scatter_into(slot8: IntArray, delays: NDArray[Any], out: NDArray[Any]) -> None:
-    """``_scatter_delays`` on one core, for grids too small to pay for threads."""
+def _scatter_checked(slot8: NDArray[np.int32], delays: NDArray[Any], out: NDArray[Any]) -> tuple[int, int]:
+    """Edge delays -> the eight-per-node layout (0 where no edge), and their (min, max), in one
+    pass.  Values that do not fit ``out`` are wrapped; the caller checks ``max`` and redoes."""
     out[:] = 0
-    for e in range(slot8.size):
-        out[slot8[e]] = delays[e]
-
-
-@numba.njit(cache=True, parallel=True)
-def _min_max_parallel(x: NDArray[Any]) -> tuple[int, int]:
-    """Smallest and largest delay in one pass on every core (numpy's min and max are two)."""
     lo: Any = np.iinfo(np.int64).max
     hi: Any = np.iinfo(np.int64).min
-    for i in numba.prange(x.size):
-        lo = min(lo, np.int64(x[i]))
-        hi = max(hi, np.int64(x[i]))
+    for e in range(slot8.size):
+        x = np.int64(delays[e])
+        lo = min(lo, x)
+        hi = max(hi, x)
+        out[slot8[e]] = x
     return int(lo), int(hi)
 
 
@@ -329,7 +315,8 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
 
     One byte per slot when every delay is below 256 (the usual case: weights are costs of a few
     units): on a large grid the wave reads each neuron's eight delays once, from memory, and a
-    quarter of the bytes is a measurable part of its time.
+    quarter of the bytes is a measurable part of its time.  One thread: measured on the shared
+    2-core machine, a parallel scatter was 3-16x slower whenever the other core was busy.
     """
     d = np.asarray(delays)
     if d.shape != (grid.n_edges,):
@@ -337,20 +324,13 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
     if d.dtype.kind not in "iu":
         d = d.astype(np.int64)
     d = np.ascontiguousarray(d)
-    big = d.size > 200_000  # threads pay off only on large grids
-    if not d.size:
-        lo, hi = 1, 1
-    elif big:
-        lo, hi = _min_max_parallel(d)
-    else:
-        lo, hi = int(d.min()), int(d.max())
+    delay8 = np.empty(grid.n * 8, dtype=np.uint8)
+    lo, hi = _scatter_checked(grid.slot8_32, d, delay8) if d.size else (1, 1)
     if lo < 1 or hi >= MAX_DELAY:
         raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
-    delay8 = np.empty(grid.n * 8, dtype=np.uint8 if hi < 256 else np.int32)
-    if big:
-        _scatter_delays(grid.slot8_32, grid.missing8, d, delay8)
-    else:
-        _scatter_into(grid.slot8, d, delay8)
+    if hi >= 256:
+        delay8 = np.empty(grid.n * 8, dtype=np.int32)
+        _scatter_checked(grid.slot8_32, d, delay8)
     return delay8, int(hi)
 
 
