@@ -5,7 +5,9 @@ interleaved in the same process (the machine is shared; medians of interleaved r
 the README reports):
 
 - full waves on 8-connected W x W grids with random integer delays 1..255 against scipy's
-  Dijkstra (single source, full tree with predecessors), W = 64 / 256 / 1024;
+  Dijkstra (single source, full tree with predecessors), W = 64 / 256 / 1024; "event" reuses
+  the grid's converted delays (as scipy reuses its csr_matrix), "event_cold" converts them
+  every call;
 - one ``plan`` on the real 243-cell grid of the original campaign (``wp_350.pkl``, imported
   with ``fieldnav.core.legacy``) for random pairs, against a re-implementation of the original
   lab's planner (its algorithm, not its code: a time-stepped loop over every cell and every
@@ -43,14 +45,20 @@ LEGACY = (Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
 
 def medians(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
-    """Median wall time of each function, the functions interleaved repeat by repeat."""
+    """Median wall time of each function, the functions interleaved repeat by repeat; also
+    ``<name>_cpu``, the median CPU time of the process (all threads), which other jobs on a
+    shared machine inflate much less than the wall time."""
     times: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t0)
-    return {k: statistics.median(v) for k, v in times.items()}
+            cpu[k].append(time.process_time() - c0)
+    out = {k: statistics.median(v) for k, v in times.items()}
+    out.update({f"{k}_cpu": statistics.median(v) for k, v in cpu.items()})
+    return out
 
 
 def wave_vs_scipy(width: int, repeats: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -61,12 +69,28 @@ def wave_vs_scipy(width: int, repeats: int, rng: np.random.Generator) -> dict[st
     wave = event_wave(g, delays, source)  # compile and build the grid's layout outside the timing
     dist, _pred = dijkstra(graph, directed=True, indices=source, return_predecessors=True)
     assert np.array_equal(wave.times, dist.astype(np.int64)), "first-spike times differ"
-    t = medians({"event": lambda: event_wave(g, delays, source),
+    # cold: three delay arrays in turn, so the layout conversion kernel_delays keeps for the
+    # last two is redone on every call (scipy's csr_matrix is built outside its timing)
+    others = [rng.integers(1, 256, g.n_edges).astype(np.int32) for _ in range(2)]
+    turn = [delays, *others]
+    calls = [0]
+
+    def cold() -> None:
+        calls[0] += 1
+        event_wave(g, turn[calls[0] % 3], source)
+
+    t = medians({"event": lambda: event_wave(g, delays, source), "event_cold": cold,
                  "scipy": lambda: dijkstra(graph, directed=True, indices=source,
                                            return_predecessors=True)}, repeats)
     out: dict[str, Any] = {"W": width, "nodes": g.n, "edges": g.n_edges, "repeats": repeats,
                            "event_s": t["event"], "scipy_s": t["scipy"],
-                           "speedup_vs_scipy": t["scipy"] / t["event"], "identical_times": True}
+                           "speedup_vs_scipy": t["scipy"] / t["event"],
+                           "event_cpu_s": t["event_cpu"], "scipy_cpu_s": t["scipy_cpu"],
+                           "speedup_vs_scipy_cpu": t["scipy_cpu"] / t["event_cpu"],
+                           "event_cold_s": t["event_cold"],
+                           "speedup_cold_vs_scipy": t["scipy"] / t["event_cold"],
+                           "speedup_cold_vs_scipy_cpu": t["scipy_cpu"] / t["event_cold_cpu"],
+                           "identical_times": True}
     if width <= 64:
         t0 = time.perf_counter()
         oracle = stepped_wave(g, delays, source)
@@ -88,9 +112,10 @@ def exhaustive_analysis(width: int, repeats: int, rng: np.random.Generator) -> d
     def run() -> None:
         summary.update(analyze(w)["current"].summary())
 
-    t = medians({"analysis": run}, repeats)["analysis"]
+    t = medians({"analysis": run}, repeats)
     return {"W": width, "pairs": summary["pairs"], "waves": 2 * int(g.active.sum()),
-            "repeats": repeats, "seconds_incl_percentiles_and_ks": t}
+            "repeats": repeats, "seconds_incl_percentiles_and_ks": t["analysis"],
+            "cpu_seconds_both_threads": t["analysis_cpu"]}
 
 
 def original_lab_plan(g: Grid, weights: np.ndarray, start: int, goal: int) -> list[int]:
@@ -175,12 +200,17 @@ def legacy_plan(path: Path, repeats: int, rng: np.random.Generator) -> dict[str,
             original_lab_plan(g, cur, s, t)
 
     t = medians({"same_map": same_map, "alternating": alternating}, repeats)
-    t_lab = medians({"lab": lab}, max(1, repeats // 2))["lab"] / len(lab_pairs)
-    us, us_alt = 1e6 * t["same_map"] / len(pairs), 1e6 * t["alternating"] / len(pairs)
+    t_lab = medians({"lab": lab}, max(1, repeats // 2))
+    per = {k: 1e6 * v / len(pairs) for k, v in t.items()}
+    lab_us = 1e6 * t_lab["lab"] / len(lab_pairs)
     return {"grid": f"{g.rows}x{g.cols}, {int(g.active.sum())} active cells, {g.n_edges} edges",
-            "pairs": len(pairs), "repeats": repeats, "us_per_plan": us,
-            "us_per_plan_maps_alternating": us_alt, "original_lab_us_per_plan": 1e6 * t_lab,
-            "speedup_vs_original_lab": 1e6 * t_lab / us, "identical_paths": True}
+            "pairs": len(pairs), "repeats": repeats, "us_per_plan": per["same_map"],
+            "us_per_plan_cpu": per["same_map_cpu"],
+            "us_per_plan_maps_alternating": per["alternating"],
+            "us_per_plan_maps_alternating_cpu": per["alternating_cpu"],
+            "original_lab_us_per_plan": lab_us,
+            "original_lab_us_per_plan_cpu": 1e6 * t_lab["lab_cpu"] / len(lab_pairs),
+            "speedup_vs_original_lab": lab_us / per["same_map"], "identical_paths": True}
 
 
 def main() -> None:

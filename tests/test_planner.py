@@ -209,3 +209,23 @@ def test_paths_too_long_for_32_bits_use_the_64_bit_records() -> None:
     assert a.path_cm.max() >= 2**31
     np.testing.assert_array_equal(a.path_cm, b.path_cm)
     np.testing.assert_array_equal(a.pred, b.pred)
+
+
+def test_reused_conversions_follow_weights_changed_in_place() -> None:
+    # plan and event_wave keep the converted delays of recent weights; a change in place (as
+    # learning makes) must be seen on the next call, never an answer for the old weights
+    g = Grid.create(5, 5, 1.0)
+    w = np.ones(g.n_edges)
+    d = np.ones(g.n_edges, dtype=np.int64)
+    centre = g.index(2, 2)
+    assert centre in plan(g, w, g.index(2, 0), g.index(2, 4)).path
+    assert event_wave(g, d, g.index(2, 0)).pred[g.index(2, 3)] == centre
+    w[g.edge_dst == centre] = 10.0
+    d[g.edge_dst == centre] = 10
+    assert centre not in plan(g, w, g.index(2, 0), g.index(2, 4)).path
+    a, b = event_wave(g, d, g.index(2, 0)), stepped_wave(g, d, g.index(2, 0))
+    np.testing.assert_array_equal(a.pred, b.pred)
+    np.testing.assert_array_equal(a.times, b.times)
+    w[5] = np.nan
+    with pytest.raises(FieldnavError, match="too large"):
+        plan(g, w, 0, 24)

@@ -324,6 +324,12 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
     if d.dtype.kind not in "iu":
         d = d.astype(np.int64)
     d = np.ascontiguousarray(d)
+    cache = _scratch(grid)
+    with cache.lock:
+        for k, (known, known8, known_hi) in enumerate(cache.delays):
+            if known.dtype == d.dtype and _same_values(known, d):
+                cache.delays.insert(0, cache.delays.pop(k))
+                return known8, known_hi
     delay8 = np.empty(grid.n * 8, dtype=np.uint8)
     lo, hi = _scatter_checked(grid.slot8_32, d, delay8) if d.size else (1, 1)
     if lo < 1 or hi >= MAX_DELAY:
@@ -331,7 +337,45 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
     if hi >= 256:
         delay8 = np.empty(grid.n * 8, dtype=np.int32)
         _scatter_checked(grid.slot8_32, d, delay8)
+    delay8.flags.writeable = False
+    with cache.lock:
+        cache.delays.insert(0, (d.copy(), delay8, int(hi)))
+        del cache.delays[2:]
     return delay8, int(hi)
+
+
+@numba.njit(cache=True, nogil=True)
+def _same_values(a: NDArray[Any], b: NDArray[Any]) -> bool:
+    """Two integer arrays equal element for element (no early exit: the loop vectorizes)."""
+    if a.size != b.size:
+        return False
+    diff = 0
+    for i in range(a.size):
+        diff |= a[i] ^ b[i]
+    return diff == 0
+
+
+class _Scratch:
+    """Per grid: the last two delay arrays converted to the kernel layout, and the buffers of
+    ``event_wave`` (its records and spike buckets), so that repeated waves on a grid neither
+    convert the same delays again nor fault in fresh pages for their scratch."""
+
+    __slots__ = ("buffers", "delays", "lock", "order", "rec")
+
+    def __init__(self, grid: Grid) -> None:
+        self.delays: list[tuple[NDArray[Any], NDArray[Any], int]] = []
+        self.rec: dict[int, NDArray[Any]] = {}
+        self.order = np.empty(grid.n, dtype=np.int64)
+        self.buffers: tuple[NDArray[np.int32], ...] = ()
+        self.lock = threading.Lock()
+
+
+_scratches: weakref.WeakKeyDictionary[Grid, _Scratch] = weakref.WeakKeyDictionary()
+
+
+def _scratch(grid: Grid) -> _Scratch:
+    found = _scratches.get(grid)
+    return found if found is not None else _scratches.setdefault(grid, _Scratch(grid))
 
 
 def _check_nodes(grid: Grid, start: int, goal: int) -> None:
@@ -349,11 +393,20 @@ def event_wave(grid: Grid, delays: NDArray[np.integer[Any]], start: int, goal: i
     times = np.empty(grid.n, dtype=np.int64)
     pred = np.empty(grid.n, dtype=np.int64)
     path_cm = np.empty(grid.n, dtype=np.int64)
-    order = np.empty(grid.n, dtype=np.int64)
     delay8, maxd = kernel_delays(grid, delays)
     dir_length, regular = grid.direction_lengths
-    wave_kernel(grid.offsets8, delay8, grid.length8, dir_length, regular, maxd, int(start),
-                int(goal), times, pred, path_cm, order)
+    bits = record_bits(grid.length8, dir_length, regular, maxd, grid.n)
+    cache = _scratch(grid)
+    with cache.lock:
+        rec = cache.rec.get(bits)
+        if rec is None:
+            rec = cache.rec[bits] = np.empty(4 * grid.n, dtype=np.int32 if bits == 32 else np.int64)
+        if not cache.buffers or cache.buffers[4].size <= maxd:
+            cache.buffers = wave_buffers(delay8.size, max(maxd, 255))
+        data, nextc, fill, recycled, head = cache.buffers
+        wave_into(grid.offsets8, delay8, grid.length8, dir_length, regular, maxd, int(start),
+                  int(goal), times, pred, path_cm, cache.order, rec, data, nextc, fill,
+                  recycled, head)
     if goal >= 0 and times[goal] == NOT_FIRED:
         raise FieldnavError(
             f"the goal {grid.cell(goal)} cannot be reached from {grid.cell(start)}"
