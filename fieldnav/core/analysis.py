@@ -249,7 +249,7 @@ class MapAnalysis:
 
     def ks_statistic(self, measure: str) -> float:
         """The KS statistic D (largest gap between the two empirical CDFs) behind ``ks_p``."""
-        a, b = self._sorted[f"learned_{measure}"], self._sorted[f"naive_{measure}"]
+        a, b = self.sorted_samples[f"learned_{measure}"], self.sorted_samples[f"naive_{measure}"]
         if a.size == 0:
             return float("nan")
         return float(_ks_statistic(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)))
