@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from rich.console import Console
 
@@ -10,6 +11,8 @@ from fieldnav.app.display import render
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.trial.explore import LiveStatus
 from fieldnav.trial.navigator import Mode, NavStatus
+
+from .conftest import SITES
 
 
 def _text(st: LiveStatus) -> str:
@@ -26,3 +29,21 @@ def test_a_message_newer_than_the_tick_has_age_zero_and_small_errors_are_plus_ze
     assert "-0.00 s" not in text and "0.00 s" in text, text
     assert "-0 deg" not in text and "+0 deg" in text, text
     assert "6/6" in text
+
+
+def test_the_route_event_counts_the_waypoints_the_display_counts(tmp_path: Path) -> None:
+    """"waypoint 6/6" beside "7 waypoints" was the start cell counted as a waypoint."""
+    from fieldnav.core.site import load_site
+    from fieldnav.sim.harness import SimRig
+    from fieldnav.trial.explore import explore
+
+    site = load_site(SITES / "aldrich-park.yaml")
+    st = LiveStatus()
+    seen: list[tuple[int, int]] = []
+    st.on_trial_end = lambda outcome, s: seen.append(
+        (outcome.waypoints, s.nav.count if s.nav is not None else -1))
+    explore(site, lambda seed: SimRig(site, seed), 1, 2, tmp_path, status=st, sim=True)
+    (waypoints, shown), = seen
+    assert waypoints == shown > 0
+    assert any(e.endswith(f"{shown} waypoints") or e.endswith(f"{shown} waypoint")
+               for e in st.events if e.startswith("trial 1:")), st.events

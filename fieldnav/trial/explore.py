@@ -294,7 +294,7 @@ class SessionRunner:
         st.trial, st.trials, st.cost_map = n, trials, cost_map
         st.start, st.goal = g.cell(start), g.cell(goal)
         st.event(f"trial {n}: {g.cell(start)} -> {g.cell(goal)} on the {cost_map} map, "
-                 f"{len(route.path) - 1} waypoints")
+                 f"{len(route.path) - 1} waypoint{'' if len(route.path) == 2 else 's'}")
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
