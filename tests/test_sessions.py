@@ -119,3 +119,34 @@ def test_sessions_errors_are_one_sentence(tmp_path: Path) -> None:
     assert r.returncode != 0 and "holds no session" in r.stderr
     r = run_cli("sessions", "--runs", str(tmp_path))
     assert r.returncode == 0 and "no sessions" in r.stdout
+
+
+def test_a_session_that_fails_after_a_trial_is_marked_failed(tmp_path: Path) -> None:
+    from typing import Any
+
+    import pytest
+
+    from fieldnav.core.errors import FieldnavError
+    from fieldnav.core.site import load_site
+    from fieldnav.sim.harness import SimRig
+    from fieldnav.trial.explore import explore
+
+    site = load_site(Path(ALDRICH))
+
+    class Failing:  # the simulated rig, whose devices vanish before trial 2
+        def __init__(self, seed: int) -> None:
+            self.inner = SimRig(site, seed)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+        def begin_trial(self, trial: int, restore: Any) -> None:
+            if trial == 2:
+                raise FieldnavError("gnss: the receiver is gone")
+            self.inner.begin_trial(trial, restore)
+
+    with pytest.raises(FieldnavError, match="receiver is gone"):
+        explore(site, Failing, 3, 1, tmp_path, sim=True)
+    (info,) = _sessions(tmp_path)
+    assert (info["status"], info["done"], info["planned"]) == ("failed", 1, 3)
+    assert info["error"] == "gnss: the receiver is gone"

@@ -544,6 +544,10 @@ def explore(
             interrupted = True
         finally:
             rig.close()
+    except KeyboardInterrupt:  # Ctrl-C between trials (a device starting): nothing half-done
+        fail_session(session, "interrupted by the user", created=resume is None,
+                     status="interrupted")
+        raise
     except BaseException as exc:  # no hardware, a device gone for good, a bug: not "running"
         fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
         raise

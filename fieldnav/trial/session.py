@@ -147,13 +147,13 @@ def mark_running(session: SessionDir, total: int) -> None:
     session.write_meta(trials=total, status="running", ended=None, **_owner())
 
 
-def fail_session(session: SessionDir, error: str, created: bool) -> None:
+def fail_session(session: SessionDir, error: str, created: bool, status: str = "failed") -> None:
     """A session that could not go on: a new one without a single trial is removed (it would
     only look like the newest run); any other is marked ``failed`` with the reason."""
     if created and not session.completed():
         shutil.rmtree(session.path, ignore_errors=True)
         return
-    finish_meta(session, "failed", max(session.completed(), default=0), error)
+    finish_meta(session, status, max(session.completed(), default=0), error)
 
 
 @dataclass
