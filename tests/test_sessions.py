@@ -87,6 +87,8 @@ def test_resume_keeps_the_sessions_own_total_and_sessions_lists_it(tmp_path: Pat
     listed = _sessions(runs)
     assert [(s["status"], s["done"], s["planned"], s["site"]) for s in listed] == \
         [("completed", 2, 2, "aldrich-park")]
+    assert _sessions(runs, ALDRICH) == listed  # a site file names its site
+    assert _sessions(runs, "university-hills") == []
     assert listed[0]["last_checkpoint"].endswith("trial-0002.weights.npz")
     text = run_cli("sessions", "--runs", str(runs))
     assert str(session) in text.stdout.splitlines()[1], text.stdout
