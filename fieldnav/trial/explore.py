@@ -307,7 +307,7 @@ class SessionRunner:
         st.trial, st.trials, st.cost_map = n, trials, cost_map
         st.start, st.goal = g.cell(start), g.cell(goal)
         st.event(f"trial {n}: {g.cell(start)} -> {g.cell(goal)} on the {cost_map} map, "
-                 f"{len(route.path) - 1} waypoints")
+                 f"{len(route.path) - 1} waypoint{'' if len(route.path) == 2 else 's'}")
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
@@ -605,6 +605,10 @@ def explore(
             interrupted = True
         finally:
             rig.close()
+    except KeyboardInterrupt:  # Ctrl-C between trials (a device starting): nothing half-done
+        fail_session(session, "interrupted by the user", created=resume is None,
+                     status="interrupted")
+        raise
     except BaseException as exc:  # no hardware, a device gone for good, a bug: not "running"
         fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
         raise
