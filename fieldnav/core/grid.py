@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -218,6 +219,12 @@ class Grid:
         out = np.full(self.n * 8, -1, dtype=np.int32)
         out[self.slot8] = np.arange(self.n_edges, dtype=np.int32)
         return out
+
+    @cached_property
+    def scratch(self) -> dict[str, Any]:
+        """Per-grid working storage of the planner (converted delays, wave buffers): not part
+        of what the grid is, kept here so that a plan finds it with one attribute lookup."""
+        return {}
 
     @cached_property
     def active_list(self) -> list[bool]:

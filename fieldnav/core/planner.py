@@ -16,7 +16,6 @@ Other numba code (the exhaustive analysis) runs waves through the public kernel 
 from __future__ import annotations
 
 import threading
-import weakref
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -370,12 +369,9 @@ class _Scratch:
         self.lock = threading.Lock()
 
 
-_scratches: weakref.WeakKeyDictionary[Grid, _Scratch] = weakref.WeakKeyDictionary()
-
-
 def _scratch(grid: Grid) -> _Scratch:
-    found = _scratches.get(grid)
-    return found if found is not None else _scratches.setdefault(grid, _Scratch(grid))
+    found: _Scratch | None = grid.scratch.get("wave")
+    return found if found is not None else grid.scratch.setdefault("wave", _Scratch(grid))
 
 
 def _check_nodes(grid: Grid, start: int, goal: int) -> None:
@@ -587,19 +583,17 @@ def _plan_kernel(
 class _PlanCache:
     """Per grid: the kernel's geometry array and the delays of the last weights planned on."""
 
-    __slots__ = ("active", "delay8", "geom", "lock", "meta", "weights")
+    __slots__ = ("active", "delay8", "geom", "lock", "meta", "n_edges", "weights")
 
     def __init__(self, grid: Grid) -> None:
         dir_length, regular = grid.direction_lengths
+        self.n_edges = grid.n_edges
         self.geom = np.concatenate([grid.offsets8, dir_length.astype(np.int64), [int(regular)]])
         self.active = grid.active_list
         self.weights = np.empty(grid.n_edges)
         self.delay8 = np.empty(grid.n * 8, dtype=np.int32)
         self.meta = np.zeros(2, dtype=np.int64)
         self.lock = threading.Lock()  # the kernel releases the GIL; the cache is shared
-
-
-_plan_caches: weakref.WeakKeyDictionary[Grid, _PlanCache] = weakref.WeakKeyDictionary()
 
 
 def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "event") -> Plan:
@@ -615,20 +609,17 @@ def plan(grid: Grid, weights: FloatArray, start: int, goal: int, engine: str = "
         wave = stepped_wave(grid, delays, start, goal)
         path = wave.path_to(goal)
         return Plan(wave, path, path_cost(grid, weights, path))
-    cache = _plan_caches.get(grid)
+    cache: _PlanCache | None = grid.scratch.get("plan")
     if cache is None:
-        cache = _plan_caches.setdefault(grid, _PlanCache(grid))
+        cache = grid.scratch.setdefault("plan", _PlanCache(grid))
     start, goal = int(start), int(goal)
     active = cache.active
     n = len(active)
     if not (0 <= start < n and active[start] and 0 <= goal < n and active[goal]):
         _check_nodes(grid, start, goal)
-    w = weights if type(weights) is np.ndarray and weights.dtype == np.float64 else \
-        np.asarray(weights, dtype=np.float64)
-    if w.shape != (grid.n_edges,):
-        raise FieldnavError(f"expected {grid.n_edges} edge weights, got an array of shape {w.shape}")
-    if not w.flags.c_contiguous:
-        w = np.ascontiguousarray(w)
+    w = np.ascontiguousarray(weights, dtype=np.float64)  # no copy when it already is
+    if w.shape != (cache.n_edges,):
+        raise FieldnavError(f"expected {cache.n_edges} edge weights, got an array of shape {w.shape}")
     with cache.lock:
         status, value, m, block = _plan_kernel(cache.geom, grid.edge8, grid.length8, w,
                                                cache.weights, cache.delay8, cache.meta, start, goal)
