@@ -229,3 +229,11 @@ def test_reused_conversions_follow_weights_changed_in_place() -> None:
     w[5] = np.nan
     with pytest.raises(FieldnavError, match="too large"):
         plan(g, w, 0, 24)
+
+
+def test_a_grid_without_edges_fires_only_its_start() -> None:
+    g = Grid.create(3, 1, 1.0, exclude=[(1, 0)])
+    assert g.n_edges == 0
+    for _ in range(3):  # fresh buffers hold garbage: nothing may be read as an edge
+        w = event_wave(g, np.zeros(0, dtype=np.int64), 2)
+        assert w.times.tolist() == [-1, -1, 0] and w.pred.tolist() == [-1, -1, -1]

@@ -329,7 +329,7 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
             if known.dtype == d.dtype and _same_values(known, d):
                 cache.delays.insert(0, cache.delays.pop(k))
                 return known8, known_hi
-    delay8 = np.empty(grid.n * 8, dtype=np.uint8)
+    delay8 = np.zeros(grid.n * 8, dtype=np.uint8)  # zeros: a grid may have no edges at all
     lo, hi = _scatter_checked(grid.slot8_32, d, delay8) if d.size else (1, 1)
     if lo < 1 or hi >= MAX_DELAY:
         raise FieldnavError("spike delays must be whole numbers from 1 to 2**30")
