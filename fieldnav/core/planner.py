@@ -8,9 +8,10 @@ shortest-path distances; the event engine is a bucket queue over time steps (Dia
 which is exactly how spikes in flight behave, and the oracle steps eqs 1-4 one tick at a time.
 
 Other numba code (the exhaustive analysis) runs waves through the public kernel API:
-``wave_kernel`` on a grid's eight-slot arrays (``Grid.offsets8``, ``Grid.length8``,
-``Grid.direction_lengths``) with delays from ``kernel_delays`` and per-slot values from
-``scatter8``.
+``wave_kernel`` (or ``wave_into`` with buffers from ``wave_buffers`` and a record array sized by
+``record_bits``, to reuse them across waves) on a grid's eight-slot arrays (``Grid.offsets8``,
+``Grid.length8``, ``Grid.direction_lengths``) with delays from ``kernel_delays`` and per-slot
+values from ``scatter8``.
 """
 
 from __future__ import annotations
