@@ -22,7 +22,7 @@ from fieldnav.trial.explore import explore
 
 from .conftest import ROOT, SITES, run_cli
 
-FOXGLOVE = ("foxglove.LocationFix", "foxglove.LaserScan", "foxglove.Log", "foxglove.GeoJSON",
+FOXGLOVE = ("foxglove.LocationFix", "sensor_msgs/msg/LaserScan", "foxglove.Log", "foxglove.GeoJSON",
             "foxglove.Grid", "foxglove.FrameTransform", "foxglove.PoseInFrame")
 
 
@@ -59,7 +59,7 @@ def test_session_files_and_log_contents(sim_session: Path) -> None:
 def test_foxglove_messages_validate_against_the_vendored_schemas(sim_session: Path) -> None:
     seen: Counter[str] = Counter()
     for m in read_trial_log(sim_session / "trial-0001.mcap"):
-        if m.schema_name.startswith("foxglove.") or m.topic.startswith("/trial/"):
+        if m.schema_name in FOXGLOVE or m.topic.startswith("/trial/"):
             if seen[m.schema_name] < 40:  # every kind, a good sample of each
                 validate_message(m.schema_name, m.message)
             seen[m.schema_name] += 1

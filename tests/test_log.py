@@ -38,7 +38,7 @@ from fieldnav.log import (
     schema_bytes,
     validate_message,
 )
-from fieldnav.log.schemas import SCHEMA_DIR
+from fieldnav.log.schemas import ROS_SCHEMAS, SCHEMA_DIR
 
 REPO = Path(__file__).resolve().parent.parent
 S = 1_000_000_000
@@ -170,6 +170,15 @@ def fieldnav_samples(t: int) -> dict[str, dict[str, Any]]:
                 {"name": "obstacle", "values": [1.0, 1.0]},
             ],
         },
+        "fieldnav.SessionTrials": {
+            "session": "20261214-101500-seed1",
+            "completed": 1,
+            "ended_early": 0,
+            "trials": [
+                {"trial": 1, "status": "completed", "reason": "", "cost_map": "current",
+                 "start": [0, 0], "goal": [3, 4], "reached": 5}
+            ],
+        },
     }
 
 
@@ -198,11 +207,20 @@ def write_every_schema(w: TrialLogWriter, t0: int) -> list[tuple[str, str, int, 
     ranges = np.linspace(0.1, 20.0, 541)
     rec(
         Topic.LIDAR_SCAN,
-        "foxglove.LaserScan",
+        "sensor_msgs/msg/LaserScan",
         w.laser_scan(
             ranges, np.radians(-45.0), np.radians(225.0), intensities=np.zeros(541), log_time_ns=t
         ),
     )
+    # the shape logs had before the live view (replay still reads it, see scan_fields)
+    old_scan = {
+        "timestamp": stamp(t), "frame_id": "base_link",
+        "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                 "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+        "start_angle": -1.0, "end_angle": 1.0, "ranges": [0.0, 2.5], "intensities": [],
+    }
+    w.write("/test/old_scan", "foxglove.LaserScan", old_scan, t)
+    rec("/test/old_scan", "foxglove.LaserScan", old_scan)
     rec(Topic.LOG, "foxglove.Log", w.log("WARNING", "waypoint timeout", line=3, log_time_ns=t))
     rec(
         Topic.PATH,
@@ -296,12 +314,13 @@ def small_log(path: Path, seconds: float = 4.0, rate_hz: float = 20.0) -> list[t
 
 def test_every_schema_loads_is_valid_and_ships_as_package_data() -> None:
     jsonschema = pytest.importorskip("jsonschema")
-    assert set(SCHEMA_NAMES) == set(FOXGLOVE_SCHEMAS) | set(FIELDNAV_SCHEMAS)
+    assert set(SCHEMA_NAMES) == set(FOXGLOVE_SCHEMAS) | set(FIELDNAV_SCHEMAS) | set(ROS_SCHEMAS)
     for name in SCHEMA_NAMES:
         schema = load_schema(name)
         assert schema["title"] == name
         jsonschema.Draft202012Validator.check_schema(schema)
-        assert (SCHEMA_DIR / f"{name}.json").read_bytes() == schema_bytes(name)
+        file_name = name.replace("/", ".") + ".json"  # ROS names: dots, the package data is flat
+        assert (SCHEMA_DIR / file_name).read_bytes() == schema_bytes(name)
     for name in FIELDNAV_SCHEMAS:
         schema = load_schema(name)
         assert schema["additionalProperties"] is False
@@ -377,7 +396,8 @@ def test_typed_helpers_build_exact_foxglove_messages(tmp_path: Path) -> None:
     assert g["fields"] == [{"name": "obstacle", "offset": 0, "type": 7}]
     data = np.frombuffer(base64.b64decode(g["data"]), dtype="<f4").reshape(2, 3)
     assert data.tolist() == [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
-    assert scan["timestamp"] == {"sec": 12, "nsec": 500_000_000}
+    assert scan["header"]["stamp"] == {"sec": 12, "nsec": 500_000_000}
+    assert scan["range_min"] > 0.0  # the no-echo 0.0 lies below it: viewers do not draw it
     assert fix["position_covariance"] == [0.0] * 9 and fix["position_covariance_type"] == 0
     assert log["level"] == 4
     back = {m.topic: m for m in read_trial_log(tmp_path / "t.mcap")}

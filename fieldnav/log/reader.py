@@ -442,3 +442,17 @@ def _chunk(
         return None, per_channel
     return _Block(index=index, min_time=min_time, offset=offset, length=length,
                   loose=tuple(kept)), per_channel
+
+
+def scan_fields(message: Mapping[str, Any]) -> tuple[int, list[float | None], float, float]:
+    """A logged scan's stamp (ns), ranges (as logged: 0.0 no echo, None non-finite) and first and
+    last beam angles (rad), whichever shape it was logged in: ROS-shaped (`header`, `angle_min`,
+    since the live view) or the older foxglove.LaserScan (`timestamp`, `start_angle`)."""
+    if "angle_min" in message:
+        ts = message["header"]["stamp"]
+        a0, a1 = message["angle_min"], message["angle_max"]
+    else:
+        ts = message["timestamp"]
+        a0, a1 = message["start_angle"], message["end_angle"]
+    stamp = int(ts["sec"]) * 1_000_000_000 + int(ts["nsec"])
+    return stamp, list(message["ranges"]), float(a0), float(a1)

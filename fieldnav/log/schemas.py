@@ -34,8 +34,23 @@ FIELDNAV_SCHEMAS: Final = (
     "fieldnav.TrialEnd",
     "fieldnav.RawBytes",
     "fieldnav.Weights",
+    "fieldnav.SessionTrials",
 )
-SCHEMA_NAMES: Final = FOXGLOVE_SCHEMAS + FIELDNAV_SCHEMAS
+# ROS-named JSON schemas (written for fieldnav, fields as in ROS 2 common_interfaces): viewers
+# honour a ROS LaserScan's range limits, Foxglove's own LaserScan has none (see LASER_SCAN).
+ROS_SCHEMAS: Final = ("sensor_msgs/msg/LaserScan",)
+SCHEMA_NAMES: Final = FOXGLOVE_SCHEMAS + FIELDNAV_SCHEMAS + ROS_SCHEMAS
+
+# `/lidar/scan`: the LMS111 reports "no echo" as a range of 0.0 (42.8% of the logged beams).
+# foxglove.LaserScan has no range limits, so Foxglove draws each such beam as a point at the
+# sensor, and JSON cannot carry the +inf of REP 117. A ROS LaserScan has range_min/range_max,
+# which Foxglove's and Lichtblick's 3D panels apply (a beam outside them gets point size 0), so
+# the scan is logged in that shape with the sensor's values unchanged and range_min above 0.0.
+LASER_SCAN: Final = "sensor_msgs/msg/LaserScan"
+# One count of the LMS111's millimetre ranges: the smallest echo it can report.
+SCAN_RANGE_MIN_M: Final = 0.001
+# Above anything an LMS111 reports (20 m specified; 16-bit mm counts top out at 65.5 m).
+SCAN_RANGE_MAX_M: Final = 100.0
 
 # Next to the package's modules, installed as package data (`schemas/*.json` in pyproject); a path
 # relative to this file works for editable and wheel installs alike, even where `fieldnav` resolves
@@ -65,6 +80,13 @@ class Topic:
     TRIAL_START: Final = "/trial/start"
     TRIAL_END: Final = "/trial/end"
     WEIGHTS: Final = "/trial/weights"
+    # Session-level channels of the live view (not in trial logs).
+    SESSION_TRIALS: Final = "/session/trials"
+
+    @staticmethod
+    def session_weights(name: str) -> str:
+        """The live view's grid of one map's weights after the latest trial."""
+        return f"/session/weights/{name}"
 
     @staticmethod
     def costmap(name: str) -> str:
@@ -79,7 +101,7 @@ class Topic:
 
 TOPIC_SCHEMAS: Final[dict[str, str]] = {
     Topic.GNSS_FIX: "foxglove.LocationFix",
-    Topic.LIDAR_SCAN: "foxglove.LaserScan",
+    Topic.LIDAR_SCAN: LASER_SCAN,
     Topic.IMU: "fieldnav.ImuSample",
     Topic.MOTOR_STATUS: "fieldnav.MotorStatus",
     Topic.DRIVE_COMMAND: "fieldnav.DriveCommand",
@@ -109,12 +131,14 @@ def require_schema_name(schema_name: str) -> None:
 def schema_bytes(schema_name: str) -> bytes:
     """The schema file's exact bytes, as embedded in the MCAP Schema record."""
     require_schema_name(schema_name)
-    path = SCHEMA_DIR / f"{schema_name}.json"
+    # ROS names have slashes; their files use dots (flat package data).
+    file_name = schema_name.replace("/", ".") + ".json"
+    path = SCHEMA_DIR / file_name
     try:
         return path.read_bytes()
     except OSError as exc:
         raise FieldnavError(
-            f"Schema file fieldnav/schemas/{schema_name}.json is missing from the installed "
+            f"Schema file fieldnav/schemas/{file_name} is missing from the installed "
             f"package ({exc.strerror}); reinstall fieldnav."
         ) from exc
 

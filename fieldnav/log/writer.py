@@ -18,6 +18,7 @@ from __future__ import annotations
 import base64
 import contextlib
 import json
+import logging
 import math
 import os
 import threading
@@ -25,14 +26,17 @@ from collections.abc import Mapping, Sequence
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final
+from typing import Any, Final, Protocol
 
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
 from fieldnav.log.schemas import (
+    LASER_SCAN,
     MESSAGE_ENCODING,
+    SCAN_RANGE_MAX_M,
+    SCAN_RANGE_MIN_M,
     SCHEMA_ENCODING,
     Topic,
     require_schema_name,
@@ -58,6 +62,22 @@ LOG_LEVELS: Final[dict[str, int]] = {
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 IDENTITY: Final[Quat] = (0.0, 0.0, 0.0, 1.0)
+
+
+_log = logging.getLogger("fieldnav.log.writer")
+
+
+class LogSink(Protocol):
+    """Something that sees every message the log gets, as it gets it (e.g. the live view).
+
+    Called on the writing thread, in log order, after the message is in the MCAP writer, with
+    the message as given and its exact JSON bytes as written. A sink must not modify the message
+    and must return at once; one that raises is dropped, the trial goes on.
+    """
+
+    def on_message(
+        self, topic: str, schema_name: str, message: Mapping[str, Any], data: bytes, log_time_ns: int
+    ) -> None: ...
 
 
 def partial_path(path: Path) -> Path:
@@ -191,8 +211,12 @@ class TrialLogWriter:
         overwrite: bool = False,
         metadata: Mapping[str, str] | None = None,
         validate: bool = False,
+        sinks: Sequence[LogSink] = (),
     ) -> None:
-        """`validate=True` checks every message against its schema (needs jsonschema; tests)."""
+        """`validate=True` checks every message against its schema (needs jsonschema; tests).
+
+        `sinks` also get every message (see `LogSink`); they never change what the file holds.
+        """
         self.path = Path(path)
         self.partial_path = partial_path(self.path)
         if not flush_interval_s > 0:
@@ -212,6 +236,7 @@ class TrialLogWriter:
                     )
         self._clock = clock
         self._validate = validate
+        self._sinks = list(sinks)
         # One lock: device threads may log concurrently and mcap's Writer is not thread-safe.
         self._lock = threading.RLock()
         self._interval_s = float(flush_interval_s)
@@ -359,6 +384,8 @@ class TrialLogWriter:
                 self._max_log_ns = log_time_ns
             if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
                 self.flush()
+            if self._sinks:
+                self._to_sinks(topic, schema_name, message, data, log_time_ns)
 
     def now_ns(self) -> int:
         """The clock's time in integer nanoseconds, the default log time of the helpers."""
@@ -411,24 +438,31 @@ class TrialLogWriter:
         *,
         intensities: Sequence[float] | Any = (),
         frame_id: str = "lidar",
-        position: Vec3 = (0.0, 0.0, 0.0),
-        orientation: Quat = IDENTITY,
+        range_min: float = SCAN_RANGE_MIN_M,
+        range_max: float = SCAN_RANGE_MAX_M,
         topic: str = Topic.LIDAR_SCAN,
         log_time_ns: int | None = None,
         timestamp_ns: int | None = None,
     ) -> dict[str, Any]:
-        """foxglove.LaserScan; ranges in metres at equal steps from start to end angle (rad)."""
+        """A ROS-shaped LaserScan (see `schemas.LASER_SCAN`): ranges in metres as the sensor gave
+        them (0.0 = no echo, below `range_min` so viewers skip it), at equal steps from start to
+        end angle (rad)."""
         t, stamp = self._times(log_time_ns, timestamp_ns)
+        values = _floats(ranges)
+        n = len(values)
         msg = {
-            "timestamp": to_time(stamp),
-            "frame_id": frame_id,
-            "pose": _pose(position, orientation),
-            "start_angle": float(start_angle),
-            "end_angle": float(end_angle),
-            "ranges": _floats(ranges),
+            "header": {"stamp": to_time(stamp), "frame_id": frame_id},
+            "angle_min": float(start_angle),
+            "angle_max": float(end_angle),
+            "angle_increment": (float(end_angle) - float(start_angle)) / (n - 1) if n > 1 else 0.0,
+            "time_increment": 0.0,
+            "scan_time": 0.0,
+            "range_min": float(range_min),
+            "range_max": float(range_max),
+            "ranges": values,
             "intensities": _floats(intensities),
         }
-        self.write(topic, "foxglove.LaserScan", msg, t)
+        self.write(topic, LASER_SCAN, msg, t)
         return msg
 
     def log(
@@ -593,6 +627,19 @@ class TrialLogWriter:
         return msg
 
     # -- internals -------------------------------------------------------------------------------
+
+    def _to_sinks(
+        self, topic: str, schema_name: str, message: Mapping[str, Any], data: bytes, log_time_ns: int
+    ) -> None:
+        # Under the lock, so every sink sees the log's own order; a failing sink is dropped (and
+        # said so once) rather than failing the trial: the log is what must survive.
+        for sink in list(self._sinks):
+            try:
+                sink.on_message(topic, schema_name, message, data, log_time_ns)
+            except Exception as exc:
+                self._sinks.remove(sink)
+                _log.warning("log sink %r dropped for %s after an error on %s: %s",
+                             sink, self.path.name, topic, exc)
 
     def _check_open(self) -> None:
         if self._closed:

@@ -13,7 +13,7 @@ import dataclasses
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -34,6 +34,7 @@ from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weigh
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
+from fieldnav.log.writer import LogSink
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.rig.state import (
     HeadingSample,
@@ -159,8 +160,10 @@ class SessionRunner:
         rig: Rig,
         status: LiveStatus | None = None,
         controls: Controls | None = None,
+        log_sinks: Sequence[LogSink] = (),
     ) -> None:
         self.site = site
+        self.log_sinks = tuple(log_sinks)  # e.g. the live view: every trial log message too
         self.params = site.params
         self.session = session
         self.rig = rig
@@ -284,7 +287,8 @@ class SessionRunner:
 
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
-            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True)
+            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
+            sinks=self.log_sinks)
         t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
         writer.write(Topic.TRIAL_START, "fieldnav.TrialStart", {
@@ -460,6 +464,7 @@ def explore(
     status: LiveStatus | None = None,
     controls: Controls | None = None,
     sim: bool = False,
+    log_sinks: Sequence[LogSink] = (),
 ) -> ExploreResult:
     """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial."""
     if resume is not None:
@@ -501,7 +506,7 @@ def explore(
         finish_meta(session, "completed", first - 1)
         return ExploreResult(session.path, total, 0, 0, session.checkpoint(first - 1))
     rig = rig_factory(seed)
-    runner = SessionRunner(site, session, rig, st, controls)
+    runner = SessionRunner(site, session, rig, st, controls, log_sinks)
     interrupted = False
     try:
         runner.run(total, rng, weights, first, start_cell, restore)

@@ -27,6 +27,7 @@ from fieldnav.core.params import Parameters, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
 from fieldnav.core.weights import Weights, load_weights
 from fieldnav.log import read_trial_log
+from fieldnav.log.reader import scan_fields
 from fieldnav.log.schemas import Topic
 from fieldnav.rig.state import ImuSample, MotorSample, ScanSample
 from fieldnav.trial.costs import segment_costs
@@ -112,11 +113,11 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
             td.motors.append(MotorSample(_t(_stamp(msg)), msg["left_current_a"],
                                          msg["right_current_a"]))
         elif topic == Topic.LIDAR_SCAN:
-            ranges = np.asarray([np.nan if r is None else r for r in msg["ranges"]], dtype=float)
+            stamp, raw_ranges, a0, a1 = scan_fields(msg)
+            ranges = np.asarray([np.nan if r is None else r for r in raw_ranges], dtype=float)
             n = ranges.size
-            angles = np.linspace(msg["start_angle"], msg["end_angle"], n) if n > 1 else \
-                np.array([msg["start_angle"]])
-            td.scans.append(ScanSample(_t(_stamp(msg)), ranges, angles))
+            angles = np.linspace(a0, a1, n) if n > 1 else np.array([a0])
+            td.scans.append(ScanSample(_t(stamp), ranges, angles))
         elif topic == Topic.IMU:
             a, g = msg["linear_acceleration_g"], msg["angular_velocity_rad_s"]
             td.imu.append(ImuSample(_t(_stamp(msg)), (a["x"], a["y"], a["z"]),

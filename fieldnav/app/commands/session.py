@@ -25,10 +25,14 @@ def explore_cmd(
     resume: Annotated[Path | None, typer.Option(help="Continue this session directory.")] = None,
     runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object at the end.")] = False,
+    live_view: Annotated[str | None, typer.Option(
+        "--live", metavar="[HOST:]PORT",
+        help="Stream every log channel to Foxglove over WebSocket (e.g. 8765; host 127.0.0.1).")
+    ] = None,
 ) -> None:
     """Explore a site trial after trial, learning its cost maps (on the robot or in --sim).
 
-    Example: fieldnav explore sites/aldrich-park.yaml --sim --trials 20 --seed 1
+    Example: fieldnav explore sites/aldrich-park.yaml --sim --trials 20 --seed 1 --live 8765
     """
     from fieldnav.app.display import KeyReader, render
     from fieldnav.core.site import load_site
@@ -39,6 +43,14 @@ def explore_cmd(
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
     site = load_site(site_file)
+    view = None
+    if live_view is not None:
+        from fieldnav.log.live import LiveView, parse_address
+
+        view = LiveView(*parse_address(live_view), maps=site.params.costs.maps,
+                        devices=("gnss", "imu", "lidar", "motors"))
+        err.print(f"live view on {view.url}: in Foxglove, Open connection -> Foxglove WebSocket",
+                  highlight=False)
     if sim:
         from fieldnav.sim.harness import SimRig, check_sim_site
 
@@ -67,10 +79,12 @@ def explore_cmd(
                 live.start()
             try:
                 result = explore(site, rig_factory, trials, seed, runs, resume, status, controls,
-                                 sim=sim)
+                                 sim=sim, log_sinks=[view] if view is not None else [])
             finally:
                 if live is not None:
                     live.stop()
+                if view is not None:
+                    view.close()
     except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
         err.print("[yellow]interrupted[/]")
         raise typer.Exit(130) from None
