@@ -7,7 +7,7 @@ import sys
 import typer
 from rich.console import Console
 
-from fieldnav.app.commands import core, devices, session, sim
+from fieldnav.app.commands import core, devices, export, session, sim
 from fieldnav.core.errors import FieldnavError
 
 app = typer.Typer(
@@ -36,7 +36,7 @@ def _root(
 
 
 # One module per group of subcommands; each exposes register(app).
-for _commands in (core, devices, session, sim):
+for _commands in (core, devices, session, sim, export):
     _commands.register(app)
 
 err_console = Console(stderr=True)

@@ -1,0 +1,49 @@
+"""``fieldnav export ros2``: trial logs as rosbag2 bags (MCAP storage, CDR) for ROS 2 tools."""
+
+from __future__ import annotations
+
+import json
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+err = Console(stderr=True)
+
+export_app = typer.Typer(help="Convert trial logs for other tools.", no_args_is_help=True)
+
+
+@export_app.command("ros2")
+def ros2_cmd(
+    sources: Annotated[list[Path], typer.Argument(help="A session directory, or trial logs.")],
+    out: Annotated[Path, typer.Option(help="Directory for the bags (one per trial log).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Export trial logs to rosbag2 (MCAP storage, CDR): standard ROS 2 types where one fits,
+    fieldnav/msg/* types (defined in the bag) for the rest.
+
+    Example: fieldnav export ros2 runs/aldrich-park/SESSION --out bags/
+    """
+    from fieldnav.log.ros2 import export_ros2
+
+    with err.status("exporting ...", spinner="dots") if not as_json else nullcontext():
+        results = export_ros2(sources, out)
+    if as_json:
+        typer.echo(json.dumps({"bags": [
+            {"log": str(r.log), "bag": str(r.bag), "messages": dict(r.messages),
+             "skipped": dict(r.skipped), "note": r.note} for r in results]}))
+        return
+    for r in results:
+        total = sum(r.messages.values())
+        err.print(f"{r.bag}: {total} messages, {len(r.messages)} types"
+                  + (f"; skipped {sum(r.skipped.values())}" if r.skipped else ""), highlight=False)
+        if r.note:
+            err.print(f"note: {r.note}", highlight=False)
+        for what, n in r.skipped.items():
+            err.print(f"  skipped {n} on {what}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(export_app, name="export")
