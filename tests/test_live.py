@@ -273,3 +273,45 @@ def test_cli_bad_live_address_is_one_sentence(tmp_path: Path) -> None:
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2  # a usage error, like typer's own
     assert "--live 'here': expected [HOST:]PORT" in r.stderr and "Traceback" not in r.stderr
+
+
+# -- the shipped layout ----------------------------------------------------------------------------
+
+LAYOUT = ROOT / "docs" / "foxglove-layout.json"
+
+
+def _panel_ids(node: Any) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _panel_ids(node["first"]) + _panel_ids(node["second"])
+
+
+def _topic_schema(topic: str) -> str:
+    if topic in TOPIC_SCHEMAS:
+        return TOPIC_SCHEMAS[topic]
+    if topic == Topic.SESSION_TRIALS:
+        return "fieldnav.SessionTrials"
+    if topic.startswith(("/costmap/", "/session/weights/")):
+        return "foxglove.Grid"
+    raise AssertionError(f"the layout names {topic}, which fieldnav does not publish")
+
+
+def test_shipped_layout_names_only_topics_and_fields_that_exist() -> None:
+    from fieldnav.log.schemas import load_schema
+
+    layout = json.loads(LAYOUT.read_text())
+    panels = layout["configById"]
+    assert sorted(_panel_ids(layout["layout"])) == sorted(panels)
+    assert {p.split("!")[0] for p in panels} >= {"Map", "3D", "RosOut", "Plot"}
+    assert _topic_schema(panels["Map!fieldnav"]["followTopic"]) == "foxglove.LocationFix"
+    assert _topic_schema(panels["RosOut!fieldnav"]["topicToRender"]) == "foxglove.Log"
+    three_d = panels["3D!fieldnav"]
+    for topic, cfg in three_d["topics"].items():
+        schema = _topic_schema(topic)
+        if schema == "foxglove.Grid":  # the colour field is the grid's field: the map's name
+            assert cfg["colorField"] == topic.rsplit("/", 1)[1]
+    assert three_d["followTf"] == "base_link" and three_d["layers"]["grid"]["frameId"] == "site"
+    for path in panels["Plot!fieldnav"]["paths"]:
+        topic, _, fieldname = path["value"].partition(".")
+        assert fieldname in load_schema(_topic_schema(topic))["properties"], path["value"]
+    _topic_schema(panels["RawMessages!fieldnav"]["topicPath"])
