@@ -43,14 +43,6 @@ def explore_cmd(
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
     site = load_site(site_file)
-    view = None
-    if live_view is not None:
-        from fieldnav.log.live import LiveView, parse_address
-
-        view = LiveView(*parse_address(live_view), maps=site.params.costs.maps,
-                        devices=("gnss", "imu", "lidar", "motors"))
-        err.print(f"live view on {view.url}: in Foxglove, Open connection -> Foxglove WebSocket",
-                  highlight=False)
     if sim:
         from fieldnav.sim.harness import SimRig, check_sim_site
 
@@ -67,12 +59,24 @@ def explore_cmd(
         def rig_factory(s: int) -> Any:
             return HardwareRig(devices)
 
+    address = None
+    if live_view is not None:
+        from fieldnav.log.live import LiveView, parse_address
+
+        address = parse_address(live_view)  # a bad value fails before anything starts
     status = LiveStatus()
     controls = Controls()
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,
                 transient=False) if err.is_terminal else None
+    # the server last, so nothing can fail between its start and the `finally` that stops it
+    view = None
+    if address is not None:
+        view = LiveView(*address, maps=site.params.costs.maps,
+                        devices=("gnss", "imu", "lidar", "motors"))
+        err.print(f"live view on {view.url}: in Foxglove, Open connection -> Foxglove WebSocket",
+                  highlight=False)
     try:
         with KeyReader(controls, status):
             if live is not None:
@@ -83,11 +87,12 @@ def explore_cmd(
             finally:
                 if live is not None:
                     live.stop()
-                if view is not None:
-                    view.close()
     except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
         err.print("[yellow]interrupted[/]")
         raise typer.Exit(130) from None
+    finally:
+        if view is not None:
+            view.close()
     summary = result.as_json()
     if as_json:
         typer.echo(json.dumps(summary))
