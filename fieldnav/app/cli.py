@@ -8,7 +8,7 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from fieldnav.app.commands import core, devices, session, sim
+from fieldnav.app.commands import core, devices, export, session, sim
 from fieldnav.core.errors import FieldnavError
 
 
@@ -62,7 +62,7 @@ def _root(
 
 
 # One module per group of subcommands; each exposes register(app).
-for _commands in (core, devices, session, sim):
+for _commands in (core, devices, session, sim, export):
     _commands.register(app)
 
 err_console = Console(stderr=True, soft_wrap=True)

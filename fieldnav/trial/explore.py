@@ -14,7 +14,7 @@ import dataclasses
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -44,7 +44,7 @@ from fieldnav.devices.transport import TransportObserver
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import TimeBase
-from fieldnav.log.writer import to_time
+from fieldnav.log.writer import LogSink, to_time
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.trial.costs import SegmentCosts
 from fieldnav.trial.navigator import (
@@ -181,8 +181,10 @@ class SessionRunner:
         rig: Rig,
         status: LiveStatus | None = None,
         controls: Controls | None = None,
+        log_sinks: Sequence[LogSink] = (),
     ) -> None:
         self.site = site
+        self.log_sinks = tuple(log_sinks)  # e.g. the live view: every trial log message too
         self.params = site.params
         self.session = session
         self.rig = rig
@@ -312,7 +314,7 @@ class SessionRunner:
         path_log = self.session.log(n)
         writer = TrialLogWriter(path_log, self.clock, metadata={
             "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
-            timebase=self.rig.timebase)
+            timebase=self.rig.timebase, sinks=self.log_sinks)
         t0 = quantize(self.clock.now())
         rng_state = rng.bit_generator.state
         write_start(writer, TrialStart(
@@ -544,6 +546,7 @@ def explore(
     status: LiveStatus | None = None,
     controls: Controls | None = None,
     sim: bool = False,
+    log_sinks: Sequence[LogSink] = (),
 ) -> ExploreResult:
     """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial.
 
@@ -599,7 +602,7 @@ def explore(
             if resume is None:  # the devices as used (the simulator's endpoints and protocols)
                 session.write_meta(devices=copy.deepcopy(dict(rig.devices.settings)))
             session.write_meta(time_base=rig.timebase.record())  # this run's clock origin
-            runner = SessionRunner(site, session, rig, st, controls)
+            runner = SessionRunner(site, session, rig, st, controls, log_sinks)
             runner.run(total, rng, weights, first, start_cell, restore)
         except Interrupted:
             interrupted = True

@@ -29,6 +29,7 @@ from fieldnav.devices.kind import SiteFrame
 from fieldnav.devices.registry import KINDS, kind
 from fieldnav.devices.samples import ImuSample, MotorSample, ScanSample
 from fieldnav.log import read_trial_log
+from fieldnav.log.reader import scan_fields
 from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
@@ -124,11 +125,11 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
             td.motors.append(MotorSample(_t(_stamp(msg)), msg["left_current_a"],
                                          msg["right_current_a"]))
         elif topic == Topic.LIDAR_SCAN:
-            ranges = np.asarray([np.nan if r is None else r for r in msg["ranges"]], dtype=float)
+            stamp, raw_ranges, a0, a1 = scan_fields(msg)
+            ranges = np.asarray([np.nan if r is None else r for r in raw_ranges], dtype=float)
             n = ranges.size
-            angles = np.linspace(msg["start_angle"], msg["end_angle"], n) if n > 1 else \
-                np.array([msg["start_angle"]])
-            td.scans.append(ScanSample(_t(_stamp(msg)), ranges, angles))
+            angles = np.linspace(a0, a1, n) if n > 1 else np.array([a0])
+            td.scans.append(ScanSample(_t(stamp), ranges, angles))
         elif topic == Topic.IMU:
             a, g = msg["linear_acceleration_g"], msg["angular_velocity_rad_s"]
             td.imu.append(ImuSample(_t(_stamp(msg)), (a["x"], a["y"], a["z"]),

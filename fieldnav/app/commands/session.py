@@ -28,10 +28,14 @@ def explore_cmd(
     resume: Annotated[Path | None, typer.Option(help="Continue this session directory.")] = None,
     runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object at the end.")] = False,
+    live_view: Annotated[str | None, typer.Option(
+        "--live", metavar="[HOST:]PORT",
+        help="Stream every log channel to Foxglove over WebSocket (e.g. 8765; host 127.0.0.1).")
+    ] = None,
 ) -> None:
     """Explore a site trial after trial, learning its cost maps (on the robot or in --sim).
 
-    Example: fieldnav explore sites/aldrich-park.yaml --sim --trials 20 --seed 1
+    Example: fieldnav explore sites/aldrich-park.yaml --sim --trials 20 --seed 1 --live 8765
     """
     from fieldnav.app.display import KeyReader, render
     from fieldnav.core.site import load_site
@@ -62,6 +66,12 @@ def explore_cmd(
         def rig_factory(s: int) -> Any:
             return HardwareRig(devices)
 
+    address = None
+    if live_view is not None:
+        from fieldnav.devices.registry import NAMES as DEVICE_NAMES
+        from fieldnav.log.live import LiveView, parse_address
+
+        address = parse_address(live_view)  # a bad value fails before anything starts
     status = LiveStatus()
     controls = Controls()
     if not err.is_terminal:  # piped (nohup, CI): no live display, so one line per trial instead
@@ -71,19 +81,29 @@ def explore_cmd(
     signal.signal(signal.SIGINT, signal.default_int_handler)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,
                 transient=False) if err.is_terminal else None
+    # the server last, so nothing can fail between its start and the `finally` that stops it
+    view = None
+    if address is not None:
+        view = LiveView(*address, maps=site.params.costs.maps,
+                        devices=DEVICE_NAMES)
+        err.print(f"live view on {view.url}: in Foxglove, Open connection -> Foxglove WebSocket",
+                  highlight=False)
     try:
         with KeyReader(controls, status):
             if live is not None:
                 live.start()
             try:
                 result = explore(site, rig_factory, trials, seed, runs, resume, status, controls,
-                                 sim=sim)
+                                 sim=sim, log_sinks=[view] if view is not None else [])
             finally:
                 if live is not None:
                     live.stop()
     except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
         err.print("[yellow]interrupted[/]")
         raise typer.Exit(130) from None
+    finally:
+        if view is not None:
+            view.close()
     if as_json:
         typer.echo(json.dumps(result.as_json()))
     else:
