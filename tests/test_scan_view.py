@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fieldnav.rig.state import ScanSample
+from fieldnav.devices.samples import ScanSample
 
 from fieldnav.core.params import ObstacleCostParams
 from fieldnav.devices.lidar.cola import ColaDecoder
