@@ -93,6 +93,9 @@ def check(topic: str, schema: str, j: dict[str, Any], r: Any) -> None:
         assert stamp_ns(r.stamp) == json_ns(j["timestamp"])
     elif schema == "fieldnav.MotorStatus":
         assert (r.left_current_a, r.right_current_a) == (j["left_current_a"], j["right_current_a"])
+    elif schema == "fieldnav.GnssTime":
+        assert r.date == (j["date"] or "") and r.date_trusted == j["date_trusted"]
+        assert r.utc_ns == (-1 if j["utc_ns"] is None else j["utc_ns"])
     elif schema == "fieldnav.RawBytes":
         assert r.data.tobytes() == base64.b64decode(j["data"]) and r.device == j["device"]
     elif schema == "fieldnav.SegmentCost":
@@ -165,7 +168,7 @@ def test_every_exported_message_reads_back_with_types_from_the_bag_alone(
             assert t == m.log_time_ns  # the bag's time is the log time
             check(topic, m.schema_name, m.message, msg)
             seen.add(m.schema_name)
-    assert len(seen) == 17  # every schema a trial log holds
+    assert len(seen) == 18  # every schema a trial log holds
 
 
 def test_export_refuses_to_overwrite_and_names_bad_sources(sim_session: Path, tmp_path: Path) -> None:

@@ -8,14 +8,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fieldnav.devices.samples import ScanSample
 
 from fieldnav.core.params import ObstacleCostParams
 from fieldnav.devices.lidar.cola import ColaDecoder
+from fieldnav.devices.samples import ScanSample
 from fieldnav.log import TrialLogWriter, read_trial_log
 from fieldnav.log.reader import scan_fields
 from fieldnav.log.schemas import Topic, validate_message
 from fieldnav.trial.costs import obstacle_in_scan
+from fieldnav.trial.record import TrialStart, write_start
 from fieldnav.trial.replay import read_trial
 
 FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "sick-lms111-colab.hex"
@@ -116,7 +117,8 @@ def test_replay_reads_the_sensor_values_back_and_the_obstacle_test_agrees(tmp_pa
     samples = []
     with TrialLogWriter(path, Clock()) as w:
         # read_trial wants a trial's opening messages; their content plays no part here
-        w.write(Topic.TRIAL_START, "fieldnav.TrialStart", {"trial": 1}, 0)
+        write_start(w, TrialStart(1, "s", {}, "", None, (0, 0), (0, 1), "obstacle", {}, 0, ""),
+                    0.0)
         w.write(Topic.WEIGHTS, "fieldnav.Weights", {"trial": 1}, 0)
         w.write(Topic.WAVE, "fieldnav.Wave", {"trial": 1}, 0)
         for k, s in enumerate(scans):

@@ -56,6 +56,10 @@ FIELDNAV_MSGS: Final[dict[str, str]] = {
         "float64 left_wheel_rad_s\nfloat64 right_wheel_rad_s\n"
         "string source\n"
     ),
+    "fieldnav/msg/GnssTime": (
+        "builtin_interfaces/Time stamp\n"
+        "float64 utc_of_day_s\nstring date\nbool date_trusted\nint64 utc_ns\n"
+    ),
     "fieldnav/msg/RawBytes": (
         "string device\nstring direction\nuint8[] data\nint64 can_id\nbool can_extended\n"
     ),
@@ -246,6 +250,14 @@ class _Convert:
             stamp=self._time(m["timestamp"]), **{k: _f(m.get(k, math.nan)) for k in keys},
             faults=[str(f) for f in m.get("faults", [])])
 
+    def gnss_time(self, m: Mapping[str, Any]) -> tuple[str, Any]:
+        utc = m.get("utc_ns")
+        return "fieldnav/msg/GnssTime", self.T["fieldnav/msg/GnssTime"](
+            stamp=self._time(m["timestamp"]), utc_of_day_s=_f(
+                m["utc_of_day_s"] if m.get("utc_of_day_s") is not None else math.nan),
+            date=m.get("date") or "", date_trusted=bool(m.get("date_trusted")),
+            utc_ns=-1 if utc is None else int(utc))
+
     def raw_bytes(self, m: Mapping[str, Any]) -> tuple[str, Any]:
         return "fieldnav/msg/RawBytes", self.T["fieldnav/msg/RawBytes"](
             device=m["device"], direction=m["direction"],
@@ -323,6 +335,7 @@ class _Convert:
             "foxglove.Log": self.log,
             "foxglove.GeoJSON": self.geojson,
             "fieldnav.MotorStatus": self.motor_status,
+            "fieldnav.GnssTime": self.gnss_time,
             "fieldnav.RawBytes": self.raw_bytes,
             "fieldnav.SegmentCost": self.segment_cost,
             "fieldnav.Wave": self.wave,

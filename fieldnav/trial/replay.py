@@ -142,7 +142,11 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
                                        dict(msg["costs"]), dict(msg["missing"]),
                                        bool(msg.get("failed", False))))
         elif topic == Topic.TRIAL_START:
-            td.start = TrialStart.from_message(msg)
+            try:
+                td.start = TrialStart.from_message(msg)
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise FieldnavError(f"{path}: its /trial/start is malformed ({exc!r} missing or "
+                                    "wrong): not a trial log fieldnav can replay") from None
         elif topic == Topic.WEIGHTS:
             td.weights_msg = msg
         elif topic == Topic.WAVE:
@@ -150,7 +154,10 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
         elif topic == Topic.EPROP:
             td.eprop[msg["cost_map"]] = msg["changes"]
         elif topic == Topic.TRIAL_END:
-            td.end = TrialEnd.from_message(msg)
+            try:
+                td.end = TrialEnd.from_message(msg)
+            except (KeyError, TypeError, ValueError, IndexError):
+                td.end = None  # an unreadable end: the trial counts as ended early
         elif topic == Topic.LOG:
             td.events.append((t_ns, msg["message"]))
     if td.start is None or td.weights_msg is None or td.wave_msg is None:
