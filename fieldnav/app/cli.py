@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 
 from fieldnav.app.commands import core, devices, session, sim
+from fieldnav.app.commands import sweep as sweep_commands
 from fieldnav.core.errors import FieldnavError
 
 app = typer.Typer(
@@ -38,6 +39,7 @@ def _root(
 # One module per group of subcommands; each exposes register(app).
 for _commands in (core, devices, session, sim):
     _commands.register(app)
+sweep_commands.register(app)
 
 err_console = Console(stderr=True)
 

@@ -1,0 +1,99 @@
+"""``fieldnav sweep``: many simulated campaigns (sites x parameter sets x seeds) on Dask."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from fieldnav.core.errors import FieldnavError
+
+err = Console(stderr=True)
+
+
+def _eta(seconds: float | None) -> str:
+    if seconds is None:
+        return "ETA -"
+    m, s = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"ETA {h}:{m:02d}:{s:02d}" if h else f"ETA {m}:{s:02d}"
+
+
+def sweep_cmd(
+    sources: Annotated[list[Path], typer.Argument(help="Site files, or one sweep file (YAML with sites:).")],
+    out: Annotated[Path, typer.Option(help="The sweep directory (reused: finished points are skipped).")],
+    seeds: Annotated[str | None, typer.Option(help="Seeds: 1-5, 1,2,7 or 1-3,10 (default 1).")] = None,
+    trials: Annotated[int | None, typer.Option(help="Trials per campaign (default 100).")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="KEY=V1,V2,... (repeatable): a grid axis, e.g. learning.tau=10,25,50"),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Local worker processes (default: one per CPU).")
+    ] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Address of a running Dask scheduler.")] = None,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object at the end.")] = False,
+) -> None:
+    """Run a grid of simulated campaigns on Dask and summarise them across seeds.
+
+    Example: fieldnav sweep sites/aldrich-park.yaml --seeds 1-5 --set learning.tau=10,25,50
+    --trials 100 --out sweeps/tau
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fieldnav.sweep.aggregate import write_summary
+    from fieldnav.sweep.engine import Progress as SweepProgress
+    from fieldnav.sweep.engine import run_sweep
+    from fieldnav.sweep.spec import build_spec
+
+    if workers is not None and workers < 1:
+        raise FieldnavError(f"--workers must be at least 1, got {workers}")
+    if workers is not None and scheduler is not None:
+        raise FieldnavError("give --workers (a local cluster) or --scheduler (an existing one), not both")
+    if out.exists() and not out.is_dir():
+        raise FieldnavError(f"--out {out}: exists and is not a directory")
+    spec = build_spec(sources, seeds, trials, set_ or [])
+    points = spec.points()
+    if not as_json:
+        err.print(f"sweep: {len(spec.sites)} site(s) x {len(spec.parameter_sets())} parameter set(s) "
+                  f"x {len(spec.seeds)} seed(s) = {len(points)} campaigns of {spec.trials} trials "
+                  f"into {out}")
+    bar = Progress(TextColumn("points"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[detail]}"), TimeElapsedColumn(),
+                   console=err, disable=as_json, transient=False)
+    task = bar.add_task("sweep", total=len(points), detail="")
+    prog = SweepProgress()
+
+    def on_update(p: SweepProgress) -> None:
+        bar.update(task, completed=p.skipped + p.done + p.failed,
+                   detail=f"done {p.done + p.skipped} · running {p.running} · failed {p.failed} · "
+                          f"{_eta(p.eta_seconds())}")
+
+    def on_dashboard(link: str | None) -> None:
+        if not as_json:
+            err.print(f"Dask dashboard: {link}" if link else "Dask dashboard: not available "
+                      "(install bokeh)")
+
+    with bar:
+        outcome = run_sweep(spec, out, workers, scheduler, prog, on_update, on_dashboard)
+        on_update(prog)
+    summary_path, _ = write_summary(points, out, figures=not no_figures)
+    if as_json:
+        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
+                               "failed": outcome.failed, "summary": str(summary_path)}))
+    else:
+        err.print(f"{outcome.completed} of {outcome.points} points finished ({outcome.skipped} from an "
+                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
+        err.print(f"summary: {summary_path} (also summary.md, summary.csv, figures/)")
+    for name, error in outcome.failures:  # on stderr even with --json
+        err.print(f"[red]failed:[/] {name}: {error}", highlight=False, soft_wrap=True)
+    if outcome.failed:
+        raise typer.Exit(1)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("sweep")(sweep_cmd)

@@ -1,0 +1,230 @@
+"""Run a sweep's points as tasks on Dask distributed, skipping the ones already finished.
+
+A ``LocalCluster`` by default: one single-threaded worker *process* per CPU, since a simulated
+session is one process's worth of threads pinned to one CPU (``fieldnav.sim.affinity``) and the
+GIL would serialise two sessions in one process anyway.  With ``scheduler`` the tasks go to an
+existing cluster instead; its workers must have fieldnav installed and see the sweep directory
+at the same path (shared storage).  What travels with each task is the point's parsed site
+(grid, parameters, simulated world: no site file is read on a worker) and its definition; what
+comes back is the small JSON result, and the sessions stay where the workers wrote them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.site import atomic_write_text
+from fieldnav.sweep.point import DEFINITION, ERROR, read_result, run_point
+from fieldnav.sweep.spec import Point, SweepSpec
+
+SWEEP_FILE = "sweep.json"
+
+
+@dataclass
+class Progress:
+    """What the progress bar shows; updated by :func:`run_sweep` as points finish."""
+
+    total: int = 0
+    skipped: int = 0  # finished by an earlier run
+    done: int = 0
+    failed: int = 0
+    running: int = 0
+    started: float = field(default_factory=time.monotonic)
+    failures: list[tuple[str, str]] = field(default_factory=list)  # (point, error)
+
+    @property
+    def queued(self) -> int:
+        return self.total - self.skipped - self.done - self.failed
+
+    def eta_seconds(self) -> float | None:
+        """Remaining points at this run's rate of finishing them (None before the first)."""
+        finished = self.done + self.failed
+        if finished == 0:
+            return None
+        return (time.monotonic() - self.started) / finished * self.queued
+
+
+@dataclass
+class SweepOutcome:
+    out: Path
+    points: int
+    completed: int  # finished now or earlier
+    failed: int
+    skipped: int
+    failures: list[tuple[str, str]]
+    seconds: float
+    dashboard: str | None
+
+
+def _check_sweep_file(spec: SweepSpec, out: Path, points: list[Point]) -> None:
+    """A sweep directory reused with edited site files would mix two worlds: refuse."""
+    path = out / SWEEP_FILE
+    old: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            raise FieldnavError(f"{path}: is not valid JSON; is {out} a sweep directory?") from None
+        for name, info in (old.get("sites") or {}).items():
+            new = spec.site_digests.get(name)
+            if new is not None and info.get("sha256") not in (None, new):
+                raise FieldnavError(f"site {name!r} changed since {out} was swept (its file or sim "
+                                    "file differs); sweep into a new --out directory")
+    data = spec.as_json()
+    known = {json.dumps(p, sort_keys=True) for p in old.get("points", [])}
+    merged = list(old.get("points", []))
+    for pt in points:
+        key = json.dumps(pt.definition(), sort_keys=True)
+        if key not in known:
+            merged.append(pt.definition())
+            known.add(key)
+    data["sites"] = {**(old.get("sites") or {}), **data["sites"]}
+    data["points"] = merged
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(data, indent=1) + "\n")
+
+
+def _check_point_dir(out: Path, pt: Point) -> None:
+    path = out / pt.relpath / DEFINITION
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        return  # rewritten by the point
+    if old != json.loads(json.dumps(pt.definition())):
+        what = "trials" if old.get("trials") != pt.trials else "definition"
+        raise FieldnavError(f"{out / pt.relpath}: was run with another {what} "
+                            f"({old.get('trials')} trials); sweep into a new --out directory")
+
+
+def cpu_count() -> int:
+    """CPUs this process may run on (a container's or taskset's limit, not the machine's)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _running(client: Any, pending: dict[Any, Point]) -> int:
+    """Pending points a worker is processing now (the rest wait on the scheduler)."""
+    try:
+        processing = client.processing()
+    except Exception:  # a scheduler busy or going away: not worth failing the sweep for
+        return 0
+    keys = {f.key for f in pending}
+    return sum(1 for tasks in processing.values() for k in tasks if k in keys)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Progress | None = None,
+    on_update: Callable[[Progress], None] | None = None,
+    on_dashboard: Callable[[str | None], None] | None = None,
+    dashboard_address: str = ":8787",
+) -> SweepOutcome:
+    """Run every unfinished point; a failed point is recorded and the others go on."""
+    began = time.monotonic()
+    points = spec.points()
+    for pt in points:
+        _check_point_dir(out, pt)
+    _check_sweep_file(spec, out, points)
+    prog = progress or Progress()
+    prog.total = len(points)
+    todo = [pt for pt in points if read_result(out / pt.relpath) is None]
+    prog.skipped = len(points) - len(todo)
+    update = on_update or (lambda p: None)
+    dashboard: str | None = None
+    if todo:
+        dashboard = _run_points(spec, out, todo, workers, scheduler, prog, update, on_dashboard,
+                                dashboard_address)
+    completed = sum(1 for pt in points if read_result(out / pt.relpath) is not None)
+    return SweepOutcome(out, len(points), completed, prog.failed, prog.skipped, prog.failures,
+                        time.monotonic() - began, dashboard)
+
+
+def _run_points(
+    spec: SweepSpec, out: Path, todo: list[Point], workers: int | None, scheduler: str | None,
+    prog: Progress, update: Callable[[Progress], None],
+    on_dashboard: Callable[[str | None], None] | None, dashboard_address: str,
+) -> str | None:
+    import logging
+
+    dd: Any = importlib.import_module("distributed")  # untyped: keep it out of mypy's way
+    Client, LocalCluster, wait = dd.Client, dd.LocalCluster, dd.wait
+    cluster: Any = None
+    try:
+        if scheduler is not None:
+            try:
+                client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise FieldnavError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        else:
+            n = workers or cpu_count()
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=dashboard_address,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+    except FieldnavError:
+        raise
+    except Exception as exc:
+        raise FieldnavError(f"cannot start the local Dask cluster ({exc})") from None
+    try:
+        link: str | None = client.dashboard_link
+    except Exception:  # no bokeh: a cluster without a dashboard
+        link = None
+    if on_dashboard is not None:
+        on_dashboard(link)
+    try:
+        absolute = out.resolve()
+        pending: dict[Any, Point] = {}
+        for pt in todo:
+            fut = client.submit(run_point, spec.site_for(pt), pt.definition(),
+                                str(absolute / pt.relpath), key=f"fieldnav-{pt.relpath}-{time.time_ns()}",
+                                pure=False, retries=0)
+            pending[fut] = pt
+        prog.started = time.monotonic()
+        update(prog)
+        while pending:
+            try:
+                finished = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                prog.running = _running(client, pending)
+                update(prog)
+                continue
+            for fut in finished:
+                pt = pending.pop(fut)
+                _collect(fut, pt, out, prog)
+            prog.running = _running(client, pending)
+            update(prog)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return link
+
+
+def _collect(fut: Any, pt: Point, out: Path, prog: Progress) -> None:
+    try:
+        result = fut.result()
+    except Exception as exc:  # the worker died (KilledWorker) or the task could not be sent
+        result = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                  "point": pt.definition()}
+        with contextlib.suppress(OSError):
+            atomic_write_text(out / pt.relpath / ERROR, json.dumps(result, indent=1) + "\n")
+    if result.get("status") == "done":
+        prog.done += 1
+    else:
+        prog.failed += 1
+        prog.failures.append((str(pt.relpath), str(result.get("error"))))

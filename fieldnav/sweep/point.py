@@ -1,0 +1,169 @@
+"""One sweep point, as a task on a worker: a simulated ``explore`` session, its analysis and its
+learning curve, written under the point's directory.
+
+The session runs through :func:`fieldnav.trial.explore.explore` with the simulator's rig, exactly
+as ``fieldnav explore --sim`` runs it, so a point's checkpoints are those of the same command
+run by hand.  The point is *finished* when ``result.json`` exists (written atomically, last); a
+point cut short by a crash left a session directory, which the next run resumes from its last
+checkpoint (a resumed simulated session ends with the weights of an uninterrupted one).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.site import Site, atomic_write_text
+
+RESULT = "result.json"
+ERROR = "error.json"
+DEFINITION = "point.json"
+
+_cpu: int | None = None
+
+
+def claim_cpu() -> int | None:
+    """Put this worker process on a CPU of its own, chosen by its ``LocalCluster`` number.
+
+    The simulator pins its threads to one CPU picked by pid, and two workers' pids can pick the
+    same one; a worker numbered 0, 1, ... takes CPU 0, 1, ... instead, for every thread it has
+    (the event loop's too: they are mostly idle).  Workers with other names (an external
+    cluster) keep the simulator's own choice.
+    """
+    global _cpu
+    if _cpu is not None or not hasattr(os, "sched_setaffinity"):
+        return _cpu
+    try:
+        from distributed import get_worker
+
+        name = get_worker().name
+    except (ImportError, ValueError):  # not on a dask worker
+        return None
+    if not isinstance(name, int) and not (isinstance(name, str) and name.isdigit()):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    cpu = cpus[int(name) % len(cpus)]
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            os.sched_setaffinity(int(tid), {cpu})
+    _cpu = cpu
+    return cpu
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=True) + "\n")
+
+
+def trial_costs(session: Path, trials: int) -> list[dict[str, Any]]:
+    """Per trial, from its log: the map it planned on, its outcome and the measured cost of the
+    driven route under every map (the sum of its segments' costs)."""
+    from fieldnav.log import read_trial_log
+
+    out: list[dict[str, Any]] = []
+    for n in range(1, trials + 1):
+        path = session / f"trial-{n:04d}.mcap"
+        if not path.exists():
+            break
+        entry: dict[str, Any] = {"trial": n, "cost_map": None, "status": None, "segments": 0,
+                                 "cost": {}}
+        for m in read_trial_log(path).messages(
+                topics=["/trial/start", "/trial/segment_cost", "/trial/end"]):
+            msg = m.message
+            if m.topic == "/trial/start":
+                entry["cost_map"] = msg.get("cost_map")
+            elif m.topic == "/trial/end":
+                entry["status"] = msg.get("status")
+            else:
+                entry["segments"] += 1
+                for name, value in (msg.get("costs") or {}).items():
+                    if value is not None:
+                        entry["cost"][name] = entry["cost"].get(name, 0.0) + float(value)
+        out.append(entry)
+    return out
+
+
+def _session_of(runs: Path, site: str) -> Path | None:
+    """The point's session, if an earlier run started one."""
+    base = runs / site
+    if not base.is_dir():
+        return None
+    sessions = sorted(p for p in base.iterdir() if (p / "session.yaml").is_file())
+    if len(sessions) > 1:
+        raise FieldnavError(f"{base}: holds {len(sessions)} sessions, expected at most one; "
+                            "remove the stray ones")
+    return sessions[0] if sessions else None
+
+
+def run_point(site: Site, definition: dict[str, Any], point_dir: str) -> dict[str, Any]:
+    """Run (or finish) one point; never raises: a failure comes back as ``status: failed``."""
+    began = time.monotonic()
+    pd = Path(point_dir)
+    try:
+        cpu = claim_cpu()
+        return _run(site, definition, pd, began, cpu)
+    except Exception as exc:  # reported with the point, the other points go on
+        text = str(exc) if isinstance(exc, FieldnavError) else f"{type(exc).__name__}: {exc}"
+        failed = {"status": "failed", "error": text, "point": definition,
+                  "seconds": time.monotonic() - began}
+        with contextlib.suppress(Exception):  # the directory itself may be the problem
+            _write_json(pd / ERROR, failed)
+        return failed
+
+
+def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
+         cpu: int | None) -> dict[str, Any]:
+    from fieldnav.core.analysis import analyze
+    from fieldnav.core.weights import load_weights
+    from fieldnav.sim.harness import SimRig
+    from fieldnav.trial.explore import explore
+
+    pd.mkdir(parents=True, exist_ok=True)
+    (pd / ERROR).unlink(missing_ok=True)
+    _write_json(pd / DEFINITION, definition)
+    runs = pd / "runs"
+    trials, seed = int(definition["trials"]), int(definition["seed"])
+    resume = _session_of(runs, site.name)
+
+    def rig_factory(s: int) -> SimRig:
+        return SimRig(site, s)
+
+    result = explore(site, rig_factory, trials, seed, runs, resume, sim=True)
+    if result.interrupted:
+        raise FieldnavError(f"session {result.session} was interrupted")
+    if result.weights is None:
+        raise FieldnavError(f"session {result.session} completed no trial")
+    weights = load_weights(result.weights)
+    p = site.params
+    maps = list(p.costs.maps)
+    min_sep = int(p.analysis.min_separation)
+    analysis = {"min_separation": min_sep,
+                "maps": {m: r.summary() for m, r in analyze(weights, maps, min_sep).items()}}
+    out = {
+        "status": "done", "point": definition,
+        "session": str(result.session.relative_to(pd)),
+        "weights": str(result.weights.relative_to(pd)),
+        "trials": result.trials, "completed": result.completed, "ended_early": result.ended_early,
+        "resumed": resume is not None, "cpu": cpu, "seconds": time.monotonic() - began,
+        "analysis": analysis, "curve": trial_costs(result.session, trials),
+    }
+    _write_json(pd / RESULT, out)  # the point is finished from here on
+    return out
+
+
+def read_result(point_dir: Path) -> dict[str, Any] | None:
+    """A finished point's result, or None (not run, or cut short before it finished)."""
+    path = point_dir / RESULT
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # written atomically, so only a foreign file gets here: run the point again
+    return data if isinstance(data, dict) and data.get("status") == "done" else None

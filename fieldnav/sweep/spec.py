@@ -1,0 +1,230 @@
+"""What a sweep is: sites x parameter sets x seeds, expanded into points with stable names.
+
+A point's name is derived from its definition only (site, parameter values, seed), never from
+the time or the order of the grid, so a sweep run again into the same directory finds its
+finished points and skips them, and a grid extended with more seeds or values reuses the points
+it already has.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fieldnav.core.config import load_yaml_mapping
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.site import Site, load_site
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``1-5``, ``1,2,7`` or ``1-3,10``: ascending, without duplicates."""
+    seeds: set[int] = set()
+    for part in str(text).split(","):
+        part = part.strip()
+        m = re.fullmatch(r"(\d+)\s*-\s*(\d+)", part)
+        if m:
+            lo, hi = int(m.group(1)), int(m.group(2))
+            if hi < lo:
+                raise FieldnavError(f"--seeds: range {part!r} runs backwards")
+            seeds.update(range(lo, hi + 1))
+        elif re.fullmatch(r"\d+", part):
+            seeds.add(int(part))
+        else:
+            raise FieldnavError(f"--seeds: {part!r} is not a seed (>= 0) or a range like 1-5")
+    if not seeds:
+        raise FieldnavError("--seeds: no seed given")
+    return sorted(seeds)
+
+
+def parse_set(item: str) -> tuple[str, list[Any]]:
+    """``KEY=V1,V2,...`` -> (key, values); each value is YAML, so lists work:
+    ``costs.maps=[current],[current,obstacle]``."""
+    key, sep, rest = item.partition("=")
+    key = key.strip()
+    if not sep or not key or not rest.strip():
+        raise FieldnavError(f"--set must be KEY=V1,V2,..., got {item!r}")
+    try:
+        values = yaml.safe_load(f"[{rest}]")
+    except yaml.YAMLError:
+        raise FieldnavError(f"--set {key}: {rest!r} is not a comma-separated list of values") from None
+    if not isinstance(values, list) or not values:
+        raise FieldnavError(f"--set {key}: no values in {rest!r}")
+    return key, values
+
+
+def _canonical(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def set_label(overrides: dict[str, Any]) -> str:
+    """A directory name for a parameter set: ``learning.tau=10,learning.rate=0.3`` or
+    ``defaults``; characters a file system might dislike become ``_``."""
+    if not overrides:
+        return "defaults"
+    text = ",".join(f"{k}={_canonical(v).strip(chr(34))}" for k, v in sorted(overrides.items()))
+    safe = re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)
+    if safe != text or len(safe) > 120:  # keep names unique when characters were replaced
+        safe = f"{safe[:100]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
+    return safe
+
+
+def file_digest(*paths: Path | None) -> str:
+    """SHA-256 over the files a site is read from (the site file and its sim file)."""
+    h = hashlib.sha256()
+    for p in dict.fromkeys(p for p in paths if p is not None):
+        h.update(str(p.name).encode() + b"\0")
+        try:
+            h.update(p.read_bytes())
+        except OSError as exc:
+            raise FieldnavError(f"{p}: cannot be read ({exc.strerror})") from None
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Point:
+    """One simulated campaign: a site with a parameter set, one seed, ``trials`` trials."""
+
+    site: str  # the site's name
+    overrides: tuple[tuple[str, Any], ...]  # sorted (key, value)
+    seed: int
+    trials: int
+
+    @property
+    def set_label(self) -> str:
+        return set_label(dict(self.overrides))
+
+    @property
+    def relpath(self) -> Path:
+        """Where the point lives under the sweep directory."""
+        return Path("points") / self.site / self.set_label / f"seed-{self.seed}"
+
+    def definition(self) -> dict[str, Any]:
+        return {"site": self.site, "overrides": dict(self.overrides), "seed": self.seed,
+                "trials": self.trials}
+
+
+@dataclass
+class SweepSpec:
+    """The grid to run; ``sites`` maps a site name to its loaded (and parsed) file."""
+
+    sites: dict[str, Site]
+    seeds: list[int]
+    trials: int
+    sets: dict[str, list[Any]]  # key -> values, the axes of the parameter grid
+    site_digests: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def parameter_sets(self) -> list[dict[str, Any]]:
+        keys = sorted(self.sets)
+        return [dict(zip(keys, combo, strict=True))
+                for combo in itertools.product(*(self.sets[k] for k in keys))]
+
+    def points(self) -> list[Point]:
+        """Every point, site by site, parameter set by set, seed by seed."""
+        return [Point(name, tuple(sorted(ov.items())), seed, self.trials)
+                for name in self.sites for ov in self.parameter_sets() for seed in self.seeds]
+
+    def site_for(self, point: Point) -> Site:
+        """The point's site with its parameter set applied (validated here, before any work)."""
+        site = self.sites[point.site]
+        if not point.overrides:
+            return site
+        params = site.params.with_overrides(dict(point.overrides), f"--set ({point.set_label})")
+        return dataclasses.replace(site, params=params)
+
+    def as_json(self) -> dict[str, Any]:
+        return {"sites": {n: {"path": str(s.path) if s.path else None,
+                              "sha256": self.site_digests.get(n)} for n, s in self.sites.items()},
+                "seeds": self.seeds, "trials": self.trials, "sets": self.sets}
+
+
+def _is_spec_file(path: Path) -> bool:
+    if path.suffix not in (".yaml", ".yml") or not path.is_file():
+        return False
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False  # load_site reports it properly
+    return isinstance(data, dict) and "sites" in data and "grid" not in data
+
+
+def build_spec(
+    sources: list[Path], seeds: str | None, trials: int | None, sets: list[str]
+) -> SweepSpec:
+    """Sites (or one sweep spec file) plus the command line's flags, which win over the file.
+
+    A spec file looks like::
+
+        sites: [aldrich-park.yaml]          # relative to the spec file
+        seeds: 1-5                          # or [1, 2, 7]
+        trials: 100
+        set:
+          learning.tau: [10, 25, 50]
+    """
+    site_paths: list[Path] = []
+    file_seeds: str | None = None
+    file_trials: int | None = None
+    file_sets: dict[str, list[Any]] = {}
+    for src in sources:
+        if not _is_spec_file(src):
+            site_paths.append(src)
+            continue
+        data = load_yaml_mapping(src)
+        unknown = set(data) - {"sites", "seeds", "trials", "set"}
+        if unknown:
+            raise FieldnavError(f"{src}: unknown field {sorted(unknown)[0]!r} "
+                                "(a sweep file has sites, seeds, trials, set)")
+        listed = data["sites"]
+        if not isinstance(listed, list) or not listed or not all(isinstance(s, str) for s in listed):
+            raise FieldnavError(f"{src}: sites must be a list of site files")
+        site_paths += [(src.parent / s) if not Path(s).is_absolute() else Path(s) for s in listed]
+        if "seeds" in data:
+            raw = data["seeds"]
+            file_seeds = ",".join(str(s) for s in raw) if isinstance(raw, list) else str(raw)
+        if "trials" in data:
+            if not isinstance(data["trials"], int) or isinstance(data["trials"], bool):
+                raise FieldnavError(f"{src}: trials must be an integer, got {data['trials']!r}")
+            file_trials = data["trials"]
+        grid = data.get("set") or {}
+        if not isinstance(grid, dict):
+            raise FieldnavError(f"{src}: set must map KEY to a list of values")
+        for k, v in grid.items():
+            file_sets[str(k)] = list(v) if isinstance(v, list) else [v]
+    if not site_paths:
+        raise FieldnavError("give at least one site file (or a sweep file listing sites)")
+    for item in sets:
+        k, values = parse_set(item)
+        file_sets[k] = values
+    for k, values in file_sets.items():
+        if not values:
+            raise FieldnavError(f"set {k}: no values")
+        if len({_canonical(v) for v in values}) != len(values):
+            raise FieldnavError(f"set {k}: a value is listed twice")
+    n_trials = trials if trials is not None else (file_trials if file_trials is not None else 100)
+    if n_trials < 1:
+        raise FieldnavError(f"--trials must be at least 1, got {n_trials}")
+    loaded: dict[str, Site] = {}
+    digests: dict[str, str] = {}
+    for p in site_paths:
+        site = load_site(p)
+        if site.name in loaded:
+            raise FieldnavError(f"{p}: site {site.name!r} is listed twice")
+        loaded[site.name] = site
+        sim_file = Path(site.sim_source) if site.sim_source else None
+        digests[site.name] = file_digest(p, sim_file)
+    spec = SweepSpec(loaded, parse_seeds(seeds if seeds is not None else (file_seeds or "1")),
+                     n_trials, file_sets, digests)
+    from fieldnav.sim.harness import check_sim_site
+
+    for name, site in loaded.items():
+        check_sim_site(site)
+        for ov in spec.parameter_sets():  # every parameter set must be valid on every site
+            spec.site_for(Point(name, tuple(sorted(ov.items())), 0, n_trials))
+    return spec

@@ -1,0 +1,222 @@
+"""`fieldnav sweep`: grid expansion, the interval over seeds, and a tiny sweep on a 2-worker
+Dask LocalCluster whose points must equal the same `explore` run by hand, resume where a crash
+left them, and fail one at a time."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.site import load_site
+from fieldnav.sweep.aggregate import aggregate, csv_text, markdown, median_interval
+from fieldnav.sweep.engine import _check_sweep_file
+from fieldnav.sweep.spec import Point, build_spec, parse_seeds, parse_set, set_label
+
+from .conftest import SITES, run_cli
+
+AP = SITES / "aldrich-park.yaml"
+
+
+# ---------------------------------------------------------------------- the grid
+def test_seeds_and_sets_parse() -> None:
+    assert parse_seeds("1-5") == [1, 2, 3, 4, 5]
+    assert parse_seeds("7,1,2,2") == [1, 2, 7]
+    assert parse_seeds("1-3,10") == [1, 2, 3, 10]
+    for bad in ("5-1", "a", "1,,2", "-3"):
+        with pytest.raises(FieldnavError, match="--seeds"):
+            parse_seeds(bad)
+    assert parse_set("learning.tau=10,25,50") == ("learning.tau", [10, 25, 50])
+    assert parse_set("costs.maps=[current],[current, obstacle]") == (
+        "costs.maps", [["current"], ["current", "obstacle"]])
+    assert parse_set("learning.eligibility=target,source") == (
+        "learning.eligibility", ["target", "source"])
+    for bad in ("learning.tau", "=1,2", "learning.tau=", "learning.tau=[1,"):
+        with pytest.raises(FieldnavError, match="--set"):
+            parse_set(bad)
+
+
+def test_grid_expands_sites_sets_and_seeds_with_stable_names() -> None:
+    spec = build_spec([AP, SITES / "university-hills.yaml"], "1-3", 4,
+                      ["learning.tau=10,50", "learning.rate=0.3,0.5"])
+    points = spec.points()
+    assert len(points) == 2 * 4 * 3
+    assert len({p.relpath for p in points}) == len(points)
+    assert points[0].relpath == Path("points/aldrich-park/learning.rate=0.3,learning.tau=10/seed-1")
+    site = spec.site_for(points[0])
+    assert site.params.learning.tau == 10 and site.params.learning.rate == 0.3
+    assert spec.sites["aldrich-park"].params.learning.tau == 25  # the loaded site is untouched
+    # names depend on the definition only, and odd characters are replaced but kept unique
+    assert set_label({"learning.tau": 10}) == set_label({"learning.tau": 10})
+    a = set_label({"costs.maps": ["current"]})
+    b = set_label({"costs.maps": ["obstacle"]})
+    assert a != b and "/" not in a and " " not in a and "[" not in a
+
+
+def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
+    spec_file = tmp_path / "tau.yaml"
+    spec_file.write_text(f"sites: [{AP}]\nseeds: 1-2\ntrials: 7\nset:\n  learning.tau: [10, 50]\n")
+    spec = build_spec([spec_file], None, None, [])
+    assert (spec.seeds, spec.trials, spec.sets) == ([1, 2], 7, {"learning.tau": [10, 50]})
+    spec = build_spec([spec_file], "4", 3, ["learning.tau=30"])  # flags win
+    assert (spec.seeds, spec.trials, spec.sets) == ([4], 3, {"learning.tau": [30]})
+    with pytest.raises(FieldnavError, match="unknown parameter 'learning.taux'"):
+        build_spec([AP], "1", 2, ["learning.taux=1,2"])
+    with pytest.raises(FieldnavError, match=r"learning\.tau.*must be > 1"):
+        build_spec([AP], "1", 2, ["learning.tau=10,0.5"])
+    with pytest.raises(FieldnavError, match="listed twice"):
+        build_spec([AP], "1", 2, ["learning.tau=10,10"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sites: [x.yaml]\nseed: 3\n")
+    with pytest.raises(FieldnavError, match="unknown field 'seed'"):
+        build_spec([bad], None, None, [])
+
+
+def test_cli_bad_input_is_one_sentence(tmp_path: Path) -> None:
+    for args, culprit in ((["--seeds", "5-1"], "runs backwards"),
+                          (["--set", "learning.taux=1,2"], "learning.taux"),
+                          (["--workers", "0"], "--workers")):
+        r = run_cli("sweep", str(AP), "--out", str(tmp_path / "s"), *args)
+        assert r.returncode == 2, r.stderr
+        assert culprit in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "s").exists()  # nothing written before the grid is valid
+
+
+def test_edited_site_refuses_to_resume(tmp_path: Path) -> None:
+    spec = build_spec([AP], "1", 2, [])
+    _check_sweep_file(spec, tmp_path, spec.points())
+    spec.site_digests["aldrich-park"] = "0" * 64
+    with pytest.raises(FieldnavError, match="changed since"):
+        _check_sweep_file(spec, tmp_path, spec.points())
+
+
+# ---------------------------------------------------------------------- across seeds
+def test_median_interval_is_the_order_statistic_interval() -> None:
+    s = median_interval([5.0, 1.0, 3.0, 2.0, 4.0])
+    assert (s["median"], s["lo"], s["hi"]) == (3.0, 1.0, 5.0)  # below 6 seeds: the range
+    assert s["coverage"] == pytest.approx(1 - 2 * 0.5 ** 5)
+    for n in (6, 10, 20, 50):
+        x = list(np.random.default_rng(n).normal(size=n))
+        s = median_interval(x)
+        k = sorted(x).index(s["lo"]) + 1
+        assert sorted(x)[n - k] == s["hi"]
+        cov = 1 - 2 * binom.cdf(k - 1, n, 0.5)
+        assert cov >= 0.95 and s["coverage"] == pytest.approx(cov)
+        assert 1 - 2 * binom.cdf(k, n, 0.5) < 0.95  # the narrowest such pair
+    assert median_interval([float("nan"), None])["n"] == 0  # type: ignore[list-item]
+
+
+def _fake_result(cost: tuple[float, float], p: float, curve: list[float]) -> dict[str, Any]:
+    summary = {"pairs": 10, "learned": {"cost": [cost[0] - 1, cost[0], cost[0] + 1], "length": [5, 6, 6]},
+               "naive": {"cost": [cost[1] - 1, cost[1], cost[1] + 1], "length": [5, 6, 6]},
+               "ks_p": {"cost": p, "length": 1.0}}
+    return {"status": "done", "ended_early": 0,
+            "analysis": {"min_separation": 4, "maps": {"current": summary}},
+            "curve": [{"trial": i + 1, "cost": {"current": c}} for i, c in enumerate(curve)]}
+
+
+def test_aggregate_counts_significant_seeds_and_builds_curves(tmp_path: Path) -> None:
+    points = [Point("aldrich-park", (("learning.tau", 10),), s, 2) for s in (1, 2, 3, 4)]
+    fakes = [_fake_result((5.0, 7.0), 1e-5, [3.0, 2.0]), _fake_result((6.0, 7.0), 1e-2, [4.0, 1.0]),
+             _fake_result((8.0, 7.0), 1e-9, [5.0, 3.0])]  # seed 4 never finished
+    for pt, fake in zip(points, fakes, strict=False):
+        d = tmp_path / pt.relpath
+        d.mkdir(parents=True)
+        (d / "result.json").write_text(json.dumps(fake))
+    summary = aggregate(points, tmp_path)
+    assert summary["completed"] == 3
+    (g,) = summary["groups"]
+    assert g["seeds"] == [1, 2, 3] and g["missing_seeds"] == [4]
+    c = g["maps"]["current"]
+    assert c["significant_seeds"] == 1  # seed 2 not significant, seed 3 learned costlier
+    assert c["learned"]["cost"][1]["median"] == 6.0 and c["naive"]["cost"][1]["median"] == 7.0
+    assert g["curves"]["current"]["median"] == [4.0, 2.0]
+    assert "| Current Cost | 5.00 [4.00, 7.00] | 6.00 [5.00, 8.00]" in markdown(summary)
+    assert "aldrich-park,learning.tau=10,current,ks_p_cost,,3,1e-05" in csv_text(summary)
+
+
+# ---------------------------------------------------------------------- a real sweep
+def _contents(path: Path) -> dict[str, bytes]:
+    """A checkpoint's arrays, byte for byte; the provenance without what names the session
+    (its directory name is a timestamp, and the parent's file hash covers that name)."""
+    with zipfile.ZipFile(path) as z:
+        out = {n: z.read(n) for n in z.namelist() if n != "provenance.npy"}
+        prov = json.loads(str(np.load(io.BytesIO(z.read("provenance.npy")))))
+    for k in ("session", "parent_sha256"):
+        prov.pop(k)
+    out["provenance"] = json.dumps(prov, sort_keys=True).encode()
+    return out
+
+
+def test_tiny_sweep_on_two_workers_equals_explore_by_hand(tmp_path: Path) -> None:
+    from fieldnav.sim.harness import SimRig
+    from fieldnav.trial.explore import explore
+
+    # tau = 10 by hand: a copy of the site file with the value edited, not the sweep's --set code
+    hand = tmp_path / "hand-sites"
+    hand.mkdir()
+    shutil.copy(SITES / "aldrich-park.sim.yaml", hand)
+    text = AP.read_text()
+    assert "  tau: 25 " in text
+    (hand / "aldrich-park.yaml").write_text(text.replace("  tau: 25 ", "  tau: 10 "))
+    site10, site25 = load_site(hand / "aldrich-park.yaml"), load_site(AP)
+    assert site10.params.learning.tau == 10
+
+    def by_hand(site: Any, trials: int, runs: Path) -> Path:
+        return explore(site, lambda s: SimRig(site, s), trials, 3, runs, sim=True).session
+
+    out = tmp_path / "sweep"
+    p10 = out / "points/aldrich-park/learning.tau=10/seed-3"
+    p25 = out / "points/aldrich-park/learning.tau=25/seed-3"
+    # a crash of the tau=10 point after its first trial, and a tau=25 point that cannot write
+    by_hand(site10, 1, p10 / "runs")
+    p25.mkdir(parents=True)
+    (p25 / "runs").write_text("in the way\n")
+    args = ("sweep", str(AP), "--seeds", "3", "--trials", "2", "--set", "learning.tau=10,25",
+            "--workers", "2", "--out", str(out), "--json")
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 1, r.stderr
+    first = json.loads(r.stdout)
+    assert (first["points"], first["completed"], first["failed"]) == (2, 1, 1)
+    assert "learning.tau=25/seed-3" in r.stderr and "runs" in r.stderr
+    assert "Traceback" not in r.stderr
+    error = json.loads((p25 / "error.json").read_text())
+    assert error["status"] == "failed" and "runs" in error["error"]
+    res10 = json.loads((p10 / "result.json").read_text())
+    assert res10["resumed"] and res10["completed"] + res10["ended_early"] == 2
+    assert {res10["cpu"]} <= {0, 1}
+
+    # run it again: the finished point is skipped, the failed one runs
+    (p25 / "runs").unlink()
+    stamp = (p10 / "result.json").stat().st_mtime_ns
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 0, r.stderr
+    second = json.loads(r.stdout)
+    assert (second["completed"], second["failed"]) == (2, 0)
+    assert (p10 / "result.json").stat().st_mtime_ns == stamp
+    assert not (p25 / "error.json").exists()
+
+    # each point's checkpoints are those of the same explore run by hand
+    for site, pd in ((site10, p10), (site25, p25)):
+        mine = by_hand(site, 2, tmp_path / f"hand-{site.params.learning.tau:g}")
+        (theirs,) = (pd / "runs/aldrich-park").iterdir()
+        for n in (1, 2):
+            a = _contents(mine / f"trial-{n:04d}.weights.npz")
+            b = _contents(theirs / f"trial-{n:04d}.weights.npz")
+            assert a == b, (pd, n)
+    res25 = json.loads((p25 / "result.json").read_text())
+    assert len(res25["curve"]) == 2 and all(c["segments"] >= 1 for c in res25["curve"])
+
+    summary = json.loads(Path(second["summary"]).read_text())
+    assert [g["label"] for g in summary["groups"]] == ["learning.tau=10", "learning.tau=25"]
+    assert all(g["seeds"] == [3] for g in summary["groups"])
+    assert (out / "summary.md").read_text().count("| Naive-Current Cost |") == 2
+    assert (out / "figures/aldrich-park-curves.png").stat().st_size > 1000
