@@ -68,7 +68,7 @@ def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
     assert (spec.seeds, spec.trials, spec.sets) == ([1, 2], 7, {"learning.tau": [10, 50]})
     spec = build_spec([spec_file], "4", 3, ["learning.tau=30"])  # flags win
     assert (spec.seeds, spec.trials, spec.sets) == ([4], 3, {"learning.tau": [30]})
-    with pytest.raises(FieldnavError, match="unknown parameter 'learning.taux'"):
+    with pytest.raises(FieldnavError, match=r"unknown parameter 'learning\.taux'"):
         build_spec([AP], "1", 2, ["learning.taux=1,2"])
     with pytest.raises(FieldnavError, match=r"learning\.tau.*must be > 1"):
         build_spec([AP], "1", 2, ["learning.tau=10,0.5"])
@@ -220,3 +220,24 @@ def test_tiny_sweep_on_two_workers_equals_explore_by_hand(tmp_path: Path) -> Non
     assert all(g["seeds"] == [3] for g in summary["groups"])
     assert (out / "summary.md").read_text().count("| Naive-Current Cost |") == 2
     assert (out / "figures/aldrich-park-curves.png").stat().st_size > 1000
+
+
+def test_trial_costs_indexed_read_equals_the_log_reader(sim_session: Path, tmp_path: Path) -> None:
+    from fieldnav.log import read_trial_log
+    from fieldnav.sweep.point import trial_costs
+
+    curve = trial_costs(sim_session, 3)
+    assert [c["trial"] for c in curve] == [1, 2, 3]
+    for c in curve:
+        log = read_trial_log(sim_session / f"trial-{c['trial']:04d}.mcap")
+        segs = [m.message for m in log.messages(topics=["/trial/segment_cost"])]
+        assert c["segments"] == len(segs) >= 1
+        for name in ("current", "obstacle"):
+            assert c["cost"][name] == sum(s["costs"][name] for s in segs)
+    # a log without its summary (cut off at the end) falls back to the salvaging reader
+    copy = tmp_path / "s"
+    copy.mkdir()
+    data = (sim_session / "trial-0001.mcap").read_bytes()
+    (copy / "trial-0001.mcap").write_bytes(data[: len(data) * 9 // 10])
+    (short,) = trial_costs(copy, 3)
+    assert short["segments"] <= curve[0]["segments"] and short["cost_map"] == curve[0]["cost_map"]

@@ -61,11 +61,32 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps(data, indent=1, allow_nan=True) + "\n")
 
 
+_TOPICS = ("/trial/start", "/trial/segment_cost", "/trial/end")
+
+
+def _trial_messages(path: Path) -> list[tuple[str, dict[str, Any]]]:
+    """The trial's start, segment-cost and end records.
+
+    A finished trial's log has a summary with chunk indexes, so mcap's indexed reader decodes
+    only these few messages (about 10 ms a trial); ``fieldnav.log``'s reader, which checks and
+    decodes every message (0.2-0.4 s a trial, a tenth of the trial itself), is the fallback for
+    a log without a usable index.
+    """
+    try:
+        from mcap.reader import make_reader
+
+        with open(path, "rb") as f:
+            return [(ch.topic, json.loads(msg.data))
+                    for _, ch, msg in make_reader(f).iter_messages(topics=list(_TOPICS))]
+    except Exception:
+        from fieldnav.log import read_trial_log
+
+        return [(m.topic, m.message) for m in read_trial_log(path).messages(topics=_TOPICS)]
+
+
 def trial_costs(session: Path, trials: int) -> list[dict[str, Any]]:
     """Per trial, from its log: the map it planned on, its outcome and the measured cost of the
     driven route under every map (the sum of its segments' costs)."""
-    from fieldnav.log import read_trial_log
-
     out: list[dict[str, Any]] = []
     for n in range(1, trials + 1):
         path = session / f"trial-{n:04d}.mcap"
@@ -73,12 +94,10 @@ def trial_costs(session: Path, trials: int) -> list[dict[str, Any]]:
             break
         entry: dict[str, Any] = {"trial": n, "cost_map": None, "status": None, "segments": 0,
                                  "cost": {}}
-        for m in read_trial_log(path).messages(
-                topics=["/trial/start", "/trial/segment_cost", "/trial/end"]):
-            msg = m.message
-            if m.topic == "/trial/start":
+        for topic, msg in _trial_messages(path):
+            if topic == "/trial/start":
                 entry["cost_map"] = msg.get("cost_map")
-            elif m.topic == "/trial/end":
+            elif topic == "/trial/end":
                 entry["status"] = msg.get("status")
             else:
                 entry["segments"] += 1
@@ -134,7 +153,9 @@ def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
     def rig_factory(s: int) -> SimRig:
         return SimRig(site, s)
 
+    t_explore = time.monotonic()
     result = explore(site, rig_factory, trials, seed, runs, resume, sim=True)
+    explore_seconds = time.monotonic() - t_explore
     if result.interrupted:
         raise FieldnavError(f"session {result.session} was interrupted")
     if result.weights is None:
@@ -150,7 +171,8 @@ def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
         "session": str(result.session.relative_to(pd)),
         "weights": str(result.weights.relative_to(pd)),
         "trials": result.trials, "completed": result.completed, "ended_early": result.ended_early,
-        "resumed": resume is not None, "cpu": cpu, "seconds": time.monotonic() - began,
+        "resumed": resume is not None, "cpu": cpu,
+        "explore_seconds": explore_seconds, "seconds": time.monotonic() - began,
         "analysis": analysis, "curve": trial_costs(result.session, trials),
     }
     _write_json(pd / RESULT, out)  # the point is finished from here on
