@@ -143,8 +143,9 @@ def _fmt(s: dict[str, Any], p_value: bool = False) -> str:
 def markdown(summary: dict[str, Any]) -> str:
     """The paper's table layout, each cell ``median [lo, hi]`` over seeds."""
     lines = [f"# Sweep {summary['out']}", "",
-             f"{summary['completed']} of {summary['points']} points finished. Each cell: median "
-             f"[95% interval] over seeds ({summary['interval']}).", ""]
+             f"{summary['completed']} of {summary['points']} points finished. Each cell: the median "
+             "over seeds [95% interval: the order-statistic confidence interval of the median; "
+             "the range, with its coverage, below 6 seeds].", ""]
     for g in summary["groups"]:
         seeds = g["seeds"]
         cov = next((c["pairs"]["coverage"] for c in g["maps"].values()), None)

@@ -3,10 +3,14 @@
 A ``LocalCluster`` by default: one single-threaded worker *process* per CPU, since a simulated
 session is one process's worth of threads pinned to one CPU (``fieldnav.sim.affinity``) and the
 GIL would serialise two sessions in one process anyway.  With ``scheduler`` the tasks go to an
-existing cluster instead; its workers must have fieldnav installed and see the sweep directory
-at the same path (shared storage).  What travels with each task is the point's parsed site
-(grid, parameters, simulated world: no site file is read on a worker) and its definition; what
-comes back is the small JSON result, and the sessions stay where the workers wrote them.
+existing cluster instead; its workers must have the same fieldnav installed, and should see the
+sweep directory at the same absolute path (shared storage).  What travels with each task is the
+point's parsed site (grid, parameters, simulated world: no site file is read on a worker) and
+its definition; what comes back is the point's small JSON result, which the client also writes
+into the sweep directory, so the summary works even without shared storage (the sessions then
+stay on the workers' disks, and only shared storage lets a half-run point resume elsewhere).
+Call :func:`run_sweep` from a script only under ``if __name__ == "__main__":``: the local
+cluster's worker processes are spawned and import the main module again.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import atomic_write_text
-from fieldnav.sweep.point import DEFINITION, ERROR, read_result, run_point
+from fieldnav.sweep.point import DEFINITION, ERROR, RESULT, read_result, run_point
 from fieldnav.sweep.spec import Point, SweepSpec
 
 SWEEP_FILE = "sweep.json"
@@ -225,6 +229,9 @@ def _collect(fut: Any, pt: Point, out: Path, prog: Progress) -> None:
             atomic_write_text(out / pt.relpath / ERROR, json.dumps(result, indent=1) + "\n")
     if result.get("status") == "done":
         prog.done += 1
+        mine = out / pt.relpath / RESULT
+        if not mine.is_file():  # a worker without the sweep directory on shared storage
+            atomic_write_text(mine, json.dumps(result, indent=1) + "\n")
     else:
         prog.failed += 1
         prog.failures.append((str(pt.relpath), str(result.get("error"))))

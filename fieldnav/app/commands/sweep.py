@@ -23,7 +23,8 @@ def _eta(seconds: float | None) -> str:
 
 
 def sweep_cmd(
-    sources: Annotated[list[Path], typer.Argument(help="Site files, or one sweep file (YAML with sites:).")],
+    sources: Annotated[list[Path], typer.Argument(
+        metavar="SITE", help="Site files, or one sweep file (YAML with sites:).")],
     out: Annotated[Path, typer.Option(help="The sweep directory (reused: finished points are skipped).")],
     seeds: Annotated[str | None, typer.Option(help="Seeds: 1-5, 1,2,7 or 1-3,10 (default 1).")] = None,
     trials: Annotated[int | None, typer.Option(help="Trials per campaign (default 100).")] = None,
