@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 from typing import Annotated
 
@@ -79,6 +80,9 @@ def sweep_cmd(
             err.print(f"Dask dashboard: {link}" if link else "Dask dashboard: not available "
                       "(install bokeh)")
 
+    # Ctrl-C stops the sweep (even when started in the background with SIGINT ignored): the
+    # cluster is closed and its workers end; finished points stay, cut-short ones resume next time
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     with bar:
         outcome = run_sweep(spec, out, workers, scheduler, prog, on_update, on_dashboard)
         on_update(prog)
