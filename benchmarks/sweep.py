@@ -6,10 +6,15 @@ running the same campaigns with `fieldnav explore --sim` one after the other.
 Prints one JSON object.  Baseline: the same campaigns (same site, seeds and trials) as
 `fieldnav explore --sim` subprocesses run in sequence, which is what a researcher does by hand.
 `overhead_1_worker` is the 1-worker sweep's wall time against that baseline (cluster start-up,
-task shipping, the per-point analysis and learning curve, cluster shutdown); `scaling_2_workers`
-is the 1-worker wall time over the 2-worker one.  Small campaigns make the fixed costs (about
-5 s to start a cluster) look large: they are paid once per sweep, not per campaign.  The machine
-is shared, so run it when it is quiet, and compare numbers from the same run only.
+task shipping, the per-point analysis and learning curve, cluster shutdown; but also one
+interpreter and its imports per campaign for the baseline, none for a worker's later tasks).
+Because the load of a shared machine changes between the three phases, the overhead is also
+split within the 1-worker run itself: `engine_fixed_s_1_worker` (wall time minus the points'
+own time) and `in_point_overhead_1_worker` (a point's time beyond its explore session).
+`scaling_2_workers` is the 1-worker wall time over the 2-worker one.  Small campaigns make the
+fixed costs (about 5 s to start a cluster) look large: they are paid once per sweep, not per
+campaign.  The machine is shared, so run it when it is quiet, and compare numbers from the same
+run only.
 """
 
 from __future__ import annotations
@@ -81,6 +86,11 @@ def main() -> None:
         "sweep_2_workers": {**{k: round(v, 2) if isinstance(v, float) else v for k, v in two.items()},
                             "campaigns_per_hour": round(per_hour(two["wall_s"]), 1)},
         "overhead_1_worker": round(one["wall_s"] / t_direct - 1.0, 3),
+        # the same overhead from within the one run, immune to the load changing between runs:
+        # the engine's fixed cost (cluster up and down, shipping) and, inside each point, what
+        # is not the explore session (analysis, learning curve, imports)
+        "engine_fixed_s_1_worker": round(one["wall_s"] - args.points * one["point_s"], 2),
+        "in_point_overhead_1_worker": round(one["point_s"] / one["explore_s"] - 1.0, 4),
         "scaling_2_workers": round(one["wall_s"] / two["wall_s"], 2),
     }, indent=1))
 

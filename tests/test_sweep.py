@@ -241,3 +241,16 @@ def test_trial_costs_indexed_read_equals_the_log_reader(sim_session: Path, tmp_p
     (copy / "trial-0001.mcap").write_bytes(data[: len(data) * 9 // 10])
     (short,) = trial_costs(copy, 3)
     assert short["segments"] <= curve[0]["segments"] and short["cost_map"] == curve[0]["cost_map"]
+
+
+def test_changed_trials_refuse_to_reuse_a_point(tmp_path: Path) -> None:
+    from fieldnav.sweep.engine import _check_point_dir
+
+    (pt,) = build_spec([AP], "1", 2, []).points()
+    d = tmp_path / pt.relpath
+    d.mkdir(parents=True)
+    (d / "point.json").write_text(json.dumps({**pt.definition(), "trials": 3}))
+    with pytest.raises(FieldnavError, match="was run with 3 trials, not 2"):
+        _check_point_dir(tmp_path, pt)
+    (d / "point.json").write_text(json.dumps(pt.definition()))
+    _check_point_dir(tmp_path, pt)

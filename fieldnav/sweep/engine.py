@@ -106,9 +106,10 @@ def _check_point_dir(out: Path, pt: Point) -> None:
     except ValueError:
         return  # rewritten by the point
     if old != json.loads(json.dumps(pt.definition())):
-        what = "trials" if old.get("trials") != pt.trials else "definition"
-        raise FieldnavError(f"{out / pt.relpath}: was run with another {what} "
-                            f"({old.get('trials')} trials); sweep into a new --out directory")
+        what = (f"{old.get('trials')} trials, not {pt.trials}" if old.get("trials") != pt.trials
+                else "another definition")
+        raise FieldnavError(f"{out / pt.relpath}: was run with {what}; sweep into a new --out "
+                            "directory")
 
 
 def cpu_count() -> int:
