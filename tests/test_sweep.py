@@ -211,7 +211,12 @@ def test_tiny_sweep_on_two_workers_equals_explore_by_hand(tmp_path: Path) -> Non
         for n in (1, 2):
             a = _contents(mine / f"trial-{n:04d}.weights.npz")
             b = _contents(theirs / f"trial-{n:04d}.weights.npz")
-            assert a == b, (pd, n)
+            differ = sorted(k for k in a if a[k] != b.get(k))
+            if "provenance" in differ:  # name the fields, to tell a model change from a race
+                pa, pb = json.loads(a["provenance"]), json.loads(b["provenance"])
+                differ += [f"provenance.{k}" for k in pa if pa[k] != pb.get(k)]
+            assert not differ, f"{pd} trial {n}: {differ}"
+
     res25 = json.loads((p25 / "result.json").read_text())
     assert len(res25["curve"]) == 2 and all(c["segments"] >= 1 for c in res25["curve"])
 
