@@ -7,6 +7,8 @@ from __future__ import annotations
 import io
 import json
 import shutil
+import threading
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -259,3 +261,31 @@ def test_changed_trials_refuse_to_reuse_a_point(tmp_path: Path) -> None:
         _check_point_dir(tmp_path, pt)
     (d / "point.json").write_text(json.dumps(pt.definition()))
     _check_point_dir(tmp_path, pt)
+
+
+_RELEASE = threading.Event()
+
+
+def _blocked_task() -> None:
+    """A task that holds its worker thread until the test lets it go (pickled by name)."""
+    _RELEASE.wait(60)
+
+
+def test_running_counts_at_most_one_point_per_worker_thread() -> None:
+    from distributed import Client, LocalCluster
+
+    from fieldnav.sweep.engine import _running
+
+    _RELEASE.clear()
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,  # in-process comms
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        futs = {client.submit(_blocked_task, pure=False): None for _ in range(3)}
+        for _ in range(100):  # until the scheduler has handed the worker its share
+            if sum(len(t) for t in client.processing().values()) >= 1:
+                break
+            time.sleep(0.1)
+        assert sum(len(t) for t in client.processing().values()) >= 1
+        assert _running(client, futs) == 1  # one worker thread: one runs, whatever is queued
+        _RELEASE.set()
+        client.gather(list(futs))
+        assert _running(client, futs) == 0

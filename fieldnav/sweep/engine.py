@@ -120,13 +120,16 @@ def cpu_count() -> int:
 
 
 def _running(client: Any, pending: dict[Any, Point]) -> int:
-    """Pending points a worker is processing now (the rest wait on the scheduler)."""
+    """Pending points being run now: those assigned to a worker, at most one per worker
+    thread (the scheduler hands a worker a little more than it can run, to keep it busy)."""
     try:
         processing = client.processing()
+        nthreads = client.nthreads()
     except Exception:  # a scheduler busy or going away: not worth failing the sweep for
         return 0
     keys = {f.key for f in pending}
-    return sum(1 for tasks in processing.values() for k in tasks if k in keys)
+    return sum(min(sum(1 for k in tasks if k in keys), int(nthreads.get(w, 1)))
+               for w, tasks in processing.items())
 
 
 def run_sweep(
