@@ -64,12 +64,19 @@ def _canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
+def _value_label(v: Any) -> str:
+    """``10``, ``target``, ``current+obstacle`` for a list of names."""
+    if isinstance(v, list) and all(isinstance(x, str | int | float) for x in v):
+        return "+".join(str(x) for x in v)
+    return v if isinstance(v, str) else _canonical(v)
+
+
 def set_label(overrides: dict[str, Any]) -> str:
     """A directory name for a parameter set: ``learning.tau=10,learning.rate=0.3`` or
     ``defaults``; characters a file system might dislike become ``_``."""
     if not overrides:
         return "defaults"
-    text = ",".join(f"{k}={_canonical(v).strip(chr(34))}" for k, v in sorted(overrides.items()))
+    text = ",".join(f"{k}={_value_label(v)}" for k, v in sorted(overrides.items()))
     safe = re.sub(r"[^A-Za-z0-9._=,+-]", "_", text)
     if safe != text or len(safe) > 120:  # keep names unique when characters were replaced
         safe = f"{safe[:100]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
