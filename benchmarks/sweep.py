@@ -4,7 +4,8 @@ running the same campaigns with `fieldnav explore --sim` one after the other.
     python benchmarks/sweep.py [--points 4] [--trials 3] [--site sites/aldrich-park.yaml]
 
 Prints one JSON object.  Baseline: the same campaigns (same site, seeds and trials) as
-`fieldnav explore --sim` subprocesses run in sequence, which is what a researcher does by hand.
+`fieldnav explore --sim` subprocesses run in sequence, which is what a researcher does by hand;
+it runs before and after the sweeps, and their mean is the baseline.
 `overhead_1_worker` is the 1-worker sweep's wall time against that baseline (cluster start-up,
 task shipping, the per-point analysis and learning curve, cluster shutdown; but also one
 interpreter and its imports per campaign for the baseline, none for a worker's later tasks).
@@ -70,16 +71,19 @@ def main() -> None:
     seeds = list(range(1, args.points + 1))
     tmp = Path(tempfile.mkdtemp(prefix="fieldnav-bench-sweep-"))
     try:
-        t_direct = direct(args.site, seeds, args.trials, tmp / "direct")
+        before = direct(args.site, seeds, args.trials, tmp / "direct-before")
         one = swept(args.site, seeds, args.trials, tmp / "w1", 1)
         two = swept(args.site, seeds, args.trials, tmp / "w2", 2)
+        after = direct(args.site, seeds, args.trials, tmp / "direct-after")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    t_direct = (before + after) / 2  # the baseline runs before and after: load drifts
     per_hour = lambda wall: 3600.0 * args.points / wall  # noqa: E731
     print(json.dumps({
         "campaigns": args.points, "trials": args.trials, "site": args.site.name,
         "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "baseline_explore_direct": {"wall_s": round(t_direct, 1),
+        "baseline_explore_direct": {"wall_s": round(t_direct, 1), "before_s": round(before, 1),
+                                    "after_s": round(after, 1),
                                     "campaigns_per_hour": round(per_hour(t_direct), 1)},
         "sweep_1_worker": {**{k: round(v, 2) if isinstance(v, float) else v for k, v in one.items()},
                            "campaigns_per_hour": round(per_hour(one["wall_s"]), 1)},
