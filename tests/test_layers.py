@@ -9,7 +9,8 @@ from .conftest import ROOT
 
 PACKAGE = ROOT / "fieldnav"
 # lower number = lower layer; a module may import its own layer or any lower one
-RANK = {"core": 0, "clock": 0, "devices": 1, "log": 1, "rig": 2, "sim": 3, "trial": 4, "app": 5}
+RANK = {"core": 0, "clock": 0, "devices": 1, "log": 1, "rig": 2, "sim": 3, "trial": 4, "sweep": 5,
+        "app": 6}
 
 
 def modules() -> list[tuple[str, ast.Module]]:

@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 
 from fieldnav.app.commands import core, devices, export, session, sim
+from fieldnav.app.commands import sweep as sweep_commands
 from fieldnav.core.errors import FieldnavError
 
 
@@ -62,7 +63,7 @@ def _root(
 
 
 # One module per group of subcommands; each exposes register(app).
-for _commands in (core, devices, session, sim, export):
+for _commands in (core, devices, session, sim, export, sweep_commands):
     _commands.register(app)
 
 err_console = Console(stderr=True, soft_wrap=True)
