@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from fieldnav.core.config import Section
+from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError
 
 KNOWN_MAPS = ("current", "obstacle", "roughness", "slope", "gps_accuracy", "wifi", "blocked")
@@ -129,8 +129,66 @@ class Parameters:
         return parse_parameters(Section(data, source))
 
 
+@dataclass(frozen=True)
+class Range:
+    """The physically meaningful interval of one numeric parameter, and why it ends there."""
+
+    low: float
+    high: float
+    low_open: bool = False  # True: ``low`` itself is not allowed
+    why: str = ""
+    high_open: bool = False  # True: ``high`` itself is not allowed
+
+
+# Every numeric parameter has a range (tested: no field without one).  Jackal limits: 2.0 m/s,
+# 4 rad/s; SICK LMS111: 20 m, 541 beams over 270 deg; sensors deliver at 10-100 Hz.
+RANGES: dict[str, Range] = {
+    "learning.rate": Range(0.0, 1.0, True),
+    "learning.tau": Range(1.0, 1e4, True, "time steps"),
+    "learning.initial_weight": Range(1.0, 1e4, False, "a delay in time steps per edge"),
+    "costs.current.scale": Range(0.0, 1e3, True),
+    "costs.obstacle.fov_deg": Range(0.0, 270.0, True, "the LMS111 sees 270 deg"),
+    "costs.obstacle.min_consecutive": Range(1, 541, False, "the LMS111 has 541 beams"),
+    "costs.obstacle.min_range": Range(0.0, 20.0, False, "the LMS111 reaches 20 m"),
+    "costs.obstacle.max_range": Range(0.0, 20.0, True, "the LMS111 reaches 20 m"),
+    "costs.roughness.scale": Range(0.0, 1e3),
+    "exploration.beta": Range(0.3, 2.0, True, "Mantegna's method needs 0.3 < beta < 2",
+                              high_open=True),
+    "exploration.step_scale": Range(0.0, 1e4, True, "cells"),
+    "exploration.max_draws": Range(1, 1_000_000),
+    "navigation.turn_rate": Range(0.0, 4.0, True, "the Jackal turns at most 4 rad/s"),
+    "navigation.aligned_rad": Range(0.01, math.pi / 2, False,
+                                    "below 0.01 rad the heading never settles"),
+    "navigation.speed": Range(0.0, 2.0, True, "the Jackal drives at most 2 m/s"),
+    "navigation.steer_rate": Range(0.0, 4.0, True, "the Jackal turns at most 4 rad/s"),
+    "navigation.steer_threshold_rad": Range(0.0, math.pi, True),
+    "navigation.control_hz": Range(1.0, 100.0, False, "the fastest sensor delivers 100 Hz"),
+    "navigation.arrival_radius": Range(0.0, 100.0, True, "m"),
+    "navigation.waypoint_timeout": Range(0.0, 3600.0, True, "s"),
+    "navigation.avoid_turn_rate": Range(0.0, 4.0, True, "the Jackal turns at most 4 rad/s"),
+    # Safety: a hard ceiling.  Blind for longer than 2 s at 2 m/s is 4 m without a stop.
+    "navigation.stale_after": Range(0.05, 2.0, False,
+                                    "a safety ceiling: longer without fresh data is unsafe"),
+    "analysis.min_separation": Range(0, 10_000, False, "cells"),
+}
+
+
+def check_range(sec: Section, key: str, value: float) -> None:
+    """Refuse a value outside its parameter's :data:`RANGES` entry, naming file and field."""
+    r = RANGES.get(sec.name(key))
+    if r is None:
+        return
+    low_ok = value > r.low if r.low_open else value >= r.low
+    high_ok = value < r.high if r.high_open else value <= r.high
+    if not (low_ok and high_ok):
+        lo, hi = "(" if r.low_open else "[", ")" if r.high_open else "]"
+        why = f" ({r.why})" if r.why else ""
+        raise sec.fail(key, f"must be in {lo}{r.low:g}, {r.high:g}{hi}{why}, got {value:g}")
+
+
 def _read_dataclass(cls: type[Any], sec: Section) -> Any:
-    """Fill a flat parameter dataclass from a section, type-checked against its defaults."""
+    """Fill a flat parameter dataclass from a section, type-checked against its defaults and
+    range-checked against :data:`RANGES`."""
     kwargs: dict[str, Any] = {}
     defaults = cls()
     for f in dataclasses.fields(cls):
@@ -139,8 +197,10 @@ def _read_dataclass(cls: type[Any], sec: Section) -> Any:
             kwargs[f.name] = sec.boolean(f.name, default)
         elif isinstance(default, int):
             kwargs[f.name] = sec.integer(f.name, default, minimum=0)
+            check_range(sec, f.name, kwargs[f.name])
         elif isinstance(default, float):
             kwargs[f.name] = sec.number(f.name, default)
+            check_range(sec, f.name, kwargs[f.name])
         elif isinstance(default, str):
             kwargs[f.name] = sec.string(f.name, default)
     sec.reject_unknown()
@@ -151,7 +211,8 @@ def parse_parameters(root: Section) -> Parameters:
     """Read the learning/costs/exploration/navigation/analysis sections of a site file."""
     learning = _read_dataclass(LearningParams, root.section("learning"))
     if learning.eligibility not in ("target", "source"):
-        raise root.fail("learning.eligibility", f"must be target or source, got {learning.eligibility!r}")
+        raise root.fail("learning.eligibility",
+                        f"must be target or source, got {quote(learning.eligibility)}")
     if learning.tau <= 1.0:
         raise root.fail("learning.tau", f"must be > 1 (a decay per step), got {learning.tau:g}")
     if not 0.0 < learning.rate <= 1.0:
@@ -164,9 +225,9 @@ def parse_parameters(root: Section) -> Parameters:
     maps: list[str] = []
     for m in maps_raw:
         if not isinstance(m, str) or m not in KNOWN_MAPS:
-            raise costs_sec.fail("maps", f"has unknown cost map {m!r} (known: {', '.join(KNOWN_MAPS)})")
+            raise costs_sec.fail("maps", f"has unknown cost map {quote(m)} (known: {', '.join(KNOWN_MAPS)})")
         if m in maps:
-            raise costs_sec.fail("maps", f"lists {m!r} twice")
+            raise costs_sec.fail("maps", f"lists {quote(m)} twice")
         maps.append(m)
     if not maps:
         raise costs_sec.fail("maps", "must name at least one cost map")

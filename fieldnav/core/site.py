@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.config import Section, load_yaml_mapping, quote
 from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, parse_parameters
 
@@ -40,7 +40,7 @@ def _cell_pair(sec: Section, key: str, value: Any) -> tuple[int, int]:
         or len(value) != 2
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        raise sec.fail(key, f"entries must be [row, col] pairs of whole numbers, got {value!r}")
+        raise sec.fail(key, f"entries must be [row, col] pairs of whole numbers, got {quote(value)}")
     return int(value[0]), int(value[1])
 
 
@@ -65,7 +65,7 @@ def parse_grid(root: Section) -> Grid:
             or len(entry) != 4
             or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in entry)
         ):
-            raise g.fail("surveyed", f"entries must be [row, col, lat, lon], got {entry!r}")
+            raise g.fail("surveyed", f"entries must be [row, col, lat, lon], got {quote(entry)}")
         r, c = int(entry[0]), int(entry[1])
         if not (0 <= r < rows and 0 <= c < cols):
             raise g.fail("surveyed", f"names cell ({r}, {c}) outside the {rows} x {cols} grid")
@@ -81,7 +81,7 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
     root = Section(data, source)
     name = root.string("name")
     if not NAME_RE.match(name):
-        raise root.fail("name", f"must be lower-case letters, digits, '-' or '_', got {name!r}")
+        raise root.fail("name", f"must be lower-case letters, digits, '-' or '_', got {quote(name)}")
     grid = parse_grid(root)
     params = parse_parameters(root)
     heading_offset = root.number("heading_offset_deg", 0.0, minimum=-360, maximum=360)

@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from fieldnav.core.config import Section
+from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError
 
 FloatArray = NDArray[np.float64]
@@ -481,11 +481,11 @@ def _points(sec: Section, key: str, minimum: int) -> FloatArray:
     try:
         arr = np.array(raw, dtype=float)
     except (TypeError, ValueError):
-        raise sec.fail(key, f"must be a list of [x, y] pairs in metres, got {raw!r}") from None
+        raise sec.fail(key, f"must be a list of [x, y] pairs in metres, got {quote(raw)}") from None
     if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < minimum or not np.isfinite(arr).all():
-        raise sec.fail(key, f"must be a list of at least {minimum} [x, y] pairs, got {raw!r}")
+        raise sec.fail(key, f"must be a list of at least {minimum} [x, y] pairs, got {quote(raw)}")
     if any(isinstance(v, bool) for p in raw for v in p):
-        raise sec.fail(key, f"must be a list of [x, y] numbers, got {raw!r}")
+        raise sec.fail(key, f"must be a list of [x, y] numbers, got {quote(raw)}")
     return arr
 
 
@@ -502,7 +502,7 @@ def _items(sec: Section, key: str) -> list[Section]:
     out = []
     for i, item in enumerate(sec.sequence(key, [])):
         if not isinstance(item, dict):
-            raise sec.fail(f"{key}[{i}]", f"must be a mapping, got {item!r}")
+            raise sec.fail(f"{key}[{i}]", f"must be a mapping, got {quote(item)}")
         out.append(Section(item, sec.source, f"{sec.name(key)}[{i}]."))
     return out
 
@@ -620,7 +620,7 @@ def parse_world(sec: Section) -> World:
         ok = len(raw) == 4 and all(isinstance(v, int | float) and not isinstance(v, bool)
                                    for v in raw)
         if not ok or not (raw[0] < raw[2] and raw[1] < raw[3]):
-            raise sec.fail("extent", f"must be [xmin, ymin, xmax, ymax] in metres, got {raw!r}")
+            raise sec.fail("extent", f"must be [xmin, ymin, xmax, ymax] in metres, got {quote(raw)}")
         extent = (float(raw[0]), float(raw[1]), float(raw[2]), float(raw[3]))
     plane = sec.number("scan_plane_height_m", 0.3, minimum=0.0)
     res = sec.number("raster_res_m", 0.1, minimum=0.02, maximum=0.5)

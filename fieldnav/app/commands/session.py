@@ -157,8 +157,7 @@ def retrain_cmd(
     Example: fieldnav retrain runs/aldrich-park/SESSION --set learning.tau=10
     --set costs.maps=[current,obstacle,roughness]
     """
-    import yaml
-
+    from fieldnav.core.config import clip, load_yaml_text, quote
     from fieldnav.core.weights import save_weights
     from fieldnav.trial.replay import retrain
 
@@ -166,11 +165,9 @@ def retrain_cmd(
     for item in set_ or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise FieldnavError(f"--set must be KEY=VALUE, got {item!r}")
-        try:
-            overrides[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise FieldnavError(f"--set {key}: {value!r} is not a valid value") from None
+            raise FieldnavError(f"--set must be KEY=VALUE, got {quote(item)}")
+        # bounded: an alias bomb in a value is refused before it expands
+        overrides[key.strip()] = load_yaml_text(value, f"--set {clip(key.strip())}")
     result = retrain(session, overrides, from_raw)
     target = out or session / "retrained.weights.npz"
     save_weights(result.weights, target)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fieldnav.clock import Clock
-from fieldnav.core.config import Section
+from fieldnav.core.config import Section, quote
 from fieldnav.devices.base import DeviceHealth
 from fieldnav.devices.framing import StreamStats
 from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
@@ -42,13 +42,15 @@ class GnssConfig:
         setup = sec.sequence("setup", list(DEFAULT_SETUP))
         for line in setup:
             if not isinstance(line, str) or not line.isascii() or "\r" in line or "\n" in line:
-                raise sec.fail("setup", f"must be a list of one-line ASCII strings, got {line!r}")
-        return cls(
+                raise sec.fail("setup", f"must be a list of one-line ASCII strings, got {quote(line)}")
+        cfg = cls(
             port=sec.string("port"),
             baud=sec.integer("baud", 115200, minimum=1),
             setup=tuple(setup),
             expected_hz=sec.number("expected_hz", 10.0, minimum=0.0, exclusive_minimum=True),
         )
+        sec.reject_unknown()  # a typo (``buad``) must not silently fall back to a default
+        return cfg
 
 
 class GnssDriver:

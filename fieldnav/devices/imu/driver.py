@@ -87,6 +87,7 @@ class ImuConfig:
                     f"must divide the base rate {base} Hz into a whole decimation, "
                     f"got {cfg.rate_hz:g}",
                 )
+        sec.reject_unknown()  # a typo (``rate_hx``) must not silently fall back to a default
         return cfg
 
 
