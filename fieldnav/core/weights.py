@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,54 +118,121 @@ _REQUIRED = (
 )
 
 
-def load_weights(path: Path) -> Weights:
-    """Read and check a weights file; a corrupt, truncated or foreign file is one clear error."""
-    if not path.exists():
-        raise FieldnavError(f"{path}: no such weights file")
+# A weights file is read whole; refuse one that would unpack past this (a zip bomb, or a grid no
+# site file allows: 4096 x 4096 cells with 3 maps is about 3.3 GB).
+MAX_UNPACKED_BYTES = 4 * 1024**3
+MAX_GRID_SIDE = 4096
+
+
+def _describe(a: Any) -> str:
+    if not isinstance(a, np.ndarray):
+        return f"not an array ({type(a).__name__})"
+    return f"{a.dtype} array of shape {a.shape}"
+
+
+def _need(path: Path, arrays: dict[str, Any], name: str, kinds: str,
+          shape: tuple[int, ...] | None) -> NDArray[Any]:
+    """The member ``name`` as an array of one of the dtype ``kinds`` ('f', 'i', 'b', 'U', ...)
+    and the given shape (``-1`` = any length), or one sentence naming the member."""
+    a = arrays[name]
+    ok = isinstance(a, np.ndarray) and a.dtype.kind in kinds
+    if ok and shape is not None:
+        ok = a.ndim == len(shape) and all(w in (-1, h) for h, w in zip(a.shape, shape, strict=True))
+    if not ok:
+        names = {"f": "float", "i": "integer", "u": "integer", "b": "bool", "U": "string"}
+        want = "/".join(dict.fromkeys(names.get(k, k) for k in kinds))
+        dims = "scalar" if shape == () else (
+            f"shape ({', '.join('N' if d == -1 else str(d) for d in shape)})" if shape else "any shape")
+        raise FieldnavError(f"{path}: member {name!r} must be a {want} {dims}, "
+                            f"it is a {_describe(a)}")
+    out: NDArray[Any] = a
+    return out
+
+
+def _read_members(path: Path) -> dict[str, Any]:
+    """Every member of the ``.npz`` (no pickles), with a bound on what it unpacks to."""
     try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+        unpacked = sum(i.file_size for i in infos)
+        if unpacked > MAX_UNPACKED_BYTES:
+            raise FieldnavError(
+                f"{path}: would unpack to {unpacked / 1e9:.1f} GB, more than any weights file "
+                f"({MAX_UNPACKED_BYTES / 1e9:.1f} GB); refusing to read it")
+        odd = [i.filename for i in infos if not i.filename.endswith(".npy")]
+        if odd:
+            raise FieldnavError(f"{path}: not a fieldnav weights file (member {odd[0][:60]!r} "
+                                "is not a .npy array)")
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in _REQUIRED if k not in z.files]
             if missing:
                 raise FieldnavError(f"{path}: not a fieldnav weights file (no {missing[0]!r})")
-            arrays = {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files}
     except FieldnavError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise FieldnavError(f"{path}: is corrupt or truncated ({exc})") from None
-    if str(arrays["format"]) != FORMAT:
-        raise FieldnavError(f"{path}: unsupported weights format {str(arrays['format'])!r}")
-    rows, cols = (int(v) for v in arrays["grid_shape"])
-    active = arrays["grid_active"].astype(np.bool_)
-    xy = arrays["grid_xy"].astype(np.float64)
-    if active.shape != (rows * cols,) or xy.shape != (rows * cols, 2):
-        raise FieldnavError(f"{path}: grid arrays do not match its {rows} x {cols} shape")
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError,
+            RuntimeError) as exc:
+        raise FieldnavError(f"{path}: is corrupt or truncated ({str(exc)[:120]})") from None
+
+
+def load_weights(path: Path) -> Weights:
+    """Read and check a weights file; a corrupt, truncated, foreign or malformed file is one
+    clear sentence naming the file and the member at fault, never a traceback."""
+    if not path.exists():
+        raise FieldnavError(f"{path}: no such weights file")
+    arrays = _read_members(path)
+    fmt = _need(path, arrays, "format", "U", ())
+    if str(fmt) != FORMAT:
+        raise FieldnavError(f"{path}: unsupported weights format {str(fmt)[:60]!r}")
+    shape = _need(path, arrays, "grid_shape", "iu", (2,))
+    rows, cols = (int(v) for v in shape)
+    if not (1 <= rows <= MAX_GRID_SIDE and 1 <= cols <= MAX_GRID_SIDE):
+        raise FieldnavError(f"{path}: its grid of {rows} x {cols} cells is outside "
+                            f"1..{MAX_GRID_SIDE} per side")
+    n = rows * cols
+    spacing = float(_need(path, arrays, "grid_spacing_m", "fiu", ()))
+    rotation = float(_need(path, arrays, "grid_rotation_deg", "fiu", ()))
+    if not (math.isfinite(spacing) and spacing > 0 and math.isfinite(rotation)):
+        raise FieldnavError(f"{path}: its grid spacing {spacing:g} m or rotation {rotation:g} deg "
+                            "is not a finite positive spacing and finite angle")
+    datum_a = _need(path, arrays, "grid_datum", "f", (2,))
+    datum = (float(datum_a[0]), float(datum_a[1]))
+    if not (-90 <= datum[0] <= 90 and -180 <= datum[1] <= 180):
+        raise FieldnavError(f"{path}: its datum ({datum[0]:g}, {datum[1]:g}) is not a latitude, "
+                            "longitude")
+    active = _need(path, arrays, "grid_active", "b", (n,)).astype(np.bool_)
+    xy = _need(path, arrays, "grid_xy", "f", (n, 2)).astype(np.float64)
     surveyed = arrays.get("grid_surveyed")
-    datum = tuple(float(v) for v in arrays["grid_datum"])
-    grid = Grid(
-        rows, cols, float(arrays["grid_spacing_m"]), float(arrays["grid_rotation_deg"]),
-        (datum[0], datum[1]), active,
-        surveyed.astype(np.float64) if surveyed is not None else None,
-    )
+    if surveyed is not None:
+        surveyed = _need(path, arrays, "grid_surveyed", "f", (n, 2)).astype(np.float64)
+    edge_src = _need(path, arrays, "edge_src", "iu", (-1,))
+    edge_dst = _need(path, arrays, "edge_dst", "iu", (-1,))
+    grid = Grid(rows, cols, spacing, rotation, datum, active, surveyed)
     # The stored coordinates are the truth (they may come from a survey); keep them exactly.
     grid.__dict__["xy"] = xy
-    if not (
-        np.array_equal(arrays["edge_src"], grid.edge_src)
-        and np.array_equal(arrays["edge_dst"], grid.edge_dst)
-    ):
+    if not (np.array_equal(edge_src, grid.edge_src) and np.array_equal(edge_dst, grid.edge_dst)):
         raise FieldnavError(f"{path}: its edge list does not match its grid")
-    maps = tuple(str(m) for m in arrays["maps"].tolist())
+    maps = tuple(str(m) for m in _need(path, arrays, "maps", "U", (-1,)).tolist())
+    if not maps or len(set(maps)) != len(maps):
+        raise FieldnavError(f"{path}: its cost-map names {list(maps)[:8]} are empty or repeated")
     values = arrays["values"]
-    if values.dtype != np.float64 or values.shape != (len(maps), grid.n_edges):
-        raise FieldnavError(
-            f"{path}: weights have shape {values.shape}, expected {(len(maps), grid.n_edges)}"
-        )
+    expected = (len(maps), grid.n_edges)
+    if not isinstance(values, np.ndarray) or values.dtype != np.float64 or values.shape != expected:
+        raise FieldnavError(f"{path}: member 'values' must be a float64 array of shape "
+                            f"{expected}, it is a {_describe(values)}")
     if not np.all(np.isfinite(values)):
         raise FieldnavError(f"{path}: weights contain NaN or infinite values")
+    prov_raw = arrays.get("provenance", np.array("{}"))
+    site_raw = arrays.get("site", np.array(""))
+    _need(path, arrays | {"provenance": prov_raw, "site": site_raw}, "provenance", "U", ())
+    _need(path, arrays | {"provenance": prov_raw, "site": site_raw}, "site", "U", ())
     try:
-        provenance = json.loads(str(arrays.get("provenance", "{}")))
-    except json.JSONDecodeError:
+        provenance = json.loads(str(prov_raw))
+    except (json.JSONDecodeError, RecursionError):
         raise FieldnavError(f"{path}: its provenance record is not valid JSON") from None
-    w = Weights(grid, maps, values, str(arrays.get("site", "")), provenance)
+    if not isinstance(provenance, dict):
+        raise FieldnavError(f"{path}: its provenance record is not a JSON object")
+    w = Weights(grid, maps, values, str(site_raw), provenance)
     stored = provenance.get("content_sha256")
     if stored is not None and stored != w.content_hash():
         raise FieldnavError(f"{path}: weights do not match their recorded hash (file damaged)")
