@@ -49,6 +49,13 @@ def latest_checkpoint(directory: Path) -> Path:
     return found[-1]
 
 
+def _require_plan_memory(g: Grid, maps: int, source: Path) -> None:
+    """Refuse up front a grid whose planning cannot fit in memory (issue 12)."""
+    from fieldnav.core.budget import plan_bytes, require
+
+    require(plan_bytes(g.n, maps), f"planning on its {g.rows} x {g.cols} grid", str(source))
+
+
 def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     """A site file (uniform weights), a weights file, or a session directory (its last checkpoint)."""
     if path.is_dir():
@@ -56,6 +63,7 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     if path.suffix in (".yaml", ".yml"):
         site = load_site(path)
         p = site.params
+        _require_plan_memory(site.grid, len(p.costs.maps), path)
         w = Weights.uniform(site.grid, p.costs.maps, p.learning.initial_weight, site.name)
         return w, f"{site.name} (uniform weights)", site
     if path.suffix == ".npz":
@@ -132,6 +140,7 @@ def plan_cmd(
     if engine not in ("event", "stepped"):
         raise FieldnavError(f"--engine must be event or stepped, got {engine!r}")
     weights, label, _site = resolve_weights(source)
+    _require_plan_memory(weights.grid, len(weights.maps), source)
     name = cost or weights.maps[0]
     w = weights.of(name)
     g = weights.grid
@@ -235,6 +244,11 @@ def analyze_cmd(
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
+    from fieldnav.core.budget import analysis_bytes, require
+
+    g = weights.grid
+    require(analysis_bytes(g, min_separation, len(maps)),
+            f"analysing every pair of its {g.rows} x {g.cols} grid", str(source))
     with console.status("planning every pair ...", spinner="dots") if not as_json else nullcontext():
         results = analyze(weights, maps, min_separation)
     empty = [m for m, r in results.items() if r.pairs == 0]
