@@ -80,7 +80,8 @@ def test_one_unreadable_log_does_not_hide_the_others(sim_session: Path, tmp_path
     r = run_cli("replay", str(copy), "--json")
     assert r.returncode == 1 and "Traceback" not in r.stderr
     out = _one(r.stdout)
-    assert out["trials"] == 3 and out["verified"] == 1  # trial 2 starts from trial 1's checkpoint
+    # trials 2 and 3 are verified: trial 2 starts from trial 1's checkpoint, which is intact
+    assert out["trials"] == 3 and out["verified"] == 2
     assert "trial 1:" in out["mismatches"][0] and "not an MCAP file" in out["mismatches"][0]
 
 

@@ -52,6 +52,15 @@ def main() -> None:
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)
+    except OSError as exc:  # a refusal of the system nobody named more precisely: one sentence
+        from pathlib import Path
+
+        from fieldnav.core.files import output_error
+
+        culprit = Path(str(exc.filename)) if exc.filename else Path("fieldnav")
+        err_console.print(f"[bold red]error:[/] {output_error(culprit, exc, 'cannot be used')}",
+                          highlight=False, soft_wrap=True)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -5,9 +5,31 @@ fsync of the directory so the rename itself survives a power cut)."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from pathlib import Path
+
+from fieldnav.core.errors import FieldnavError
+
+_WHY = {
+    errno.ENOSPC: "no space left on the device (the disk is full)",
+    errno.EDQUOT: "the disk quota is exhausted",
+    errno.EROFS: "the filesystem is read-only",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.EISDIR: "it is a directory",
+    errno.ENOTDIR: "a part of its path is a file, not a directory",
+    errno.EEXIST: "a part of its path is a file, not a directory",
+    errno.ENAMETOOLONG: "the name is too long",
+}
+
+
+def output_error(path: Path, exc: OSError, what: str = "cannot be written") -> FieldnavError:
+    """One sentence naming the output ``path`` and why the system refused it (disk full,
+    read-only, a directory in the way ...), instead of an OSError traceback."""
+    why = _WHY.get(exc.errno or 0) or exc.strerror or str(exc)
+    return FieldnavError(f"{path}: {what}: {why}")
 
 
 def fsync_dir(directory: Path) -> None:
@@ -25,9 +47,13 @@ def fsync_dir(directory: Path) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> None:
-    """Replace ``path`` with ``data`` atomically and durably."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    """Replace ``path`` with ``data`` atomically and durably; a refusal of the system (disk
+    full, read-only, a directory in the way) is one :class:`FieldnavError` naming ``path``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise output_error(path, exc) from None
     try:
         os.chmod(tmp, mode)
         with os.fdopen(fd, "wb") as f:
@@ -35,8 +61,10 @@ def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise output_error(path, exc) from None
         raise
     fsync_dir(path.parent)
 

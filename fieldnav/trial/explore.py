@@ -9,6 +9,7 @@ difference is the *rig* that provides the devices' endpoints and the clock.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import logging
@@ -515,9 +516,29 @@ def explore(
     controls: Controls | None = None,
     sim: bool = False,
 ) -> ExploreResult:
-    """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial."""
+    """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial.
+    The session is locked while its trials run (a second explore of it is refused)."""
+    with contextlib.ExitStack() as locks:
+        return _explore(site, rig_factory, trials, seed, runs_dir, resume, status, controls,
+                        sim, locks)
+
+
+def _explore(
+    site: Site,
+    rig_factory: Callable[[int], Rig],
+    trials: int,
+    seed: int,
+    runs_dir: Path,
+    resume: Path | None,
+    status: LiveStatus | None,
+    controls: Controls | None,
+    sim: bool,
+    locks: contextlib.ExitStack,
+) -> ExploreResult:
     if resume is not None:
         session = open_session(resume)
+        locks.enter_context(session.locked())
+        session.clean_temporaries()  # what a killed run left half-written
         if session.meta["site"] != site.name:
             raise FieldnavError(f"{resume}: belongs to site {session.meta['site']!r}, "
                                 f"not {site.name!r}")
@@ -545,6 +566,7 @@ def explore(
         session.write_meta(trials=total, status="running")
     else:
         session = create_session(site, seed, trials, sim, runs_dir)
+        locks.enter_context(session.locked())
         total = trials
         weights = Weights.uniform(site.grid, site.params.costs.maps,
                                   site.params.learning.initial_weight, site.name)

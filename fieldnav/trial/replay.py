@@ -304,7 +304,15 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     try:
         td = read_trial(path, n, keep_raw=from_raw)
     except FieldnavError as exc:  # one unreadable log: say so, and go on with the others
-        chk = TrialCheck(n)
+        # nothing of it was checked: never shown as "match"
+        chk = TrialCheck(n, costs_ok=False, wave_ok=False, weights_ok=False)
+        if path.name.endswith(".partial") and not session.checkpoint(n).exists():
+            # killed (or out of disk) before enough of it was written: it did not complete,
+            # resume runs it again; like a salvaged partial log, there is nothing to verify
+            chk.ended_early = True
+            chk.notes.append(f"trial {n}: {exc}; it has no checkpoint (it did not complete): "
+                             "not verified, nothing to verify")
+            return chk
         chk.mismatch(f"trial {n}: {exc}")
         return chk
     assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None

@@ -4,9 +4,14 @@ intact.  A trial is *completed* exactly when its checkpoint exists."""
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import errno
+import fcntl
+import os
 import platform
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,11 +22,14 @@ import yaml
 from fieldnav import __version__
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.files import atomic_write_text
+from fieldnav.core.files import atomic_write_text, output_error
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, load_weights
 
 _CKPT = re.compile(r"^trial-(\d{4,})\.weights\.npz$")
+# temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
+_SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
+LOCK_NAME = ".lock"
 
 
 def trial_stem(n: int) -> str:
@@ -69,6 +77,60 @@ class SessionDir:
                 removed.append(p)
         return removed
 
+    # ------------------------------------------------------------------ lock
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the session's lock (``flock`` on ``.lock``) while trials are written, so two
+        ``--resume`` of one session cannot both run; the kernel releases it when the holder
+        exits or is killed, so a crash never leaves it stuck."""
+        lock_path = self.path / LOCK_NAME
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise output_error(lock_path, exc, "cannot be opened to lock the session") from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise output_error(lock_path, exc, "cannot be locked") from None
+                holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+                raise FieldnavError(
+                    f"{self.path}: is in use by another fieldnav process (pid {holder}); "
+                    "wait for it to finish or stop it first"
+                ) from None
+            with contextlib.suppress(OSError):  # who holds it: for the message above only
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+    def in_use(self) -> bool:
+        """True while another process holds the session's lock (e.g. a running explore)."""
+        try:
+            fd = os.open(self.path / LOCK_NAME, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        finally:
+            os.close(fd)
+        return False
+
+    def clean_temporaries(self) -> list[Path]:
+        """Remove temporaries a killed run left (``.trial-NNNN.weights.npz.*.tmp``,
+        ``.session.yaml.*.tmp``); call only while holding the lock, as nobody else writes
+        them."""
+        removed = []
+        for p in sorted(self.path.iterdir()):
+            if _SESSION_TMP.match(p.name):
+                p.unlink(missing_ok=True)
+                removed.append(p)
+        return removed
+
     # ------------------------------------------------------------------ metadata
     def write_meta(self, **updates: Any) -> None:
         self.meta.update(updates)
@@ -83,15 +145,29 @@ def versions() -> dict[str, str]:
     return {"fieldnav": __version__, "python": platform.python_version(), "numpy": np.__version__}
 
 
-def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path) -> SessionDir:
+def _reserve_session_dir(site_dir: Path, seed: int) -> Path:
+    """A new, empty session directory: ``mkdir`` is the atomic test, so two explores started in
+    the same second get ``...-seedN`` and ``...-seedN-2`` instead of one crashing."""
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    base = runs_dir / site.name / f"{stamp}-seed{seed}"
-    path = base
-    k = 1
-    while path.exists():
-        k += 1
-        path = base.with_name(f"{base.name}-{k}")
-    path.mkdir(parents=True)
+    base = f"{stamp}-seed{seed}"
+    try:
+        site_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(site_dir, exc, "cannot hold sessions") from None
+    for k in range(1, 10_000):
+        path = site_dir / (base if k == 1 else f"{base}-{k}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise output_error(path, exc, "cannot be created") from None
+    raise FieldnavError(f"{site_dir}: holds 10,000 sessions named {base}; start again")
+
+
+def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path) -> SessionDir:
+    path = _reserve_session_dir(runs_dir / site.name, seed)
     session = SessionDir(path, {})
     session.write_meta(
         site=site.name,
@@ -116,6 +192,15 @@ def open_session(path: Path) -> SessionDir:
     meta_path = path / "session.yaml"
     if not path.is_dir():
         raise FieldnavError(f"{path}: is not a session directory")
+    if not meta_path.exists():
+        trials = sorted(p.name for p in path.glob("trial-*"))
+        if not trials:
+            raise FieldnavError(
+                f"{path}: has no session.yaml and no trials: it was stopped while being "
+                "created, before any trial ran; delete it and start a new session"
+            )
+        raise FieldnavError(f"{meta_path}: is missing, so the session's parameters are unknown "
+                            f"(it holds {len(trials)} trial files)")
     meta = load_yaml_mapping(meta_path)
     for key in ("site", "seed", "trials", "parameters"):
         if key not in meta:

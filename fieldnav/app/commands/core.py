@@ -301,6 +301,12 @@ def write_analysis_outputs(
     from fieldnav.app import figures
 
     out.mkdir(parents=True, exist_ok=True)
+    # a killed analyze leaves this marker (and no analysis.json) beside a mix of old and new
+    # figures, so the directory says it is incomplete
+    marker = out / "INCOMPLETE"
+    atomic_write_text(marker, "fieldnav analyze was stopped while writing this directory: its "
+                              "figures may come from two different runs; run it again\n")
+    (out / "analysis.json").unlink(missing_ok=True)
     maps = list(results)
     figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights"),
                         out / "weights.png")
@@ -309,6 +315,7 @@ def write_analysis_outputs(
     figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes"),
                         out / "example-paths.png")
     atomic_write_text(out / "analysis.json", json.dumps(summary, indent=2) + "\n")
+    marker.unlink()
 
 
 def import_legacy(
