@@ -279,7 +279,6 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
     previous checkpoint), so long sessions are checked on every core.
     """
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
     chain = open_chain(source, logs)
     jobs = [(chain, n, path, from_raw) for n, path in chain.logs]
@@ -288,7 +287,9 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
         for job in jobs:
             yield check_trial(*job)
         return
-    with ProcessPoolExecutor(max_workers=count) as pool:
+    from fieldnav.core.procs import worker_pool
+
+    with worker_pool(count) as pool:  # its workers die with this process
         yield from pool.map(_check_job, jobs, chunksize=4)
 
 
@@ -441,7 +442,6 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
             raise FieldnavError(f"--set: {key!r} cannot be changed by retrain "
                                 f"(choose from {', '.join(RETRAIN_KEYS)})")
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
     chain = open_chain(source)
     g = chain.grid
@@ -452,7 +452,9 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     # what each trial observed does not depend on the weights: derive it on every core, then
     # learn in trial order
     if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
-        with ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, 4)) as pool:
+        from fieldnav.core.procs import worker_pool
+
+        with worker_pool(min(os.cpu_count() or 1, 4)) as pool:  # workers die with us
             observations = list(pool.map(_observe_job, jobs, chunksize=4))
     else:
         observations = [_observe_job(job) for job in jobs]
