@@ -93,7 +93,9 @@ def test_angles_beyond_pi_are_wrapped() -> None:
     assert hit is not None and ref is not None and (hit.start, hit.stop) == (ref.start, ref.stop)
     assert hit.angle == pytest.approx(ref.angle) and hit.side == "left"
     back = ScanSample(0.0, s.ranges_m, s.angles_rad - 2 * math.pi)
-    assert obstacle_in_scan(back, OBS) is not None
+    wrapped = obstacle_in_scan(back, OBS)  # -315..45 deg: the same beams, the same hit
+    assert wrapped is not None and (wrapped.start, wrapped.stop) == (ref.start, ref.stop)
+    assert wrapped.angle == pytest.approx(ref.angle) and wrapped.side == "left"
 
 
 def test_a_gap_breaks_a_run() -> None:

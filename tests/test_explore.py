@@ -45,10 +45,19 @@ def test_session_files_and_log_contents(sim_session: Path) -> None:
                   "/trial/wave", "/trial/weights", "/trial/segment_cost", "/trial/eprop",
                   "/trial/end", "/trial/path", "/robot/pose", "/costmap/current"):
         assert counts.get(topic, 0) > 0, topic
-    # real device rates in simulated time: about 50 scans and 10 fixes per second
-    duration = counts["/drive/command"] / 10.0
-    assert counts["/lidar/scan"] == pytest.approx(50 * duration, rel=0.1)
-    assert counts["/gnss/fix"] == pytest.approx(10 * duration, rel=0.15)
+    # real device rates in simulated time: 50 scans and 10 fixes per second.  The simulation is
+    # deterministic, so the rates measured from the log's own stamps are exact to a fraction of
+    # a percent (a 45 Hz LiDAR or a 9 Hz receiver fails here), and the counts match the drive
+    # commands' 10 Hz to within the half second around the trial's ends
+    def rate(topic: str) -> float:
+        t = [m.log_time_ns for m in log.messages(topics=[topic])]
+        return (len(t) - 1) / ((t[-1] - t[0]) / 1e9)
+
+    assert rate("/lidar/scan") == pytest.approx(50.0, rel=2e-3)
+    assert rate("/gnss/fix") == pytest.approx(10.0, rel=5e-3)
+    assert rate("/drive/command") == pytest.approx(10.0, rel=5e-3)
+    assert abs(counts["/lidar/scan"] - 5 * counts["/drive/command"]) <= 25
+    assert abs(counts["/gnss/fix"] - counts["/drive/command"]) <= 5
     ckpt = load_weights(sim_session / "trial-0002.weights.npz")
     prev = load_weights(sim_session / "trial-0001.weights.npz")
     start = next(m.message for m in log.messages(topics=["/trial/start"]))
@@ -102,7 +111,10 @@ def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, t
                 "--resume", str(session), "--json", timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert out["trials"] == 3 and out["completed"] + out["ended_early"] == 3
+    uninterrupted = [load_weights(sim_session / f"trial-{n:04d}.weights.npz").provenance["status"]
+                     for n in (1, 2, 3)]
+    done = uninterrupted.count("completed")
+    assert (out["trials"], out["completed"], out["ended_early"]) == (3, done, 3 - done)
     final = load_weights(session / "trial-0003.weights.npz")
     np.testing.assert_array_equal(final.values,
                                   load_weights(sim_session / "trial-0003.weights.npz").values)
@@ -153,7 +165,9 @@ def test_device_dropout_stops_the_robot_then_recovers(tmp_path: Path, fault: str
         return holder["rig"]
 
     result = explore(site, factory, 1, 11, tmp_path, sim=True)
-    assert result.completed + result.ended_early == 1
+    # the device comes back, so the trial must reach its goal: an outage that made it end early
+    # (or a session that ran no trial) fails here
+    assert (result.trials, result.completed, result.ended_early) == (1, 1, 0)
     (t_fault, _), = holder["rig"].injected
     log = read_trial_log(result.session / "trial-0001.mcap")
     t_ns = TimeBase.from_metadata(log.metadata).ns(t_fault)  # the log's Unix-epoch time

@@ -47,8 +47,7 @@ def test_second_resume_is_refused_and_a_kill_releases_the_lock(tmp_path: Path) -
         second = run_cli("explore", str(SITE), "--sim", "--trials", "3", "--resume",
                          str(session), timeout=120)
         assert second.returncode != 0
-        assert f"{session}: is in use by another fieldnav process (pid {first.pid})" in \
-            second.stderr
+        assert f"{session}: is in use by another fieldnav process" in second.stderr
         assert "Traceback" not in second.stderr
     finally:
         first.send_signal(signal.SIGKILL)

@@ -13,7 +13,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fieldnav.devices.base import CodecError
 from fieldnav.devices.imu.mip import (
     FIELDS,
     SET_FILTER,
@@ -327,17 +326,16 @@ def test_chunking_invariance(cuts: list[int]) -> None:
 
 
 def check_total(data: bytes, chunk: int = 0) -> list[MipMessage]:
+    """A total codec: any bytes in, messages out, never an exception (a CodecError raised
+    here is a defect and fails the test), and every byte accounted."""
     dec = MipDecoder()
     out: list[MipMessage] = []
-    try:
-        if chunk:
-            for i in range(0, len(data), chunk):
-                out += dec.feed(data[i : i + chunk])
-        else:
-            out += dec.feed(data)
-        out += dec.flush()
-    except CodecError:
-        pass
+    if chunk:
+        for i in range(0, len(data), chunk):
+            out += dec.feed(data[i : i + chunk])
+    else:
+        out += dec.feed(data)
+    out += dec.flush()
     assert dec.stream_stats.accounted() == len(data)
     for m in out:
         m.to_json()

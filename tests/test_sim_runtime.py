@@ -15,6 +15,7 @@ from fieldnav.devices.lidar.cola import Scan
 from fieldnav.devices.motors.driver import MotorStatus
 from fieldnav.sim.clock import SimStallError
 from fieldnav.sim.runtime import rng_for
+from tests.helpers import GUARD_S
 from tests.test_emulators import Recorder, aldrich, sim
 
 
@@ -138,8 +139,18 @@ def test_runtime_close_with_drivers_still_open_does_not_hang() -> None:
     drivers = rt.make_drivers(rec)
     drivers.connect()
     rt.run_for(0.2)
-    rt.close()  # the drivers' clock sleeps now return: they can still be closed
-    drivers.close()
+    done = threading.Event()
+
+    def close_both() -> None:
+        rt.close()  # the drivers' clock sleeps now return: they can still be closed
+        drivers.close()
+        done.set()
+
+    # in a thread with its own guard, so a hang fails this test (not the suite's timeout)
+    closer = threading.Thread(target=close_both, name="closer", daemon=True)
+    closer.start()
+    closer.join(GUARD_S)
+    assert done.is_set(), "closing the runtime, then its drivers, hung"
 
 
 def test_a_participant_that_never_sleeps_is_reported() -> None:

@@ -29,7 +29,6 @@ from fieldnav.core.weights import Weights, load_weights
 _CKPT = re.compile(r"^trial-(\d{4,})\.weights\.npz$")
 # temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
 _SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
-LOCK_NAME = ".lock"
 
 
 def trial_stem(n: int) -> str:
@@ -80,28 +79,23 @@ class SessionDir:
     # ------------------------------------------------------------------ lock
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
-        """Hold the session's lock (``flock`` on ``.lock``) while trials are written, so two
-        ``--resume`` of one session cannot both run; the kernel releases it when the holder
-        exits or is killed, so a crash never leaves it stuck."""
-        lock_path = self.path / LOCK_NAME
+        """Hold the session's lock (``flock`` on its directory) while trials are written, so
+        two ``--resume`` of one session cannot both run; the kernel releases it when the holder
+        exits or is killed, so a crash never leaves it stuck, and no lock file is left."""
         try:
-            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
         except OSError as exc:
-            raise output_error(lock_path, exc, "cannot be opened to lock the session") from None
+            raise output_error(self.path, exc, "cannot be opened to lock the session") from None
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
                 if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                    raise output_error(lock_path, exc, "cannot be locked") from None
-                holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+                    raise output_error(self.path, exc, "cannot be locked") from None
                 raise FieldnavError(
-                    f"{self.path}: is in use by another fieldnav process (pid {holder}); "
-                    "wait for it to finish or stop it first"
+                    f"{self.path}: is in use by another fieldnav process (an explore of it is "
+                    "running); wait for it to finish or stop it first"
                 ) from None
-            with contextlib.suppress(OSError):  # who holds it: for the message above only
-                os.ftruncate(fd, 0)
-                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
             yield
         finally:
             os.close(fd)  # releases the lock
@@ -109,7 +103,7 @@ class SessionDir:
     def in_use(self) -> bool:
         """True while another process holds the session's lock (e.g. a running explore)."""
         try:
-            fd = os.open(self.path / LOCK_NAME, os.O_RDONLY | os.O_CLOEXEC)
+            fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
         except OSError:
             return False
         try:
