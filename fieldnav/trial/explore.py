@@ -9,6 +9,7 @@ difference is the *rig* that provides the devices' endpoints and the clock.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import logging
@@ -551,10 +552,31 @@ def explore(
     """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial.
 
     ``trials`` is the session's total; None means the resumed session's own total (or
-    DEFAULT_TRIALS for a new one), so a plain ``--resume`` finishes what was planned.
+    DEFAULT_TRIALS for a new one), so a plain ``--resume`` finishes what was planned. The
+    session is locked while its trials run (a second explore of it is refused).
     """
+    with contextlib.ExitStack() as locks:
+        return _explore(site, rig_factory, trials, seed, runs_dir, resume, status, controls,
+                        sim, log_sinks, locks)
+
+
+def _explore(
+    site: Site,
+    rig_factory: Callable[[int], Rig],
+    trials: int | None,
+    seed: int,
+    runs_dir: Path,
+    resume: Path | None,
+    status: LiveStatus | None,
+    controls: Controls | None,
+    sim: bool,
+    log_sinks: Sequence[LogSink],
+    locks: contextlib.ExitStack,
+) -> ExploreResult:
     if resume is not None:
         session = open_session(resume)
+        locks.enter_context(session.locked())
+        session.clean_temporaries()  # what a killed run left half-written
         if session.meta["site"] != site.name:
             raise FieldnavError(f"{resume}: belongs to site {session.meta['site']!r}, "
                                 f"not {site.name!r}")
@@ -587,6 +609,7 @@ def explore(
     else:
         total = trials if trials is not None else DEFAULT_TRIALS
         session = create_session(site, seed, total, sim, runs_dir)
+        locks.enter_context(session.locked())
         weights = Weights.uniform(site.grid, site.params.costs.maps,
                                   site.params.learning.initial_weight, site.name)
         rng, first, start_cell, restore = np.random.default_rng(seed), 1, None, None

@@ -287,7 +287,6 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
     previous checkpoint), so long sessions are checked on every core.
     """
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
     chain = open_chain(source, logs)
     jobs = [(chain, n, path, from_raw) for n, path in chain.logs]
@@ -296,7 +295,9 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
         for job in jobs:
             yield check_trial(*job)
         return
-    with ProcessPoolExecutor(max_workers=count) as pool:
+    from fieldnav.core.procs import worker_pool
+
+    with worker_pool(count) as pool:  # its workers die with this process
         yield from pool.map(_check_job, jobs, chunksize=4)
 
 
@@ -312,7 +313,15 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     try:
         td = read_trial(path, n, keep_raw=from_raw)
     except FieldnavError as exc:  # one unreadable log: say so, and go on with the others
-        chk = TrialCheck(n)
+        # nothing of it was checked: never shown as "match"
+        chk = TrialCheck(n, costs_ok=False, wave_ok=False, weights_ok=False)
+        if path.name.endswith(".partial") and not session.checkpoint(n).exists():
+            # killed (or out of disk) before enough of it was written: it did not complete,
+            # resume runs it again; like a salvaged partial log, there is nothing to verify
+            chk.ended_early = True
+            chk.notes.append(f"trial {n}: {exc}; it has no checkpoint (it did not complete): "
+                             "not verified, nothing to verify")
+            return chk
         chk.mismatch(f"trial {n}: {exc}")
         return chk
     assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None
@@ -441,7 +450,6 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
             raise FieldnavError(f"--set: {key!r} cannot be changed by retrain "
                                 f"(choose from {', '.join(RETRAIN_KEYS)})")
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
     chain = open_chain(source)
     g = chain.grid
@@ -452,7 +460,9 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     # what each trial observed does not depend on the weights: derive it on every core, then
     # learn in trial order
     if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
-        with ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, 4)) as pool:
+        from fieldnav.core.procs import worker_pool
+
+        with worker_pool(min(os.cpu_count() or 1, 4)) as pool:  # workers die with us
             observations = list(pool.map(_observe_job, jobs, chunksize=4))
     else:
         observations = [_observe_job(job) for job in jobs]

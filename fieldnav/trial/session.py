@@ -4,12 +4,16 @@ intact.  A trial is *completed* exactly when its checkpoint exists."""
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import errno
+import fcntl
 import os
 import platform
 import re
 import shutil
 import socket
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,11 +24,13 @@ import yaml
 from fieldnav import __version__
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.files import atomic_write_text
+from fieldnav.core.files import atomic_write_text, output_error
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, load_weights
 
 _CKPT = re.compile(r"^trial-(\d{4,})\.weights\.npz$")
+# temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
+_SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
 
 
 def trial_stem(n: int) -> str:
@@ -72,6 +78,55 @@ class SessionDir:
                 removed.append(p)
         return removed
 
+    # ------------------------------------------------------------------ lock
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the session's lock (``flock`` on its directory) while trials are written, so
+        two ``--resume`` of one session cannot both run; the kernel releases it when the holder
+        exits or is killed, so a crash never leaves it stuck, and no lock file is left."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError as exc:
+            raise output_error(self.path, exc, "cannot be opened to lock the session") from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise output_error(self.path, exc, "cannot be locked") from None
+                raise FieldnavError(
+                    f"{self.path}: is in use by another fieldnav process (an explore of it is "
+                    "running); wait for it to finish or stop it first"
+                ) from None
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+    def in_use(self) -> bool:
+        """True while another process holds the session's lock (e.g. a running explore)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        finally:
+            os.close(fd)
+        return False
+
+    def clean_temporaries(self) -> list[Path]:
+        """Remove temporaries a killed run left (``.trial-NNNN.weights.npz.*.tmp``,
+        ``.session.yaml.*.tmp``); call only while holding the lock, as nobody else writes
+        them."""
+        removed = []
+        for p in sorted(self.path.iterdir()):
+            if _SESSION_TMP.match(p.name):
+                p.unlink(missing_ok=True)
+                removed.append(p)
+        return removed
+
     # ------------------------------------------------------------------ metadata
     def write_meta(self, **updates: Any) -> None:
         self.meta.update(updates)
@@ -86,21 +141,31 @@ def versions() -> dict[str, str]:
     return {"fieldnav": __version__, "python": platform.python_version(), "numpy": np.__version__}
 
 
-def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path) -> SessionDir:
+def _reserve_session_dir(site_dir: Path, seed: int) -> Path:
+    """A new, empty session directory: ``mkdir`` is the atomic test, so two explores started in
+    the same second get ``...-seedN`` and ``...-seedN-2`` instead of one crashing."""
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    base = runs_dir / site.name / f"{stamp}-seed{seed}"
-    path = base
-    k = 1
-    while path.exists():
-        k += 1
-        path = base.with_name(f"{base.name}-{k}")
+    base = f"{stamp}-seed{seed}"
+    try:
+        site_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(site_dir, exc, "cannot hold sessions") from None
+    for k in range(1, 10_000):
+        path = site_dir / (base if k == 1 else f"{base}-{k}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise output_error(path, exc, "cannot be created") from None
+    raise FieldnavError(f"{site_dir}: holds 10,000 sessions named {base}; start again")
+
+
+def create_session(site: Site, seed: int, trials: int, sim: bool, runs_dir: Path) -> SessionDir:
     if runs_dir.exists() and not runs_dir.is_dir():
         raise FieldnavError(f"{runs_dir}: is a file; --runs must name a directory for sessions")
-    try:
-        path.mkdir(parents=True)
-    except OSError as exc:
-        raise FieldnavError(f"{path}: cannot create the session directory "
-                            f"({exc.strerror or exc})") from None
+    path = _reserve_session_dir(runs_dir / site.name, seed)
     session = SessionDir(path, {})
     session.write_meta(
         site=site.name,
@@ -131,6 +196,15 @@ def open_session(path: Path) -> SessionDir:
     meta_path = path / "session.yaml"
     if not path.is_dir():
         raise FieldnavError(f"{path}: is not a session directory")
+    if not meta_path.exists():
+        trials = sorted(p.name for p in path.glob("trial-*"))
+        if not trials:
+            raise FieldnavError(
+                f"{path}: has no session.yaml and no trials: it was stopped while being "
+                "created, before any trial ran; delete it and start a new session"
+            )
+        raise FieldnavError(f"{meta_path}: is missing, so the session's parameters are unknown "
+                            f"(it holds {len(trials)} trial files)")
     meta = load_yaml_mapping(meta_path)
     for key in ("site", "seed", "trials", "parameters"):
         if key not in meta:

@@ -50,6 +50,13 @@ def latest_checkpoint(directory: Path) -> Path:
     return found[-1]
 
 
+def _require_plan_memory(g: Grid, maps: int, source: Path) -> None:
+    """Refuse up front a grid whose planning cannot fit in memory (issue 12)."""
+    from fieldnav.core.budget import plan_bytes, require
+
+    require(plan_bytes(g.n, maps), f"planning on its {g.rows} x {g.cols} grid", str(source))
+
+
 def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     """A site file (uniform weights), a weights file, or a session directory (its last checkpoint)."""
     if path.is_dir():
@@ -57,6 +64,7 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     if path.suffix in (".yaml", ".yml"):
         site = load_site(path)
         p = site.params
+        _require_plan_memory(site.grid, len(p.costs.maps), path)
         w = Weights.uniform(site.grid, p.costs.maps, p.learning.initial_weight, site.name)
         return w, f"{site.name} (uniform weights)", site
     if path.suffix == ".npz":
@@ -207,6 +215,7 @@ def plan_cmd(
     if engine not in ("event", "stepped"):
         raise FieldnavError(f"--engine must be event or stepped, got {engine!r}")
     weights, label, _site = resolve_weights(source)
+    _require_plan_memory(weights.grid, len(weights.maps), source)
     name = cost or weights.maps[0]
     w = weights.of(name)
     g = weights.grid
@@ -312,6 +321,11 @@ def analyze_cmd(
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
+    from fieldnav.core.budget import analysis_bytes, require
+
+    g = weights.grid
+    require(analysis_bytes(g, min_separation, len(maps)),
+            f"analysing every pair of its {g.rows} x {g.cols} grid", str(source))
     with console.status("planning every pair ...", spinner="dots") if not as_json else nullcontext():
         results = analyze(weights, maps, min_separation)
     empty = [m for m, r in results.items() if r.pairs == 0]
@@ -367,6 +381,12 @@ def write_analysis_outputs(
     from fieldnav.app import figures
 
     out.mkdir(parents=True, exist_ok=True)
+    # a killed analyze leaves this marker (and no analysis.json) beside a mix of old and new
+    # figures, so the directory says it is incomplete
+    marker = out / "INCOMPLETE"
+    atomic_write_text(marker, "fieldnav analyze was stopped while writing this directory: its "
+                              "figures may come from two different runs; run it again\n")
+    (out / "analysis.json").unlink(missing_ok=True)
     maps = list(results)
     figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights"),
                         out / "weights.png")
@@ -375,6 +395,7 @@ def write_analysis_outputs(
     figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes"),
                         out / "example-paths.png")
     atomic_write_text(out / "analysis.json", json.dumps(summary, indent=2) + "\n")
+    marker.unlink()
 
 
 def import_legacy(
