@@ -4,11 +4,11 @@
     python benchmarks/reliability.py [--trials 2] [--seed 7] [--max-seconds 900]
 
 Kill matrix: ``explore --sim`` is SIGKILLed the instant (inotify-timed) a chosen file appears in
-its session (the first ``session.yaml`` temporary, each trial's ``.partial`` log, its finished
-log, its checkpoint temporary, its checkpoint), then resumed; each run is counted as
-``identical`` (the resumed session's checkpoints equal an uninterrupted run's bit for bit, no
-``.partial`` or temporary left, replay verifies every trial), ``reported`` (killed before the
-session existed: resume and replay refuse it in one sentence) or ``failed``.
+its session (the session directory itself, the first ``session.yaml`` temporary, each trial's
+``.partial`` log, its finished log, its checkpoint temporary, its checkpoint), then resumed;
+each run is counted as ``identical`` (the resumed session's checkpoints equal an uninterrupted
+run's bit for bit, no ``.partial`` or temporary left, replay verifies every trial), ``reported``
+(killed before the session existed: resume refuses it in one sentence) or ``failed``.
 
 Damaged-log matrix: copies of the uninterrupted session with one trial's log truncated or with
 bits flipped, and with a tampered checkpoint behind a damaged log; each ``replay --json`` is
@@ -137,7 +137,9 @@ def kill_at(runs: Path, trials: int, seed: int, pattern: str) -> Path | None:
 
 def kill_matrix(work: Path, trials: int, seed: int, reference: Path,
                 deadline: float) -> dict[str, Any]:
-    patterns = [r"^\.session\.yaml\..*\.tmp$"]
+    # the session directory just made (before its first session.yaml), that first write's
+    # temporary, then each trial's files as they appear
+    patterns = [r"^\d{8}-\d{6}-seed\d+$", r"^\.session\.yaml\..*\.tmp$"]
     for n in range(1, trials + 1):
         stem = f"trial-{n:04d}"
         patterns += [rf"^{stem}\.mcap\.partial$", rf"^{stem}\.mcap$",
