@@ -72,7 +72,7 @@ def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
     assert (spec.seeds, spec.trials, spec.sets) == ([4], 3, {"learning.tau": [30]})
     with pytest.raises(FieldnavError, match=r"unknown parameter 'learning\.taux'"):
         build_spec([AP], "1", 2, ["learning.taux=1,2"])
-    with pytest.raises(FieldnavError, match=r"learning\.tau.*must be > 1"):
+    with pytest.raises(FieldnavError, match=r"learning\.tau must be in \(1, "):
         build_spec([AP], "1", 2, ["learning.tau=10,0.5"])
     with pytest.raises(FieldnavError, match="listed twice"):
         build_spec([AP], "1", 2, ["learning.tau=10,10"])
