@@ -1,7 +1,7 @@
 # fieldnav site file: aldrich-park on a STOCK Jackal (motors over the MCU's rosserial link)
 # Cells are (row, col); row 0 is the southern edge, col 0 the western edge before rotation.
 # Every parameter below is at its SPEC default unless noted; see README for their meaning.
-name: aldrich-park
+name: jackal-stock
 
 # Latitude/longitude (WGS-84, degrees) of cell (0, 0).
 datum:
