@@ -85,10 +85,3 @@ def unix_ns(when: dt.datetime) -> int:
     d = when - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
     return (d.days * 86_400 + d.seconds) * NS + d.microseconds * 1_000
 
-
-def parse_utc(text: str) -> int:
-    """An ISO-8601 instant (``2025-06-01T12:00:00Z``; no zone means UTC) -> Unix nanoseconds."""
-    value = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
-    if value.tzinfo is None:
-        value = value.replace(tzinfo=dt.UTC)
-    return unix_ns(value)

@@ -59,8 +59,7 @@ class TrialObservation:
     def segment(self, cell: int, samples: Samples, t_start: float, t_end: float,
                 params: CostParams) -> SegmentCosts:
         """The robot drove into ``cell`` over ``[t_start, t_end)``: measure and remember it."""
-        costs = segment_costs(samples.motors, samples.scans, samples.imu, t_start, t_end,
-                              self.maps, params)
+        costs = self.measure(samples, t_start, t_end, params)
         for m in self.maps:
             self.observed[m].append(costs.cost(m))
         self.reached.append(cell)
@@ -72,6 +71,11 @@ class TrialObservation:
         it, and remember it as if entered when ``learn`` (``learning.learn_failed``, SPEC 5)."""
         if learn:
             return self.segment(cell, samples, t_start, t_end, params)
+        return self.measure(samples, t_start, t_end, params)
+
+    def measure(self, samples: Samples, t_start: float, t_end: float,
+                params: CostParams) -> SegmentCosts:
+        """Every map's cost of ``[t_start, t_end)``, remembering nothing."""
         return segment_costs(samples.motors, samples.scans, samples.imu, t_start, t_end,
                              self.maps, params)
 
