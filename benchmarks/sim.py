@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from fieldnav.core.site import Site, load_site
+from fieldnav.devices.registry import NAMES
 from fieldnav.sim.emulators.base import WorldSnapshot
 from fieldnav.sim.physics import JackalModel
 from fieldnav.sim.runtime import SimRuntime, rng_for, world_of
@@ -80,13 +81,13 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool) ->
             s0 = rt.now()
             w1 = time.perf_counter()
             c1 = time.process_time()
-            rt.run_for(seconds, lambda t: drivers.motors.command(*control(t)))
+            rt.run_for(seconds, lambda t: drivers.drive.command(*control(t)))
             w2 = time.perf_counter()
             c2 = time.process_time()
             s1 = rt.now()
             health = {d.name: {"messages": d.health.messages, "rate_hz": round(d.health.rate_hz, 2),
                                "errors": d.health.errors}
-                      for d in (drivers.gnss, drivers.imu, drivers.lidar, drivers.motors)}
+                      for d in (drivers[name] for name in NAMES)}
         w3 = time.perf_counter()
         emitted = rt.counts()
         final = rt.state

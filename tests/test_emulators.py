@@ -70,7 +70,7 @@ def test_gnss_fixes_match_the_simulated_pose() -> None:
         drv.start()
         rt.run_for(3.0)
         drv.close()
-        assert rt.gnss.logs == {"gpgga": 0.1, "gprmc": 0.1}  # the driver's set-up lines
+        assert rt.emulator("gnss").logs == {"gpgga": 0.1, "gprmc": 0.1}  # the driver's set-up lines
     fixes = rec.of(Fix)
     assert len(fixes) == 31  # t = 0.0, 0.1 ... 3.0: the epoch at the end time is sent too
     times = [t for t, _ in fixes]
@@ -90,9 +90,9 @@ def test_gnss_faults_no_fix_silence_and_garbage() -> None:
                          observer=rt.observer("gnss"))
         drv.start()
         rt.run_for(1.0)
-        rt.gnss_lose_fix(1.0)
+        rt.emulator("gnss").lose_fix(rt.now(), 1.0)
         rt.run_for(1.5)
-        rt.gnss_silence(1.0)
+        rt.emulator("gnss").silence(rt.now(), 1.0)
         rt.run_for(1.5)
         rt.garbage("gnss", 200)
         rt.run_for(1.0)
@@ -116,7 +116,7 @@ def test_imu_handshake_then_100_hz_streams() -> None:
         drv = ImuDriver(ImuConfig.from_section(section(rt, "imu")), rec, clock=rt.clock,
                         observer=rt.observer("imu"))
         drv.start()
-        assert rt.imu.commands == ["set_idle", "imu_message_format", "filter_message_format",
+        assert rt.emulator("imu").commands == ["set_idle", "imu_message_format", "filter_message_format",
                                    "enable_stream", "enable_stream", "resume"]
         assert not rec.of(MipData)  # nothing streams before resume
         t0 = rt.now()
@@ -174,7 +174,7 @@ def test_lidar_startup_then_50_hz_scans_see_the_tree(cola: str) -> None:
         drv.start()
         assert drv.scan_config is not None and drv.scan_config.params["frequency_hz"] == 50.0
         t0 = rt.now()
-        assert t0 >= rt.lidar.warmup_s  # polled STlms until the sensor was ready
+        assert t0 >= rt.emulator("lidar").warmup_s  # polled STlms until the sensor was ready
         rt.run_for(1.0)
         drv.close()
     scans = rec.of(Scan)
@@ -205,7 +205,7 @@ def test_motor_commands_move_the_robot_and_currents_come_back() -> None:
     driving = [s for t, s in statuses if 1.0 < t < 2.0]
     assert all(s.left_current_a > 0.05 and s.right_current_a > 0.05 for s in driving)
     assert all(s.left_speed_m_s == pytest.approx(0.5, abs=0.02) for s in driving)
-    assert rt.motors.watchdog_stops >= 1
+    assert rt.emulator("motors").watchdog_stops >= 1
     assert drv.health.errors <= 1  # at most the driver's own "command timeout" note
 
 
@@ -220,7 +220,7 @@ def test_lidar_answers_the_queries_of_the_real_capture() -> None:
         telegram("sMN", "LMCstartmeas"), telegram("sMN", "Run"),
         telegram("sEN", "LFErec", enable=1), telegram("sRN", "NoSuchThing"),
     ]
-    with sim() as rt, socket.create_connection(("127.0.0.1", rt.lidar.port), 2.0) as sock:
+    with sim() as rt, socket.create_connection(("127.0.0.1", rt.emulator("lidar").port), 2.0) as sock:
         dec = ColaDecoder("b")
         got: list[Any] = []
         for req in requests:
@@ -241,7 +241,7 @@ def test_lidar_answers_the_queries_of_the_real_capture() -> None:
 def test_imu_fast_packets_equal_the_codec_encoder() -> None:
     """The emulator's one-pack packets are byte for byte what mip.encode_packet makes."""
     with sim() as rt:
-        em: ImuEmulator = rt.imu
+        em: ImuEmulator = rt.emulator("imu")
         em.resumed_at = 0.0
         sample = ImuModel().sample(rt.state, 1.0, np.random.default_rng(0))
         for dset, due in ((SET_IMU, [0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6]),
@@ -261,7 +261,7 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
 def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:
     rec = Recorder()
     with sim() as rt:
-        driver = GnssDriver(GnssConfig(port=rt.gnss.path, setup=("unlogall",
+        driver = GnssDriver(GnssConfig(port=rt.emulator("gnss").path, setup=("unlogall",
                                                                  "log com1 gpgga ontime 0.5")),
                             rec, clock=rt.clock, observer=rt.observer("gnss"))
         with driver:

@@ -148,9 +148,9 @@ class _FaultyRig:
                 for at, what in self.faults:
                     rt.clock.sleep(t0 + at - rt.clock.now())
                     if what == "gnss":
-                        rt.gnss_lose_fix(3.0)
+                        rt.emulator("gnss").lose_fix(rt.now(), 3.0)
                     else:
-                        rt.drop_lidar()
+                        rt.emulator("lidar").drop_connection()
                     self.injected.append((rt.clock.now(), what))
                 rt.clock.release()
 

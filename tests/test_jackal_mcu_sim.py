@@ -71,9 +71,9 @@ class _FaultyMcuRig:
             rt.clock.sleep(t0 + self.at - rt.clock.now())
             now = rt.clock.now()
             if self.fault == "reset":
-                rt.mcu.reset(now)
+                rt.emulator("motors").reset(now)
             else:
-                rt.mcu.silence(now, 2.0)
+                rt.emulator("motors").silence(now, 2.0)
             self.injected.append(now)
             rt.clock.release()
 

@@ -62,3 +62,23 @@ def test_the_cli_imports_its_commands_statically() -> None:
     text = (PACKAGE / "app" / "cli.py").read_text()
     assert "import_module" not in text
     assert "from fieldnav.app.commands import" in text
+
+
+def test_device_names_only_in_their_own_packages() -> None:
+    """A device's name is spelt only in its own package (``devices/<kind>/``), its emulator
+    (``sim/emulators/``) and the registries; everything else loops over the registry."""
+    from fieldnav.devices.registry import NAMES
+    names = set(NAMES) | {"jackal-mcu", "jackal_mcu"}
+    own = tuple(f"fieldnav.devices.{n}." for n in (*NAMES, "jackal_mcu"))
+    allowed = ("fieldnav.devices.registry", "fieldnav.sim.emulators.")
+    # coordinate frames of the log's transform tree, named after the sensors mounted there
+    frames = {("fieldnav.log.writer", "gnss"), ("fieldnav.log.writer", "lidar")}
+    found = []
+    for name, tree in modules():
+        if name.startswith(own) or name.startswith(allowed):
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and node.value in names \
+                    and (name, node.value) not in frames:
+                found.append(f"{name}:{node.lineno} {node.value!r}")
+    assert found == []

@@ -286,8 +286,8 @@ def _stale_variants(t: float) -> dict[str, RobotState]:
         "position-old": replace(fresh, position=PositionSample(old, 0.0, 0.0, True)),
         "heading-missing": replace(fresh, heading=None),
         "heading-old": replace(fresh, heading=HeadingSample(old, 0.0)),
-        "motors-missing": replace(fresh, motors=None),
-        "motors-old": replace(fresh, motors=MotorSample(old, 0.2, 0.2)),
+        "wheels-missing": replace(fresh, wheels=None),
+        "wheels-old": replace(fresh, wheels=MotorSample(old, 0.2, 0.2)),
         "position-nan": replace(fresh, position=PositionSample(t, math.nan, 0.0, True)),
         "heading-nan": replace(fresh, heading=HeadingSample(t, math.nan)),
     }
@@ -315,9 +315,9 @@ def test_stale_input_stops_on_the_same_tick_and_resumes(case: str, phase: str) -
 def test_stale_set_change_is_reported() -> None:
     nav = Navigator(NAV, OBS, [(0.0, 10.0)], 0.0)
     s1 = replace(robot(0.0, 0, 0, 0), heading=None)
-    s2 = replace(s1, motors=None)
+    s2 = replace(s1, wheels=None)
     assert nav.step(s1, 0.0).events == [Stale(("heading",), 0.0)]
-    assert nav.step(s2, DT).events == [Stale(("heading", "motors"), DT)]
+    assert nav.step(s2, DT).events == [Stale(("heading", "wheels"), DT)]
 
 
 def test_exactly_stale_after_is_still_fresh() -> None:
@@ -456,7 +456,7 @@ def test_zero_command_exactly_when_stale_or_paused(
         s = robot(now, 0.0, 0.0, 0.0)
         s = replace(s, position=s.position if pos_ok else None,
                     heading=s.heading if head_ok else None,
-                    motors=s.motors if mot_ok else None)
+                    wheels=s.wheels if mot_ok else None)
         if paused:
             nav.pause()
         else:

@@ -22,13 +22,15 @@ from tests.test_emulators import Recorder, aldrich, sim
 def test_device_settings_point_the_drivers_at_the_emulators() -> None:
     with sim() as rt:
         s = rt.device_settings()
-        assert s["gnss"]["port"] == rt.gnss.path and s["gnss"]["port"].startswith("/dev/pts/")
-        assert s["imu"]["port"] == rt.imu.path != rt.gnss.path
-        assert s["lidar"]["host"] == "127.0.0.1" and s["lidar"]["port"] == rt.lidar.port
-        assert s["motors"]["interface"] == "virtual" and s["motors"]["channel"] == rt.channel
+        assert s["gnss"]["port"] == rt.emulator("gnss").path and s["gnss"]["port"].startswith("/dev/pts/")
+        assert s["imu"]["port"] == rt.emulator("imu").path != rt.emulator("gnss").path
+        assert s["lidar"]["host"] == "127.0.0.1" and s["lidar"]["port"] == rt.emulator("lidar").port
+        assert s["motors"]["interface"] == "virtual"
+        assert s["motors"]["channel"] == rt.emulator("motors").channel
         assert s["imu"]["rate_hz"] == aldrich()[0].devices["imu"]["rate_hz"]  # kept
         with sim() as other:
-            assert other.channel != rt.channel  # parallel runtimes do not share a bus
+            # parallel runtimes do not share a bus
+            assert other.emulator("motors").channel != rt.emulator("motors").channel
 
 
 def mean_min_current(start: tuple[float, float, float], seconds: float = 6.0) -> float:
@@ -36,7 +38,7 @@ def mean_min_current(start: tuple[float, float, float], seconds: float = 6.0) ->
     with sim(seed=3, start=start) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
-            rt.run_for(seconds, lambda t: drivers.motors.command(0.5, 0.0))
+            rt.run_for(seconds, lambda t: drivers.drive.command(0.5, 0.0))
     currents = [min(s.left_current_a, s.right_current_a)
                 for t, s in rec.of(MotorStatus) if t > 1.0]
     assert len(currents) > 200
@@ -52,15 +54,15 @@ def test_dirt_road_draws_more_current_than_grass() -> None:
 
 def run_recorded(seed: int) -> tuple[dict[str, bytes], list[tuple[str, float, str]]]:
     rec = Recorder()
-    with sim(seed=seed, start=(2.0, 2.0, 30.0), record=True, gnss_bestpos=True) as rt:
+    with sim(seed=seed, start=(2.0, 2.0, 30.0), record=True,
+             emulator_options={"gnss": {"bestpos": True}}) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
             def control(t: float) -> None:
-                drivers.motors.command(0.6, 0.4 * math.sin(t))
+                drivers.drive.command(0.6, 0.4 * math.sin(t))
             rt.run_for(3.0, control)
-        wire = {"gnss": bytes(rt.gnss.record or b""), "imu": bytes(rt.imu.record or b""),
-                "lidar": bytes(rt.lidar.record or b""),
-                "motors": bytes(rt.motors.record or b"")}
+        wire = {name: bytes(rt.emulator(name).record or b"")
+                for name in ("gnss", "imu", "lidar", "motors")}
     stamps = [(name, t, type(m).__name__) for name, t, m, _ in rec.items]
     return wire, sorted(stamps)
 
@@ -90,11 +92,11 @@ def test_lidar_socket_dropped_driver_reconnects() -> None:
         with drivers:
             rt.run_for(1.0)
             before = len(rec.of(Scan))
-            assert rt.drop_lidar()
+            assert rt.emulator("lidar").drop_connection()
             rt.run_for(3.0)
-            health = drivers.lidar.health
+            health = drivers["lidar"].health
             assert health.reconnects == 1 and health.connected
-        assert rt.lidar.connections == 2
+        assert rt.emulator("lidar").connections == 2
     scans = rec.of(Scan)
     times = [t for t, _ in scans]
     gap = max(np.diff(times))
@@ -109,10 +111,10 @@ def test_gnss_fix_lost_and_garbage_through_all_drivers() -> None:
         with drivers:
             rt.run_for(0.5)
             t0 = rt.now()
-            rt.gnss_lose_fix(0.5)
+            rt.emulator("gnss").lose_fix(rt.now(), 0.5)
             rt.garbage("imu", 300)
             rt.run_for(1.0)
-            assert drivers.imu.stats.bytes_skipped + drivers.imu.stats.bytes_dropped > 0
+            assert drivers["imu"].stats.bytes_skipped + drivers["imu"].stats.bytes_dropped > 0
     fixes = rec.of(Fix)
     lost = [f.has_position for t, f in fixes if t0 + 0.05 < t < t0 + 0.5 - 0.05]
     assert lost == [False] * 4
@@ -125,7 +127,7 @@ def test_close_is_clean_and_leaves_no_threads() -> None:
     rt = sim()
     drivers = rt.make_drivers(rec)
     drivers.connect()
-    rt.run_for(0.5, lambda t: drivers.motors.command(0.3, 0.0))
+    rt.run_for(0.5, lambda t: drivers.drive.command(0.3, 0.0))
     drivers.close()
     rt.close()
     rt.close()  # idempotent
@@ -174,7 +176,7 @@ def test_skip_to_and_teleport_between_trials() -> None:
     with sim() as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
-            rt.run_for(1.0, lambda t: drivers.motors.command(0.5, 0.0))
+            rt.run_for(1.0, lambda t: drivers.drive.command(0.5, 0.0))
             rt.teleport(5.0, 20.0, math.pi / 2)
             rt.skip_to(10.0)
             assert rt.now() == 10.0
@@ -193,11 +195,11 @@ def run_with_drop(seed: int) -> tuple[bytes, list[tuple[str, float, str]]]:
     with sim(seed=seed, record=True) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
-            rt.run_for(0.7, lambda t: drivers.motors.command(0.4, 0.0))
-            rt.drop_lidar()
+            rt.run_for(0.7, lambda t: drivers.drive.command(0.4, 0.0))
+            rt.emulator("lidar").drop_connection()
             rt.garbage("gnss", 50)
-            rt.run_for(2.0, lambda t: drivers.motors.command(0.4, 0.2))
-        wire = bytes(rt.lidar.record or b"") + bytes(rt.gnss.record or b"")
+            rt.run_for(2.0, lambda t: drivers.drive.command(0.4, 0.2))
+        wire = bytes(rt.emulator("lidar").record or b"") + bytes(rt.emulator("gnss").record or b"")
     return wire, sorted((n, t, type(m).__name__) for n, t, m, _ in rec.items)
 
 

@@ -81,7 +81,7 @@ class RobotState:
     t: float
     position: PositionSample | None
     heading: HeadingSample | None
-    motors: MotorSample | None
+    wheels: MotorSample | None  # the drive's latest wheel currents and speeds
     scan: ScanSample | None
 
     def stale(self, now: float, stale_after: float, need_scan: bool = False) -> list[str]:
@@ -92,8 +92,8 @@ class RobotState:
             out.append("position")
         if self.heading is None or now - self.heading.t > stale_after:
             out.append("heading")
-        if self.motors is None or now - self.motors.t > stale_after:
-            out.append("motors")
+        if self.wheels is None or now - self.wheels.t > stale_after:
+            out.append("wheels")
         if need_scan and (self.scan is None or now - self.scan.t > stale_after):
-            out.append("lidar")
+            out.append("scan")
         return out

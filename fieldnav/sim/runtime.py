@@ -18,42 +18,33 @@ or call ``runtime.clock.release()`` from the creating thread.
 from __future__ import annotations
 
 import copy
-import itertools
 import math
-import os
 import threading
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from fieldnav.core.config import Section, load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import Site
-from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
-from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
-from fieldnav.devices.jackal_mcu.driver import PROTOCOL as JACKAL_MCU
-from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
-from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver
+from fieldnav.devices.kind import Drive, Driver, DriverContext
+from fieldnav.devices.registry import KINDS
 from fieldnav.devices.transport import NO_OBSERVER
+from fieldnav.rig.robot import parse_devices
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock, SimStallError
 from fieldnav.sim.emulators.base import Link, SerialEmulator, WorldSnapshot
-from fieldnav.sim.emulators.gnss import GnssEmulator
-from fieldnav.sim.emulators.imu import ImuEmulator
-from fieldnav.sim.emulators.jackal_mcu import JackalMcuEmulator
-from fieldnav.sim.emulators.lidar import LidarEmulator
-from fieldnav.sim.emulators.motors import MotorsEmulator
+from fieldnav.sim.emulators.kind import EmulatorContext, SimDevice, Wheels
+from fieldnav.sim.emulators.registry import EMULATORS
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
-from fieldnav.sim.sensors import Datum, LidarParams
+from fieldnav.sim.sensors import Datum
 from fieldnav.sim.world import World, parse_world
 
 OnMessage = Callable[[str, float, Any, bytes], None]
-_CHANNELS = itertools.count(1)
-STREAMS = ("physics", "gnss", "imu", "lidar", "motors", "faults")
+RUNTIME_STREAMS = ("physics", "faults")  # the runtime's own random streams (devices: by name)
 
 
 def rng_for(seed: int, name: str) -> np.random.Generator:
@@ -75,24 +66,26 @@ def world_of(site: Site) -> World:
                         f"simulate this site")
 
 
-@dataclass
 class SimDrivers:
-    """The four real drivers built from :meth:`SimRuntime.device_settings`, attached."""
+    """The real drivers built from :meth:`SimRuntime.device_settings`, attached to the
+    emulators: ``drivers["lidar"]``, ``drivers.drive`` (the one that moves the robot)."""
 
-    gnss: GnssDriver
-    imu: ImuDriver
-    lidar: LidarDriver
-    motors: MotorsDriver
+    def __init__(self, drivers: dict[str, Driver], drive: str) -> None:
+        self._drivers = drivers
+        # the drive first (as the robot does not, but safe: it takes commands before moving)
+        self._order = [drive] + [n for n in drivers if n != drive]
+        self.drive = cast(Drive, drivers[drive])
+
+    def __getitem__(self, name: str) -> Any:
+        return self._drivers[name]
 
     def connect(self) -> None:
-        self.motors.start()
-        self.gnss.start()
-        self.imu.start()
-        self.lidar.start()
+        for name in self._order:
+            self._drivers[name].start()
 
     def close(self) -> None:
-        for close in (self.lidar.close, self.imu.close, self.gnss.close, self.motors.close):
-            close()
+        for name in reversed(self._order):
+            self._drivers[name].close()
 
     def __enter__(self) -> SimDrivers:
         self.connect()
@@ -103,11 +96,17 @@ class SimDrivers:
 
 
 class SimRuntime:
-    """``with SimRuntime(site, seed) as sim: drivers = sim.make_drivers(cb); ...``"""
+    """``with SimRuntime(site, seed) as sim: drivers = sim.make_drivers(cb); ...``
+
+    The emulators come from :mod:`fieldnav.sim.emulators.registry`, one per device kind, built
+    behind the site's own device settings (endpoints replaced); ``emulator_options`` passes
+    emulator-specific options by device (e.g. ``{"gnss": {"bestpos": True}}``).
+    """
 
     def __init__(self, site: Site, seed: int = 0, *, world: World | None = None,
                  start: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 physics_dt: float = 0.01, gnss_bestpos: bool = False, record: bool = False,
+                 physics_dt: float = 0.01, record: bool = False,
+                 emulator_options: dict[str, dict[str, Any]] | None = None,
                  stall_timeout_s: float = 30.0, participant: bool = True,
                  one_cpu: bool = True) -> None:
         self.site = site
@@ -118,63 +117,28 @@ class SimRuntime:
         self.clock = SimClock()
         if participant:  # time stands still until this thread sleeps (or releases the clock)
             self.clock.register()
-        self.rng = {name: rng_for(seed, name) for name in STREAMS}
+        self.rng = {name: rng_for(seed, name) for name in RUNTIME_STREAMS}
         self.physics = JackalModel()
         x, y, heading_deg = start
         state = self.physics.initial_state(self.world, x, y, math.radians(heading_deg))
         self.snapshot = WorldSnapshot(0.0, state)
-        self._settings = self._base_settings()
-        lat, lon = site.grid.datum
-        self.gnss = GnssEmulator(self.clock, Datum(lat, lon), self.rng["gnss"],
-                                 bestpos=gnss_bestpos, tick_s=physics_dt, record=record)
-        imu_cfg = self._config("imu")
-        self.imu = ImuEmulator(self.clock, self.rng["imu"],
-                               heading_offset_deg=site.heading_offset_deg,
-                               imu_base_hz=imu_cfg.imu_base_rate_hz,
-                               filter_base_hz=imu_cfg.filter_base_rate_hz,
-                               tick_s=physics_dt, record=record)
-        lid_cfg: LidarConfig = self._config("lidar_partial")
-        self.lidar = LidarEmulator(self.clock, self.world, self.rng["lidar"],
-                                   framing=lid_cfg.framing,
-                                   params=LidarParams(mount_yaw_deg=lid_cfg.mount_yaw_deg),
-                                   record=record)
-        self.lidar_every = max(1, round(1.0 / (50.0 * physics_dt)))
-        mot = self._settings["motors"]
-        self.channel = f"fieldnav-sim-{os.getpid()}-{next(_CHANNELS)}"
-        max_wheel = self.physics.params.max_speed_mps / self.physics.params.wheel_radius_m
-        # a GNSS the MCU relays (devices.gnss.source: jackal-mcu) has no port of its own
-        self.gnss_relayed = self._settings["gnss"].get("source", "port") != "port"
-        self.mcu: JackalMcuEmulator | None = None
-        self.motors: MotorsEmulator | JackalMcuEmulator
-        if mot.get("protocol") == JACKAL_MCU:
-            self.mcu = JackalMcuEmulator(
-                self.clock, self.snapshot, self.rng["motors"],
-                datum=Datum(lat, lon) if self.gnss_relayed else None,
-                max_wheel_rad_s=max_wheel, tick_s=physics_dt, record=record)
-            self.motors = self.mcu
-            mot["port"] = self.mcu.path
-            self.motors_every = 1
-        else:
-            mot["channel"] = self.channel
-            mcfg: MotorsConfig = self._config("motors")
-            self.motors = MotorsEmulator(
-                self.clock, self.snapshot, self.channel, left_device=mcfg.left_device,
-                right_device=mcfg.right_device, left_invert=mcfg.left_invert,
-                right_invert=mcfg.right_invert, gear_ratio=mcfg.gear_ratio,
-                wheel_radius_m=self.physics.params.wheel_radius_m, max_wheel_rad_s=max_wheel,
-                command_timeout_s=mcfg.command_timeout_s, record=record,
-                dbc=mcfg if mcfg.protocol == "dbc" else None)
-            self.motors_every = max(1, round(1.0 / (mcfg.expected_hz * physics_dt)))
-        # the serial lines in use, in the order their bytes go out each tick
-        self.serial: list[SerialEmulator] = [self.imu]
-        if not self.gnss_relayed:
-            self.serial.append(self.gnss)
-            self._settings["gnss"]["port"] = self.gnss.path
-        if self.mcu is not None:
-            self.serial.append(self.mcu)
-        self._settings["imu"]["port"] = self.imu.path
-        self._settings["lidar"]["host"] = "127.0.0.1"
-        self._settings["lidar"]["port"] = self.lidar.port
+        self._source = f"{site.source} (simulated)"
+        self.devices: dict[str, SimDevice] = {}
+        self._settings: dict[str, Any] = {}
+        try:
+            self._build_emulators(record, emulator_options or {})
+        except BaseException:
+            self._close_emulators()
+            raise
+        self.serial: list[SerialEmulator] = [d.serial for d in self.devices.values()
+                                             if d.serial is not None]
+        self._links: list[Link] = [lk for d in self.devices.values() for lk in d.links()]
+        self._ticks = [d.tick for d in self.devices.values() if d.tick is not None]
+        wheels = [d.wheels for d in self.devices.values() if d.wheels is not None]
+        if len(wheels) != 1:
+            raise FieldnavError(f"{site.source}: the simulator needs exactly one device that "
+                                f"drives the wheels, not {len(wheels)}")
+        self.wheels: Wheels = wheels[0]
         self._k = 0  # index of the next physics tick
         self._closing = False
         self.error: BaseException | None = None
@@ -186,42 +150,43 @@ class SimRuntime:
                                         daemon=True)
         self._thread.start()
 
-    # -- settings ---------------------------------------------------------------------------------
-    def _base_settings(self) -> dict[str, Any]:
-        devs = copy.deepcopy(self.site.devices) if self.site.devices else {}
-        out: dict[str, Any] = {}
-        for name in ("gnss", "imu", "lidar", "motors"):
-            d = devs.get(name)
-            out[name] = dict(d) if isinstance(d, dict) else {}
-        out["gnss"]["port"] = "<pty>"
-        out["imu"]["port"] = "<pty>"
-        out["lidar"].setdefault("cola", "b")
-        out["lidar"]["host"] = "127.0.0.1"
-        m = out["motors"]
-        if m.get("protocol") == JACKAL_MCU:  # a stock Jackal's MCU on a pty
-            m["port"] = "<pty>"
-            if out["gnss"].get("source", "port") != "port":
-                out["gnss"].pop("port", None)
-            return out
-        m["interface"] = "virtual"
-        m["channel"] = "<virtual>"
-        m.pop("bitrate", None)
-        dbc = m.get("dbc")
-        if isinstance(dbc, dict) and isinstance(dbc.get("file"), str):
-            # absolute, so the settings recorded in a session parse wherever they are read
-            base = Path(self.site.source).parent if self.site.path is None else self.site.path.parent
-            dbc["file"] = str((base / dbc["file"]).resolve())
-        return out
+    # -- emulators and settings -------------------------------------------------------------------
+    def _build_emulators(self, record: bool, options: dict[str, dict[str, Any]]) -> None:
+        """Point every device's settings at an emulator and build the emulators behind them;
+        a device another one's link carries gets none (its carrier is told)."""
+        site = self.site
+        site_dir = Path(site.source).parent if site.path is None else site.path.parent
+        devs = copy.deepcopy(site.devices) if site.devices else {}
+        for em in EMULATORS:
+            d = devs.get(em.name)
+            self._settings[em.name] = dict(d) if isinstance(d, dict) else {}
+            em.prepare(self._settings[em.name], site_dir)
+        configs = parse_devices(self._settings, self._source)
+        carries: dict[str, list[str]] = {}
+        for k in KINDS:
+            relay = k.relayed_by(configs.of(k.name))
+            if relay is not None:
+                carries.setdefault(relay, []).append(k.name)
+        relayed = {name for names in carries.values() for name in names}
+        lat, lon = site.grid.datum
+        for em in EMULATORS:
+            if em.name in relayed:
+                continue
+            ctx = EmulatorContext(
+                clock=self.clock, world=self.world, snapshot=self.snapshot,
+                rng=rng_for(self.seed, em.name), datum=Datum(lat, lon),
+                heading_offset_deg=site.heading_offset_deg, physics=self.physics.params,
+                tick_s=self.dt, record=record, site_dir=site_dir, source=self._source,
+                carries=tuple(carries.get(em.name, ())), options=options.get(em.name, {}))
+            self.devices[em.name] = em.build(ctx, self._settings[em.name])
 
-    def _section(self, name: str) -> Section:
-        return Section(self._settings[name], f"{self.site.source} (simulated)", f"devices.{name}.")
-
-    def _config(self, name: str) -> Any:
-        if name == "imu":
-            return ImuConfig.from_section(self._section("imu"))
-        if name == "lidar_partial":
-            return LidarConfig.from_section(self._section("lidar"))
-        return MotorsConfig.from_section(self._section("motors"))
+    def emulator(self, device: str) -> Any:
+        """The emulator standing in for ``device`` (its faults and counters are its own)."""
+        d = self.devices.get(device)
+        if d is None:
+            raise FieldnavError(f"no emulator stands in for {device!r} "
+                                f"(emulated: {', '.join(self.devices)})")
+        return d.emulator
 
     def device_settings(self) -> dict[str, Any]:
         """The ``devices:`` mapping for the real drivers, endpoints pointing at the emulators."""
@@ -232,29 +197,17 @@ class SimRuntime:
         """The transport observer for the driver of ``device`` about to be built (the barrier
         waits for what it reports); None for a device whose emulator answers in the sender's
         thread (CAN), which needs no accounting."""
-        links = {"gnss": self.gnss.link, "imu": self.imu.link, "lidar": self.lidar.link}
-        if self.mcu is not None:
-            links["motors"] = self.mcu.link
-        link = links.get(device)
+        d = self.devices.get(device)
+        link = d.link if d is not None else None
         return link.attach() if link is not None else None
 
     def make_drivers(self, on_message: OnMessage) -> SimDrivers:
-        """The four real drivers on the simulated clock, built from :meth:`device_settings`."""
-        s = {name: self._section_of(name) for name in ("gnss", "imu", "lidar", "motors")}
-        obs = {name: self.observer(name) or NO_OBSERVER for name in s}
-        return SimDrivers(
-            gnss=GnssDriver(GnssConfig.from_section(s["gnss"]), on_message, clock=self.clock,
-                            observer=obs["gnss"]),
-            imu=ImuDriver(ImuConfig.from_section(s["imu"]), on_message, clock=self.clock,
-                          observer=obs["imu"]),
-            lidar=LidarDriver(LidarConfig.from_section(s["lidar"]), on_message, self.clock,
-                              observer=obs["lidar"]),
-            motors=MotorsDriver(MotorsConfig.from_section(s["motors"]), on_message, self.clock),
-        )
-
-    def _section_of(self, name: str) -> Section:
-        return Section(self.device_settings()[name], f"{self.site.source} (simulated)",
-                       f"devices.{name}.")
+        """Every device kind's real driver on the simulated clock, built from
+        :meth:`device_settings` as the robot builds them."""
+        configs = parse_devices(self.device_settings(), self._source)
+        drivers = {k.name: k.driver(configs.of(k.name), DriverContext(
+            on_message, self.clock, self.observer(k.name) or NO_OBSERVER)) for k in KINDS}
+        return SimDrivers(drivers, next(k.name for k in KINDS if k.drives))
 
     # -- the world --------------------------------------------------------------------------------
     @property
@@ -269,7 +222,7 @@ class SimRuntime:
         participant thread between sleeps); the wheels' set-points are cleared too."""
         self.snapshot.state = teleport(self.snapshot.state, self.physics, self.world, x, y,
                                        yaw_rad)
-        self.motors.clear()
+        self.wheels.clear()
 
     def skip_to(self, t: float) -> None:
         """Jump simulated time forward to ``t`` with nothing emitted in between (e.g. between
@@ -284,9 +237,8 @@ class SimRuntime:
 
     # -- lockstep ---------------------------------------------------------------------------------
     def _stuck(self) -> str:
-        links = [em.link for em in self.serial] + [self.lidar.link]
         with self.clock.cond:
-            busy = [lk.describe() for lk in links if not lk.idle()]
+            busy = [lk.describe() for lk in self._links if not lk.idle()]
         return f"; devices: {'; '.join(busy)}" if busy else ""
 
     def _settle(self) -> None:
@@ -305,17 +257,17 @@ class SimRuntime:
 
     def _links_idle_or_host(self) -> bool:
         # serial host bytes not yet read end the wait too: _settle handles them
-        return (all(em.link.idle() for em in self.serial) and self.lidar.link.idle()) \
+        return all(lk.idle() for lk in self._links) \
             or any(em.host_read < em.link.host_sent for em in self.serial)
 
     def _tick(self, k: int, t: float) -> None:
         snap = self.snapshot
         if k > 0:
-            left, right = self.motors.wheel_targets(t)
+            left, right = self.wheels.wheel_targets(t)
             state, currents = self.physics.step(snap.state, left, right, self.dt, self.world,
                                                 self.rng["physics"])
             snap.state, snap.currents = state, currents
-            self.motors.advance(self.dt)
+            self.wheels.advance(self.dt)
         snap.t = t
         # the serial devices' bytes go out first: their drivers decode them while the LiDAR
         # ray-casts (a numba kernel that releases the GIL), on the other core if not one_cpu
@@ -325,11 +277,8 @@ class SimRuntime:
             em.step(t, snap)
         for em in self.serial:
             em.flush()
-        if k % self.motors_every == 0 and isinstance(self.motors, MotorsEmulator):
-            self.motors.broadcast()  # DBC controllers send their status unasked
-        if k % self.lidar_every == 0:
-            self.lidar.step(t, snap)
-            self.lidar.flush()
+        for tick in self._ticks:
+            tick(k, t, snap)
 
     def _run(self) -> None:
         clock = self.clock
@@ -388,26 +337,16 @@ class SimRuntime:
             target = min(next_t, end) if command_fn is not None else end
             clock.sleep(max(target - now, 1e-9))
 
-    # -- faults -----------------------------------------------------------------------------------
-    def drop_lidar(self) -> bool:
-        """Cut the LiDAR's TCP connection (the driver must reconnect)."""
-        return self.lidar.drop_connection()
-
-    def gnss_silence(self, seconds: float) -> None:
-        """No GNSS output at all for ``seconds``."""
-        self.gnss.silence(self.clock.now(), seconds)
-
-    def gnss_lose_fix(self, seconds: float) -> None:
-        """GGA quality 0 and RMC 'V' for ``seconds``."""
-        self.gnss.lose_fix(self.clock.now(), seconds)
-
+    # -- faults ---------------------------------------------------------------------------------
     def garbage(self, device: str, nbytes: int = 64) -> bytes:
-        """Write ``nbytes`` of noise on a serial line (``gnss`` or ``imu``) now."""
-        em = {"gnss": self.gnss, "imu": self.imu, "motors": self.mcu}.get(device)
-        if em is None:
-            raise ValueError(f"garbage goes on a serial line (gnss or imu), not {device!r}")
+        """Write ``nbytes`` of noise on ``device``'s serial line now (other faults are the
+        emulators' own: ``runtime.emulator("gnss").silence(runtime.now(), 2.0)``)."""
+        d = self.devices.get(device)
+        if d is None or d.serial is None:
+            serial = ", ".join(n for n, x in self.devices.items() if x.serial is not None)
+            raise ValueError(f"garbage goes on a serial line ({serial}), not {device!r}")
         noise = self.rng["faults"].integers(0, 256, nbytes, dtype=np.uint8).tobytes()
-        em.send(noise)
+        d.serial.send(noise)
         return noise
 
     # -- life cycle -------------------------------------------------------------------------------
@@ -419,10 +358,7 @@ class SimRuntime:
         try:
             self.clock.close()
             self._thread.join(timeout=5.0)
-            self.lidar.close()
-            self.gnss.close()
-            self.imu.close()
-            self.motors.close()
+            self._close_emulators()
         finally:
             if self._pinned:
                 self._pinned = False
@@ -434,11 +370,13 @@ class SimRuntime:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _close_emulators(self) -> None:
+        for d in reversed(list(self.devices.values())):
+            d.close()
+
     def counts(self) -> dict[str, int]:
         """What each emulator has emitted (messages on the wire)."""
-        return {"gnss_epochs": self.gnss.epochs, "imu_packets": self.imu.packets,
-                "lidar_scans": self.lidar.scans,
-                "motors_requests": self.motors.requests if isinstance(self.motors, MotorsEmulator)
-                else 0,
-                "motors_commands": self.motors.commands if isinstance(self.motors, MotorsEmulator)
-                else len(self.motors.drives)}
+        out: dict[str, int] = {}
+        for d in self.devices.values():
+            out.update(d.counts())
+        return out

@@ -193,7 +193,7 @@ class SessionRunner:
         self.controls = controls or Controls()
         self._inbox: list[Record] = []
         self._inbox_lock = threading.Lock()
-        self._latest: dict[str, Any] = {}
+        self._latest: dict[type, Any] = {}  # the latest drained sample of each type
         self.robot = self._new_robot()
 
     def _new_robot(self) -> Robot:
@@ -227,21 +227,14 @@ class SessionRunner:
                for r in take]
         for r in out:
             for s in r.samples:
-                if isinstance(s, PositionSample):
-                    self._latest["position"] = s
-                elif isinstance(s, HeadingSample):
-                    self._latest["heading"] = s
-                elif isinstance(s, MotorSample):
-                    self._latest["motors"] = s
-                elif isinstance(s, ScanSample):
-                    self._latest["scan"] = s
+                self._latest[type(s)] = s
         return out
 
     def _state(self, now: float) -> RobotState:
         """The navigator's view: the latest drained sample of each kind."""
         L = self._latest
-        return RobotState(now, L.get("position"), L.get("heading"), L.get("motors"),
-                          L.get("scan"))
+        return RobotState(now, L.get(PositionSample), L.get(HeadingSample), L.get(MotorSample),
+                          L.get(ScanSample))
 
     # ------------------------------------------------------------------ the session
     def run(self, trials: int, rng: np.random.Generator, weights: Weights, first_trial: int,
@@ -448,8 +441,8 @@ class SessionRunner:
                            state.heading.heading)
             st.nav, st.sim_time = out.status, now
             st.obstacle = out.status.obstacle
-            st.current_a = (min(state.motors.current_left, state.motors.current_right)
-                            if state.motors else None)
+            st.current_a = (min(state.wheels.current_left, state.wheels.current_right)
+                            if state.wheels else None)
             for ev in out.events:
                 writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
                            f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
@@ -475,7 +468,7 @@ class SessionRunner:
         samples.drop_before(quantize(self.clock.now()))
         if outcome == ["arrived"]:
             return cell
-        pos = self._latest.get("position")
+        pos = self._latest.get(PositionSample)
         if pos is None or not pos.valid:
             return cell
         d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fieldnav.devices.gnss.nmea import BestPos, encode_bestposa, encode_gga, encode_rmc
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
+from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice
 from fieldnav.sim.sensors import Datum, GnssErrorModel, GnssFix, GnssParams
 
 KNOWN_LOGS = ("gpgga", "gprmc", "bestposa")
@@ -136,3 +139,23 @@ class GnssEmulator(SerialEmulator):
 
     def lose_fix(self, t: float, seconds: float) -> None:
         self.no_fix_until = t + seconds
+
+
+# -- the emulator kind ------------------------------------------------------------------------------
+def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
+    if settings.get("source", "port") == "port":
+        settings["port"] = "<pty>"
+    else:  # relayed by another device (a stock Jackal's MCU): no port of its own
+        settings.pop("port", None)
+
+
+def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
+    em = GnssEmulator(ctx.clock, ctx.datum, ctx.rng, bestpos=bool(ctx.options.get("bestpos")),
+                      tick_s=ctx.tick_s, record=ctx.record)
+    settings["port"] = em.path
+    return SimDevice("gnss", em, em.close, lambda: {"gnss_epochs": em.epochs}, link=em.link,
+                     serial=em)
+
+
+KIND = EmulatorKind("gnss", _prepare, _build)
+"""Options: ``bestpos`` (also send #BESTPOSA at 10 Hz without being asked)."""

@@ -11,9 +11,13 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from fieldnav.core.config import Section
+from fieldnav.devices.imu.driver import ImuConfig
 from fieldnav.devices.imu.mip import (
     FIELDS,
     SET_3DM,
@@ -30,6 +34,7 @@ from fieldnav.devices.imu.mip import (
 )
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
+from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice
 from fieldnav.sim.sensors import G, ImuModel, ImuParams, ImuSample
 
 ACK_OK, NACK_UNKNOWN, NACK_PARAM = 0, 1, 3
@@ -217,3 +222,21 @@ class ImuEmulator(SerialEmulator):
 def heading_of(yaw_rad: float, heading_offset_deg: float) -> float:
     """The compass heading (rad, [0, 2 pi)) the navigator derives from an IMU yaw."""
     return (yaw_rad + math.radians(heading_offset_deg)) % (2 * math.pi)
+
+
+# -- the emulator kind ------------------------------------------------------------------------------
+def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
+    settings["port"] = "<pty>"
+
+
+def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
+    cfg = ImuConfig.from_section(Section(settings, ctx.source, "devices.imu."))
+    em = ImuEmulator(ctx.clock, ctx.rng, heading_offset_deg=ctx.heading_offset_deg,
+                     imu_base_hz=cfg.imu_base_rate_hz, filter_base_hz=cfg.filter_base_rate_hz,
+                     tick_s=ctx.tick_s, record=ctx.record)
+    settings["port"] = em.path
+    return SimDevice("imu", em, em.close, lambda: {"imu_packets": em.packets}, link=em.link,
+                     serial=em)
+
+
+KIND = EmulatorKind("imu", _prepare, _build)

@@ -12,10 +12,12 @@ from __future__ import annotations
 import contextlib
 import socket
 import threading
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fieldnav.core.config import Section
 from fieldnav.devices.base import CodecError
 from fieldnav.devices.lidar.cola import (
     LOGIN_PASSWORD_AUTHORIZED_CLIENT,
@@ -27,8 +29,10 @@ from fieldnav.devices.lidar.cola import (
     Scan,
     encode,
 )
+from fieldnav.devices.lidar.driver import LidarConfig
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import Link, WorldSnapshot
+from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice, every_ticks
 from fieldnav.sim.sensors import LidarModel, LidarParams
 from fieldnav.sim.world import World
 
@@ -280,3 +284,29 @@ class LidarEmulator:
             self._close_conn(conn)
         for t in self._threads:
             t.join(timeout=2.0)
+
+
+# -- the emulator kind ------------------------------------------------------------------------------
+def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
+    settings.setdefault("cola", "b")
+    settings["host"] = "127.0.0.1"
+
+
+def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
+    cfg = LidarConfig.from_section(Section(settings, ctx.source, "devices.lidar."))
+    em = LidarEmulator(ctx.clock, ctx.world, ctx.rng, framing=cfg.framing,
+                       params=LidarParams(mount_yaw_deg=cfg.mount_yaw_deg), record=ctx.record)
+    settings["host"] = "127.0.0.1"
+    settings["port"] = em.port
+    every = every_ticks(em.rate_hz, ctx.tick_s)
+
+    def tick(k: int, t: float, snap: WorldSnapshot) -> None:
+        if k % every == 0:  # after the serial lines: their drivers decode while this ray-casts
+            em.step(t, snap)
+            em.flush()
+
+    return SimDevice("lidar", em, em.close, lambda: {"lidar_scans": em.scans}, link=em.link,
+                     tick=tick)
+
+
+KIND = EmulatorKind("lidar", _prepare, _build)

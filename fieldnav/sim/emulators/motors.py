@@ -15,14 +15,19 @@ node's queue is a subclass whose ``put`` runs the handler.
 
 from __future__ import annotations
 
+import itertools
 import math
+import os
 import queue
 import threading
+from pathlib import Path
 from typing import Any
 
 import can
 from can.interfaces import virtual
 
+from fieldnav.core.config import Section
+from fieldnav.devices.jackal_mcu.driver import PROTOCOL as JACKAL_MCU
 from fieldnav.devices.motors.driver import MotorsConfig, from_wire_speed, load_dbc, to_wire_speed
 from fieldnav.devices.motors.puma import (
     CanFrame,
@@ -34,6 +39,8 @@ from fieldnav.devices.motors.puma import (
 )
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import WorldSnapshot
+from fieldnav.sim.emulators.jackal_mcu import JackalMcuEmulator
+from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice, every_ticks
 
 NOMINAL_VOLTAGE = 12.0  # volts at full duty (Jackal battery: nominal 24 V with headroom)
 
@@ -218,3 +225,56 @@ class MotorsEmulator:
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+# -- the emulator kind ------------------------------------------------------------------------------
+_CHANNELS = itertools.count(1)
+
+
+def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
+    if settings.get("protocol") == JACKAL_MCU:  # a stock Jackal's MCU on a pty
+        settings["port"] = "<pty>"
+        return
+    settings["interface"] = "virtual"
+    settings["channel"] = "<virtual>"
+    settings.pop("bitrate", None)
+    dbc = settings.get("dbc")
+    if isinstance(dbc, dict) and isinstance(dbc.get("file"), str):
+        # absolute, so the settings recorded in a session parse wherever they are read
+        dbc["file"] = str((site_dir / dbc["file"]).resolve())
+
+
+def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
+    max_wheel = ctx.physics.max_speed_mps / ctx.physics.wheel_radius_m
+    if settings.get("protocol") == JACKAL_MCU:
+        mcu = JackalMcuEmulator(ctx.clock, ctx.snapshot, ctx.rng,
+                                datum=ctx.datum if ctx.carries else None,  # it relays the GNSS
+                                max_wheel_rad_s=max_wheel, tick_s=ctx.tick_s, record=ctx.record)
+        settings["port"] = mcu.path
+        return SimDevice("motors", mcu, mcu.close,
+                         lambda: {"motors_requests": 0, "motors_commands": len(mcu.drives)},
+                         link=mcu.link, serial=mcu, wheels=mcu)
+    # its own bus per runtime: parallel simulations in one process do not hear each other
+    settings["channel"] = f"fieldnav-sim-{os.getpid()}-{next(_CHANNELS)}"
+    cfg = MotorsConfig.from_section(Section(settings, ctx.source, "devices.motors."))
+    em = MotorsEmulator(
+        ctx.clock, ctx.snapshot, settings["channel"], left_device=cfg.left_device,
+        right_device=cfg.right_device, left_invert=cfg.left_invert,
+        right_invert=cfg.right_invert, gear_ratio=cfg.gear_ratio,
+        wheel_radius_m=ctx.physics.wheel_radius_m, max_wheel_rad_s=max_wheel,
+        command_timeout_s=cfg.command_timeout_s, record=ctx.record,
+        dbc=cfg if cfg.protocol == "dbc" else None)
+    every = every_ticks(cfg.expected_hz, ctx.tick_s)
+
+    def tick(k: int, t: float, snap: WorldSnapshot) -> None:
+        if k % every == 0:
+            em.broadcast()  # DBC controllers send their status unasked
+
+    return SimDevice("motors", em, em.close,
+                     lambda: {"motors_requests": em.requests, "motors_commands": em.commands},
+                     tick=tick, wheels=em)
+
+
+KIND = EmulatorKind("motors", _prepare, _build)
+"""Puma or DBC controllers on a virtual CAN bus, or a stock Jackal's MCU on a pty (rosserial),
+as the site's ``devices.motors.protocol`` says."""
