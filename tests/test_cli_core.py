@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fieldnav.core.visits import entered_cells
+from fieldnav.core.weights import load_weights
+
 from .conftest import SITES, run_cli
 from .test_legacy import make_legacy
 
@@ -61,6 +64,10 @@ def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     weights = out / "wp_12.weights.npz"
     assert (out / "legacy-test.yaml").exists() and weights.exists()
+    # the original code's visit counts come along (every cell of make_legacy says 1 visit)
+    imported = load_weights(weights)
+    entered = entered_cells(imported, weights)
+    assert entered is not None and entered.tolist() == imported.grid.active.tolist()
     r = run_cli("plan", str(weights), "--from", "0,0", "--to", "6,6", "--cost", "current", "--json")
     assert r.returncode == 0, r.stderr
     r = run_cli("analyze", str(weights), "--cost", "current", "--json", "--out", str(tmp_path / "fig"))

@@ -10,7 +10,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 
 def _save(fig: Figure, path: Path) -> None:
@@ -26,11 +28,23 @@ def _nan(values: list[float | None]) -> list[float]:
     return [float("nan") if v is None else float(v) for v in values]
 
 
+def _key_below(fig: Figure, axes: list[Axes]) -> None:
+    """One legend for all panels (they share their entries), below them, never over the data."""
+    handles: dict[str, Any] = {}
+    for ax in axes:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, h)
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="outside lower center",
+                   ncols=min(3, len(handles)), fontsize=7, frameon=False)
+
+
 def curves_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
     """Per cost map: median measured route cost against trial number, one line per parameter
     set, with the 95% interval over seeds as a band."""
     maps = list(dict.fromkeys(m for g in groups for m in g["curves"]))
-    fig, axes = plt.subplots(1, max(1, len(maps)), figsize=(5.5 * max(1, len(maps)), 4), squeeze=False)
+    fig, axes = plt.subplots(1, max(1, len(maps)), figsize=(5.5 * max(1, len(maps)), 4.6),
+                             squeeze=False, layout="constrained")
     for ax, m in zip(axes[0], maps, strict=False):
         for g in groups:
             c = g["curves"].get(m)
@@ -41,9 +55,9 @@ def curves_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
                             alpha=0.2, linewidth=0)
         ax.set_title(f"{site}: {m} cost of the driven route")
         ax.set_xlabel("trial")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # trials are whole numbers
         ax.set_ylabel(f"measured {m} cost (median, 95% interval)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    _key_below(fig, list(axes[0]))
     return fig
 
 
@@ -51,7 +65,8 @@ def findings_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
     """Per cost map: each parameter set's median learned and naive route cost (the Tables'
     50th percentile), median over seeds with the 95% interval as error bars."""
     maps = list(dict.fromkeys(m for g in groups for m in g["maps"]))
-    fig, axes = plt.subplots(1, max(1, len(maps)), figsize=(5.5 * max(1, len(maps)), 4), squeeze=False)
+    fig, axes = plt.subplots(1, max(1, len(maps)), figsize=(5.5 * max(1, len(maps)), 4.6),
+                             squeeze=False, layout="constrained")
     for ax, m in zip(axes[0], maps, strict=False):
         for k, planner in enumerate(("learned", "naive")):
             xs, ys, lo, hi = [], [], [], []
@@ -69,8 +84,7 @@ def findings_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
                       ha="right")
         ax.set_title(f"{site}: median {m} cost of a route")
         ax.set_ylabel("median over pairs (median over seeds, 95% interval)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    _key_below(fig, list(axes[0]))
     return fig
 
 

@@ -10,6 +10,7 @@ from typing import Annotated, Any
 
 import numpy as np
 import typer
+from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
@@ -337,10 +338,14 @@ def analyze_cmd(
     summary = {"min_separation": min_separation,
                "maps": {m: r.summary() for m, r in results.items()}}
     if out is not None:
+        from fieldnav.core.visits import entered_cells
+
+        file = latest_checkpoint(source) if source.is_dir() else source
+        entered = entered_cells(weights, file if file.suffix == ".npz" else None)
         write_analysis_outputs(weights, label, results,
                                analysis_record(weights, source, label, results, summary,
                                                site.params.flat() if site is not None else None),
-                               out)
+                               out, entered)
     if as_json:
         print_json(summary)
         return
@@ -376,8 +381,10 @@ def analysis_table(label: str, summary: dict[str, Any]) -> Table:
 
 
 def write_analysis_outputs(
-    weights: Weights, label: str, results: dict[str, Any], summary: dict[str, Any], out: Path
+    weights: Weights, label: str, results: dict[str, Any], summary: dict[str, Any], out: Path,
+    entered: NDArray[np.bool_] | None = None,
 ) -> None:
+    """``entered``: per cell, whether the robot ever entered it (None: not recorded)."""
     from fieldnav.app import figures
 
     out.mkdir(parents=True, exist_ok=True)
@@ -388,12 +395,12 @@ def write_analysis_outputs(
                               "figures may come from two different runs; run it again\n")
     (out / "analysis.json").unlink(missing_ok=True)
     maps = list(results)
-    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights"),
-                        out / "weights.png")
+    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights",
+                                                  entered), out / "weights.png")
     figures.save_figure(figures.distributions_figure(results, f"{label}: learned vs naive"),
                         out / "distributions.png")
-    figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes"),
-                        out / "example-paths.png")
+    figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes",
+                                                     entered=entered), out / "example-paths.png")
     atomic_write_text(out / "analysis.json", json.dumps(summary, indent=2) + "\n")
     marker.unlink()
 
@@ -414,6 +421,8 @@ def import_legacy(
     g = ckpt.grid
     w = ckpt.weights
     w.site = name
+    # the original code's per-cell visit counts: the figures tell cells never entered by them
+    w.provenance["visits"] = [ckpt.visitation.get(g.cell(i), 0) for i in range(g.n)]
     surveyed = [(r, c, float(g.surveyed[g.index(r, c), 0]), float(g.surveyed[g.index(r, c), 1]))
                 for r in range(g.rows) for c in range(g.cols)
                 if g.surveyed is not None and g.active[g.index(r, c)]]
