@@ -175,3 +175,16 @@ def test_entered_cells_from_a_session_chain_and_from_legacy_visits(tmp_path: Pat
     got = entered_cells(w, None)
     assert got is not None and got.tolist() == [False, True] + [False] * (g.n - 2)
     json.dumps(w.provenance)
+
+
+@pytest.mark.parametrize("costs", [np.arange(4.0, 18.0).repeat(3),
+                                   np.linspace(3.7, 31.0, 500), np.array([4.0, 4.0, 4.0])])
+def test_cost_bins_centre_whole_numbers_and_cover_the_data(costs: np.ndarray) -> None:  # type: ignore[type-arg]
+    bins = figures.cost_bins(costs)
+    assert bins[0] <= costs.min() and bins[-1] >= np.percentile(costs, 99)
+    width = np.diff(bins)
+    assert np.allclose(width, width[0]) and 5 <= len(width) <= 120
+    whole = np.arange(np.ceil(costs.min()), np.floor(np.percentile(costs, 99)) + 1)
+    idx = np.searchsorted(bins, whole) - 1
+    centres = (bins[idx] + bins[idx + 1]) / 2
+    assert np.allclose(centres, whole)  # a route costing exactly n sits mid-bin, never on an edge

@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
+from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
@@ -49,8 +50,8 @@ def map_norm(weights: Weights, name: str) -> Normalize:
     be) to the largest learned weight. Every panel that shows this map uses it."""
     lo = initial_weight(weights)
     w = weights.of(name)[~never_updated(weights)]
-    hi = float(w.max()) if w.size else lo
-    return Normalize(vmin=lo, vmax=max(hi, lo + 1e-9))
+    hi = float(w.max()) if w.size else lo + 1.0  # nothing learned: a unit span, not a dot
+    return Normalize(vmin=lo, vmax=max(hi, lo + 1e-6))
 
 
 def _cell_size(n: int) -> float:
@@ -98,7 +99,7 @@ def draw_weight_map(ax: Axes, weights: Weights, name: str, norm: Normalize,
     hollow = act & (~entered if entered is not None else into_untouched)
     full_cells = act & ~hollow
     s = _cell_size(g.n)
-    sc = ax.scatter(xy[full_cells, 0], xy[full_cells, 1], c=means[full_cells], cmap=CMAP,
+    ax.scatter(xy[full_cells, 0], xy[full_cells, 1], c=means[full_cells], cmap=CMAP,
                     norm=norm, s=s, edgecolors="black", linewidths=0.5, zorder=3)
     if hollow.any():
         ax.scatter(xy[hollow, 0], xy[hollow, 1], s=s, facecolors="white", edgecolors="0.45",
@@ -112,7 +113,8 @@ def draw_weight_map(ax: Axes, weights: Weights, name: str, norm: Normalize,
             ax.annotate(f"{r},{c}", xy[node], xytext=(0, -13), textcoords="offset points",
                         ha="center", va="top", fontsize=7, color="0.2", zorder=4)
     if colorbar:
-        cb = ax.figure.colorbar(sc, ax=ax, shrink=0.85, pad=0.02)
+        # from the norm, not from the cells: a map with no entered cell still has its scale
+        cb = ax.figure.colorbar(ScalarMappable(norm=norm, cmap=CMAP), ax=ax, shrink=0.85, pad=0.02)
         cb.set_label(f"{name} weight D[j→i] = spike delay (cell: mean of incoming)")
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
@@ -196,6 +198,26 @@ def _legend_below(ax: Axes, ncols: int = 2) -> None:
               frameon=False)
 
 
+def _p_text(p: float) -> str:
+    """As the table prints it: a p-value that underflowed is below 1e-300, not 0."""
+    return "< 1e-300" if p == 0.0 else f"= {p:.3g}"
+
+
+def cost_bins(costs: NDArray[np.float64], about: int = 40) -> NDArray[np.float64]:
+    """About ``about`` bins up to the 99th percentile, of width 1/k (or a whole number) with
+    whole numbers at bin centres: many routes cost exactly an integer (edges still at 1.0, an
+    obstacle-free map), and bins that straddle integers unevenly draw a comb that is not there."""
+    lo = float(costs.min())
+    hi = max(float(np.percentile(costs, 99)), lo + 1.0)  # every cost equal: still a unit span
+    raw = (hi - lo) / about
+    width = 1.0 / max(1, round(1.0 / raw)) if raw < 1.0 else float(np.ceil(raw))
+    first = np.floor(lo) - width / 2
+    while first + width <= lo:
+        first += width
+    out: NDArray[np.float64] = np.arange(first, hi + width, width)
+    return out
+
+
 def distributions_figure(results: dict[str, MapAnalysis], title: str) -> Figure:
     maps = list(results)
     fig, axes = plt.subplots(2, len(maps), figsize=(5.4 * len(maps), 8.0), squeeze=False,
@@ -203,13 +225,12 @@ def distributions_figure(results: dict[str, MapAnalysis], title: str) -> Figure:
     for col, name in enumerate(maps):
         r = results[name]
         ax = axes[0][col]
-        hi = float(np.percentile(np.concatenate([r.learned_cost, r.naive_cost]), 99))
-        bins = np.linspace(float(min(r.learned_cost.min(), r.naive_cost.min())), hi, 40)
+        bins = cost_bins(np.concatenate([r.learned_cost, r.naive_cost]))
         ax.hist(r.naive_cost, bins=bins, histtype="stepfilled", alpha=0.35, color="tab:gray",
                 label=f"naive (median {np.median(r.naive_cost):.2f})")
         ax.hist(r.learned_cost, bins=bins, histtype="step", lw=2, color="tab:blue",
                 label=f"learned (median {np.median(r.learned_cost):.2f})")
-        ax.set_title(f"{name}: path cost  (KS p = {r.ks_p('cost'):.3g})")
+        ax.set_title(f"{name}: path cost  (KS p {_p_text(r.ks_p('cost'))})")
         ax.set_xlabel(f"{name} cost of path (learned weights; top 1% beyond the axis)")
         ax.set_ylabel("pairs")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
@@ -221,7 +242,7 @@ def distributions_figure(results: dict[str, MapAnalysis], title: str) -> Figure:
         ax.hist([r.naive_length, r.learned_length], bins=edges, color=["tab:gray", "tab:blue"],
                 label=[f"naive (median {np.median(r.naive_length):g})",
                        f"learned (median {np.median(r.learned_length):g})"], rwidth=0.85)
-        ax.set_title(f"{name}: path length  (KS p = {r.ks_p('length'):.3g})")
+        ax.set_title(f"{name}: path length  (KS p {_p_text(r.ks_p('length'))})")
         ax.set_xlabel("waypoints in path")
         ax.set_ylabel("pairs")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))

@@ -395,7 +395,7 @@ def write_analysis_outputs(
                               "figures may come from two different runs; run it again\n")
     (out / "analysis.json").unlink(missing_ok=True)
     maps = list(results)
-    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: learned weights",
+    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: weight maps",
                                                   entered), out / "weights.png")
     figures.save_figure(figures.distributions_figure(results, f"{label}: learned vs naive"),
                         out / "distributions.png")
