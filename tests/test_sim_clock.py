@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
+from typing import Any
 
 import pytest
 
@@ -221,3 +223,35 @@ def test_sleep_zero_returns_without_time_passing() -> None:
     clock.sleep(-1.0)
     assert clock.now() == 0.0
     assert clock.sleeping == 0
+
+
+def test_a_stall_on_a_machine_with_idle_cpu_is_called_at_the_timeout(monkeypatch: Any) -> None:
+    """Idle CPU while a participant stays busy: stuck, not starved (called at the timeout)."""
+    from fieldnav.sim import clock as clock_mod
+    idle = iter(float(k) for k in itertools.count(0, 100))  # the machine idles all the while
+    monkeypatch.setattr(clock_mod, "idle_cpu_seconds", lambda: next(idle))
+    watch = clock_mod.StallWatch(0.05)
+    while not watch.stalled():
+        time.sleep(0.005)
+    assert time.monotonic() - watch.t0 < 0.05 * clock_mod.STALL_WALL_FACTOR
+
+
+def test_a_starved_simulation_is_not_called_a_stall_until_the_wall_limit(monkeypatch: Any) -> None:
+    """No idle CPU at all (every core busy with other jobs): slow, not stuck, until the limit."""
+    from fieldnav.sim import clock as clock_mod
+    monkeypatch.setattr(clock_mod, "idle_cpu_seconds", lambda: 1000.0)
+    watch = clock_mod.StallWatch(0.02)
+    calls = 0
+    while not watch.stalled():
+        calls += 1
+        time.sleep(0.005)
+    assert time.monotonic() - watch.t0 >= 0.02 * clock_mod.STALL_WALL_FACTOR
+    assert calls > 0
+
+
+def test_idle_cpu_seconds_reads_the_machine() -> None:
+    from fieldnav.sim.clock import idle_cpu_seconds
+    a = idle_cpu_seconds()
+    time.sleep(0.05)
+    b = idle_cpu_seconds()
+    assert a is not None and b is not None and 0.0 < a <= b  # Linux: /proc/stat

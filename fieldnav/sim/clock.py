@@ -16,6 +16,7 @@ needs time to move.
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +28,51 @@ from fieldnav.core.errors import FieldnavError
 T = TypeVar("T")
 SLOW_PATH_S = 0.005  # wall seconds between checks for exited participants
 POLL_IO_STEP_S = 0.001  # simulated seconds between attempts of poll_io
+STALL_WALL_FACTOR = 20  # on a machine with no idle CPU, a stall is called after this x timeout
+
+
+def idle_cpu_seconds() -> float | None:
+    """CPU seconds the whole machine has spent idle since boot (Linux ``/proc/stat``: idle +
+    iowait over all CPUs), or None where that cannot be read."""
+    try:
+        with open("/proc/stat", "rb") as f:
+            fields = f.readline().split()
+        return (int(fields[4]) + int(fields[5])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class StallWatch:
+    """When waiting for a busy participant has become a stall, not a slow machine.
+
+    A participant that works needs CPU: if the machine had ``0.9 x timeout_s`` CPU-seconds idle
+    while we waited (counted from a tenth of the timeout on, so that the many short waits of a
+    running simulation never read ``/proc/stat``), it was not starved but stuck. On a machine
+    with no idle CPU (other jobs on every core) a wait is called a stall only after
+    ``STALL_WALL_FACTOR x timeout_s`` of wall time, so a loaded machine slows a simulation down
+    but does not kill it. Without ``/proc/stat``: after ``timeout_s`` of wall time.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.t0 = time.monotonic()
+        self.idle0: float | None = None  # read once the wait is long (not on every tick's wait)
+        self.marked = False
+
+    def stalled(self) -> bool:
+        waited = time.monotonic() - self.t0
+        if not self.marked:
+            if waited < 0.1 * self.timeout_s:
+                return False
+            self.marked = True
+            self.idle0 = idle_cpu_seconds()
+        if waited < self.timeout_s:
+            return False
+        if self.idle0 is None:
+            return True
+        idle = idle_cpu_seconds()
+        return idle is None or idle - self.idle0 >= 0.9 * self.timeout_s \
+            or waited >= STALL_WALL_FACTOR * self.timeout_s
 
 
 class SimStallError(FieldnavError):
@@ -192,12 +238,13 @@ class SimClock:
         """Block (wall time) until no participant is busy and ``extra()`` holds.
 
         Call with ``cond`` held or not; raises :class:`SimStallError` naming the busy
-        participants after ``timeout_s`` wall seconds.
+        participants once the wait is a stall (see :class:`StallWatch`: ``timeout_s`` of wall
+        time during which the machine also had ``timeout_s`` of idle CPU).
         """
         with self.cond:
             if not self._busy and (extra is None or extra()):
                 return
-            deadline = time.monotonic() + timeout_s
+            watch = StallWatch(timeout_s)
             while True:
                 if self._closed:
                     return
@@ -207,7 +254,7 @@ class SimClock:
                 self._prune()
                 if not self._busy and (extra is None or extra()):
                     return
-                if time.monotonic() > deadline:
+                if watch.stalled():
                     names = [self._threads[i].name for i in self._busy if i in self._threads]
                     detail = what() if what is not None else ""
                     raise SimStallError(

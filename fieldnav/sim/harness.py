@@ -83,6 +83,11 @@ class SimRig:
         self._last = snap
         return snap
 
+    def check(self) -> None:
+        """Raise what stopped the simulator (e.g. :class:`SimStallError`), if anything did."""
+        if self.runtime is not None:
+            self.runtime.check()
+
     def begin_trial(self, trial: int, restore: dict[str, Any] | None) -> None:
         """A fresh world for this trial, the robot at rest where the last one left it."""
         self._open(trial, restore if restore is not None else self._last)

@@ -308,9 +308,12 @@ class SimRuntime:
             clock.close()
 
     def check(self) -> None:
-        """Raise what stopped the runtime thread, if anything did."""
+        """Raise what stopped the runtime thread, if anything did; a runtime whose time stopped
+        without an error (closed under a running trial) is an error too."""
         if self.error is not None:
             raise self.error
+        if self.clock.closed and not self._closing:
+            raise FieldnavError("the simulator stopped: its runtime thread is gone")
 
     # -- helpers for tests and the benchmark ------------------------------------------------------
     def run_for(self, seconds: float, command_fn: Callable[[float], None] | None = None,

@@ -99,6 +99,10 @@ class Rig(Protocol):
     def observer(self, device: str) -> TransportObserver | None:
         """Who watches the transport of ``device``'s driver (the simulator's barrier)."""
 
+    def check(self) -> None:
+        """Raise what stopped the rig, if anything did (a simulator whose time stopped: its
+        clock would stand still and the trial never end)."""
+
     def close(self) -> None: ...
 
 
@@ -120,6 +124,9 @@ class HardwareRig:
 
     def observer(self, device: str) -> TransportObserver | None:
         return None
+
+    def check(self) -> None:
+        return None  # the devices' own failures reach the navigator as stale data
 
     def close(self) -> None:
         return None
@@ -419,6 +426,7 @@ class SessionRunner:
         while not nav.done:
             tick += 1
             self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
+            self.rig.check()
             now = quantize(self.clock.now())
             for rec in self._drain(now):
                 write_record(writer, rec, g)
