@@ -149,12 +149,42 @@ class _FaultyRig:
                     rt.clock.sleep(t0 + at - rt.clock.now())
                     if what == "gnss":
                         rt.emulator("gnss").lose_fix(rt.now(), 3.0)
+                    elif what == "die":  # the runtime thread gives up, as on a stall
+                        from fieldnav.sim.clock import SimStallError
+                        rt.error = SimStallError("simulated time is stuck (injected)")
+                        rt.clock.close()
                     else:
                         rt.emulator("lidar").drop_connection()
                     self.injected.append((rt.clock.now(), what))
                 rt.clock.release()
 
             threading.Thread(target=inject, name="faults", daemon=True).start()
+
+
+def test_a_simulator_that_dies_mid_trial_ends_the_session_with_its_error(tmp_path: Path) -> None:
+    """The runtime thread stops (a stall) while the control loop runs: the trial must end with
+    the runtime's error, not spin for ever on a clock that no longer moves."""
+    import threading
+
+    from fieldnav.sim.clock import SimStallError
+
+    site = load_site(SITES / "aldrich-park.yaml")
+    caught: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            explore(site, lambda seed: _FaultyRig(site, seed, [(3.0, "die")]), 1, 11, tmp_path,
+                    sim=True)
+        except BaseException as exc:
+            caught.append(exc)
+
+    t = threading.Thread(target=run, name="explore", daemon=True)
+    t.start()
+    t.join(300.0)
+    assert not t.is_alive(), "explore kept running on a dead simulator"
+    assert len(caught) == 1 and isinstance(caught[0], SimStallError), caught
+    assert not list(tmp_path.rglob("*.weights.npz"))  # the trial did not complete
+    assert not list(tmp_path.rglob("*.mcap"))  # nor does its log pass for a finished one
 
 
 @pytest.mark.parametrize("fault", ["gnss", "lidar"])
