@@ -17,6 +17,7 @@ from fieldnav.core.planner import (
     plan,
     spike_raster,
     stepped_wave,
+    wave_kernel,
 )
 
 
@@ -229,6 +230,40 @@ def test_reused_conversions_follow_weights_changed_in_place() -> None:
     w[5] = np.nan
     with pytest.raises(FieldnavError, match="too large"):
         plan(g, w, 0, 24)
+
+
+def test_a_delay_changed_in_place_by_256_is_seen() -> None:
+    # the kept copy of delays below 256 is one byte each: a value 256 higher has the same low
+    # byte, and must still count as a change
+    g = Grid.create(6, 6, 1.0)
+    d = np.random.default_rng(3).integers(1, 20, g.n_edges).astype(np.int32)
+    event_wave(g, d, 0)
+    assert kernel_delays(g, d)[0].dtype == np.uint8
+    d[g.edge_src == g.index(1, 1)] += 256
+    delay8, maxd = kernel_delays(g, d)
+    assert delay8.dtype == np.int32 and maxd >= 257
+    a, b = event_wave(g, d, 0), stepped_wave(g, d, 0)
+    np.testing.assert_array_equal(a.times, b.times)
+    np.testing.assert_array_equal(a.pred, b.pred)
+
+
+def test_spikes_left_over_after_the_last_firing_stay_inside_order() -> None:
+    # the delivery loop writes each spike's target to order[fired] before knowing whether it
+    # fires; once every neuron has fired, the stale spikes still queued must not write past it
+    g = Grid.create(7, 7, 1.0)
+    d = np.random.default_rng(4).integers(1, 256, g.n_edges).astype(np.int64)
+    delay8, maxd = kernel_delays(g, d)
+    dir_length, regular = g.direction_lengths
+    out = np.empty((3, g.n), dtype=np.int64)
+    buf = np.full(g.n + 8, -7, dtype=np.int64)  # order is buf[:n], followed by sentinels
+    fired = wave_kernel(g.offsets8, delay8, g.length8, dir_length, regular, maxd, 24, -1,
+                        out[0], out[1], out[2], buf[: g.n])
+    assert fired == g.n and (buf[g.n:] == -7).all()
+    oracle = stepped_wave(g, d, 24)
+    np.testing.assert_array_equal(out[0], oracle.times)
+    np.testing.assert_array_equal(out[1], oracle.pred)
+    assert sorted(buf[: g.n].tolist()) == list(range(g.n))
+    assert (np.diff(out[0][buf[: g.n]]) >= 0).all()  # firing order
 
 
 def test_a_grid_without_edges_fires_only_its_start() -> None:

@@ -114,6 +114,8 @@ def _scatter_checked(slot8: NDArray[np.int32], delays: NDArray[Any], out: NDArra
 
 
 SPIKES_PER_CHUNK = 32
+# the lowest set bit of an 8-bit direction mask (a constant table: numba freezes it into the code)
+_LOWEST_BIT = np.array([(m & -m).bit_length() - 1 for m in range(256)], dtype=np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -199,7 +201,7 @@ def wave_into(
     times: IntArray,
     pred: IntArray,
     path_cm: IntArray,
-    order: IntArray,
+    order: NDArray[np.integer[Any]],
     rec: NDArray[Any],
     data: NDArray[np.int32],
     nextc: NDArray[np.int32],
@@ -213,7 +215,12 @@ def wave_into(
     One record per neuron, ``rec[4v:4v+3]`` = (arrival of the kept spike, its source, its path
     length), in one cache line; a neuron that fired holds ``-1 - t``.  32-bit records when
     they cannot overflow: on large grids the wave is bound by memory traffic, and this is a
-    quarter of four separate int64 arrays' traffic.
+    quarter of four separate int64 arrays' traffic.  On a W = 256 grid (mid-size: the records
+    fit in the cache) it is bound by branches instead: three of four spikes a neuron sends
+    arrive after one already on its way, unpredictably, so away from the border rows the
+    eight arrival tests are made without a branch into a bit mask, and only its set bits
+    (usually one or two) are visited; delivery, too, files a target without a branch on
+    whether its spike is stale.
     """
     n = times.size
     big = 2**31 - 1 if rec.itemsize == 4 else np.iinfo(np.int64).max
@@ -225,6 +232,13 @@ def wave_into(
     mask = nb - 1
     ch = SPIKES_PER_CHUNK
     head[:nb] = -1  # newest chunk of each bucket
+    # neurons at least `pad` away from both ends of the index range have all eight neighbour
+    # indices inside the grid (a left/right wrap lands on a real neuron of the next row, and
+    # its slot has delay 0): their spikes are tested without a branch per direction
+    pad = 0
+    for k in range(8):
+        pad = max(pad, abs(offsets8[k]))
+    hi_inner = n - pad
     n_recycled = 0
     fresh = 0
     pending = 0
@@ -240,18 +254,24 @@ def wave_into(
             u = order[q]
             base = u * 8
             lu = rec[4 * u + 2]
-            for k in range(8):
-                d = delay8[base + k]
-                if d == 0:
-                    continue  # no edge in this direction
+            if pad <= u < hi_inner:  # one bit per direction whose spike can count, no branches
+                todo = 0
+                for k in range(8):
+                    d = np.int64(delay8[base + k])
+                    todo |= int((d != 0) & (now + d <= rec[4 * (u + offsets8[k])])) << k
+            else:  # border rows: only directions with an edge (d > 0) are read
+                todo = 0
+                for k in range(8):
+                    if delay8[base + k] != 0 and now + delay8[base + k] <= rec[4 * (u + offsets8[k])]:
+                        todo |= 1 << k
+            while todo != 0:  # usually one or two of the eight: the others arrive too late
+                k = _LOWEST_BIT[todo]
+                todo &= todo - 1
                 v = u + offsets8[k]
-                t_new = now + d
+                t_new = now + delay8[base + k]
                 r = 4 * v
-                tv = rec[r]
-                if t_new > tv:
-                    continue  # a spike that arrives earlier is on its way (or v fired)
                 l_new = lu + (dir_length[k] if regular else length8[base + k])
-                if t_new == tv:  # the same arrival step: the tie rule keeps one of them
+                if t_new == rec[r]:  # the same arrival step: the tie rule keeps one of them
                     lv = rec[r + 2]
                     if l_new < lv or (l_new == lv and u < rec[r + 1]):
                         rec[r + 1] = u
@@ -285,12 +305,14 @@ def wave_into(
         first = fired
         while c != -1:  # the neurons whose kept spike arrives now fire
             off = c * ch
-            for j in range(fill[c]):
+            for j in range(fill[c]):  # without a branch on whether the spike is stale
                 v = data[off + j]
-                if rec[4 * v] == now:  # else: replaced by an earlier spike, or fired
-                    rec[4 * v] = -1 - now
+                tv = rec[4 * v]
+                hit = tv == now  # else: replaced by an earlier spike, or v fired
+                rec[4 * v] = -1 - now if hit else tv
+                if fired < n:  # (once all have fired, stale spikes must not write past order)
                     order[fired] = v
-                    fired += 1
+                fired += hit
             pending -= fill[c]
             recycled[n_recycled] = c
             n_recycled += 1
@@ -326,8 +348,8 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
     d = np.ascontiguousarray(d)
     cache = _scratch(grid)
     with cache.lock:
-        for k, (known, known8, known_hi) in enumerate(cache.delays):
-            if known.dtype == d.dtype and _same_values(known, d):
+        for k, (known_dtype, known, known8, known_hi) in enumerate(cache.delays):
+            if known_dtype == d.dtype and _same_values(known, d):
                 cache.delays.insert(0, cache.delays.pop(k))
                 return known8, known_hi
     delay8 = np.zeros(grid.n * 8, dtype=np.uint8)  # zeros: a grid may have no edges at all
@@ -338,21 +360,25 @@ def kernel_delays(grid: Grid, delays: NDArray[np.integer[Any]]) -> tuple[NDArray
         delay8 = np.empty(grid.n * 8, dtype=np.int32)
         _scatter_checked(grid.slot8_32, d, delay8)
     delay8.flags.writeable = False
+    # the copy to compare with next time in bytes when they fit: the comparison reads the
+    # caller's array and this copy, both evicted by the wave, so a quarter of the copy counts
+    known = d.astype(np.uint8) if hi < 256 else d.copy()
     with cache.lock:
-        cache.delays.insert(0, (d.copy(), delay8, int(hi)))
+        cache.delays.insert(0, (d.dtype, known, delay8, int(hi)))
         del cache.delays[2:]
     return delay8, int(hi)
 
 
 @numba.njit(cache=True, nogil=True)
-def _same_values(a: NDArray[Any], b: NDArray[Any]) -> bool:
-    """Two integer arrays equal element for element (no early exit: the loop vectorizes)."""
-    if a.size != b.size:
+def _same_values(known: NDArray[Any], d: NDArray[Any]) -> bool:
+    """``d`` equal to ``known`` element for element, ``known`` in ``d``'s dtype or in bytes
+    when its values fit (no early exit: the loop vectorizes)."""
+    if known.size != d.size:
         return False
-    diff = 0
-    for i in range(a.size):
-        diff |= a[i] ^ b[i]
-    return diff == 0
+    diff = d.dtype.type(0)
+    for i in range(d.size):
+        diff |= d[i] ^ d.dtype.type(known[i])
+    return bool(diff == 0)
 
 
 class _Scratch:
@@ -363,9 +389,9 @@ class _Scratch:
     __slots__ = ("buffers", "delays", "lock", "order", "rec")
 
     def __init__(self, grid: Grid) -> None:
-        self.delays: list[tuple[NDArray[Any], NDArray[Any], int]] = []
+        self.delays: list[tuple[np.dtype[Any], NDArray[Any], NDArray[Any], int]] = []
         self.rec: dict[int, NDArray[Any]] = {}
-        self.order = np.empty(grid.n, dtype=np.int64)
+        self.order = np.empty(grid.n, dtype=np.int32)  # internal: half the bytes of int64
         self.buffers: tuple[NDArray[np.int32], ...] = ()
         self.lock = threading.Lock()
 
