@@ -225,7 +225,10 @@ def main() -> None:
         "benchmark": "planner",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "load_average_1min_at_start": os.getloadavg()[0]},
-        "single_source_full_wave": [wave_vs_scipy(w, repeats if w < 1024 else 5, rng)
+        # a W <= 256 wave takes milliseconds: 21 repeats make its median steadier on a loaded
+        # machine, at a cost of under a second
+        "single_source_full_wave": [wave_vs_scipy(w, repeats if args.quick else
+                                                  (21 if w < 1024 else 7), rng)
                                     for w in widths],
         "exhaustive_analysis": exhaustive_analysis(64, 3 if args.quick else 5, rng),
     }
