@@ -217,8 +217,9 @@ def wave_into(
     they cannot overflow: on large grids the wave is bound by memory traffic, and this is a
     quarter of four separate int64 arrays' traffic.  On a W = 256 grid (mid-size: the records
     fit in the cache) it is bound by branches instead: three of four spikes a neuron sends
-    arrive after one already on its way, unpredictably, so away from the border rows the
-    eight arrival tests are made without a branch into a bit mask, and only its set bits
+    arrive after one already on its way, unpredictably, so while the records fit in 2 MiB,
+    away from the border rows, the eight arrival tests are made without a branch into a bit
+    mask, and only its set bits
     (usually one or two) are visited; delivery, too, files a target without a branch on
     whether its spike is stale.
     """
@@ -237,7 +238,7 @@ def wave_into(
     # its slot has delay 0): their spikes are tested without a branch per direction
     # Only while the records fit in a core's cache (2 MiB: W <= 362 with 32-bit records): on
     # larger grids the wave waits on memory, and the branches let the core run ahead into the
-    # next neurons' records while it waits (measured: 3-6 % faster at W = 1024, a wash at 512)
+    # next neurons' records while it waits (measured: 3-8 % faster at W = 1024, even at 512)
     pad = 0
     for k in range(8):
         pad = max(pad, abs(offsets8[k]))
