@@ -201,7 +201,7 @@ def imu_value(s: ImuSample) -> float:
     return float(s.accel_g[2])
 
 
-def _costs_from_reduced(
+def costs_from_reduced(
     motors: Iterable[tuple[float, float]],
     scans: Iterable[tuple[float, bool]],
     imu: Iterable[tuple[float, float]],
@@ -210,7 +210,8 @@ def _costs_from_reduced(
     maps: Sequence[str],
     params: CostParams,
 ) -> SegmentCosts:
-    """The computation proper, on (timestamp, reduced value) pairs; shared by meter and replay."""
+    """The computation proper, on (timestamp, reduced value) pairs; shared by the meter, replay
+    and retrain's cache (which keeps samples in this reduced form)."""
     # current (eq. 7)
     cur = [v for t, v in motors if _in_window(t, t_start, t_end)]
     good = [v for v in cur if math.isfinite(v)]
@@ -277,7 +278,7 @@ def segment_costs(
 ) -> SegmentCosts:
     """Costs of the segment ``[t_start, t_end)`` from the sample lists (replay's entry point);
     samples outside the window are ignored. Gives exactly the floats :class:`SegmentMeter` gives."""
-    return _costs_from_reduced(
+    return costs_from_reduced(
         [(m.t, motor_value(m)) for m in motors],
         [(s.t, scan_state(s, params.obstacle)) for s in scans
          if _in_window(s.t, t_start, t_end)],
@@ -318,6 +319,6 @@ class SegmentMeter:
 
     def finish(self, t_end: float) -> SegmentCosts:
         """Costs over ``[t_start, t_end)``; the meter may be finished again at a later time."""
-        return _costs_from_reduced(
+        return costs_from_reduced(
             self._motors, self._scans, self._imu, self.t_start, t_end, self.maps, self.params
         )

@@ -34,7 +34,7 @@ from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.trial.costs import SegmentCosts
-from fieldnav.trial.observe import Samples, TrialObservation
+from fieldnav.trial.observe import CostInputs, Samples, TrialObservation
 from fieldnav.trial.record import TrialEnd, TrialStart
 from fieldnav.trial.session import SessionDir, open_session
 
@@ -57,7 +57,7 @@ class Segment:
     missing: dict[str, str]
     failed: bool = False  # the attempt that timed out (SPEC 5: learnt when learn_failed)
 
-    def observe(self, obs: TrialObservation, grid: Grid, samples: Samples,
+    def observe(self, obs: TrialObservation, grid: Grid, samples: CostInputs,
                 params: Parameters) -> SegmentCosts:
         """Feed this logged segment to the learning chain, as explore fed it."""
         cell = grid.index(*self.cell)
@@ -309,7 +309,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     """Re-derive one trial from its log and compare it with what the session recorded."""
     g = chain.grid
     session = chain.session
-    raw_tools = _raw_tools(chain) if from_raw else None
+    raw_tools = session_raw_tools(chain) if from_raw else None
     try:
         td = read_trial(path, n, keep_raw=from_raw)
     except FieldnavError as exc:  # one unreadable log: say so, and go on with the others
@@ -405,7 +405,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
 
 
 
-def _raw_tools(chain: Chain) -> tuple[DevicesConfig, SiteFrame]:
+def session_raw_tools(chain: Chain) -> tuple[DevicesConfig, SiteFrame]:
     """The devices as the session used them (its recorded settings) and the site frame."""
     meta = chain.session.meta
     devices_raw = meta.get("devices")
@@ -434,16 +434,21 @@ class RetrainResult:
     weights: Weights
     trials: int
     changed: dict[str, Any]
+    cache: dict[str, Any] = field(default_factory=dict)  # what came from the cache
 
 
-def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> RetrainResult:
+def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False, cache: bool = True,
+            workers: int | None = None) -> RetrainResult:
     """Learn the session again with changed parameters.
 
     The driven paths and segment boundaries are what they were.  Each trial's eligibility is
     recomputed from its *logged* spike times with the new ``tau`` (read at the logged goal time:
     ``e_i = (1 - 1/tau) ** (t_goal - t_i)``), each segment's costs from the logged samples with
     the new cost parameters (maps may be added, e.g. ``roughness`` from the IMU), and E-Prop
-    runs over all trials in order from the new initial weights.
+    runs over all trials in order from the new initial weights.  With ``cache`` (the default)
+    what each trial observed comes from the session's cache of what learning needs
+    (:mod:`fieldnav.trial.learncache`), built from the logs the first time: the same floats.
+    ``workers`` caps the processes that read logs (1: none besides this one).
     """
     for key in overrides:
         if key not in RETRAIN_KEYS:
@@ -455,17 +460,26 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     g = chain.grid
     params = chain.params.with_overrides(overrides)
     # only completed trials: an unfinished one (killed, not yet resumed) taught nothing yet
-    jobs = [(chain, params, n, path, from_raw) for n, path in chain.logs
-            if chain.session.checkpoint(n).exists()]
-    # what each trial observed does not depend on the weights: derive it on every core, then
-    # learn in trial order
-    if len(jobs) >= 8 and (os.cpu_count() or 1) > 1:
-        from fieldnav.core.procs import worker_pool
+    done_logs = [(n, path) for n, path in chain.logs if chain.session.checkpoint(n).exists()]
+    used: dict[str, Any] = {}
+    if cache:
+        from fieldnav.trial.learncache import LearnCache
 
-        with worker_pool(min(os.cpu_count() or 1, 4)) as pool:  # workers die with us
-            observations = list(pool.map(_observe_job, jobs, chunksize=4))
+        lc = LearnCache(chain, from_raw)
+        observations = lc.observations(params, done_logs, workers)
+        used = lc.use.as_json()
     else:
-        observations = [_observe_job(job) for job in jobs]
+        jobs = [(chain, params, n, path, from_raw) for n, path in done_logs]
+        # what each trial observed does not depend on the weights: derive it on every core,
+        # then learn in trial order
+        count = workers if workers is not None else min(os.cpu_count() or 1, 4)
+        if len(jobs) >= 8 and count > 1:
+            from fieldnav.core.procs import worker_pool
+
+            with worker_pool(count) as pool:  # workers die with us
+                observations = list(pool.map(_observe_job, jobs, chunksize=4))
+        else:
+            observations = [_observe_job(job) for job in jobs]
     weights = Weights.uniform(g, params.costs.maps, params.learning.initial_weight, chain.site)
     done = 0
     for obs, eligibility in observations:
@@ -474,7 +488,7 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False) -> 
     weights.provenance = {"source": "retrain", "session": chain.session.path.name,
                           "trial": done, "overrides": {k: _plain(v) for k, v in overrides.items()},
                           "parameters": params.flat()}
-    return RetrainResult(weights, done, {k: _plain(v) for k, v in overrides.items()})
+    return RetrainResult(weights, done, {k: _plain(v) for k, v in overrides.items()}, used)
 
 
 def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
@@ -488,7 +502,7 @@ def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
     times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
                        dtype=np.int64)
     eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
-    samples = trial_samples(td, _raw_tools(chain) if from_raw else None)
+    samples = trial_samples(td, session_raw_tools(chain) if from_raw else None)
     obs = TrialObservation(g.index(*td.start.start), params.costs.maps)
     for seg in td.segments:
         seg.observe(obs, g, samples, params)
