@@ -119,7 +119,7 @@ def cpu_count() -> int:
     return os.cpu_count() or 1
 
 
-def _running(client: Any, pending: dict[Any, Point]) -> int:
+def _running(client: Any, pending: dict[Any, Any]) -> int:
     """Pending points being run now: those assigned to a worker, at most one per worker
     thread (the scheduler hands a worker a little more than it can run, to keep it busy)."""
     try:
@@ -167,6 +167,39 @@ def _run_points(
     prog: Progress, update: Callable[[Progress], None],
     on_dashboard: Callable[[str | None], None] | None, dashboard_address: str,
 ) -> str | None:
+    absolute = out.resolve()
+    tasks = [Task(pt.relpath, pt.definition(), run_point,
+                  (spec.site_for(pt), pt.definition(), str(absolute / pt.relpath)))
+             for pt in todo]
+    return run_tasks(tasks, out, workers, scheduler, prog, update, on_dashboard,
+                     dashboard_address)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One point as the cluster runs it: ``fn(*args)`` returns the point's JSON result (and
+    never raises: a failure comes back as ``status: failed``).  With ``after``, the results of
+    those preparatory tasks (see :func:`run_tasks`) are passed as one more argument, a list, so
+    the point starts only once they have finished."""
+
+    relpath: Path
+    definition: dict[str, Any]
+    fn: Callable[..., dict[str, Any]]
+    args: tuple[Any, ...]
+    after: str | None = None
+
+
+def run_tasks(
+    tasks: list[Task], out: Path, workers: int | None, scheduler: str | None,
+    prog: Progress, update: Callable[[Progress], None],
+    on_dashboard: Callable[[str | None], None] | None, dashboard_address: str = ":8787",
+    prepare: dict[str, list[tuple[Callable[..., Any], tuple[Any, ...]]]] | None = None,
+) -> str | None:
+    """Run ``tasks`` on a local cluster (``workers`` processes) or the one at ``scheduler``,
+    collecting each point's result under ``out`` as it finishes; returns the dashboard's
+    address.  ``prepare`` maps a name to calls that points naming it in ``after`` wait for
+    (e.g. one per trial log to cache before a session's retrains); they run first, spread over
+    the workers."""
     import logging
 
     dd: Any = importlib.import_module("distributed")  # untyped: keep it out of mypy's way
@@ -195,13 +228,19 @@ def _run_points(
     if on_dashboard is not None:
         on_dashboard(link)
     try:
-        absolute = out.resolve()
-        pending: dict[Any, Point] = {}
-        for pt in todo:
-            fut = client.submit(run_point, spec.site_for(pt), pt.definition(),
-                                str(absolute / pt.relpath), key=f"fieldnav-{pt.relpath}-{time.time_ns()}",
+        stamp = time.time_ns()
+        prepared: dict[str, list[Any]] = {}
+        for name, calls in (prepare or {}).items():
+            prepared[name] = [client.submit(fn, *args, key=f"fieldnav-prepare-{name}-{k}-{stamp}",
+                                            pure=False, retries=0)
+                              for k, (fn, args) in enumerate(calls)]
+        pending: dict[Any, Task] = {}
+        for task in tasks:
+            extra = (prepared.get(task.after, []),) if task.after is not None else ()
+            fut = client.submit(task.fn, *task.args, *extra,
+                                key=f"fieldnav-{task.relpath}-{time.time_ns()}",
                                 pure=False, retries=0)
-            pending[fut] = pt
+            pending[fut] = task
         prog.started = time.monotonic()
         update(prog)
         while pending:
@@ -212,8 +251,8 @@ def _run_points(
                 update(prog)
                 continue
             for fut in finished:
-                pt = pending.pop(fut)
-                _collect(fut, pt, out, prog)
+                task = pending.pop(fut)
+                _collect(fut, task, out, prog)
             prog.running = _running(client, pending)
             update(prog)
     finally:
@@ -223,13 +262,13 @@ def _run_points(
     return link
 
 
-def _collect(fut: Any, pt: Point, out: Path, prog: Progress) -> None:
+def _collect(fut: Any, pt: Task, out: Path, prog: Progress) -> None:
     try:
         result = fut.result()
     except Exception as exc:  # the worker died (KilledWorker) or the task could not be sent
         result = {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                  "point": pt.definition()}
-        with contextlib.suppress(OSError):
+                  "point": pt.definition}
+        with contextlib.suppress(OSError, FieldnavError):
             atomic_write_text(out / pt.relpath / ERROR, json.dumps(result, indent=1) + "\n")
     if result.get("status") == "done":
         prog.done += 1

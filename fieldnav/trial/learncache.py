@@ -44,7 +44,15 @@ from fieldnav.core.params import ObstacleCostParams, Parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at
 from fieldnav.trial.costs import imu_value, motor_value
 from fieldnav.trial.observe import ReducedSamples, Samples, TrialObservation
-from fieldnav.trial.replay import Chain, Segment, TrialData, read_trial, session_raw_tools, trial_samples
+from fieldnav.trial.replay import (
+    Chain,
+    Segment,
+    TrialData,
+    open_chain,
+    read_trial,
+    session_raw_tools,
+    trial_samples,
+)
 
 FORMAT = 1
 CACHE_DIR = Path(".cache") / "retrain"
@@ -261,12 +269,21 @@ class CacheSpot:
     def samples_meta(self, sha: str) -> dict[str, Any]:
         return {"format": FORMAT, "code": code_digest(), "source": self.source, "log_sha256": sha}
 
+    def has_samples(self, sha: str) -> bool:
+        """A samples file for this log, made by this code (its arrays are checked on load)."""
+        try:
+            with np.load(self.samples_path(sha), allow_pickle=False) as z:
+                return bool(json.loads(str(z["meta"])) == self.samples_meta(sha))
+        except Exception:  # absent, damaged, foreign: not cached
+            return False
+
 
 @dataclass
 class CacheUse:
     """What a retrain took from the cache (for results and the benchmark, not its output)."""
 
     observations: str = "none"  # "hit", "built" or "none" (uncached)
+    logs: str = ""  # digest of the logs learnt from (see :func:`logs_key`)
     samples_hit: int = 0
     samples_built: int = 0
     hashed: int = 0  # logs hashed (new or changed since the index saw them)
@@ -334,20 +351,20 @@ class LearnCache:
         """Each trial's observation and eligibility under ``params``, from the cache where it
         can, from the logs (filling the cache) where it cannot."""
         shas = [self.digest(p) for _, p in jobs]
-        logs_key = hashlib.sha256(_canonical(
-            [[n, s] for (n, _), s in zip(jobs, shas, strict=True)]).encode()).hexdigest()[:16]
+        logs_digest = logs_key([n for n, _ in jobs], shas)
+        self.use.logs = logs_digest
         g = self.chain.grid
         meta = {"format": FORMAT, "code": code_digest(), "source": self.spot.source,
                 "logs": [[n, s] for (n, _), s in zip(jobs, shas, strict=True)],
                 "grid": [g.rows, g.cols], "costs": _plain(dataclasses.asdict(params.costs)),
                 "learn_failed": bool(params.learning.learn_failed)}
         cost_key = hashlib.sha256(_canonical(meta).encode()).hexdigest()[:16]
-        path = self.spot.root / "observations" / f"{logs_key}-{cost_key}.npz"
+        path = self.spot.root / "observations" / f"{logs_digest}-{cost_key}.npz"
         arrays = _load_npz(path, meta)
         found = _observations_from_arrays(arrays, params, len(jobs)) if arrays is not None else None
         if found is not None:
             self.use.observations = "hit"
-            self._flush_index()
+            self.flush_index()
             return found
         self.use.observations = "built"
         work = [_Job(self.chain, params, n, p, s, self.spot, self.from_raw)
@@ -355,7 +372,7 @@ class LearnCache:
         # logs to read go to worker processes (0.5 s each), cached samples are loaded here
         # (10-30 ms each: less than starting a pool)
         count = workers if workers is not None else min(os.cpu_count() or 1, 4)
-        to_read = [k for k, j in enumerate(work) if not j.spot.samples_path(j.sha).is_file()]
+        to_read = [k for k, j in enumerate(work) if not j.spot.has_samples(j.sha)]
         results: dict[int, tuple[TrialObservation, NDArray[np.int64], int, bool]] = {}
         if count > 1 and len(to_read) >= 8:
             from fieldnav.core.procs import worker_pool
@@ -371,12 +388,12 @@ class LearnCache:
             else:
                 self.use.samples_built += 1
         self._write(lambda: _save_npz(path, _observation_arrays(done, meta)))
-        self._flush_index()
-        self._prune(set(shas), logs_key)
+        self.flush_index()
+        self._prune(set(shas), logs_digest)
         tau = params.learning.tau
         return [(obs, eligibility_at(spikes, goal, tau)) for obs, spikes, goal, _ in done]
 
-    def _flush_index(self) -> None:
+    def flush_index(self) -> None:
         if not self._dirty:
             return
         present = {p.name for p in self.chain.session.path.iterdir()}
@@ -397,6 +414,12 @@ class LearnCache:
         for p in _files(self.spot.root / "observations"):
             if p.name.endswith(".npz") and not p.name.startswith(logs_key + "-"):
                 p.unlink(missing_ok=True)
+
+
+def logs_key(numbers: list[int], shas: list[str]) -> str:
+    """One digest of the trial logs a retrain learns from (their numbers and contents)."""
+    pairs = [[n, s] for n, s in zip(numbers, shas, strict=True)]
+    return hashlib.sha256(_canonical(pairs).encode()).hexdigest()[:16]
 
 
 def _files(directory: Path) -> list[Path]:
@@ -500,3 +523,31 @@ def _observations_from_arrays(arrays: dict[str, NDArray[Any]], params: Parameter
         out.append((obs, eligibility_at(spikes[s0:s1], int(goals[k]), tau)))
         r0, o0, s0 = r1, o1, s1
     return out
+
+
+# ------------------------------------------------------------------------ for the sweep engine
+def cache_state(chain: Chain, from_raw: bool = False) -> tuple[str, list[tuple[int, Path, str]]]:
+    """The digest of the completed trials' logs (:func:`logs_key`) and those of them whose
+    samples are not cached yet, as (number, log, its SHA-256).  Hashes what it must and
+    records the hashes, so the retrains that follow need not."""
+    lc = LearnCache(chain, from_raw)
+    numbers, shas, todo = [], [], []
+    for n, path in chain.logs:
+        if not chain.session.checkpoint(n).exists():
+            continue
+        sha = lc.digest(path)
+        numbers.append(n)
+        shas.append(sha)
+        if not lc.spot.has_samples(sha):
+            todo.append((n, path, sha))
+    lc.flush_index()
+    return logs_key(numbers, shas), todo
+
+
+def cache_log(session: str, n: int, log: str, sha: str, from_raw: bool = False) -> bool:
+    """Read one trial log into the session's cache (one task per log, so a cluster reads a
+    session's logs in parallel before its retrains start); True if it was cached already.  The
+    obstacle flags are computed for the session's own parameters, which most retrains keep."""
+    chain = open_chain(Path(session))
+    spot = CacheSpot(chain.session.path / CACHE_DIR, _source(chain, from_raw))
+    return _run_job(_Job(chain, chain.params, n, Path(log), sha, spot, from_raw))[3]

@@ -33,7 +33,7 @@ from fieldnav.log.reader import scan_fields
 from fieldnav.log.schemas import Topic
 from fieldnav.log.timebase import TimeBase
 from fieldnav.rig.robot import DevicesConfig, parse_devices
-from fieldnav.trial.costs import SegmentCosts
+from fieldnav.trial.costs import SegmentCosts, segment_costs
 from fieldnav.trial.observe import CostInputs, Samples, TrialObservation
 from fieldnav.trial.record import TrialEnd, TrialStart
 from fieldnav.trial.session import SessionDir, open_session
@@ -427,6 +427,22 @@ RETRAIN_KEYS = (
     "costs.obstacle.fov_deg", "costs.obstacle.min_consecutive", "costs.roughness.scale",
     "costs.maps",
 )
+
+
+def check_measurable(maps: Any) -> None:
+    """A map no meter measures from a log (wifi, slope, ...) would be learned as all 1.0 in
+    silence; refuse it and say which maps retrain can learn."""
+    if not isinstance(maps, list) or not all(isinstance(m, str) for m in maps):
+        return  # the parameter parser names the problem
+    probe = segment_costs([], [], [], 0.0, 1.0, maps, Parameters().costs)
+    unmeasured = [m for m, why in probe.missing.items() if why.startswith("no meter")]
+    if unmeasured:
+        known = [m for m in ("current", "obstacle", "roughness")
+                 if not segment_costs([], [], [], 0.0, 1.0, [m], Parameters().costs)
+                 .missing.get(m, "").startswith("no meter")]
+        raise FieldnavError(f"--set costs.maps: nothing in a trial log measures "
+                            f"{unmeasured[0]!r}, so retrain cannot learn it (it can learn "
+                            f"{', '.join(known)})")
 
 
 @dataclass

@@ -255,36 +255,55 @@ def replay_cmd(
 
 
 def retrain_cmd(
-    session: Annotated[Path, typer.Argument(help="A session directory.")],
+    sessions: Annotated[list[Path], typer.Argument(
+        metavar="SESSION...", help="A session directory (several: a retrain sweep).")],
     set_: Annotated[
-        list[str] | None, typer.Option("--set", metavar="KEY=VALUE",
-                                   help="A parameter to change (repeatable), e.g. learning.rate=0.3")
+        list[str] | None, typer.Option("--set", metavar="KEY=VALUE[,VALUE...]",
+                                   help="A parameter to change (repeatable), e.g. learning.rate=0.3; "
+                                        "several values (learning.tau=10,25,50) make a retrain sweep")
     ] = None,
     out: Annotated[
-        Path | None, typer.Option(help="Weights file to write (default: SESSION/retrained.weights.npz).")
+        Path | None, typer.Option(help="Weights file to write (default: SESSION/retrained.weights.npz); "
+                                       "for a retrain sweep, its directory.")
     ] = None,
     from_raw: Annotated[bool, typer.Option("--from-raw", help="Decode the raw device bytes again.")] = False,
+    no_cache: Annotated[bool, typer.Option(
+        "--no-cache", help="Read every log again; neither use nor write SESSION/.cache.")] = False,
+    workers: Annotated[int | None, typer.Option(
+        help="Retrain sweep on a local Dask cluster of N worker processes (default: one per CPU).")
+    ] = None,
+    scheduler: Annotated[str | None, typer.Option(
+        help="Retrain sweep on the Dask cluster of this scheduler.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    r"""Learn a session again from its logs with other parameters.
+    r"""Learn a session again from its logs with other parameters (or many: a retrain sweep).
 
     Example: fieldnav retrain runs/aldrich-park/SESSION --set learning.tau=10
     --set 'costs.maps=\[current, obstacle, roughness]' --out tau10.weights.npz
-    """
-    from fieldnav.core.config import clip, load_yaml_text, quote
-    from fieldnav.core.weights import save_weights
-    from fieldnav.trial.replay import retrain
 
-    overrides: dict[str, Any] = {}
-    for item in set_ or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise FieldnavError(f"--set must be KEY=VALUE, got {quote(item)}")
-        # bounded: an alias bomb in a value is refused before it expands
-        overrides[key.strip()] = load_yaml_text(value, f"--set {clip(key.strip())}")
+    Sweep: fieldnav retrain SESSION1 SESSION2 --set learning.tau=10,25,50 --out DIR
+    """
+    from fieldnav.core.weights import save_weights
+    from fieldnav.trial.replay import check_measurable, retrain
+
+    sets = dict(_set_values(item) for item in set_ or [])
+    if len(sessions) > 1 or workers is not None or scheduler is not None or any(
+            len(v) > 1 for v in sets.values()):
+        if out is None:
+            raise FieldnavError("a retrain sweep (several sessions or values, or --workers / "
+                                "--scheduler) needs --out DIR for its results")
+        if from_raw or no_cache:
+            raise FieldnavError(f"{'--from-raw' if from_raw else '--no-cache'} is for one retrain, "
+                                "not a retrain sweep")
+        from fieldnav.app.commands.sweep import retrain_grid
+
+        retrain_grid(sessions, sets, out, workers, scheduler, as_json)
+        return
+    session = sessions[0]
+    overrides = {k: v[0] for k, v in sets.items()}
     if "costs.maps" in overrides:
-        _check_measurable(overrides["costs.maps"])
-    result = retrain(session, overrides, from_raw)
+        check_measurable(overrides["costs.maps"])
+    result = retrain(session, overrides, from_raw, cache=not no_cache)
     target = out or session / "retrained.weights.npz"
     save_weights(result.weights, target)
     if as_json:
@@ -296,23 +315,23 @@ def retrain_cmd(
                         highlight=False, soft_wrap=True, markup=False)
 
 
-def _check_measurable(maps: Any) -> None:
-    """A map no meter measures from a log (wifi, slope, ...) would be learned as all 1.0 in
-    silence; refuse it and say which maps retrain can learn."""
-    from fieldnav.core.params import Parameters
-    from fieldnav.trial.costs import segment_costs
+def _set_values(item: str) -> tuple[str, list[Any]]:
+    """``KEY=VALUE`` (one YAML value, as always) or ``KEY=V1,V2,...`` (a grid axis, parsed as
+    ``fieldnav sweep`` parses it: a YAML flow list); bounded, so an alias bomb is refused."""
+    from fieldnav.core.config import clip, load_yaml_text, quote
 
-    if not isinstance(maps, list) or not all(isinstance(m, str) for m in maps):
-        return  # the parameter parser names the problem
-    probe = segment_costs([], [], [], 0.0, 1.0, maps, Parameters().costs)
-    unmeasured = [m for m, why in probe.missing.items() if why.startswith("no meter")]
-    if unmeasured:
-        known = [m for m in ("current", "obstacle", "roughness")
-                 if not segment_costs([], [], [], 0.0, 1.0, [m], Parameters().costs)
-                 .missing.get(m, "").startswith("no meter")]
-        raise FieldnavError(f"--set costs.maps: nothing in a trial log measures "
-                            f"{unmeasured[0]!r}, so retrain cannot learn it (it can learn "
-                            f"{', '.join(known)})")
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise FieldnavError(f"--set must be KEY=VALUE, got {quote(item)}")
+    key = key.strip()
+    source = f"--set {clip(key)}"
+    try:
+        many = load_yaml_text(f"[{value}]", source)
+    except FieldnavError:
+        many = None
+    if isinstance(many, list) and len(many) > 1:
+        return key, many
+    return key, [load_yaml_text(value, source)]
 
 
 def register(app: typer.Typer) -> None:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import signal
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -45,29 +46,52 @@ def sweep_cmd(
     Example: fieldnav sweep sites/aldrich-park.yaml --seeds 1-5 --set learning.tau=10,25,50
     --trials 100 --out sweeps/tau
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from fieldnav.sweep.aggregate import write_summary
-    from fieldnav.sweep.engine import Progress as SweepProgress
     from fieldnav.sweep.engine import run_sweep
     from fieldnav.sweep.spec import build_spec
 
-    if workers is not None and workers < 1:
-        raise FieldnavError(f"--workers must be at least 1, got {workers}")
-    if workers is not None and scheduler is not None:
-        raise FieldnavError("give --workers (a local cluster) or --scheduler (an existing one), not both")
-    if out.exists() and not out.is_dir():
-        raise FieldnavError(f"--out {out}: exists and is not a directory")
+    check_cluster_options(workers, scheduler, out)
     spec = build_spec(sources, seeds, trials, set_ or [])
     points = spec.points()
     if not as_json:
         err.print(f"sweep: {len(spec.sites)} site(s) x {len(spec.parameter_sets())} parameter set(s) "
                   f"x {len(spec.seeds)} seed(s) = {len(points)} campaigns of {spec.trials} trials "
                   f"into {out}")
+    outcome = with_progress(len(points), as_json,
+                            lambda prog, on_update, on_dashboard: run_sweep(
+                                spec, out, workers, scheduler, prog, on_update, on_dashboard))
+    summary_path, _ = write_summary(points, out, figures=not no_figures)
+    if as_json:
+        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
+                               "failed": outcome.failed, "summary": str(summary_path)}))
+    else:
+        err.print(f"{outcome.completed} of {outcome.points} points finished ({outcome.skipped} from an "
+                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
+        err.print(f"summary: {summary_path} (also summary.md, summary.csv, figures/)")
+    report_failures(outcome)
+
+
+def check_cluster_options(workers: int | None, scheduler: str | None, out: Path) -> None:
+    if workers is not None and workers < 1:
+        raise FieldnavError(f"--workers must be at least 1, got {workers}")
+    if workers is not None and scheduler is not None:
+        raise FieldnavError("give --workers (a local cluster) or --scheduler (an existing one), not both")
+    if out.exists() and not out.is_dir():
+        raise FieldnavError(f"--out {out}: exists and is not a directory")
+
+
+def with_progress(total: int, as_json: bool,
+                  run: Callable[[Any, Callable[[Any], None], Callable[[str | None], None]], Any]) -> Any:
+    """Run a sweep under a progress bar (points done/running/failed, ETA) on stderr, printing
+    the Dask dashboard's address; Ctrl-C stops it (finished points stay)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fieldnav.sweep.engine import Progress as SweepProgress
+
     bar = Progress(TextColumn("points"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[detail]}"), TimeElapsedColumn(),
                    console=err, disable=as_json, transient=False)
-    task = bar.add_task("sweep", total=len(points), detail="")
+    task = bar.add_task("sweep", total=total, detail="")
     prog = SweepProgress()
 
     def on_update(p: SweepProgress) -> None:
@@ -84,20 +108,41 @@ def sweep_cmd(
     # cluster is closed and its workers end; finished points stay, cut-short ones resume next time
     signal.signal(signal.SIGINT, signal.default_int_handler)
     with bar:
-        outcome = run_sweep(spec, out, workers, scheduler, prog, on_update, on_dashboard)
+        outcome = run(prog, on_update, on_dashboard)
         on_update(prog)
-    summary_path, _ = write_summary(points, out, figures=not no_figures)
-    if as_json:
-        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
-                               "failed": outcome.failed, "summary": str(summary_path)}))
-    else:
-        err.print(f"{outcome.completed} of {outcome.points} points finished ({outcome.skipped} from an "
-                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
-        err.print(f"summary: {summary_path} (also summary.md, summary.csv, figures/)")
+    return outcome
+
+
+def report_failures(outcome: Any) -> None:
     for name, error in outcome.failures:  # on stderr even with --json
         err.print(f"[red]failed:[/] {name}: {error}", highlight=False, soft_wrap=True)
     if outcome.failed:
         raise typer.Exit(1)
+
+
+def retrain_grid(sessions: list[Path], sets: dict[str, list[Any]], out: Path,
+                 workers: int | None, scheduler: str | None, as_json: bool) -> None:
+    """``fieldnav retrain SESSION... --set KEY=V1,V2 --out DIR``: sessions x parameter sets."""
+    from fieldnav.sweep.retrain import build_retrain_grid, run_retrain_grid, write_retrain_summary
+
+    check_cluster_options(workers, scheduler, out)
+    grid = build_retrain_grid(sessions, sets)
+    points = grid.points()
+    if not as_json:
+        err.print(f"retrain sweep: {len(grid.chains)} session(s) x {len(grid.parameter_sets())} "
+                  f"parameter set(s) = {len(points)} retrains into {out}")
+    outcome = with_progress(len(points), as_json,
+                            lambda prog, on_update, on_dashboard: run_retrain_grid(
+                                grid, out, workers, scheduler, prog, on_update, on_dashboard))
+    summary_path, _ = write_retrain_summary(points, out)
+    if as_json:
+        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
+                               "failed": outcome.failed, "summary": str(summary_path)}))
+    else:
+        err.print(f"{outcome.completed} of {outcome.points} retrains finished ({outcome.skipped} from an "
+                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
+        err.print(f"summary: {summary_path} (also summary.md); weights: {out}/points/*/*/*/weights.npz")
+    report_failures(outcome)
 
 
 def register(app: typer.Typer) -> None:
