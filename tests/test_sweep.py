@@ -19,6 +19,7 @@ from scipy.stats import binom
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import load_site
+from fieldnav.core.weights import load_weights as load_weights_file
 from fieldnav.sweep.aggregate import aggregate, csv_text, markdown, median_interval
 from fieldnav.sweep.engine import _check_sweep_file
 from fieldnav.sweep.spec import Point, build_spec, parse_seeds, parse_set, set_label
@@ -289,3 +290,58 @@ def test_running_counts_at_most_one_point_per_worker_thread() -> None:
         _RELEASE.set()
         client.gather(list(futs))
         assert _running(client, futs) == 0
+
+
+# ---------------------------------------------------------------------- a retrain sweep
+def test_retrain_sweep_on_two_workers_equals_retrain_by_hand(sim_session: Path,
+                                                             tmp_path: Path) -> None:
+    """Two sessions x two values of tau on a 2-worker LocalCluster through the CLI: each point's
+    weights are those of the uncached `retrain` of that session; a second run skips them all; a
+    session with another log since is retrained again; a point that cannot write fails alone."""
+    from fieldnav.trial.replay import retrain
+
+    a, b = tmp_path / "a" / sim_session.name, tmp_path / "b" / "other-session"
+    shutil.copytree(sim_session, a)
+    shutil.copytree(sim_session, b)
+    out = tmp_path / "rs"
+    args = ("retrain", str(a), str(b), "--set", "learning.tau=10,50", "--set",
+            "costs.current.scale=9", "--workers", "2", "--out", str(out), "--json")
+    blocked = out / "points/aldrich-park/other-session/costs.current.scale=9,learning.tau=50"
+    blocked.mkdir(parents=True)
+    (blocked / "point.json").mkdir()  # the point cannot write its definition
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 1, r.stderr
+    first = json.loads(r.stdout)
+    assert (first["points"], first["completed"], first["failed"]) == (4, 3, 1)
+    assert "other-session/costs.current.scale=9,learning.tau=50" in r.stderr
+    assert "Traceback" not in r.stderr
+    (blocked / "point.json").rmdir()
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["completed"] == 4
+    for session in (a, b):
+        for tau in (10, 50):
+            ov = {"costs.current.scale": 9, "learning.tau": tau}
+            pd = out / "points/aldrich-park" / session.name / set_label(ov)
+            want = retrain(session, ov, cache=False).weights
+            got = load_weights_file(pd / "weights.npz")
+            assert got.maps == want.maps
+            np.testing.assert_array_equal(got.values, want.values)
+            res = json.loads((pd / "result.json").read_text())
+            assert res["trials"] == 3 and res["changed"] == ov
+            assert set(res["analysis"]["maps"]) == {"current", "obstacle"}
+    summary = json.loads(Path(json.loads(r.stdout)["summary"]).read_text())
+    assert summary["completed"] == 4 and len(summary["rows"]) == 4
+    # again: nothing to do; then one session's log changes and only its points run again
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("result.json")}
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 0 and {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    shutil.copy(b / "trial-0001.mcap", b / "trial-0002.mcap")
+    r = run_cli(*args, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rerun = {p for p in stamps if p.stat().st_mtime_ns != stamps[p]}
+    assert rerun == {p for p in stamps if "other-session" in str(p)} and len(rerun) == 2
+    ov = {"costs.current.scale": 9, "learning.tau": 10}
+    np.testing.assert_array_equal(
+        load_weights_file(out / "points/aldrich-park/other-session" / set_label(ov) /
+                          "weights.npz").values, retrain(b, ov, cache=False).weights.values)
