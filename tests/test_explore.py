@@ -28,7 +28,8 @@ FOXGLOVE = ("foxglove.LocationFix", "sensor_msgs/msg/LaserScan", "foxglove.Log",
 
 
 def test_session_files_and_log_contents(sim_session: Path) -> None:
-    names = sorted(p.name for p in sim_session.iterdir())
+    # .cache/: retrain's cache of what learning needs, there if a test retrained this session
+    names = sorted(p.name for p in sim_session.iterdir() if p.name != ".cache")
     assert names == ["session.yaml", "trial-0001.mcap", "trial-0001.weights.npz",
                      "trial-0002.mcap", "trial-0002.weights.npz", "trial-0003.mcap",
                      "trial-0003.weights.npz"]

@@ -215,9 +215,9 @@ def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], p
     pd.mkdir(parents=True, exist_ok=True)
     (pd / ERROR).unlink(missing_ok=True)
     _write_json(pd / DEFINITION, definition)
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     result = retrain(session, overrides, workers=1)  # one process per point: the cluster's
-    retrain_seconds = time.monotonic() - t0
+    retrain_seconds, retrain_cpu = time.monotonic() - t0, time.process_time() - c0
     save_weights(result.weights, pd / WEIGHTS)
     min_sep = int(result.weights.provenance["parameters"]["analysis.min_separation"])
     maps = list(result.weights.maps)
@@ -226,6 +226,7 @@ def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], p
     out = {"status": "done", "point": definition, "session": str(session), "weights": WEIGHTS,
            "trials": result.trials, "changed": result.changed, "logs": result.cache.get("logs"),
            "cache": result.cache, "retrain_seconds": retrain_seconds,
+           "retrain_cpu_seconds": retrain_cpu,
            "seconds": time.monotonic() - began, "analysis": analysis}
     _write_json(pd / RESULT, out)  # the point is finished from here on
     return out
