@@ -37,9 +37,11 @@ def running(pid: int) -> bool:
 
 
 def eight_trials(sim_session: Path, tmp_path: Path) -> Path:
-    """A session of eight trial logs (the three real ones, repeated): enough for the pool."""
+    """A session of eight trial logs (the three real ones, repeated): enough for the pool.
+    Without the retrain cache an earlier test may have left: retrain reads logs in the pool only
+    when they are not cached yet."""
     copy = tmp_path / sim_session.name
-    shutil.copytree(sim_session, copy)
+    shutil.copytree(sim_session, copy, ignore=shutil.ignore_patterns(".cache"))
     for n in range(4, 9):
         src = (n - 1) % 3 + 1
         shutil.copy(copy / f"trial-{src:04d}.mcap", copy / f"trial-{n:04d}.mcap")
