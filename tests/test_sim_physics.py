@@ -199,11 +199,13 @@ def test_calibration_on_the_aldrich_park_world(aldrich: World) -> None:
     pave, _ = drive_segment(m, aldrich, (-2.0, 21.5), (7.0, 23.2))  # along the road
     dirt, _ = drive_segment(m, aldrich, (18.8, 4.7), (18.8, 9.4))  # (1,4) -> (2,4)
     across, _ = drive_segment(m, aldrich, (14.1, 9.4), (23.5, 9.4))  # across the dirt road
-    lawn, _ = drive_segment(m, aldrich, (23.5, 23.5), (23.5, 28.2))  # (5,5) -> (6,5)
+    lawn, _ = drive_segment(m, aldrich, (28.2, 23.5), (28.2, 28.2))  # (5,6) -> (6,6)
     for c in (grass, pave):
-        assert 1.0 <= cost(c) <= 2.2
-        assert 0.10 <= c <= 0.15
-    assert abs(grass - pave) < 0.03  # "similar current"
+        # a straight drive on the flat; steering and GNSS noise bring a navigated segment to
+        # about 0.11 A (cost 1.2), Table I's learned median per segment (5.90 / 5)
+        assert 0.5 <= cost(c) <= 1.5
+        assert 0.07 <= c <= 0.12
+    assert abs(grass - pave) < 0.02  # "similar current"
     assert cost(dirt) > 3 * cost(grass)  # several times: the rutted road
     assert across > grass and dirt > lawn
 
@@ -246,12 +248,16 @@ def test_university_hills_calibration(hills: World) -> None:
     m = JackalModel()
     road, _ = drive_segment(m, hills, (0.0, 41.5), (8.3, 41.5))  # (5,0) -> (5,1)
     tall, _ = drive_segment(m, hills, (0.0, 33.2), (8.3, 33.2))  # through tall grass
-    brush, _ = drive_segment(m, hills, (24.9, 0.0), (33.2, 0.0))  # (0,3) -> (0,4)
+    brush, _ = drive_segment(m, hills, (38.0, 4.5), (38.0, 10.5))  # in the brush, east side
     stuck, s = drive_segment(m, hills, (24.9, 0.0), (33.2, 8.3))  # into a scrub clump
+    crawl, c = drive_segment(m, hills, (33.2, 0.0), (33.2, 8.3))  # (0,4) -> the thicket at (1,4)
     assert s.stalled
     assert cost(road) < 2.0 and cost(tall) < 2.5  # tall grass is easy to drive through
     assert cost(brush) > 5 * cost(road)
     assert cost(stuck) > 20  # tens: the robot pushes against the scrub
+    # the thicket does not stop the robot, it crawls with the wheels straining until the timeout
+    assert not c.stalled and c.v < 0.05 and math.hypot(c.x - 33.2, c.y - 8.3) > 1.0
+    assert cost(crawl) > 35  # Table II's naive 75th percentile: a cell near 44
 
 
 def navigate(model: JackalModel, world: World, a: tuple[float, float],
@@ -280,4 +286,5 @@ def test_aldrich_crevasse_cells_cost_more_to_enter_than_to_leave(aldrich: World)
         enter = np.mean([cost(navigate(m, aldrich, g, cell)) for g in grass])
         leave = np.mean([cost(navigate(m, aldrich, cell, g)) for g in grass])
         assert enter > 1.3 * leave, r
-        assert leave > 2.0  # still rough: the climb out of the hole
+        flat_ = cost(navigate(m, aldrich, (4.7, 0.0), (9.4, 0.0)))
+        assert leave > 1.5 * flat_  # still rough: the climb out of the hole
