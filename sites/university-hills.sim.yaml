@@ -7,13 +7,14 @@
 #   roll at 0.095 / 0.09 A, so that the cheapest routes cost what Table II's learned 25th
 #   percentile says (4.67 over 4 segments, 1.17 a segment: c_avg = 0.108 A with the hills).
 # - "High current cost ... in the Southeast ... scrub brush, which the robot struggled to
-#   traverse over and often got stuck on": a block of brush (slow, 0.30 A: about 9 a segment)
-#   in the middle of the south-east, impassable clumps in it, and two dense thickets on the
-#   waypoints (1,4) and (2,3) where the robot crawls at 8 % of its speed with the wheels
-#   straining (1.0 A) until the 45 s timeout: Table II's naive 75th percentile, 49.5, is a
-#   route with one cell at about 44, a segment at c_avg = 0.66 A. Inside the grid, not in its
-#   corner, as the paper's learned 75th percentile (9.06) requires: few analysed pairs end there
-#   (3 %), but 34 % of the naive routes cross one.
+#   traverse over and often got stuck on": a block of brush (slow, 0.30 A: about 7-9 a segment)
+#   in the middle of the south-east with impassable clumps, two of them over the waypoints (1,4)
+#   and (2,3): the robot pushes against the scrub 2.3 m short of the waypoint with the wheels
+#   straining (stall current) until the 45 s timeout, then backs out (drive back). Inside the
+#   grid, not in its corner, as Table II needs both a low learned 75th percentile (9.06) and a
+#   huge naive one (49.5): 3 % of the analysed pairs end on one of these two cells, 34 % of the
+#   naive routes cross one. (A slow thicket instead trapped the robot: turning in place is
+#   slowed too, so it could not turn round to drive back within the timeout.)
 # - "Small patches of tall grass ... detected as obstacles, but ... traversed": tall grass in the
 #   north-west (LiDAR-visible, slow 0.85, 0.11 A).
 surfaces:
@@ -22,15 +23,14 @@ surfaces:
   tall_grass: {current_a: 0.11, current_noise_a: 0.02, traversability: slow, speed_factor: 0.85, lidar_height_m: 0.7, color: "#c9d36a"}
   brush:      {current_a: 0.30, current_noise_a: 0.08, traversability: slow, speed_factor: 0.45, lidar_height_m: 0.6, color: "#8a9a4b"}
   scrub:      {current_a: 0.6, current_noise_a: 0.1, traversability: impassable, lidar_height_m: 1.3, color: "#4d6a2c"}
-  thicket:    {current_a: 1.0, current_noise_a: 0.1, traversability: slow, speed_factor: 0.08, lidar_height_m: 1.0, color: "#2f4a1c"}
 default_surface: dirt
 regions:
   # scrub brush over the middle of the south-east (cols 3-4, rows 1-2, and their edges)
   - {type: polygon, surface: brush,
      points: [[21.5, 4], [30, 1], [38, 2.5], [40, 10], [37.5, 19.5], [30, 20.5], [23, 19.5], [21, 12]]}
-  # dense thickets on two waypoints: the robot gets stuck in them
-  - {type: circle, surface: thicket, x: 33.2, y: 8.3, radius: 3.2}
-  - {type: circle, surface: thicket, x: 24.9, y: 16.6, radius: 3.2}
+  # impassable clumps over two waypoints: the robot gets stuck on them
+  - {type: circle, surface: scrub, x: 33.2, y: 8.3, radius: 2.0}
+  - {type: circle, surface: scrub, x: 24.9, y: 16.6, radius: 2.0}
   # impassable clumps between the waypoints
   - {type: circle, surface: scrub, x: 29.3, y: 12.5, radius: 1.5}
   - {type: circle, surface: scrub, x: 29.0, y: 4.0, radius: 1.4}

@@ -250,14 +250,12 @@ def test_university_hills_calibration(hills: World) -> None:
     tall, _ = drive_segment(m, hills, (0.0, 33.2), (8.3, 33.2))  # through tall grass
     brush, _ = drive_segment(m, hills, (38.0, 4.5), (38.0, 10.5))  # in the brush, east side
     stuck, s = drive_segment(m, hills, (24.9, 0.0), (33.2, 8.3))  # into a scrub clump
-    crawl, c = drive_segment(m, hills, (33.2, 0.0), (33.2, 8.3))  # (0,4) -> the thicket at (1,4)
-    assert s.stalled
+    onto, c = drive_segment(m, hills, (33.2, 0.0), (33.2, 8.3))  # (0,4) -> (1,4), in scrub
+    assert s.stalled and c.stalled
     assert cost(road) < 2.0 and cost(tall) < 2.5  # tall grass is easy to drive through
     assert cost(brush) > 5 * cost(road)
-    assert cost(stuck) > 20  # tens: the robot pushes against the scrub
-    # the thicket does not stop the robot, it crawls with the wheels straining until the timeout
-    assert not c.stalled and c.v < 0.05 and math.hypot(c.x - 33.2, c.y - 8.3) > 1.0
-    assert cost(crawl) > 35  # Table II's naive 75th percentile: a cell near 44
+    assert cost(stuck) > 20 and cost(onto) > 15  # tens: the robot pushes against the scrub
+    assert math.hypot(c.x - 33.2, c.y - 8.3) > 2.0  # 2.3 m short: it never arrives
 
 
 def navigate(model: JackalModel, world: World, a: tuple[float, float],

@@ -167,33 +167,35 @@ def test_university_hills_features(hills: World) -> None:
     by_cell = dict(zip(grid, (names[i] for i in hills.surface_at(xy[:, 0], xy[:, 1])),
                        strict=True))
     block = {(r, c): by_cell[(r, c)] for r in (1, 2) for c in (3, 4)}
-    assert set(block.values()) == {"brush", "thicket"}  # scrub brush in the south-east
-    assert [k for k, v in block.items() if v == "thicket"] == [(1, 4), (2, 3)]  # stuck cells
+    assert set(block.values()) == {"brush", "scrub"}  # scrub brush in the south-east
+    assert [k for k, v in block.items() if v == "scrub"] == [(1, 4), (2, 3)]  # stuck cells
     assert [by_cell[(5, c)] for c in range(6)] == ["road"] * 6  # the north side
     nw = [by_cell[(r, c)] for r in (3, 4) for c in range(3)]
     assert nw.count("tall_grass") >= 3
-    brush, scrub, tall, thicket = (hills.surfaces[hills.surface_index(n)]
-                                   for n in ("brush", "scrub", "tall_grass", "thicket"))
-    for s in (brush, scrub, tall, thicket):
+    brush, scrub, tall = (hills.surfaces[hills.surface_index(n)]
+                          for n in ("brush", "scrub", "tall_grass"))
+    for s in (brush, scrub, tall):
         assert s.lidar_height_m > hills.scan_plane_height_m  # all seen as obstacles
     assert scrub.traversability == "impassable" and tall.traversability != "impassable"
-    # a thicket is crossed at a crawl with the wheels straining; tall grass is easy
-    assert thicket.speed_factor < 0.1 and thicket.current_a > scrub.current_a
     assert tall.current_a < 1.2 * hills.surfaces[hills.surface_index("dirt")].current_a
-    # where the robot gets stuck (clumps and thickets) is a good part of the SE quarter
+    # dense clumps cover a good part of the SE quarter
     gx, gy = np.meshgrid(np.arange(20, 45, 0.5), np.arange(-3, 20, 0.5))
-    stuck = np.isin(hills.surface_at(gx, gy),
-                    [hills.surface_index("scrub"), hills.surface_index("thicket")])
-    assert 0.1 < float(np.mean(stuck)) < 0.5
+    frac = float(np.mean(hills.surface_at(gx, gy) == hills.surface_index("scrub")))
+    assert 0.05 < frac < 0.5
 
 
 @pytest.mark.parametrize("name,rows,spacing", [("aldrich-park", 7, 4.7),
                                                ("university-hills", 6, 8.3)])
 def test_every_waypoint_is_reachable(name: str, rows: int, spacing: float) -> None:
     w = load(name)
-    xy = np.array(list(cells(rows, spacing).values()))
-    # the robot (radius 0.3 m) fits on every waypoint with room to spare
+    grid = cells(rows, spacing)
+    # the robot (radius 0.3 m) fits on every waypoint with room to spare, except the two
+    # University Hills waypoints deliberately inside scrub (where it gets stuck, Table II)
+    stuck = {(1, 4), (2, 3)} if name == "university-hills" else set()
+    xy = np.array([p for k, p in grid.items() if k not in stuck])
     assert np.all(w.clearance_at(xy[:, 0], xy[:, 1]) > 0.3 + 0.7)
+    for k in stuck:
+        assert w.clearance_at(*grid[k]) < 0
 
 
 # ---- YAML errors --------------------------------------------------------------------------
