@@ -99,6 +99,10 @@ class Rig(Protocol):
     def observer(self, device: str) -> TransportObserver | None:
         """Who watches the transport of ``device``'s driver (the simulator's barrier)."""
 
+    def check(self) -> None:
+        """Raise what stopped the rig, if anything did (a simulator whose time stopped: its
+        clock would stand still and the trial never end)."""
+
     def close(self) -> None: ...
 
 
@@ -120,6 +124,9 @@ class HardwareRig:
 
     def observer(self, device: str) -> TransportObserver | None:
         return None
+
+    def check(self) -> None:
+        return None  # the devices' own failures reach the navigator as stale data
 
     def close(self) -> None:
         return None
@@ -193,7 +200,7 @@ class SessionRunner:
         self.controls = controls or Controls()
         self._inbox: list[Record] = []
         self._inbox_lock = threading.Lock()
-        self._latest: dict[str, Any] = {}
+        self._latest: dict[type, Any] = {}  # the latest drained sample of each type
         self.robot = self._new_robot()
 
     def _new_robot(self) -> Robot:
@@ -227,21 +234,14 @@ class SessionRunner:
                for r in take]
         for r in out:
             for s in r.samples:
-                if isinstance(s, PositionSample):
-                    self._latest["position"] = s
-                elif isinstance(s, HeadingSample):
-                    self._latest["heading"] = s
-                elif isinstance(s, MotorSample):
-                    self._latest["motors"] = s
-                elif isinstance(s, ScanSample):
-                    self._latest["scan"] = s
+                self._latest[type(s)] = s
         return out
 
     def _state(self, now: float) -> RobotState:
         """The navigator's view: the latest drained sample of each kind."""
         L = self._latest
-        return RobotState(now, L.get("position"), L.get("heading"), L.get("motors"),
-                          L.get("scan"))
+        return RobotState(now, L.get(PositionSample), L.get(HeadingSample), L.get(MotorSample),
+                          L.get(ScanSample))
 
     # ------------------------------------------------------------------ the session
     def run(self, trials: int, rng: np.random.Generator, weights: Weights, first_trial: int,
@@ -426,6 +426,7 @@ class SessionRunner:
         while not nav.done:
             tick += 1
             self.clock.sleep(max(0.0, t0 + tick * dt - self.clock.now()))
+            self.rig.check()
             now = quantize(self.clock.now())
             for rec in self._drain(now):
                 write_record(writer, rec, g)
@@ -448,8 +449,8 @@ class SessionRunner:
                            state.heading.heading)
             st.nav, st.sim_time = out.status, now
             st.obstacle = out.status.obstacle
-            st.current_a = (min(state.motors.current_left, state.motors.current_right)
-                            if state.motors else None)
+            st.current_a = (min(state.wheels.current_left, state.wheels.current_right)
+                            if state.wheels else None)
             for ev in out.events:
                 writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
                            f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
@@ -475,7 +476,7 @@ class SessionRunner:
         samples.drop_before(quantize(self.clock.now()))
         if outcome == ["arrived"]:
             return cell
-        pos = self._latest.get("position")
+        pos = self._latest.get(PositionSample)
         if pos is None or not pos.valid:
             return cell
         d = np.hypot(g.xy[:, 0] - pos.east, g.xy[:, 1] - pos.north)
