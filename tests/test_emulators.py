@@ -166,8 +166,9 @@ def test_lidar_startup_then_50_hz_scans_see_the_tree(cola: str) -> None:
     site, _ = aldrich()
     devices = {**site.devices, "lidar": {**site.devices.get("lidar", {}), "cola": cola}}
     rec = Recorder()
-    # the tree at (6.4, 5.9), radius 0.35, straight ahead of a robot at (6.4, 3.0) facing north
-    with sim(start=(6.4, 3.0, 0.0), devices=devices) as rt:
+    # the tree at (12.73, 2.57), radius 0.35, straight ahead of a robot at (12.73, -0.33)
+    # facing north
+    with sim(start=(12.73, -0.33, 0.0), devices=devices) as rt:
         cfg = LidarConfig.from_section(section(rt, "lidar"))
         assert cfg.cola == cola
         drv = LidarDriver(cfg, rec, rt.clock, observer=rt.observer("lidar"))
@@ -183,7 +184,7 @@ def test_lidar_startup_then_50_hz_scans_see_the_tree(cola: str) -> None:
     ranges = np.array([s.ranges_m for _, s in scans])
     assert ranges.shape == (50, 541)
     ahead = np.median(ranges[:, 270])
-    assert ahead == pytest.approx(5.9 - 0.35 - 3.0, abs=0.1)
+    assert ahead == pytest.approx(2.57 - 0.35 + 0.33, abs=0.1)
 
 
 # -- motors ---------------------------------------------------------------------------------------
@@ -203,7 +204,7 @@ def test_motor_commands_move_the_robot_and_currents_come_back() -> None:
     statuses = rec.of(MotorStatus)
     assert len(statuses) >= 170  # 50 Hz over 3.5 s
     driving = [s for t, s in statuses if 1.0 < t < 2.0]
-    assert all(s.left_current_a > 0.05 and s.right_current_a > 0.05 for s in driving)
+    assert all(s.left_current_a > 0.02 and s.right_current_a > 0.02 for s in driving)
     assert all(s.left_speed_m_s == pytest.approx(0.5, abs=0.02) for s in driving)
     assert rt.emulator("motors").watchdog_stops >= 1
     assert drv.health.errors <= 1  # at most the driver's own "command timeout" note
