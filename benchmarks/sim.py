@@ -116,9 +116,11 @@ def main() -> None:
     ap.add_argument("--cola", choices=("a", "b"), default="b")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--site", choices=("aldrich-park", "university-hills"), default="aldrich-park")
+    ap.add_argument("--site-file", type=Path, default=None,
+                    help="another site file (e.g. an older world) instead of --site")
     args = ap.parse_args()
 
-    site = load_site(ROOT / "sites" / f"{args.site}.yaml")
+    site = load_site(args.site_file or ROOT / "sites" / f"{args.site}.yaml")
     site = type(site)(**{**site.__dict__,
                          "devices": {**site.devices,
                                      "lidar": {**site.devices.get("lidar", {}),
