@@ -22,10 +22,12 @@ from .conftest import run_cli
 
 
 def _copy(sim_session: Path, tmp_path: Path, trials: int = 3) -> Path:
-    """The session, copied (the cache is written into it); ``trials`` > 3 repeats its logs, as
-    tests/test_hardening_workers.py does, to reach the worker pool (8 logs or more)."""
+    """The session, copied without any cache (the shared session may have one from another
+    test's retrain; each test here starts cold and writes its cache into its own copy);
+    ``trials`` > 3 repeats its logs, as tests/test_hardening_workers.py does, to reach the
+    worker pool (8 logs or more)."""
     copy = tmp_path / sim_session.name
-    shutil.copytree(sim_session, copy)
+    shutil.copytree(sim_session, copy, ignore=shutil.ignore_patterns(".cache"))
     for n in range(4, trials + 1):
         src = (n - 1) % 3 + 1
         shutil.copy(copy / f"trial-{src:04d}.mcap", copy / f"trial-{n:04d}.mcap")
