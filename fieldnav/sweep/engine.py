@@ -27,7 +27,14 @@ from typing import Any
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
-from fieldnav.sweep.point import DEFINITION, ERROR, RESULT, read_result, run_point
+from fieldnav.sweep.point import (
+    ERROR,
+    RESULT,
+    merge_definitions,
+    read_result,
+    run_point,
+    stored_definition,
+)
 from fieldnav.sweep.spec import Point, SweepSpec
 
 SWEEP_FILE = "sweep.json"
@@ -84,13 +91,7 @@ def _check_sweep_file(spec: SweepSpec, out: Path, points: list[Point]) -> None:
                 raise FieldnavError(f"site {name!r} changed since {out} was swept (its file or sim "
                                     "file differs); sweep into a new --out directory")
     data = spec.as_json()
-    known = {json.dumps(p, sort_keys=True) for p in old.get("points", [])}
-    merged = list(old.get("points", []))
-    for pt in points:
-        key = json.dumps(pt.definition(), sort_keys=True)
-        if key not in known:
-            merged.append(pt.definition())
-            known.add(key)
+    merged = merge_definitions(old.get("points", []), [pt.definition() for pt in points])
     data["sites"] = {**(old.get("sites") or {}), **data["sites"]}
     data["points"] = merged
     out.mkdir(parents=True, exist_ok=True)
@@ -98,14 +99,8 @@ def _check_sweep_file(spec: SweepSpec, out: Path, points: list[Point]) -> None:
 
 
 def _check_point_dir(out: Path, pt: Point) -> None:
-    path = out / pt.relpath / DEFINITION
-    if not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text(encoding="utf-8"))
-    except ValueError:
-        return  # rewritten by the point
-    if old != json.loads(json.dumps(pt.definition())):
+    old = stored_definition(out / pt.relpath)
+    if old is not None and old != json.loads(json.dumps(pt.definition())):
         what = (f"{old.get('trials')} trials, not {pt.trials}" if old.get("trials") != pt.trials
                 else "another definition")
         raise FieldnavError(f"{out / pt.relpath}: was run with {what}; sweep into a new --out "

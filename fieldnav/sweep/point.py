@@ -58,8 +58,46 @@ def claim_cpu() -> int | None:
     return cpu
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """A point's file (definition, result, error), written atomically."""
     atomic_write_text(path, json.dumps(data, indent=1, allow_nan=True) + "\n")
+
+
+def record_failure(exc: Exception, definition: dict[str, Any], pd: Path,
+                   began: float) -> dict[str, Any]:
+    """A point's failure as it is reported (and written to its ``error.json`` if it can be):
+    the other points go on."""
+    text = str(exc) if isinstance(exc, FieldnavError) else f"{type(exc).__name__}: {exc}"
+    failed = {"status": "failed", "error": text, "point": definition,
+              "seconds": time.monotonic() - began}
+    with contextlib.suppress(Exception):  # the directory itself may be the problem
+        write_json(pd / ERROR, failed)
+    return failed
+
+
+def stored_definition(point_dir: Path) -> dict[str, Any] | None:
+    """The definition a point directory was run with, or None (none yet, or a torn file that
+    the point rewrites)."""
+    path = point_dir / DEFINITION
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        return None
+    return old if isinstance(old, dict) else None
+
+
+def merge_definitions(old: list[Any], definitions: list[dict[str, Any]]) -> list[Any]:
+    """The points a sweep directory has held, then the new ones not among them, in order."""
+    known = {json.dumps(p, sort_keys=True) for p in old}
+    merged = list(old)
+    for d in definitions:
+        key = json.dumps(d, sort_keys=True)
+        if key not in known:
+            merged.append(d)
+            known.add(key)
+    return merged
 
 
 _TOPICS = ("/trial/start", "/trial/segment_cost", "/trial/end")
@@ -129,12 +167,7 @@ def run_point(site: Site, definition: dict[str, Any], point_dir: str) -> dict[st
         cpu = claim_cpu()
         return _run(site, definition, pd, began, cpu)
     except Exception as exc:  # reported with the point, the other points go on
-        text = str(exc) if isinstance(exc, FieldnavError) else f"{type(exc).__name__}: {exc}"
-        failed = {"status": "failed", "error": text, "point": definition,
-                  "seconds": time.monotonic() - began}
-        with contextlib.suppress(Exception):  # the directory itself may be the problem
-            _write_json(pd / ERROR, failed)
-        return failed
+        return record_failure(exc, definition, pd, began)
 
 
 def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
@@ -146,7 +179,7 @@ def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
 
     pd.mkdir(parents=True, exist_ok=True)
     (pd / ERROR).unlink(missing_ok=True)
-    _write_json(pd / DEFINITION, definition)
+    write_json(pd / DEFINITION, definition)
     runs = pd / "runs"
     trials, seed = int(definition["trials"]), int(definition["seed"])
     resume = _session_of(runs, site.name)
@@ -176,7 +209,7 @@ def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
         "explore_seconds": explore_seconds, "seconds": time.monotonic() - began,
         "analysis": analysis, "curve": trial_costs(result.session, trials),
     }
-    _write_json(pd / RESULT, out)  # the point is finished from here on
+    write_json(pd / RESULT, out)  # the point is finished from here on
     return out
 
 

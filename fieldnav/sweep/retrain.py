@@ -15,7 +15,6 @@ Workers read the sessions, so on a cluster they must see them at the same absolu
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import time
@@ -27,7 +26,16 @@ from typing import Any
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.sweep.engine import Progress, SweepOutcome, Task, run_tasks
-from fieldnav.sweep.point import DEFINITION, ERROR, RESULT, read_result
+from fieldnav.sweep.point import (
+    DEFINITION,
+    ERROR,
+    RESULT,
+    merge_definitions,
+    read_result,
+    record_failure,
+    stored_definition,
+    write_json,
+)
 from fieldnav.sweep.spec import set_label
 from fieldnav.trial.learncache import cache_log, cache_state
 from fieldnav.trial.replay import RETRAIN_KEYS, Chain, check_measurable, open_chain, retrain
@@ -118,13 +126,7 @@ def _write_grid_file(grid: RetrainGrid, out: Path, points: list[RetrainPoint]) -
         except ValueError:
             raise FieldnavError(f"{path}: is not valid JSON; is {out} a retrain sweep "
                                 "directory?") from None
-    known = {json.dumps(p, sort_keys=True) for p in old.get("points", [])}
-    merged = list(old.get("points", []))
-    for pt in points:
-        key = json.dumps(pt.definition(), sort_keys=True)
-        if key not in known:
-            merged.append(pt.definition())
-            known.add(key)
+    merged = merge_definitions(old.get("points", []), [pt.definition() for pt in points])
     data = {"kind": "retrain", "sessions": sorted({str(p) for p in grid.chains}
                                                   | set(old.get("sessions", []))),
             "sets": grid.sets, "points": merged}
@@ -133,14 +135,8 @@ def _write_grid_file(grid: RetrainGrid, out: Path, points: list[RetrainPoint]) -
 
 
 def _check_point_dir(out: Path, pt: RetrainPoint) -> None:
-    path = out / pt.relpath / DEFINITION
-    if not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text(encoding="utf-8"))
-    except ValueError:
-        return  # rewritten by the point
-    if old != json.loads(json.dumps(pt.definition())):
+    old = stored_definition(out / pt.relpath)
+    if old is not None and old != json.loads(json.dumps(pt.definition())):
         raise FieldnavError(f"{out / pt.relpath}: was a retrain of {old.get('session')!r}, not "
                             f"{str(pt.session)!r}; retrain into a new --out directory")
 
@@ -185,10 +181,6 @@ def run_retrain_grid(
                         time.monotonic() - began, dashboard)
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=True) + "\n")
-
-
 def run_retrain_point(session: str, overrides: dict[str, Any], point_dir: str,
                       prepared: list[Any] | None = None) -> dict[str, Any]:
     """Retrain one session with one parameter set and analyse the weights; never raises.
@@ -199,12 +191,7 @@ def run_retrain_point(session: str, overrides: dict[str, Any], point_dir: str,
     try:
         return _run(Path(session), overrides, definition, pd, began)
     except Exception as exc:  # reported with the point, the other points go on
-        text = str(exc) if isinstance(exc, FieldnavError) else f"{type(exc).__name__}: {exc}"
-        failed = {"status": "failed", "error": text, "point": definition,
-                  "seconds": time.monotonic() - began}
-        with contextlib.suppress(Exception):  # the directory itself may be the problem
-            _write_json(pd / ERROR, failed)
-        return failed
+        return record_failure(exc, definition, pd, began)
 
 
 def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], pd: Path,
@@ -214,7 +201,7 @@ def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], p
 
     pd.mkdir(parents=True, exist_ok=True)
     (pd / ERROR).unlink(missing_ok=True)
-    _write_json(pd / DEFINITION, definition)
+    write_json(pd / DEFINITION, definition)
     t0, c0 = time.monotonic(), time.process_time()
     result = retrain(session, overrides, workers=1)  # one process per point: the cluster's
     retrain_seconds, retrain_cpu = time.monotonic() - t0, time.process_time() - c0
@@ -228,7 +215,7 @@ def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], p
            "cache": result.cache, "retrain_seconds": retrain_seconds,
            "retrain_cpu_seconds": retrain_cpu,
            "seconds": time.monotonic() - began, "analysis": analysis}
-    _write_json(pd / RESULT, out)  # the point is finished from here on
+    write_json(pd / RESULT, out)  # the point is finished from here on
     return out
 
 

@@ -6,12 +6,15 @@ import json
 import signal
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
 
 from fieldnav.core.errors import FieldnavError
+
+if TYPE_CHECKING:  # the engine (Dask) is imported when a sweep runs, not with the CLI
+    from fieldnav.sweep.engine import SweepOutcome
 
 err = Console(stderr=True)
 
@@ -61,13 +64,21 @@ def sweep_cmd(
                             lambda prog, on_update, on_dashboard: run_sweep(
                                 spec, out, workers, scheduler, prog, on_update, on_dashboard))
     summary_path, _ = write_summary(points, out, figures=not no_figures)
+    report_outcome(outcome, out, summary_path, as_json, "points",
+                   "(also summary.md, summary.csv, figures/)")
+
+
+def report_outcome(outcome: SweepOutcome, out: Path, summary_path: Path, as_json: bool,
+                   noun: str, also: str) -> None:
+    """What a sweep or a retrain sweep did: one JSON object, or two lines; then its failures."""
     if as_json:
-        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
-                               "failed": outcome.failed, "summary": str(summary_path)}))
+        typer.echo(json.dumps({"out": str(out), "points": outcome.points,
+                               "completed": outcome.completed, "failed": outcome.failed,
+                               "summary": str(summary_path)}))
     else:
-        err.print(f"{outcome.completed} of {outcome.points} points finished ({outcome.skipped} from an "
-                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
-        err.print(f"summary: {summary_path} (also summary.md, summary.csv, figures/)")
+        err.print(f"{outcome.completed} of {outcome.points} {noun} finished ({outcome.skipped} "
+                  f"from an earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
+        err.print(f"summary: {summary_path} {also}")
     report_failures(outcome)
 
 
@@ -135,14 +146,8 @@ def retrain_grid(sessions: list[Path], sets: dict[str, list[Any]], out: Path,
                             lambda prog, on_update, on_dashboard: run_retrain_grid(
                                 grid, out, workers, scheduler, prog, on_update, on_dashboard))
     summary_path, _ = write_retrain_summary(points, out)
-    if as_json:
-        typer.echo(json.dumps({"out": str(out), "points": outcome.points, "completed": outcome.completed,
-                               "failed": outcome.failed, "summary": str(summary_path)}))
-    else:
-        err.print(f"{outcome.completed} of {outcome.points} retrains finished ({outcome.skipped} from an "
-                  f"earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
-        err.print(f"summary: {summary_path} (also summary.md); weights: {out}/points/*/*/*/weights.npz")
-    report_failures(outcome)
+    report_outcome(outcome, out, summary_path, as_json, "retrains",
+                   f"(also summary.md); weights: {out}/points/*/*/*/weights.npz")
 
 
 def register(app: typer.Typer) -> None:
