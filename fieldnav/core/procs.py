@@ -30,7 +30,8 @@ def _set_pdeathsig() -> None:
         libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host (one we may not signal counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -43,14 +44,14 @@ def _alive(pid: int) -> bool:
 def _watch(parent: int) -> None:
     while True:
         time.sleep(WATCH_PERIOD_S)
-        if not _alive(parent) or os.getppid() == 1:
+        if not pid_alive(parent) or os.getppid() == 1:
             os._exit(1)  # the command is gone: nobody will read this worker's result
 
 
 def die_with_parent(parent: int) -> None:
     """Pool initializer: the worker ends when process ``parent`` (the command) does."""
     _set_pdeathsig()
-    if not _alive(parent):  # it died before the guard was in place
+    if not pid_alive(parent):  # it died before the guard was in place
         os._exit(1)
     threading.Thread(target=_watch, args=(parent,), name="parent-watch", daemon=True).start()
 

@@ -25,6 +25,7 @@ from fieldnav import __version__
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text, output_error
+from fieldnav.core.procs import pid_alive
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, load_weights
 
@@ -259,13 +260,7 @@ def _alive(meta: dict[str, Any]) -> bool:
     pid, host = meta.get("pid"), meta.get("host")
     if not isinstance(pid, int) or host != socket.gethostname():
         return True  # cannot tell from here: believe the file
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return pid_alive(pid)
 
 
 def session_info(path: Path) -> SessionInfo | None:
