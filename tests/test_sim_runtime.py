@@ -209,3 +209,11 @@ def test_faults_are_deterministic_too() -> None:
     assert a[0] == b[0]
     assert a[1] == b[1]
     assert any(n == "lidar" and kind == "Reply" and t > 0.7 for n, t, kind in a[1])
+
+
+def test_every_device_kind_has_one_emulator() -> None:
+    """The simulator stands in for every device the robot starts, once each."""
+    from fieldnav.devices.registry import NAMES
+    from fieldnav.sim.emulators.registry import EMULATORS
+    names = [em.name for em in EMULATORS]
+    assert sorted(names) == sorted(NAMES) and len(set(names)) == len(names)
