@@ -65,7 +65,8 @@ def models_only(site: Site, world: World, seconds: float, dt: float = 0.01) -> f
     return time.perf_counter() - t0
 
 
-def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool) -> dict[str, Any]:
+def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
+          in_process: bool = False) -> dict[str, Any]:
     """The scripted drive through the real drivers; what it cost and what came through."""
     counts: collections.Counter[str] = collections.Counter()
     lock = threading.Lock()
@@ -74,7 +75,8 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool) ->
         with lock:
             counts[f"{name}.{msg.kind}"] += 1
 
-    with SimRuntime(site, seed, world=world, start=(10.0, 10.0, 0.0), one_cpu=one_cpu) as rt:
+    with SimRuntime(site, seed, world=world, start=(10.0, 10.0, 0.0), one_cpu=one_cpu,
+                    in_process=in_process) as rt:
         drivers = rt.make_drivers(on_message)
         w0 = time.perf_counter()
         with drivers:

@@ -134,3 +134,11 @@ def test_help_renders_examples_whole_and_flags_without_types() -> None:
         r = run_cli(*cmd, "--help")
         assert r.returncode == 0 and "Example" in r.stdout, cmd
         assert "<bool>" not in r.stdout, (cmd, r.stdout)
+
+
+def test_an_unknown_sim_transport_is_named(tmp_path: Path) -> None:
+    for cmd in (("explore", ALDRICH, "--sim", "--trials", "1", "--runs", str(tmp_path / "r")),
+                ("doctor", ALDRICH, "--sim", "--seconds", "0.5")):
+        _clean_error(run_cli(*cmd, "--sim-transport", "pty"),
+                     "--sim-transport must be one of in-process, os, got 'pty'")
+    assert not (tmp_path / "r").exists()

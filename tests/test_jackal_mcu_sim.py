@@ -23,9 +23,9 @@ from .conftest import SITES, run_cli
 STOCK = SITES / "jackal-stock.yaml"
 
 
-def run(runs: Path, seed: int = 1, trials: int = 2) -> Path:
+def run(runs: Path, seed: int = 1, trials: int = 2, *extra: str) -> Path:
     r = run_cli("explore", str(STOCK), "--sim", "--trials", str(trials), "--seed", str(seed),
-                "--runs", str(runs), "--json", timeout=600)
+                "--runs", str(runs), "--json", *extra, timeout=600)
     assert r.returncode == 0, r.stderr
     return Path(json.loads(r.stdout)["session"])
 
@@ -43,7 +43,11 @@ def test_a_stock_jackal_session_runs_replays_and_repeats(tmp_path: Path) -> None
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout.strip().splitlines()[-1]) == {
             "trials": 2, "verified": 2, "mismatches": []}
-    again = run(tmp_path / "b")
+    # again, over the pseudo-terminal instead of the in-process line: the same session
+    again = run(tmp_path / "b", 1, 2, "--sim-transport", "os")
+    assert yaml.safe_load((again / "session.yaml").read_text())["devices"]["motors"][
+        "port"].startswith("/dev/pts/")
+    assert meta["devices"]["motors"]["port"] == "in-process:jackal_mcu"  # the MCU emulator
     assert differences(session_fingerprint(session), session_fingerprint(again)) == []
 
 

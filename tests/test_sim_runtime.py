@@ -18,6 +18,17 @@ from fieldnav.sim.runtime import rng_for
 from tests.helpers import GUARD_S
 from tests.test_emulators import Recorder, aldrich, sim
 
+# the OS transports (pseudo-terminals, a loopback TCP socket) and the in-process lines
+TRANSPORTS = pytest.mark.parametrize("in_process", [False, True], ids=["os", "in-process"])
+
+
+def test_in_process_settings_name_the_lines_and_no_port_is_opened() -> None:
+    with sim(in_process=True) as rt:
+        s = rt.device_settings()
+        assert s["gnss"]["port"] == "in-process:gnss" and s["imu"]["port"] == "in-process:imu"
+        assert rt.emulator("lidar").server is None  # nothing listens
+        assert s["motors"]["interface"] == "virtual"  # CAN: python-can's in-process bus
+
 
 def test_device_settings_point_the_drivers_at_the_emulators() -> None:
     with sim() as rt:
@@ -52,9 +63,10 @@ def test_dirt_road_draws_more_current_than_grass() -> None:
     assert (grass * 10) ** 2 < 3.0  # eq. 7 on grass is about 1-2
 
 
-def run_recorded(seed: int) -> tuple[dict[str, bytes], list[tuple[str, float, str]]]:
+def run_recorded(seed: int, in_process: bool = False
+                 ) -> tuple[dict[str, bytes], list[tuple[str, float, str]]]:
     rec = Recorder()
-    with sim(seed=seed, start=(2.0, 2.0, 30.0), record=True,
+    with sim(seed=seed, start=(2.0, 2.0, 30.0), record=True, in_process=in_process,
              emulator_options={"gnss": {"bestpos": True}}) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
@@ -78,6 +90,16 @@ def test_same_seed_same_bytes_and_timestamps() -> None:
     assert c_wire["gnss"] != a_wire["gnss"] and c_wire["lidar"] != a_wire["lidar"]
 
 
+def test_in_process_lines_carry_the_same_bytes_at_the_same_instants() -> None:
+    """The transport changes nothing a driver sees: same bytes, same messages, same stamps."""
+    os_wire, os_stamps = run_recorded(7)
+    ip_wire, ip_stamps = run_recorded(7, in_process=True)
+    for dev in os_wire:
+        assert len(ip_wire[dev]) > 1000, dev
+        assert ip_wire[dev] == os_wire[dev], dev
+    assert ip_stamps == os_stamps
+
+
 def test_named_rng_streams_are_independent() -> None:
     a = rng_for(5, "gnss").random(4)
     assert np.array_equal(a, rng_for(5, "gnss").random(4))
@@ -85,9 +107,10 @@ def test_named_rng_streams_are_independent() -> None:
     assert not np.array_equal(a, rng_for(6, "gnss").random(4))
 
 
-def test_lidar_socket_dropped_driver_reconnects() -> None:
+@TRANSPORTS
+def test_lidar_socket_dropped_driver_reconnects(in_process: bool) -> None:
     rec = Recorder()
-    with sim() as rt:
+    with sim(in_process=in_process) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
             rt.run_for(1.0)
@@ -104,9 +127,10 @@ def test_lidar_socket_dropped_driver_reconnects() -> None:
     assert 0.5 <= gap < 2.0  # back-off, log-in and warm-up, then streaming again
 
 
-def test_gnss_fix_lost_and_garbage_through_all_drivers() -> None:
+@TRANSPORTS
+def test_gnss_fix_lost_and_garbage_through_all_drivers(in_process: bool) -> None:
     rec = Recorder()
-    with sim() as rt:
+    with sim(in_process=in_process) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
             rt.run_for(0.5)
@@ -121,10 +145,11 @@ def test_gnss_fix_lost_and_garbage_through_all_drivers() -> None:
     assert fixes[-1][1].has_position
 
 
-def test_close_is_clean_and_leaves_no_threads() -> None:
+@TRANSPORTS
+def test_close_is_clean_and_leaves_no_threads(in_process: bool) -> None:
     before = set(threading.enumerate())
     rec = Recorder()
-    rt = sim()
+    rt = sim(in_process=in_process)
     drivers = rt.make_drivers(rec)
     drivers.connect()
     rt.run_for(0.5, lambda t: drivers.drive.command(0.3, 0.0))
@@ -135,9 +160,10 @@ def test_close_is_clean_and_leaves_no_threads() -> None:
     assert left == []
 
 
-def test_runtime_close_with_drivers_still_open_does_not_hang() -> None:
+@TRANSPORTS
+def test_runtime_close_with_drivers_still_open_does_not_hang(in_process: bool) -> None:
     rec = Recorder()
-    rt = sim()
+    rt = sim(in_process=in_process)
     drivers = rt.make_drivers(rec)
     drivers.connect()
     rt.run_for(0.2)
@@ -190,9 +216,10 @@ def test_skip_to_and_teleport_between_trials() -> None:
     assert [t for t in fixes if t >= 10.0] == pytest.approx([10.0 + 0.1 * k for k in range(11)])
 
 
-def run_with_drop(seed: int) -> tuple[bytes, list[tuple[str, float, str]]]:
+def run_with_drop(seed: int, in_process: bool = False
+                  ) -> tuple[bytes, list[tuple[str, float, str]]]:
     rec = Recorder()
-    with sim(seed=seed, record=True) as rt:
+    with sim(seed=seed, record=True, in_process=in_process) as rt:
         drivers = rt.make_drivers(rec)
         with drivers:
             rt.run_for(0.7, lambda t: drivers.drive.command(0.4, 0.0))
@@ -209,6 +236,12 @@ def test_faults_are_deterministic_too() -> None:
     assert a[0] == b[0]
     assert a[1] == b[1]
     assert any(n == "lidar" and kind == "Reply" and t > 0.7 for n, t, kind in a[1])
+
+
+def test_faults_over_in_process_lines_match_the_os_transports() -> None:
+    """A dropped LiDAR connection and garbage on a serial line: the same bytes and messages
+    at the same instants over in-process lines as over the pseudo-terminals and TCP."""
+    assert run_with_drop(11, in_process=True) == run_with_drop(11)
 
 
 def test_every_device_kind_has_one_emulator() -> None:

@@ -5,10 +5,14 @@ driver: the driver reports what it writes, when its end opens and closes, what i
 decoded, and each message it delivered. The simulator's lockstep is built on those reports
 alone; nothing outside a driver reaches into it.
 
-The serial transport both serial drivers share lives here too: a thin pyserial wrapper
-(:class:`SerialPort`, one clear error naming the device and the setting to fix) and its reader
-thread (:class:`SerialReader`: reads, feeds the codec, stamps every message with the injected
-clock, keeps the device's health, reconnects with a back-off on the clock).
+Every driver moves its bytes through a :class:`Line`: a serial port (:class:`SerialPort`, a thin
+pyserial wrapper with one clear error naming the device and the setting to fix), a TCP connection
+(:class:`TcpLine`), or the line a stand-in offers in their place (:meth:`TransportObserver.stand_in`:
+the simulator's in-process lines). A line that *pushes* (:meth:`Line.push_to`) calls the driver's
+receive path itself as bytes arrive, so no reader thread has to wake for them; the receive path
+(decode, stamp, deliver, count) is the same function either way. :class:`SerialReader` is the
+reader both serial drivers share: it feeds the codec, stamps every message with the injected
+clock, keeps the device's health and reconnects with a back-off on the clock.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import contextlib
 import logging
 import os
 import select
+import socket
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -52,6 +57,41 @@ class TransportObserver(Protocol):
     def delivered(self) -> None:
         """One decoded message was handed to ``on_message`` (or its handler failed)."""
 
+    def stand_in(self, device: str) -> Line | None:
+        """A line for the driver of ``device`` to use instead of the configured port or socket
+        (the simulator's in-process line), or None: the driver opens what its settings name."""
+
+
+Receiver = Callable[[bytes], object]
+"""A driver's receive path: one burst of bytes as read (decode, stamp, deliver)."""
+
+
+class Line(Protocol):
+    """A byte stream to one device, as a driver uses it."""
+
+    device: str
+    observer: TransportObserver
+
+    @property
+    def is_open(self) -> bool: ...
+
+    def open(self) -> None:
+        """Open (connect); raises FieldnavError naming the device and the setting to fix."""
+
+    def read(self, max_bytes: int = 65536) -> bytes:
+        """What has arrived, waiting at most a short real-time slice (b"" if nothing did);
+        raises FieldnavError or ConnectionError when the line is lost."""
+
+    def write(self, data: bytes, *, awaited: bool = True) -> None:
+        """Send ``data``; ``awaited=False``: no answer will be read (the observer is not told)."""
+
+    def close(self) -> None: ...
+
+    def push_to(self, receive: Receiver | None) -> bool:
+        """Ask the line to call ``receive(burst)`` itself for every burst from now on (None:
+        stop). True if it does (reads then only report a lost line), False if the driver must
+        read."""
+
 
 class NoObserver:
     """Nobody watches (the robot)."""
@@ -73,6 +113,9 @@ class NoObserver:
 
     def delivered(self) -> None:
         pass
+
+    def stand_in(self, device: str) -> Line | None:
+        return None
 
 
 NO_OBSERVER: TransportObserver = NoObserver()
@@ -147,14 +190,19 @@ class SerialPort:
                 f"check the cable and devices.{self.device}.port"
             ) from None
 
-    def write(self, data: bytes) -> None:
+    def push_to(self, receive: Receiver | None) -> bool:
+        return False  # the OS does not call us: the reader thread reads
+
+    def write(self, data: bytes, *, awaited: bool = True) -> None:
         ser = self._require()
-        self.observer.sending(data)
+        if awaited:
+            self.observer.sending(data)
         try:
             ser.write(data)
             ser.flush()
         except (serial.SerialException, OSError) as exc:
-            self.observer.send_failed(data)
+            if awaited:
+                self.observer.send_failed(data)
             raise FieldnavError(
                 f"{self.device}: writing serial port {self.port!r} failed ({exc}); "
                 f"check the cable and devices.{self.device}.port"
@@ -166,6 +214,91 @@ class SerialPort:
             self.observer.closed()
             with contextlib.suppress(serial.SerialException, OSError):
                 ser.close()  # a port that vanished: nothing left to release
+
+
+class TcpLine:
+    """A TCP client connection (e.g. to a LiDAR); every failure names the device and settings."""
+
+    def __init__(self, device: str, host: str, port: int, *, connect_timeout_s: float,
+                 what: str, hint: str, recv_slice_s: float = 0.1,
+                 observer: TransportObserver = NO_OBSERVER) -> None:
+        self.device = device
+        self.host = host
+        self.port = port
+        self.connect_timeout_s = connect_timeout_s
+        self.what = what  # "the LiDAR": for the error sentences
+        self.hint = hint  # "check devices.lidar.host and devices.lidar.port"
+        self.recv_slice_s = recv_slice_s  # a real-time slice, so close() is noticed
+        self.observer = observer
+        self._sock: socket.socket | None = None
+        self._send_lock = threading.Lock()
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    def open(self) -> None:
+        try:
+            sock = socket.create_connection((self.host, self.port),
+                                            timeout=self.connect_timeout_s)
+        except OSError as exc:
+            raise FieldnavError(f"{self.device}: cannot connect to {self.what} at "
+                                f"{self.host}:{self.port} ({exc}); {self.hint}") from None
+        sock.settimeout(self.recv_slice_s)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = sock
+        self.observer.opened()
+
+    def read(self, max_bytes: int = 65536) -> bytes:
+        sock = self._sock
+        if sock is None:
+            raise ConnectionError("not connected")
+        try:
+            data = sock.recv(max_bytes)
+        except TimeoutError:
+            return b""
+        if not data:
+            raise ConnectionError(f"connection closed by {self.what}")
+        return data
+
+    def write(self, data: bytes, *, awaited: bool = True) -> None:
+        sock = self._sock
+        if sock is None:
+            raise ConnectionError("not connected")
+        if awaited:
+            self.observer.sending(data)
+        try:
+            with self._send_lock:
+                sock.sendall(data)
+        except BaseException:
+            if awaited:
+                self.observer.send_failed(data)
+            raise
+
+    def push_to(self, receive: Receiver | None) -> bool:
+        return False
+
+    def close(self) -> None:
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            self.observer.closed()
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+
+
+def serial_line(device: str, port: str, baud: int,
+                observer: TransportObserver = NO_OBSERVER) -> Line:
+    """The line a serial driver uses: its stand-in's, if it has one, else the serial port."""
+    return observer.stand_in(device) or SerialPort(device, port, baud, observer=observer)
+
+
+def tcp_line(device: str, host: str, port: int, *, connect_timeout_s: float, what: str,
+             hint: str, observer: TransportObserver = NO_OBSERVER) -> Line:
+    """The line a TCP driver uses: its stand-in's, if it has one, else a TCP connection."""
+    return observer.stand_in(device) or TcpLine(device, host, port,
+                                          connect_timeout_s=connect_timeout_s, what=what,
+                                          hint=hint, observer=observer)
 
 
 class SerialReader:
@@ -180,7 +313,7 @@ class SerialReader:
 
     def __init__(
         self,
-        port: SerialPort,
+        port: Line,
         decoder: Decoder,
         clock: Clock,
         on_message: OnMessage,
@@ -200,6 +333,7 @@ class SerialReader:
         self._stop = clock.event()
         self._thread: threading.Thread | None = None
         self._dropped_seen = 0
+        self._feed_lock = threading.Lock()  # one burst at a time, whichever thread brings it
 
     # -- health -----------------------------------------------------------------------------
     def health(self) -> DeviceHealth:
@@ -216,6 +350,8 @@ class SerialReader:
     # -- thread -----------------------------------------------------------------------------
     def start(self) -> None:
         self.meter.connected(self.port.is_open)
+        if self.port.is_open:
+            self.port.push_to(self.receive)
         self._thread = threading.Thread(
             target=self._run, name=f"fieldnav-{self.port.device}-reader", daemon=True
         )
@@ -228,17 +364,28 @@ class SerialReader:
     def stop(self) -> None:
         """Stop the thread, then deliver what the codec still holds (nothing is lost)."""
         self._stop.set()
+        self.port.push_to(None)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        msgs = self.decoder.flush()
+        with self._feed_lock:
+            msgs = self.decoder.flush()
         # a sentence cut short by closing the port is not a device error: count it, don't report it
         self._dropped_seen = self.decoder.stats.dropped
         self.port.observer.decoded(0, len(msgs))
         self._deliver(msgs, self.clock.now())
         self.meter.connected(False)
 
+    def receive(self, data: bytes) -> None:
+        """The receive path: one burst read -> codec -> stamped, delivered messages."""
+        with self._feed_lock:
+            msgs = self.decoder.feed(data)
+            self.port.observer.decoded(len(data), len(msgs))
+            self._deliver(msgs, self.clock.now())
+
     def _run(self) -> None:
+        """Open (and re-open) the port and read it; a line that pushes brings its bursts to
+        :meth:`receive` itself, and its reads only report that it was lost."""
         while not self._stop.is_set():
             if not self.port.is_open:
                 if self._stop.wait(RECONNECT_S):
@@ -249,6 +396,7 @@ class SerialReader:
                     self.error(str(exc))
                     continue
                 self.meter.reconnected()
+                self.port.push_to(self.receive)
                 if self.on_reconnect is not None:
                     try:
                         self.on_reconnect()
@@ -265,9 +413,7 @@ class SerialReader:
                 self.port.close()
                 continue
             if data:
-                msgs = self.decoder.feed(data)
-                self.port.observer.decoded(len(data), len(msgs))
-                self._deliver(msgs, self.clock.now())
+                self.receive(data)
 
     def _deliver(self, msgs: list[Any], now: float) -> None:
         stats = self.decoder.stats

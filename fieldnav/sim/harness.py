@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from fieldnav.clock import Clock
+from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import Site
 from fieldnav.devices.transport import TransportObserver
 from fieldnav.log.timebase import SIM_EPOCH_NS, TimeBase
@@ -24,6 +25,19 @@ from fieldnav.rig.robot import DevicesConfig, parse_devices
 from fieldnav.sim.runtime import SimRuntime, world_of
 
 SETTLE_S = 1.0  # simulated seconds between trials: every trial starts on a whole second
+TRANSPORTS = ("in-process", "os")
+"""How the emulators' bytes reach the drivers: in-process lines into the drivers' receive paths
+(the default: fast), or the OS transports (pseudo-terminals, a loopback TCP socket); the same
+seed gives the same bytes, logs and checkpoints over either (tested). CAN is python-can's
+in-process virtual bus in both."""
+
+
+def check_transport(transport: str) -> bool:
+    """True for in-process lines; a clear error for a name that is not a transport."""
+    if transport not in TRANSPORTS:
+        raise FieldnavError(f"--sim-transport must be one of {', '.join(TRANSPORTS)}, "
+                            f"got {transport!r}")
+    return transport == "in-process"
 
 
 def check_sim_site(site: Site) -> None:
@@ -44,9 +58,11 @@ def trial_seed(seed: int, trial: int) -> int:
 
 
 class SimRig:
-    def __init__(self, site: Site, seed: int, epoch_ns: int = SIM_EPOCH_NS) -> None:
+    def __init__(self, site: Site, seed: int, epoch_ns: int = SIM_EPOCH_NS,
+                 transport: str = "in-process") -> None:
         self.site = site
         self.seed = seed
+        self.in_process = check_transport(transport)
         self.timebase = TimeBase.simulated(epoch_ns)  # deterministic: same seed, same bytes
         self._world = world_of(site)
         self._last: dict[str, Any] | None = None
@@ -63,7 +79,7 @@ class SimRig:
             x, y, heading_deg = snap["x"], snap["y"], math.degrees(snap["yaw"])
             t = float(math.floor(snap["t"]) + SETTLE_S)
         rt = SimRuntime(self.site, trial_seed(self.seed, trial), world=self._world,
-                        start=(x, y, heading_deg))
+                        start=(x, y, heading_deg), in_process=self.in_process)
         rt.skip_to(t)  # nothing happens before: this (busy) thread holds time still
         self.runtime = rt
         self.clock: Clock = rt.clock
@@ -99,9 +115,10 @@ class SimRig:
 
 
 @contextlib.contextmanager
-def simulated_rig(site: Site, seed: int = 0) -> Iterator[SimRig]:
+def simulated_rig(site: Site, seed: int = 0,
+                  transport: str = "in-process") -> Iterator[SimRig]:
     """A simulated rig that is closed on exit (``doctor --sim``)."""
-    rig = SimRig(site, seed)
+    rig = SimRig(site, seed, transport=transport)
     try:
         yield rig
     finally:

@@ -108,12 +108,13 @@ class SimRuntime:
                  physics_dt: float = 0.01, record: bool = False,
                  emulator_options: dict[str, dict[str, Any]] | None = None,
                  stall_timeout_s: float = 30.0, participant: bool = True,
-                 one_cpu: bool = True) -> None:
+                 one_cpu: bool = True, in_process: bool = False) -> None:
         self.site = site
         self.seed = seed
         self.world = world if world is not None else world_of(site)
         self.dt = physics_dt
         self.stall_timeout_s = stall_timeout_s
+        self.in_process = in_process
         self.clock = SimClock()
         if participant:  # time stands still until this thread sleeps (or releases the clock)
             self.clock.register()
@@ -177,7 +178,8 @@ class SimRuntime:
                 rng=rng_for(self.seed, em.name), datum=Datum(lat, lon),
                 heading_offset_deg=site.heading_offset_deg, physics=self.physics.params,
                 tick_s=self.dt, record=record, site_dir=site_dir, source=self._source,
-                carries=tuple(carries.get(em.name, ())), options=options.get(em.name, {}))
+                carries=tuple(carries.get(em.name, ())), options=options.get(em.name, {}),
+                in_process=self.in_process)
             self.devices[em.name] = em.build(ctx, self._settings[em.name])
 
     def emulator(self, device: str) -> Any:

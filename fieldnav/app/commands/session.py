@@ -21,6 +21,10 @@ err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a pa
 def explore_cmd(
     site_file: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml).")],
     sim: Annotated[bool, typer.Option("--sim", help="Run against the built-in simulator.")] = False,
+    sim_transport: Annotated[str, typer.Option(
+        "--sim-transport", metavar="in-process|os",
+        help="With --sim: how the emulators' bytes reach the drivers; 'os' uses pseudo-terminals "
+             "and a loopback TCP socket (slower; same results).")] = "in-process",
     trials: Annotated[int | None, typer.Option(
         help="Trials in the session [default: 20; with --resume: the session's own total].",
         show_default=False)] = None,
@@ -47,6 +51,10 @@ def explore_cmd(
         raise FieldnavError(f"--runs {runs}: is a file; it must name a directory for sessions")
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
+    if sim:
+        from fieldnav.sim.harness import check_transport
+
+        check_transport(sim_transport)
     site = load_site(site_file)
     if sim:
         from fieldnav.core.site import require_sim_world
@@ -56,7 +64,7 @@ def explore_cmd(
         check_sim_site(site)
 
         def rig_factory(s: int) -> Any:
-            return SimRig(site, s)
+            return SimRig(site, s, transport=sim_transport)
     else:
         from fieldnav.rig.robot import site_devices
         from fieldnav.trial.explore import HardwareRig

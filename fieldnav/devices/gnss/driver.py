@@ -20,9 +20,9 @@ from fieldnav.devices.gnss.nmea import Fix, NmeaDecoder
 from fieldnav.devices.transport import (
     NO_OBSERVER,
     OnMessage,
-    SerialPort,
     SerialReader,
     TransportObserver,
+    serial_line,
 )
 
 SOURCES = ("port", "jackal-mcu")  # its own serial port, or relayed by the Jackal's MCU
@@ -73,7 +73,7 @@ class GnssDriver:
         self.config = config
         self.name = name
         self.decoder = NmeaDecoder()
-        self.port = SerialPort(name, config.port, config.baud, observer=observer)
+        self.port = serial_line(name, config.port, config.baud, observer)
         self._latest: Fix | None = None
         self._user_callback = on_message
         self.reader = SerialReader(

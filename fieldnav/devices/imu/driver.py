@@ -38,9 +38,9 @@ from fieldnav.devices.imu.mip import (
 from fieldnav.devices.transport import (
     NO_OBSERVER,
     OnMessage,
-    SerialPort,
     SerialReader,
     TransportObserver,
+    serial_line,
 )
 
 IMU_FIELDS = (0x04, 0x05, 0x06, 0x0C, 0xD5)  # accel, gyro, mag, Euler, reference time
@@ -133,7 +133,7 @@ class ImuDriver:
         self.name = name
         self.clock = clock
         self.decoder = MipDecoder()
-        self.port = SerialPort(name, config.port, config.baud, observer=observer)
+        self.port = serial_line(name, config.port, config.baud, observer)
         self._user_callback = on_message
         self._replies: queue.Queue[MipReply] = queue.Queue()
         self._filter: tuple[float, list[float], bool] | None = None

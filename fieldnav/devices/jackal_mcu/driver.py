@@ -65,9 +65,9 @@ from fieldnav.devices.motors.driver import MotorStatus, wheel_speeds
 from fieldnav.devices.transport import (
     NO_OBSERVER,
     OnMessage,
-    SerialPort,
     SerialReader,
     TransportObserver,
+    serial_line,
 )
 
 PROTOCOL = "jackal-mcu"
@@ -169,7 +169,7 @@ class JackalMcuDriver:
         self.log = logger or logging.getLogger(f"fieldnav.devices.{name}")
         self.decoder = McuStreamDecoder()
         self.nmea = NmeaDecoder()
-        self.port = SerialPort(name, config.port, config.baud, observer=observer)
+        self.port = serial_line(name, config.port, config.baud, observer)
         self._user_callback = on_message
         self.reader = SerialReader(
             self.port, self.decoder, clock, self._on_message,

@@ -1,6 +1,7 @@
 """SICK LMS111 driver over TCP: start-up sequence, reader thread, reconnect with back-off.
 
-The driver owns the socket only; every byte goes through :class:`ColaDecoder`. Each decoded
+The driver owns its line only (a TCP connection, or the line a stand-in offers: see
+:mod:`fieldnav.devices.transport`); every byte goes through :class:`ColaDecoder`. Each decoded
 telegram (scans and replies) is delivered as ``on_message(device_name, timestamp, message, raw)``
 with ``raw`` = that telegram's bytes as received and ``timestamp`` from the injected clock.
 
@@ -12,7 +13,6 @@ until 7 (ready), ``sMN Run``, then ``sEN LMDscandata 1``.
 from __future__ import annotations
 
 import contextlib
-import socket
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,10 +35,15 @@ from fieldnav.devices.lidar.cola import (
     Reply,
     encode,
 )
-from fieldnav.devices.transport import NO_OBSERVER, OnMessage, TransportObserver
+from fieldnav.devices.transport import (
+    NO_OBSERVER,
+    Line,
+    OnMessage,
+    TransportObserver,
+    tcp_line,
+)
 
 _ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
-_RECV_SLICE_S = 0.1  # real-time socket slice, so close() is noticed (not a protocol timeout)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +97,10 @@ class LidarConfig:
 
 
 class LidarDriver:
-    """Connects, runs the start-up sequence, streams scans on a thread, reconnects on drops."""
+    """Connects, runs the start-up sequence, streams scans, reconnects on drops.
+
+    Scans are read on the driver's thread, or brought to :meth:`receive` by a line that pushes;
+    the thread then only notices a lost connection and reconnects."""
 
     def __init__(self, config: LidarConfig, on_message: OnMessage, clock: Clock | None = None,
                  name: str = "lidar", observer: TransportObserver = NO_OBSERVER) -> None:
@@ -104,8 +112,8 @@ class LidarDriver:
         self.meter = HealthMeter(name, self.clock)
         self.decoder = ColaDecoder(config.framing)
         self.scan_config: Reply | None = None
-        self._sock: socket.socket | None = None
-        self._send_lock = threading.Lock()
+        self._line: Line | None = None
+        self._feed_lock = threading.Lock()  # one burst at a time, whichever thread brings it
         self._stop = self.clock.event()
         self._thread: threading.Thread | None = None
         self._last_data_at = 0.0
@@ -118,23 +126,26 @@ class LidarDriver:
         try:
             self._startup()
         except BaseException:
-            self._drop_socket()
+            self._drop_line()
             raise
+        self._stream()
         self._thread = threading.Thread(target=self._run, name=f"{self.name}-reader",
                                         daemon=True)
         self._thread.start()
 
     def close(self) -> None:
-        """Stream off (best effort), close the socket, join the reader thread."""
+        """Stream off (best effort), close the line, join the reader thread."""
         self._stop.set()
-        sock = self._sock
-        if sock is not None:  # best effort, and no answer awaited: not reported as a request
-            with contextlib.suppress(OSError), self._send_lock:
-                sock.sendall(encode(Reply("sEN", SCAN_NAME, {"enable": 0}), self.config.framing))
+        line = self._line
+        if line is not None:  # best effort, and no answer awaited: not reported as a request
+            line.push_to(None)
+            with contextlib.suppress(OSError, ConnectionError):
+                line.write(encode(Reply("sEN", SCAN_NAME, {"enable": 0}), self.config.framing),
+                           awaited=False)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        self._drop_socket()
+        self._drop_line()
 
     def __enter__(self) -> LidarDriver:
         self.start()
@@ -151,65 +162,60 @@ class LidarDriver:
 
     def _connect(self) -> None:
         c = self.config
-        try:
-            sock = socket.create_connection((c.host, c.port), timeout=c.connect_timeout_s)
-        except OSError as exc:
-            raise FieldnavError(
-                f"{self.name}: cannot connect to the LiDAR at {self._where()} ({exc}); "
-                f"check {c.prefix}host and {c.prefix}port"
-            ) from None
-        sock.settimeout(_RECV_SLICE_S)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock = sock
+        line = tcp_line(self.name, c.host, c.port, connect_timeout_s=c.connect_timeout_s,
+                        what="the LiDAR", hint=f"check {c.prefix}host and {c.prefix}port",
+                        observer=self.observer)
+        line.open()
+        self._line = line
         self._last_data_at = self.clock.now()
         self.meter.connected(True)
-        self.observer.opened()
 
-    def _drop_socket(self) -> None:
-        sock, self._sock = self._sock, None
+    def _stream(self) -> None:
+        """Started up: from now on a line that pushes brings the scans to :meth:`receive`."""
+        line = self._line
+        if line is not None:
+            line.push_to(self.receive)
+
+    def _drop_line(self) -> None:
+        line, self._line = self._line, None
         self.meter.connected(False)
-        if sock is not None:
-            self.observer.closed()
-            with contextlib.suppress(OSError):
-                sock.shutdown(socket.SHUT_RDWR)
-            sock.close()
-        self.decoder.flush()  # a telegram cut by the drop is counted, not glued to the next
+        if line is not None:
+            line.push_to(None)
+            line.close()
+        with self._feed_lock:
+            self.decoder.flush()  # a telegram cut by the drop is counted, not glued to the next
 
     def _send(self, msg: Reply) -> None:
-        sock = self._sock
-        if sock is None:
+        line = self._line
+        if line is None:
             raise ConnectionError("not connected")
-        data = encode(msg, self.config.framing)
-        self.observer.sending(data)
-        try:
-            with self._send_lock:
-                sock.sendall(data)
-        except BaseException:
-            self.observer.send_failed(data)
-            raise
+        line.write(encode(msg, self.config.framing))
 
     def _pump(self) -> list[tuple[Message, bytes]]:
-        """Read once (up to the slice timeout) and deliver every decoded telegram."""
-        sock = self._sock
-        if sock is None:
+        """Read once (up to the line's slice) and deliver every decoded telegram."""
+        line = self._line
+        if line is None:
             raise ConnectionError("not connected")
         try:
             with self.clock.io_wait():
-                data = sock.recv(65536)
-        except TimeoutError:
-            return []
-        if not data:
-            raise ConnectionError("connection closed by the sensor")
-        now = self.clock.now()
-        self._last_data_at = now
-        got = self.decoder.feed_raw(data)
-        self.observer.decoded(len(data), len(got))
-        for msg, raw in got:
-            try:
-                self._deliver(now, msg, raw)
-            finally:
-                self.observer.delivered()
-        return got
+                data = line.read()
+        except FieldnavError as exc:
+            raise ConnectionError(str(exc)) from None
+        return self.receive(data) if data else []
+
+    def receive(self, data: bytes) -> list[tuple[Message, bytes]]:
+        """The receive path: one burst read -> codec -> stamped, delivered telegrams."""
+        with self._feed_lock:
+            now = self.clock.now()
+            self._last_data_at = now
+            got = self.decoder.feed_raw(data)
+            self.observer.decoded(len(data), len(got))
+            for msg, raw in got:
+                try:
+                    self._deliver(now, msg, raw)
+                finally:
+                    self.observer.delivered()
+            return got
 
     def _deliver(self, now: float, msg: Message, raw: bytes) -> None:
         self.meter.message(now, msg.kind == "scan")
@@ -291,7 +297,7 @@ class LidarDriver:
 
     def _lost(self, why: str) -> None:
         self.meter.error(f"connection lost: {why}")
-        self._drop_socket()
+        self._drop_line()
 
     def _reconnect(self) -> None:
         c = self.config
@@ -304,8 +310,9 @@ class LidarDriver:
                 self._startup()
             except (FieldnavError, OSError, ConnectionError) as exc:
                 self.meter.error(str(exc))
-                self._drop_socket()
+                self._drop_line()
                 backoff = min(backoff * 2.0, c.reconnect_backoff_max_s)
                 continue
+            self._stream()
             self.meter.reconnected()
             return

@@ -1,7 +1,9 @@
 """What the emulators share: the world snapshot they read, byte accounting, a pty port.
 
-The lockstep barrier needs to know when a driver has *read and decoded* every byte an emulator
-wrote. Each driver reports that through its transport seam
+A serial emulator's line is a pseudo-terminal (:class:`PtyPort`), or with ``in_process`` an
+:class:`fieldnav.sim.emulators.inprocess.InProcessLine` that its link offers the driver in place
+of the port. The lockstep barrier needs to know when a driver has *read and decoded* every byte
+an emulator wrote. Each driver reports that through its transport seam
 (:class:`fieldnav.devices.transport.TransportObserver`): a :class:`Link` is the observer the
 simulator hands to the driver it builds. A link is idle when the bytes the driver decoded equal
 the bytes written to it and every decoded message has been delivered.
@@ -18,7 +20,9 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from fieldnav.devices.transport import Line
 from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.inprocess import FarEnd, InProcessLine
 from fieldnav.sim.physics import JackalState, MotorCurrents
 
 
@@ -56,6 +60,7 @@ class Link:
         self.reaction_pending = False  # we cut the connection: wait for the driver to notice
         self.host_sent = 0  # bytes (serial) or requests (LiDAR) the driver sent the device
         self.host_answered = 0  # LiDAR requests answered
+        self.line: InProcessLine | None = None  # an in-process line offered to the driver
 
     def active(self) -> bool:
         """Is the driver's end open?"""
@@ -106,13 +111,19 @@ class Link:
                 self.pending = max(0, self.pending)
                 cond.notify_all()
 
+    def stand_in(self, device: str) -> Line | None:
+        if self.line is not None:
+            self.line.device = device  # the driver's name for its device (messages, errors)
+        return self.line
+
     # -- the barrier's side ---------------------------------------------------------------------
     def idle(self) -> bool:
         """Call with the clock's condition held."""
         if not self.attached:
             return True
         if self.reaction_pending:
-            ident = self.reader_ident
+            # pushed bytes are decoded on the emulator's thread: the driver's reads tell who
+            ident = self.reader_ident if self.line is None else self.line.reader_ident
             if ident is not None and self.clock.is_sleeping(ident):
                 self.reaction_pending = False
             else:
@@ -172,6 +183,11 @@ class PtyPort:
         self.overflow += len(data) - done
         return done
 
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Wait until the driver has written something (or ``timeout_s`` wall seconds)."""
+        r, _, _ = select.select([self.master], [], [], timeout_s)
+        return bool(r)
+
     def read(self) -> bytes:
         """Whatever the driver wrote (host -> device), without blocking."""
         out = b""
@@ -196,13 +212,21 @@ class PtyPort:
 
 
 class SerialEmulator:
-    """A device on a pty: counts what it writes for the barrier; optional byte recording."""
+    """A device on a pty (or an in-process line): counts what it writes for the barrier;
+    optional byte recording."""
 
-    def __init__(self, clock: SimClock, name: str, record: bool = False) -> None:
+    def __init__(self, clock: SimClock, name: str, record: bool = False,
+                 in_process: bool = False) -> None:
         self.name = name
         self.clock = clock
-        self.port = PtyPort()
         self.link = Link(clock, name)
+        self.port: PtyPort | FarEnd
+        if in_process:
+            line = InProcessLine(name, self.link, what=f"the {name} emulator")
+            self.link.line = line
+            self.port = line.far_end
+        else:
+            self.port = PtyPort()
         self.record: bytearray | None = bytearray() if record else None
         self.bytes_written = 0
         self.host_read = 0
@@ -262,8 +286,7 @@ class SerialEmulator:
                 got = True
             if not self.link.attached or self.host_read >= self.link.host_sent:
                 return got
-            r, _, _ = select.select([self.port.master], [], [], 1.0)
-            if not r:
+            if not self.port.wait_readable(1.0):
                 return got  # the driver closed its end with bytes in flight
 
     def step(self, t: float, world: WorldSnapshot) -> None:

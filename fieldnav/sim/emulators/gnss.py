@@ -31,8 +31,8 @@ GPS_LEAP_S = 18
 class GnssEmulator(SerialEmulator):
     def __init__(self, clock: SimClock, datum: Datum, rng: np.random.Generator, *,
                  params: GnssParams | None = None, bestpos: bool = False,
-                 tick_s: float = 0.01, record: bool = False) -> None:
-        super().__init__(clock, "gnss", record)
+                 tick_s: float = 0.01, record: bool = False, in_process: bool = False) -> None:
+        super().__init__(clock, "gnss", record, in_process)
         self.datum = datum
         self.rng = rng
         self.model = GnssErrorModel(params)
@@ -151,7 +151,8 @@ def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
 
 def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     em = GnssEmulator(ctx.clock, ctx.datum, ctx.rng, bestpos=bool(ctx.options.get("bestpos")),
-                      tick_s=ctx.tick_s, record=ctx.record)
+                      tick_s=ctx.tick_s, record=ctx.record,
+                      in_process=ctx.in_process)
     settings["port"] = em.path
     return SimDevice("gnss", em, em.close, lambda: {"gnss_epochs": em.epochs}, link=em.link,
                      serial=em)

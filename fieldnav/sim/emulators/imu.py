@@ -49,8 +49,8 @@ class ImuEmulator(SerialEmulator):
                  heading_offset_deg: float = 0.0, params: ImuParams | None = None,
                  imu_base_hz: int = 1000, filter_base_hz: int = 500,
                  filter_valid_after_s: float = 0.5, tick_s: float = 0.01,
-                 record: bool = False) -> None:
-        super().__init__(clock, "imu", record)
+                 record: bool = False, in_process: bool = False) -> None:
+        super().__init__(clock, "imu", record, in_process)
         self.rng = rng
         self.model = ImuModel(params, heading_offset_deg)
         self.base_hz = {SET_IMU: imu_base_hz, SET_FILTER: filter_base_hz}
@@ -233,7 +233,8 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     cfg = ImuConfig.from_section(Section(settings, ctx.source, "devices.imu."))
     em = ImuEmulator(ctx.clock, ctx.rng, heading_offset_deg=ctx.heading_offset_deg,
                      imu_base_hz=cfg.imu_base_rate_hz, filter_base_hz=cfg.filter_base_rate_hz,
-                     tick_s=ctx.tick_s, record=ctx.record)
+                     tick_s=ctx.tick_s, record=ctx.record,
+                      in_process=ctx.in_process)
     settings["port"] = em.path
     return SimDevice("imu", em, em.close, lambda: {"imu_packets": em.packets}, link=em.link,
                      serial=em)

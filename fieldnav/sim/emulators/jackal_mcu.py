@@ -57,8 +57,8 @@ class JackalMcuEmulator(SerialEmulator):
                  status_hz: float = 1.0, imu_hz: float = 50.0, nmea_hz: float = 10.0,
                  max_wheel_rad_s: float = 20.4, command_timeout_s: float = 0.5,
                  tick_s: float = 0.01, md5_overrides: dict[str, str] | None = None,
-                 record: bool = False) -> None:
-        super().__init__(clock, "jackal_mcu", record)
+                 record: bool = False, in_process: bool = False) -> None:
+        super().__init__(clock, "jackal_mcu", record, in_process)
         self.world = world
         self.rng = rng
         self.datum = datum

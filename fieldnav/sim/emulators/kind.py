@@ -52,6 +52,7 @@ class EmulatorContext:
     site_dir: Path  # relative files in the settings (a DBC) are relative to this
     source: str  # the site file, for messages about the settings
     carries: tuple[str, ...] = ()  # other devices whose data this device's link carries
+    in_process: bool = False  # in-process lines instead of the OS transports (see inprocess)
     options: Mapping[str, Any] = field(default_factory=dict)  # emulator-specific (tests)
 
 

@@ -5,6 +5,9 @@ request and the frozen simulated time), as the sensor does: log in, scan config,
 measurement (STlms reports 7 "ready" ``warmup_s`` simulated seconds later), Run, stream on/off,
 one scan. Scans are streamed by the runtime at 50 Hz while the client has streaming enabled.
 One client at a time: a new connection replaces the old one, like the sensor's single CoLa port.
+With ``in_process`` there is no socket: the driver gets an in-process line
+(:mod:`fieldnav.sim.emulators.inprocess`), requests are answered in the sender's thread, and
+scans go straight into the driver's receive path.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +36,7 @@ from fieldnav.devices.lidar.cola import (
 from fieldnav.devices.lidar.driver import LidarConfig
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import Link, WorldSnapshot
+from fieldnav.sim.emulators.inprocess import InProcessLine
 from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice, every_ticks
 from fieldnav.sim.sensors import LidarModel, LidarParams
 from fieldnav.sim.world import World
@@ -55,18 +60,36 @@ DEFAULT_SCANDATACFG = {"output_channel": 256, "remission": 0, "resolution": 0, "
 
 
 class _Connection:
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
+    """One client: a TCP socket, or the device's end of an in-process line."""
+
+    def __init__(self, sendall: Callable[[bytes], object], hang_up: Callable[[], None],
+                 framing: Framing) -> None:
+        self.sendall = sendall
+        self.hang_up = hang_up
+        self.decoder = ColaDecoder(framing)  # the requests
+        self.sock: socket.socket | None = None  # a TCP client's socket (read by _serve)
         self.lock = threading.Lock()
         self.logged_in = False
         self.streaming = False
         self.closed = False
 
+    @staticmethod
+    def of_socket(sock: socket.socket, framing: Framing) -> _Connection:
+        def hang_up() -> None:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+
+        conn = _Connection(sock.sendall, hang_up, framing)
+        conn.sock = sock
+        return conn
+
 
 class LidarEmulator:
     def __init__(self, clock: SimClock, world: World, rng: np.random.Generator, *,
                  framing: Framing = "b", params: LidarParams | None = None,
-                 rate_hz: float = 50.0, warmup_s: float = 0.4, record: bool = False) -> None:
+                 rate_hz: float = 50.0, warmup_s: float = 0.4, record: bool = False,
+                 in_process: bool = False) -> None:
         self.name = "lidar"
         self.clock = clock
         self.framing: Framing = framing
@@ -77,8 +100,6 @@ class LidarEmulator:
         self.link = Link(clock, "lidar", count_requests=True, connected=self._active)
         self.record: bytearray | None = bytearray() if record else None
         self._record_lock = threading.Lock()
-        self.server = socket.create_server(("127.0.0.1", 0))
-        self.port = int(self.server.getsockname()[1])
         self._conn: _Connection | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
@@ -90,6 +111,16 @@ class LidarEmulator:
         self.connections = 0
         self.last_ranges: np.ndarray[Any, Any] | None = None
         self._outgoing: tuple[_Connection, bytes] | None = None
+        self.server: socket.socket | None = None
+        self.line: InProcessLine | None = None
+        if in_process:
+            self.line = InProcessLine("lidar", self.link, what="the LiDAR",
+                                      on_open=self._accept_line, on_host=self._on_line_bytes)
+            self.link.line = self.line
+            self.port = 2111  # the sensor's own port, for the settings (nothing listens)
+            return
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = int(self.server.getsockname()[1])
         t = threading.Thread(target=self._accept, name="fieldnav-sim-lidar-accept", daemon=True)
         t.start()
         self._threads.append(t)
@@ -99,7 +130,15 @@ class LidarEmulator:
         return c is not None and not c.closed
 
     # -- connections ----------------------------------------------------------------------------
+    def _connected(self, conn: _Connection) -> None:
+        old, self._conn = self._conn, conn
+        if old is not None:
+            self._close_conn(old)
+        self.connections += 1
+        self.link.rebase()
+
     def _accept(self) -> None:
+        assert self.server is not None
         while not self._stop.is_set():
             try:
                 sock, _ = self.server.accept()
@@ -109,19 +148,26 @@ class LidarEmulator:
                 sock.close()
                 return
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            conn = _Connection(sock)
-            old, self._conn = self._conn, conn
-            if old is not None:
-                self._close_conn(old)
-            self.connections += 1
-            self.link.rebase()
+            conn = _Connection.of_socket(sock, self.framing)
+            self._connected(conn)
             t = threading.Thread(target=self._serve, args=(conn,),
                                  name="fieldnav-sim-lidar-conn", daemon=True)
             t.start()
             self._threads = [x for x in self._threads if x.is_alive()] + [t]
 
+    def _accept_line(self) -> None:
+        """The driver opened the in-process line: a new connection."""
+        assert self.line is not None
+        far = self.line.far_end
+        self._connected(_Connection(far.write, far.hang_up, self.framing))
+
+    def _on_line_bytes(self, data: bytes) -> None:
+        conn = self._conn
+        if conn is not None and not conn.closed:
+            self._requests(conn, data)
+
     def _serve(self, conn: _Connection) -> None:
-        decoder = ColaDecoder(self.framing)
+        assert conn.sock is not None
         while not self._stop.is_set() and not conn.closed:
             try:
                 data = conn.sock.recv(65536)
@@ -129,13 +175,17 @@ class LidarEmulator:
                 break
             if not data:
                 break
-            for msg in decoder.feed(data):
-                if isinstance(msg, Reply) and msg.is_request:
-                    self._answer(conn, msg)
-                    with self.clock.cond:
-                        self.link.host_answered += 1
-                        self.clock.cond.notify_all()
+            self._requests(conn, data)
         self._close_conn(conn)
+
+    def _requests(self, conn: _Connection, data: bytes) -> None:
+        """Answer every request in ``data`` (the connection's own thread, or the sender's)."""
+        for msg in conn.decoder.feed(data):
+            if isinstance(msg, Reply) and msg.is_request:
+                self._answer(conn, msg)
+                with self.clock.cond:
+                    self.link.host_answered += 1
+                    self.clock.cond.notify_all()
 
     def _close_conn(self, conn: _Connection) -> None:
         with conn.lock:
@@ -143,9 +193,7 @@ class LidarEmulator:
                 return
             conn.closed = True
             conn.streaming = False
-        with contextlib.suppress(OSError):
-            conn.sock.shutdown(socket.SHUT_RDWR)
-        conn.sock.close()
+        conn.hang_up()
         with self.clock.cond:  # requests still unanswered died with the connection
             self.link.host_answered = self.link.host_sent
             self.clock.cond.notify_all()
@@ -160,7 +208,7 @@ class LidarEmulator:
                 with self._record_lock:
                     self.record += data
             try:
-                conn.sock.sendall(data)
+                conn.sendall(data)
             except OSError:
                 if conn is self._conn:
                     self.link.add_sent(-len(data))
@@ -275,10 +323,13 @@ class LidarEmulator:
 
     def close(self) -> None:
         self._stop.set()
-        with contextlib.suppress(OSError):
-            self.server.shutdown(socket.SHUT_RDWR)  # wakes the accept() call on Linux
-        with contextlib.suppress(OSError):
-            self.server.close()
+        if self.server is not None:
+            with contextlib.suppress(OSError):
+                self.server.shutdown(socket.SHUT_RDWR)  # wakes the accept() call on Linux
+            with contextlib.suppress(OSError):
+                self.server.close()
+        if self.line is not None:
+            self.line.far_end.close()
         conn = self._conn
         if conn is not None:
             self._close_conn(conn)
@@ -295,7 +346,8 @@ def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
 def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     cfg = LidarConfig.from_section(Section(settings, ctx.source, "devices.lidar."))
     em = LidarEmulator(ctx.clock, ctx.world, ctx.rng, framing=cfg.framing,
-                       params=LidarParams(mount_yaw_deg=cfg.mount_yaw_deg), record=ctx.record)
+                       params=LidarParams(mount_yaw_deg=cfg.mount_yaw_deg), record=ctx.record,
+                       in_process=ctx.in_process)
     settings["host"] = "127.0.0.1"
     settings["port"] = em.port
     every = every_ticks(em.rate_hz, ctx.tick_s)

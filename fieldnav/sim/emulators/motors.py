@@ -249,7 +249,8 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     if settings.get("protocol") == JACKAL_MCU:
         mcu = JackalMcuEmulator(ctx.clock, ctx.snapshot, ctx.rng,
                                 datum=ctx.datum if ctx.carries else None,  # it relays the GNSS
-                                max_wheel_rad_s=max_wheel, tick_s=ctx.tick_s, record=ctx.record)
+                                max_wheel_rad_s=max_wheel, tick_s=ctx.tick_s, record=ctx.record,
+                                in_process=ctx.in_process)
         settings["port"] = mcu.path
         return SimDevice("motors", mcu, mcu.close,
                          lambda: {"motors_requests": 0, "motors_commands": len(mcu.drives)},
