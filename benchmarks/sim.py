@@ -2,11 +2,15 @@
 
 LiDAR 50 Hz (CoLa B, or A with --cola a), IMU 100 Hz (two MIP streams), GNSS 10 Hz (GGA + RMC),
 motors polled at 50 Hz by the driver, drive commands at 10 Hz, on Aldrich Park (or --site
-university-hills). Prints one JSON object: simulated seconds per wall second (target >= 20 on 2
-cores) and messages per device, as the drivers decoded them. Baselines in the same run: the
-same drive with the simulation's threads spread over all CPUs (``comparison_all_cpus``; the
-simulator pins them to one, see fieldnav.sim.affinity), and the physics and sensor models alone
-(no bytes, no drivers), the ceiling the lockstep machinery is measured against.
+university-hills, or --site jackal-stock: the stock Jackal's MCU as the drive). Prints one JSON
+object: simulated seconds per wall second and CPU milliseconds per simulated second (target
+>= 40x on 2 cores), messages per device as the drivers decoded them, over the in-process lines
+(the default transport, see fieldnav.sim.emulators.inprocess). Baselines in the same run: the
+same drive over the OS transports (pseudo-terminals, loopback TCP: ``os_transports``, and the
+in-process bytes must equal theirs), the same drive with the simulation's threads spread over
+all CPUs (``comparison_all_cpus``; the simulator pins them to one, see fieldnav.sim.affinity),
+and the physics and sensor models alone (no bytes, no drivers), the ceiling the lockstep
+machinery is measured against.
 
     python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1] [--site aldrich-park]
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import json
 import math
 import os
@@ -76,7 +81,7 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
             counts[f"{name}.{msg.kind}"] += 1
 
     with SimRuntime(site, seed, world=world, start=(10.0, 10.0, 0.0), one_cpu=one_cpu,
-                    in_process=in_process) as rt:
+                    in_process=in_process, record=True) as rt:
         drivers = rt.make_drivers(on_message)
         w0 = time.perf_counter()
         with drivers:
@@ -91,6 +96,8 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
                                "errors": d.health.errors}
                       for d in (drivers[name] for name in NAMES)}
         w3 = time.perf_counter()
+        wire = hashlib.sha256(b"".join(bytes(d.emulator.record or b"")
+                                       for d in rt.devices.values())).hexdigest()
         emitted = rt.counts()
         final = rt.state
         cpu = rt.cpu
@@ -102,6 +109,7 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
         "wall_s": round(wall_s, 3),
         "sim_per_wall": round(sim_s / wall_s, 2),
         "cpu_s": round(c2 - c1, 3),  # all threads: ~wall means bound by the GIL, not by waits
+        "cpu_ms_per_sim_s": round(1e3 * (c2 - c1) / sim_s, 2),
         "connect_wall_s": round(w1 - w0, 3),
         "close_wall_s": round(w3 - w2, 3),
         "messages": dict(sorted(counts.items())),
@@ -109,6 +117,7 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
         "emitted": emitted,
         "health": health,
         "final_pose": {"x": round(final.x, 2), "y": round(final.y, 2)},
+        "wire_sha256": wire,  # every byte every emulator sent
     }
 
 
@@ -117,7 +126,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--cola", choices=("a", "b"), default="b")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--site", choices=("aldrich-park", "university-hills"), default="aldrich-park")
+    ap.add_argument("--site", choices=("aldrich-park", "university-hills", "jackal-stock"),
+                    default="aldrich-park")
     ap.add_argument("--site-file", type=Path, default=None,
                     help="another site file (e.g. an older world) instead of --site")
     args = ap.parse_args()
@@ -130,19 +140,27 @@ def main() -> None:
     world = world_of(site)
     world.raster  # noqa: B018 - build once, outside the timing
 
-    run = drive(site, world, args.seed, args.seconds, one_cpu=True)
-    spread = drive(site, world, args.seed, min(args.seconds, 60.0), one_cpu=False)
+    load0 = os.getloadavg()[0]
+    run = drive(site, world, args.seed, args.seconds, one_cpu=True, in_process=True)
+    over_os = drive(site, world, args.seed, args.seconds, one_cpu=True, in_process=False)
+    spread = drive(site, world, args.seed, min(args.seconds, 60.0), one_cpu=False,
+                   in_process=True)
     baseline_s = models_only(site, world, min(args.seconds, 60.0))
     baseline_factor = min(args.seconds, 60.0) / baseline_s
+    keys = ("simulated_s", "wall_s", "cpu_s", "cpu_ms_per_sim_s", "sim_per_wall")
     print(json.dumps({
         "benchmark": "sim",
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-        "site": site.name, "cola": args.cola, "seed": args.seed,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                    "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)]},
+        "site": site.name, "cola": args.cola, "seed": args.seed, "transport": "in-process",
         **run,
-        "target_sim_per_wall": 20.0,
+        "target_sim_per_wall": 40.0,
+        "os_transports": {**{k: over_os[k] for k in keys},
+                          "same_bytes": over_os["wire_sha256"] == run["wire_sha256"],
+                          "same_messages": over_os["messages"] == run["messages"]},
+        "in_process_speedup_cpu": round(over_os["cpu_s"] / run["cpu_s"], 2),
         "baseline_models_only_sim_per_wall": round(baseline_factor, 1),
-        "comparison_all_cpus": {k: spread[k] for k in ("simulated_s", "wall_s", "cpu_s",
-                                                       "sim_per_wall")},
+        "comparison_all_cpus": {k: spread[k] for k in keys},
     }, indent=2))
 
 

@@ -225,13 +225,22 @@ class SessionRunner:
         instant run in any order, so whether they are in yet is chance.  Only what is drained
         reaches the navigator, the meters and the log, so all three see the same samples.
         """
+        take: list[tuple[float, int, Record]] = []
+        keep: list[Record] = []
+        order, last = DEVICE_ORDER, len(DEVICE_ORDER)
         with self._inbox_lock:
-            take = [r for r in self._inbox if quantize(r.t) < before]
-            self._inbox = [r for r in self._inbox if quantize(r.t) >= before]
-        take.sort(key=lambda r: (quantize(r.t), DEVICE_ORDER.get(r.device, len(DEVICE_ORDER))))
-        out = [Record(r.device, quantize(r.t), r.message, r.raw,
-                      tuple(dataclasses.replace(s, t=quantize(s.t)) for s in r.samples))
-               for r in take]
+            for r in self._inbox:
+                t = quantize(r.t)
+                if t < before:
+                    take.append((t, order.get(r.device, last), r))
+                else:
+                    keep.append(r)
+            self._inbox = keep
+        take.sort(key=lambda x: (x[0], x[1]))  # stable: a device's records keep their order
+        out = [Record(r.device, t, r.message, r.raw,
+                      tuple(s if s.t == (q := quantize(s.t)) else dataclasses.replace(s, t=q)
+                            for s in r.samples))
+               for t, _, r in take]
         for r in out:
             for s in r.samples:
                 self._latest[type(s)] = s

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from fieldnav.core.errors import FieldnavError
 from fieldnav.devices.transport import Receiver, TransportObserver
 
-READ_SLICE_S = 0.05  # real-time slice of a read, so close() is noticed (decides nothing)
+READ_SLICE_S = 0.05  # real-time slice of a pulling read, so close() is noticed (decides nothing)
 
 
 class InProcessLine:
@@ -40,6 +40,7 @@ class InProcessLine:
         self._cond = threading.Condition(threading.Lock())
         self._push_lock = threading.Lock()  # one push at a time; push_to waits for the current
         self._receiver: Receiver | None = None
+        self._pushing = False  # a receiver is set (read under _cond by a blocked reader)
         self._open = False
         self._broken = False  # the device hung up: reads raise until the driver re-opens
         self._shut = False  # the device is gone (the emulator closed)
@@ -66,9 +67,15 @@ class InProcessLine:
         self.observer.opened()
 
     def read(self, max_bytes: int = 65536) -> bytes:
+        """While bytes are pushed, a read waits for what only a read can report (the line
+        lost or closed, pushing stopped), with no time slice: a reader that woke every slice
+        would make the lockstep wait for it, which on a busy CPU costs a scheduling delay."""
         self.reader_ident = threading.get_ident()
         with self._cond:
-            if not self._inbox and not self._broken and self._open:
+            if self._pushing:
+                while self._pushing and self._open and not self._broken and not self._inbox:
+                    self._cond.wait()
+            elif not self._inbox and not self._broken and self._open:
                 self._cond.wait(READ_SLICE_S)
             if self._inbox:
                 data = bytes(self._inbox[:max_bytes])
@@ -98,6 +105,7 @@ class InProcessLine:
         with self._push_lock:
             self._receiver = None
         with self._cond:
+            self._pushing = False
             was_open, self._open = self._open, False
             self._inbox.clear()
             self._cond.notify_all()
@@ -107,9 +115,11 @@ class InProcessLine:
     def push_to(self, receive: Receiver | None) -> bool:
         with self._push_lock:
             self._receiver = receive
-            if receive is None:
-                return True
             with self._cond:
+                self._pushing = receive is not None
+                self._cond.notify_all()  # a reader blocked while pushing: re-check
+                if receive is None:
+                    return True
                 waiting = bytes(self._inbox)
                 self._inbox.clear()
             if waiting:
@@ -149,6 +159,7 @@ class InProcessLine:
         with self._push_lock:
             self._receiver = None
         with self._cond:
+            self._pushing = False
             self._broken = True
             self._inbox.clear()
             self._cond.notify_all()
