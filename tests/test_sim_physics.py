@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.sim.physics import JackalModel, JackalState, teleport
@@ -132,6 +134,71 @@ def test_stall_against_a_tree_then_back_out() -> None:
     assert not s.stalled
     s, _ = run(m, w, s, 0.5 / R, 0.5 / R, 2.0)
     assert not s.stalled and s.x > 0.5
+
+
+def test_head_on_push_stalls_with_the_full_stall_current() -> None:
+    # 10 degrees off the contact normal: within the friction cone (27 degrees), no sliding
+    tree_x = 0.7 * math.sin(math.radians(10))
+    w = flat(obstacles={"trees": [{"x": tree_x, "y": 3, "radius": 0.4}]})
+    m = JackalModel()
+    s, cur = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 10.0)
+    assert s.stalled and s.blocked == 1.0 and s.v == 0.0 and s.x == 0.0
+    # held wheels: idle + grass rolling floor + the whole stall term, 1.4 A/(m/s) * 0.5 m/s
+    assert cur[-100:].mean() == pytest.approx(0.01 + 0.7, abs=0.01)
+
+
+def test_a_trunk_at_the_side_is_scraped_round_not_a_trap() -> None:
+    # the disc meets the trunk 52 degrees off its normal: it slides round it and drives on
+    w = flat(obstacles={"trees": [{"x": 0.55, "y": 3, "radius": 0.4}]})
+    m = JackalModel()
+    rng = np.random.default_rng(0)
+    s = m.initial_state(w, 0, 0, 0.0)
+    states, cur = [], []
+    for _ in range(round(12.0 / DT)):
+        s, c = m.step(s, 0.5 / R, 0.5 / R, DT, w, rng)
+        states.append(s)
+        cur.append(min(c.left, c.right))
+    assert s.y > 4.0 and not s.stalled  # past the trunk
+    assert -0.4 < s.x < -0.1  # pushed aside by its contact, heading unchanged
+    assert s.yaw == 0.0
+    sliding = [k for k, st_ in enumerate(states) if 0.0 < st_.blocked < 1.0]
+    assert len(sliding) > 50 and not any(st_.stalled for st_ in states)
+    clear = w.clearance_at([st_.x for st_ in states], [st_.y for st_ in states])
+    assert clear.min() >= 0.3 - 1e-9  # touching, never inside
+    # scraping: the motors push against the blocked part, more than rolling, less than a stall
+    free = float(np.mean(cur[100:200]))
+    scrape = float(np.mean([cur[k] for k in sliding]))
+    assert free + 0.1 < scrape < 0.01 + 0.7
+
+
+def test_a_slanted_edge_of_impassable_ground_still_stalls() -> None:
+    # the raster knows ground to a 0.1 m node: contact with it stays a stall, at any angle
+    w = flat(regions=[{"type": "polygon", "surface": "rock",
+                       "points": [[-10, 12], [10, -8], [10, 12]]}])
+    m = JackalModel()
+    s, cur = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 8.0)
+    assert s.stalled and s.blocked == 1.0 and s.x == 0.0
+    assert float(w.clearance_at(s.x, s.y)) >= 0.3 - 1e-9
+    assert cur[-50:].mean() > 0.6
+
+
+@settings(max_examples=40, deadline=None)
+@given(offset=st.floats(-0.69, 0.69), radius=st.floats(0.1, 1.0),
+       turn=st.floats(-3.0, 3.0), speed=st.floats(0.2, 2.0), heading=st.floats(-0.5, 0.5))
+def test_the_sliding_robot_never_penetrates_a_trunk(
+        offset: float, radius: float, turn: float, speed: float, heading: float) -> None:
+    w = flat(obstacles={"trees": [{"x": offset, "y": 2.0, "radius": radius},
+                                  {"x": offset + radius + 0.5, "y": 2.4, "radius": 0.2}]})
+    m = JackalModel()
+    s, _ = m.initial_state(w, 0, 0, heading), None
+    rng = np.random.default_rng(0)
+    xs, ys = [], []
+    for _ in range(300):
+        s, _c = m.step(s, speed / R + turn, speed / R - turn, DT, w, rng)
+        xs.append(s.x)
+        ys.append(s.y)
+        assert 0.0 <= s.blocked <= 1.0 and (s.blocked == 1.0) == s.stalled
+    assert float(w.clearance_at(xs, ys).min()) >= 0.3 - 1e-6
 
 
 def test_impassable_ground_stops_the_robot() -> None:

@@ -1,10 +1,13 @@
 """Jackal kinematics on the simulated terrain, and the per-side motor current it draws.
 
 Differential drive with wheel-speed and wheel-acceleration limits. Slow ground (tall grass,
-brush) cuts the ground speed through slip; impassable ground and trees stop the robot (a stall:
-the motors push, the robot does not move, the current climbs). The current model is what eq. 7
-measures, calibrated so that `(mean(min(I_l, I_r)) * 10) ** 2` is about 1-2 on grass or pavement,
-several times that on the rutted dirt road and tens against scrub.
+brush) cuts the ground speed through slip. The robot's footprint is a disc bumper: pushed into a
+trunk at an angle it scrapes round it (the push along the contact normal is blocked, the
+tangential part remains less Coulomb friction, the motors push against the blocked part); pushed
+head-on, or into impassable ground, it stalls (the robot does not move, the current climbs).
+The current model is what eq. 7 measures, calibrated so that `(mean(min(I_l, I_r)) * 10) ** 2`
+is about 1-2 on grass or pavement, several times that on the rutted dirt road and tens against
+scrub.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ class JackalState:
     pitch_rate: float = 0.0
     roll_rate: float = 0.0
     accel: float = 0.0  # forward ground acceleration, m/s^2
-    stalled: bool = False
+    stalled: bool = False  # in contact and not moving: the whole push is blocked
+    blocked: float = 0.0  # fraction of the push a contact blocked this step (1 when stalled)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +77,10 @@ class JackalParams:
     rough_a: float = 0.15  # per rad/s of |pitch rate| + |roll rate|
     stall_a_per_mps: float = 1.4  # pushing against an obstacle, per m/s commanded
     stall_max_a: float = 1.5
+    # Sliding friction of the bumper (plastic and aluminium) on bark or rock: dry plastics and
+    # metals on wood measure 0.3-0.5, rough bark catches, so the upper end. A push more than
+    # atan(0.5) = 27 degrees off the contact normal slides; closer to head-on it stalls.
+    contact_friction: float = 0.5
 
 
 def _probe_py(
@@ -110,6 +118,38 @@ def _probe_py(
 
 
 _probe = numba.njit(cache=True)(_probe_py)
+
+
+def _contact_normal_py(
+    clearance: Any, x0: float, y0: float, res: float, tx: Any, ty: Any, tr: Any,
+    x: float, y: float,
+) -> tuple[float, float]:
+    """Unit vector from the centre of the trunk nearest to (x, y) towards it; (0, 0) if the
+    nearest obstacle is impassable ground (or there is none).
+
+    Trunks are exact circles, so the normal is exact. Impassable ground is known only on the
+    raster's nearest node, a 0.1 m staircase along a slanted edge: a slide along it would step
+    into a lower cell every few steps, so contact with ground stays a stall.
+    """
+    ny, nx = clearance.shape
+    j = int(min(max(round((x - x0) / res), 0), nx - 1))
+    i = int(min(max(round((y - y0) / res), 0), ny - 1))
+    best = clearance[i, j]
+    k_best = -1
+    for k in range(len(tx)):
+        d = math.hypot(x - tx[k], y - ty[k]) - tr[k]
+        if d < best:
+            best, k_best = d, k
+    if k_best < 0:
+        return 0.0, 0.0
+    gx, gy = x - tx[k_best], y - ty[k_best]
+    norm = math.hypot(gx, gy)
+    if norm == 0.0:
+        return 0.0, 0.0
+    return gx / norm, gy / norm
+
+
+_contact_normal = numba.njit(cache=True)(_contact_normal_py)
 
 
 class JackalModel:
@@ -186,14 +226,23 @@ class JackalModel:
 
         z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
         stalled = False
+        blocked = 0.0
         if clear < p.robot_radius_m and clear < surf_here[4] - 1e-9:
-            # The disc would touch a tree or impassable ground: translation stops, the
-            # wheels are held (only the in-place rotation part turns them), the motors push.
-            stalled = True
-            x, y, v = state.x, state.y, 0.0
-            z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
-            spin = 0.5 * (wl - wr)
-            wl, wr = spin, -spin
+            # The disc would touch a tree or impassable ground: it slides along the contact
+            # if it can (the wheels keep turning and slip, like on slow ground)...
+            slid = self._slide(world, state, x, y, yaw, surf_here[4])
+            if slid is not None:
+                x, y, blocked, (z, pitch, roll, sidx_new, clear) = slid
+                v = ((x - state.x) * math.sin(mid) + (y - state.y) * math.cos(mid)) / dt
+            else:
+                # ...else translation stops, the wheels are held (only the in-place
+                # rotation part turns them), the motors push.
+                stalled = True
+                blocked = 1.0
+                x, y, v = state.x, state.y, 0.0
+                z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
+                spin = 0.5 * (wl - wr)
+                wl, wr = spin, -spin
         sidx = sidx_new
 
         # measured (not commanded) wheel motion drives the current model
@@ -220,8 +269,8 @@ class JackalModel:
             i_s = max(roll_i + moving * climb, p.min_fraction * roll_i) + moving * jolt
             i_s += p.accel_a * min(abs(a), p.max_accel_mps2)  # a collision is not a spike
             i_s += (p.turn_outer_a if outer else p.turn_inner_a) * turning
-            if stalled:
-                i_s += min(p.stall_a_per_mps * abs(cmd * r), p.stall_max_a)
+            if blocked > 0.0:  # the motors push against the blocked part of the motion
+                i_s += blocked * min(p.stall_a_per_mps * abs(cmd * r), p.stall_max_a)
             i_s += p.idle_a
             currents.append(i_s)
         n = rng.standard_normal(2)
@@ -233,9 +282,41 @@ class JackalModel:
             x=x, y=y, yaw=yaw, v=v, omega=om if not stalled else factor * omega,
             wheel_left=wl, wheel_right=wr, z=z, pitch=pitch, roll=roll,
             pitch_rate=pitch_rate, roll_rate=roll_rate, accel=(v - state.v) / dt,
-            stalled=stalled,
+            stalled=stalled, blocked=blocked,
         )
         return new, MotorCurrents(left, right)
+
+    def _slide(self, world: World, state: JackalState, x: float, y: float, yaw: float,
+               clear_here: float) -> tuple[float, float, float, tuple[
+                   float, float, float, int, float]] | None:
+        """The pose a disc bumper slides to when the move to (x, y) would hit an obstacle.
+
+        The part of the move along the contact normal is blocked; the tangential part remains,
+        less Coulomb friction (the friction impulse is at most `contact_friction` times the
+        normal one, so a push near head-on stalls). Returns (x, y, blocked fraction of the
+        push, probe of the slid pose), or None (a stall) when the contact is impassable
+        ground, nothing is left, or the slid pose is itself not clear.
+        """
+        p = self.params
+        ras = world.raster
+        tx, ty, tr = self._tree_arrays(world)
+        nx, ny = _contact_normal(ras.clearance, ras.x0, ras.y0, ras.res, tx, ty, tr,
+                                 float(state.x), float(state.y))
+        dx, dy = x - state.x, y - state.y
+        dn = dx * nx + dy * ny
+        if not dn < 0.0:  # no normal, or the move is not into it: another obstacle
+            return None
+        ux, uy = dx - dn * nx, dy - dn * ny
+        tang = math.hypot(ux, uy)
+        keep = 1.0 - p.contact_friction * -dn / tang if tang > 0.0 else 0.0
+        if keep <= 1e-6:
+            return None
+        sx, sy = state.x + keep * ux, state.y + keep * uy
+        probe = self.probe(world, sx, sy, yaw)
+        if probe[4] < p.robot_radius_m and probe[4] < clear_here - 1e-9:
+            return None  # the slid pose is not clear either (a second trunk, a bank)
+        blocked = 1.0 - keep * tang / math.hypot(dx, dy)
+        return sx, sy, blocked, probe
 
 
 def _sign(v: float) -> float:
