@@ -230,6 +230,12 @@ def test_teleport_puts_the_robot_down_at_rest() -> None:
     s, _ = run(m, w, m.initial_state(w, 0, 0, 0.0), 5.0, 5.0, 1.0)
     t = teleport(s, m, w, 3.0, 4.0, 1.0)
     assert (t.x, t.y, t.yaw, t.v, t.wheel_left) == (3.0, 4.0, 1.0, 0.0, 0.0)
+    # out of a contact: not stalled, nothing blocked
+    w = flat(obstacles={"trees": [{"x": 0, "y": 3, "radius": 0.4}]})
+    s, _ = run(m, w, m.initial_state(w, 0, 0, 0.0), 0.5 / R, 0.5 / R, 10.0)
+    assert s.stalled and s.blocked == 1.0
+    t = teleport(s, m, w, 3.0, 0.0)
+    assert not t.stalled and t.blocked == 0.0
 
 
 def test_same_seed_same_trajectory_and_currents(aldrich: World) -> None:

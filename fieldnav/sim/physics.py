@@ -330,4 +330,4 @@ def teleport(state: JackalState, model: JackalModel, world: World, x: float, y: 
     z, pitch, roll, _, _ = model.probe(world, x, y, yaw_)
     return replace(state, x=x, y=y, yaw=yaw_, v=0.0, omega=0.0, wheel_left=0.0,
                    wheel_right=0.0, z=z, pitch=pitch, roll=roll, pitch_rate=0.0,
-                   roll_rate=0.0, accel=0.0, stalled=False)
+                   roll_rate=0.0, accel=0.0, stalled=False, blocked=0.0)
