@@ -27,6 +27,7 @@ def test_in_process_settings_name_the_lines_and_no_port_is_opened() -> None:
         s = rt.device_settings()
         assert s["gnss"]["port"] == "in-process:gnss" and s["imu"]["port"] == "in-process:imu"
         assert rt.emulator("lidar").server is None  # nothing listens
+        assert s["lidar"]["host"] == "in-process"
         assert s["motors"]["interface"] == "virtual"  # CAN: python-can's in-process bus
 
 

@@ -348,7 +348,7 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     em = LidarEmulator(ctx.clock, ctx.world, ctx.rng, framing=cfg.framing,
                        params=LidarParams(mount_yaw_deg=cfg.mount_yaw_deg), record=ctx.record,
                        in_process=ctx.in_process)
-    settings["host"] = "127.0.0.1"
+    settings["host"] = "in-process" if em.line is not None else "127.0.0.1"  # as recorded
     settings["port"] = em.port
     every = every_ticks(em.rate_hz, ctx.tick_s)
 
