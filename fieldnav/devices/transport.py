@@ -79,8 +79,9 @@ class Line(Protocol):
         """Open (connect); raises FieldnavError naming the device and the setting to fix."""
 
     def read(self, max_bytes: int = 65536) -> bytes:
-        """What has arrived, waiting at most a short real-time slice (b"" if nothing did);
-        raises FieldnavError or ConnectionError when the line is lost."""
+        """What has arrived, waiting at most a short real-time slice (b"" if nothing did; a
+        line that pushes waits until it is lost or stops pushing); raises FieldnavError or
+        ConnectionError when the line is lost."""
 
     def write(self, data: bytes, *, awaited: bool = True) -> None:
         """Send ``data``; ``awaited=False``: no answer will be read (the observer is not told)."""

@@ -100,7 +100,10 @@ class SimRuntime:
 
     The emulators come from :mod:`fieldnav.sim.emulators.registry`, one per device kind, built
     behind the site's own device settings (endpoints replaced); ``emulator_options`` passes
-    emulator-specific options by device (e.g. ``{"gnss": {"bestpos": True}}``).
+    emulator-specific options by device (e.g. ``{"gnss": {"bestpos": True}}``). With
+    ``in_process`` the serial devices and the LiDAR reach their drivers through in-process lines
+    (:mod:`fieldnav.sim.emulators.inprocess`) instead of pseudo-terminals and a loopback socket:
+    the same bytes at the same instants, without a reader thread waking for each burst.
     """
 
     def __init__(self, site: Site, seed: int = 0, *, world: World | None = None,
