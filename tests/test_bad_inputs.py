@@ -142,3 +142,11 @@ def test_an_unknown_sim_transport_is_named(tmp_path: Path) -> None:
         _clean_error(run_cli(*cmd, "--sim-transport", "pty"),
                      "--sim-transport must be one of in-process, os, got 'pty'")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_sim_transport_without_sim_is_refused(tmp_path: Path) -> None:
+    for cmd in (("explore", ALDRICH, "--trials", "1", "--runs", str(tmp_path / "r")),
+                ("doctor", ALDRICH, "--seconds", "0.5")):
+        _clean_error(run_cli(*cmd, "--sim-transport", "os"),
+                     "--sim-transport only applies with --sim")
+    assert not (tmp_path / "r").exists()

@@ -32,12 +32,15 @@ seed gives the same bytes, logs and checkpoints over either (tested). CAN is pyt
 in-process virtual bus in both."""
 
 
-def check_transport(transport: str) -> bool:
-    """True for in-process lines; a clear error for a name that is not a transport."""
+def check_transport(transport: str | None) -> str:
+    """The transport ``--sim-transport`` names (default: in-process); a clear error for a name
+    that is not one."""
+    if transport is None:
+        return TRANSPORTS[0]
     if transport not in TRANSPORTS:
         raise FieldnavError(f"--sim-transport must be one of {', '.join(TRANSPORTS)}, "
                             f"got {transport!r}")
-    return transport == "in-process"
+    return transport
 
 
 def check_sim_site(site: Site) -> None:
@@ -62,7 +65,7 @@ class SimRig:
                  transport: str = "in-process") -> None:
         self.site = site
         self.seed = seed
-        self.in_process = check_transport(transport)
+        self.in_process = check_transport(transport) == "in-process"
         self.timebase = TimeBase.simulated(epoch_ns)  # deterministic: same seed, same bytes
         self._world = world_of(site)
         self._last: dict[str, Any] | None = None

@@ -204,10 +204,10 @@ def doctor(
     site_file: Annotated[Path, typer.Argument(help="Site file whose devices to check.")],
     seconds: Annotated[float, typer.Option(help="How long to watch each device stream.")] = 3.0,
     sim: Annotated[bool, typer.Option("--sim", help="Check the simulated devices instead.")] = False,
-    sim_transport: Annotated[str, typer.Option(
+    sim_transport: Annotated[str | None, typer.Option(
         "--sim-transport", metavar="in-process|os",
         help="With --sim: in-process lines, or the OS transports (pseudo-terminals, a loopback "
-             "TCP socket) the robot's ports use.")] = "in-process",
+             "TCP socket) the robot's ports use. \\[default: in-process]")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Pre-flight check: every device answers and streams at its expected rate.
@@ -223,15 +223,17 @@ def doctor(
 
     if not (math.isfinite(seconds) and 0.2 <= seconds <= 600):
         raise FieldnavError(f"--seconds must be between 0.2 and 600, got {seconds}")
+    if sim_transport is not None and not sim:
+        raise FieldnavError("--sim-transport only applies with --sim (the robot uses its ports)")
     site = load_site(site_file)
     if sim:
         from fieldnav.core.site import require_sim_world
         from fieldnav.sim.harness import check_sim_site, check_transport, simulated_rig
 
-        check_transport(sim_transport)
+        transport = check_transport(sim_transport)
         require_sim_world(site)
         check_sim_site(site)
-        with simulated_rig(site, seed=0, transport=sim_transport) as rig:
+        with simulated_rig(site, seed=0, transport=transport) as rig:
             reports = check_devices(rig.devices, site.grid.datum, site.heading_offset_deg,
                                     rig.clock, seconds, rig.observer)
     else:

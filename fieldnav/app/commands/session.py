@@ -21,12 +21,12 @@ err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a pa
 def explore_cmd(
     site_file: Annotated[Path, typer.Argument(help="Site file (sites/NAME.yaml).")],
     sim: Annotated[bool, typer.Option("--sim", help="Run against the built-in simulator.")] = False,
-    sim_transport: Annotated[str, typer.Option(
+    sim_transport: Annotated[str | None, typer.Option(
         "--sim-transport", metavar="in-process|os",
         help="With --sim: how the emulators' bytes reach the drivers; 'os' uses pseudo-terminals "
-             "and a loopback TCP socket (slower; same results).")] = "in-process",
+             "and a loopback TCP socket (slower; same results). \\[default: in-process]")] = None,
     trials: Annotated[int | None, typer.Option(
-        help="Trials in the session [default: 20; with --resume: the session's own total].",
+        help="Trials in the session \\[default: 20; with --resume: the session's own total].",
         show_default=False)] = None,
     seed: Annotated[int, typer.Option(help="Seed of the session's random generator.")] = 0,
     resume: Annotated[Path | None, typer.Option(help="Continue this session directory.")] = None,
@@ -51,10 +51,13 @@ def explore_cmd(
         raise FieldnavError(f"--runs {runs}: is a file; it must name a directory for sessions")
     if seed < 0:
         raise FieldnavError(f"--seed must be >= 0, got {seed}")
+    if sim_transport is not None and not sim:
+        raise FieldnavError("--sim-transport only applies with --sim (the robot uses its ports)")
+    transport = ""
     if sim:
         from fieldnav.sim.harness import check_transport
 
-        check_transport(sim_transport)
+        transport = check_transport(sim_transport)  # before anything is written
     site = load_site(site_file)
     if sim:
         from fieldnav.core.site import require_sim_world
@@ -64,7 +67,7 @@ def explore_cmd(
         check_sim_site(site)
 
         def rig_factory(s: int) -> Any:
-            return SimRig(site, s, transport=sim_transport)
+            return SimRig(site, s, transport=transport)
     else:
         from fieldnav.rig.robot import site_devices
         from fieldnav.trial.explore import HardwareRig
