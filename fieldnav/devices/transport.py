@@ -86,7 +86,8 @@ class Line(Protocol):
     def write(self, data: bytes, *, awaited: bool = True) -> None:
         """Send ``data``; ``awaited=False``: no answer will be read (the observer is not told)."""
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Close (disconnect); a line that pushed stops pushing."""
 
     def push_to(self, receive: Receiver | None) -> bool:
         """Ask the line to call ``receive(burst)`` itself for every burst from now on (None:

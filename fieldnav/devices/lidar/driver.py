@@ -180,8 +180,7 @@ class LidarDriver:
         line, self._line = self._line, None
         self.meter.connected(False)
         if line is not None:
-            line.push_to(None)
-            line.close()
+            line.close()  # a line that pushed stops with it
         with self._feed_lock:
             self.decoder.flush()  # a telegram cut by the drop is counted, not glued to the next
 

@@ -38,9 +38,8 @@ class InProcessLine:
         self._on_open = on_open  # the device's side of a new connection (the LiDAR's accept)
         self._on_host = on_host  # the device handles host bytes in the sender's thread, or None
         self._cond = threading.Condition(threading.Lock())
-        self._push_lock = threading.Lock()  # one push at a time; push_to waits for the current
-        self._receiver: Receiver | None = None
-        self._pushing = False  # a receiver is set (read under _cond by a blocked reader)
+        self._push_lock = threading.Lock()  # one push at a time; taken before _cond, always
+        self._receiver: Receiver | None = None  # set under both locks: _cond's waiters see it
         self._open = False
         self._broken = False  # the device hung up: reads raise until the driver re-opens
         self._shut = False  # the device is gone (the emulator closed)
@@ -72,8 +71,9 @@ class InProcessLine:
         would make the lockstep wait for it, which on a busy CPU costs a scheduling delay."""
         self.reader_ident = threading.get_ident()
         with self._cond:
-            if self._pushing:
-                while self._pushing and self._open and not self._broken and not self._inbox:
+            if self._receiver is not None:
+                while (self._receiver is not None and self._open and not self._broken
+                       and not self._inbox):
                     self._cond.wait()
             elif not self._inbox and not self._broken and self._open:
                 self._cond.wait(READ_SLICE_S)
@@ -102,10 +102,9 @@ class InProcessLine:
             self._cond.notify_all()
 
     def close(self) -> None:
-        with self._push_lock:
+        """Closed: nothing more is pushed, and what was queued is lost (as on a real line)."""
+        with self._push_lock, self._cond:
             self._receiver = None
-        with self._cond:
-            self._pushing = False
             was_open, self._open = self._open, False
             self._inbox.clear()
             self._cond.notify_all()
@@ -114,15 +113,14 @@ class InProcessLine:
 
     def push_to(self, receive: Receiver | None) -> bool:
         with self._push_lock:
-            self._receiver = receive
             with self._cond:
-                self._pushing = receive is not None
+                self._receiver = receive
                 self._cond.notify_all()  # a reader blocked while pushing: re-check
-                if receive is None:
-                    return True
-                waiting = bytes(self._inbox)
-                self._inbox.clear()
-            if waiting:
+                waiting = b""
+                if receive is not None:  # what was queued first, then every burst as sent
+                    waiting = bytes(self._inbox)
+                    self._inbox.clear()
+            if receive is not None and waiting:
                 receive(waiting)
         return True
 
@@ -156,10 +154,8 @@ class InProcessLine:
             self._inbox.clear()
 
     def _hang_up(self) -> None:
-        with self._push_lock:
+        with self._push_lock, self._cond:
             self._receiver = None
-        with self._cond:
-            self._pushing = False
             self._broken = True
             self._inbox.clear()
             self._cond.notify_all()
@@ -176,7 +172,6 @@ class FarEnd:
     def __init__(self, line: InProcessLine) -> None:
         self._line = line
         self.path = line.path
-        self.overflow = 0  # never: an in-process line has no buffer to fill
 
     def write(self, data: bytes) -> int:
         """Bytes to the driver: into its receive path if it asked for pushes, else queued."""
