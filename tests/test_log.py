@@ -746,3 +746,55 @@ def test_reading_a_partial_that_is_renamed_meanwhile_still_works(tmp_path: Path)
     log = read_trial_log(partial_path(path))
     w.close()
     assert [m.message["message"] for m in log] == ["a"]
+
+
+# -- the JSON codec: orjson where it is exact, the standard library where it is not ---------------
+_JSON_SCALARS = (
+    st.none() | st.booleans() | st.text(max_size=12)
+    | st.integers(min_value=-(2**130), max_value=2**130)
+    | st.floats(allow_nan=True, allow_infinity=True)
+)
+_JSON_VALUES = st.recursive(
+    _JSON_SCALARS,
+    lambda inner: st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=8), inner,
+                                                                  max_size=6),
+    max_leaves=30,
+)
+
+
+def _stdlib_finite(obj: Any) -> Any:
+    """What the standard library alone made of a message: NaN and infinities as null."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _stdlib_finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_stdlib_finite(v) for v in obj]
+    return obj
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.text(max_size=8), _JSON_VALUES, max_size=8))
+def test_json_codec_agrees_with_the_standard_library(message: dict[str, Any]) -> None:
+    from fieldnav.log.reader import decode_json
+    from fieldnav.log.writer import encode_json
+
+    expected = _stdlib_finite(message)
+    data = encode_json(message)
+    assert json.loads(data) == expected  # the bytes mean what the standard library would write
+    assert decode_json(data) == expected  # and read back exactly, big integers included
+    stdlib_text = json.dumps(expected, separators=(",", ":")).encode()
+    assert decode_json(stdlib_text) == json.loads(stdlib_text)
+
+
+def test_json_codec_keeps_a_pcg64_state_and_numpy_arrays_exact() -> None:
+    from fieldnav.log.reader import decode_json
+    from fieldnav.log.writer import encode_json
+
+    state = np.random.default_rng(7).bit_generator.state
+    assert state["state"]["state"] > 2**64  # the case orjson cannot hold
+    assert decode_json(encode_json({"rng_state": state})) == {"rng_state": state}
+    ranges = np.array([0.0, 1.5, np.nan, np.inf, 2.25], dtype=np.float32)
+    assert decode_json(encode_json({"ranges": ranges})) == {
+        "ranges": [0.0, 1.5, None, None, 2.25]}
+    assert decode_json(encode_json({"v": np.float64(0.1), "n": np.int64(3)})) == {"v": 0.1, "n": 3}

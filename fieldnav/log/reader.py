@@ -15,6 +15,7 @@ import heapq
 import io
 import json
 import os
+import re
 import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
@@ -22,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Final, NamedTuple
 
+import orjson
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -153,7 +155,7 @@ class TrialLog:
             topic, schema_name = self._channels[channel_id]
             if wanted is not None and topic not in wanted:
                 continue
-            msg = LogMessage(topic, schema_name, log_time, json.loads(payload))
+            msg = LogMessage(topic, schema_name, log_time, decode_json(payload))
             yield (log_time, block.index, sub, msg)
 
 
@@ -186,9 +188,21 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[:120]}"
 
 
+_LONG_DIGITS: Final = re.compile(rb"[0-9]{19,}")
+
+
+def decode_json(data: bytes) -> Any:
+    """One message's JSON. orjson is several times faster but turns an integer beyond 64 bits
+    (a PCG64 generator state) silently into a float, so a payload with a run of 19 or more digits
+    goes through the standard library, which keeps every integer exact."""
+    if _LONG_DIGITS.search(data) is None:
+        return orjson.loads(data)
+    return json.loads(data)
+
+
 def _decode_object(data: bytes) -> dict[str, Any]:
     try:
-        value = json.loads(data)
+        value = decode_json(data)
     except (ValueError, UnicodeDecodeError) as exc:
         raise _Damage(f"a message is not valid JSON ({exc})") from exc
     if not isinstance(value, dict):

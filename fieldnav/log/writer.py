@@ -28,6 +28,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Final, Protocol
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.clock import Clock
@@ -137,8 +138,20 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
+def encode_json(message: Mapping[str, Any]) -> bytes:
+    """Compact JSON of one message, NaN and infinities as null (one bad reading never stops the
+    log). orjson takes a tenth of the standard library's time on a 541-range LaserScan, the log's
+    heaviest message (benchmarks/log_writer.py); what it cannot hold (integers beyond 64 bits: a
+    PCG64 generator state) goes through the standard library, exactly."""
+    try:
+        return orjson.dumps(message, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError:
+        pass
+    return json.dumps(_finite(message), separators=(",", ":"), allow_nan=False,
+                      default=_json_default).encode("utf-8")
+
+
 def _finite(obj: Any) -> Any:
-    """Replace NaN/inf (not valid JSON) by null, so one bad reading never stops the log."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, Mapping):
@@ -506,7 +519,7 @@ class TrialLogWriter:
         log_time_ns: int | None = None,
     ) -> dict[str, Any]:
         """foxglove.GeoJSON from a GeoJSON string or mapping (see `line_string_geojson`)."""
-        text = geojson if isinstance(geojson, str) else json.dumps(geojson, separators=(",", ":"))
+        text = geojson if isinstance(geojson, str) else orjson.dumps(geojson, default=_json_default).decode()
         t, _ = self._times(log_time_ns, None)
         msg = {"geojson": text}
         self.write(topic, "foxglove.GeoJSON", msg, t)
@@ -689,19 +702,11 @@ class TrialLogWriter:
 
     def _encode(self, message: Mapping[str, Any], topic: str) -> bytes:
         try:
-            try:
-                text = json.dumps(
-                    message, separators=(",", ":"), allow_nan=False, default=_json_default
-                )
-            except ValueError:
-                text = json.dumps(
-                    _finite(message), separators=(",", ":"), allow_nan=False, default=_json_default
-                )
+            return encode_json(message)
         except (TypeError, ValueError) as exc:
             raise FieldnavError(
                 f"Message on {topic} in {self.path} cannot be encoded as JSON: {exc}."
             ) from exc
-        return text.encode("utf-8")
 
     def _os_error(self, what: str, exc: OSError) -> FieldnavError:
         return FieldnavError(
