@@ -28,7 +28,7 @@ def test_in_process_settings_name_the_lines_and_no_port_is_opened() -> None:
         assert s["gnss"]["port"] == "in-process:gnss" and s["imu"]["port"] == "in-process:imu"
         assert rt.emulator("lidar").server is None  # nothing listens
         assert s["lidar"]["host"] == "in-process"
-        assert s["motors"]["interface"] == "virtual"  # CAN: python-can's in-process bus
+        assert s["motors"]["interface"] == "fieldnav-sim"  # CAN: the simulator's own bus
 
 
 def test_device_settings_point_the_drivers_at_the_emulators() -> None:

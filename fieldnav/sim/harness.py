@@ -29,7 +29,8 @@ TRANSPORTS = ("in-process", "os")
 """How the emulators' bytes reach the drivers: in-process lines into the drivers' receive paths
 (the default: fast), or the OS transports (pseudo-terminals, a loopback TCP socket); the same
 seed gives the same bytes, logs and checkpoints over either (tested). CAN is python-can's
-in-process virtual bus in both."""
+virtual bus over the OS transports and the simulator's own python-can bus in-process
+(:mod:`fieldnav.sim.emulators.can_inprocess`)."""
 
 
 def check_transport(transport: str | None) -> str:

@@ -1,4 +1,5 @@
-"""Motor-controller emulator: one node on python-can's ``virtual`` bus for both sides.
+"""Motor-controller emulator: one node on python-can's ``virtual`` bus for both sides, or with
+in-process lines on the simulator's own bus (:mod:`fieldnav.sim.emulators.can_inprocess`).
 
 Puma (built in): answers each zero-length status request (current, speed, voltage, position)
 with the value of the last physics step and takes speed/duty commands as the wheel set-points of
@@ -39,6 +40,7 @@ from fieldnav.devices.motors.puma import (
 )
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import WorldSnapshot
+from fieldnav.sim.emulators.can_inprocess import INTERFACE, CanNode
 from fieldnav.sim.emulators.jackal_mcu import JackalMcuEmulator
 from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice, every_ticks
 
@@ -60,7 +62,7 @@ class MotorsEmulator:
                  right_invert: bool = False, gear_ratio: float = 1.0,
                  wheel_radius_m: float = 0.098, max_wheel_rad_s: float = 20.4,
                  command_timeout_s: float = 0.5, record: bool = False,
-                 dbc: MotorsConfig | None = None) -> None:
+                 dbc: MotorsConfig | None = None, in_process: bool = False) -> None:
         self.name = "motors"
         self.clock = clock
         self.world = world
@@ -85,6 +87,11 @@ class MotorsEmulator:
         if dbc is not None and dbc.dbc is not None:
             self.db = load_dbc(dbc.dbc, dbc.prefix)
         self.broadcasts = 0
+        self.node: CanNode | None = None
+        self.bus: can.BusABC | None = None
+        if in_process:  # the driver opens can.Bus(interface=INTERFACE, channel=channel)
+            self.node = CanNode(channel, self._on_frame)
+            return
         self.bus = can.Bus(interface="virtual", channel=channel)
         bus: Any = self.bus
         hook = _HandlerQueue(self._on_frame)
@@ -174,6 +181,9 @@ class MotorsEmulator:
 
     def _reply(self, frame: CanFrame) -> None:
         """What ``VirtualBus.send`` does, minus its deep copy: each receiver gets a new message."""
+        if self.node is not None:
+            self.node.send(frame.arbitration_id, frame.data, frame.is_extended, self.clock.now())
+            return
         bus: Any = self.bus
         for q in list(bus.channel):
             if q is not bus.queue:
@@ -224,7 +234,10 @@ class MotorsEmulator:
             self._position["right"] += s.wheel_right * dt / (2 * math.pi) * self.gear_ratio
 
     def close(self) -> None:
-        self.bus.shutdown()
+        if self.node is not None:
+            self.node.close()
+        if self.bus is not None:
+            self.bus.shutdown()
 
 
 # -- the emulator kind ------------------------------------------------------------------------------
@@ -257,6 +270,8 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
                          link=mcu.link, serial=mcu, wheels=mcu)
     # its own bus per runtime: parallel simulations in one process do not hear each other
     settings["channel"] = f"fieldnav-sim-{os.getpid()}-{next(_CHANNELS)}"
+    if ctx.in_process:
+        settings["interface"] = INTERFACE
     cfg = MotorsConfig.from_section(Section(settings, ctx.source, "devices.motors."))
     em = MotorsEmulator(
         ctx.clock, ctx.snapshot, settings["channel"], left_device=cfg.left_device,
@@ -264,7 +279,7 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
         right_invert=cfg.right_invert, gear_ratio=cfg.gear_ratio,
         wheel_radius_m=ctx.physics.wheel_radius_m, max_wheel_rad_s=max_wheel,
         command_timeout_s=cfg.command_timeout_s, record=ctx.record,
-        dbc=cfg if cfg.protocol == "dbc" else None)
+        dbc=cfg if cfg.protocol == "dbc" else None, in_process=ctx.in_process)
     every = every_ticks(cfg.expected_hz, ctx.tick_s)
 
     def tick(k: int, t: float, snap: WorldSnapshot) -> None:
@@ -277,5 +292,5 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
 
 
 KIND = EmulatorKind("motors", _prepare, _build)
-"""Puma or DBC controllers on a virtual CAN bus, or a stock Jackal's MCU on a pty (rosserial),
-as the site's ``devices.motors.protocol`` says."""
+"""Puma or DBC controllers on a virtual CAN bus (with in-process lines: the simulator's own),
+or a stock Jackal's MCU on a pty (rosserial), as the site's ``devices.motors.protocol`` says."""
