@@ -504,14 +504,14 @@ class ImuModel:
     def __init__(self, params: ImuParams | None = None, heading_offset_deg: float = 0.0) -> None:
         self.params = params or ImuParams()
         self.heading_offset = math.radians(heading_offset_deg)
-        self._bias: tuple[float, FloatArray] | None = None
+        self._bias: tuple[float, list[float]] | None = None
         self._prev: tuple[float, float, float] | None = None  # t, z, vz
 
     def sample(self, state: JackalState, t: float, rng: np.random.Generator) -> ImuSample:
         p = self.params
         if self._bias is None:
             hb = math.radians(p.heading_bias_deg + p.heading_bias_sigma_deg * rng.normal())
-            self._bias = (hb, rng.normal(0.0, p.gyro_bias_sigma_radps, 3))
+            self._bias = (hb, rng.normal(0.0, p.gyro_bias_sigma_radps, 3).tolist())
         hbias, gbias = self._bias
         # vertical acceleration from the ground height history (bumps of the relief)
         az = 0.0
@@ -525,7 +525,7 @@ class ImuModel:
         th, ph = state.pitch, state.roll
         a_fwd = max(-4 * G, min(4 * G, state.accel))  # a bump into a trunk: clipped
         a_lat = state.v * state.omega  # to the right when turning clockwise
-        n = rng.normal(0.0, 1.0, 9)
+        n = rng.normal(0.0, 1.0, 9).tolist()  # Python floats: numpy scalars are slow to add
         fx = a_fwd + G * math.sin(th) + p.accel_noise_mps2 * n[0]
         fy = a_lat - G * math.cos(th) * math.sin(ph) + p.accel_noise_mps2 * n[1]
         fz = -(G + az) * math.cos(th) * math.cos(ph) + p.accel_noise_mps2 * n[2]
