@@ -12,7 +12,11 @@ all CPUs (``comparison_all_cpus``; the simulator pins them to one, see fieldnav.
 and the physics and sensor models alone (no bytes, no drivers), the ceiling the lockstep
 machinery is measured against.
 
-    python benchmarks/sim.py [--seconds 600] [--cola b] [--seed 1] [--site aldrich-park]
+This machine's speed drifts by up to 2x within minutes (a shared host), so ``--repeats N`` runs
+the in-process drive and the OS-transport drive N times each, alternately, and reports the
+median, best and worst of each (``repeats``); the headline figures are the medians.
+
+    python benchmarks/sim.py [--seconds 600] [--repeats 1] [--cola b] [--seed 1] [--site ...]
 """
 
 from __future__ import annotations
@@ -121,9 +125,26 @@ def drive(site: Site, world: World, seed: int, seconds: float, one_cpu: bool,
     }
 
 
+def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median speed (the lower middle one of an even number)."""
+    ordered = sorted(runs, key=lambda r: r["sim_per_wall"])
+    return ordered[(len(ordered) - 1) // 2]
+
+
+def spread_of(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for key in ("sim_per_wall", "cpu_ms_per_sim_s"):
+        values = sorted(r[key] for r in runs)
+        best, worst = (values[-1], values[0]) if key == "sim_per_wall" else (values[0], values[-1])
+        out[key] = {"median": values[(len(values) - 1) // 2], "best": best, "worst": worst}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of each transport, alternately (the medians are reported)")
     ap.add_argument("--cola", choices=("a", "b"), default="b")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--site", choices=("aldrich-park", "university-hills", "jackal-stock"),
@@ -141,8 +162,14 @@ def main() -> None:
     world.raster  # noqa: B018 - build once, outside the timing
 
     load0 = os.getloadavg()[0]
-    run = drive(site, world, args.seed, args.seconds, one_cpu=True, in_process=True)
-    over_os = drive(site, world, args.seed, args.seconds, one_cpu=True, in_process=False)
+    runs: list[dict[str, Any]] = []
+    over_oses: list[dict[str, Any]] = []
+    for _ in range(max(1, args.repeats)):  # alternately, so a drift of the host hits both
+        runs.append(drive(site, world, args.seed, args.seconds, one_cpu=True, in_process=True))
+        over_oses.append(drive(site, world, args.seed, args.seconds, one_cpu=True,
+                               in_process=False))
+    run, over_os = median_run(runs), median_run(over_oses)
+    same = all(r["wire_sha256"] == runs[0]["wire_sha256"] for r in runs + over_oses)
     spread = drive(site, world, args.seed, min(args.seconds, 60.0), one_cpu=False,
                    in_process=True)
     baseline_s = models_only(site, world, min(args.seconds, 60.0))
@@ -158,6 +185,8 @@ def main() -> None:
         "os_transports": {**{k: over_os[k] for k in keys},
                           "same_bytes": over_os["wire_sha256"] == run["wire_sha256"],
                           "same_messages": over_os["messages"] == run["messages"]},
+        "repeats": {"n": len(runs), "same_bytes_every_run": same,
+                    "in_process": spread_of(runs), "os_transports": spread_of(over_oses)},
         "in_process_speedup_cpu": round(over_os["cpu_s"] / run["cpu_s"], 2),
         "baseline_models_only_sim_per_wall": round(baseline_factor, 1),
         "comparison_all_cpus": {k: spread[k] for k in keys},
