@@ -751,6 +751,7 @@ def test_reading_a_partial_that_is_renamed_meanwhile_still_works(tmp_path: Path)
 # -- the JSON codec: orjson where it is exact, the standard library where it is not ---------------
 _JSON_SCALARS = (
     st.none() | st.booleans() | st.text(max_size=12)
+    | st.text(st.characters(exclude_categories=()), max_size=4)  # lone surrogates too
     | st.integers(min_value=-(2**130), max_value=2**130)
     | st.floats(allow_nan=True, allow_infinity=True)
 )
@@ -798,3 +799,7 @@ def test_json_codec_keeps_a_pcg64_state_and_numpy_arrays_exact() -> None:
     assert decode_json(encode_json({"ranges": ranges})) == {
         "ranges": [0.0, 1.5, None, None, 2.25]}
     assert decode_json(encode_json({"v": np.float64(0.1), "n": np.int64(3)})) == {"v": 0.1, "n": 3}
+    lone = {"name": "\ud800x"}  # a lone surrogate: orjson refuses it both ways, stdlib does not
+    assert decode_json(encode_json(lone)) == lone
+    with pytest.raises(ValueError):
+        decode_json(b'{"a": 1')  # what is not JSON still raises (the salvage reader's cue)

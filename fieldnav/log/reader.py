@@ -192,11 +192,16 @@ _LONG_DIGITS: Final = re.compile(rb"[0-9]{19,}")
 
 
 def decode_json(data: bytes) -> Any:
-    """One message's JSON. orjson is several times faster but turns an integer beyond 64 bits
-    (a PCG64 generator state) silently into a float, so a payload with a run of 19 or more digits
-    goes through the standard library, which keeps every integer exact."""
+    """One message's JSON, as the standard library reads it, with orjson where that is the same
+    and faster (several times). orjson turns an integer beyond 64 bits (a PCG64 generator state)
+    silently into a float, so a payload with a run of 19 or more digits goes to the standard
+    library, which keeps every integer exact; so does one orjson refuses (a lone surrogate's
+    escape, which the standard library writes and reads)."""
     if _LONG_DIGITS.search(data) is None:
-        return orjson.loads(data)
+        try:
+            return orjson.loads(data)
+        except orjson.JSONDecodeError:
+            pass
     return json.loads(data)
 
 

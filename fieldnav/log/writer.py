@@ -519,7 +519,7 @@ class TrialLogWriter:
         log_time_ns: int | None = None,
     ) -> dict[str, Any]:
         """foxglove.GeoJSON from a GeoJSON string or mapping (see `line_string_geojson`)."""
-        text = geojson if isinstance(geojson, str) else orjson.dumps(geojson, default=_json_default).decode()
+        text = geojson if isinstance(geojson, str) else encode_json(geojson).decode()
         t, _ = self._times(log_time_ns, None)
         msg = {"geojson": text}
         self.write(topic, "foxglove.GeoJSON", msg, t)
