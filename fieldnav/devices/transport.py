@@ -89,10 +89,10 @@ class Line(Protocol):
     def close(self) -> None:
         """Close (disconnect); a line that pushed stops pushing."""
 
-    def push_to(self, receive: Receiver | None) -> bool:
+    def push_to(self, receive: Receiver | None) -> None:
         """Ask the line to call ``receive(burst)`` itself for every burst from now on (None:
-        stop). True if it does (reads then only report a lost line), False if the driver must
-        read."""
+        stop), if it can (then reads only report a lost line); a line that cannot ignores it
+        and the driver's reads bring the bytes."""
 
 
 class NoObserver:
@@ -192,8 +192,8 @@ class SerialPort:
                 f"check the cable and devices.{self.device}.port"
             ) from None
 
-    def push_to(self, receive: Receiver | None) -> bool:
-        return False  # the OS does not call us: the reader thread reads
+    def push_to(self, receive: Receiver | None) -> None:
+        pass  # the OS does not call us: the reader thread reads
 
     def write(self, data: bytes, *, awaited: bool = True) -> None:
         ser = self._require()
@@ -277,8 +277,8 @@ class TcpLine:
                 self.observer.send_failed(data)
             raise
 
-    def push_to(self, receive: Receiver | None) -> bool:
-        return False
+    def push_to(self, receive: Receiver | None) -> None:
+        pass  # the reader thread reads
 
     def close(self) -> None:
         sock, self._sock = self._sock, None

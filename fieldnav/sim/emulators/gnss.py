@@ -151,8 +151,7 @@ def _prepare(settings: dict[str, Any], site_dir: Path) -> None:
 
 def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     em = GnssEmulator(ctx.clock, ctx.datum, ctx.rng, bestpos=bool(ctx.options.get("bestpos")),
-                      tick_s=ctx.tick_s, record=ctx.record,
-                      in_process=ctx.in_process)
+                      tick_s=ctx.tick_s, record=ctx.record, in_process=ctx.in_process)
     settings["port"] = em.path
     return SimDevice("gnss", em, em.close, lambda: {"gnss_epochs": em.epochs}, link=em.link,
                      serial=em)

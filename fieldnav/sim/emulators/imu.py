@@ -233,8 +233,7 @@ def _build(ctx: EmulatorContext, settings: dict[str, Any]) -> SimDevice:
     cfg = ImuConfig.from_section(Section(settings, ctx.source, "devices.imu."))
     em = ImuEmulator(ctx.clock, ctx.rng, heading_offset_deg=ctx.heading_offset_deg,
                      imu_base_hz=cfg.imu_base_rate_hz, filter_base_hz=cfg.filter_base_rate_hz,
-                     tick_s=ctx.tick_s, record=ctx.record,
-                      in_process=ctx.in_process)
+                     tick_s=ctx.tick_s, record=ctx.record, in_process=ctx.in_process)
     settings["port"] = em.path
     return SimDevice("imu", em, em.close, lambda: {"imu_packets": em.packets}, link=em.link,
                      serial=em)

@@ -111,7 +111,7 @@ class InProcessLine:
         if was_open:
             self.observer.closed()
 
-    def push_to(self, receive: Receiver | None) -> bool:
+    def push_to(self, receive: Receiver | None) -> None:
         with self._push_lock:
             with self._cond:
                 self._receiver = receive
@@ -122,7 +122,6 @@ class InProcessLine:
                     self._inbox.clear()
             if receive is not None and waiting:
                 receive(waiting)
-        return True
 
     # -- the device's end (used through far_end) ------------------------------------------------
     def _send(self, data: bytes) -> int:
