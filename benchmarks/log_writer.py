@@ -3,8 +3,10 @@
 Simulates `--seconds` of a trial: LiDAR 50 Hz (foxglove.LaserScan, 541 ranges, plus the ~2.2 KB raw
 CoLa telegram), IMU 100 Hz, GNSS 10 Hz, motor status 50 Hz, drive commands 10 Hz, each with its raw
 device bytes, and times (process CPU) only the logging calls, with the message data made up
-beforehand. Baselines in the same run: `json_only` (just encoding the same messages) and
-`mcap_plain` (the bare mcap writer, no compression, no flush/fsync). Prints JSON.
+beforehand. Baselines in the same run: `json_only` (just encoding the same messages with the
+standard library), `orjson_only` (with the writer's own encoder, orjson) and `mcap_plain` (the
+bare mcap writer with the standard library's JSON, no compression, no flush/fsync); per message
+and for one LaserScan. Prints JSON.
 
     /work/venv/bin/python benchmarks/log_writer.py [--seconds 30]
 """
@@ -16,6 +18,7 @@ import base64
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +26,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.log import Topic, TrialLogWriter, quaternion_from_yaw, read_trial_log
+from fieldnav.log.writer import encode_json
 
 RATES_HZ = {"lidar": 50, "imu": 100, "gnss": 10, "motors": 50, "drive": 10}
 TARGET_CORE_FRACTION = 0.15
@@ -192,15 +196,34 @@ def run_fieldnav(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any
     return {"cpu_s": cpu, "wall_s": wall, "messages": n + 1, "bytes": out.stat().st_size}
 
 
-def run_json_only(events: list[tuple[int, str, Any]]) -> dict[str, Any]:
+def stdlib_json(msg: dict[str, Any]) -> bytes:
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def run_json_only(events: list[tuple[int, str, Any]],
+                  encode: Callable[[dict[str, Any]], bytes] = stdlib_json) -> dict[str, Any]:
     cpu, n, size = 0.0, 0, 0
     for t, device, p in events:
         c0 = time.process_time()
         for _topic, _schema, msg in messages_for(t, device, p):
-            size += len(json.dumps(msg, separators=(",", ":")).encode())
+            size += len(encode(msg))
             n += 1
         cpu += time.process_time() - c0
     return {"cpu_s": cpu, "messages": n, "bytes": size}
+
+
+def laser_scan_us(events: list[tuple[int, str, Any]],
+                  encode: Callable[[dict[str, Any]], bytes]) -> float:
+    """Least CPU microseconds to encode one LaserScan (541 ranges) of the schedule."""
+    t, _, p = next(e for e in events if e[1] == "lidar")
+    scan = messages_for(t, "lidar", p)[0][2]
+    best = float("inf")
+    for _ in range(5):
+        c0 = time.process_time()
+        for _ in range(200):
+            encode(scan)
+        best = min(best, (time.process_time() - c0) / 200)
+    return round(best * 1e6, 1)
 
 
 def run_mcap_plain(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any]:
@@ -246,12 +269,14 @@ def main() -> None:
     results: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as d:
         results["json_only"] = run_json_only(events)
+        results["orjson_only"] = run_json_only(events, encode_json)  # the writer's encoder
         results["mcap_plain"] = run_mcap_plain(events, Path(d) / "plain.mcap")
         results["fieldnav_writer"] = run_fieldnav(events, Path(d) / "trial-0001.mcap")
         reading = run_reader(Path(d) / "trial-0001.mcap")
     for r in results.values():
         r["core_fraction"] = round(r["cpu_s"] / args.seconds, 4)
         r["cpu_ms_per_sim_s"] = round(1000 * r["cpu_s"] / args.seconds, 2)
+        r["cpu_us_per_message"] = round(1e6 * r["cpu_s"] / r["messages"], 2)
         r["cpu_s"] = round(r["cpu_s"], 4)
         if "wall_s" in r:
             r["wall_ms_per_sim_s"] = round(1000 * r["wall_s"] / args.seconds, 2)
@@ -267,6 +292,8 @@ def main() -> None:
                 "results": results,
                 "bytes_per_sim_s": round(ours["bytes"] / args.seconds),
                 "compression_vs_plain": round(results["mcap_plain"]["bytes"] / ours["bytes"], 2),
+                "laser_scan_encode_us": {"json": laser_scan_us(events, stdlib_json),
+                                         "orjson": laser_scan_us(events, encode_json)},
                 "reader": reading,
                 "target_core_fraction": TARGET_CORE_FRACTION,
                 "meets_target": ours["core_fraction"] < TARGET_CORE_FRACTION,
