@@ -277,7 +277,7 @@ class World:
         r = self.raster
         i = np.clip(np.rint((ya - r.y0) / r.res).astype(np.int64), 0, r.clearance.shape[0] - 1)
         j = np.clip(np.rint((xa - r.x0) / r.res).astype(np.int64), 0, r.clearance.shape[1] - 1)
-        c = r.clearance[i, j].astype(float)
+        c: FloatArray = r.clearance[i, j].astype(float)
         for t in self.trees:
             c = np.minimum(c, np.hypot(xa - t.x, ya - t.y) - t.radius)
         return c
