@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import struct
 from pathlib import Path
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 
 from fieldnav.devices.base import CodecError
 from fieldnav.devices.lidar.cola import (
+    _PARSE_ERRORS,
     Channel,
     ColaDecoder,
     Encoder,
@@ -28,6 +30,12 @@ from fieldnav.devices.lidar.cola import (
     parse_payload,
     telegram,
 )
+from fieldnav.devices.lidar.cola import _BinReader as BinReader
+from fieldnav.devices.lidar.cola import _BinWriter as BinWriter
+from fieldnav.devices.lidar.cola import _read_scan as read_scan_general
+from fieldnav.devices.lidar.cola import _read_scan_bin as read_scan_fast
+from fieldnav.devices.lidar.cola import _write_scan as write_scan_general
+from fieldnav.devices.lidar.cola import _write_scan_bin as write_scan_fast
 
 FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "sick-lms111-colab.hex"
 
@@ -317,6 +325,99 @@ def test_scan_round_trip_both_framings(scan: Scan) -> None:
         assert out == [scan]
     assert parse_payload(encode_payload(scan, "a"), "a") == parse_payload(
         encode_payload(scan, "b"), "b")
+
+
+def _plain(scan: Scan) -> Scan:
+    """The layouts an LMS111 streams: no encoders, no optional block but the time."""
+    return dataclasses.replace(scan, encoders=(), position=None, device_name=None,
+                               comment=None, event=None)
+
+
+def _general_body(scan: Scan) -> bytes:
+    w = BinWriter()
+    write_scan_general(scan, w)
+    return w.body()
+
+
+def _general_read(method: str, body: bytes) -> Scan | None:
+    """What the general reader makes of a body; None where it refuses it."""
+    try:
+        return read_scan_general(method, BinReader(body))
+    except (CodecError, *_PARSE_ERRORS):
+        return None
+
+
+@settings(max_examples=200, deadline=None)
+@given(scans(), st.booleans())
+def test_binary_scan_fast_path_is_the_general_code_or_declines(scan: Scan, plain: bool) -> None:
+    """The one-struct-per-part CoLa B scan reader and writer give exactly the general code's
+    bytes and Scan, for the plain layout always, and decline (None) every other layout."""
+    if plain:
+        scan = _plain(scan)
+    body = _general_body(scan)
+    fast_body = write_scan_fast(scan)
+    fast_scan = read_scan_fast(scan.method, body)
+    if scan == _plain(scan):
+        assert fast_body == body
+        assert fast_scan == scan
+    else:
+        assert fast_body is None
+        assert fast_scan is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(scans().map(_plain), st.data())
+def test_binary_scan_fast_reader_on_damaged_bodies_agrees_or_declines(
+        scan: Scan, data: st.DataObject) -> None:
+    """Bit flips, cuts and extra bytes: the fast reader gives the general reader's Scan or
+    declines (and then the general code decodes it or raises, as before)."""
+    body = bytearray(_general_body(scan))
+    how = data.draw(st.sampled_from(["flip", "cut", "extend"]))
+    if how == "flip":  # anywhere, or in the block flags and time at the end
+        pos = data.draw(st.integers(0, len(body) - 1) | st.integers(max(0, len(body) - 24),
+                                                                    len(body) - 1))
+        body[pos] ^= 1 << data.draw(st.integers(0, 7))
+    elif how == "cut":
+        del body[data.draw(st.integers(0, len(body) - 1)):]
+    else:
+        body += data.draw(st.binary(min_size=1, max_size=8))
+    fast = read_scan_fast(scan.method, bytes(body))
+    assert fast is None or fast == _general_read(scan.method, bytes(body))
+
+
+def test_binary_scan_fast_reader_on_every_damaged_tail() -> None:
+    """Every bit of the block flags and time flipped, every cut and a byte added: the general
+    reader's answer or a decline, for a scan with the time block and one without."""
+    base = Scan.from_ranges(np.linspace(0.5, 19.0, 541), scan_counter=7, time_us=123)
+    for scan in (base, dataclasses.replace(base, time=ScanTime(2026, 6, 1, 12, 0, 1, 9))):
+        body = _general_body(scan)
+        tail = 24 if scan.time is not None else 12
+        damaged = [body[:cut] for cut in range(len(body) - tail, len(body))]
+        damaged += [body + b"\x00", body + b"\x01"]
+        for pos in range(len(body) - tail, len(body)):
+            for bit in range(8):
+                b = bytearray(body)
+                b[pos] ^= 1 << bit
+                damaged.append(bytes(b))
+        for d in damaged:
+            fast = read_scan_fast(scan.method, d)
+            assert fast is None or fast == _general_read(scan.method, d)
+
+
+def test_binary_scan_fast_reader_takes_the_real_capture() -> None:
+    """Every scan of the real LMS111 capture (time block on) goes through the fast reader and
+    writer, with the general code's Scan and the sensor's own bytes."""
+    scans_b = [p for _, p in _walk(SENSOR_STREAM)
+               if p.startswith((b"sSN LMDscandata ", b"sRA LMDscandata "))]
+    taken = 0
+    for payload in scans_b:
+        at = payload.index(b"LMDscandata") + len("LMDscandata ")
+        fast = read_scan_fast(payload[:3].decode(), payload[at:])
+        if fast is not None:
+            taken += 1
+            assert fast == parse_payload(payload, "b")
+            assert write_scan_fast(fast) == payload[at:]
+    assert taken == len(scans_b) > 100
 
 
 _REPLIES = [

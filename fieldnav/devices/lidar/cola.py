@@ -770,6 +770,83 @@ def _read_scan(method: str, r: Reader) -> Scan:
     )
 
 
+# The common CoLa B scan (no encoders, no optional block but the time: what an LMS111 streams),
+# read and written with one struct call per part instead of one per field. Each returns None
+# for any other layout, or for anything unexpected, and the general code above or below then
+# does the work (and raises its errors): the result is always what the general code gives.
+_SCAN_HEAD = struct.Struct(">" + _HDR + "H")  # the header and the encoder count
+_CHAN_HEAD = struct.Struct(">5s" + _CHAN)
+_U16 = struct.Struct(">H")
+_NO_BLOCKS = bytes(10)  # the five optional blocks' flags, all 0: position .. event
+# ... or only the time block (flags 0, 0, 0, 1, the time, flag 0), as a sensor with its clock set
+_TIME_ONLY = struct.Struct(">HHHHHBBBBBIH")
+
+
+def _read_scan_bin(method: str, data: bytes) -> Scan | None:
+    end = len(data)
+    if end < _SCAN_HEAD.size + 2:
+        return None
+    h = _SCAN_HEAD.unpack_from(data)
+    if h[16]:
+        return None
+    pos = _SCAN_HEAD.size
+    groups: list[tuple[Channel, ...]] = []
+    for dtype, size, conv in ((">u2", 2, np.uint16), ("u1", 1, None)):
+        if pos + 2 > end:
+            return None
+        (n,) = _U16.unpack_from(data, pos)
+        pos += 2
+        chans = []
+        for _ in range(n):
+            if pos + _CHAN_HEAD.size > end:
+                return None
+            raw_name, scale, offset, start, step, count = _CHAN_HEAD.unpack_from(data, pos)
+            pos += _CHAN_HEAD.size
+            stop = pos + count * size
+            if stop > end or not raw_name.isascii():
+                return None
+            values = np.frombuffer(data, dtype, count, pos)
+            pos = stop
+            chans.append(Channel(raw_name.decode("ascii"), scale, offset, start, step,
+                                 values.astype(conv) if conv is not None else values.copy()))
+        groups.append(tuple(chans))
+    time: ScanTime | None = None
+    if end - pos == _TIME_ONLY.size:
+        t = _TIME_ONLY.unpack_from(data, pos)
+        if t[:4] != (0, 0, 0, 1) or t[11]:
+            return None
+        time = ScanTime(*t[4:11])
+    elif end - pos != len(_NO_BLOCKS) or data[pos:] != _NO_BLOCKS:
+        return None
+    return Scan(
+        method, h[0], h[1], h[2], (h[3], h[4]), h[5], h[6], h[7], h[8], (h[9], h[10]),
+        (h[11], h[12]), h[13], h[14], h[15], (), groups[0], groups[1], time=time,
+    )
+
+
+def _write_scan_bin(s: Scan) -> bytes | None:
+    if s.encoders or s.position is not None or s.device_name is not None \
+            or s.comment is not None or s.event is not None:
+        return None
+    parts = [_SCAN_HEAD.pack(
+        s.version, s.device_number, s.serial_number, *s.device_status, s.telegram_counter,
+        s.scan_counter, s.time_since_power_up_us, s.time_of_transmission_us, *s.inputs,
+        *s.outputs, s.reserved, s.scan_frequency, s.measurement_frequency, 0)]
+    for chans, dtype in ((s.channels16, ">u2"), (s.channels8, "u1")):
+        parts.append(_U16.pack(len(chans)))
+        for ch in chans:
+            name = ch.name.encode("ascii")
+            if len(name) != 5:
+                return None
+            parts.append(_CHAN_HEAD.pack(name, ch.scale, ch.offset, ch.start_angle, ch.step,
+                                         ch.count))
+            parts.append(np.asarray(ch.values).astype(dtype).tobytes())
+    t = s.time
+    parts.append(_NO_BLOCKS if t is None else _TIME_ONLY.pack(
+        0, 0, 0, 1, t.year, t.month, t.day, t.hour, t.minute, t.second, t.microsecond, 0))
+    return b"".join(parts)
+
+
 def _write_channels(w: Writer, chans: tuple[Channel, ...], code: str) -> None:
     w.fields("H", (len(chans),))
     for ch in chans:
@@ -858,6 +935,10 @@ def parse_payload(payload: bytes, framing: Framing) -> Message:
             method, name, at = _split_command(words)
             r = _TextReader(text[at:])
         if name == SCAN_NAME and method in SCAN_METHODS:
+            if isinstance(r, _BinReader):
+                fast = _read_scan_bin(method, r.data)
+                if fast is not None:
+                    return fast
             return _read_scan(method, r)
         return Reply(method, name, _read_params(method, name, r))
     except CodecError:
@@ -872,7 +953,10 @@ def encode_payload(msg: Message, framing: Framing) -> bytes:
         w: Writer = _BinWriter() if framing == "b" else _TextWriter()
         if isinstance(msg, Scan):
             method, name = msg.method, SCAN_NAME
-            _write_scan(msg, w)
+            if isinstance(w, _BinWriter) and (fast := _write_scan_bin(msg)) is not None:
+                w.parts.append(fast)
+            else:
+                _write_scan(msg, w)
         else:
             method, name = msg.method, msg.name
             _write_params(method, name, msg.params, w)
