@@ -4,28 +4,35 @@ Simulates `--seconds` of a trial: LiDAR 50 Hz (foxglove.LaserScan, 541 ranges, p
 CoLa telegram), IMU 100 Hz, GNSS 10 Hz, motor status 50 Hz, drive commands 10 Hz, each with its raw
 device bytes, and times (process CPU) only the logging calls, with the message data made up
 beforehand. Baselines in the same run: `json_only` (just encoding the same messages with the
-standard library), `orjson_only` (with the writer's own encoder, orjson) and `mcap_plain` (the
-bare mcap writer with the standard library's JSON, no compression, no flush/fsync); per message
-and for one LaserScan. Prints JSON.
+standard library), `orjson_only` (with the writer's own encoder, orjson), `mcap_plain` (the
+bare mcap writer with the standard library's JSON, no compression, no flush/fsync) and
+`library_mcap_writer` (the same trial-log writer with the mcap library's own `Writer` in place
+of `fieldnav.log.mcap_chunks`: the two files must be byte for byte the same, and are checked);
+per message and for one LaserScan. `add_message_us` times the MCAP message path alone, both
+writers on the same messages. The writers run `--repeats` times in turns (least CPU kept: this
+host's speed drifts). Prints JSON.
 
-    /work/venv/bin/python benchmarks/log_writer.py [--seconds 30]
+    python benchmarks/log_writer.py [--seconds 30] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import io
 import json
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.log import Topic, TrialLogWriter, quaternion_from_yaw, read_trial_log
+from fieldnav.log.mcap_chunks import ChunkedMcapWriter
 from fieldnav.log.writer import encode_json
 
 RATES_HZ = {"lidar": 50, "imu": 100, "gnss": 10, "motors": 50, "drive": 10}
@@ -250,6 +257,35 @@ def run_mcap_plain(events: list[tuple[int, str, Any]], out: Path) -> dict[str, A
     return {"cpu_s": cpu, "messages": n, "bytes": out.stat().st_size}
 
 
+def library_writer(stream: Any, chunk_size: int) -> Writer:
+    """The mcap library's Writer with the options the trial log's writer reproduces."""
+    return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+
+
+def run_fieldnav_library(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any]:
+    """The trial-log writer as before issue 17's third round: mcap's Writer underneath."""
+    with mock.patch("fieldnav.log.writer.ChunkedMcapWriter", library_writer):
+        return run_fieldnav(events, out)
+
+
+def add_message_us(n: int = 20000, repeats: int = 5) -> dict[str, float]:
+    """Least CPU microseconds of one add_message (200-byte data, 1 MiB chunks), each writer."""
+    out: dict[str, float] = {}
+    data = bytes(200)
+    for name, make in (("library", library_writer), ("fieldnav", ChunkedMcapWriter)):
+        best = float("inf")
+        for _ in range(repeats):
+            w: Any = make(io.BytesIO(), 1 << 20)
+            w.start()
+            cid = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
+            c0 = time.process_time()
+            for i in range(n):
+                w.add_message(cid, i, data, i, sequence=i)
+            best = min(best, (time.process_time() - c0) / n)
+        out[name] = round(best * 1e6, 2)
+    return out
+
+
 def run_reader(path: Path) -> dict[str, Any]:
     """Not part of the target: how long replay spends scanning and decoding the same log."""
     c0 = time.process_time()
@@ -264,6 +300,7 @@ def run_reader(path: Path) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="simulated trial length")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each writer, in turns")
     args = ap.parse_args()
     events = schedule(args.seconds)
     results: dict[str, dict[str, Any]] = {}
@@ -271,8 +308,18 @@ def main() -> None:
         results["json_only"] = run_json_only(events)
         results["orjson_only"] = run_json_only(events, encode_json)  # the writer's encoder
         results["mcap_plain"] = run_mcap_plain(events, Path(d) / "plain.mcap")
-        results["fieldnav_writer"] = run_fieldnav(events, Path(d) / "trial-0001.mcap")
-        reading = run_reader(Path(d) / "trial-0001.mcap")
+        for k in range(args.repeats):  # in turns, the least CPU of each kept
+            for name, run in (("library_mcap_writer", run_fieldnav_library),
+                              ("fieldnav_writer", run_fieldnav)):
+                path = Path(d) / f"{name}-{k}" / "trial-0001.mcap"
+                path.parent.mkdir()
+                r = run(events, path)
+                if name not in results or r["cpu_s"] < results[name]["cpu_s"]:
+                    results[name] = r
+        ours_bytes = (Path(d) / "fieldnav_writer-0" / "trial-0001.mcap").read_bytes()
+        same_file = ours_bytes == (Path(d) / "library_mcap_writer-0" / "trial-0001.mcap"
+                                   ).read_bytes()
+        reading = run_reader(Path(d) / "fieldnav_writer-0" / "trial-0001.mcap")
     for r in results.values():
         r["core_fraction"] = round(r["cpu_s"] / args.seconds, 4)
         r["cpu_ms_per_sim_s"] = round(1000 * r["cpu_s"] / args.seconds, 2)
@@ -290,6 +337,8 @@ def main() -> None:
                 "rates_hz": RATES_HZ,
                 "lidar": {"ranges": 541, "raw_bytes": 2200},
                 "results": results,
+                "same_file_as_library_writer": same_file,
+                "add_message_us": add_message_us(),
                 "bytes_per_sim_s": round(ours["bytes"] / args.seconds),
                 "compression_vs_plain": round(results["mcap_plain"]["bytes"] / ours["bytes"], 2),
                 "laser_scan_encode_us": {"json": laser_scan_us(events, stdlib_json),

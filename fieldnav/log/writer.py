@@ -29,11 +29,11 @@ from types import TracebackType
 from typing import Any, Final, Protocol
 
 import orjson
-from mcap.writer import CompressionType, Writer
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import fsync_dir
+from fieldnav.log.mcap_chunks import ChunkedMcapWriter
 from fieldnav.log.schemas import (
     LASER_SCAN,
     MESSAGE_ENCODING,
@@ -257,10 +257,8 @@ class TrialLogWriter:
         try:
             # "xb" unless overwriting: never clobber a log another writer just created.
             self._file = open(self.partial_path, "wb" if overwrite else "xb")  # noqa: SIM115
-            # Any: mcap's Writer methods are unannotated (mypy --strict rejects the calls).
-            self._mcap: Any = Writer(
-                self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD
-            )
+            # mcap's Writer's file, byte for byte, with a faster message path (mcap_chunks)
+            self._mcap = ChunkedMcapWriter(self._file, chunk_size=chunk_size)
             self._mcap.start(profile="", library=f"fieldnav {_version()}")
             meta = {str(k): str(v) for k, v in (metadata or {}).items()}
             if timebase is not None:  # recorded, so readers get clock seconds back exactly
