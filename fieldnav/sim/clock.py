@@ -79,11 +79,21 @@ class SimStallError(FieldnavError):
     """A participant never became idle: simulated time cannot move on."""
 
 
+def _held_lock() -> threading.Lock:
+    lock = threading.Lock()
+    lock.acquire()
+    return lock
+
+
 @dataclass(slots=True)
 class _Sleeper:
+    """A sleeping thread: it blocks acquiring ``gate``, which its waker releases, once (a
+    sleeper leaves ``_sleepers`` exactly once). A bare lock, not a ``threading.Event``: the
+    Event's condition costs microseconds of Python on every sleep and wake."""
+
     wake: float
     until: SimEvent | None = None  # a stop event that ends the sleep early when set
-    event: threading.Event = field(default_factory=threading.Event)
+    gate: threading.Lock = field(default_factory=_held_lock)
 
 
 class SimEvent:
@@ -98,7 +108,7 @@ class SimEvent:
         self._clock._set_event(self)
 
     def clear(self) -> None:
-        with self._clock.cond:
+        with self._clock.lock:
             self._flag = False
 
     def is_set(self) -> bool:
@@ -115,7 +125,10 @@ class SimClock:
 
     def __init__(self, start: float = 0.0) -> None:
         self._now = float(start)
-        self.cond = threading.Condition()  # shared with the runtime's links (one lock, one wait)
+        # shared with the runtime's links (one lock, one wait); ``with clock.lock`` takes the
+        # condition's own lock without the Python-level ``Condition.__enter__`` (hot paths)
+        self.lock = threading.RLock()
+        self.cond = threading.Condition(self.lock)
         self._sleepers: dict[int, _Sleeper] = {}
         self._busy: set[int] = set()
         self._threads: dict[int, threading.Thread] = {}
@@ -159,7 +172,7 @@ class SimClock:
 
     def _sleep(self, seconds: float | None, until: SimEvent | None) -> None:
         ident = threading.get_ident()
-        with self.cond:
+        with self.lock:
             if until is not None and until.is_set():
                 return
             if self._closed:
@@ -175,30 +188,30 @@ class SimClock:
         if closed:  # after close: behave like a frozen clock that still lets threads exit
             time.sleep(0.05 if seconds is None else min(seconds, 0.05))
             return
-        rec.event.wait()
+        rec.gate.acquire()
 
     def _set_event(self, ev: SimEvent) -> None:
-        with self.cond:
+        with self.lock:
             ev._flag = True
             for ident, rec in list(self._sleepers.items()):
                 if rec.until is ev:
                     del self._sleepers[ident]
                     self._busy.add(ident)
-                    rec.event.set()
+                    rec.gate.release()
             self.cond.notify_all()
 
     # -- participants ---------------------------------------------------------------------------
     def register(self) -> None:
         """Make the calling thread a busy participant now (before its first sleep)."""
         ident = threading.get_ident()
-        with self.cond:
+        with self.lock:
             self._threads[ident] = threading.current_thread()
             self._busy.add(ident)
 
     def release(self) -> None:
         """The calling thread stops being a participant until it next sleeps."""
         ident = threading.get_ident()
-        with self.cond:
+        with self.lock:
             self._threads.pop(ident, None)
             self._busy.discard(ident)
             self.cond.notify_all()
@@ -213,12 +226,12 @@ class SimClock:
             self.register()
 
     def busy_threads(self) -> list[str]:
-        with self.cond:
+        with self.lock:
             return sorted(self._threads[i].name for i in self._busy if i in self._threads)
 
     @property
     def sleeping(self) -> int:
-        with self.cond:
+        with self.lock:
             return len(self._sleepers)
 
     def is_sleeping(self, ident: int) -> bool:
@@ -241,7 +254,7 @@ class SimClock:
         participants once the wait is a stall (see :class:`StallWatch`: ``timeout_s`` of wall
         time during which the machine also had ``timeout_s`` of idle CPU).
         """
-        with self.cond:
+        with self.lock:
             if not self._busy and (extra is None or extra()):
                 return
             watch = StallWatch(timeout_s)
@@ -265,41 +278,41 @@ class SimClock:
 
     def next_wake(self) -> float | None:
         """The earliest wake time of a sleeping thread, or None if nobody sleeps."""
-        with self.cond:
+        with self.lock:
             if not self._sleepers:
                 return None
             return min(s.wake for s in self._sleepers.values())
 
     def wait_sleeper(self, timeout_s: float) -> bool:
         """Wait (wall time) until some thread sleeps on the clock; False on timeout/close."""
-        with self.cond:
+        with self.lock:
             return self.cond.wait_for(lambda: bool(self._sleepers) or self._closed, timeout_s) \
                 and not self._closed
 
     def set_time(self, t: float) -> None:
         """Move time to ``t`` (never backwards) without waking anybody yet."""
-        with self.cond:
+        with self.lock:
             if t > self._now:
                 self._now = t
 
     def advance_to(self, t: float) -> int:
         """Set the time to ``t`` (never backwards) and wake every sleeper due by then."""
-        with self.cond:
+        with self.lock:
             if t > self._now:
                 self._now = t
             due = [i for i, s in self._sleepers.items() if s.wake <= self._now]
             for ident in due:
                 rec = self._sleepers.pop(ident)
                 self._busy.add(ident)
-                rec.event.set()
+                rec.gate.release()
             return len(due)
 
     def close(self) -> None:
         """Wake everybody; later sleeps no longer block on simulated time."""
-        with self.cond:
+        with self.lock:
             self._closed = True
             for rec in self._sleepers.values():
-                rec.event.set()
+                rec.gate.release()
             self._sleepers.clear()
             self._busy.clear()
             self.cond.notify_all()

@@ -261,9 +261,17 @@ class SimRuntime:
                 return
 
     def _links_idle_or_host(self) -> bool:
-        # serial host bytes not yet read end the wait too: _settle handles them
-        return all(lk.idle() for lk in self._links) \
-            or any(em.host_read < em.link.host_sent for em in self.serial)
+        # serial host bytes not yet read end the wait too: _settle handles them (plain loops:
+        # this runs a few hundred times a simulated second)
+        for lk in self._links:
+            if not lk.idle():
+                break
+        else:
+            return True
+        for em in self.serial:
+            if em.host_read < em.link.host_sent:
+                return True
+        return False
 
     def _tick(self, k: int, t: float) -> None:
         snap = self.snapshot

@@ -68,7 +68,7 @@ class Link:
 
     def attach(self) -> Link:
         """A driver is about to be built with this link as its observer: count from zero."""
-        with self.clock.cond:
+        with self.clock.lock:
             self.sent = self.fed = self.pending = 0
             self.host_sent = self.host_answered = 0
             self.open = False
@@ -77,26 +77,26 @@ class Link:
 
     # -- TransportObserver (called on the driver's threads) -------------------------------------
     def opened(self) -> None:
-        with self.clock.cond:
+        with self.clock.lock:
             self.open = True
             self.clock.cond.notify_all()
 
     def closed(self) -> None:
-        with self.clock.cond:
+        with self.clock.lock:
             self.open = False
             self.clock.cond.notify_all()
 
     def sending(self, data: bytes) -> None:
-        with self.clock.cond:  # counted first: the answer may come before the write returns
+        with self.clock.lock:  # counted first: the answer may come before the write returns
             self.host_sent += 1 if self.count_requests else len(data)
 
     def send_failed(self, data: bytes) -> None:
-        with self.clock.cond:
+        with self.clock.lock:
             self.host_sent -= 1 if self.count_requests else len(data)
 
     def decoded(self, n_bytes: int, n_messages: int) -> None:
         cond = self.clock.cond
-        with cond:
+        with self.clock.lock:
             self.fed += n_bytes
             self.pending += n_messages
             self.reader_ident = threading.get_ident()
@@ -105,7 +105,7 @@ class Link:
 
     def delivered(self) -> None:
         cond = self.clock.cond
-        with cond:
+        with self.clock.lock:
             self.pending -= 1
             if self.pending <= 0 and self.fed >= self.sent:
                 self.pending = max(0, self.pending)
@@ -140,12 +140,12 @@ class Link:
                 f"{', waiting for a reconnect' if self.reaction_pending else ''}")
 
     def add_sent(self, n: int) -> None:
-        with self.clock.cond:
+        with self.clock.lock:
             self.sent += n
 
     def rebase(self) -> None:
         """A new connection: nothing of the old one is still expected."""
-        with self.clock.cond:
+        with self.clock.lock:
             self.sent = self.fed
             self.pending = 0
             self.reaction_pending = False

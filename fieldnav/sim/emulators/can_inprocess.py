@@ -35,7 +35,8 @@ class CanNode:
     def __init__(self, channel: str, handler: Callable[[can.Message], None]) -> None:
         self.channel = channel
         self._handler = handler
-        self._buses: list[InProcessCanBus] = []
+        # replaced whole under the lock, read without it: a send never waits for a lock
+        self._buses: tuple[InProcessCanBus, ...] = ()
         self._lock = threading.Lock()
         with _nodes_lock:
             if channel in _nodes:
@@ -50,9 +51,8 @@ class CanNode:
                                    is_extended_id=is_extended_id, channel=self.channel,
                                    is_rx=True, timestamp=timestamp))
 
-    def buses(self) -> list[InProcessCanBus]:
-        with self._lock:
-            return list(self._buses)
+    def buses(self) -> tuple[InProcessCanBus, ...]:
+        return self._buses
 
     def close(self) -> None:
         """Leave the channel; the buses still open on it hear nothing more."""
@@ -60,17 +60,16 @@ class CanNode:
             if _nodes.get(self.channel) is self:
                 del _nodes[self.channel]
         with self._lock:
-            self._buses.clear()
+            self._buses = ()
 
     # -- the buses' side --------------------------------------------------------------------------
     def attach(self, bus: InProcessCanBus) -> None:
         with self._lock:
-            self._buses.append(bus)
+            self._buses = (*self._buses, bus)
 
     def detach(self, bus: InProcessCanBus) -> None:
         with self._lock:
-            if bus in self._buses:
-                self._buses.remove(bus)
+            self._buses = tuple(b for b in self._buses if b is not bus)
 
     def sent(self, bus: InProcessCanBus, msg: can.Message) -> None:
         """A bus sent ``msg``: the emulator handles it now, the other buses hear a copy."""
@@ -101,6 +100,7 @@ class InProcessCanBus(can.BusABC):
         self._node = node
         self._inbox: collections.deque[can.Message] = collections.deque()
         self._cond = threading.Condition(threading.Lock())
+        self._waiting = 0  # receivers blocked in _recv_internal (only they need a notify)
         self._shut = False
         node.attach(self)
 
@@ -112,12 +112,17 @@ class InProcessCanBus(can.BusABC):
     def arrive(self, msg: can.Message) -> None:
         with self._cond:
             self._inbox.append(msg)
-            self._cond.notify()
+            if self._waiting:
+                self._cond.notify()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         with self._cond:
             if not self._inbox and timeout != 0.0:
-                self._cond.wait_for(lambda: bool(self._inbox) or self._shut, timeout)
+                self._waiting += 1
+                try:
+                    self._cond.wait_for(lambda: bool(self._inbox) or self._shut, timeout)
+                finally:
+                    self._waiting -= 1
             msg = self._inbox.popleft() if self._inbox else None
         return msg, False
 
