@@ -7,9 +7,10 @@ cost of the trial log (README, "Performance"). This writer packs a Message recor
 with one precompiled struct into the chunk's ``bytearray`` and keeps the chunk's message index
 and the file's statistics in plain lists and dicts.
 
-Everything else is the library's own: every other record (header, schemas, channels, metadata,
-chunks, message and chunk indexes, statistics, data end, summary offsets, footer) is built by
-its record classes, in the order and with the options of ``Writer(stream, chunk_size,
+Everything else is the library's own but the message indexes (one pack per channel and chunk,
+tens of thousands of records a trial): every other record (header, schemas, channels,
+metadata, chunks, chunk indexes, statistics, data end, summary offsets, footer) is built by its
+record classes, in the order and with the options of ``Writer(stream, chunk_size,
 compression=CompressionType.ZSTD)`` with its defaults (all indexes, repeated schemas and
 channels, statistics, summary offsets, summary CRC). For the same calls the file is byte for
 byte the one that ``Writer`` writes (tested with random call sequences), and the library's
@@ -32,7 +33,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -45,6 +45,8 @@ from mcap.writer import MCAP0_MAGIC
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE.size - 9  # the record's length without its data
 _FOOTER_HEAD = struct.Struct("<BQQQ")  # what the summary CRC covers of the footer
+# a MessageIndex record: opcode, length, channel id, byte length of its (time, offset) pairs
+_INDEX_HEAD = struct.Struct("<BQHI")
 
 
 def _end(builder: RecordBuilder) -> bytes:
@@ -216,9 +218,13 @@ class ChunkedMcapWriter:
         self._flush_records()
         index_start = self._stream.tell()
         index_offsets: dict[int, int] = {}
+        indexes = bytearray()  # MessageIndex records, packed whole (tens of thousands a trial)
         for channel_id, records in self._chunk_index.items():
-            index_offsets[channel_id] = index_start + self._records.count
-            MessageIndex(channel_id=channel_id, records=records).write(self._records)
+            index_offsets[channel_id] = index_start + len(indexes)
+            n = len(records)
+            indexes += _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + 16 * n, channel_id, 16 * n)
+            indexes += struct.pack(f"<{2 * n}Q", *(v for rec in records for v in rec))
+        self._records.write(bytes(indexes))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,
             chunk_start_offset=chunk_offset, chunk_length=chunk_length,

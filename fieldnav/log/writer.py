@@ -365,17 +365,30 @@ class TrialLogWriter:
         log_time_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one message; the channel (topic + schema) is registered on first use."""
-        log_time_ns = self._check_time(log_time_ns, topic)
-        publish = (
-            log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
-        )
+        """Append one message; the channel (topic + schema) is registered on first use.
+
+        Hundreds of calls a second: the common case (an int time in range, a known channel) is
+        checked inline, anything else goes through the helpers that say what is wrong.
+        """
+        if type(log_time_ns) is not int or not 0 <= log_time_ns <= _UINT64_MAX:
+            log_time_ns = self._check_time(log_time_ns, topic)
+        if publish_time_ns is None:
+            publish = log_time_ns
+        elif type(publish_time_ns) is int and 0 <= publish_time_ns <= _UINT64_MAX:
+            publish = publish_time_ns
+        else:
+            publish = self._check_time(publish_time_ns, topic)
         if self._validate:
             validate_message(schema_name, message)
         data = self._encode(message, topic)
         with self._lock:
-            self._check_open()
-            channel_id = self._channel(topic, schema_name)
+            if self._closed:
+                self._check_open()
+            known = self._channels.get(topic)
+            if known is not None and known[1] == schema_name:
+                channel_id = known[0]
+            else:
+                channel_id = self._channel(topic, schema_name)
             seq = self._sequence[channel_id]
             self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
             try:
@@ -388,7 +401,8 @@ class TrialLogWriter:
                 self._flushed_log_ns = log_time_ns
             if log_time_ns > self._max_log_ns:
                 self._max_log_ns = log_time_ns
-            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
+            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns \
+                    or self._clock.now() - self._last_flush_clock >= self._interval_s:
                 self.flush()
             if self._sinks:
                 self._to_sinks(topic, schema_name, message, data, log_time_ns)

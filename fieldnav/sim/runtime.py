@@ -268,10 +268,7 @@ class SimRuntime:
                 break
         else:
             return True
-        for em in self.serial:
-            if em.host_read < em.link.host_sent:
-                return True
-        return False
+        return any(em.host_read < em.link.host_sent for em in self.serial)
 
     def _tick(self, k: int, t: float) -> None:
         snap = self.snapshot

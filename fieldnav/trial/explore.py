@@ -237,10 +237,14 @@ class SessionRunner:
                     keep.append(r)
             self._inbox = keep
         take.sort(key=lambda x: (x[0], x[1]))  # stable: a device's records keep their order
-        out = [Record(r.device, t, r.message, r.raw,
-                      tuple(s if s.t == (q := quantize(s.t)) else dataclasses.replace(s, t=q)
-                            for s in r.samples))
-               for t, _, r in take]
+        out: list[Record] = []
+        for t, _, r in take:
+            if r.t == t and all(s.t == t for s in r.samples):
+                out.append(r)  # already in the log's nanoseconds (most are): nothing to redo
+                continue
+            out.append(Record(r.device, t, r.message, r.raw, tuple(
+                s if s.t == (q := quantize(s.t)) else dataclasses.replace(s, t=q)
+                for s in r.samples)))
         for r in out:
             for s in r.samples:
                 self._latest[type(s)] = s
