@@ -99,7 +99,8 @@ class InProcessCanBus(can.BusABC):
         self.channel_info = f"fieldnav simulator CAN channel {name}"
         self._node = node
         self._inbox: collections.deque[can.Message] = collections.deque()
-        self._cond = threading.Condition(threading.Lock())
+        self._inbox_lock = threading.Lock()  # entered directly, not via Condition.__enter__
+        self._cond = threading.Condition(self._inbox_lock)
         self._waiting = 0  # receivers blocked in _recv_internal (only they need a notify)
         self._shut = False
         node.attach(self)
@@ -110,13 +111,13 @@ class InProcessCanBus(can.BusABC):
         self._node.sent(self, msg)
 
     def arrive(self, msg: can.Message) -> None:
-        with self._cond:
+        with self._inbox_lock:
             self._inbox.append(msg)
             if self._waiting:
                 self._cond.notify()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        with self._cond:
+        with self._inbox_lock:
             if not self._inbox and timeout != 0.0:
                 self._waiting += 1
                 try:
@@ -127,7 +128,7 @@ class InProcessCanBus(can.BusABC):
         return msg, False
 
     def shutdown(self) -> None:
-        with self._cond:
+        with self._inbox_lock:
             self._shut = True
             self._cond.notify_all()
         self._node.detach(self)
