@@ -1,7 +1,8 @@
 """Throughput of the LiDAR (CoLa A/B) and Puma codecs on one core, next to the real device rates.
 
 Run: ``python benchmarks/codecs_lidar.py [--seconds 1.0]``; prints one JSON object.
-CoLa B uses the real LMS111 capture's 175 scans (541 beams); CoLa A re-encodes the same scans.
+CoLa B uses the real LMS111 capture's 175 scans (541 beams); CoLa A re-encodes the same scans;
+``cola_b_encode`` is encoding them again (the simulator's LiDAR emulator, 50 times a second).
 """
 
 from __future__ import annotations
@@ -49,6 +50,11 @@ def main() -> None:
     def run_a() -> int:
         return len(ColaDecoder("a").feed(blob_a))
 
+    def run_encode_b() -> int:  # what the simulator's LiDAR emulator does at 50 Hz
+        for s in scans:
+            encode(s, "b")
+        return len(scans)
+
     def run_auto() -> int:
         return len(ColaDecoder("auto").feed(blob_b))
 
@@ -64,12 +70,14 @@ def main() -> None:
     b = _rate(run_b, args.seconds)
     a = _rate(run_a, args.seconds)
     auto = _rate(run_auto, args.seconds)
+    enc_b = _rate(run_encode_b, args.seconds)
     puma = _rate(run_puma, args.seconds)
     out = {
         "beams_per_scan": beams,
         "scans_in_capture": len(scans),
         "cola_b_scans_per_s": round(b),
         "cola_b_auto_scans_per_s": round(auto),
+        "cola_b_encode_scans_per_s": round(enc_b),
         "cola_a_scans_per_s": round(a),
         "puma_frames_per_s": round(puma),
         "device_rates": {"lidar_scans_per_s": LIDAR_HZ, "puma_frames_per_s": MOTOR_FRAMES_HZ},
