@@ -1,7 +1,8 @@
 """Per-trial MCAP log writer: zstd chunks, JSON messages, durable at least every second.
 
-Durability design: messages collect in the mcap writer's in-memory chunk. `flush()` ends that chunk
-early (`mcap.writer.Writer.flush()`: chunk record + its message indexes), flushes Python's buffer
+Durability design: messages collect in the MCAP writer's in-memory chunk (`mcap_chunks`, the mcap
+library's file byte for byte). `flush()` ends that chunk early (chunk record + its message
+indexes, as `mcap.writer.Writer.flush()` does), flushes Python's buffer
 and `os.fsync`s the file, so everything written so far is a sequence of complete, CRC-checked
 chunks on disk that `read_trial_log` salvages if the process dies. `write()` calls it by itself
 once `flush_interval_s` of message time (or of clock time) has passed since the last flush; the
