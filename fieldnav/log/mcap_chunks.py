@@ -74,8 +74,6 @@ class ChunkedMcapWriter:
         # the file's statistics
         self._counts: dict[int, int] = {}  # messages by channel, in order of first message
         self._messages = 0
-        self._start_time = 0
-        self._end_time = 0
         self._chunk_count = 0
         self._metadata_count = 0
 
@@ -112,14 +110,8 @@ class ChunkedMcapWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        """The hot path: statistics, the chunk's index and time span, one packed record."""
-        if self._messages:
-            if log_time < self._start_time:
-                self._start_time = log_time
-        else:
-            self._start_time = log_time
-        if log_time > self._end_time:
-            self._end_time = log_time
+        """The hot path: counts, the chunk's index and time span, one packed record (the
+        file's time span is its chunks', taken at :meth:`finish`)."""
         counts = self._counts
         counts[channel_id] = counts.get(channel_id, 0) + 1
         self._messages += 1
@@ -171,7 +163,9 @@ class ChunkedMcapWriter:
             message_count=self._messages, schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0,
             metadata_count=self._metadata_count, chunk_count=self._chunk_count,
-            message_start_time=self._start_time, message_end_time=self._end_time,
+            message_start_time=min((c.message_start_time for c in self._chunk_indexes),
+                                   default=0),
+            message_end_time=max((c.message_end_time for c in self._chunk_indexes), default=0),
             channel_message_counts=dict(self._counts))])
         group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
         group(Opcode.ATTACHMENT_INDEX, [])
