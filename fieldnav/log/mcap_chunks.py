@@ -1,11 +1,12 @@
 """An MCAP writer whose per-message path is one ``struct`` call: the trial log's hot loop.
 
-The ``mcap`` library's :class:`mcap.writer.Writer` spends about 9 µs of Python on every message
+The ``mcap`` library's :class:`mcap.writer.Writer` spends about 5 µs of Python on every message
 (a ``Message`` dataclass, six small writes through a ``BytesIO``, a back-patched length,
-statistics), which at the ~600 messages a simulated second of a trial is the largest single
-cost of the trial log (README, "Performance"). This writer packs a Message record's fixed part
-with one precompiled struct into the chunk's ``bytearray`` and keeps the chunk's message index
-and the file's statistics in plain lists and dicts.
+statistics; ``benchmarks/log_writer.py``, ``add_message_us``), which at the ~600 messages a
+simulated second of a trial was the largest single cost of the trial log. This writer packs a
+Message record's fixed part with one precompiled struct into the chunk's ``bytearray`` and
+keeps only the chunk's message index and the per-channel counts: every other statistic (time
+spans, record counts) is derived from them when a chunk or the file ends.
 
 Everything else is the library's own but the message indexes (one pack per channel and chunk,
 tens of thousands of records a trial): every other record (header, schemas, channels,
@@ -65,17 +66,11 @@ class ChunkedMcapWriter:
         self._channels: dict[int, Channel] = {}
         self._metadata_indexes: list[MetadataIndex] = []
         self._chunk_indexes: list[ChunkIndex] = []
-        # the open chunk: its records, their message index by channel, its time span
+        # the open chunk: its records and their (log time, offset) by channel, in order of
+        # first message (empty: no message yet)
         self._chunk = bytearray()
         self._chunk_index: dict[int, list[tuple[int, int]]] = {}
-        self._chunk_messages = 0
-        self._chunk_start = 0
-        self._chunk_end = 0
-        # the file's statistics
-        self._counts: dict[int, int] = {}  # messages by channel, in order of first message
-        self._messages = 0
-        self._chunk_count = 0
-        self._metadata_count = 0
+        self._counts: dict[int, int] = {}  # the file's messages by channel, in the same order
 
     # -- the data section -----------------------------------------------------------------------
     def start(self, profile: str = "", library: str = "") -> None:
@@ -102,7 +97,6 @@ class ChunkedMcapWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._flush_records()
         offset = self._stream.tell()
-        self._metadata_count += 1
         Metadata(name=name, metadata=data).write(self._records)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=self._records.count,
                                                     name=name))
@@ -110,24 +104,14 @@ class ChunkedMcapWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        """The hot path: counts, the chunk's index and time span, one packed record (the
-        file's time span is its chunks', taken at :meth:`finish`)."""
+        """The hot path: the channel's count, the chunk's index entry, one packed record."""
         counts = self._counts
         counts[channel_id] = counts.get(channel_id, 0) + 1
-        self._messages += 1
         chunk = self._chunk
-        if self._chunk_messages:
-            if log_time < self._chunk_start:
-                self._chunk_start = log_time
-        else:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
         index = self._chunk_index.get(channel_id)
         if index is None:
             index = self._chunk_index[channel_id] = []
         index.append((log_time, len(chunk)))
-        self._chunk_messages += 1
         chunk += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
                                sequence, log_time, publish_time)
         chunk += data
@@ -160,9 +144,9 @@ class ChunkedMcapWriter:
         group(Opcode.SCHEMA, list(self._schemas.values()))
         group(Opcode.CHANNEL, list(self._channels.values()))
         group(Opcode.STATISTICS, [Statistics(
-            message_count=self._messages, schema_count=len(self._schemas),
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0,
-            metadata_count=self._metadata_count, chunk_count=self._chunk_count,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
             message_start_time=min((c.message_start_time for c in self._chunk_indexes),
                                    default=0),
             message_end_time=max((c.message_end_time for c in self._chunk_indexes), default=0),
@@ -197,13 +181,14 @@ class ChunkedMcapWriter:
     def _finish_chunk(self) -> None:
         """Write the open chunk (compressed) and its message indexes; a chunk holding no
         message stays open (its schema and channel records go out with the next one)."""
-        if not self._chunk_messages:
+        if not self._chunk_index:
             return
-        self._chunk_count += 1
+        times = [t for records in self._chunk_index.values() for t, _ in records]
+        first, last = min(times), max(times)
         raw = bytes(self._chunk)
         packed = zstandard.compress(raw)
-        chunk = Chunk(compression="zstd", data=packed, message_start_time=self._chunk_start,
-                      message_end_time=self._chunk_end, uncompressed_crc=zlib.crc32(raw),
+        chunk = Chunk(compression="zstd", data=packed, message_start_time=first,
+                      message_end_time=last, uncompressed_crc=zlib.crc32(raw),
                       uncompressed_size=len(raw))
         self._flush_records()
         chunk_offset = self._stream.tell()
@@ -220,12 +205,10 @@ class ChunkedMcapWriter:
             indexes += struct.pack(f"<{2 * n}Q", *(v for rec in records for v in rec))
         self._records.write(bytes(indexes))
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+            message_start_time=first, message_end_time=last,
             chunk_start_offset=chunk_offset, chunk_length=chunk_length,
             message_index_offsets=index_offsets, message_index_length=self._records.count,
             compression="zstd", compressed_size=len(packed), uncompressed_size=len(raw)))
         self._flush_records()
         self._chunk = bytearray()
         self._chunk_index = {}
-        self._chunk_messages = 0
-        self._chunk_start = self._chunk_end = 0
