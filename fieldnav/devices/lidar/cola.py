@@ -741,6 +741,25 @@ def _flag(r: Reader) -> bool:
     return bool(f)
 
 
+def _scan_of(method: str, h: tuple[Any, ...], encoders: tuple[Encoder, ...],
+             ch16: tuple[Channel, ...], ch8: tuple[Channel, ...], position: Position | None = None,
+             device_name: str | None = None, comment: str | None = None,
+             time: ScanTime | None = None, event: ScanEvent | None = None) -> Scan:
+    """A Scan from the fixed header's values ``h`` (``_HDR``, in telegram order) and blocks."""
+    return Scan(
+        method, h[0], h[1], h[2], (h[3], h[4]), h[5], h[6], h[7], h[8], (h[9], h[10]),
+        (h[11], h[12]), h[13], h[14], h[15], encoders, ch16, ch8, position, device_name, comment,
+        time, event,
+    )
+
+
+def _header(s: Scan) -> tuple[Any, ...]:
+    """The fixed header's values in telegram order (``_HDR``): the inverse of ``_scan_of``."""
+    return (s.version, s.device_number, s.serial_number, *s.device_status, s.telegram_counter,
+            s.scan_counter, s.time_since_power_up_us, s.time_of_transmission_us, *s.inputs,
+            *s.outputs, s.reserved, s.scan_frequency, s.measurement_frequency)
+
+
 def _read_scan(method: str, r: Reader) -> Scan:
     h = r.fields(_HDR)
     n_enc = r.one("H")
@@ -763,23 +782,19 @@ def _read_scan(method: str, r: Reader) -> Scan:
         event = ScanEvent(etype, *r.fields("IIi"))
     if not r.at_end():
         raise CodecError("trailing data after the scan")
-    return Scan(
-        method, h[0], h[1], h[2], (h[3], h[4]), h[5], h[6], h[7], h[8], (h[9], h[10]),
-        (h[11], h[12]), h[13], h[14], h[15], encoders, ch16, ch8, position, device_name, comment,
-        time, event,
-    )
+    return _scan_of(method, h, encoders, ch16, ch8, position, device_name, comment, time, event)
 
 
 # The common CoLa B scan (no encoders, no optional block but the time: what an LMS111 streams),
 # read and written with one struct call per part instead of one per field. Each returns None
 # for any other layout, or for anything unexpected, and the general code above or below then
 # does the work (and raises its errors): the result is always what the general code gives.
-_SCAN_HEAD = struct.Struct(">" + _HDR + "H")  # the header and the encoder count
-_CHAN_HEAD = struct.Struct(">5s" + _CHAN)
-_U16 = struct.Struct(">H")
+_SCAN_HEAD = _struct(_HDR + "H")  # the header and the encoder count
+_CHAN_HEAD = _struct("5s" + _CHAN)
+_U16 = _struct("H")
 _NO_BLOCKS = bytes(10)  # the five optional blocks' flags, all 0: position .. event
 # ... or only the time block (flags 0, 0, 0, 1, the time, flag 0), as a sensor with its clock set
-_TIME_ONLY = struct.Struct(">HHHHHBBBBBIH")
+_TIME_ONLY = _struct("HHHHHBBBBBIH")
 
 
 def _read_scan_bin(method: str, data: bytes) -> Scan | None:
@@ -818,20 +833,14 @@ def _read_scan_bin(method: str, data: bytes) -> Scan | None:
         time = ScanTime(*t[4:11])
     elif end - pos != len(_NO_BLOCKS) or data[pos:] != _NO_BLOCKS:
         return None
-    return Scan(
-        method, h[0], h[1], h[2], (h[3], h[4]), h[5], h[6], h[7], h[8], (h[9], h[10]),
-        (h[11], h[12]), h[13], h[14], h[15], (), groups[0], groups[1], time=time,
-    )
+    return _scan_of(method, h, (), groups[0], groups[1], time=time)
 
 
 def _write_scan_bin(s: Scan) -> bytes | None:
     if s.encoders or s.position is not None or s.device_name is not None \
             or s.comment is not None or s.event is not None:
         return None
-    parts = [_SCAN_HEAD.pack(
-        s.version, s.device_number, s.serial_number, *s.device_status, s.telegram_counter,
-        s.scan_counter, s.time_since_power_up_us, s.time_of_transmission_us, *s.inputs,
-        *s.outputs, s.reserved, s.scan_frequency, s.measurement_frequency, 0)]
+    parts = [_SCAN_HEAD.pack(*_header(s), 0)]
     for chans, dtype in ((s.channels16, ">u2"), (s.channels8, "u1")):
         parts.append(_U16.pack(len(chans)))
         for ch in chans:
@@ -856,11 +865,7 @@ def _write_channels(w: Writer, chans: tuple[Channel, ...], code: str) -> None:
 
 
 def _write_scan(s: Scan, w: Writer) -> None:
-    w.fields(_HDR, (
-        s.version, s.device_number, s.serial_number, *s.device_status, s.telegram_counter,
-        s.scan_counter, s.time_since_power_up_us, s.time_of_transmission_us, *s.inputs,
-        *s.outputs, s.reserved, s.scan_frequency, s.measurement_frequency,
-    ))
+    w.fields(_HDR, _header(s))
     w.fields("H", (len(s.encoders),))
     for e in s.encoders:
         w.fields("IH", (e.position, e.speed))
