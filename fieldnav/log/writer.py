@@ -2,10 +2,10 @@
 
 Durability design: messages collect in the MCAP writer's in-memory chunk (`mcap_chunks`, the mcap
 library's file byte for byte). `flush()` ends that chunk early (chunk record + its message
-indexes, as `mcap.writer.Writer.flush()` does), flushes Python's buffer
-and `os.fsync`s the file, so everything written so far is a sequence of complete, CRC-checked
-chunks on disk that `read_trial_log` salvages if the process dies. `write()` calls it by itself
-once `flush_interval_s` of message time (or of clock time) has passed since the last flush; the
+indexes, as `mcap.writer.Writer.flush()` does), flushes Python's buffer and `os.fsync`s the
+file, so everything written so far is a sequence of complete, CRC-checked chunks on disk that
+`read_trial_log` salvages if the process dies. `write()` calls it by itself once
+`flush_interval_s` of message time (or of clock time) has passed since the last flush; the
 trial loop calls it at every waypoint. A chunk is also closed when it outgrows `chunk_size`
 (4 MiB, i.e. never at real rates between two 1 s flushes), so memory stays bounded. We chose
 explicit early chunk ends over a tiny `chunk_size` because chunks then hold one flush interval of
@@ -366,30 +366,17 @@ class TrialLogWriter:
         log_time_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one message; the channel (topic + schema) is registered on first use.
-
-        Hundreds of calls a second: the common case (an int time in range, a known channel) is
-        checked inline, anything else goes through the helpers that say what is wrong.
-        """
-        if type(log_time_ns) is not int or not 0 <= log_time_ns <= _UINT64_MAX:
-            log_time_ns = self._check_time(log_time_ns, topic)
-        if publish_time_ns is None:
-            publish = log_time_ns
-        elif type(publish_time_ns) is int and 0 <= publish_time_ns <= _UINT64_MAX:
-            publish = publish_time_ns
-        else:
-            publish = self._check_time(publish_time_ns, topic)
+        """Append one message; the channel (topic + schema) is registered on first use."""
+        log_time_ns = self._check_time(log_time_ns, topic)
+        publish = (
+            log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
+        )
         if self._validate:
             validate_message(schema_name, message)
         data = self._encode(message, topic)
         with self._lock:
-            if self._closed:
-                self._check_open()
-            known = self._channels.get(topic)
-            if known is not None and known[1] == schema_name:
-                channel_id = known[0]
-            else:
-                channel_id = self._channel(topic, schema_name)
+            self._check_open()
+            channel_id = self._channel(topic, schema_name)
             seq = self._sequence[channel_id]
             self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
             try:
@@ -402,8 +389,7 @@ class TrialLogWriter:
                 self._flushed_log_ns = log_time_ns
             if log_time_ns > self._max_log_ns:
                 self._max_log_ns = log_time_ns
-            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns \
-                    or self._clock.now() - self._last_flush_clock >= self._interval_s:
+            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
                 self.flush()
             if self._sinks:
                 self._to_sinks(topic, schema_name, message, data, log_time_ns)
@@ -678,6 +664,8 @@ class TrialLogWriter:
         return t, t if timestamp_ns is None else timestamp_ns
 
     def _check_time(self, ns: int, topic: str) -> int:
+        if type(ns) is int and 0 <= ns <= _UINT64_MAX:  # the common case, hundreds a second
+            return ns
         value = int(ns)
         if not 0 <= value <= _UINT64_MAX:
             raise FieldnavError(
