@@ -45,6 +45,11 @@ def test_seeds_and_sets_parse() -> None:
     for bad in ("learning.tau", "=1,2", "learning.tau=", "learning.tau=[1,"):
         with pytest.raises(FieldnavError, match="--set"):
             parse_set(bad)
+    # a flag is read with the bounds of a config file: an alias bomb is refused, not expanded
+    bomb = "&a [1,1,1,1,1,1,1,1,1]" + "".join(
+        f", &{b} [{', '.join([f'*{a}'] * 9)}]" for a, b in zip("abcdef", "bcdefg", strict=True))
+    with pytest.raises(FieldnavError, match=r"--set learning.tau .*expands to more than"):
+        parse_set(f"learning.tau={bomb}")
 
 
 def test_grid_expands_sites_sets_and_seeds_with_stable_names() -> None:

@@ -17,9 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from fieldnav.core.config import load_yaml_mapping
+from fieldnav.core.config import load_yaml_mapping, load_yaml_text
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import Site, load_site
 
@@ -51,10 +49,8 @@ def parse_set(item: str) -> tuple[str, list[Any]]:
     key = key.strip()
     if not sep or not key or not rest.strip():
         raise FieldnavError(f"--set must be KEY=V1,V2,..., got {item!r}")
-    try:
-        values = yaml.safe_load(f"[{rest}]")
-    except yaml.YAMLError:
-        raise FieldnavError(f"--set {key}: {rest!r} is not a comma-separated list of values") from None
+    # bounded like a config file (an alias bomb in a flag is refused too); columns count the [
+    values = load_yaml_text(f"[{rest}]", f"--set {key} (read as [{rest}])")
     if not isinstance(values, list) or not values:
         raise FieldnavError(f"--set {key}: no values in {rest!r}")
     return key, values
@@ -156,8 +152,8 @@ def _is_spec_file(path: Path) -> bool:
     if path.suffix not in (".yaml", ".yml") or not path.is_file():
         return False
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        data = load_yaml_mapping(path)
+    except FieldnavError:
         return False  # load_site reports it properly
     return isinstance(data, dict) and "sites" in data and "grid" not in data
 
