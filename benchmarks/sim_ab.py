@@ -8,15 +8,20 @@ fieldnav (the working directory comes first on ``sys.path``). Each version is wa
 first (numba compiles into the copy's cache), outside the figures.
 
 - drives: ``benchmarks/sim.py``'s scripted drive over the in-process lines, ``--seconds`` long
-  (``REV`` needs ``drive(..., in_process=...)``, e4bba7c or later); CPU milliseconds per simulated
-  second, and whether every drive of both versions sent the same bytes;
+  (a ``REV`` from before them, e.g. a9c5369 where issue 17 was measured, drives over its own
+  OS transports); CPU milliseconds per simulated second, simulated seconds per wall second, and
+  whether every drive of both versions sent the same bytes (a ``REV`` that does not record them
+  counts as different);
 - sessions: ``python -m fieldnav explore SITE --sim --trials N --seed 1``; wall seconds, and
   whether the two versions' sessions are the same: their checkpoints
   (``fieldnav.sim.load.session_fingerprint``: weights and provenance) and every log message as
   decoded, topic and time included (two versions may write the same values in other bytes, e.g.
-  ``1e-05`` and ``0.00001``; the session's own name aside).
+  ``1e-05`` and ``0.00001``; the session's own name aside), and the robot time each drove (the
+  message time spans of its trial logs).
 
-Prints one JSON object with medians and minima per version.
+Prints one JSON object with medians and minima per version, and ``speedup``: the before/after
+ratio of the median drive speeds and of the median session times. Against the revision an
+issue was measured on, that ratio is the issue's target in its own terms on today's machine.
 
     python benchmarks/sim_ab.py REV [--pairs 6] [--seconds 60] [--sessions 3] [--trials 20]
 """
@@ -35,6 +40,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import make_reader
+
+from fieldnav.core.errors import FieldnavError
 from fieldnav.log import read_trial_log
 from fieldnav.sim.load import differences, session_fingerprint
 
@@ -46,15 +54,21 @@ import json, sys
 sys.path.insert(0, "benchmarks")
 import numpy as np
 np.seterr(all="ignore")
+import inspect
 from sim import ROOT, drive
-from fieldnav.core.site import load_site
+try:
+    from fieldnav.core.site import load_site
+except ImportError:  # before the layers became folders (c6c5a2d)
+    from fieldnav.site import load_site
 from fieldnav.sim.runtime import world_of
 site = load_site(ROOT / "{site}")
 world = world_of(site)
 world.raster
-r = drive(site, world, 1, {seconds}, one_cpu=True, in_process=True)
-print(json.dumps({{"cpu_ms": r["cpu_ms_per_sim_s"], "sim_per_wall": r["sim_per_wall"],
-                  "wire": r["wire_sha256"]}}))
+lines = {{"in_process": True}} if "in_process" in inspect.signature(drive).parameters else {{}}
+r = drive(site, world, 1, {seconds}, one_cpu=True, **lines)
+print(json.dumps({{"cpu_ms": round(1e3 * r["cpu_s"] / r["simulated_s"], 2),
+                  "sim_per_wall": r["sim_per_wall"], "wire": r.get("wire_sha256"),
+                  "in_process": bool(lines)}}))
 """
 
 
@@ -86,6 +100,18 @@ def session(checkout: Path, runs: Path, trials: int) -> tuple[Path, float]:
     return Path(json.loads(r.stdout)["session"]), time.perf_counter() - t0
 
 
+def robot_seconds(session: Path) -> float:
+    """Simulated time the session's trials drove: the message time span of each trial log."""
+    total = 0
+    for log in sorted(session.glob("trial-*.mcap")):
+        with log.open("rb") as f:
+            summary = make_reader(f).get_summary()
+        stats = summary.statistics if summary is not None else None
+        if stats is not None:
+            total += stats.message_end_time - stats.message_start_time
+    return round(total / 1e9, 1)
+
+
 def decoded(session: Path) -> dict[str, str]:
     """sha256 per checkpoint (weights, provenance) and per trial log, its messages as decoded."""
     out = {k: v for k, v in session_fingerprint(session).items() if k.endswith(".npz")}
@@ -98,7 +124,7 @@ def decoded(session: Path) -> dict[str, str]:
     return out
 
 
-def summary(values: list[float]) -> dict[str, float]:
+def summary(values: list[float]) -> dict[str, Any]:
     return {"median": round(statistics.median(values), 2), "min": round(min(values), 2),
             "all": [round(v, 2) for v in values]}
 
@@ -117,13 +143,18 @@ def main() -> None:
         for checkout in versions.values():
             drive(checkout, 1.0)  # warm-up: numba's cache, the page cache
         cpu: dict[str, list[float]] = {v: [] for v in versions}
-        wires: set[str] = set()
+        speed: dict[str, list[float]] = {v: [] for v in versions}
+        lines: dict[str, str] = {}
+        wires: set[str | None] = set()
         for _ in range(args.pairs):
             for name, checkout in versions.items():
                 got = drive(checkout, args.seconds)
                 cpu[name].append(got["cpu_ms"])
+                speed[name].append(got["sim_per_wall"])
+                lines[name] = "in-process" if got["in_process"] else "OS transports"
                 wires.add(got["wire"])
         wall: dict[str, list[float]] = {v: [] for v in versions}
+        robot: dict[str, set[float]] = {v: set() for v in versions}
         same_sessions = True
         for i in range(args.sessions):
             made = {}
@@ -131,16 +162,28 @@ def main() -> None:
                 made[name], seconds = session(checkout, Path(tmp) / f"runs-{name}-{i}",
                                               args.trials)
                 wall[name].append(seconds)
-            same_sessions &= not differences(decoded(made["before"]), decoded(made["after"]))
+                robot[name].add(robot_seconds(made[name]))
+            try:
+                same_sessions &= not differences(decoded(made["before"]),
+                                                 decoded(made["after"]))
+            except FieldnavError:  # a log this version's reader does not read as its own
+                same_sessions = False
     print(json.dumps({
         "benchmark": "sim_ab", "before": args.rev, "site": SITE,
         "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)],
-        "drives": {"pairs": args.pairs, "simulated_s": args.seconds,
-                   "same_bytes_every_drive": len(wires) == 1,
-                   "cpu_ms_per_sim_s": {v: summary(cpu[v]) for v in versions}},
+        "drives": {"pairs": args.pairs, "simulated_s": args.seconds, "lines": lines,
+                   "same_bytes_every_drive": len(wires) == 1 and None not in wires,
+                   "cpu_ms_per_sim_s": {v: summary(cpu[v]) for v in versions},
+                   "sim_per_wall": {v: summary(speed[v]) for v in versions}},
         "sessions": {"pairs": args.sessions, "trials": args.trials,
                      "same_sessions": same_sessions,
+                     "robot_s": {v: sorted(robot[v]) for v in versions},
                      "wall_s": {v: summary(wall[v]) for v in versions}},
+        "speedup": {
+            "drive": round(statistics.median(speed["after"])
+                           / statistics.median(speed["before"]), 2),
+            "session": round(statistics.median(wall["before"])
+                             / statistics.median(wall["after"]), 2)},
     }, indent=2))
 
 
