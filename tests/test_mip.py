@@ -55,6 +55,14 @@ def ref_fletcher(data: bytes) -> bytes:
     return bytes((a, b))
 
 
+@given(st.binary(max_size=600))
+def test_fletcher16_equals_the_byte_loop(data: bytes) -> None:
+    """The Adler-32 pieces (22 bytes, the longest that cannot wrap) give MIP's checksum for
+    any length, pieces boundaries included."""
+    assert fletcher16(data) == ref_fletcher(data)
+    assert fletcher16(b"\xff" * 600) == ref_fletcher(b"\xff" * 600)  # every piece at its largest sums
+
+
 def independent_scan(data: bytes) -> list[tuple[int, bytes]]:
     """Walk the capture packet by packet with a byte-loop checksum: (offset, packet) pairs."""
     out, i = [], 0
@@ -392,3 +400,77 @@ def test_chunking_invariance_with_noise(parts: list[bytes], cuts: list[int]) -> 
     out += dec.flush()
     assert out == whole
     assert dec.stream_stats.as_dict() == dec_whole.stream_stats.as_dict()
+
+
+# -- layouts: decoded once, reused ----------------------------------------------------------------
+
+def per_field(pkt: bytes) -> tuple[dict[str, Any], list[tuple[int, bytes]], list[int]]:
+    """The data packet decoded field by field from the field table: values, fields, unknown."""
+    dset, k, end = pkt[2], 4, len(pkt) - 2
+    values: dict[str, Any] = {}
+    fields: list[tuple[int, bytes]] = []
+    unknown: list[int] = []
+    while k < end:
+        flen, desc = pkt[k], pkt[k + 1]
+        data = pkt[k + 2 : k + flen]
+        fields.append((desc, data))
+        spec = FIELDS.get((dset, desc)) or FIELDS.get((-1, desc))
+        if spec is None or spec[0].size != len(data):
+            unknown.append(desc)
+        else:
+            vals = spec[0].unpack(data)
+            for name, a, b, conv in spec[1]:
+                values[name] = (list(vals[a:b]) if conv == "vec" else vals[a] != 0
+                                if conv == "bool" else vals[a])
+        k += flen
+    return values, fields, unknown
+
+
+def data_field(dset: int) -> st.SearchStrategy[tuple[int, bytes]]:
+    """A field this set knows (its right size, or a wrong one), or one it does not."""
+    known = [desc for (s, desc) in FIELDS if s in (dset, -1)]
+    size = {desc: (FIELDS.get((dset, desc)) or FIELDS[(-1, desc)])[0].size for desc in known}
+    return st.one_of(
+        st.sampled_from(known).flatmap(lambda d: st.tuples(st.just(d), st.binary(
+            min_size=size[d], max_size=size[d]))),
+        st.tuples(st.sampled_from(known), st.binary(max_size=12)),
+        st.tuples(st.integers(0, 255), st.binary(max_size=12)),
+    )
+
+
+@FAST
+@given(st.sampled_from([SET_IMU, SET_FILTER]).flatmap(
+    lambda s: st.tuples(st.just(s), st.lists(st.lists(data_field(s), max_size=6), min_size=1,
+                                             max_size=8))))
+def test_layouts_decode_as_each_field_on_its_own(case: tuple[int, list[list[tuple[int, bytes]]]]
+                                                 ) -> None:
+    """Packets of random layouts (known fields, known ones of the wrong size, unknown ones),
+    several of one length among them: every packet, seen first or again, decodes to what the
+    field table gives field by field, and the counts match."""
+    dset, layouts = case
+    packets = [encode_packet(dset, fields) for fields in layouts for _ in range(2)]
+    msgs, dec = decode_all(b"".join(packets))
+    assert [m.raw for m in msgs] == packets
+    unknown_total = 0
+    for m, pkt in zip(msgs, packets, strict=True):
+        values, fields, unknown = per_field(pkt)
+        assert isinstance(m, MipData)
+        assert json.dumps(m.values) == json.dumps(values)  # NaN equals NaN here
+        assert [(f.descriptor, f.data) for f in m.fields] == fields
+        assert list(m.unknown) == unknown
+        unknown_total += len(unknown)
+    counts = dec.stream_stats.counts
+    assert counts.get(f"set_0x{dset:02X}") == len(packets)
+    assert counts.get("unknown_field", 0) == unknown_total
+
+
+def test_a_layout_of_the_same_length_is_told_apart() -> None:
+    """Same set and payload length, other descriptors: the header check sends it to its own
+    layout (accel then gyro against gyro then accel)."""
+    a, g = struct.pack(">3f", 1, 2, 3), struct.pack(">3f", 4, 5, 6)
+    first = encode_packet(SET_IMU, [(0x04, a), (0x05, g)])
+    second = encode_packet(SET_IMU, [(0x05, a), (0x04, g)])
+    (m1, m2, m3), _ = decode_all(first + second + first)
+    assert isinstance(m1, MipData) and isinstance(m2, MipData) and isinstance(m3, MipData)
+    assert m1.values == m3.values == {"accel_g": [1.0, 2.0, 3.0], "gyro_rad_s": [4.0, 5.0, 6.0]}
+    assert m2.values == {"gyro_rad_s": [1.0, 2.0, 3.0], "accel_g": [4.0, 5.0, 6.0]}

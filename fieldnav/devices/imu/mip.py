@@ -21,10 +21,11 @@ Sets ``>= 0x80`` decode to :class:`MipData` with named values (see ``FIELD_NAMES
 
 from __future__ import annotations
 
+import operator
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from itertools import accumulate
 from typing import Any
 
 from fieldnav.devices.base import CodecStats
@@ -67,13 +68,24 @@ def command_name(descriptor_set: int, descriptor: int) -> str:
 
 
 def fletcher16(data: bytes) -> bytes:
-    """MIP's Fletcher-16 ``a, b`` over ``data``: a = sum of bytes, b = sum of the running sums.
+    """MIP's Fletcher-16 ``a, b`` over ``data``: a = sum of bytes, b = sum of the running sums
+    (both mod 256), i.e. b = sum of (n - i) * data[i].
 
-    ``accumulate`` and ``sum`` run in C, which is what makes 50k packets/s possible in Python.
+    zlib's Adler-32 started at 0 computes exactly these two sums, mod 65521, in C; over at most
+    22 bytes neither sum reaches 65521 (255 * 22 * 23 / 2 = 64,515), so each 22-byte piece gives
+    its exact sums and the pieces combine as running sums do (b += len * a_before + b_piece).
+    Twice as fast as summing ``itertools.accumulate`` (tested against it on random bytes).
     """
-    sums = list(accumulate(data))
-    a = sums[-1] & 0xFF if sums else 0
-    return bytes((a, sum(sums) & 0xFF))
+    a = b = 0
+    for k in range(0, len(data), _FLETCHER_PIECE):
+        piece = data[k : k + _FLETCHER_PIECE]
+        sums = zlib.adler32(piece, 0)
+        b += len(piece) * a + (sums >> 16)
+        a += sums & 0xFFFF
+    return bytes((a & 0xFF, b & 0xFF))
+
+
+_FLETCHER_PIECE = 22  # the longest piece whose Adler-32 sums cannot wrap (see fletcher16)
 
 
 # -- field table --------------------------------------------------------------------------------
@@ -233,6 +245,8 @@ class MipDecoder:
         self.stream_stats = StreamStats()
         self.stats: CodecStats = self.stream_stats  # the shared Decoder contract's view
         self._buf = bytearray()
+        # data packet layouts seen, by descriptor set and payload length (pkt[2:4])
+        self._layouts: dict[bytes, list[DataLayout]] = {}
 
     def feed(self, data: bytes) -> list[MipMessage]:
         buf = self._buf
@@ -296,6 +310,10 @@ class MipDecoder:
 
     def _packet(self, pkt: bytes) -> MipMessage | None:
         dset = pkt[2]
+        if dset >= 0x80:  # a layout seen before: its header bytes are where they were
+            for layout in self._layouts.get(pkt[2:4], ()):
+                if layout.header_of(pkt) == layout.header:
+                    return layout.decode(pkt, self.stream_stats)
         end = len(pkt) - 2
         fields: list[MipField] = []
         k = 4
@@ -313,24 +331,75 @@ class MipDecoder:
                     return MipReply(dset, f.data[0], f.data[1], tuple(fields[idx:]), pkt)
             stats.count("command")
             return MipCommand(dset, tuple(fields), pkt)
-        stats.count(f"set_0x{dset:02X}")
-        values: dict[str, Any] = {}
+        layout = DataLayout(dset, [(f.descriptor, len(f.data) + 2) for f in fields])
+        kept = self._layouts.setdefault(pkt[2:4], [])
+        if len(kept) < LAYOUTS_KEPT:  # a device streams a few layouts; noise could make many
+            kept.append(layout)
+        return layout.decode(pkt, stats)
+
+
+LAYOUTS_KEPT = 4  # per descriptor set and payload length
+_VEC, _BOOL, _SCALAR = 0, 1, 2
+_CONVERSIONS = {"vec": _VEC, "bool": _BOOL, "int": _SCALAR, "float": _SCALAR}
+
+
+class DataLayout:
+    """How to decode every data packet of one layout (its fields' descriptors and lengths),
+    worked out once from the field table: a device streams the same few layouts all day.
+
+    One struct reads every known field's values from the whole payload (field headers and
+    unknown fields are pad bytes); the header bytes at the fields' offsets tell whether a
+    packet has this layout. The same message as decoding each field on its own (tested).
+    """
+
+    __slots__ = ("body", "header", "header_of", "label", "names", "spans", "unknown")
+
+    def __init__(self, dset: int, layout: list[tuple[int, int]]) -> None:
+        """``layout``: (descriptor, field length incl. its 2 header bytes) per field."""
+        offsets: list[int] = []
+        fmt = ">"
+        names: list[tuple[str, int, int, int]] = []
+        spans: list[tuple[int, int, int]] = []
         unknown: list[int] = []
-        for f in fields:
-            spec = FIELDS.get((dset, f.descriptor)) or FIELDS.get((_SHARED, f.descriptor))
-            if spec is None or spec[0].size != len(f.data):
-                unknown.append(f.descriptor)
-                stats.count("unknown_field")
-                continue
-            vals = spec[0].unpack(f.data)
-            for name, a, b, conv in spec[1]:
-                if conv == "vec":
-                    values[name] = list(vals[a:b])
-                elif conv == "bool":
-                    values[name] = vals[a] != 0
-                else:
-                    values[name] = vals[a]
-        return MipData(dset, values, tuple(fields), tuple(unknown), pkt)
+        k, n_values = 4, 0
+        for desc, flen in layout:
+            offsets += (k, k + 1)
+            spans.append((desc, k + 2, k + flen))
+            spec = FIELDS.get((dset, desc)) or FIELDS.get((_SHARED, desc))
+            if spec is None or spec[0].size != flen - 2:
+                unknown.append(desc)
+                fmt += f"{flen}x"
+            else:
+                fmt += "2x" + spec[0].format.lstrip("<>!=@")
+                names += [(name, n_values + a, n_values + b, _CONVERSIONS[conv])
+                          for name, a, b, conv in spec[1]]
+                n_values += len(spec[0].unpack(bytes(spec[0].size)))
+            k += flen
+        self.header = tuple(x for desc, flen in layout for x in (flen, desc))
+        # the header bytes at the fields' offsets (an empty payload has none)
+        self.header_of: Callable[[bytes], tuple[int, ...]] = (
+            operator.itemgetter(*offsets) if offsets else lambda pkt: ())
+        self.body = struct.Struct(fmt)
+        self.names = tuple(names)
+        self.spans = tuple(spans)
+        self.unknown = tuple(unknown)
+        self.label = f"set_0x{dset:02X}"
+
+    def decode(self, pkt: bytes, stats: StreamStats) -> MipData:
+        stats.count(self.label)
+        for _ in self.unknown:
+            stats.count("unknown_field")
+        vals = self.body.unpack_from(pkt, 4)
+        values: dict[str, Any] = {}
+        for name, a, b, conv in self.names:
+            if conv == _VEC:
+                values[name] = list(vals[a:b])
+            elif conv == _BOOL:
+                values[name] = vals[a] != 0
+            else:
+                values[name] = vals[a]
+        fields = tuple([MipField(desc, pkt[a:b]) for desc, a, b in self.spans])
+        return MipData(pkt[2], values, fields, self.unknown, pkt)
 
 
 # -- encoders -----------------------------------------------------------------------------------
