@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +68,7 @@ class ImuEmulator(SerialEmulator):
         self.enabled = {STREAM_IMU: True, STREAM_GNSS: False, STREAM_FILTER: True}
         self.resumed_at: float | None = None
         self._last_tick: dict[int, int] = {}
-        self._gcd: dict[int, int] = {}
+        self._streams: list[_Stream] | None = None  # what streams, worked out when it changes
         self._packers: dict[tuple[int, tuple[int, ...]], struct.Struct] = {}
 
     # -- commands -------------------------------------------------------------------------------
@@ -109,6 +110,7 @@ class ImuEmulator(SerialEmulator):
                 code = NACK_PARAM
             elif data[0] == 1:
                 self.enabled[data[1]] = bool(data[2])
+                self._streams = None
             elif data[0] == 2:
                 extra = [(0x85, bytes((data[1], int(self.enabled[data[1]]))))]
         elif dset == SET_3DM and desc == 0x30:
@@ -138,36 +140,46 @@ class ImuEmulator(SerialEmulator):
                 return NACK_PARAM, []
             entries.append((desc, dec))
         self.formats[target] = entries
-        self._gcd.pop(target, None)
+        self._streams = None
         return ACK_OK, []
 
     # -- data -----------------------------------------------------------------------------------
     def step(self, t: float, world: WorldSnapshot) -> None:
         if self.idle:
             return
+        streams = self._streams if self._streams is not None else self._schedule()
         sample: ImuSample | None = None
-        out = b""
+        out: list[bytes] = []
+        for st in streams:
+            k1 = round(t * st.base_hz)
+            # after a jump in time (skip_to) carry on from now, do not replay the gap
+            k0 = max(self._last_tick.get(st.dset, k1 - st.per_tick), k1 - st.per_tick)
+            self._last_tick[st.dset] = k1
+            g = st.step
+            for k in range((k0 // g + 1) * g, k1 + 1, g):  # only ticks where a field can be due
+                due = st.every if st.every else tuple(d for d, dec in st.fields if k % dec == 0)
+                if not due:
+                    continue
+                if sample is None:
+                    sample = self.model.sample(world.state, t, self.rng)
+                out.append(self._packet(st.dset, due, sample, k / st.base_hz, t))
+        if out:
+            self.packets += len(out)
+            self.send(b"".join(out))
+
+    def _schedule(self) -> list[_Stream]:
+        """The streaming sets (configured and enabled), in set order, with their tick steps."""
+        self._streams = []
         for dset, stream in STREAM_OF_SET.items():
             fmt = self.formats[dset]
             if not fmt or not self.enabled[stream]:
                 continue
             base = self.base_hz[dset]
-            k1 = round(t * base)
-            per_tick = round(self.tick_s * base)
-            # after a jump in time (skip_to) carry on from now, do not replay the gap
-            k0 = max(self._last_tick.get(dset, k1 - per_tick), k1 - per_tick)
-            self._last_tick[dset] = k1
-            g = self._gcd.get(dset) or math.gcd(*(dec for _, dec in fmt))
-            self._gcd[dset] = g
-            for k in range((k0 // g + 1) * g, k1 + 1, g):  # only ticks where a field can be due
-                due = [d for d, dec in fmt if k % dec == 0]
-                if not due:
-                    continue
-                if sample is None:
-                    sample = self.model.sample(world.state, t, self.rng)
-                out += self._packet(dset, due, sample, k / base, t)
-                self.packets += 1
-        self.send(out)
+            decimations = {dec for _, dec in fmt}
+            self._streams.append(_Stream(
+                dset, base, round(self.tick_s * base), math.gcd(*decimations), tuple(fmt),
+                tuple(d for d, _ in fmt) if len(decimations) == 1 else ()))
+        return self._streams
 
     def _packer(self, dset: int, due: tuple[int, ...]) -> struct.Struct:
         """One struct for the whole payload, field headers included (built once per layout)."""
@@ -182,10 +194,10 @@ class ImuEmulator(SerialEmulator):
             self._packers[key] = st
         return st
 
-    def _packet(self, dset: int, due: list[int], s: ImuSample, tk: float, t: float) -> bytes:
+    def _packet(self, dset: int, key: tuple[int, ...], s: ImuSample, tk: float,
+                t: float) -> bytes:
         """Same bytes as ``mip.encode_packet`` with the fields' structs, built in one pack."""
         valid = self.resumed_at is not None and t - self.resumed_at >= self.filter_valid_after_s
-        key = tuple(due)
         st = self._packer(dset, key)
         args: list[float | int] = []
         for desc in key:
@@ -217,6 +229,20 @@ class ImuEmulator(SerialEmulator):
                 args += (2 if valid else 1, 1, 0)
         body = bytes((0x75, 0x65, dset, st.size)) + st.pack(*args)
         return body + fletcher16(body)
+
+
+@dataclass(frozen=True, slots=True)
+class _Stream:
+    """One streaming descriptor set: fields are due at base ticks that are multiples of their
+    decimation, so only multiples of ``step`` (their gcd) need a look; ``every``: all fields,
+    when they share one decimation (as the driver configures them)."""
+
+    dset: int
+    base_hz: int
+    per_tick: int  # base ticks per physics tick
+    step: int
+    fields: tuple[tuple[int, int], ...]  # (descriptor, decimation)
+    every: tuple[int, ...]
 
 
 def heading_of(yaw_rad: float, heading_offset_deg: float) -> float:
