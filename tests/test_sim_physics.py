@@ -359,3 +359,49 @@ def test_aldrich_crevasse_cells_cost_more_to_enter_than_to_leave(aldrich: World)
         assert enter > 1.3 * leave, r
         flat_ = cost(navigate(m, aldrich, (4.7, 0.0), (9.4, 0.0)))
         assert leave > 1.5 * flat_  # still rough: the climb out of the hole
+
+
+# -- the step kernel against its Python source ----------------------------------------------------
+
+@settings(max_examples=150, deadline=None)
+@given(st.floats(0.0, 2 * math.pi), st.floats(0.0005, 0.03), st.floats(-math.pi, math.pi),
+       st.floats(-25.0, 25.0), st.floats(-25.0, 25.0), st.floats(-25.0, 25.0),
+       st.floats(-25.0, 25.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
+       st.sampled_from([0.005, 0.01, 0.02]))
+def test_the_step_kernel_equals_its_python_source(
+        around: float, gap: float, yaw: float, wl0: float, wr0: float, cmd_l: float,
+        cmd_r: float, n0: float, n1: float, dt: float) -> None:
+    """numba's compilation of ``_step_py`` gives CPython's floats bit for bit (min/max,
+    the trigonometry, the slide and stall branches): poses next to a trunk, any wheel speeds.
+    (Against the pure-Python step it replaced: 45,000 contact-heavy steps identical, by hand.)"""
+    from fieldnav.sim.physics import _step, _step_py
+
+    w = flat(obstacles={"trees": [{"x": 0.0, "y": 0.0, "radius": 0.4}]},
+             regions=[{"type": "polygon", "surface": "mud",
+                       "points": [[0, -5], [5, -5], [5, 5], [0, 5]]}])
+    m = JackalModel()
+    d = 0.4 + 0.3 + gap  # the trunk, the bumper, then the gap to close
+    s = m.initial_state(w, d * math.sin(around), d * math.cos(around), yaw)
+    args = (*m._kernel_arrays(w), s.x, s.y, s.yaw, 0.3, wl0, wr0, s.pitch, s.roll, cmd_l, cmd_r,
+            dt, n0, n1)
+    assert _step(*args) == _step_py(*args)
+
+
+def test_the_kernel_step_slides_and_stalls_as_the_model_says() -> None:
+    """Both contact branches reached by the kernel, with the same results as its source."""
+    from fieldnav.sim.physics import _step, _step_py
+
+    w = flat(obstacles={"trees": [{"x": 0.0, "y": 1.0, "radius": 0.4}]})
+    m = JackalModel()
+    seen = set()
+    d = 0.4 + 0.3 + 0.002  # 2 mm from touching; a step at 0.5 m/s is 5 mm
+    for off in (0.0, 50.0):  # degrees off the contact normal: head-on stalls, 50 slides
+        a = math.radians(off)
+        s = m.initial_state(w, -d * math.sin(a), 1.0 - d * math.cos(a), 0.0)
+        args = (*m._kernel_arrays(w), s.x, s.y, s.yaw, 0.5, 5.0, 5.0, s.pitch, s.roll, 5.0,
+                5.0, 0.01, 0.0, 0.0)
+        out = _step(*args)
+        assert out == _step_py(*args)
+        stalled, blocked = out[13], out[14]
+        seen.add("stall" if stalled else "slide" if blocked > 0.0 else "free")
+    assert seen == {"stall", "slide"}

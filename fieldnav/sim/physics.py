@@ -13,6 +13,7 @@ scrub.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -152,33 +153,186 @@ def _contact_normal_py(
 _contact_normal = numba.njit(cache=True)(_contact_normal_py)
 
 
+# the kernel's parameters, by index in its float64 array (JackalModel._kernel_arrays)
+(_R, _VMAX, _AMAX, _TRACK, _RADIUS, _HL, _HW, _IDLE, _VREF, _SLOPE, _MINF, _ACC, _TOUT, _TIN,
+ _DIVE, _PLOUGH, _PLOUGH_RAD, _ROUGH, _STALL, _STALL_MAX, _FRICTION, _X0, _Y0, _RES) = range(24)
+
+
+def _slide_py(
+    height: Any, clearance: Any, surface: Any, tx: Any, ty: Any, tr: Any, prm: Any,
+    x0_: float, y0_: float, x: float, y: float, yaw: float, clear_here: float,
+) -> tuple[bool, float, float, float, float, float, float, int, float]:
+    """The pose a disc bumper slides to when the move from (x0_, y0_) to (x, y) would hit an
+    obstacle.
+
+    The part of the move along the contact normal is blocked; the tangential part remains,
+    less Coulomb friction (the friction impulse is at most `contact_friction` times the
+    normal one, so a push near head-on stalls). Returns (slid, x, y, blocked fraction of the
+    push, then the probe of the slid pose); not slid (a stall) when the contact is impassable
+    ground, nothing is left, or the slid pose is itself not clear.
+    """
+    nx, ny = _contact_normal(clearance, prm[_X0], prm[_Y0], prm[_RES], tx, ty, tr, x0_, y0_)
+    dx, dy = x - x0_, y - y0_
+    dn = dx * nx + dy * ny
+    if not dn < 0.0:  # no normal, or the move is not into it: another obstacle
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0
+    ux, uy = dx - dn * nx, dy - dn * ny
+    # CPython's hypot, through object mode (on slide steps only): numba's (the C library's)
+    # differs from it in the last bit now and then, and the simulator's bytes would change
+    with numba.objmode(tang="float64", push="float64"):
+        tang, push = math.hypot(ux, uy), math.hypot(dx, dy)
+    keep = 1.0 - prm[_FRICTION] * -dn / tang if tang > 0.0 else 0.0
+    if keep <= 1e-6:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0
+    sx, sy = x0_ + keep * ux, y0_ + keep * uy
+    z, pitch, roll, sidx, clear = _probe(height, clearance, surface, prm[_X0], prm[_Y0],
+                                         prm[_RES], tx, ty, tr, sx, sy, yaw, prm[_HL],
+                                         prm[_HW])
+    if clear < prm[_RADIUS] and clear < clear_here - 1e-9:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0  # the slid pose is not clear either
+    blocked = 1.0 - keep * tang / push
+    return True, sx, sy, blocked, z, pitch, roll, sidx, clear
+
+
+_slide = numba.njit(cache=True)(_slide_py)
+
+
+def _step_py(
+    height: Any, clearance: Any, surface: Any, surfaces: Any, tx: Any, ty: Any, tr: Any,
+    prm: Any, x0_: float, y0_: float, yaw0: float, v0: float, wl0: float, wr0: float,
+    pitch0: float, roll0: float, cmd_l: float, cmd_r: float, dt: float, n0: float, n1: float,
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float,
+           float, bool, float, float, float]:
+    """One step of JackalModel.step (see there) on the previous pose and wheel speeds;
+    ``surfaces`` rows: speed factor, current, current noise per surface index; ``n0, n1``:
+    the two standard normal draws of the current noise. Returns the new state's fields in
+    JackalState's order, then the two currents."""
+    r = prm[_R]
+    wmax = prm[_VMAX] / r
+    dw = prm[_AMAX] / r * dt
+    cl = min(max(cmd_l, -wmax), wmax)
+    cr = min(max(cmd_r, -wmax), wmax)
+    wl = wl0 + min(max(cl - wl0, -dw), dw)
+    wr = wr0 + min(max(cr - wr0, -dw), dw)
+
+    x0, y0, res, hl, hw = prm[_X0], prm[_Y0], prm[_RES], prm[_HL], prm[_HW]
+    _z, _p, _r, sidx, clear_here = _probe(height, clearance, surface, x0, y0, res, tx, ty, tr,
+                                          x0_, y0_, yaw0, hl, hw)
+    factor = surfaces[0, sidx]
+    v_wheel = 0.5 * r * (wl + wr)
+    omega = r * (wl - wr) / prm[_TRACK]  # compass sense: left faster turns clockwise
+    v = factor * v_wheel
+    om = factor * omega
+    yaw = yaw0 + om * dt
+    mid = yaw0 + 0.5 * om * dt
+    x = x0_ + v * dt * math.sin(mid)
+    y = y0_ + v * dt * math.cos(mid)
+    yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+
+    z, pitch, roll, sidx, clear = _probe(height, clearance, surface, x0, y0, res, tx, ty, tr,
+                                         x, y, yaw, hl, hw)
+    stalled = False
+    blocked = 0.0
+    if clear < prm[_RADIUS] and clear < clear_here - 1e-9:
+        # The disc would touch a tree or impassable ground: it slides along the contact
+        # if it can (the wheels keep turning and slip, like on slow ground)...
+        slid, sx, sy, sb, sz, sp, sr, ss, sc = _slide(height, clearance, surface, tx, ty, tr,
+                                                      prm, x0_, y0_, x, y, yaw, clear_here)
+        if slid:
+            x, y, blocked = sx, sy, sb
+            z, pitch, roll, sidx, clear = sz, sp, sr, ss, sc
+            v = ((x - x0_) * math.sin(mid) + (y - y0_) * math.cos(mid)) / dt
+        else:
+            # ...else translation stops, the wheels are held (only the in-place
+            # rotation part turns them), the motors push.
+            stalled = True
+            blocked = 1.0
+            x, y, v = x0_, y0_, 0.0
+            z, pitch, roll, sidx, clear = _probe(height, clearance, surface, x0, y0, res,
+                                                 tx, ty, tr, x, y, yaw, hl, hw)
+            spin = 0.5 * (wl - wr)
+            wl, wr = spin, -spin
+
+    # measured (not commanded) wheel motion drives the current model
+    ul, ur = wl * r, wr * r
+    al = (wl - wl0) * r / dt
+    ar = (wr - wr0) * r / dt
+    pitch_rate = (pitch - pitch0) / dt
+    roll_rate = (roll - roll0) / dt
+    base = surfaces[1, sidx]
+    noise = surfaces[2, sidx]
+    sign = 1.0 if v_wheel >= 0 else -1.0
+    grade = math.tan(pitch) * sign
+    nose_down = -pitch * sign
+    diving = nose_down > 0.0  # levelling out at the top of a climb is benign
+    climb = prm[_SLOPE] * grade  # negative downhill, but braking is never free...
+    jolt = ((prm[_DIVE] * max(0.0, -pitch_rate * sign) if diving else 0.0)
+            + prm[_PLOUGH] * max(0.0, nose_down - prm[_PLOUGH_RAD])
+            + prm[_ROUGH] * (abs(pitch_rate) + abs(roll_rate)))  # ...nor is a rut
+    turning = abs(om) if not stalled else abs(omega)
+    outer_is_left = omega > 0
+    i_left = _side_current(prm, base, ul, al, cl, outer_is_left, climb, jolt, turning, blocked)
+    i_right = _side_current(prm, base, ur, ar, cr, not outer_is_left, climb, jolt, turning,
+                            blocked)
+    return (x, y, yaw, v, om if not stalled else factor * omega, wl, wr, z, pitch, roll,
+            pitch_rate, roll_rate, (v - v0) / dt, stalled, blocked,
+            abs(i_left + noise * n0), abs(i_right + noise * n1))
+
+
+def _side_current_py(prm: Any, base: float, u: float, a: float, cmd: float, outer: bool,
+                     climb: float, jolt: float, turning: float, blocked: float) -> float:
+    """One side's motor current before noise (A)."""
+    moving = min(1.0, abs(u) / 0.05)
+    roll_i = base * (0.8 + 0.2 * abs(u) / prm[_VREF]) * moving
+    i_s = max(roll_i + moving * climb, prm[_MINF] * roll_i) + moving * jolt
+    i_s += prm[_ACC] * min(abs(a), prm[_AMAX])  # a collision is not a spike
+    i_s += (prm[_TOUT] if outer else prm[_TIN]) * turning
+    if blocked > 0.0:  # the motors push against the blocked part of the motion
+        i_s += blocked * min(prm[_STALL] * abs(cmd * prm[_R]), prm[_STALL_MAX])
+    i_s += prm[_IDLE]
+    return float(i_s)
+
+
+_side_current = numba.njit(cache=True)(_side_current_py)
+_step: Callable[..., tuple[Any, ...]] = numba.njit(cache=True)(_step_py)
+
+
 class JackalModel:
     """Steps a JackalState; holds only parameters (the state is passed in and returned)."""
 
     def __init__(self, params: JackalParams | None = None) -> None:
         self.params = params or JackalParams()
-        self._trees: dict[int, tuple[np.ndarray[Any, Any], ...]] = {}
-        self._last: tuple[World, tuple[float, float, float],
-                          tuple[float, float, float, int, float]] | None = None
+        self._arrays: dict[int, tuple[World, tuple[Any, ...]]] = {}
 
-    def _tree_arrays(self, world: World) -> tuple[np.ndarray[Any, Any], ...]:
-        key = id(world)
-        arr = self._trees.get(key)
-        if arr is None:
-            arr = (np.array([t.x for t in world.trees], dtype=float),
-                   np.array([t.y for t in world.trees], dtype=float),
-                   np.array([t.radius for t in world.trees], dtype=float))
-            self._trees = {key: arr}
-        return arr
+    def _kernel_arrays(self, world: World) -> tuple[Any, ...]:
+        """The world's raster and trees and the parameters as the kernels take them (kept
+        for the last world: one per simulation)."""
+        kept = self._arrays.get(id(world))
+        if kept is not None and kept[0] is world:
+            return kept[1]
+        r = world.raster
+        p = self.params
+        prm = np.array([p.wheel_radius_m, p.max_speed_mps, p.max_accel_mps2, p.track_m,
+                        p.robot_radius_m, p.half_wheelbase_m, p.half_track_m, p.idle_a,
+                        p.speed_ref_mps, p.slope_a, p.min_fraction, p.accel_a, p.turn_outer_a,
+                        p.turn_inner_a, p.dive_a, p.plough_a, p.plough_rad, p.rough_a,
+                        p.stall_a_per_mps, p.stall_max_a, p.contact_friction, r.x0, r.y0,
+                        r.res], dtype=np.float64)
+        surfaces = np.ascontiguousarray(np.stack(
+            (r.speed_factor, r.current_a, r.current_noise_a)).astype(np.float64))
+        arrays = (r.height, r.clearance, r.surface, surfaces,
+                  np.array([t.x for t in world.trees], dtype=float),
+                  np.array([t.y for t in world.trees], dtype=float),
+                  np.array([t.radius for t in world.trees], dtype=float), prm)
+        self._arrays = {id(world): (world, arrays)}
+        return arrays
 
     def probe(self, world: World, x: float, y: float, yaw: float) -> tuple[
             float, float, float, int, float]:
         """(z, pitch, roll, surface index, clearance) of the robot at a pose."""
-        r = world.raster
-        tx, ty, tr = self._tree_arrays(world)
-        out = _probe(r.height, r.clearance, r.surface, r.x0, r.y0, r.res, tx, ty, tr,
-                     float(x), float(y), float(yaw), self.params.half_wheelbase_m,
-                     self.params.half_track_m)
+        height, clearance, surface, _s, tx, ty, tr, prm = self._kernel_arrays(world)
+        out = _probe(height, clearance, surface, prm[_X0], prm[_Y0], prm[_RES], tx, ty, tr,
+                     float(x), float(y), float(yaw), prm[_HL], prm[_HW])
         return float(out[0]), float(out[1]), float(out[2]), int(out[3]), float(out[4])
 
     def initial_state(self, world: World, x: float, y: float, yaw: float) -> JackalState:
@@ -194,133 +348,22 @@ class JackalModel:
         world: World,
         rng: np.random.Generator,
     ) -> tuple[JackalState, MotorCurrents]:
-        """Advance by `dt` seconds under wheel-speed commands; return the state and currents."""
+        """Advance by `dt` seconds under wheel-speed commands; return the state and currents.
+
+        The arithmetic is one numba kernel (`_step_py` is its source); the current noise is two
+        standard normal draws from ``rng`` per step."""
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
-        p = self.params
-        r = p.wheel_radius_m
-        wmax = p.max_speed_mps / r
-        dw = p.max_accel_mps2 / r * dt
-        cl = min(max(cmd_left_wheel_rad_s, -wmax), wmax)
-        cr = min(max(cmd_right_wheel_rad_s, -wmax), wmax)
-        wl = state.wheel_left + min(max(cl - state.wheel_left, -dw), dw)
-        wr = state.wheel_right + min(max(cr - state.wheel_right, -dw), dw)
-
-        ras = world.raster
-        last = self._last
-        if last is not None and last[0] is world and last[1] == (state.x, state.y, state.yaw):
-            surf_here = last[2]  # the pose this model produced on the previous step
-        else:
-            surf_here = self.probe(world, state.x, state.y, state.yaw)
-        sidx = surf_here[3]
-        factor = float(ras.speed_factor[sidx])
-        v_wheel = 0.5 * r * (wl + wr)
-        omega = r * (wl - wr) / p.track_m  # compass sense: left faster turns clockwise
-        v = factor * v_wheel
-        om = factor * omega
-        yaw = state.yaw + om * dt
-        mid = state.yaw + 0.5 * om * dt
-        x = state.x + v * dt * math.sin(mid)
-        y = state.y + v * dt * math.cos(mid)
-        yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-
-        z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
-        stalled = False
-        blocked = 0.0
-        if clear < p.robot_radius_m and clear < surf_here[4] - 1e-9:
-            # The disc would touch a tree or impassable ground: it slides along the contact
-            # if it can (the wheels keep turning and slip, like on slow ground)...
-            slid = self._slide(world, state, x, y, yaw, surf_here[4])
-            if slid is not None:
-                x, y, blocked, (z, pitch, roll, sidx_new, clear) = slid
-                v = ((x - state.x) * math.sin(mid) + (y - state.y) * math.cos(mid)) / dt
-            else:
-                # ...else translation stops, the wheels are held (only the in-place
-                # rotation part turns them), the motors push.
-                stalled = True
-                blocked = 1.0
-                x, y, v = state.x, state.y, 0.0
-                z, pitch, roll, sidx_new, clear = self.probe(world, x, y, yaw)
-                spin = 0.5 * (wl - wr)
-                wl, wr = spin, -spin
-        sidx = sidx_new
-
-        # measured (not commanded) wheel motion drives the current model
-        ul, ur = wl * r, wr * r
-        al = (wl - state.wheel_left) * r / dt
-        ar = (wr - state.wheel_right) * r / dt
-        pitch_rate = (pitch - state.pitch) / dt
-        roll_rate = (roll - state.roll) / dt
-        base = float(ras.current_a[sidx])
-        noise = float(ras.current_noise_a[sidx])
-        grade = math.tan(pitch) * (1.0 if v_wheel >= 0 else -1.0)
-        nose_down = -pitch * _sign(v_wheel)
-        diving = nose_down > 0.0  # levelling out at the top of a climb is benign
-        climb = p.slope_a * grade  # negative downhill, but braking is never free...
-        jolt = ((p.dive_a * max(0.0, -pitch_rate * _sign(v_wheel)) if diving else 0.0)
-                + p.plough_a * max(0.0, nose_down - p.plough_rad)
-                + p.rough_a * (abs(pitch_rate) + abs(roll_rate)))  # ...nor is a rut
-        turning = abs(om) if not stalled else abs(omega)
-        outer_is_left = omega > 0
-        currents = []
-        for u, a, cmd, outer in ((ul, al, cl, outer_is_left), (ur, ar, cr, not outer_is_left)):
-            moving = min(1.0, abs(u) / 0.05)
-            roll_i = base * (0.8 + 0.2 * abs(u) / p.speed_ref_mps) * moving
-            i_s = max(roll_i + moving * climb, p.min_fraction * roll_i) + moving * jolt
-            i_s += p.accel_a * min(abs(a), p.max_accel_mps2)  # a collision is not a spike
-            i_s += (p.turn_outer_a if outer else p.turn_inner_a) * turning
-            if blocked > 0.0:  # the motors push against the blocked part of the motion
-                i_s += blocked * min(p.stall_a_per_mps * abs(cmd * r), p.stall_max_a)
-            i_s += p.idle_a
-            currents.append(i_s)
         n = rng.standard_normal(2)
-        left = abs(currents[0] + noise * float(n[0]))
-        right = abs(currents[1] + noise * float(n[1]))
-
-        self._last = (world, (x, y, yaw), (z, pitch, roll, sidx, clear))
-        new = JackalState(
-            x=x, y=y, yaw=yaw, v=v, omega=om if not stalled else factor * omega,
-            wheel_left=wl, wheel_right=wr, z=z, pitch=pitch, roll=roll,
-            pitch_rate=pitch_rate, roll_rate=roll_rate, accel=(v - state.v) / dt,
-            stalled=stalled, blocked=blocked,
-        )
+        (x, y, yaw, v, omega, wl, wr, z, pitch, roll, pitch_rate, roll_rate, accel, stalled,
+         blocked, left, right) = _step(
+            *self._kernel_arrays(world), float(state.x), float(state.y), float(state.yaw),
+            float(state.v), float(state.wheel_left), float(state.wheel_right),
+            float(state.pitch), float(state.roll), float(cmd_left_wheel_rad_s),
+            float(cmd_right_wheel_rad_s), float(dt), float(n[0]), float(n[1]))
+        new = JackalState(x, y, yaw, v, omega, wl, wr, z, pitch, roll, pitch_rate, roll_rate,
+                          accel, stalled, blocked)
         return new, MotorCurrents(left, right)
-
-    def _slide(self, world: World, state: JackalState, x: float, y: float, yaw: float,
-               clear_here: float) -> tuple[float, float, float, tuple[
-                   float, float, float, int, float]] | None:
-        """The pose a disc bumper slides to when the move to (x, y) would hit an obstacle.
-
-        The part of the move along the contact normal is blocked; the tangential part remains,
-        less Coulomb friction (the friction impulse is at most `contact_friction` times the
-        normal one, so a push near head-on stalls). Returns (x, y, blocked fraction of the
-        push, probe of the slid pose), or None (a stall) when the contact is impassable
-        ground, nothing is left, or the slid pose is itself not clear.
-        """
-        p = self.params
-        ras = world.raster
-        tx, ty, tr = self._tree_arrays(world)
-        nx, ny = _contact_normal(ras.clearance, ras.x0, ras.y0, ras.res, tx, ty, tr,
-                                 float(state.x), float(state.y))
-        dx, dy = x - state.x, y - state.y
-        dn = dx * nx + dy * ny
-        if not dn < 0.0:  # no normal, or the move is not into it: another obstacle
-            return None
-        ux, uy = dx - dn * nx, dy - dn * ny
-        tang = math.hypot(ux, uy)
-        keep = 1.0 - p.contact_friction * -dn / tang if tang > 0.0 else 0.0
-        if keep <= 1e-6:
-            return None
-        sx, sy = state.x + keep * ux, state.y + keep * uy
-        probe = self.probe(world, sx, sy, yaw)
-        if probe[4] < p.robot_radius_m and probe[4] < clear_here - 1e-9:
-            return None  # the slid pose is not clear either (a second trunk, a bank)
-        blocked = 1.0 - keep * tang / math.hypot(dx, dy)
-        return sx, sy, blocked, probe
-
-
-def _sign(v: float) -> float:
-    return 1.0 if v >= 0 else -1.0
 
 
 def teleport(state: JackalState, model: JackalModel, world: World, x: float, y: float,
