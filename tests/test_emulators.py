@@ -245,8 +245,8 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
         em: ImuEmulator = rt.emulator("imu")
         em.resumed_at = 0.0
         sample = ImuModel().sample(rt.state, 1.0, np.random.default_rng(0))
-        for dset, due in ((SET_IMU, [0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6]),
-                          (SET_FILTER, [0x03, 0x05, 0x10, 0x11, 0xD5])):
+        for dset, due in ((SET_IMU, (0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6)),
+                          (SET_FILTER, (0x03, 0x05, 0x10, 0x11, 0xD5))):
             fast = em._packet(dset, due, sample, 1.0, 1.0)
             fields = []
             offs = 6
