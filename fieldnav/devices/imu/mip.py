@@ -74,7 +74,7 @@ def fletcher16(data: bytes) -> bytes:
     zlib's Adler-32 started at 0 computes exactly these two sums, mod 65521, in C; over at most
     22 bytes neither sum reaches 65521 (255 * 22 * 23 / 2 = 64,515), so each 22-byte piece gives
     its exact sums and the pieces combine as running sums do (b += len * a_before + b_piece).
-    Twice as fast as summing ``itertools.accumulate`` (tested against it on random bytes).
+    Faster than summing ``itertools.accumulate`` (tested against the byte loop, largest sums too).
     """
     a = b = 0
     for k in range(0, len(data), _FLETCHER_PIECE):
