@@ -298,18 +298,18 @@ _step: Callable[..., tuple[Any, ...]] = numba.njit(cache=True)(_step_py)
 
 
 class JackalModel:
-    """Steps a JackalState; holds only parameters (the state is passed in and returned)."""
+    """Steps a JackalState; holds parameters, and the kernels' arrays of the last world (the
+    state is passed in and returned)."""
 
     def __init__(self, params: JackalParams | None = None) -> None:
         self.params = params or JackalParams()
-        self._arrays: dict[int, tuple[World, tuple[Any, ...]]] = {}
+        self._kept: tuple[World, tuple[Any, ...]] | None = None
 
     def _kernel_arrays(self, world: World) -> tuple[Any, ...]:
         """The world's raster and trees and the parameters as the kernels take them (kept
         for the last world: one per simulation)."""
-        kept = self._arrays.get(id(world))
-        if kept is not None and kept[0] is world:
-            return kept[1]
+        if self._kept is not None and self._kept[0] is world:
+            return self._kept[1]
         r = world.raster
         p = self.params
         prm = np.array([p.wheel_radius_m, p.max_speed_mps, p.max_accel_mps2, p.track_m,
@@ -324,7 +324,7 @@ class JackalModel:
                   np.array([t.x for t in world.trees], dtype=float),
                   np.array([t.y for t in world.trees], dtype=float),
                   np.array([t.radius for t in world.trees], dtype=float), prm)
-        self._arrays = {id(world): (world, arrays)}
+        self._kept = (world, arrays)
         return arrays
 
     def probe(self, world: World, x: float, y: float, yaw: float) -> tuple[
