@@ -373,7 +373,7 @@ def test_the_step_kernel_equals_its_python_source(
         cmd_r: float, n0: float, n1: float, dt: float) -> None:
     """numba's compilation of ``_step_py`` gives CPython's floats bit for bit (min/max,
     the trigonometry, the slide and stall branches): poses next to a trunk, any wheel speeds.
-    (Against the pure-Python step it replaced: 45,000 contact-heavy steps identical, by hand.)"""
+    (Against the pure-Python step it replaced: ``benchmarks/physics_ab.py d9767e4``.)"""
     from fieldnav.sim.physics import _step, _step_py
 
     w = flat(obstacles={"trees": [{"x": 0.0, "y": 0.0, "radius": 0.4}]},
