@@ -105,8 +105,8 @@ def robot_seconds(session: Path) -> float:
     total = 0
     for log in sorted(session.glob("trial-*.mcap")):
         with log.open("rb") as f:
-            summary = make_reader(f).get_summary()
-        stats = summary.statistics if summary is not None else None
+            info = make_reader(f).get_summary()
+        stats = info.statistics if info is not None else None
         if stats is not None:
             total += stats.message_end_time - stats.message_start_time
     return round(total / 1e9, 1)
