@@ -8,8 +8,12 @@ standard library), `orjson_only` (with the writer's own encoder, orjson), `mcap_
 bare mcap writer with the standard library's JSON, no compression, no flush/fsync) and
 `library_mcap_writer` (the same trial-log writer with the mcap library's own `Writer` in place
 of `fieldnav.log.mcap_chunks`: the two files must be byte for byte the same, and are checked);
-per message and for one LaserScan. `add_message_us` times the MCAP message path alone, both
-writers on the same messages. The writers run `--repeats` times in turns (least CPU kept: this
+per message and for one LaserScan (the library's Writer compresses at the trial log's zstd level
+here, `fieldnav.log.mcap_chunks.ZSTD_LEVEL`, so that the files can be compared). `add_message_us`
+times the MCAP message path alone, both writers on the same messages. `zstd_levels`: the
+uncompressed chunks of a real simulated trial's log (`fieldnav explore --sim`, one trial)
+compressed at zstd levels 1 and 3, least CPU of five, in ms per simulated second of the trial,
+and the bytes each gives. The writers run `--repeats` times in turns (least CPU kept: this
 host's speed drifts). Prints JSON.
 
     python benchmarks/log_writer.py [--seconds 30] [--repeats 3]
@@ -21,6 +25,8 @@ import argparse
 import base64
 import io
 import json
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -29,10 +35,13 @@ from typing import Any
 from unittest import mock
 
 import numpy as np
+import zstandard
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from fieldnav.log import Topic, TrialLogWriter, quaternion_from_yaw, read_trial_log
-from fieldnav.log.mcap_chunks import ChunkedMcapWriter
+from fieldnav.log.mcap_chunks import ZSTD_LEVEL, ChunkedMcapWriter
 from fieldnav.log.writer import encode_json
 
 RATES_HZ = {"lidar": 50, "imu": 100, "gnss": 10, "motors": 50, "drive": 10}
@@ -262,10 +271,44 @@ def library_writer(stream: Any, chunk_size: int) -> Writer:
     return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
 
 
+_zstd_compress = zstandard.compress
+
+
 def run_fieldnav_library(events: list[tuple[int, str, Any]], out: Path) -> dict[str, Any]:
-    """The trial-log writer as before issue 17's third round: mcap's Writer underneath."""
-    with mock.patch("fieldnav.log.writer.ChunkedMcapWriter", library_writer):
+    """The trial-log writer as before issue 17's third round: mcap's Writer underneath (at the
+    trial log's zstd level: the library's own default is 3)."""
+    with mock.patch("fieldnav.log.writer.ChunkedMcapWriter", library_writer), \
+            mock.patch("mcap.writer.zstandard.compress",
+                       lambda data: _zstd_compress(data, ZSTD_LEVEL)):
         return run_fieldnav(events, out)
+
+
+def zstd_levels(repeats: int = 5) -> dict[str, Any]:
+    """Chunk compression at levels 1 and 3 on the chunks of a real simulated trial's log."""
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as d:
+        subprocess.run([sys.executable, "-m", "fieldnav", "explore",
+                        str(root / "sites" / "aldrich-park.yaml"), "--sim", "--trials", "1",
+                        "--seed", "1", "--runs", d], check=True, capture_output=True)
+        log = next(Path(d).rglob("trial-0001.mcap"))
+        with log.open("rb") as f:
+            chunks = [zstandard.decompress(r.data, max_output_size=r.uncompressed_size)
+                      for r in StreamReader(f, emit_chunks=True).records
+                      if isinstance(r, Chunk)]
+        times = [m.log_time_ns for m in read_trial_log(log)]
+        trial_s = (max(times) - min(times)) / NS
+    out: dict[str, Any] = {"trial_s": round(trial_s, 1), "chunks": len(chunks),
+                           "uncompressed_bytes": sum(map(len, chunks))}
+    for level in (1, 3):
+        best = float("inf")
+        for _ in range(repeats):
+            c0 = time.process_time()
+            packed = [_zstd_compress(c, level) for c in chunks]
+            best = min(best, time.process_time() - c0)
+        out[f"level_{level}"] = {"cpu_ms_per_sim_s": round(1e3 * best / trial_s, 3),
+                                 "bytes": sum(map(len, packed))}
+    out["trial_log_level"] = ZSTD_LEVEL
+    return out
 
 
 def add_message_us(n: int = 20000, repeats: int = 5) -> dict[str, float]:
@@ -344,6 +387,7 @@ def main() -> None:
                 "laser_scan_encode_us": {"json": laser_scan_us(events, stdlib_json),
                                          "orjson": laser_scan_us(events, encode_json)},
                 "reader": reading,
+                "zstd_levels": zstd_levels(),
                 "target_core_fraction": TARGET_CORE_FRACTION,
                 "meets_target": ours["core_fraction"] < TARGET_CORE_FRACTION,
             },

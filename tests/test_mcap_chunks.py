@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import io
 from typing import Any
+from unittest import mock
 
+import zstandard
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from fieldnav.log.mcap_chunks import ChunkedMcapWriter
+from fieldnav.log.mcap_chunks import ZSTD_LEVEL, ChunkedMcapWriter
 
 _u64 = st.integers(0, 2**64 - 1)
 _small_time = st.integers(0, 10**6)
@@ -58,9 +62,35 @@ def test_same_bytes_as_the_mcap_library_writer(calls: list[tuple[Any, ...]], chu
     flushes that end chunks early, metadata, chunk sizes from tiny to large: the same file."""
     ours, theirs = io.BytesIO(), io.BytesIO()
     _run(ChunkedMcapWriter(ours, chunk_size=chunk_size), calls, profile, library)
-    _run(Writer(theirs, chunk_size=chunk_size, compression=CompressionType.ZSTD), calls,
-         profile, library)
+    with mock.patch("mcap.writer.zstandard.compress", _library_at_our_level):
+        _run(Writer(theirs, chunk_size=chunk_size, compression=CompressionType.ZSTD), calls,
+             profile, library)
     assert ours.getvalue() == theirs.getvalue()
+
+
+_zstd_compress = zstandard.compress
+
+
+def _library_at_our_level(data: bytes) -> bytes:
+    """The library compresses at zstd's default level; ours is ZSTD_LEVEL."""
+    return _zstd_compress(data, ZSTD_LEVEL)
+
+
+def test_chunks_are_compressed_at_our_level() -> None:
+    """The level is a choice (speed against size), so it is checked, not assumed: the chunk's
+    bytes are zstd at ZSTD_LEVEL, and differ from the default level's on compressible data."""
+    buf = io.BytesIO()
+    w = ChunkedMcapWriter(buf, chunk_size=1 << 20)
+    w.start()
+    ch = w.register_channel("/a", "json", w.register_schema("s", "jsonschema", b"{}"))
+    for i in range(2000):
+        w.add_message(ch, i, b'{"ranges": [%d.25, %d.5, 3.125]}' % (i % 7, i % 11), i)
+    w.finish()
+    chunk = next(r for r in StreamReader(io.BytesIO(buf.getvalue()), emit_chunks=True).records
+                 if isinstance(r, Chunk))
+    raw = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    assert chunk.data == zstandard.compress(raw, ZSTD_LEVEL)
+    assert chunk.data != zstandard.compress(raw)
 
 
 def test_the_library_reads_it_back_with_its_summary() -> None:

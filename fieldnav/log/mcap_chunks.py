@@ -13,9 +13,14 @@ tens of thousands of records a trial): every other record (header, schemas, chan
 metadata, chunks, chunk indexes, statistics, data end, summary offsets, footer) is built by its
 record classes, in the order and with the options of ``Writer(stream, chunk_size,
 compression=CompressionType.ZSTD)`` with its defaults (all indexes, repeated schemas and
-channels, statistics, summary offsets, summary CRC). For the same calls the file is byte for
-byte the one that ``Writer`` writes (tested with random call sequences), and the library's
-reader reads it.
+channels, statistics, summary offsets, summary CRC). For the same calls and the same zstd level
+the file is byte for byte the one that ``Writer`` writes (tested with random call sequences),
+and the library's reader reads it.
+
+Chunks are compressed at zstd level 1 (:data:`ZSTD_LEVEL`), not the library's 3: on a simulated
+trial's real records that takes about 30 % less time for 1.5 % more bytes
+(``benchmarks/log_writer.py``, ``zstd_levels``), and the chunk compression is most of what a
+trial log's flush costs, once per second.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ _MESSAGE_FIXED = _MESSAGE.size - 9  # the record's length without its data
 _FOOTER_HEAD = struct.Struct("<BQQQ")  # what the summary CRC covers of the footer
 # a MessageIndex record: opcode, length, channel id, byte length of its (time, offset) pairs
 _INDEX_HEAD = struct.Struct("<BQHI")
+ZSTD_LEVEL = 1  # see the module docstring
 
 
 def _end(builder: RecordBuilder) -> bytes:
@@ -186,7 +192,7 @@ class ChunkedMcapWriter:
         times = [t for records in self._chunk_index.values() for t, _ in records]
         first, last = min(times), max(times)
         raw = bytes(self._chunk)
-        packed = zstandard.compress(raw)
+        packed = zstandard.compress(raw, ZSTD_LEVEL)
         chunk = Chunk(compression="zstd", data=packed, message_start_time=first,
                       message_end_time=last, uncompressed_crc=zlib.crc32(raw),
                       uncompressed_size=len(raw))
