@@ -394,6 +394,22 @@ def test_round_trip_of_every_schema_validated_and_read_by_both_readers(tmp_path:
         assert [(m.name, m.metadata) for m in meta] == [("fieldnav", {"session": "s1"})]
 
 
+def test_a_scan_of_an_array_is_the_scan_of_its_list(tmp_path: Path) -> None:
+    """Ranges given as a float64 array (as the LiDAR's samples hold them) go to the encoder as
+    they are: the message's bytes are those of the same ranges as a list, NaN and infinities
+    (null) and no-echo zeros included."""
+    ranges = np.round(np.random.default_rng(3).uniform(0.0, 20.0, 541), 3)
+    ranges[[4, 9, 200]] = (np.nan, np.inf, 0.0)
+    for name, values in (("array", ranges), ("list", ranges.tolist())):
+        with TrialLogWriter(tmp_path / f"{name}.mcap", FakeClock(1.0)) as w:
+            w.laser_scan(values, -0.5, 0.5, log_time_ns=7)
+    reader = make_reader((tmp_path / "array.mcap").open("rb"))
+    (_, _, from_array), = reader.iter_messages()
+    (_, _, from_list), = make_reader((tmp_path / "list.mcap").open("rb")).iter_messages()
+    assert from_array.data == from_list.data
+    assert json.loads(from_array.data)["ranges"][4:10] == [None, *ranges[5:9].tolist(), None]
+
+
 def test_typed_helpers_build_exact_foxglove_messages(tmp_path: Path) -> None:
     with TrialLogWriter(tmp_path / "t.mcap", FakeClock(12.5)) as w:
         g = w.grid([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], cell_size=(10.0, 5.0), name="obstacle")

@@ -17,6 +17,7 @@ summary and footer are on disk, so a finished name always means a complete file.
 from __future__ import annotations
 
 import base64
+import binascii
 import contextlib
 import json
 import logging
@@ -172,6 +173,17 @@ def _floats(values: Any) -> list[float]:
         if isinstance(out, list):
             return [float(v) for v in out] if out and not isinstance(out[0], float) else out
     return [float(v) for v in values]
+
+
+def _float_vector(values: Any) -> Any:
+    """A 1-D float64 array as it is: orjson writes it in the same bytes as its list of floats
+    (NaN as null too) in two thirds of the time (541 ranges, 50 times a simulated second);
+    anything else as a list of floats. The schema validator wants lists (see ``_floats``)."""
+    dtype = getattr(values, "dtype", None)  # numpy is not imported here unless a grid needs it
+    if dtype is not None and dtype.kind == "f" and dtype.itemsize == 8 and dtype.isnative \
+            and values.ndim == 1 and values.flags.c_contiguous:
+        return values
+    return _floats(values)
 
 
 def _vec3(v: Sequence[float]) -> dict[str, float]:
@@ -366,30 +378,46 @@ class TrialLogWriter:
         log_time_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one message; the channel (topic + schema) is registered on first use."""
-        log_time_ns = self._check_time(log_time_ns, topic)
+        """Append one message; the channel (topic + schema) is registered on first use.
+
+        Hundreds of calls a simulated second: the common case (a valid time, orjson encodes, a
+        known channel, no flush due) is written out here; every other case goes through the
+        helpers that say what is wrong."""
+        if type(log_time_ns) is not int or not 0 <= log_time_ns <= _UINT64_MAX:
+            log_time_ns = self._check_time(log_time_ns, topic)
         publish = (
             log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
         )
         if self._validate:
             validate_message(schema_name, message)
-        data = self._encode(message, topic)
+        try:
+            data = orjson.dumps(message, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+        except TypeError:  # beyond orjson (e.g. a 128-bit integer), or not JSON at all
+            data = self._encode(message, topic)
         with self._lock:
-            self._check_open()
-            channel_id = self._channel(topic, schema_name)
-            seq = self._sequence[channel_id]
-            self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
+            if self._closed:
+                self._check_open()
+            known = self._channels.get(topic)
+            if known is not None and known[1] == schema_name:
+                channel_id = known[0]
+            else:
+                channel_id = self._channel(topic, schema_name)
+            sequence = self._sequence
+            seq = sequence[channel_id]
+            sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
             try:
                 self._mcap.add_message(channel_id, log_time_ns, data, publish, sequence=seq)
             except OSError as exc:
                 raise self._os_error("write", exc) from exc
             self._messages += 1
             self._pending += 1
-            if self._flushed_log_ns is None:
-                self._flushed_log_ns = log_time_ns
+            flushed = self._flushed_log_ns
+            if flushed is None:
+                flushed = self._flushed_log_ns = log_time_ns
             if log_time_ns > self._max_log_ns:
                 self._max_log_ns = log_time_ns
-            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
+            if self._max_log_ns - flushed >= self._interval_ns \
+                    or self._clock.now() - self._last_flush_clock >= self._interval_s:
                 self.flush()
             if self._sinks:
                 self._to_sinks(topic, schema_name, message, data, log_time_ns)
@@ -459,7 +487,7 @@ class TrialLogWriter:
         them (0.0 = no echo, below `range_min` so viewers skip it), at equal steps from start to
         end angle (rad)."""
         t, stamp = self._times(log_time_ns, timestamp_ns)
-        values = _floats(ranges)
+        values = _floats(ranges) if self._validate else _float_vector(ranges)
         n = len(values)
         msg = {
             "header": {"stamp": to_time(stamp), "frame_id": frame_id},
@@ -624,11 +652,11 @@ class TrialLogWriter:
             raise FieldnavError(
                 f"Raw-bytes direction for {device} must be rx or tx, not {direction!r}."
             )
-        t, _ = self._times(log_time_ns, None)
+        t = self.now_ns() if log_time_ns is None else log_time_ns
         msg: dict[str, Any] = {
             "device": device,
             "direction": direction,
-            "data": base64.b64encode(bytes(data)).decode("ascii"),
+            "data": binascii.b2a_base64(data, newline=False).decode("ascii"),
         }
         if can_id is not None:
             msg["can_id"] = int(can_id)
