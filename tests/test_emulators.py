@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import socket
+import struct
 from functools import cache
 from typing import Any
 
@@ -240,14 +241,16 @@ def test_lidar_answers_the_queries_of_the_real_capture() -> None:
 
 
 def test_imu_fast_packets_equal_the_codec_encoder() -> None:
-    """The emulator's one-pack packets are byte for byte what mip.encode_packet makes."""
+    """The emulator kernel's packets are byte for byte what mip.encode_packet makes of their
+    fields, and decode with every field known; the values are the sample's (singles)."""
     with sim() as rt:
         em: ImuEmulator = rt.emulator("imu")
         em.resumed_at = 0.0
-        sample = ImuModel().sample(rt.state, 1.0, np.random.default_rng(0))
+        s = ImuModel().sample(rt.state, 1.0, np.random.default_rng(0))
+        sample = (*s.accel_mps2, *s.gyro_radps, *s.mag_gauss, s.roll, s.pitch, s.yaw)
         for dset, due in ((SET_IMU, (0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6)),
                           (SET_FILTER, (0x03, 0x05, 0x10, 0x11, 0xD5))):
-            fast = em._packet(dset, due, sample, 1.0, 1.0)
+            fast = em._packet(dset, due, sample, 1.0, True)
             fields = []
             offs = 6
             for desc in due:
@@ -257,6 +260,15 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
             assert fast == encode_packet(dset, fields)
             (msg,) = MipDecoder().feed(fast)
             assert isinstance(msg, MipData) and not msg.unknown
+            if dset == SET_IMU:
+                accel = struct.unpack(">3f", fields[0][1])
+                assert accel == pytest.approx([a / 9.80665 for a in s.accel_mps2], rel=1e-6)
+                assert struct.unpack(">3f", fields[4][1]) == pytest.approx(
+                    (s.roll, s.pitch, s.yaw), rel=1e-6)
+                assert struct.unpack(">Q", fields[6][1]) == (1_000_000_000,)
+            else:
+                assert struct.unpack(">3fH", fields[1][1])[3] == 1  # valid
+                assert struct.unpack(">HHH", fields[2][1]) == (2, 1, 0)
 
 
 def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:

@@ -481,11 +481,17 @@ class ImuSample:
 
     def quaternion(self) -> tuple[float, float, float, float]:
         """(w, x, y, z) of the NED-from-body rotation (ZYX Euler)."""
-        cr, sr = math.cos(self.roll / 2), math.sin(self.roll / 2)
-        cp, sp = math.cos(self.pitch / 2), math.sin(self.pitch / 2)
-        cy, sy = math.cos(self.yaw / 2), math.sin(self.yaw / 2)
-        return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+        return quaternion_of(self.roll, self.pitch, self.yaw)
+
+
+def quaternion_of(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the NED-from-body rotation of ZYX Euler angles (also a numba kernel's
+    source: the IMU emulator's)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 def wrap_pi(a: float) -> float:
@@ -494,57 +500,94 @@ def wrap_pi(a: float) -> float:
     return math.pi if w == -math.pi else w
 
 
+# the model's constants for the kernel, in this order (ImuModel.constants)
+_ACC_NOISE, _GYRO_NOISE, _ATT_NOISE, _HEAD_NOISE, _HEAD_OFFSET, _MAG_N, _MAG_D = range(7)
+
+
+_wrap_pi = numba.njit(cache=True)(wrap_pi)
+
+
+def _imu_sample_py(
+    z: float, pitch: float, roll: float, accel: float, v: float, omega: float, roll_rate: float,
+    pitch_rate: float, yaw: float, t: float, prev: Any, bias: Any, c: Any, n: Any, at: int,
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float]:
+    """One IMU sample from the robot's state and nine standard normals ``n[at:at + 9]``.
+
+    ``prev`` is the model's memory of the last sample, updated here: [has one, t, z, vz];
+    ``bias``: [heading bias rad, gyro bias x, y, z]; ``c``: the constants (ImuModel.constants).
+    The source of the numba kernel ``imu_sample`` (ImuModel.sample, the IMU emulator)."""
+    # vertical acceleration from the ground height history (bumps of the relief)
+    az = 0.0
+    if prev[0] != 0.0 and t > prev[1]:
+        dtp = t - prev[1]
+        vz = (z - prev[2]) / dtp
+        az = max(-4 * G, min(4 * G, (vz - prev[3]) / dtp))
+        prev[3] = vz
+    else:
+        prev[3] = 0.0
+    prev[0], prev[1], prev[2] = 1.0, t, z
+    th, ph = pitch, roll
+    a_fwd = max(-4 * G, min(4 * G, accel))  # a bump into a trunk: clipped
+    a_lat = v * omega  # to the right when turning clockwise
+    an, gn = c[_ACC_NOISE], c[_GYRO_NOISE]
+    fx = a_fwd + G * math.sin(th) + an * n[at]
+    fy = a_lat - G * math.cos(th) * math.sin(ph) + an * n[at + 1]
+    fz = -(G + az) * math.cos(th) * math.cos(ph) + an * n[at + 2]
+    gx = roll_rate + bias[1] + gn * n[at + 3]
+    gy = pitch_rate + bias[2] + gn * n[at + 4]
+    gz = omega + bias[3] + gn * n[at + 5]
+    att = c[_ATT_NOISE]
+    s_roll = ph + att * n[at + 6]
+    s_pitch = th + att * n[at + 7]
+    s_yaw = _wrap_pi(yaw - c[_HEAD_OFFSET] + bias[0] + c[_HEAD_NOISE] * n[at + 8])
+    # magnetometer: the field in the IMU's yaw frame, rotated into the body
+    mx_n, mz_n = c[_MAG_N], c[_MAG_D]
+    cyy, syy = math.cos(s_yaw), math.sin(s_yaw)
+    # level body frame: north component rotated by -yaw
+    bx, by, bz = mx_n * cyy, -mx_n * syy, mz_n
+    ct, st, cp_, sp_ = math.cos(s_pitch), math.sin(s_pitch), math.cos(s_roll), math.sin(s_roll)
+    mx = ct * bx - st * bz
+    my = sp_ * st * bx + cp_ * by + sp_ * ct * bz
+    mz = cp_ * st * bx - sp_ * by + cp_ * ct * bz
+    return fx, fy, fz, gx, gy, gz, mx, my, mz, s_roll, s_pitch, s_yaw
+
+
+imu_sample = numba.njit(cache=True)(_imu_sample_py)
+
+
 class ImuModel:
     """Heading with a bias and noise; accel and gyro consistent with the motion and the relief.
 
     The yaw is reported in the IMU's own frame, `heading_offset_deg` behind the true compass
     heading, so that the navigator's `yaw + heading_offset_deg` is the true heading (SPEC 8).
+    The arithmetic is the numba kernel ``imu_sample``; the noise is nine standard normals from
+    ``rng`` per sample, after the unit's biases (three and one normals, drawn once).
     """
 
     def __init__(self, params: ImuParams | None = None, heading_offset_deg: float = 0.0) -> None:
         self.params = params or ImuParams()
         self.heading_offset = math.radians(heading_offset_deg)
-        self._bias: tuple[float, list[float]] | None = None
-        self._prev: tuple[float, float, float] | None = None  # t, z, vz
+        p = self.params
+        self.constants = np.array([
+            p.accel_noise_mps2, p.gyro_noise_radps, math.radians(p.attitude_noise_deg),
+            math.radians(p.heading_noise_deg), self.heading_offset, p.mag_north_gauss,
+            p.mag_down_gauss])
+        self.bias: NDArray[np.float64] | None = None  # heading, gyro x, y, z: see draw_bias
+        self.prev = np.zeros(4)  # the last sample: has one, t, z, vertical speed
+
+    def draw_bias(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The unit's heading and gyro biases, drawn from ``rng`` the first time."""
+        if self.bias is None:
+            p = self.params
+            hb = math.radians(p.heading_bias_deg + p.heading_bias_sigma_deg * rng.normal())
+            self.bias = np.array([hb, *rng.normal(0.0, p.gyro_bias_sigma_radps, 3).tolist()])
+        return self.bias
 
     def sample(self, state: JackalState, t: float, rng: np.random.Generator) -> ImuSample:
-        p = self.params
-        if self._bias is None:
-            hb = math.radians(p.heading_bias_deg + p.heading_bias_sigma_deg * rng.normal())
-            self._bias = (hb, rng.normal(0.0, p.gyro_bias_sigma_radps, 3).tolist())
-        hbias, gbias = self._bias
-        # vertical acceleration from the ground height history (bumps of the relief)
-        az = 0.0
-        if self._prev is not None and t > self._prev[0]:
-            dtp = t - self._prev[0]
-            vz = (state.z - self._prev[1]) / dtp
-            az = max(-4 * G, min(4 * G, (vz - self._prev[2]) / dtp))
-            self._prev = (t, state.z, vz)
-        else:
-            self._prev = (t, state.z, 0.0)
-        th, ph = state.pitch, state.roll
-        a_fwd = max(-4 * G, min(4 * G, state.accel))  # a bump into a trunk: clipped
-        a_lat = state.v * state.omega  # to the right when turning clockwise
-        n = rng.normal(0.0, 1.0, 9).tolist()  # Python floats: numpy scalars are slow to add
-        fx = a_fwd + G * math.sin(th) + p.accel_noise_mps2 * n[0]
-        fy = a_lat - G * math.cos(th) * math.sin(ph) + p.accel_noise_mps2 * n[1]
-        fz = -(G + az) * math.cos(th) * math.cos(ph) + p.accel_noise_mps2 * n[2]
-        gx = state.roll_rate + gbias[0] + p.gyro_noise_radps * n[3]
-        gy = state.pitch_rate + gbias[1] + p.gyro_noise_radps * n[4]
-        gz = state.omega + gbias[2] + p.gyro_noise_radps * n[5]
-        att = math.radians(p.attitude_noise_deg)
-        roll = ph + att * n[6]
-        pitch = th + att * n[7]
-        yaw = wrap_pi(state.yaw - self.heading_offset + hbias
-                      + math.radians(p.heading_noise_deg) * n[8])
-        # magnetometer: the field in the IMU's yaw frame, rotated into the body
-        mx_n, mz_n = p.mag_north_gauss, p.mag_down_gauss
-        cyy, syy = math.cos(yaw), math.sin(yaw)
-        # level body frame: north component rotated by -yaw
-        bx, by, bz = mx_n * cyy, -mx_n * syy, mz_n
-        ct, st, cp_, sp_ = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
-        mx = ct * bx - st * bz
-        my = sp_ * st * bx + cp_ * by + sp_ * ct * bz
-        mz = cp_ * st * bx - sp_ * by + cp_ * ct * bz
-        return ImuSample(t=t, accel_mps2=(fx, fy, fz), gyro_radps=(gx, gy, gz),
-                         mag_gauss=(mx, my, mz), roll=roll, pitch=pitch, yaw=yaw)
+        bias = self.draw_bias(rng)
+        n = rng.normal(0.0, 1.0, 9)
+        v = imu_sample(state.z, state.pitch, state.roll, state.accel, state.v, state.omega,
+                        state.roll_rate, state.pitch_rate, state.yaw, t, self.prev, bias,
+                        self.constants, n, 0)
+        return ImuSample(t=t, accel_mps2=(v[0], v[1], v[2]), gyro_radps=(v[3], v[4], v[5]),
+                         mag_gauss=(v[6], v[7], v[8]), roll=v[9], pitch=v[10], yaw=v[11])
