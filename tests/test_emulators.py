@@ -293,3 +293,20 @@ def test_gnss_emulator_honours_the_set_up_lines_and_later_changes() -> None:
     kinds = [f.sentences for _, f in both]
     assert kinds.count(("GGA", "RMC")) == 4 and kinds.count(("RMC",)) == 4
     assert silent == []
+
+
+def test_imu_refuses_a_format_whose_packet_cannot_say_its_length() -> None:
+    """A MIP packet's payload length is one byte: a format of more than 255 bytes of fields is
+    refused (invalid parameter) and the format stays as it was; one that fits is taken."""
+    with sim() as rt:
+        em: ImuEmulator = rt.emulator("imu")
+        before = list(em.formats[SET_IMU])
+
+        def fmt(n: int, desc: int = 0x0A) -> bytes:
+            return bytes((1, n)) + b"".join(struct.pack(">BH", desc, 10) for _ in range(n))
+
+        assert em._format(SET_IMU, fmt(15)) == (3, [])  # 15 x 18 = 270 bytes
+        assert em.formats[SET_IMU] == before
+        taken = fmt(14)  # 14 x 18 = 252 bytes
+        assert em._format(SET_IMU, taken) == (0, [])
+        assert len(em.formats[SET_IMU]) == 14
