@@ -7,6 +7,7 @@ import dataclasses
 import itertools
 import struct
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ from fieldnav.devices.lidar.cola import (
     ScanTime,
     encode,
     encode_payload,
+    encode_scan_b,
     frame,
     parse_payload,
     telegram,
@@ -618,3 +620,26 @@ def test_fixed_width_hex_fast_path_is_exact_or_declines(toks: list[str], width: 
         assert not plain  # it only declines what the careful parser must look at
     else:
         assert plain and got.tolist() == [int(t, 16) for t in toks]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.floats(-5.0, 80.0, allow_nan=False),
+                          st.sampled_from([0.0, 0.0005, 0.0015, 65.535, 65.5355, 70.0])),
+                min_size=1, max_size=600),
+       st.integers(0, 2**20), st.integers(0, 2**20), st.integers(0, 2**40),
+       st.sampled_from(["sSN", "sRA"]), st.sampled_from([(-45.0, 0.5), (-45.0, 0.25), (0.0, 1.0)]),
+       st.sampled_from([25.0, 50.0]))
+def test_encode_scan_b_is_encode_of_from_ranges(
+        ranges: list[float], scans: int, telegrams: int, time_us: int, method: str,
+        geometry: tuple[float, float], hz: float) -> None:
+    """The emulator's direct scan telegram is the codec's, byte for byte: millimetres rounded
+    half to even and clipped at 0 and 65535, counters and clocks wrapped, any method and
+    geometry; and it decodes to the same scan."""
+    arr = np.array(ranges)
+    kw: dict[str, Any] = dict(start_angle_deg=geometry[0], step_deg=geometry[1],
+                              frequency_hz=hz, scan_counter=scans, telegram_counter=telegrams,
+                              time_us=time_us, serial_number=11310001, method=method)
+    fast = encode_scan_b(arr, **kw)
+    assert fast == encode(Scan.from_ranges(arr, **kw), "b")
+    (scan,) = ColaDecoder("b").feed(fast)
+    assert isinstance(scan, Scan) and scan.count == len(ranges)

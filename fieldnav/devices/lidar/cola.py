@@ -856,6 +856,38 @@ def _write_scan_bin(s: Scan) -> bytes | None:
     return b"".join(parts)
 
 
+def encode_scan_b(
+    ranges_m: npt.NDArray[np.floating[Any]],
+    *,
+    start_angle_deg: float,
+    step_deg: float,
+    frequency_hz: float,
+    scan_counter: int,
+    telegram_counter: int,
+    time_us: int,
+    serial_number: int,
+    method: str = "sSN",
+) -> bytes:
+    """``encode(Scan.from_ranges(ranges_m, ...), "b")``, byte for byte (tested), without the
+    Scan: the emulator streams 50 of these a simulated second, and building the Scan and
+    writing it back out took two thirds of their cost."""
+    mm = np.clip(np.rint(np.asarray(ranges_m, dtype=np.float64) * 1000.0), 0, 65535)
+    head = _SCAN_HEAD.pack(
+        1, 1, serial_number, 0, 0, telegram_counter & 0xFFFF, scan_counter & 0xFFFF,
+        time_us & 0xFFFFFFFF, (time_us + 100) & 0xFFFFFFFF, 0, 0, 0, 0, 0,
+        round(frequency_hz * 100), 360, 0)
+    dist = _CHAN_HEAD.pack(b"DIST1", 1.0, 0.0, round(start_angle_deg * 10000),
+                           round(step_deg * 10000), len(mm))
+    payload = b"".join((method.encode("ascii"), b" ", SCAN_NAME.encode("ascii"), b" ", head,
+                        _ONE_CHANNEL, dist, mm.astype(">u2").tobytes(), _NO_CHANNELS,
+                        _NO_BLOCKS))
+    return MAGIC + len(payload).to_bytes(4, "big") + payload + bytes((xor_checksum(payload),))
+
+
+_ONE_CHANNEL = _U16.pack(1)
+_NO_CHANNELS = _U16.pack(0)
+
+
 def _write_channels(w: Writer, chans: tuple[Channel, ...], code: str) -> None:
     w.fields("H", (len(chans),))
     for ch in chans:

@@ -32,6 +32,7 @@ from fieldnav.devices.lidar.cola import (
     Reply,
     Scan,
     encode,
+    encode_scan_b,
 )
 from fieldnav.devices.lidar.driver import LidarConfig
 from fieldnav.sim.clock import SimClock
@@ -42,6 +43,7 @@ from fieldnav.sim.sensors import LidarModel, LidarParams
 from fieldnav.sim.world import World
 
 STLMS_BUSY = 5  # "in preparation"
+SERIAL_NUMBER = 11310001
 MAINTENANCE_HASH = 0xB21ACE26  # the documented hash of "main" (user level 2)
 PASSWORDS = {3: LOGIN_PASSWORD_AUTHORIZED_CLIENT, 2: MAINTENANCE_HASH}
 _ANSWER = {"sMN": "sAN", "sRN": "sRA", "sEN": "sEA", "sWN": "sWA"}
@@ -291,7 +293,7 @@ class LidarEmulator:
         return Scan.from_ranges(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
                                 frequency_hz=self.rate_hz, scan_counter=self.scans,
                                 telegram_counter=self.telegrams,
-                                time_us=round(t * 1e6), serial_number=11310001,
+                                time_us=round(t * 1e6), serial_number=SERIAL_NUMBER,
                                 method=method)
 
     # -- streaming ------------------------------------------------------------------------------
@@ -302,7 +304,16 @@ class LidarEmulator:
         ranges = self.model.scan(world.state, t, self.rng)
         self.last_ranges = ranges
         self.scans += 1
-        self._outgoing = (conn, encode(self._scan(ranges, t), self.framing))
+        if self.framing == "b":  # the scan's bytes straight from the ranges (cola.encode_scan_b)
+            self.telegrams += 1
+            lp = self.model.params
+            data = encode_scan_b(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
+                                 frequency_hz=self.rate_hz, scan_counter=self.scans,
+                                 telegram_counter=self.telegrams, time_us=round(t * 1e6),
+                                 serial_number=SERIAL_NUMBER)
+        else:
+            data = encode(self._scan(ranges, t), self.framing)
+        self._outgoing = (conn, data)
 
     def flush(self) -> None:
         """Send the scan of this tick (computed in ``step``, sent with the other devices')."""
