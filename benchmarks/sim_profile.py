@@ -41,7 +41,6 @@ import numpy as np
 from sim import ROOT, control  # benchmarks/sim.py beside this file: its scripted drive
 
 from fieldnav.core.site import Site, load_site
-from fieldnav.devices.lidar.cola import encode
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.runtime import SimRuntime, world_of
@@ -234,10 +233,9 @@ def pieces(site: Site, world: World) -> dict[str, float]:
         state = snap.state
         put("lidar ray-cast", lambda: lidar.model.scan(state, 1.0, rng), 50.0)
         ranges = lidar.model.scan(state, 1.0, rng)
-        put("lidar scan telegram (from_ranges)", lambda: lidar._scan(ranges, 1.0), 50.0)
-        telegram = lidar._scan(ranges, 1.0)
-        put("lidar CoLa encode", lambda: encode(telegram, lidar.framing), 50.0)
-        data = encode(telegram, lidar.framing)
+        put("lidar scan telegram (cola.encode_scan_b)",
+            lambda: lidar._scan_telegram(ranges, 1.0), 50.0)
+        data = lidar._scan_telegram(ranges, 1.0)
         put("lidar decode + deliver", lambda: drivers["lidar"].receive(data), 50.0)
         prng, s0 = np.random.default_rng(1), snap.state
         put("physics step", lambda: rt.physics.step(s0, 5.0, 5.2, 0.01, world, prng), 100.0)

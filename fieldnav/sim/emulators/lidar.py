@@ -304,16 +304,19 @@ class LidarEmulator:
         ranges = self.model.scan(world.state, t, self.rng)
         self.last_ranges = ranges
         self.scans += 1
-        if self.framing == "b":  # the scan's bytes straight from the ranges (cola.encode_scan_b)
-            self.telegrams += 1
-            lp = self.model.params
-            data = encode_scan_b(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
-                                 frequency_hz=self.rate_hz, scan_counter=self.scans,
-                                 telegram_counter=self.telegrams, time_us=round(t * 1e6),
-                                 serial_number=SERIAL_NUMBER)
-        else:
-            data = encode(self._scan(ranges, t), self.framing)
-        self._outgoing = (conn, data)
+        self._outgoing = (conn, self._scan_telegram(ranges, t))
+
+    def _scan_telegram(self, ranges: np.ndarray[Any, Any], t: float) -> bytes:
+        """The streamed scan's bytes; in CoLa B straight from the ranges (cola.encode_scan_b:
+        the bytes of encode(self._scan(...)) without the Scan)."""
+        if self.framing != "b":
+            return encode(self._scan(ranges, t), self.framing)
+        self.telegrams += 1
+        lp = self.model.params
+        return encode_scan_b(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
+                             frequency_hz=self.rate_hz, scan_counter=self.scans,
+                             telegram_counter=self.telegrams, time_us=round(t * 1e6),
+                             serial_number=SERIAL_NUMBER)
 
     def flush(self) -> None:
         """Send the scan of this tick (computed in ``step``, sent with the other devices')."""
