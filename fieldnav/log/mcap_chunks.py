@@ -18,7 +18,7 @@ the file is byte for byte the one that ``Writer`` writes (tested with random cal
 and the library's reader reads it.
 
 Chunks are compressed at zstd level 1 (:data:`ZSTD_LEVEL`), not the library's 3: on a simulated
-trial's real records that takes about 30 % less time for 1.5 % more bytes
+trial's real records that takes about a third less time for 1.6 % more bytes
 (``benchmarks/log_writer.py``, ``zstd_levels``), and the chunk compression is most of what a
 trial log's flush costs, once per second.
 """
