@@ -1,11 +1,14 @@
 """Run a simulation's threads on one CPU (Linux; elsewhere nothing happens).
 
-A lockstep simulated second is about 400 hand-offs between threads (the runtime wakes a driver's
-reader, the reader wakes the runtime, ...), and under the GIL only one of them runs at a time
-anyway. Across cores every hand-off is a cross-CPU wake-up onto cold caches; on one core it is a
-plain context switch. Measured with ``benchmarks/sim.py`` on the 2-core development machine: about
-40 ms of CPU per simulated second on one core against about 60 ms spread over two, so the same
-drive runs about 1.4x faster pinned (the benchmark reports both).
+A lockstep simulated second is hundreds of hand-offs between threads (over the OS transports
+about 400: the runtime wakes a driver's reader, the reader wakes the runtime, ...; over the
+in-process lines about 60 wake-ups, the motor poll's and the control loop's, which with the GIL
+passed back and forth come to about 340 context switches, counted in ``/proc``),
+and under the GIL only one of them runs at a time anyway. Across cores every hand-off is a
+cross-CPU wake-up onto cold caches; on one core it is a plain context switch. Measured with
+``benchmarks/sim.py`` on the 2-core development machine (``comparison_all_cpus``): about 40 ms of
+CPU per simulated second on one core against about 60 ms spread over two, 1.4x, before issue 17's
+fifth round; 31.5 against 35.1 ms after it, with fewer hand-offs left.
 
 Pinning is reference-counted and undone when the last simulation closes: every thread of the
 process gets its own affinity back, and threads started meanwhile get the process's former one.

@@ -561,7 +561,8 @@ class ImuModel:
     The yaw is reported in the IMU's own frame, `heading_offset_deg` behind the true compass
     heading, so that the navigator's `yaw + heading_offset_deg` is the true heading (SPEC 8).
     The arithmetic is the numba kernel ``imu_sample``; the noise is nine standard normals from
-    ``rng`` per sample, after the unit's biases (three and one normals, drawn once).
+    ``rng`` per sample, after the unit's biases (drawn once: one normal for the heading, then
+    three for the gyro).
     """
 
     def __init__(self, params: ImuParams | None = None, heading_offset_deg: float = 0.0) -> None:
