@@ -378,46 +378,30 @@ class TrialLogWriter:
         log_time_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one message; the channel (topic + schema) is registered on first use.
-
-        Hundreds of calls a simulated second: the common case (a valid time, orjson encodes, a
-        known channel, no flush due) is written out here; every other case goes through the
-        helpers that say what is wrong."""
-        if type(log_time_ns) is not int or not 0 <= log_time_ns <= _UINT64_MAX:
-            log_time_ns = self._check_time(log_time_ns, topic)
+        """Append one message; the channel (topic + schema) is registered on first use."""
+        log_time_ns = self._check_time(log_time_ns, topic)
         publish = (
             log_time_ns if publish_time_ns is None else self._check_time(publish_time_ns, topic)
         )
         if self._validate:
             validate_message(schema_name, message)
-        try:
-            data = orjson.dumps(message, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY)
-        except TypeError:  # beyond orjson (e.g. a 128-bit integer), or not JSON at all
-            data = self._encode(message, topic)
+        data = self._encode(message, topic)
         with self._lock:
-            if self._closed:
-                self._check_open()
-            known = self._channels.get(topic)
-            if known is not None and known[1] == schema_name:
-                channel_id = known[0]
-            else:
-                channel_id = self._channel(topic, schema_name)
-            sequence = self._sequence
-            seq = sequence[channel_id]
-            sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
+            self._check_open()
+            channel_id = self._channel(topic, schema_name)
+            seq = self._sequence[channel_id]
+            self._sequence[channel_id] = (seq + 1) & 0xFFFFFFFF
             try:
                 self._mcap.add_message(channel_id, log_time_ns, data, publish, sequence=seq)
             except OSError as exc:
                 raise self._os_error("write", exc) from exc
             self._messages += 1
             self._pending += 1
-            flushed = self._flushed_log_ns
-            if flushed is None:
-                flushed = self._flushed_log_ns = log_time_ns
+            if self._flushed_log_ns is None:
+                self._flushed_log_ns = log_time_ns
             if log_time_ns > self._max_log_ns:
                 self._max_log_ns = log_time_ns
-            if self._max_log_ns - flushed >= self._interval_ns \
-                    or self._clock.now() - self._last_flush_clock >= self._interval_s:
+            if self._max_log_ns - self._flushed_log_ns >= self._interval_ns or self._clock_due():
                 self.flush()
             if self._sinks:
                 self._to_sinks(topic, schema_name, message, data, log_time_ns)
@@ -652,7 +636,7 @@ class TrialLogWriter:
             raise FieldnavError(
                 f"Raw-bytes direction for {device} must be rx or tx, not {direction!r}."
             )
-        t = self.now_ns() if log_time_ns is None else log_time_ns
+        t, _ = self._times(log_time_ns, None)
         msg: dict[str, Any] = {
             "device": device,
             "direction": direction,
