@@ -8,8 +8,10 @@ standard library), `orjson_only` (with the writer's own encoder, orjson), `mcap_
 bare mcap writer with the standard library's JSON, no compression, no flush/fsync) and
 `library_mcap_writer` (the same trial-log writer with the mcap library's own `Writer` in place
 of `fieldnav.log.mcap_chunks`: the two files must be byte for byte the same, and are checked);
-per message and for one LaserScan (the library's Writer compresses at the trial log's zstd level
-here, `fieldnav.log.mcap_chunks.ZSTD_LEVEL`, so that the files can be compared). `add_message_us`
+per message and for one LaserScan (`laser_scan_encode_us`; `orjson_array`: its ranges as the
+float64 array the writer hands orjson, checked to give the same bytes). The library's Writer
+compresses at the trial log's zstd level here (`fieldnav.log.mcap_chunks.ZSTD_LEVEL`), so that
+the files can be compared. `add_message_us`
 times the MCAP message path alone, both writers on the same messages. `zstd_levels`: the
 uncompressed chunks of a real simulated trial's log (`fieldnav explore --sim`, one trial)
 compressed at zstd levels 1 and 3, least CPU of five, in ms per simulated second of the trial,
@@ -229,10 +231,14 @@ def run_json_only(events: list[tuple[int, str, Any]],
 
 
 def laser_scan_us(events: list[tuple[int, str, Any]],
-                  encode: Callable[[dict[str, Any]], bytes]) -> float:
-    """Least CPU microseconds to encode one LaserScan (541 ranges) of the schedule."""
+                  encode: Callable[[dict[str, Any]], bytes], array: bool = False) -> float:
+    """Least CPU microseconds to encode one LaserScan (541 ranges) of the schedule; with
+    ``array``, its ranges as the float64 array the trial log's writer hands to orjson."""
     t, _, p = next(e for e in events if e[1] == "lidar")
     scan = messages_for(t, "lidar", p)[0][2]
+    if array:
+        scan = {**scan, "ranges": np.asarray(scan["ranges"], dtype=np.float64)}
+        assert encode(scan) == encode({**scan, "ranges": scan["ranges"].tolist()})
     best = float("inf")
     for _ in range(5):
         c0 = time.process_time()
@@ -384,8 +390,10 @@ def main() -> None:
                 "add_message_us": add_message_us(),
                 "bytes_per_sim_s": round(ours["bytes"] / args.seconds),
                 "compression_vs_plain": round(results["mcap_plain"]["bytes"] / ours["bytes"], 2),
-                "laser_scan_encode_us": {"json": laser_scan_us(events, stdlib_json),
-                                         "orjson": laser_scan_us(events, encode_json)},
+                "laser_scan_encode_us": {
+                    "json": laser_scan_us(events, stdlib_json),
+                    "orjson": laser_scan_us(events, encode_json),
+                    "orjson_array": laser_scan_us(events, encode_json, array=True)},
                 "reader": reading,
                 "zstd_levels": zstd_levels(),
                 "target_core_fraction": TARGET_CORE_FRACTION,
