@@ -20,17 +20,18 @@ from fieldnav.devices.gnss.driver import GnssConfig, GnssDriver
 from fieldnav.devices.gnss.nmea import Fix
 from fieldnav.devices.imu.driver import ImuConfig, ImuDriver
 from fieldnav.devices.imu.mip import (
-    FIELDS,
     SET_FILTER,
     SET_IMU,
     MipData,
     MipDecoder,
     encode_packet,
+    field_spec,
 )
 from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, telegram
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver, MotorStatus
-from fieldnav.sim.emulators.imu import ImuEmulator
+from fieldnav.sim.emulators.imu import MAX_PACKET, ImuEmulator
+from fieldnav.sim.emulators.imu import _packet as imu_packet
 from fieldnav.sim.runtime import SimRuntime, world_of
 from fieldnav.sim.sensors import ImuModel
 from fieldnav.sim.world import World
@@ -250,11 +251,15 @@ def test_imu_fast_packets_equal_the_codec_encoder() -> None:
         sample = (*s.accel_mps2, *s.gyro_radps, *s.mag_gauss, s.roll, s.pitch, s.yaw)
         for dset, due in ((SET_IMU, (0x04, 0x05, 0x06, 0x0A, 0x0C, 0x12, 0xD5, 0xD6)),
                           (SET_FILTER, (0x03, 0x05, 0x10, 0x11, 0xD5))):
-            fast = em._packet(dset, due, sample, 1.0, True)
+            out = np.zeros(MAX_PACKET, dtype=np.uint8)
+            n = imu_packet(out, 0, dset, np.array(due), len(due), 1.0, em.base_hz[dset],
+                           np.array(sample), True, np.zeros(1))
+            fast = out[:n].tobytes()
             fields = []
             offs = 6
             for desc in due:
-                spec = FIELDS.get((dset, desc)) or FIELDS[(-1, desc)]
+                spec = field_spec(dset, desc)
+                assert spec is not None
                 fields.append((desc, fast[offs:offs + spec[0].size]))
                 offs += spec[0].size + 2
             assert fast == encode_packet(dset, fields)

@@ -139,6 +139,11 @@ FIELD_NAMES: dict[str, tuple[int, int]] = {
 }
 
 
+def field_spec(descriptor_set: int, descriptor: int) -> tuple[struct.Struct, _Names] | None:
+    """A data set's field in FIELDS: the set's own, else the one all sets share; or None."""
+    return FIELDS.get((descriptor_set, descriptor)) or FIELDS.get((_SHARED, descriptor))
+
+
 @dataclass(frozen=True, slots=True)
 class MipField:
     """One field as it was on the wire (kept for every field, decoded or not)."""
@@ -365,7 +370,7 @@ class DataLayout:
         for desc, flen in layout:
             offsets += (k, k + 1)
             spans.append((desc, k + 2, k + flen))
-            spec = FIELDS.get((dset, desc)) or FIELDS.get((_SHARED, desc))
+            spec = field_spec(dset, desc)
             if spec is None or spec[0].size != flen - 2:
                 unknown.append(desc)
                 fmt += f"{flen}x"

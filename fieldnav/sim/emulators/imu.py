@@ -21,7 +21,6 @@ from numpy.typing import NDArray
 from fieldnav.core.config import Section
 from fieldnav.devices.imu.driver import ImuConfig
 from fieldnav.devices.imu.mip import (
-    FIELDS,
     SET_3DM,
     SET_BASE,
     SET_FILTER,
@@ -32,6 +31,7 @@ from fieldnav.devices.imu.mip import (
     MipCommand,
     MipDecoder,
     encode_ack,
+    field_spec,
 )
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.emulators.base import SerialEmulator, WorldSnapshot
@@ -39,7 +39,6 @@ from fieldnav.sim.emulators.kind import EmulatorContext, EmulatorKind, SimDevice
 from fieldnav.sim.sensors import G, ImuModel, ImuParams, imu_sample, quaternion_of
 
 ACK_OK, NACK_UNKNOWN, NACK_PARAM = 0, 1, 3
-SHARED = -1
 FORMAT_REPLY = {SET_IMU: 0x81, SET_FILTER: 0x82}
 STREAM_OF_SET = {SET_IMU: STREAM_IMU, SET_FILTER: STREAM_FILTER}
 GPS_WEEK = 2421  # the week of the simulated start date (June 2026)
@@ -138,12 +137,11 @@ class ImuEmulator(SerialEmulator):
         entries = []
         for k in range(data[1]):
             desc, dec = struct.unpack_from(">BH", data, 2 + 3 * k)
-            known = (target, desc) in FIELDS or (SHARED, desc) in FIELDS
-            if not known or dec < 1:
+            if field_spec(target, desc) is None or dec < 1:
                 return NACK_PARAM, []
             entries.append((desc, dec))
         payload = sum(_field_size(target, desc) + 2 for desc, _ in entries)
-        if payload > MAX_PACKET - 6:  # one packet's length byte cannot say it
+        if payload > MAX_PAYLOAD:
             return NACK_PARAM, []
         self.formats[target] = entries
         self._table = None
@@ -194,24 +192,17 @@ class ImuEmulator(SerialEmulator):
         self._table = table
         return table
 
-    def _packet(self, dset: int, key: tuple[int, ...], sample: tuple[float, ...], tk: float,
-                valid: bool) -> bytes:
-        """One data packet of ``key``'s fields from a kernel sample (as ``_stream`` builds them;
-        for tests, against the codec's encoder)."""
-        out = np.zeros(MAX_PACKET, dtype=np.uint8)
-        n = _packet(out, 0, dset, np.array(key, dtype=np.int64), len(key), tk,
-                    self.base_hz[dset], np.array(sample), valid, self._scratch)
-        return out[:n].tobytes()
-
 
 def _field_size(dset: int, desc: int) -> int:
-    spec = FIELDS.get((dset, desc)) or FIELDS[(SHARED, desc)]
+    spec = field_spec(dset, desc)
+    assert spec is not None  # a format holds known fields only (ImuEmulator._format)
     return spec[0].size
 
 
 NO_TICK = np.iinfo(np.int64).min  # a set that has not streamed since the resume
 NOISE_BLOCK = 9 * 128  # standard normals drawn at once (a whole number of samples)
-MAX_PACKET = 4 + 255 + 2  # header, the longest payload its length byte can say, checksum
+MAX_PAYLOAD = 255  # what one packet's length byte can say
+MAX_PACKET = 4 + MAX_PAYLOAD + 2  # with the header and the checksum
 # the stream table's columns (ImuEmulator._schedule); the fields' pairs follow
 _T_SET, _T_BASE, _T_PER_TICK, _T_STEP, _T_COUNT, _T_TOGETHER, _T_FIELDS = range(7)
 
