@@ -275,20 +275,30 @@ class Scan:
         method: str = "sSN",
     ) -> Scan:
         """Build an LMS111-like scan (DIST1 in mm, optional RSSI1) for the emulator and tests."""
-        mm = np.clip(np.rint(np.asarray(ranges_m, dtype=np.float64) * 1000.0), 0, 65535)
         start = round(start_angle_deg * 10000)
         step = round(step_deg * 10000)
-        chans = [Channel("DIST1", 1.0, 0.0, start, step, mm.astype(np.uint16))]
+        chans = [Channel("DIST1", 1.0, 0.0, start, step,
+                         _millimetres(ranges_m).astype(np.uint16))]
         if rssi is not None:
             chans.append(Channel("RSSI1", 1.0, 0.0, start, step, np.asarray(rssi, np.uint16)))
-        return Scan(
-            method=method, version=1, device_number=1, serial_number=serial_number,
-            device_status=(0, 0), telegram_counter=telegram_counter & 0xFFFF,
-            scan_counter=scan_counter & 0xFFFF, time_since_power_up_us=time_us & 0xFFFFFFFF,
-            time_of_transmission_us=(time_us + 100) & 0xFFFFFFFF, inputs=(0, 0), outputs=(0, 0),
-            reserved=0, scan_frequency=round(frequency_hz * 100), measurement_frequency=360,
-            channels16=tuple(chans),
-        )
+        head = _lms111_header(serial_number, telegram_counter, scan_counter, time_us,
+                              frequency_hz)
+        return _scan_of(method, head, (), tuple(chans), ())
+
+
+def _lms111_header(serial_number: int, telegram_counter: int, scan_counter: int, time_us: int,
+                   frequency_hz: float) -> tuple[int, ...]:
+    """The fixed header (``_HDR`` order) of the scans ``Scan.from_ranges`` and
+    ``encode_scan_b`` make: an LMS111 with no inputs or outputs set, whose telegram leaves
+    100 us after the scan, counters and clocks wrapped as on the wire."""
+    return (1, 1, serial_number, 0, 0, telegram_counter & 0xFFFF, scan_counter & 0xFFFF,
+            time_us & 0xFFFFFFFF, (time_us + 100) & 0xFFFFFFFF, 0, 0, 0, 0, 0,
+            round(frequency_hz * 100), 360)
+
+
+def _millimetres(ranges_m: Any) -> npt.NDArray[np.float64]:
+    """Ranges in metres as the DIST1 channel's whole millimetres (0 .. 65535)."""
+    return np.clip(np.rint(np.asarray(ranges_m, dtype=np.float64) * 1000.0), 0, 65535)
 
 
 def _dc_dict(obj: Any) -> dict[str, Any]:
@@ -871,11 +881,9 @@ def encode_scan_b(
     """``encode(Scan.from_ranges(ranges_m, ...), "b")``, byte for byte (tested), without the
     Scan: the emulator streams 50 of these a simulated second, and building the Scan and
     writing it back out took two thirds of their cost."""
-    mm = np.clip(np.rint(np.asarray(ranges_m, dtype=np.float64) * 1000.0), 0, 65535)
-    head = _SCAN_HEAD.pack(
-        1, 1, serial_number, 0, 0, telegram_counter & 0xFFFF, scan_counter & 0xFFFF,
-        time_us & 0xFFFFFFFF, (time_us + 100) & 0xFFFFFFFF, 0, 0, 0, 0, 0,
-        round(frequency_hz * 100), 360, 0)
+    mm = _millimetres(ranges_m)
+    head = _SCAN_HEAD.pack(*_lms111_header(serial_number, telegram_counter, scan_counter,
+                                           time_us, frequency_hz), 0)  # and no encoders
     dist = _CHAN_HEAD.pack(b"DIST1", 1.0, 0.0, round(start_angle_deg * 10000),
                            round(step_deg * 10000), len(mm))
     payload = b"".join((method.encode("ascii"), b" ", SCAN_NAME.encode("ascii"), b" ", head,
