@@ -9,7 +9,8 @@ bare mcap writer with the standard library's JSON, no compression, no flush/fsyn
 `library_mcap_writer` (the same trial-log writer with the mcap library's own `Writer` in place
 of `fieldnav.log.mcap_chunks`: the two files must be byte for byte the same, and are checked);
 per message and for one LaserScan (`laser_scan_encode_us`; `orjson_array`: its ranges as the
-float64 array the writer hands orjson, checked to give the same bytes). The library's Writer
+float64 array the writer hands orjson, against `orjson_from_array_tolist`, the same array made a
+list first as before; the same bytes, checked). The library's Writer
 compresses at the trial log's zstd level here (`fieldnav.log.mcap_chunks.ZSTD_LEVEL`), so that
 the files can be compared. `add_message_us`
 times the MCAP message path alone, both writers on the same messages. `zstd_levels`: the
@@ -231,19 +232,26 @@ def run_json_only(events: list[tuple[int, str, Any]],
 
 
 def laser_scan_us(events: list[tuple[int, str, Any]],
-                  encode: Callable[[dict[str, Any]], bytes], array: bool = False) -> float:
-    """Least CPU microseconds to encode one LaserScan (541 ranges) of the schedule; with
-    ``array``, its ranges as the float64 array the trial log's writer hands to orjson."""
+                  encode: Callable[[dict[str, Any]], bytes], ranges: str = "list") -> float:
+    """Least CPU microseconds to encode one LaserScan (541 ranges) of the schedule. ``ranges``:
+    "list", the message as built; "array", the ranges as the float64 array the trial log's
+    writer hands to orjson; "tolist", that array made a list first, as the writer did before
+    issue 17's fifth round (the same bytes as "array", checked)."""
     t, _, p = next(e for e in events if e[1] == "lidar")
     scan = messages_for(t, "lidar", p)[0][2]
-    if array:
-        scan = {**scan, "ranges": np.asarray(scan["ranges"], dtype=np.float64)}
-        assert encode(scan) == encode({**scan, "ranges": scan["ranges"].tolist()})
+    arr = np.asarray(scan["ranges"], dtype=np.float64)
+    make: Callable[[], dict[str, Any]] = {
+        "list": lambda: scan,
+        "array": lambda: {**scan, "ranges": arr},
+        "tolist": lambda: {**scan, "ranges": arr.tolist()},
+    }[ranges]
+    if ranges != "list":
+        assert encode({**scan, "ranges": arr}) == encode({**scan, "ranges": arr.tolist()})
     best = float("inf")
     for _ in range(5):
         c0 = time.process_time()
         for _ in range(200):
-            encode(scan)
+            encode(make())
         best = min(best, (time.process_time() - c0) / 200)
     return round(best * 1e6, 1)
 
@@ -393,7 +401,8 @@ def main() -> None:
                 "laser_scan_encode_us": {
                     "json": laser_scan_us(events, stdlib_json),
                     "orjson": laser_scan_us(events, encode_json),
-                    "orjson_array": laser_scan_us(events, encode_json, array=True)},
+                    "orjson_from_array_tolist": laser_scan_us(events, encode_json, "tolist"),
+                    "orjson_array": laser_scan_us(events, encode_json, "array")},
                 "reader": reading,
                 "zstd_levels": zstd_levels(),
                 "target_core_fraction": TARGET_CORE_FRACTION,
