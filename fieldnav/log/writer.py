@@ -177,8 +177,9 @@ def _floats(values: Any) -> list[float]:
 
 def _float_vector(values: Any) -> Any:
     """A 1-D float64 array as it is: orjson writes it in the same bytes as its list of floats
-    (NaN as null too) in two thirds of the time (541 ranges, 50 times a simulated second);
-    anything else as a list of floats. The schema validator wants lists (see ``_floats``)."""
+    (NaN as null too) in about two thirds of the time of making the list first (541 ranges, 50
+    times a simulated second; ``benchmarks/log_writer.py``, ``laser_scan_encode_us``); anything
+    else as a list of floats. The schema validator wants lists (see ``_floats``)."""
     dtype = getattr(values, "dtype", None)  # numpy is not imported here unless a grid needs it
     if dtype is not None and dtype.kind == "f" and dtype.itemsize == 8 and dtype.isnative \
             and values.ndim == 1 and values.flags.c_contiguous:
