@@ -93,6 +93,27 @@ def test_lidar_beams_are_in_the_robot_frame() -> None:
     assert np.degrees(s.angles_rad) == pytest.approx([-0.5, 0.0, 0.5])
 
 
+def test_lidar_scans_of_one_geometry_share_one_read_only_angle_array() -> None:
+    from fieldnav.devices.lidar.cola import Scan
+    from fieldnav.devices.lidar.kind import ANGLE_SETS_KEPT, beam_angles
+
+    cfg = devices().of("lidar")
+    conv = SampleConverter(devices(), SiteFrame(DATUM, 0.0))
+    a = Scan.from_ranges([1.0] * 541, start_angle_deg=-45.0, step_deg=0.5)
+    b = Scan.from_ranges([2.0] * 541, start_angle_deg=-45.0, step_deg=0.5)
+    (sa,), (sb,) = conv.samples("lidar", 0.0, a), conv.samples("lidar", 0.02, b)
+    assert sa.angles_rad is sb.angles_rad and not sa.angles_rad.flags.writeable
+    assert np.array_equal(sa.angles_rad, beam_angles(cfg, -45.0, 0.5, 541))  # the same bits
+    assert sb.ranges_m.tolist() == [2.0] * 541
+    # another geometry gets its own angles; many geometries (noise) do not grow the cache
+    for k in range(3 * ANGLE_SETS_KEPT):
+        c = Scan.from_ranges([1.0] * (10 + k), start_angle_deg=-45.0, step_deg=0.5)
+        (sc,) = conv.samples("lidar", 0.04, c)
+        assert np.array_equal(sc.angles_rad, beam_angles(cfg, -45.0, 0.5, 10 + k))
+    (again,) = conv.samples("lidar", 0.06, a)
+    assert np.array_equal(again.angles_rad, sa.angles_rad)
+
+
 def test_motor_raw_frames_decode_as_the_driver_assembles_them() -> None:
     cfg = MotorsConfig(interface="virtual", channel="x", gear_ratio=2.0)
     frames = [status_frame("current", 1, 1.25), status_frame("current", 2, 2.5),

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from fieldnav.devices.kind import Converter, DeviceKind, DriverContext, RawSamples, Sample, SiteFrame
 from fieldnav.devices.lidar.cola import ColaDecoder, Scan
@@ -23,16 +24,37 @@ def scan_sample(cfg: LidarConfig, t: float, ranges_m: Any, start_angle_deg: floa
                 step_deg: float) -> ScanSample:
     """Beam angles in the robot frame (0 ahead, CCW positive), from the sensor's start/step."""
     ranges = np.asarray(ranges_m, dtype=np.float64)
+    return ScanSample(t, ranges, beam_angles(cfg, start_angle_deg, step_deg, ranges.size))
+
+
+def beam_angles(cfg: LidarConfig, start_angle_deg: float, step_deg: float,
+                count: int) -> npt.NDArray[np.float64]:
+    """The robot-frame angles (rad) of ``count`` beams from the sensor's start and step."""
     start = float(cfg.robot_angles_deg([start_angle_deg])[0])
-    angles = np.deg2rad(start + step_deg * np.arange(ranges.size))
-    return ScanSample(t, ranges, angles)
+    return np.deg2rad(start + step_deg * np.arange(count))
+
+
+ANGLE_SETS_KEPT = 8
+"""Beam geometries a converter keeps: a scanner streams one all day; noise could make many."""
 
 
 def _converter(cfg: LidarConfig, frame: SiteFrame) -> Converter:
+    # every scan of a geometry shares one read-only angle array: fifty scans a second would
+    # otherwise each work out the same 541 angles (the same values either way)
+    kept: dict[tuple[float, float, int], npt.NDArray[np.float64]] = {}
+
     def convert(t: float, msg: Any) -> tuple[Sample, ...]:
         if not isinstance(msg, Scan):
             return ()
-        return (scan_sample(cfg, t, msg.ranges_m, msg.start_angle_deg, msg.step_deg),)
+        ranges = np.asarray(msg.ranges_m, dtype=np.float64)
+        key = (msg.start_angle_deg, msg.step_deg, ranges.size)
+        angles = kept.get(key)
+        if angles is None:
+            if len(kept) >= ANGLE_SETS_KEPT:
+                kept.clear()
+            angles = kept[key] = beam_angles(cfg, *key)
+            angles.flags.writeable = False
+        return (ScanSample(t, ranges, angles),)
     return convert
 
 
