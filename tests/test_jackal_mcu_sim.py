@@ -41,8 +41,8 @@ def test_a_stock_jackal_session_runs_replays_and_repeats(tmp_path: Path) -> None
     for extra in ([], ["--from-raw"]):
         r = run_cli("replay", str(session), "--json", *extra)
         assert r.returncode == 0, r.stderr
-        assert json.loads(r.stdout.strip().splitlines()[-1]) == {
-            "trials": 2, "verified": 2, "mismatches": []}
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        assert (out["trials"], out["verified"], out["mismatches"]) == (2, 2, [])
     # again, over the pseudo-terminal instead of the in-process line: the same session
     again = run(tmp_path / "b", 1, 2, "--sim-transport", "os")
     assert yaml.safe_load((again / "session.yaml").read_text())["devices"]["motors"][

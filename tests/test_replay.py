@@ -17,11 +17,26 @@ def _one(stdout: str) -> dict:  # type: ignore[type-arg]
     return json.loads(stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
 
 
+def _summary(out: dict) -> dict:  # type: ignore[type-arg]
+    return {k: out[k] for k in ("trials", "verified", "mismatches")}
+
+
+def _parts(out: dict, trial: int) -> tuple[object, ...]:  # type: ignore[type-arg]
+    """(start, wave, costs, weights, verified) of one trial: True, False or None (not checked)."""
+    t = next(t for t in out["per_trial"] if t["trial"] == trial)
+    return t["start"], t["wave"], t["costs"], t["weights"], t["verified"]
+
+
+VERIFIED = (True, True, True, True, True)
+
+
 def test_replay_verifies_every_trial_bit_for_bit(sim_session: Path) -> None:
     for extra in ([], ["--from-raw"]):
         r = run_cli("replay", str(sim_session), "--json", *extra)
         assert r.returncode == 0, r.stderr
-        assert _one(r.stdout) == {"trials": 3, "verified": 3, "mismatches": []}
+        out = _one(r.stdout)
+        assert _summary(out) == {"trials": 3, "verified": 3, "mismatches": []}
+        assert [_parts(out, n) for n in (1, 2, 3)] == [VERIFIED] * 3
 
 
 def test_replay_names_the_first_differing_value(sim_session: Path, tmp_path: Path) -> None:
@@ -36,6 +51,13 @@ def test_replay_names_the_first_differing_value(sim_session: Path, tmp_path: Pat
     assert out["verified"] == 1  # trial 2's checkpoint and trial 3's start both differ now
     assert "trial 2: checkpoint weights differ" in out["mismatches"][0]
     assert "Traceback" not in r.stderr and "trial 2" in r.stderr
+    assert _parts(out, 1) == VERIFIED
+    assert _parts(out, 2) == (True, True, True, False, False)  # its checkpoint
+    assert _parts(out, 3) == (False, True, True, True, False)  # its start: checkpoint 2
+    table = run_cli("replay", str(copy)).stdout  # the table says which part differs
+    cells = [line.split("│") for line in table.splitlines()]
+    row2 = next("│".join(c) for c in cells if len(c) > 1 and c[1].strip() == "2")
+    assert row2.count("match") == 3 and "differ" in row2 and row2.count("no") == 1
 
 
 def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
@@ -49,8 +71,16 @@ def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
     r = run_cli("replay", str(copy), "--json")
     assert r.returncode == 0, r.stderr
     # the unfinished trial had no checkpoint to compare: not counted as verified
-    assert _one(r.stdout) == {"trials": 3, "verified": 2, "mismatches": []}
+    out = _one(r.stdout)
+    assert _summary(out) == {"trials": 3, "verified": 2, "mismatches": []}
+    assert _parts(out, 3) == (True, True, True, None, False)  # no checkpoint: not checked
     r = run_cli("replay", str(copy))
+    assert "not checked" in r.stdout
+    w = load_weights(copy / "trial-0001.weights.npz")
+    w.values[0, 0] += 1e-9
+    save_weights(w, copy / "trial-0001.weights.npz")  # trials 1 and 2 differ now, 3 as before
+    r = run_cli("replay", str(copy))
+    assert r.returncode == 1 and "2 of 3 trials do not match their logs" in r.stderr
     assert "truncated log, recovered" in r.stdout and "treated as ended early" in r.stdout
     assert "not verified, nothing to verify" in r.stdout
 
@@ -71,6 +101,7 @@ def test_a_completed_trial_with_a_damaged_log_is_not_verified(sim_session: Path,
     assert out["verified"] == 2 and len(out["mismatches"]) == 1
     assert "trial 2: completed" in out["mismatches"][0] and "cannot be verified" in \
         out["mismatches"][0]
+    assert _parts(out, 2)[3:] == (None, False)  # its checkpoint could not be compared
 
 
 def test_one_unreadable_log_does_not_hide_the_others(sim_session: Path, tmp_path: Path) -> None:
@@ -83,6 +114,8 @@ def test_one_unreadable_log_does_not_hide_the_others(sim_session: Path, tmp_path
     # trials 2 and 3 are verified: trial 2 starts from trial 1's checkpoint, which is intact
     assert out["trials"] == 3 and out["verified"] == 2
     assert "trial 1:" in out["mismatches"][0] and "not an MCAP file" in out["mismatches"][0]
+    assert _parts(out, 1) == (None, None, None, None, False)  # nothing of it was compared
+    assert _parts(out, 2) == _parts(out, 3) == VERIFIED
 
 
 def test_retrain_learns_only_from_completed_trials(sim_session: Path, tmp_path: Path) -> None:
@@ -175,4 +208,4 @@ def test_replay_from_raw_decodes_a_dbc_motors_session(tmp_path: Path) -> None:
     for extra in ([], ["--from-raw"]):
         r = run_cli("replay", str(session), "--json", *extra)
         assert r.returncode == 0, r.stderr
-        assert _one(r.stdout) == {"trials": 2, "verified": 2, "mismatches": []}
+        assert _summary(_one(r.stdout)) == {"trials": 2, "verified": 2, "mismatches": []}

@@ -199,10 +199,15 @@ def weights_from_msg(msg: dict[str, Any], grid: Grid, site: str) -> Weights:
 
 @dataclass
 class TrialCheck:
+    """One trial's replay. Each part is True (recomputed and equal), False (recomputed and
+    different) or None (not checked: an unreadable log, no checkpoint, a damaged log's
+    checkpoint), so a table never shows "match" for what was not compared."""
+
     trial: int
-    costs_ok: bool = True
-    wave_ok: bool = True
-    weights_ok: bool = True
+    start_ok: bool | None = None  # its number, its session, its start weights and their chain
+    wave_ok: bool | None = None
+    costs_ok: bool | None = None
+    weights_ok: bool | None = None  # the checkpoint
     notes: list[str] = field(default_factory=list)
     mismatches: list[str] = field(default_factory=list)
     ended_early: bool = False
@@ -218,6 +223,15 @@ class TrialCheck:
 
     def mismatch(self, text: str) -> None:
         self.mismatches.append(text)
+
+    def parts(self) -> dict[str, bool | None]:
+        """What was compared, by part, in the order replay checks them."""
+        return {"start": self.start_ok, "wave": self.wave_ok, "costs": self.costs_ok,
+                "weights": self.weights_ok}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"trial": self.trial, **self.parts(), "verified": self.verified,
+                "ended_early": self.ended_early, "mismatches": list(self.mismatches)}
 
 
 def _first_diff(a: list[Any], b: list[Any]) -> str:
@@ -313,8 +327,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     try:
         td = read_trial(path, n, keep_raw=from_raw)
     except FieldnavError as exc:  # one unreadable log: say so, and go on with the others
-        # nothing of it was checked: never shown as "match"
-        chk = TrialCheck(n, costs_ok=False, wave_ok=False, weights_ok=False)
+        chk = TrialCheck(n)  # nothing of it was checked: every part stays None
         if path.name.endswith(".partial") and not session.checkpoint(n).exists():
             # killed (or out of disk) before enough of it was written: it did not complete,
             # resume runs it again; like a salvaged partial log, there is nothing to verify
@@ -325,25 +338,30 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: {exc}")
         return chk
     assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None
-    chk = TrialCheck(n, ended_early=td.ended_early)
+    chk = TrialCheck(n, start_ok=True, wave_ok=True, costs_ok=True, ended_early=td.ended_early)
     if td.recovered:
         chk.notes.append(td.recovered + "; treated as ended early")
         chk.ended_early = True
     if td.start.trial != n:
+        chk.start_ok = False
         chk.mismatch(f"trial {n}: its log says it is trial {td.start.trial}")
     if td.start.session != session.path.name:
+        chk.start_ok = False
         chk.mismatch(f"trial {n}: {path.name} was logged by session "
                      f"{td.start.session!r}, not {session.path.name!r}")
     params = _trial_params(td, str(path))
     start_w = weights_from_msg(td.weights_msg, g, chain.site)
     if start_w.content_hash() != td.start.weights_hash:
+        chk.start_ok = False
         chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
     # the chain: the start weights are the previous checkpoint (or the initial weights)
     if n > 1 and session.checkpoint(n - 1).exists():
         prev = load_weights(session.checkpoint(n - 1))
         if not np.array_equal(prev.values, start_w.values):
+            chk.start_ok = False
             chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
     elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
+        chk.start_ok = False
         chk.mismatch("trial 1: did not start from the initial weights")
     # the wave
     cost_map = td.start.cost_map
@@ -385,7 +403,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: completed (it has a checkpoint) but its log is damaged or "
                      f"unfinished, so the checkpoint cannot be verified: {td.recovered}")
     elif ckpt.exists():
-        chk.compared = True
+        chk.compared = chk.weights_ok = True
         saved = load_weights(ckpt)
         if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
             chk.weights_ok = False
@@ -394,8 +412,8 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
             if diff.size:
                 m_i, e = diff[0]
                 where = (f": {saved.maps[m_i]} edge {g.cell(int(g.edge_src[e]))}->"
-                         f"{g.cell(int(g.edge_dst[e]))} checkpoint {saved.values[m_i, e]!r}, "
-                         f"recomputed {new.values[m_i, e]!r}")
+                         f"{g.cell(int(g.edge_dst[e]))} checkpoint {float(saved.values[m_i, e])!r}, "
+                         f"recomputed {float(new.values[m_i, e])!r}")
             chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
     else:
         chk.notes.append(f"trial {n}: has no checkpoint (it did not complete): not verified, "

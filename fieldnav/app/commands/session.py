@@ -210,13 +210,13 @@ def replay_cmd(
     timeline: Annotated[bool, typer.Option(help="Also print each trial's path, costs and events.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Verify a session from its logs: costs, wave and weights, bit for bit.
+    """Verify a session from its logs: start weights, wave, costs and checkpoint, bit for bit.
 
     Example: fieldnav replay runs/aldrich-park/20261214-101500-seed1
     """
     from rich.table import Table
 
-    from fieldnav.trial.replay import replay
+    from fieldnav.trial.replay import TrialCheck, replay
 
     console = Console(soft_wrap=True)
     for p in sources:
@@ -237,16 +237,18 @@ def replay_cmd(
     verified = sum(1 for c in checks if c.verified)
     if as_json:
         typer.echo(json.dumps({"trials": len(checks), "verified": verified,
-                               "mismatches": mismatches}))
+                               "mismatches": mismatches,
+                               "per_trial": [c.to_json() for c in checks]}))
     else:
         table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
                       f"{plural(len(checks), 'trial')} verified")
-        for col in ("trial", "costs", "wave", "weights", "ended early"):
+        for col in ("trial", *TrialCheck(0).parts(), "verified", "ended early"):
             table.add_column(col)
-        mark = {True: "[green]match[/]", False: "[red]differ[/]"}
+        mark = {True: "[green]match[/]", False: "[red]differ[/]", None: "[dim]not checked[/]"}
         for c in checks:
-            table.add_row(str(c.trial), mark[c.costs_ok], mark[c.wave_ok], mark[c.weights_ok],
-                          "yes" if c.ended_early else "")
+            table.add_row(str(c.trial), *(mark[ok] for ok in c.parts().values()),
+                          "[green]yes[/]" if c.verified else "[red]no[/]" if c.mismatches
+                          else "[dim]no[/]", "yes" if c.ended_early else "")
         console.print(table)
         for c in checks:
             for note in c.notes:
@@ -261,7 +263,8 @@ def replay_cmd(
         for m in mismatches[:10]:
             err.print(f"[red]mismatch:[/] {m}")
     if mismatches:
-        raise FieldnavError(f"{len(checks) - verified} of {plural(len(checks), 'trial')} do not match their "
+        differing = sum(1 for c in checks if c.mismatches)  # not those with nothing to verify
+        raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} do not match their "
                             f"logs; first: {mismatches[0]}", exit_code=1)
 
 
