@@ -86,10 +86,11 @@ def test_imu_frame_is_x_forward_y_left_z_up_and_heading_gets_the_site_offset() -
 
 
 def test_lidar_beams_are_in_the_robot_frame() -> None:
-    from fieldnav.devices.lidar.kind import scan_sample
+    from fieldnav.devices.lidar.cola import Scan
 
-    cfg = devices().of("lidar")
-    s = scan_sample(cfg, 0.0, [1.0, 2.0, 3.0], 90.0 - 0.5, 0.5)  # the sensor's ahead is 90 deg
+    conv = SampleConverter(devices(), SiteFrame(DATUM, 0.0))
+    scan = Scan.from_ranges([1.0, 2.0, 3.0], start_angle_deg=90.0 - 0.5, step_deg=0.5)
+    (s,) = conv.samples("lidar", 0.0, scan)  # the sensor's ahead is 90 deg
     assert np.degrees(s.angles_rad) == pytest.approx([-0.5, 0.0, 0.5])
 
 

@@ -197,6 +197,10 @@ def weights_from_msg(msg: dict[str, Any], grid: Grid, site: str) -> Weights:
     return Weights(grid, names, values, site)
 
 
+CHECKED_PARTS = ("start", "wave", "costs", "weights")
+"""What replay compares of a trial, in its order (see :meth:`TrialCheck.parts`)."""
+
+
 @dataclass
 class TrialCheck:
     """One trial's replay. Each part is True (recomputed and equal), False (recomputed and
@@ -226,8 +230,8 @@ class TrialCheck:
 
     def parts(self) -> dict[str, bool | None]:
         """What was compared, by part, in the order replay checks them."""
-        return {"start": self.start_ok, "wave": self.wave_ok, "costs": self.costs_ok,
-                "weights": self.weights_ok}
+        oks = (self.start_ok, self.wave_ok, self.costs_ok, self.weights_ok)
+        return dict(zip(CHECKED_PARTS, oks, strict=True))
 
     def to_json(self) -> dict[str, Any]:
         return {"trial": self.trial, **self.parts(), "verified": self.verified,

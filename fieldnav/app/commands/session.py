@@ -216,7 +216,7 @@ def replay_cmd(
     """
     from rich.table import Table
 
-    from fieldnav.trial.replay import TrialCheck, replay
+    from fieldnav.trial.replay import CHECKED_PARTS, replay
 
     console = Console(soft_wrap=True)
     for p in sources:
@@ -242,7 +242,7 @@ def replay_cmd(
     else:
         table = Table(title=f"replay{' from raw bytes' if from_raw else ''}: {verified}/"
                       f"{plural(len(checks), 'trial')} verified")
-        for col in ("trial", *TrialCheck(0).parts(), "verified", "ended early"):
+        for col in ("trial", *CHECKED_PARTS, "verified", "ended early"):
             table.add_column(col)
         mark = {True: "[green]match[/]", False: "[red]differ[/]", None: "[dim]not checked[/]"}
         for c in checks:

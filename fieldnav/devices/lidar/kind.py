@@ -20,13 +20,6 @@ def _driver(cfg: LidarConfig, ctx: DriverContext) -> LidarDriver:
     return LidarDriver(cfg, ctx.on_message, ctx.clock, name=NAME, observer=ctx.observer)
 
 
-def scan_sample(cfg: LidarConfig, t: float, ranges_m: Any, start_angle_deg: float,
-                step_deg: float) -> ScanSample:
-    """Beam angles in the robot frame (0 ahead, CCW positive), from the sensor's start/step."""
-    ranges = np.asarray(ranges_m, dtype=np.float64)
-    return ScanSample(t, ranges, beam_angles(cfg, start_angle_deg, step_deg, ranges.size))
-
-
 def beam_angles(cfg: LidarConfig, start_angle_deg: float, step_deg: float,
                 count: int) -> npt.NDArray[np.float64]:
     """The robot-frame angles (rad) of ``count`` beams from the sensor's start and step."""
