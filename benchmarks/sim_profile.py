@@ -9,12 +9,13 @@ Prints one JSON object with, all as CPU time:
   ``benchmarks/sim.py``, over both transports (the baseline: the OS transports);
 - ``tick``: inside the runtime's tick, per device, over the in-process lines;
 - ``pieces``: each piece timed alone in a loop (hot caches, so about half of what it costs
-  between the others), in ms per simulated second at its device's rate;
+  between the others), in ms per simulated second at its device's rate, the robot's sample
+  converters (decoded message -> samples) among them;
 - ``explore``: CPU seconds per thread of a short ``explore --sim`` session, and the share of the
   explore thread's drive loop spent writing the trial log (a second run under ``cProfile`` with
   a per-thread CPU timer, so that share is of profiled time).
 
-    python benchmarks/sim_profile.py [--seconds 60] [--trials 3]
+    python benchmarks/sim_profile.py [--seconds 60] [--trials 3] [--sections pieces ...]
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ import numpy as np
 from sim import ROOT, control  # benchmarks/sim.py beside this file: its scripted drive
 
 from fieldnav.core.site import Site, load_site
+from fieldnav.devices.imu.mip import MipDecoder
+from fieldnav.devices.kind import SiteFrame
+from fieldnav.devices.lidar.cola import ColaDecoder
+from fieldnav.rig.robot import SampleConverter, parse_devices
 from fieldnav.sim import affinity
 from fieldnav.sim.clock import SimClock
 from fieldnav.sim.runtime import SimRuntime, world_of
@@ -230,6 +235,8 @@ def pieces(site: Site, world: World) -> dict[str, float]:
             burst = next(b for b in reversed(sent) if b)
             put(f"{em.name} decode + deliver", lambda b=burst, r=drivers[em.name].reader:
                 r.receive(b), 100.0 if em is imu else 10.0)
+            if em is imu:
+                imu_burst = burst
         state = snap.state
         put("lidar ray-cast", lambda: lidar.model.scan(state, 1.0, rng), 50.0)
         ranges = lidar.model.scan(state, 1.0, rng)
@@ -237,6 +244,15 @@ def pieces(site: Site, world: World) -> dict[str, float]:
             lambda: lidar._scan_telegram(ranges, 1.0), 50.0)
         data = lidar._scan_telegram(ranges, 1.0)
         put("lidar decode + deliver", lambda: drivers["lidar"].receive(data), 50.0)
+        # what the robot makes of each message for the navigator, the meters and the log
+        convert = SampleConverter(parse_devices(rt.device_settings(), "sim_profile"),
+                                  SiteFrame(site.grid.datum, 0.0)).samples
+        scan = ColaDecoder("b").feed(data)[0]
+        put("lidar scan -> sample (the robot's converter)",
+            lambda: convert("lidar", 1.0, scan), 50.0)
+        imu_msgs = MipDecoder().feed(imu_burst)
+        put("imu packets -> samples (the robot's converter)",
+            lambda: [convert("imu", 1.0, m) for m in imu_msgs], 100.0)
         prng, s0 = np.random.default_rng(1), snap.state
         put("physics step", lambda: rt.physics.step(s0, 5.0, 5.2, 0.01, world, prng), 100.0)
         motors = drivers["motors"]
@@ -303,28 +319,39 @@ def explore(site_file: Path, trials: int, profile: bool) -> dict[str, Any]:
     return {"wall_s": round(wall, 1), "cpu_s_by_thread": names}
 
 
+SECTIONS = ("handoffs", "threads", "tick", "pieces", "explore")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per drive")
     ap.add_argument("--trials", type=int, default=3, help="trials of the explore session")
+    ap.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS),
+                    help="only these sections (default: all)")
     args = ap.parse_args()
+    want = set(args.sections)
     site_file = ROOT / "sites" / "aldrich-park.yaml"
     site = load_site(site_file)
     world = world_of(site)
     world.raster  # noqa: B018 - build once, outside the timing
     load0 = os.getloadavg()[0]
-    result = {
-        "benchmark": "sim_profile", "site": site.name, "simulated_s": args.seconds,
-        "handoffs": handoffs(),
-        "threads_ms_per_sim_s": {
+    result: dict[str, Any] = {"benchmark": "sim_profile", "site": site.name,
+                              "simulated_s": args.seconds}
+    if "handoffs" in want:
+        result["handoffs"] = handoffs()
+    if "threads" in want:
+        result["threads_ms_per_sim_s"] = {
             "in_process": threads(site, world, args.seconds, in_process=True),
-            "os_transports": threads(site, world, args.seconds, in_process=False)},
-        "tick_ms_per_sim_s": tick_parts(site, world, args.seconds),
-        "pieces_alone_ms_per_sim_s": pieces(site, world),
-        "explore": {"trials": args.trials, **explore(site_file, args.trials, profile=False),
-                    **explore(site_file, args.trials, profile=True)},
-        "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)],
-    }
+            "os_transports": threads(site, world, args.seconds, in_process=False)}
+    if "tick" in want:
+        result["tick_ms_per_sim_s"] = tick_parts(site, world, args.seconds)
+    if "pieces" in want:
+        result["pieces_alone_ms_per_sim_s"] = pieces(site, world)
+    if "explore" in want:
+        result["explore"] = {"trials": args.trials,
+                             **explore(site_file, args.trials, profile=False),
+                             **explore(site_file, args.trials, profile=True)}
+    result["load_average"] = [round(load0, 2), round(os.getloadavg()[0], 2)]
     print(json.dumps(result, indent=2))
 
 
