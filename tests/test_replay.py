@@ -60,6 +60,22 @@ def test_replay_names_the_first_differing_value(sim_session: Path, tmp_path: Pat
     assert row2.count("match") == 3 and "differ" in row2 and row2.count("no") == 1
 
 
+def test_a_lost_checkpoint_in_the_middle_of_the_chain_is_a_mismatch(sim_session: Path,
+                                                                   tmp_path: Path) -> None:
+    """Explore writes a trial's checkpoint before the next trial starts, so trial 2's missing
+    checkpoint with trial 3 present is a loss: trial 3's start cannot be checked."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0002.weights.npz").unlink()
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    out = _one(r.stdout)
+    assert out["verified"] == 1
+    assert out["mismatches"] == ["trial 3: checkpoint 2, which it started from, is missing"]
+    assert _parts(out, 2) == (True, True, True, None, False)
+    assert _parts(out, 3) == (False, True, True, True, False)
+
+
 def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
     copy = tmp_path / sim_session.name
     shutil.copytree(sim_session, copy)

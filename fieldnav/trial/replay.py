@@ -364,7 +364,10 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         if not np.array_equal(prev.values, start_w.values):
             chk.start_ok = False
             chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
-    elif n == 1 and not np.all(start_w.values == params.learning.initial_weight):
+    elif n > 1:  # explore writes a checkpoint before the next trial starts: it was lost
+        chk.start_ok = False
+        chk.mismatch(f"trial {n}: checkpoint {n - 1}, which it started from, is missing")
+    elif not np.all(start_w.values == params.learning.initial_weight):
         chk.start_ok = False
         chk.mismatch("trial 1: did not start from the initial weights")
     # the wave
