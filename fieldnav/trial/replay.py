@@ -15,7 +15,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -197,8 +197,10 @@ def weights_from_msg(msg: dict[str, Any], grid: Grid, site: str) -> Weights:
     return Weights(grid, names, values, site)
 
 
-CHECKED_PARTS = ("start", "wave", "costs", "weights")
-"""What replay compares of a trial, in its order (see :meth:`TrialCheck.parts`)."""
+Part = Literal["start", "wave", "costs", "weights"]
+CHECKED_PARTS: tuple[Part, ...] = ("start", "wave", "costs", "weights")
+"""What replay compares of a trial, in its order: start (its number, its session, its start
+weights and their chain), the wave, the segments' costs, the checkpoint's weights."""
 
 
 @dataclass
@@ -208,33 +210,30 @@ class TrialCheck:
     checkpoint), so a table never shows "match" for what was not compared."""
 
     trial: int
-    start_ok: bool | None = None  # its number, its session, its start weights and their chain
-    wave_ok: bool | None = None
-    costs_ok: bool | None = None
-    weights_ok: bool | None = None  # the checkpoint
+    parts: dict[str, bool | None] = field(default_factory=lambda: dict.fromkeys(CHECKED_PARTS))
     notes: list[str] = field(default_factory=list)
     mismatches: list[str] = field(default_factory=list)
     ended_early: bool = False
     path: list[tuple[int, int]] = field(default_factory=list)
     segment_costs: list[dict[str, float]] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
-    compared: bool = False  # its checkpoint was recomputed and compared
 
     @property
     def verified(self) -> bool:
         """Only a trial whose checkpoint was recomputed from its log and found equal."""
-        return self.compared and not self.mismatches
+        return self.parts["weights"] is not None and not self.mismatches
 
-    def mismatch(self, text: str) -> None:
+    def checking(self, *parts: Part) -> None:
+        """These parts are being compared: equal until a mismatch says otherwise."""
+        self.parts.update(dict.fromkeys(parts, True))
+
+    def mismatch(self, text: str, part: Part | None = None) -> None:
         self.mismatches.append(text)
-
-    def parts(self) -> dict[str, bool | None]:
-        """What was compared, by part, in the order replay checks them."""
-        oks = (self.start_ok, self.wave_ok, self.costs_ok, self.weights_ok)
-        return dict(zip(CHECKED_PARTS, oks, strict=True))
+        if part is not None:
+            self.parts[part] = False
 
     def to_json(self) -> dict[str, Any]:
-        return {"trial": self.trial, **self.parts(), "verified": self.verified,
+        return {"trial": self.trial, **self.parts, "verified": self.verified,
                 "ended_early": self.ended_early, "mismatches": list(self.mismatches)}
 
 
@@ -342,34 +341,30 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: {exc}")
         return chk
     assert td.start is not None and td.weights_msg is not None and td.wave_msg is not None
-    chk = TrialCheck(n, start_ok=True, wave_ok=True, costs_ok=True, ended_early=td.ended_early)
+    chk = TrialCheck(n, ended_early=td.ended_early)
+    chk.checking("start", "wave", "costs")
     if td.recovered:
         chk.notes.append(td.recovered + "; treated as ended early")
         chk.ended_early = True
     if td.start.trial != n:
-        chk.start_ok = False
-        chk.mismatch(f"trial {n}: its log says it is trial {td.start.trial}")
+        chk.mismatch(f"trial {n}: its log says it is trial {td.start.trial}", "start")
     if td.start.session != session.path.name:
-        chk.start_ok = False
         chk.mismatch(f"trial {n}: {path.name} was logged by session "
-                     f"{td.start.session!r}, not {session.path.name!r}")
+                     f"{td.start.session!r}, not {session.path.name!r}", "start")
     params = _trial_params(td, str(path))
     start_w = weights_from_msg(td.weights_msg, g, chain.site)
     if start_w.content_hash() != td.start.weights_hash:
-        chk.start_ok = False
-        chk.mismatch(f"trial {n}: the logged start weights do not match their hash")
+        chk.mismatch(f"trial {n}: the logged start weights do not match their hash", "start")
     # the chain: the start weights are the previous checkpoint (or the initial weights)
     if n > 1 and session.checkpoint(n - 1).exists():
         prev = load_weights(session.checkpoint(n - 1))
         if not np.array_equal(prev.values, start_w.values):
-            chk.start_ok = False
-            chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}")
+            chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}",
+                         "start")
     elif n > 1:  # explore writes a checkpoint before the next trial starts: it was lost
-        chk.start_ok = False
-        chk.mismatch(f"trial {n}: checkpoint {n - 1}, which it started from, is missing")
+        chk.mismatch(f"trial {n}: checkpoint {n - 1}, which it started from, is missing", "start")
     elif not np.all(start_w.values == params.learning.initial_weight):
-        chk.start_ok = False
-        chk.mismatch("trial 1: did not start from the initial weights")
+        chk.mismatch("trial 1: did not start from the initial weights", "start")
     # the wave
     cost_map = td.start.cost_map
     start = g.index(*td.start.start)
@@ -379,15 +374,15 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
     times = [int(v) if v >= 0 else None for v in route.wave.times]
     elig = [float(v) for v in route.wave.eligibility(params.learning.tau)]
     if wave["spike_times"] != times:
-        chk.wave_ok = False
-        chk.mismatch(f"trial {n}: spike times differ at {_first_diff(wave['spike_times'], times)}")
+        chk.mismatch(f"trial {n}: spike times differ at "
+                     f"{_first_diff(wave['spike_times'], times)}", "wave")
     if wave["eligibility"] != elig:
-        chk.wave_ok = False
-        chk.mismatch(f"trial {n}: eligibility differs at {_first_diff(wave['eligibility'], elig)}")
+        chk.mismatch(f"trial {n}: eligibility differs at "
+                     f"{_first_diff(wave['eligibility'], elig)}", "wave")
     cells = [list(g.cell(c)) for c in route.path]
     if wave["path"] != cells:
-        chk.wave_ok = False
-        chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}")
+        chk.mismatch(f"trial {n}: planned path differs at {_first_diff(wave['path'], cells)}",
+                     "wave")
     # the segments
     samples = trial_samples(td, raw_tools)
     obs = TrialObservation(start, params.costs.maps)
@@ -397,9 +392,8 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         for m in params.costs.maps:
             logged = seg.costs.get(m)
             if logged != c.cost(m):
-                chk.costs_ok = False
                 chk.mismatch(f"trial {n} segment {seg.index + 1} {seg.cell}: {m} cost "
-                             f"logged {logged!r}, recomputed {c.cost(m)!r}")
+                             f"logged {logged!r}, recomputed {c.cost(m)!r}", "costs")
     chk.path = [g.cell(c) for c in obs.reached]
     chk.events = [text for _, text in td.events]
     # E-Prop and the checkpoint
@@ -410,10 +404,9 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: completed (it has a checkpoint) but its log is damaged or "
                      f"unfinished, so the checkpoint cannot be verified: {td.recovered}")
     elif ckpt.exists():
-        chk.compared = chk.weights_ok = True
+        chk.checking("weights")
         saved = load_weights(ckpt)
         if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
-            chk.weights_ok = False
             diff = np.argwhere(saved.values != new.values)
             where = ""
             if diff.size:
@@ -421,7 +414,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
                 where = (f": {saved.maps[m_i]} edge {g.cell(int(g.edge_src[e]))}->"
                          f"{g.cell(int(g.edge_dst[e]))} checkpoint {float(saved.values[m_i, e])!r}, "
                          f"recomputed {float(new.values[m_i, e])!r}")
-            chk.mismatch(f"trial {n}: checkpoint weights differ{where}")
+            chk.mismatch(f"trial {n}: checkpoint weights differ{where}", "weights")
     else:
         chk.notes.append(f"trial {n}: has no checkpoint (it did not complete): not verified, "
                          "nothing to verify")

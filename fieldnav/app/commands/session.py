@@ -246,7 +246,7 @@ def replay_cmd(
             table.add_column(col)
         mark = {True: "[green]match[/]", False: "[red]differ[/]", None: "[dim]not checked[/]"}
         for c in checks:
-            table.add_row(str(c.trial), *(mark[ok] for ok in c.parts().values()),
+            table.add_row(str(c.trial), *(mark[ok] for ok in c.parts.values()),
                           "[green]yes[/]" if c.verified else "[red]no[/]" if c.mismatches
                           else "[dim]no[/]", "yes" if c.ended_early else "")
         console.print(table)
