@@ -889,7 +889,7 @@ def encode_scan_b(
     payload = b"".join((method.encode("ascii"), b" ", SCAN_NAME.encode("ascii"), b" ", head,
                         _ONE_CHANNEL, dist, mm.astype(">u2").tobytes(), _NO_CHANNELS,
                         _NO_BLOCKS))
-    return MAGIC + len(payload).to_bytes(4, "big") + payload + bytes((xor_checksum(payload),))
+    return frame(payload, "b")
 
 
 _ONE_CHANNEL = _U16.pack(1)

@@ -288,13 +288,16 @@ class LidarEmulator:
         return Reply("sFA", "", {"extra": f"{code:04X}" if self.framing == "b" else f"{code:X}"})
 
     def _scan(self, ranges: np.ndarray[Any, Any], t: float, method: str = "sSN") -> Scan:
+        return Scan.from_ranges(ranges, method=method, **self._next_telegram(t))
+
+    def _next_telegram(self, t: float) -> dict[str, Any]:
+        """What a scan telegram sent at ``t`` says besides its ranges (counted as sent)."""
         lp = self.model.params
         self.telegrams += 1
-        return Scan.from_ranges(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
-                                frequency_hz=self.rate_hz, scan_counter=self.scans,
-                                telegram_counter=self.telegrams,
-                                time_us=round(t * 1e6), serial_number=SERIAL_NUMBER,
-                                method=method)
+        return {"start_angle_deg": lp.start_deg, "step_deg": lp.step_deg,
+                "frequency_hz": self.rate_hz, "scan_counter": self.scans,
+                "telegram_counter": self.telegrams, "time_us": round(t * 1e6),
+                "serial_number": SERIAL_NUMBER}
 
     # -- streaming ------------------------------------------------------------------------------
     def step(self, t: float, world: WorldSnapshot) -> None:
@@ -311,12 +314,7 @@ class LidarEmulator:
         the bytes of encode(self._scan(...)) without the Scan)."""
         if self.framing != "b":
             return encode(self._scan(ranges, t), self.framing)
-        self.telegrams += 1
-        lp = self.model.params
-        return encode_scan_b(ranges, start_angle_deg=lp.start_deg, step_deg=lp.step_deg,
-                             frequency_hz=self.rate_hz, scan_counter=self.scans,
-                             telegram_counter=self.telegrams, time_us=round(t * 1e6),
-                             serial_number=SERIAL_NUMBER)
+        return encode_scan_b(ranges, **self._next_telegram(t))
 
     def flush(self) -> None:
         """Send the scan of this tick (computed in ``step``, sent with the other devices')."""
