@@ -220,6 +220,7 @@ def pieces(site: Site, world: World) -> dict[str, float]:
     with drive(site, world, in_process=True) as (rt, drivers):
         snap, rng = rt.snapshot, np.random.default_rng(0)
         imu, gnss, lidar = rt.emulator("imu"), rt.emulator("gnss"), rt.emulator("lidar")
+        bursts: dict[str, bytes] = {}
         for em, hz in ((imu, 100.0), (gnss, 100.0)):  # emulate every tick, keep the last burst
             sent: list[bytes] = []
             real_write, em.port.write = em.port.write, lambda d, s=sent: s.append(d) or len(d)
@@ -235,8 +236,7 @@ def pieces(site: Site, world: World) -> dict[str, float]:
             burst = next(b for b in reversed(sent) if b)
             put(f"{em.name} decode + deliver", lambda b=burst, r=drivers[em.name].reader:
                 r.receive(b), 100.0 if em is imu else 10.0)
-            if em is imu:
-                imu_burst = burst
+            bursts[em.name] = burst
         state = snap.state
         put("lidar ray-cast", lambda: lidar.model.scan(state, 1.0, rng), 50.0)
         ranges = lidar.model.scan(state, 1.0, rng)
@@ -246,11 +246,11 @@ def pieces(site: Site, world: World) -> dict[str, float]:
         put("lidar decode + deliver", lambda: drivers["lidar"].receive(data), 50.0)
         # what the robot makes of each message for the navigator, the meters and the log
         convert = SampleConverter(parse_devices(rt.device_settings(), "sim_profile"),
-                                  SiteFrame(site.grid.datum, 0.0)).samples
+                                  SiteFrame(site.grid.datum, site.heading_offset_deg)).samples
         scan = ColaDecoder("b").feed(data)[0]
         put("lidar scan -> sample (the robot's converter)",
             lambda: convert("lidar", 1.0, scan), 50.0)
-        imu_msgs = MipDecoder().feed(imu_burst)
+        imu_msgs = MipDecoder().feed(bursts["imu"])
         put("imu packets -> samples (the robot's converter)",
             lambda: [convert("imu", 1.0, m) for m in imu_msgs], 100.0)
         prng, s0 = np.random.default_rng(1), snap.state
