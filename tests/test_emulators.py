@@ -6,11 +6,14 @@ import dataclasses
 import math
 import socket
 import struct
+import threading
+import time
 from functools import cache
 from typing import Any
 
 import numpy as np
 import pytest
+import serial
 
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
@@ -30,6 +33,8 @@ from fieldnav.devices.imu.mip import (
 from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, telegram
 from fieldnav.devices.lidar.driver import LidarConfig, LidarDriver
 from fieldnav.devices.motors.driver import MotorsConfig, MotorsDriver, MotorStatus
+from fieldnav.sim.clock import SimStallError
+from fieldnav.sim.emulators.base import PtyPort
 from fieldnav.sim.emulators.imu import MAX_PACKET, ImuEmulator
 from fieldnav.sim.emulators.imu import _packet as imu_packet
 from fieldnav.sim.runtime import SimRuntime, world_of
@@ -315,3 +320,55 @@ def test_imu_refuses_a_format_whose_packet_cannot_say_its_length() -> None:
         taken = fmt(14)  # 14 x 18 = 252 bytes
         assert em._format(SET_IMU, taken) == (0, [])
         assert len(em.formats[SET_IMU]) == 14
+
+
+# -- the pseudo-terminal line: never a byte lost while a driver has it open ---------------------
+def _open_slave(port: PtyPort) -> serial.Serial:
+    return serial.Serial(port.path, 115200, timeout=0.1)
+
+
+def test_a_full_pty_waits_for_a_slow_driver_instead_of_dropping_bytes() -> None:
+    """A driver descheduled for longer than a second (a loaded machine) used to lose what did
+    not fit into the line; now the emulator waits, and every byte arrives in order."""
+    port = PtyPort(name="gnss")
+    data = bytes(range(256)) * 1024  # 256 KiB: far more than a pty holds
+    got = bytearray()
+    ser = _open_slave(port)
+
+    def slow_driver() -> None:
+        time.sleep(1.5)
+        while len(got) < len(data):
+            got.extend(ser.read(65536))
+
+    reader = threading.Thread(target=slow_driver)
+    reader.start()
+    try:
+        assert port.write(data) == len(data)
+        reader.join(timeout=60)
+        assert bytes(got) == data
+    finally:
+        ser.close()
+        port.close()
+
+
+def test_a_stuck_driver_is_a_stall_naming_the_device_not_lost_bytes() -> None:
+    port = PtyPort(stall_timeout_s=0.5, name="imu")
+    ser = _open_slave(port)  # open, but nothing ever reads
+    try:
+        with pytest.raises(SimStallError, match=r"the imu emulator's pseudo-terminal .* stayed "
+                                                r"full for 0\.5 s: its driver read none of the "
+                                                r"\d+ byte\(s\) still to write"):
+            port.write(bytes(1 << 18))
+    finally:
+        ser.close()
+        port.close()
+
+
+def test_a_pty_nobody_has_open_drops_what_does_not_fit_at_once() -> None:
+    """As on a real line: the device's bytes to a closed port are lost (and not waited for)."""
+    port = PtyPort(wanted=lambda: False, stall_timeout_s=0.5, name="gnss")
+    try:
+        written = port.write(bytes(1 << 18))
+        assert 0 < written < 1 << 18
+    finally:
+        port.close()

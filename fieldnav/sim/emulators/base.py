@@ -21,9 +21,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from fieldnav.devices.transport import Line
-from fieldnav.sim.clock import SimClock
+from fieldnav.sim.clock import SimClock, SimStallError, StallWatch
 from fieldnav.sim.emulators.inprocess import FarEnd, InProcessLine
 from fieldnav.sim.physics import JackalState, MotorCurrents
+
+# a pty full this long (with idle CPU, see StallWatch) is a stuck driver: SimRuntime's default
+LINE_STALL_TIMEOUT_S = 30.0
+LINE_WAIT_SLICE_S = 0.05  # real-time slice while a pty is full, so a closed port is noticed
 
 
 @dataclass
@@ -157,30 +161,48 @@ class PtyPort:
 
     Raw mode so bytes pass unchanged (no echo, no CR/LF translation). We keep our own slave
     descriptor open so the pty survives the driver closing and re-opening its port.
+
+    ``wanted()`` says whether a driver has the line open. While it does, :meth:`write` never
+    drops a byte: the lockstep lets only one tick's burst into the line, so a full line means
+    the driver's reader is slow (a loaded machine) or stuck, and a stuck one is a
+    :class:`SimStallError` (:class:`StallWatch`), not bytes silently lost and a session that
+    differs from the same seed's.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, wanted: Callable[[], bool] = lambda: True,
+                 stall_timeout_s: float = LINE_STALL_TIMEOUT_S, name: str = "pty") -> None:
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave, termios.TCSANOW)
         tty.setraw(self.master, termios.TCSANOW)
         os.set_blocking(self.master, False)
         self.path = os.ttyname(self._slave)
-        self.overflow = 0  # bytes lost because the driver did not read (a full line buffer)
+        self.wanted = wanted
+        self.stall_timeout_s = stall_timeout_s
+        self.name = name
 
     def write(self, data: bytes) -> int:
-        """Write all of ``data`` unless the line stays full for a second; returns bytes written."""
+        """Write all of ``data``; fewer bytes only once nobody has the line open (a real
+        device's bytes are lost then too). Returns the bytes written."""
         view = memoryview(data)
         done = 0
+        watch: StallWatch | None = None
         while done < len(view):
             try:
                 done += os.write(self.master, view[done:])
+                watch = None  # the driver read something: not stuck
             except BlockingIOError:
-                _, w, _ = select.select([], [self.master], [], 1.0)
-                if not w:
+                if not self.wanted():
                     break
+                if watch is None:
+                    watch = StallWatch(self.stall_timeout_s)
+                elif watch.stalled():
+                    raise SimStallError(
+                        f"the {self.name} emulator's pseudo-terminal {self.path} stayed full "
+                        f"for {self.stall_timeout_s:g} s: its driver read none of the "
+                        f"{len(view) - done} byte(s) still to write") from None
+                select.select([], [self.master], [], LINE_WAIT_SLICE_S)
             except OSError:
                 break
-        self.overflow += len(data) - done
         return done
 
     def wait_readable(self, timeout_s: float) -> bool:
@@ -226,7 +248,8 @@ class SerialEmulator:
             self.link.line = line
             self.port = line.far_end
         else:
-            self.port = PtyPort()
+            self.port = PtyPort(wanted=lambda: self.link.attached and self.link.active(),
+                                name=name)
         self.record: bytearray | None = bytearray() if record else None
         self.bytes_written = 0
         self.host_read = 0
