@@ -492,6 +492,25 @@ def test_resync_after_garbage_and_drops_are_counted() -> None:
     assert dec.feed(GOOD_B) == [Reply("sAN", "Run", {"success": 1})]
 
 
+
+@pytest.mark.parametrize("bit", [0x80, 0x01])
+def test_a_corrupted_length_near_the_end_costs_only_its_own_telegram(bit: int) -> None:
+    """A length made longer by one flipped bit leaves the decoder waiting on bytes that hold
+    whole telegrams; at the end of the stream those are decoded, not thrown away with it."""
+    walked = _walk(SENSOR_STREAM)
+    k, payload = [(i, p) for i, p in walked if i < len(SENSOR_STREAM) - 20000][-1]
+    assert int.from_bytes(SENSOR_STREAM[k + 4:k + 8], "big") == len(payload)
+    damaged = bytearray(SENSOR_STREAM)
+    damaged[k + 6] ^= bit  # + 32768 or + 256 bytes (or - 1): past the following telegrams
+    msgs, dec = _decode_segments([bytes(damaged)])
+    assert len(msgs) == len(walked) - 1  # every telegram but the damaged one
+    assert dec.stats.frames == len(walked) - 1
+    assert dec.stats.dropped == 1
+    assert dec.stats.bytes_skipped == 9 + len(payload)  # exactly the damaged telegram's bytes
+    clean, _ = _decode_segments(SENSOR)
+    assert msgs == [m for m, (i, _) in zip(clean, walked, strict=True) if i != k]
+
+
 def test_explicit_framing_ignores_the_other() -> None:
     assert ColaDecoder("b").feed(GOOD_A) == []
     assert ColaDecoder("a").feed(GOOD_B) == []

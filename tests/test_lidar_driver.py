@@ -25,8 +25,10 @@ class FakeLms111:
 
     def __init__(self, framing: Framing = "b", not_ready_polls: int = 2,
                  drop_after_scans: int | None = None, never_ready: bool = False,
-                 refuse_login: bool = False, error_for: str | None = None) -> None:
+                 refuse_login: bool = False, error_for: str | None = None,
+                 longer_length_scan: int | None = None) -> None:
         self.framing = framing
+        self.longer_length_scan = longer_length_scan  # that scan's CoLa B length + 32768
         self.not_ready_polls = not_ready_polls
         self.drop_after_scans = drop_after_scans
         self.never_ready = never_ready
@@ -71,8 +73,10 @@ class FakeLms111:
         streaming = threading.Event()
         send_lock = threading.Lock()
 
-        def send(msg: Any) -> None:
-            data = encode(msg, self.framing)
+        def send(msg: Any, longer: bool = False) -> None:
+            data = bytearray(encode(msg, self.framing))
+            if longer:
+                data[6] ^= 0x80
             with send_lock:
                 # split the telegram in two segments to exercise the reassembly
                 cut = len(data) // 3
@@ -87,7 +91,7 @@ class FakeLms111:
                     scan = Scan.from_ranges(np.full(541, 1.5 + nth), scan_counter=n,
                                             telegram_counter=n)
                     try:
-                        send(scan)
+                        send(scan, nth == 1 and n == self.longer_length_scan)
                     except OSError:
                         return
                     if nth == 1 and self.drop_after_scans is not None and \
@@ -212,6 +216,25 @@ def test_reconnects_after_a_dropped_connection() -> None:
         first = [s for s in sink.messages(Scan) if s.ranges_m[0] == pytest.approx(2.5)]
         assert len(first) == 5
         assert driver.health.connected
+    finally:
+        driver.close()
+        server.close()
+
+
+
+def test_scans_behind_a_corrupted_length_are_delivered_when_the_connection_drops() -> None:
+    """Scan 3's length claims 32 KiB more than it holds: the decoder waits for it, the server
+    drops the connection after scan 8, and scans 4-8, whole behind it, still arrive."""
+    server = FakeLms111("b", not_ready_polls=0, drop_after_scans=8, longer_length_scan=3)
+    sink = Received()
+    driver = LidarDriver(make_config(server.port), sink, CountingClock())
+    try:
+        driver.start()
+        wait_until(lambda: any(s.ranges_m[0] == pytest.approx(3.5) for s in sink.messages(Scan)))
+        first = [s.scan_counter for s in sink.messages(Scan)
+                 if s.ranges_m[0] == pytest.approx(2.5)]
+        assert first == [1, 2, 4, 5, 6, 7, 8]
+        assert driver.decoder.stats.reasons.get("truncated") == 1
     finally:
         driver.close()
         server.close()

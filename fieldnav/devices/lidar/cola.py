@@ -1082,14 +1082,27 @@ class ColaDecoder:
         return out
 
     def flush(self) -> list[Message]:
+        return [m for m, _ in self.flush_raw()]
+
+    def flush_raw(self) -> list[tuple[Message, bytes]]:
+        """End of stream: a telegram still waiting for bytes can never complete.
+
+        Its first byte is skipped (the telegram counted 'truncated') and the rest scanned
+        again, as MIP's flush does: a corrupted CoLa B length makes the decoder wait on bytes
+        that may hold whole telegrams, and those are decoded, not thrown away with it.
+        """
+        out: list[tuple[Message, bytes]] = []
         buf = self._buf
-        if buf:
-            if buf[0] == STX and len(buf) > 1:
-                self.stats.drop("truncated")
-            else:
-                self.stats.bytes_skipped += len(buf)
-        buf.clear()
-        return []
+        while buf:
+            head = bytes(buf[:4])
+            if len(buf) > 1 and (MAGIC.startswith(head) or _looks_like_text(buf, 1, len(buf))):
+                self.stats.drop("truncated")  # a CoLa B or CoLa A telegram's start
+            self.stats.bytes_skipped += 1
+            del buf[:1]
+            pos = self._scan(buf, out)
+            if pos:
+                del buf[:pos]
+        return out
 
     def _scan(self, buf: bytearray, out: list[tuple[Message, bytes]]) -> int:
         st = self.stats

@@ -182,7 +182,16 @@ class LidarDriver:
         if line is not None:
             line.close()  # a line that pushed stops with it
         with self._feed_lock:
-            self.decoder.flush()  # a telegram cut by the drop is counted, not glued to the next
+            # a telegram cut by the drop is counted, not glued to the next; whole ones behind a
+            # corrupted length it waited on are delivered
+            now = self.clock.now()
+            got = self.decoder.flush_raw()
+            self.observer.decoded(0, len(got))
+            for msg, raw in got:
+                try:
+                    self._deliver(now, msg, raw)
+                finally:
+                    self.observer.delivered()
 
     def _send(self, msg: Reply) -> None:
         line = self._line
