@@ -1,6 +1,7 @@
 """`fieldnav decode` on the real captures, through a real subprocess."""
 
 import json
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -72,6 +73,52 @@ def test_decode_garbage_and_missing_files(tmp_path: Path) -> None:
         assert "junk.bin" in r.stderr and "nothing in its 10240 bytes looks like" in r.stderr
     r = run_cli("decode", "mip", str(tmp_path / "none.bin"))
     assert r.returncode != 0 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+
+def test_decode_refuses_a_pipe_or_device_instead_of_hanging(tmp_path: Path) -> None:
+    fifo = tmp_path / "gnss.fifo"
+    os.mkfifo(fifo)  # no writer: reading it would block for ever
+    for path in (fifo, Path("/dev/zero")):  # /dev/zero would fill the memory
+        r = run_cli("decode", "nmea", str(path), timeout=60)
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        assert f"{path}: is not a regular file (a device, pipe or socket)" in r.stderr
+
+
+def test_decode_a_hex_capture_cut_mid_line_decodes_the_rest_and_counts_the_line(
+        tmp_path: Path) -> None:
+    text = (FIXTURES / "sick-lms111-colab.hex").read_bytes()
+    lines = text.splitlines(keepends=True)
+    cut = tmp_path / "cut.hex"
+    kept = b"".join(lines[:224])
+    cut.write_bytes(kept + lines[224][:101])  # an odd number of hex digits on line 225
+    noted = tmp_path / "noted.hex"
+    noted.write_bytes(b"".join(lines[:100]) + b"# the robot was lifted here\n"
+                      + b"".join(lines[100:]))
+    whole_lines = tmp_path / "whole-lines.hex"
+    whole_lines.write_bytes(kept)
+    whole, _ = _decode("cola", FIXTURES / "sick-lms111-colab.hex")
+    msgs, summary = _decode("cola", cut)
+    part, _ = _decode("cola", whole_lines)
+    assert msgs == part  # the unreadable last line costs only itself
+    assert "1 line of the hex capture not '> HEX' or '< HEX' skipped (the first: line 225)" \
+        in summary
+    msgs, summary = _decode("cola", noted)
+    assert msgs == whole
+    assert "skipped (the first: line 101)" in summary
+
+
+def test_decode_points_a_hex_capture_of_another_protocol_at_it(tmp_path: Path) -> None:
+    """The hint reads the first 64 KiB, which usually end inside a hex line."""
+    text = (FIXTURES / "sick-lms111-colab.hex").read_bytes()
+    if len(text[:1 << 16].rsplit(b"\n", 1)[1][2:]) % 2 == 0:
+        text = b"< 00\n" + text  # so the 64 KiB end inside a line, after an odd hex digit
+    assert len(text[:1 << 16].rsplit(b"\n", 1)[1][2:]) % 2 == 1
+    capture = tmp_path / "lidar.hex"
+    capture.write_bytes(text)
+    r = run_cli("decode", "mip", str(capture))
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "try `fieldnav decode cola" in r.stderr
 
 
 def test_doctor_reports_every_simulated_device() -> None:

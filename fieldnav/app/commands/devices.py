@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import itertools
 import json
 import math
 import re
@@ -9,14 +11,13 @@ from collections import Counter
 from collections.abc import Iterator
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, BinaryIO
 
 import numpy as np
 import typer
 from rich.console import Console
 
 from fieldnav.app.text import plural
-from fieldnav.core.config import read_input
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
 
@@ -62,23 +63,71 @@ def _is_hex_capture(head: bytes) -> bool:
     return bool(lines) and all(_HEX_LINE.match(ln) for ln in lines[:-1] or lines)
 
 
-def _streams(data: bytes) -> Iterator[tuple[str | None, bytes]]:
-    """(direction, chunk) pieces: a hex capture (`> HEX` client->device, `< HEX` device->client,
-    one TCP payload per line) is split by direction; anything else is one raw stream."""
-    if not _is_hex_capture(data[:4096]):
-        for i in range(0, len(data), CHUNK):
-            yield None, data[i : i + CHUNK]
-        return
-    for number, line in enumerate(data.splitlines(), 1):
+class _Capture:
+    """A dump read in pieces (memory stays bounded whatever its size), with what it held:
+    its byte count, whether it was blank, and the hex lines that could not be read."""
+
+    def __init__(self, f: BinaryIO) -> None:
+        self.f = f
+        self.bytes = 0
+        self.blank = True
+        self.bad_lines: list[int] = []
+
+    def _saw(self, piece: bytes) -> None:
+        self.bytes += len(piece)
+        if self.blank and piece.strip():
+            self.blank = False
+
+    def streams(self) -> Iterator[tuple[str | None, bytes]]:
+        """(direction, chunk) pieces: a hex capture (`> HEX` client->device, `< HEX`
+        device->client, one TCP payload per line) is split by direction, a line that is not one
+        (a capture cut mid-line, a stray note) skipped and counted; anything else is one raw
+        stream."""
+        head = self.f.read(CHUNK)
+        if not _is_hex_capture(head[:4096]):
+            piece = head
+            while piece:
+                self._saw(piece)
+                yield None, piece
+                piece = self.f.read(CHUNK)
+            return
+        number = 0
+        line = b""
+        for piece in itertools.chain(io.BytesIO(head), self.f):
+            line += piece
+            if line.endswith(b"\n"):  # else the head's last line goes on in the file
+                number += 1
+                yield from self._hex_line(number, line)
+                line = b""
+        if line:
+            yield from self._hex_line(number + 1, line)
+
+    def _hex_line(self, number: int, line: bytes) -> Iterator[tuple[str | None, bytes]]:
+        self._saw(line)
         if not line.strip():
-            continue
-        if not _HEX_LINE.match(line):
-            raise FieldnavError(f"line {number} of the hex capture is not '> HEX' or '< HEX'")
-        direction = "to_device" if line[:1] == b">" else "from_device"
+            return
         try:
-            yield direction, bytes.fromhex(line[2:].decode().strip())
+            if not _HEX_LINE.match(line):
+                raise ValueError
+            data = bytes.fromhex(line[2:].decode().strip())
         except ValueError:
-            raise FieldnavError(f"line {number} of the hex capture has an odd hex string") from None
+            self.bad_lines.append(number)
+            return
+        yield ("to_device" if line[:1] == b">" else "from_device"), data
+
+
+def _open_capture(path: Path) -> BinaryIO:
+    """The dump, opened; a device, pipe or socket is refused (it could stream for ever)."""
+    try:
+        if path.exists() and not path.is_file() and not path.is_dir():
+            raise FieldnavError(
+                f"{path}: is not a regular file (a device, pipe or socket); capture its bytes "
+                f"to a file first, e.g. `timeout 10 cat {path} > dump.bin`")
+        return path.open("rb")
+    except FileNotFoundError:
+        raise FieldnavError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise FieldnavError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 def decode(
@@ -91,7 +140,6 @@ def decode(
 
     Example: fieldnav decode cola fixtures/sick-lms111-colab.hex --json
     """
-    data = read_input(file)
     decoders: dict[str | None, Any] = {}
     counts: Counter[str] = Counter()
 
@@ -106,13 +154,19 @@ def decode(
             else:
                 console.print(_one_line(msg, direction), highlight=False, soft_wrap=True)
 
-    for direction, chunk in _streams(data):
-        if direction not in decoders:
-            decoders[direction] = _decoder(protocol, direction, decoders)
-        dec = decoders[direction]
-        emit(direction, dec.feed(chunk))
-    for direction, dec in decoders.items():
-        emit(direction, dec.flush())
+    with _open_capture(file) as f:
+        capture = _Capture(f)
+        for direction, chunk in capture.streams():
+            if direction not in decoders:
+                decoders[direction] = _decoder(protocol, direction, decoders)
+            dec = decoders[direction]
+            emit(direction, dec.feed(chunk))
+        for direction, dec in decoders.items():
+            emit(direction, dec.flush())
+        head = b""
+        if not counts and not capture.blank:
+            f.seek(0)
+            head = f.read(CHUNK)
     dropped = sum(d.stats.dropped for d in decoders.values())
     skipped = sum(d.stats.bytes_skipped for d in decoders.values())
     reasons: Counter[str] = Counter()
@@ -124,13 +178,18 @@ def decode(
     for d in decoders.values():
         what.update(getattr(d.stats, "skipped_counts", {}))
     named = (f" ({', '.join(f'{n} {k}' for k, n in sorted(what.items()))})" if what else "")
-    err.print(f"{file.name}: {plural(len(data), 'byte')}: {kinds}; "
+    bad = capture.bad_lines
+    unread = ""
+    if bad:
+        unread = (f"; {plural(len(bad), 'line')} of the hex capture not '> HEX' or '< HEX' "
+                  f"skipped (the first: line {bad[0]})")
+    err.print(f"{file.name}: {plural(capture.bytes, 'byte')}: {kinds}; "
               f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped"
-              f"{named}", highlight=False, soft_wrap=True, markup=False)
-    if not counts and data.strip():
-        hint = _guess_protocol(data, protocol)
+              f"{named}{unread}", highlight=False, soft_wrap=True, markup=False)
+    if not counts and not capture.blank:
+        hint = _guess_protocol(head, protocol)
         raise FieldnavError(
-            f"{file}: nothing in its {len(data)} bytes looks like {_NAMES[protocol]}"
+            f"{file}: nothing in its {capture.bytes} bytes looks like {_NAMES[protocol]}"
             + (f"; it decodes as {_NAMES[hint]}: try `fieldnav decode {hint.value} {file}`"
                if hint is not None else ""), exit_code=1)
 
@@ -146,12 +205,9 @@ def _guess_protocol(data: bytes, tried: Protocol) -> Protocol | None:
         if other is tried:
             continue
         n = 0
-        try:
-            for _direction, chunk in _streams(data[:CHUNK]):
-                dec = _decoder(other)
-                n += len(dec.feed(chunk)) + len(dec.flush())
-        except FieldnavError:
-            continue
+        for _direction, chunk in _Capture(io.BytesIO(data[:CHUNK])).streams():
+            dec = _decoder(other)
+            n += len(dec.feed(chunk)) + len(dec.flush())
         best = max(best, (n, other), key=lambda b: b[0])
     return best[1] if best[0] > 0 else None
 
