@@ -193,6 +193,17 @@ def test_huge_config_file_is_refused_by_size(tmp_path: Path) -> None:
         load_yaml_mapping(path)
 
 
+
+def test_a_device_named_as_a_site_or_checkpoint_is_refused_not_read_to_the_end(
+        tmp_path: Path) -> None:
+    """/dev/zero has no size to check up front: what is read is bounded instead."""
+    with pytest.raises(FieldnavError, match=r"/dev/zero: holds more than 16,777,216 bytes"):
+        load_yaml_mapping(Path("/dev/zero"))
+    r = run_cli("import-legacy", "/dev/zero", "--out", str(tmp_path / "out"), timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "/dev/zero: holds more than 268,435,456 bytes" in r.stderr
+
+
 def test_deep_nesting_is_one_sentence() -> None:
     with pytest.raises(FieldnavError, match=r"nested too deeply|expands to more"):
         load_yaml_text("[" * 100_000 + "]" * 100_000, "deep.yaml")

@@ -21,10 +21,19 @@ T = TypeVar("T")
 _MISSING: Any = object()
 
 
-def read_input(path: Path) -> bytes:
-    """A file the user named, or one sentence saying why it cannot be read."""
+def read_input(path: Path, max_bytes: int) -> bytes:
+    """A file the user named, or one sentence saying why it cannot be read.
+
+    At most ``max_bytes`` are read, so a pipe (``<(...)`` works) or a device such as
+    ``/dev/zero`` named by mistake is refused instead of filling the memory.
+    """
     try:
-        return path.read_bytes()
+        with path.open("rb") as f:
+            data = f.read(max_bytes + 1)
+        if len(data) > max_bytes:
+            raise FieldnavError(f"{path}: holds more than {max_bytes:,} bytes, more than this "
+                                "kind of file ever does; refusing to read it")
+        return data
     except FileNotFoundError:
         raise FieldnavError(f"{path}: no such file") from None
     except OSError as exc:
@@ -124,7 +133,7 @@ def load_yaml_mapping(path: Path) -> dict[str, Any]:
             f"({MAX_CONFIG_BYTES:,}); refusing to read it"
         )
     try:
-        text = read_input(path).decode("utf-8")
+        text = read_input(path, MAX_CONFIG_BYTES).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise FieldnavError(f"{path}: cannot be read ({exc})") from None
     data = load_yaml_text(text, str(path))

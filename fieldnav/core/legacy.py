@@ -25,6 +25,8 @@ from fieldnav.core.grid import Grid
 from fieldnav.core.weights import Weights, file_sha256
 
 LEGACY_MAPS = ("current", "obstacle", "gps_accuracy", "wifi", "slope", "blocked")
+# the original lab's checkpoints are 130 kB (243 cells): room for grids far larger
+MAX_LEGACY_BYTES = 256 << 20
 _NUMERIC_KINDS = "biuf"
 
 
@@ -177,7 +179,7 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
 
 
 def load_legacy(path: Path) -> LegacyCheckpoint:
-    data = read_input(path)
+    data = read_input(path, MAX_LEGACY_BYTES)
     m = re.search(r"(\d+)", path.stem)
     ckpt = parse_legacy(safe_unpickle(data, str(path)), str(path), int(m.group(1)) if m else None)
     ckpt.weights.provenance.update(
