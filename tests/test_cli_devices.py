@@ -181,3 +181,42 @@ def test_decode_rosserial_of_both_directions_of_a_stock_jackal_link(tmp_path: Pa
     assert ("from_device", "jackal_feedback") in kinds and ("to_device", "jackal_drive") in kinds
     fb_json = next(m for m in msgs if m["kind"] == "jackal_feedback")
     assert fb_json["topic"] == "feedback" and fb_json["topic_id"] == 125
+
+
+def test_doctor_tells_a_gnss_line_of_garbage_from_a_silent_one(tmp_path: Path) -> None:
+    import threading
+
+    from fieldnav.sim.emulators.base import PtyPort
+
+    from .conftest import SITES
+
+    pty = PtyPort(wanted=lambda: False)  # what the driver does not read is lost, as on a line
+    done = threading.Event()
+
+    def babble() -> None:
+        while not done.wait(0.02):
+            pty.write(bytes(range(256)) * 4)  # no '$' sentence ever ends in a valid checksum
+
+    talker = threading.Thread(target=babble)
+    talker.start()
+    text = (SITES / "aldrich-park.yaml").read_text()
+    text = text.replace("port: /dev/ttyUSB0", f"port: {pty.path}")
+    text = text.replace("port: /dev/ttyACM0", f"port: {tmp_path}/no-imu")
+    text = text.replace("host: 192.168.131.20", "host: 127.0.0.1").replace("port: 2111", "port: 9")
+    text = text.replace("interface: socketcan", "interface: virtual")
+    text = text.replace("sim: aldrich-park.sim.yaml", "")
+    site = tmp_path / "babble.yaml"
+    site.write_text(text)
+    try:
+        r = run_cli("doctor", str(site), "--seconds", "1", "--json", timeout=120)
+    finally:
+        done.set()
+        talker.join()
+        pty.close()
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    gnss = json.loads(r.stdout)["devices"]["gnss"]
+    assert gnss["verdict"] == "FAIL" and gnss["messages"] == 0
+    assert any(d.startswith("unreadable during the watch: ") and "byte(s) skipped" in d
+               for d in gnss["details"]), gnss["details"]
+    assert "bytes arrive but none decode: a wrong baud rate, or another device on this port?" \
+        in gnss["details"]

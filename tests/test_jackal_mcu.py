@@ -276,6 +276,30 @@ def test_silent_port_fails_connect_with_one_sentence() -> None:
         pty.close()
 
 
+
+def test_a_port_of_garbage_is_not_called_silent() -> None:
+    """Bytes that never make a rosserial frame (a wrong baud rate) point at the baud rate."""
+    pty = PtyPort(wanted=lambda: False)  # what does not fit is dropped, as on a real line
+    done = threading.Event()
+
+    def babble() -> None:  # the driver flushes its input when it opens the port: keep talking
+        while not done.wait(0.01):
+            pty.write(bytes(range(256)))
+
+    talker = threading.Thread(target=babble)
+    talker.start()
+    try:
+        drv = make_driver(pty.path, Received(), negotiate_timeout_s=0.3)
+        with pytest.raises(FieldnavError, match=r"sent \d+ byte\(s\) but no rosserial frame "
+                                                r"\(\d+ dropped\) within 0\.3 s.*check "
+                                                r"devices\.motors\.baud \(115200 here\)"):
+            drv.start()
+    finally:
+        done.set()
+        talker.join()
+        pty.close()
+
+
 def test_missing_port_names_the_setting(tmp_path: Any) -> None:
     drv = make_driver(os.fspath(tmp_path / "no-such-tty"), Received())
     with pytest.raises(FieldnavError, match=r"devices\.motors\.port"):

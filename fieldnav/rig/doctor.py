@@ -9,6 +9,7 @@ from typing import Any
 
 from fieldnav.clock import Clock
 from fieldnav.core.errors import FieldnavError
+from fieldnav.devices.base import CodecStats
 from fieldnav.devices.registry import kind
 from fieldnav.rig.robot import DEVICE_NAMES, DevicesConfig, ObserverFor, Record, Robot
 
@@ -73,10 +74,12 @@ def check_devices(
             except FieldnavError as exc:
                 reports[name].details.append(str(exc))
         started = clock.now()
+        before = robot.stream_stats()
         clock.sleep(seconds)
         window = clock.now() - started
         health = robot.health()
         state = robot.state()
+        after = robot.stream_stats()
     finally:
         robot.close()
     for name, rep in reports.items():
@@ -96,8 +99,30 @@ def check_devices(
             last = dict(collector.last.get(name, {}))
         specific_ok, details = kind(name).check(last, state)
         rep.details.extend(details)
+        rep.details.extend(_unreadable(before.get(name), after.get(name), rep.messages))
         rep.verdict = PASS if ok_rate and specific_ok else FAIL
         if rep.verdict == PASS and rep.errors:
             rep.verdict = WARN
             rep.details.append(f"{rep.errors} dropped frames")
+        if rep.verdict == FAIL and h is not None and h.last_error:
+            rep.details.append(f"last error: {h.last_error}")  # e.g. the port went away
     return reports
+
+
+def _unreadable(before: CodecStats | None, after: CodecStats | None, messages: int) -> list[str]:
+    """What the watch brought that did not decode: a line of garbage is not a silent one."""
+    if before is None or after is None:
+        return []
+    dropped = after.dropped - before.dropped
+    skipped = after.bytes_skipped - before.bytes_skipped
+    if not dropped and not skipped:
+        return []
+    why = {r: n - before.reasons.get(r, 0) for r, n in after.reasons.items()}
+    named = ", ".join(f"{n} {r}" for r, n in sorted(why.items()) if n)
+    parts = ([f"{dropped} frame(s) dropped{f' ({named})' if named else ''}"] if dropped else []) \
+        + ([f"{skipped} byte(s) skipped"] if skipped else [])
+    out = [f"unreadable during the watch: {', '.join(parts)}"]
+    if messages == 0:
+        out.append("bytes arrive but none decode: a wrong baud rate, or another device on "
+                   "this port?")
+    return out

@@ -21,7 +21,7 @@ from typing import Any, cast
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import DeviceHealth
+from fieldnav.devices.base import CodecStats, DeviceHealth
 from fieldnav.devices.kind import Converter, Drive, Driver, DriverContext, Sample, SiteFrame
 from fieldnav.devices.registry import KINDS, NAMES, kind
 from fieldnav.devices.samples import (
@@ -204,6 +204,18 @@ class Robot:
 
     def health(self) -> dict[str, DeviceHealth]:
         return {name: d.health for name, d in self._drivers.items()}
+
+    def stream_stats(self) -> dict[str, CodecStats]:
+        """A copy of what each byte-stream driver's decoder counted (frames, drops and why,
+        bytes skipped): how doctor tells a line of garbage from a silent one. The CAN motors
+        have no byte stream."""
+        out: dict[str, CodecStats] = {}
+        for name, d in self._drivers.items():
+            stats = getattr(getattr(d, "decoder", None), "stats", None)
+            if isinstance(stats, CodecStats):
+                out[name] = CodecStats(stats.frames, stats.dropped, stats.bytes_skipped,
+                                       dict(stats.reasons))
+        return out
 
     # ------------------------------------------------------------------ message intake
     def _on_message(self, device: str, t: float, msg: Any, raw: bytes) -> None:

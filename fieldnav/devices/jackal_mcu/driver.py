@@ -234,13 +234,22 @@ class JackalMcuDriver:
             if self.clock.now() >= deadline:
                 missing = [t for t, v in (("feedback", self._feedback_id),
                                           ("cmd_drive", self._cmd_drive_id)) if v is None]
+                st = self.decoder.stats
+                within = (f"{self.name}: the Jackal MCU on {self.config.port!r} sent "
+                          f"{{}} within {self.config.negotiate_timeout_s:g} s of a topic "
+                          f"request; ")
+                if self._last_rx is None and (st.bytes_skipped or st.dropped):
+                    # garbage is not silence: the line works, the bytes make no sense
+                    raise FieldnavError(within.format(
+                        f"{st.bytes_skipped} byte(s) but no rosserial frame "
+                        f"({st.dropped} dropped)") + f"check {self.config.prefix}baud "
+                        f"({self.config.baud} here) and that {self.config.prefix}port is the "
+                        f"MCU's")
                 heard = "nothing" if self._last_rx is None else "no announcement of " + \
                     " and ".join(missing)
-                raise FieldnavError(
-                    f"{self.name}: the Jackal MCU on {self.config.port!r} sent {heard} within "
-                    f"{self.config.negotiate_timeout_s:g} s of a topic request; check "
-                    f"{self.config.prefix}port and that jackal_node (or any rosserial node) is "
-                    f"not holding the port")
+                raise FieldnavError(within.format(heard) + (
+                    f"check {self.config.prefix}port and that jackal_node (or any rosserial "
+                    f"node) is not holding the port"))
             self.clock.sleep(POLL_S)
 
     def close(self) -> None:
