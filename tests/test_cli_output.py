@@ -48,3 +48,20 @@ def test_analysis_json_says_what_it_analysed_and_retrain_titles_say_what_changed
     assert rec["retrained"] == {"learning.tau": 10}
     assert rec["label"] == "aldrich-park retrained with learning.tau=10 after trial 3"
     assert rec["parameters"]["learning.tau"] == 10
+
+
+def test_text_that_looks_like_rich_markup_is_printed_as_written(tmp_path: Path) -> None:
+    """User text (paths, cost map names, quoted values) is never read as rich markup: '[/]'
+    crashed the error printer, '[x]' and '[bold]' vanished from messages."""
+    r = run_cli("plan", str(tmp_path / "nope[/].yaml"), "--from", "0,0", "--to", "1,1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"error: {tmp_path}/nope[/].yaml: no such file" in r.stderr
+    r = run_cli("plan", str(SITES / "aldrich-park.yaml"), "--from", "0,0", "--to", "1,1",
+                "--cost", "[bold]wifi")
+    assert r.returncode != 0 and "unknown cost map '[bold]wifi'" in r.stderr
+    bad = tmp_path / "exclude.yaml"
+    text = (SITES / "aldrich-park.yaml").read_text().replace("sim: aldrich-park.sim.yaml", "")
+    bad.write_text(text.replace("  exclude: []", "  exclude: [[1]]"))
+    assert "  exclude: [[1]]" in bad.read_text()
+    r = run_cli("plan", str(bad), "--from", "0,0", "--to", "1,1")
+    assert "grid.exclude entries must be [row, col] pairs" in r.stderr, r.stderr

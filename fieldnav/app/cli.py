@@ -7,6 +7,7 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from fieldnav.app.commands import core, devices, export, session, sim
 from fieldnav.app.commands import sweep as sweep_commands
@@ -74,7 +75,7 @@ def main() -> None:
     try:
         app()  # standalone mode: typer handles --help, usage errors and exit codes
     except FieldnavError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")
@@ -85,8 +86,8 @@ def main() -> None:
         from fieldnav.core.files import output_error
 
         culprit = Path(str(exc.filename)) if exc.filename else Path("fieldnav")
-        err_console.print(f"[bold red]error:[/] {output_error(culprit, exc, 'cannot be used')}",
-                          highlight=False, soft_wrap=True)
+        said = str(output_error(culprit, exc, "cannot be used"))
+        err_console.print(f"[bold red]error:[/] {escape(said)}", highlight=False, soft_wrap=True)
         sys.exit(2)
 
 

@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 from rich.console import Group
+from rich.markup import escape
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
@@ -33,7 +34,7 @@ def render(st: LiveStatus) -> Any:
     err = (f"{round(math.degrees(nav.heading_error)) + 0:+d} deg"  # never "-0 deg"
            if nav and nav.heading_error is not None else "-")
     mode = ("PAUSED" if st.paused else nav.mode.value.upper()) if nav else "starting"
-    top.add_row("trial", f"[bold]{st.trial}/{st.trials}[/]", "cost map", f"[bold]{st.cost_map}[/]")
+    top.add_row("trial", f"[bold]{st.trial}/{st.trials}[/]", "cost map", f"[bold]{escape(st.cost_map)}[/]")
     top.add_row("route", f"{st.start} -> {st.goal}", "waypoint", wp)
     top.add_row("mode", f"[cyan]{mode}[/]", "distance", dist)
     top.add_row("heading error", err, "current", f"{st.current_a:.2f} A" if st.current_a is not None else "-")

@@ -12,6 +12,7 @@ import numpy as np
 import typer
 from numpy.typing import NDArray
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from fieldnav.app.text import plural
@@ -179,11 +180,11 @@ def site_init(
         atomic_write_text(sim_target, world)
     atomic_write_text(target, text)
     active = int(site.grid.active.sum())
-    console.print(f"wrote [bold]{target}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
+    console.print(f"wrote [bold]{escape(str(target))}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
                   f"{active} active cells, {site.grid.n_edges} edges", soft_wrap=True)
     if sim_target is not None:
-        console.print(f"wrote [bold]{sim_target}[/]: the {sim_template} world; try `fieldnav "
-                      f"explore {target} --sim --trials 3`", soft_wrap=True)
+        console.print(f"wrote [bold]{escape(str(sim_target))}[/]: the {sim_template} world; try "
+                      f"`fieldnav explore {escape(str(target))} --sim --trials 3`", soft_wrap=True)
 
 
 def _check_world(text: str, source: Path) -> None:
@@ -232,7 +233,7 @@ def plan_cmd(
     if as_json:
         print_json({"path": path, "goal_time": p.goal_time, "cost": p.cost, "length": p.length})
         return
-    console.print(f"[bold]{label}[/], {name} map: {g.cell(start)} -> {g.cell(goal)}")
+    console.print(f"[bold]{escape(label)}[/], {escape(name)} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
     console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
@@ -354,23 +355,23 @@ def analyze_cmd(
         from fieldnav.core.analysis import routes_differ
 
         differ, total = routes_differ(weights, maps, min_separation)
-        console.print(f"learned routes differ between the {' and '.join(maps)} maps for "
+        console.print(f"learned routes differ between the {escape(' and '.join(maps))} maps for "
                       f"{differ} of {total} pairs")
     if out is not None:
-        console.print(f"figures and analysis.json written to [bold]{out}[/]")
+        console.print(f"figures and analysis.json written to [bold]{escape(str(out))}[/]")
 
 
 def analysis_table(label: str, summary: dict[str, Any]) -> Table:
     """The layout of the paper's Tables I and II."""
     first = next(iter(summary["maps"].values()))
-    t = Table(title=f"{label}: learned vs naive planner "
+    t = Table(title=f"{escape(label)}: learned vs naive planner "
               f"({first['pairs']} pairs, Chebyshev >= {summary['min_separation']})")
     t.add_column("Percentile")
     for col in ("25th", "50th", "75th", "p <"):
         t.add_column(col, justify="right")
     for measure in ("cost", "length"):
         for m, s in summary["maps"].items():
-            title = m.replace("_", " ").title()
+            title = escape(m.replace("_", " ").title())
             p = s["ks_p"][measure]
             p_text = "< 1e-300" if p == 0.0 else f"{p:.4g}"
             t.add_row(f"{title} {measure.title()}", *(f"{v:.4f}" for v in s["learned"][measure]), "")
@@ -442,11 +443,11 @@ def import_legacy(
     save_weights(w, weights_path)
     console.print(f"imported {file} (trip {ckpt.trip}): {g.rows} x {g.cols} grid, "
                   f"{int(g.active.sum())} active cells, {g.n_edges} edges, "
-                  f"{plural(len(w.maps), 'cost map')} ({', '.join(w.maps)})")
+                  f"{plural(len(w.maps), 'cost map')} ({', '.join(w.maps)})", markup=False)
     if ckpt.edges_missing or ckpt.edges_extra:
         console.print(f"[yellow]note:[/] {ckpt.edges_missing} grid edges missing from the file "
                       f"(kept at 1.0), {ckpt.edges_extra} file edges ignored")
-    console.print(f"wrote [bold]{site_path}[/] and [bold]{weights_path}[/]")
+    console.print(f"wrote [bold]{escape(str(site_path))}[/] and [bold]{escape(str(weights_path))}[/]")
 
 
 def register(app: typer.Typer) -> None:

@@ -16,6 +16,7 @@ from typing import Annotated, Any, BinaryIO
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
@@ -307,7 +308,7 @@ def doctor(
         colour = {"PASS": "green", "WARN": "yellow", "FAIL": "red"}
         for n, r in reports.items():
             table.add_row(n, f"[{colour[r.verdict]}]{r.verdict}[/]",
-                          f"{r.rate_hz:.1f} / {r.expected_hz:g} Hz", "; ".join(r.details))
+                          f"{r.rate_hz:.1f} / {r.expected_hz:g} Hz", escape("; ".join(r.details)))
         console.print(table)
     if failed:
         raise FieldnavError(f"{len(failed)} device(s) failed: {', '.join(failed)}", exit_code=1)

@@ -38,11 +38,12 @@ def ros2_cmd(
     for r in results:
         total = sum(r.messages.values())
         err.print(f"{r.bag}: {total} messages, {len(r.messages)} types"
-                  + (f"; skipped {sum(r.skipped.values())}" if r.skipped else ""), highlight=False)
+                  + (f"; skipped {sum(r.skipped.values())}" if r.skipped else ""), highlight=False,
+                  markup=False)
         if r.note:
-            err.print(f"note: {r.note}", highlight=False)
+            err.print(f"note: {r.note}", highlight=False, markup=False)
         for what, n in r.skipped.items():
-            err.print(f"  skipped {n} on {what}", highlight=False)
+            err.print(f"  skipped {n} on {what}", highlight=False, markup=False)
 
 
 def register(app: typer.Typer) -> None:

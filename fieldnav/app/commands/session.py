@@ -11,6 +11,7 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 from rich.live import Live
+from rich.markup import escape
 
 from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
@@ -187,7 +188,7 @@ def sessions_cmd(
     console = Console(soft_wrap=True)
     if not found:
         console.print(f"no sessions in {runs}" + (f" for site {name}" if name else ""),
-                      highlight=False, soft_wrap=True)
+                      highlight=False, soft_wrap=True, markup=False)
         return
     # plain aligned columns, never wrapped or folded (a session name must stay whole to be pasted)
     rows = [("session", "site", "status", "trials", "seed", "started", "last checkpoint")]
@@ -252,16 +253,17 @@ def replay_cmd(
         console.print(table)
         for c in checks:
             for note in c.notes:
-                console.print(f"note: {note}", soft_wrap=True, highlight=False)
+                console.print(f"note: {note}", soft_wrap=True, highlight=False, markup=False)
         if timeline:
             for c in checks:
                 console.print(f"[bold]trial {c.trial}[/]: " + " -> ".join(map(str, c.path)))
                 for k, sc in enumerate(c.segment_costs, 1):
-                    console.print(f"  segment {k}: " + ", ".join(f"{m} {v:.3f}" for m, v in sc.items()))
+                    console.print(f"  segment {k}: " + ", ".join(f"{m} {v:.3f}" for m, v in sc.items()),
+                                  markup=False)
                 for e in c.events:
-                    console.print(f"  [dim]{e}[/]")
+                    console.print(f"  [dim]{escape(e)}[/]")
         for m in mismatches[:10]:
-            err.print(f"[red]mismatch:[/] {m}")
+            err.print(f"[red]mismatch:[/] {escape(m)}")
     if mismatches:
         differing = sum(1 for c in checks if c.mismatches)  # not those with nothing to verify
         raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} do not match their "

@@ -75,7 +75,7 @@ def show(
     world, cells = _load(site, rows, cols, spacing, rotation)
     out.parent.mkdir(parents=True, exist_ok=True)
     render_world(world, cells, out, title=name, times_s=(0.0, 20.0))
-    Console().print(f"wrote {out}", highlight=False, soft_wrap=True)
+    Console().print(f"wrote {out}", highlight=False, soft_wrap=True, markup=False)
 
 
 @sim_app.command("init")
@@ -105,7 +105,7 @@ def init(
     parse_world(Section(yaml.safe_load(text), str(target), "sim."))
     atomic_write_text(target, text)
     Console().print(f"wrote {target}: the {template} world; try `fieldnav explore {site} --sim "
-                    "--trials 3`", highlight=False, soft_wrap=True)
+                    "--trials 3`", highlight=False, soft_wrap=True, markup=False)
 
 
 def register(app: typer.Typer) -> None:

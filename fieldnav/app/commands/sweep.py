@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from fieldnav.core.errors import FieldnavError
 
@@ -59,7 +60,7 @@ def sweep_cmd(
     if not as_json:
         err.print(f"sweep: {len(spec.sites)} site(s) x {len(spec.parameter_sets())} parameter set(s) "
                   f"x {len(spec.seeds)} seed(s) = {len(points)} campaigns of {spec.trials} trials "
-                  f"into {out}")
+                  f"into {out}", markup=False)
     outcome = with_progress(len(points), as_json,
                             lambda prog, on_update, on_dashboard: run_sweep(
                                 spec, out, workers, scheduler, prog, on_update, on_dashboard))
@@ -78,7 +79,7 @@ def report_outcome(outcome: SweepOutcome, out: Path, summary_path: Path, as_json
     else:
         err.print(f"{outcome.completed} of {outcome.points} {noun} finished ({outcome.skipped} "
                   f"from an earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s")
-        err.print(f"summary: {summary_path} {also}")
+        err.print(f"summary: {summary_path} {also}", markup=False)
     report_failures(outcome)
 
 
@@ -126,7 +127,7 @@ def with_progress(total: int, as_json: bool,
 
 def report_failures(outcome: Any) -> None:
     for name, error in outcome.failures:  # on stderr even with --json
-        err.print(f"[red]failed:[/] {name}: {error}", highlight=False, soft_wrap=True)
+        err.print(f"[red]failed:[/] {escape(f'{name}: {error}')}", highlight=False, soft_wrap=True)
     if outcome.failed:
         raise typer.Exit(1)
 
@@ -141,7 +142,7 @@ def retrain_grid(sessions: list[Path], sets: dict[str, list[Any]], out: Path,
     points = grid.points()
     if not as_json:
         err.print(f"retrain sweep: {len(grid.chains)} session(s) x {len(grid.parameter_sets())} "
-                  f"parameter set(s) = {len(points)} retrains into {out}")
+                  f"parameter set(s) = {len(points)} retrains into {out}", markup=False)
     outcome = with_progress(len(points), as_json,
                             lambda prog, on_update, on_dashboard: run_retrain_grid(
                                 grid, out, workers, scheduler, prog, on_update, on_dashboard))
