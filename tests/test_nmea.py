@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import operator
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fieldnav.devices.gnss.kind import position
 from fieldnav.devices.gnss.nmea import (
     KNOT_M_S,
     BestPos,
@@ -26,6 +28,7 @@ from fieldnav.devices.gnss.nmea import (
     novatel_crc32,
     novatel_log,
 )
+from fieldnav.devices.kind import SiteFrame
 
 CAPTURE = (Path(__file__).parent.parent / "fixtures" / "novatel-nmea-and-ascii.txt").read_bytes()
 LINES = CAPTURE.splitlines(keepends=True)
@@ -167,6 +170,112 @@ def test_noise_between_frames_is_skipped_and_named_never_dropped() -> None:
     assert s.bytes_skipped == len(data) - len(gga) == s.skipped_bytes["noise"]
     assert len(msgs) == 1 and isinstance(msgs[0], Fix) and msgs[0].raw == gga
     assert s.accounted() == len(data)
+
+
+# -- checksum-valid but impossible: fields outside what NMEA 0183 defines ----------------------
+
+
+def gga_with(**fields: str) -> bytes:
+    """NMEA's textbook GGA (48 07.038' N, 11 31.000' E at 12:35:19) with some fields replaced."""
+    f = {"time": "123519", "lat": "4807.038", "ns": "N", "lon": "01131.000", "ew": "E",
+         "quality": "1", "sats": "08", "hdop": "0.9", "alt": "545.4", **fields}
+    return nmea_sentence("GPGGA,{time},{lat},{ns},{lon},{ew},{quality},{sats},{hdop},{alt},M,"
+                         "46.9,M,,".format(**f))
+
+
+def rmc_with(**fields: str) -> bytes:
+    """The RMC of the same epoch, with some fields replaced."""
+    f = {"time": "123519", "lat": "4807.038", "ns": "N", "lon": "01131.000", "ew": "E",
+         "speed": "022.4", "course": "084.4", "date": "230394", **fields}
+    return nmea_sentence("GPRMC,{time},A,{lat},{ns},{lon},{ew},{speed},{course},{date},003.1,W"
+                         .format(**f))
+
+
+IMPOSSIBLE = {  # id: (a sentence with a correct checksum, the reason it is dropped for)
+    "lat-99-degrees": (gga_with(lat="9959.000"), "nmea_bad_latitude"),  # the issue's sentence
+    "lat-60.5-minutes": (gga_with(lat="4860.500"), "nmea_bad_latitude"),
+    "lat-past-the-pole": (gga_with(lat="9000.001"), "nmea_bad_latitude"),
+    "lat-signed": (gga_with(lat="-4807.038", ns="S"), "nmea_bad_latitude"),
+    "lat-exponent": (gga_with(lat="48e1"), "nmea_bad_latitude"),  # pynmeagps: silently no lat
+    "lat-no-hemisphere": (gga_with(ns=""), "nmea_bad_latitude"),  # pynmeagps: silently north
+    "lon-199-degrees": (gga_with(lon="19931.000"), "nmea_bad_longitude"),
+    "lon-past-180": (gga_with(lon="18000.001"), "nmea_bad_longitude"),
+    "lon-hemisphere-x": (gga_with(ew="X"), "nmea_bad_longitude"),
+    "rmc-lat-99-degrees": (rmc_with(lat="9959.000"), "nmea_bad_latitude"),
+    "rmc-lon-199-degrees": (rmc_with(lon="19931.000"), "nmea_bad_longitude"),
+    "quality-9": (gga_with(quality="9"), "nmea_bad_quality"),
+    "quality-negative": (gga_with(quality="-1"), "nmea_bad_quality"),
+    "sats-99": (gga_with(sats="99"), "nmea_bad_satellites"),
+    "sats-negative": (gga_with(sats="-1"), "nmea_bad_satellites"),
+    "hdop-nan": (gga_with(hdop="nan"), "nmea_bad_hdop"),
+    "hdop-inf": (gga_with(hdop="inf"), "nmea_bad_hdop"),
+    "hdop-negative": (gga_with(hdop="-1"), "nmea_bad_hdop"),
+    "alt-nan": (gga_with(alt="nan"), "nmea_bad_altitude"),
+    "alt-inf": (gga_with(alt="-inf"), "nmea_bad_altitude"),
+    "alt-overflow": (gga_with(alt="1e999"), "nmea_bad_altitude"),
+    "time-99h": (gga_with(time="999999"), "nmea_bad_time"),
+    "time-24h": (gga_with(time="240000"), "nmea_bad_time"),
+    "time-exponent": (gga_with(time="1e5"), "nmea_bad_time"),
+    "speed-nan": (rmc_with(speed="nan"), "nmea_bad_speed"),
+    "speed-negative": (rmc_with(speed="-1.0"), "nmea_bad_speed"),
+    "course-inf": (rmc_with(course="inf"), "nmea_bad_course"),
+    "course-past-360": (rmc_with(course="360.5"), "nmea_bad_course"),
+    "date-32nd": (rmc_with(date="320194"), "nmea_bad_date"),
+    "date-29-feb-2023": (rmc_with(date="290223"), "nmea_bad_date"),
+    "date-4-digits": (rmc_with(date="1194"), "nmea_bad_date"),  # strptime would read 1994-01-01
+}
+
+
+@pytest.mark.parametrize("bad,reason", IMPOSSIBLE.values(), ids=IMPOSSIBLE.keys())
+def test_impossible_field_dropped_counted_and_the_next_sentence_used(bad: bytes,
+                                                                     reason: str) -> None:
+    good = gga_with() + rmc_with()
+    msgs, dec = decode_all(bad + good)
+    s = dec.stream_stats
+    assert s.reasons == {reason: 1} and s.dropped == 1 and s.bytes_dropped == len(bad)
+    assert s.frames == 2 and s.accounted() == len(bad + good) == s.bytes_dropped + s.bytes_framed
+    (fix,) = msgs  # the valid epoch right after it, whole
+    assert isinstance(fix, Fix) and fix.raw == good and fix.sentences == ("GGA", "RMC")
+    assert fix.has_position and fix.lat == pytest.approx(48.1173) and fix.sats == 8
+
+
+def test_the_issues_impossible_sentences_never_become_a_position() -> None:
+    """The sentences of the report, each with a correct checksum: none is a fix, each counted."""
+    bad = (gga_with(lat="9959.000", lon="19931.000") + rmc_with(lat="9959.000", lon="19931.000")
+           + gga_with(alt="nan") + gga_with(hdop="inf", alt="1e999")
+           + gga_with(time="999999", quality="9", sats="99", hdop="-1")
+           + rmc_with(date="320194") + gga_with(time="1e5", lat="48e1", lon="011e2")
+           + gga_with(lat="-4807.038", ns="S", lon="01131.000", ew="W"))
+    frame = SiteFrame((48.1173, 11.5166667), 0.0)
+    msgs, dec = decode_all(bad + gga_with() + rmc_with())
+    assert dec.stream_stats.dropped == 8 and dec.stream_stats.reasons == {
+        "nmea_bad_latitude": 3, "nmea_bad_altitude": 1, "nmea_bad_hdop": 1, "nmea_bad_time": 2,
+        "nmea_bad_date": 1}
+    samples = [position(frame, 1.0, m) for m in msgs if isinstance(m, Fix)]
+    assert len(samples) == 1 and samples[0].valid and samples[0].hdop == 0.9
+    assert math.hypot(samples[0].east, samples[0].north) < 1.0  # at the datum, not 99 N 199 E
+
+
+@pytest.mark.parametrize("sentence", [
+    gga_with(lat="9000.0000"),  # the pole
+    gga_with(lat="8960.000000"),  # 89 deg 60': MediaTek's cold-boot default, the pole again
+    gga_with(lat="4860.0000"),  # a rounding to 60' not carried into the degrees: 49 N
+    gga_with(lon="18000.0000", ew="W"),
+    gga_with(quality="0"), gga_with(quality="8"),  # 8: simulator mode
+    gga_with(sats="00"), gga_with(sats="40"),  # NMEA writes 00-12; multi-GNSS receivers count on
+    gga_with(hdop="0.0"), gga_with(hdop="99.99"),  # u-blox's "no DOP"
+    gga_with(alt="-430.5"),  # the Dead Sea shore
+    gga_with(time="235960.00"),  # a leap second
+    gga_with(lat="", ns="", lon="", ew="", quality="0", sats="00", hdop="", alt=""),  # no fix
+    rmc_with(course="360.00"),  # 359.996 printed with two decimals
+    rmc_with(speed="0.0", course=""), rmc_with(date="290224"), rmc_with(date=""),
+])
+def test_fields_at_the_edges_of_nmea_are_still_used(sentence: bytes) -> None:
+    """No limit stricter than the standard (nor than the receivers the captures come from)."""
+    (fix,), dec = decode_all(sentence)
+    assert isinstance(fix, Fix) and dec.stream_stats.dropped == 0
+    assert fix.lat is None or -90.0 <= fix.lat <= 90.0
+    assert fix.lon is None or -180.0 <= fix.lon <= 180.0
 
 
 def test_any_talker_accepted() -> None:

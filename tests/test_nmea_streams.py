@@ -152,6 +152,31 @@ def test_every_valid_gga_and_rmc_is_decoded(name: str) -> None:
     assert s.accounted() == len(data) and sum(s.skipped_bytes.values()) == s.bytes_skipped
 
 
+# what each capture decodes to, pinned before the field checks (values outside NMEA 0183 are
+# dropped) and the comment rule (a comment ends where a NovAtel log starts) came in: real
+# receivers' output, cold-boot defaults included, must not change
+DECODED = {  # name: (messages per kind, frames, drop reasons, skipped per kind)
+    "gp-320fw": ({"fix": 19}, 26, {"nmea_checksum": 31, "truncated": 7}, {"comment": 15}),
+    "mtk-3301": ({"fix": 11}, 22, {"truncated": 3}, {"comment": 17}),
+    "zed-f9p": ({"fix": 36}, 72, {}, {"comment": 12, "ubx": 106}),
+    "zed-f9t": ({}, 0, {}, {"comment": 11, "rtcm3": 182, "ubx": 136}),
+    "neo-m9n": ({"fix": 90}, 171, {}, {"ubx": 160}),
+    "novatel": ({"bestpos": 40, "fix": 40}, 120, {}, {}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(STREAMS))
+def test_real_captures_decode_as_before_the_field_checks(name: str) -> None:
+    msgs, dec = decode_all(STREAMS[name])
+    s = dec.stream_stats
+    kinds, frames, reasons, skipped = DECODED[name]
+    assert collections.Counter(m.kind for m in msgs) == kinds
+    assert (s.frames, s.reasons, s.skipped_counts) == (frames, reasons, skipped)
+    if name == "mtk-3301":  # its cold-boot position 8960.000000 (89 deg 60') is the pole
+        poles = [m for m in msgs if isinstance(m, Fix) and m.lat == 90.0]
+        assert len(poles) == 6 and not any(m.has_position for m in poles)
+
+
 @pytest.mark.parametrize("name", sorted(STREAMS))
 def test_every_sentence_pynmeagps_reads_is_read(name: str) -> None:
     data = STREAMS[name]
@@ -290,6 +315,63 @@ def test_comment_lines_are_not_novatel_logs() -> None:
     s = dec.stream_stats
     assert s.counts["TIMEA"] == 1 and len(msgs) == 1 and s.dropped == 0
     assert s.skipped_counts["comment"] == 4
+
+
+NOVATEL_LINES = NOVATEL.splitlines(keepends=True)
+BESTPOSA = next(line for line in NOVATEL_LINES if line.startswith(b"#BESTPOSA"))
+TIMEA = next(line for line in NOVATEL_LINES if line.startswith(b"#TIMEA"))
+
+
+@pytest.mark.parametrize("stray", [b"#", b"#B", b"##", b"#BESTPOSA", b"#\xff", b"\x00#",
+                                   b"# Name: a comment, then "])
+@pytest.mark.parametrize("log", [BESTPOSA, TIMEA], ids=["BESTPOSA", "TIMEA"])
+def test_stray_hash_before_a_novatel_log_costs_only_itself(stray: bytes, log: bytes) -> None:
+    """A "#" (or "#"-fragment) at a line's start is no comment that runs over the log after it."""
+    for data in (b"\r\n" + stray + log, stray + log, RMC + stray + log):
+        msgs, dec = decode_all(data)
+        s = dec.stream_stats
+        assert s.counts[log[1 : log.index(b",")].decode()] == 1
+        assert len([m for m in msgs if m.kind == "bestpos"]) == (log is BESTPOSA)
+        assert s.dropped == 0 and s.accounted() == len(data)
+        assert s.bytes_skipped == len(data) - len(log) - len(RMC) * data.startswith(RMC)
+        assert sum(s.skipped_counts.values()) <= 1  # one comment at most, never the log
+
+
+@pytest.mark.parametrize("garbage", [b"#", b"#B", b"#BEST", b"##", b"#\xff", b"\x00#",
+                                     b"#BESTPOSA,ICOM1,0", b"$GP", b"# x\r\n#"])
+def test_garbage_before_every_line_of_the_novatel_capture_costs_only_itself(
+        garbage: bytes) -> None:
+    """The real NovAtel stream with junk before each of its 122 lines: every message stays."""
+    clean, dec_clean = decode_all(NOVATEL)
+    data = b"".join(garbage + line for line in NOVATEL_LINES)
+    check_total(data, 1)  # byte by byte, as a slow port delivers it: the same result
+    msgs, dec = decode_all(data)
+    s, c = dec.stream_stats, dec_clean.stream_stats
+    assert msgs == clean  # 40 fixes, 40 BESTPOSA: the same values, the same raw bytes
+    assert (s.counts, s.bytes_framed) == (c.counts, c.bytes_framed)  # TIMEA too
+    assert s.bytes_skipped + s.bytes_dropped == len(garbage) * len(NOVATEL_LINES)
+    assert not any(r.startswith(("novatel", "nmea")) for r in s.reasons)  # only the junk's own
+
+
+@FAST
+@given(st.lists(st.tuples(st.integers(0, len(NOVATEL_LINES)), st.lists(st.sampled_from([
+    b"#", b"##", b"#B", b"#BESTPOSA", b"#BESTPOSA,ICOM1,0", b"#TIMEA,", b"$", b"$GP", b"$GPGGA,1",
+    b"A,", b";", b",", b"\r", b"\n", b"\r\n", b"\x00", b"\xff", b"# Name: x", b"\xc3\xa9",
+    b"\xb5b", b"\xd3\x00"]), min_size=1, max_size=6)), max_size=20), st.integers(0, 40))
+def test_fuzz_junk_inserted_into_the_novatel_capture(inserts: list[tuple[int, list[bytes]]],
+                                                     chunk: int) -> None:
+    """Junk without a "*" can never be a frame: whatever it is, it costs only its own bytes."""
+    lines = list(NOVATEL_LINES)
+    junk = 0
+    for at, tokens in sorted(inserts, reverse=True):
+        lines.insert(at, b"".join(tokens))
+        junk += len(lines[at])
+    data = b"".join(lines)
+    check_total(data, chunk)
+    clean, dec_clean = decode_all(NOVATEL)
+    msgs, dec = decode_all(data)
+    assert msgs == clean and dec.stream_stats.counts == dec_clean.stream_stats.counts
+    assert dec.stream_stats.bytes_skipped + dec.stream_stats.bytes_dropped == junk
 
 
 def test_binary_that_looks_like_a_frame_start_is_not_dropped() -> None:

@@ -10,7 +10,13 @@ framer does not cut lines; it looks for frames wherever they start:
   cheap pre-filter that also lets us count bad sentences ourselves); GGA and RMC of any talker
   (GP, GN, GL, ...) are then parsed by ``pynmeagps`` (told not to verify the checksum a second
   time: its per-character loop cost 5-10% of the throughput). Other sentence types are valid but
-  ignored, and counted.
+  ignored, and counted. A checksum only says the bytes arrived as they were sent, so a GGA/RMC
+  holding a value NMEA 0183 does not define is dropped too, as ``nmea_bad_<field>``: latitude
+  past 90 or longitude past 180 degrees, minutes over 60, a signed angle or one without its
+  hemisphere, GGA quality outside 0-8, a satellite count below 0 or over
+  :data:`MAX_SATS_IN_USE`, an HDOP that is negative or not finite, an altitude, speed or course
+  that is not finite (speed below 0, course outside 0-360), an impossible time or date. Empty
+  fields are "not known", not errors.
 * ``#<NAME>A,...;...*crc32``  a NovAtel ASCII log; its CRC-32 is verified, BESTPOSA is parsed
   (position with standard deviations), any other log (TIMEA, ...) is ignored and counted.
 * a frame's content never contains ``$``, ``#`` or ``*`` (NMEA reserves them; NovAtel logs do not
@@ -21,7 +27,8 @@ framer does not cut lines; it looks for frames wherever they start:
 * everything between frames is skipped and counted (``bytes_skipped``), and named in
   :class:`NmeaStats`: whole UBX packets and RTCM3 messages whose checksums verify, ``#`` comment
   lines (gpsd's test logs start with ``# Name: ...``; a ``#`` at the start of a line that is not a
-  NovAtel log is one), and noise. Every byte fed ends up framed, dropped or skipped.
+  NovAtel log is one, up to the line end, a ``$`` or a ``#NAMEA,`` that starts a log: so a stray
+  ``#`` costs only itself), and noise. Every byte fed ends up framed, dropped or skipped.
 
 **When a fix is emitted.** GGA and RMC of the same UTC time are one epoch and become one
 :class:`Fix`. The fix is emitted as soon as the epoch has both sentences; an epoch that is still
@@ -42,6 +49,7 @@ for no date at all): such a fix must not be used as wall time.
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import operator
 import re
 import zlib
@@ -56,6 +64,12 @@ from fieldnav.devices.framing import StreamStats
 KNOT_M_S = 1852.0 / 3600.0
 MAX_LINE = 4096  # longer frames are dropped whole (NMEA allows 82 bytes; NovAtel logs < 2 kB)
 TRUSTED_FROM_YEAR = 2000  # RMC dates before it are receiver defaults or rollover victims
+GGA_QUALITIES = range(0, 9)  # NMEA 0183 2.3+: 0 invalid ... 8 simulator; nothing else is defined
+# GGA's satellites in use: NMEA 0183 writes 00-12, but multi-constellation receivers count all
+# they use (the field has two digits). Of the ~160 navigation satellites in orbit (GPS, GLONASS,
+# Galileo, BeiDou, QZSS, NavIC, SBAS) about 85 at most are above one horizon at once (under half
+# of each global constellation, plus every regional one): more is not a count, it is garbage
+MAX_SATS_IN_USE = 90
 
 _HEX2: dict[bytes, int] = {}
 for _i in range(256):
@@ -248,6 +262,71 @@ class _Rmc:
     date_trusted: bool
 
 
+# What NMEA 0183 lets GGA and RMC hold, checked on the fields as sent (pynmeagps reads what it
+# cannot parse as "" and takes any sign from the hemisphere, so its values alone cannot tell).
+_TIME = re.compile(rb"(?:[01][0-9]|2[0-3])[0-5][0-9](?:[0-5][0-9]|60)(?:\.[0-9]*)?")  # 60: leap s
+_DATE = re.compile(rb"(?:0[1-9]|[12][0-9]|3[01])(?:0[1-9]|1[0-2])[0-9]{2}")  # ddmmyy
+_DEGREES_MINUTES = re.compile(rb"([0-9]+)([0-9]{2}(?:\.[0-9]*)?)")  # (d)ddmm.mmm: no sign
+
+
+def _bad_angle(value: bytes, hemisphere: bytes, hemispheres: tuple[bytes, bytes],
+               limit: int) -> bool:
+    """Whether a latitude/longitude field holds no angle NMEA 0183 can write.
+
+    Minutes must be below 60, or exactly 60: a receiver's rounding not carried into the degrees
+    (MediaTek's cold-boot position 8960.000000 is 90 degrees), which still reads right. An empty
+    field is no position (``has_position`` false), not an error.
+    """
+    if not value:
+        return False
+    m = _DEGREES_MINUTES.fullmatch(value)
+    if m is None or hemisphere not in hemispheres:  # a sign, an exponent, no hemisphere...
+        return True
+    minutes = float(m.group(2))
+    return minutes > 60.0 or int(m.group(1)) + minutes / 60.0 > limit
+
+
+def _bad_position_fields(f: list[bytes], lat: int) -> str | None:
+    """The drop reason for the time and lat/lon fields at ``f[1]`` and ``f[lat:lat + 4]``."""
+    if f[1] and _TIME.fullmatch(f[1]) is None:
+        return "nmea_bad_time"
+    if _bad_angle(f[lat], f[lat + 1], (b"N", b"S"), 90):
+        return "nmea_bad_latitude"
+    if _bad_angle(f[lat + 2], f[lat + 3], (b"E", b"W"), 180):
+        return "nmea_bad_longitude"
+    return None
+
+
+def _bad_gga(f: list[bytes], g: _Gga) -> str | None:
+    """Why a GGA whose checksum verified still holds no measurement (the drop reason), or None."""
+    reason = _bad_position_fields(f, 2)
+    if reason is not None:
+        return reason
+    if g.quality is not None and g.quality not in GGA_QUALITIES:
+        return "nmea_bad_quality"
+    if g.sats is not None and not 0 <= g.sats <= MAX_SATS_IN_USE:
+        return "nmea_bad_satellites"
+    if g.hdop is not None and not 0.0 <= g.hdop < math.inf:  # NaN fails every comparison
+        return "nmea_bad_hdop"
+    if g.alt is not None and not math.isfinite(g.alt):
+        return "nmea_bad_altitude"
+    return None
+
+
+def _bad_rmc(f: list[bytes], r: _Rmc) -> str | None:
+    """Why an RMC whose checksum verified still holds no measurement (the drop reason), or None."""
+    reason = _bad_position_fields(f, 3)
+    if reason is not None:
+        return reason
+    if r.speed_m_s is not None and not 0.0 <= r.speed_m_s < math.inf:
+        return "nmea_bad_speed"
+    if r.course_deg is not None and not 0.0 <= r.course_deg <= 360.0:  # 359.96 may print as 360
+        return "nmea_bad_course"
+    if f[9] and (r.date is None or _DATE.fullmatch(f[9]) is None):  # e.g. 320194, 290221
+        return "nmea_bad_date"
+    return None
+
+
 @dataclass(slots=True)
 class _Epoch:
     utc_s: float | None
@@ -307,10 +386,13 @@ _SENTENCE = re.compile(rb"\$[A-Z0-9]{2,15},[^\x00-\x1f\x7f-\xff$#*]*\*([0-9A-Fa-
 # capital, capitals/digits, "A" for ASCII) and ",". Binary data rarely looks like that: the whole
 # 1.2 MB ZED-F9P capture of issue 13 has one "#tA," inside a UBX packet, and nothing that passes.
 _HEADER = re.compile(rb"[A-Z0-9]{2,15}(,?)")
-_NOVATEL_HEADER = re.compile(rb"[A-Z][A-Z0-9]{0,30}A,")
+_NOVATEL_NAME = rb"[A-Z][A-Z0-9]{0,30}A,"
+_NOVATEL_HEADER = re.compile(_NOVATEL_NAME)
 _ADDRESS_SO_FAR = re.compile(rb"[A-Z0-9]{0,32}")
-# the rest of a comment line ("# Name: ..." in gpsd's logs): anything but control bytes and "$"
-_COMMENT = re.compile(rb"[^\x00-\x08\x0a-\x1f$]*")
+# the rest of a comment line ("# Name: ..." in gpsd's logs): anything but control bytes, up to a
+# "$" or a "#" that starts a NovAtel log -- so a stray "#" at the start of a line (or a fragment
+# such as "#B") costs only its own bytes, never the sentence or log right after it
+_COMMENT = re.compile(rb"(?:[^\x00-\x08\x0a-\x1f$#]+|#(?!" + _NOVATEL_NAME + rb"))*")
 _BINARY = re.compile(rb"\xb5(?:b|\Z)|\xd3")  # a lone B5 at the end may be a header cut in two
 UBX_MAX_PAYLOAD = 8192  # larger claimed lengths are not taken as UBX packets (RXM-RAWX: < 2 kB)
 
@@ -503,11 +585,11 @@ class NmeaDecoder:
     ) -> int | None:
         """End of the comment line at ``s`` (its text ends at ``ce``), ``s`` if it is not one.
 
-        A comment is ``#`` at the start of a line, then UTF-8 text up to a line end (or a ``$``:
-        a sentence after it is still framed). Binary data rarely passes that, and when it does
-        the bytes are still only skipped.
+        A comment is ``#`` at the start of a line, then UTF-8 text up to a line end (or a ``$``
+        or a NovAtel log's ``#NAMEA,``: the sentence or log after it is still framed). Binary
+        data rarely passes that, and when it does the bytes are still only skipped.
         """
-        if ce == cap or (ce < len(buf) and buf[ce] not in (0x0A, 0x0D, 0x24)):
+        if ce == cap or (ce < len(buf) and buf[ce] not in (0x0A, 0x0D, 0x24, 0x23)):
             return s
         try:
             bytes(buf[s + 1 : ce]).decode("utf-8")
@@ -654,6 +736,7 @@ class NmeaDecoder:
             stats.ignored += 1
             stats.count(name if name.isalnum() else "other")
             return
+        fields = content.split(b",")  # as sent, for what NMEA 0183 allows in them
         try:
             # checksum already verified above: don't pay for pynmeagps' per-char loop twice
             msg = NMEAReader.parse(line[:n] if len(line) > n else line, validate=VALNONE)
@@ -669,6 +752,7 @@ class NmeaDecoder:
                 )
                 rmc = None
                 utc_s = gga.utc_s
+                bad = _bad_gga(fields, gga)
             else:
                 status = msg.status if msg.status in ("A", "V") else None
                 date = None
@@ -691,8 +775,12 @@ class NmeaDecoder:
                 )
                 gga = None
                 utc_s = rmc.utc_s
+                bad = _bad_rmc(fields, rmc)
         except Exception:  # pynmeagps raises assorted types on bad payloads; the codec is total
             self._drop("nmea_malformed", len(line))
+            return
+        if bad is not None:  # the checksum says only that the bytes arrived as they were sent
+            self._drop(bad, len(line))
             return
         stats.frames += 1
         stats.bytes_framed += len(line)
