@@ -151,6 +151,40 @@ def test_retrain_learns_only_from_completed_trials(sim_session: Path, tmp_path: 
     assert np.array_equal(retrained.values, load_weights(copy / "trial-0002.weights.npz").values)
 
 
+
+def test_retrain_refuses_a_session_that_lost_a_checkpoint_in_the_middle(
+        sim_session: Path, tmp_path: Path) -> None:
+    """Only the last trial may lack its checkpoint (unfinished); one lost in the middle is
+    damage, and learning on without that trial gave other weights with exit 0."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0002.weights.npz").unlink()
+    r = run_cli("retrain", str(copy), "--out", str(tmp_path / "r.npz"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "trial 2's checkpoint is missing although the session went on past it (trial 3 " \
+        "has one)" in r.stderr
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
+                                                          tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    before = {f.name: f.read_bytes() for f in copy.iterdir() if f.is_file()}
+    for name in ("trial-0003.weights.npz", "trial-0001.mcap", "session.yaml"):
+        r = run_cli("retrain", str(copy), "--out", str(copy / name))
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        assert "is one of the session's own files" in r.stderr
+    other = tmp_path / "notes.txt"
+    other.write_text("mine")
+    r = run_cli("retrain", str(copy), "--out", str(other))
+    assert r.returncode != 0 and "exists and is not a weights file (.npz)" in r.stderr
+    assert other.read_text() == "mine"
+    assert {f.name: f.read_bytes() for f in copy.iterdir() if f.is_file()} == before
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=", "--out", str(tmp_path / "x.npz"))
+    assert r.returncode != 0 and "--set learning.tau=: no value after '='" in r.stderr
+
+
 def test_missing_trial_in_the_chain_is_reported(sim_session: Path, tmp_path: Path) -> None:
     copy = tmp_path / sim_session.name
     shutil.copytree(sim_session, copy)

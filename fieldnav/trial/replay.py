@@ -495,6 +495,14 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False, cac
     params = chain.params.with_overrides(overrides)
     # only completed trials: an unfinished one (killed, not yet resumed) taught nothing yet
     done_logs = [(n, path) for n, path in chain.logs if chain.session.checkpoint(n).exists()]
+    lost = [n for n, _ in chain.logs if not chain.session.checkpoint(n).exists()
+            and done_logs and n < done_logs[-1][0]]
+    if lost:  # a later trial went on from it: it finished, its checkpoint is gone
+        raise FieldnavError(
+            f"{chain.session.path}: trial {lost[0]}'s checkpoint is missing although the "
+            f"session went on past it (trial {done_logs[-1][0]} has one); retrain will not "
+            f"learn the session without it "
+            f"(`fieldnav replay {chain.session.path}` shows the damage)")
     used: dict[str, Any] = {}
     if cache:
         from fieldnav.trial.learncache import LearnCache

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 from contextlib import nullcontext
 from pathlib import Path
@@ -316,11 +317,12 @@ def retrain_cmd(
         retrain_grid(sessions, sets, out, workers, scheduler, as_json)
         return
     session = sessions[0]
+    target = out or session / "retrained.weights.npz"
+    _check_retrain_target(target, session)  # before minutes of work, not after
     overrides = {k: v[0] for k, v in sets.items()}
     if "costs.maps" in overrides:
         check_measurable(overrides["costs.maps"])
     result = retrain(session, overrides, from_raw, cache=not no_cache)
-    target = out or session / "retrained.weights.npz"
     save_weights(result.weights, target)
     if as_json:
         typer.echo(json.dumps({"trials": result.trials, "weights": str(target),
@@ -329,6 +331,20 @@ def retrain_cmd(
         changed = ", ".join(f"{k}={v}" for k, v in result.changed.items()) or "the session's parameters"
         Console().print(f"retrained {plural(result.trials, 'trial')} with {changed}: wrote {target}",
                         highlight=False, soft_wrap=True, markup=False)
+
+
+_SESSION_OWN = re.compile(r"(trial-\d+\.(mcap|weights\.npz)(\.partial)?|session\.yaml|\..*)")
+
+
+def _check_retrain_target(target: Path, session: Path) -> None:
+    """Retrain writes a weights file: never over one of the session's own files (its logs,
+    checkpoints and record are the only copies), nor over a file that is not a weights file."""
+    if target.parent.resolve() == session.resolve() and _SESSION_OWN.fullmatch(target.name):
+        raise FieldnavError(f"--out {target}: is one of the session's own files (a log, a "
+                            "checkpoint or its record, never overwritten); name another file")
+    if target.exists() and (not target.is_file() or not target.name.endswith(".npz")):
+        raise FieldnavError(f"--out {target}: exists and is not a weights file (.npz); "
+                            "retrain will not write over it")
 
 
 def _set_values(item: str) -> tuple[str, list[Any]]:
@@ -341,6 +357,8 @@ def _set_values(item: str) -> tuple[str, list[Any]]:
         raise FieldnavError(f"--set must be KEY=VALUE, got {quote(item)}")
     key = key.strip()
     source = f"--set {clip(key)}"
+    if not value.strip():  # YAML would read it as null: "learning.tau=None" is nobody's intent
+        raise FieldnavError(f"{source}=: no value after '='")
     try:
         many = load_yaml_text(f"[{value}]", source)
     except FieldnavError:
