@@ -37,6 +37,13 @@ def test_seeds_and_sets_parse() -> None:
     for bad in ("5-1", "a", "1,,2", "-3"):
         with pytest.raises(FieldnavError, match="--seeds"):
             parse_seeds(bad)
+    # a range that would fill the memory is refused before it is expanded, naming its source
+    with pytest.raises(FieldnavError, match=r"^s\.yaml: seeds: range '1-100000000' holds "
+                                            r"100,000,000 seeds, more than a sweep takes"):
+        parse_seeds("1-100000000", "s.yaml: seeds")
+    with pytest.raises(FieldnavError, match="more than 100,000 seeds"):
+        parse_seeds("0-60000,100000-160000")
+    assert len(parse_seeds("1-100000")) == 100_000
     assert parse_set("learning.tau=10,25,50") == ("learning.tau", [10, 25, 50])
     assert parse_set("costs.maps=[current],[current, obstacle]") == (
         "costs.maps", [["current"], ["current", "obstacle"]])

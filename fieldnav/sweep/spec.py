@@ -21,9 +21,12 @@ from fieldnav.core.config import load_yaml_mapping, load_yaml_text
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import Site, load_site
 
+MAX_SEEDS = 100_000  # campaigns in one sweep: far past any machine's week (a 100-trial one: ~3 min)
 
-def parse_seeds(text: str) -> list[int]:
-    """``1-5``, ``1,2,7`` or ``1-3,10``: ascending, without duplicates."""
+
+def parse_seeds(text: str, source: str = "--seeds") -> list[int]:
+    """``1-5``, ``1,2,7`` or ``1-3,10``: ascending, without duplicates; at most
+    :data:`MAX_SEEDS` (``1-100000000`` would fill the memory before anything ran)."""
     seeds: set[int] = set()
     for part in str(text).split(","):
         part = part.strip()
@@ -31,14 +34,19 @@ def parse_seeds(text: str) -> list[int]:
         if m:
             lo, hi = int(m.group(1)), int(m.group(2))
             if hi < lo:
-                raise FieldnavError(f"--seeds: range {part!r} runs backwards")
+                raise FieldnavError(f"{source}: range {part!r} runs backwards")
+            if hi - lo + 1 > MAX_SEEDS:
+                raise FieldnavError(f"{source}: range {part!r} holds {hi - lo + 1:,} seeds, more "
+                                    f"than a sweep takes ({MAX_SEEDS:,})")
             seeds.update(range(lo, hi + 1))
         elif re.fullmatch(r"\d+", part):
             seeds.add(int(part))
         else:
-            raise FieldnavError(f"--seeds: {part!r} is not a seed (>= 0) or a range like 1-5")
+            raise FieldnavError(f"{source}: {part!r} is not a seed (>= 0) or a range like 1-5")
+        if len(seeds) > MAX_SEEDS:
+            raise FieldnavError(f"{source}: more than {MAX_SEEDS:,} seeds, more than a sweep takes")
     if not seeds:
-        raise FieldnavError("--seeds: no seed given")
+        raise FieldnavError(f"{source}: no seed given")
     return sorted(seeds)
 
 
@@ -173,6 +181,7 @@ def build_spec(
     """
     site_paths: list[Path] = []
     file_seeds: str | None = None
+    seeds_source = "--seeds"
     file_trials: int | None = None
     file_sets: dict[str, list[Any]] = {}
     for src in sources:
@@ -191,6 +200,7 @@ def build_spec(
         if "seeds" in data:
             raw = data["seeds"]
             file_seeds = ",".join(str(s) for s in raw) if isinstance(raw, list) else str(raw)
+            seeds_source = f"{src}: seeds"
         if "trials" in data:
             if not isinstance(data["trials"], int) or isinstance(data["trials"], bool):
                 raise FieldnavError(f"{src}: trials must be an integer, got {data['trials']!r}")
@@ -222,8 +232,9 @@ def build_spec(
         loaded[site.name] = site
         sim_file = Path(site.sim_source) if site.sim_source else None
         digests[site.name] = file_digest(p, sim_file)
-    spec = SweepSpec(loaded, parse_seeds(seeds if seeds is not None else (file_seeds or "1")),
-                     n_trials, file_sets, digests)
+    chosen = parse_seeds(seeds, "--seeds") if seeds is not None else \
+        parse_seeds(file_seeds or "1", seeds_source)
+    spec = SweepSpec(loaded, chosen, n_trials, file_sets, digests)
     from fieldnav.sim.harness import check_sim_site
 
     for name, site in loaded.items():
