@@ -223,6 +223,107 @@ def test_truncated_tail_counted_at_flush() -> None:
     assert dec.stream_stats.accounted() == len(pkt) + 7
 
 
+# -- impossible values ----------------------------------------------------------------------------
+
+NAN, INF = float("nan"), float("inf")
+REF_TIME = (0xD5, struct.pack(">Q", 42))  # a good field beside the bad one
+
+
+@pytest.mark.parametrize(
+    ("dset", "desc", "fmt", "bad", "name"),
+    [
+        (SET_IMU, 0x0C, ">3f", (NAN, INF, -INF), "euler_rad"),  # /tmp/fuzzB's nanmip.bin
+        (SET_IMU, 0x0C, ">3f", (3.2, 0.0, 0.0), "euler_rad"),  # roll beyond pi
+        (SET_IMU, 0x0C, ">3f", (0.0, -1.6, 0.0), "euler_rad"),  # pitch beyond pi/2
+        (SET_IMU, 0x0C, ">3f", (0.0, 0.0, 1e38), "euler_rad"),  # yaw that wraps to 4.017
+        (SET_FILTER, 0x05, ">3fH", (0.1, 0.0, 1e38, 1), "filter_euler_rad"),  # valid flag set
+        (SET_FILTER, 0x05, ">3fH", (NAN, 0.0, 1e38, 1), "filter_euler_rad"),  # nanmip.bin's
+        (SET_FILTER, 0x05, ">3fH", (0.0, INF, 0.0, 1), "filter_euler_rad"),
+        (SET_IMU, 0x04, ">3f", (0.0, 0.0, -INF), "accel_g"),
+        (SET_IMU, 0x05, ">3f", (NAN, 0.0, 0.0), "gyro_rad_s"),
+    ],
+)
+def test_impossible_values_dropped_counted_and_the_packets_around_kept(
+        dset: int, desc: int, fmt: str, bad: tuple[float, ...], name: str) -> None:
+    """A checksum-valid field whose values cannot be (NaN, infinite, an angle out of its range)
+    is taken out of the message's values and counted as a drop; the good field beside it and
+    the real packets around it come through as they do without it."""
+    before, after = [p for _, p in PACKETS[1:5]], [p for _, p in PACKETS[5:9]]
+    pkt = encode_packet(dset, [(desc, struct.pack(fmt, *bad)), REF_TIME])
+    data = b"".join(before) + pkt + b"".join(after)
+    msgs, dec = decode_all(data)
+    clean, _ = decode_all(b"".join(before + after))
+    assert [m.raw for m in msgs] == [*before, pkt, *after]
+    assert msgs[:4] + msgs[5:] == clean
+    m = msgs[4]
+    assert isinstance(m, MipData) and m.values == {"ref_time_ns": 42}
+    assert set(m.rejected) == {n for n, *_ in FIELDS[(dset, desc)][1]} and name in m.rejected
+    assert [f.descriptor for f in m.fields] == [desc, 0xD5]  # the raw field is kept
+    s = dec.stream_stats
+    assert s.reasons == {f"impossible_{name}": 1} and s.dropped == 1
+    assert s.frames == len(msgs) and s.accounted() == len(data)
+    j = m.to_json()
+    assert j["ref_time_ns"] == 42 and name in j["rejected"] and name not in j
+    json.dumps(j)
+
+
+def test_values_a_device_sends_are_kept() -> None:
+    """The edges of the ranges as float32 rounds them (above pi and pi/2), large but finite
+    accel and gyro, a filter field the device flags invalid (whatever it holds), and fields
+    no sample is made of (magnetometer, quaternion): none rejected, nothing counted."""
+    packets = [
+        encode_packet(SET_IMU, [(0x0C, struct.pack(">3f", math.pi, math.pi / 2, -math.pi))]),
+        encode_packet(SET_IMU, [(0x0C, struct.pack(">3f", -math.pi, -math.pi / 2, math.pi))]),
+        encode_data(SET_IMU, {"accel_g": [20.0, -20.0, 1e30], "gyro_rad_s": [35.0, -1e30, 0.0],
+                              "mag_gauss": [INF, 0.0, 0.0], "quat": [2.0, 0.0, 0.0, 0.0]}),
+        encode_packet(SET_FILTER, [(0x05, struct.pack(">3fH", NAN, INF, 1e38, 0)), REF_TIME]),
+        encode_packet(SET_FILTER, [(0x05, struct.pack(">3fH", math.pi, -math.pi / 2, -math.pi,
+                                                      1))]),
+    ]
+    msgs, dec = decode_all(b"".join(packets))
+    assert dec.stream_stats.dropped == 0 and len(msgs) == len(packets)
+    assert all(isinstance(m, MipData) and not m.rejected for m in msgs)
+    e0, e1 = (m.values["euler_rad"] for m in msgs[:2] if isinstance(m, MipData))
+    assert e0 == [F32_PI, F32_HALF_PI, -F32_PI] and e1 == [-F32_PI, -F32_HALF_PI, F32_PI]
+    flagged = msgs[3]
+    assert isinstance(flagged, MipData) and flagged.values["filter_euler_valid"] is False
+    assert math.isnan(flagged.values["filter_euler_rad"][0])
+
+
+def test_just_beyond_the_tolerance_is_rejected() -> None:
+    """1e-4 rad is the float rounding allowed: a little more is out of range."""
+    ok = encode_packet(SET_IMU, [(0x0C, struct.pack(">3f", math.pi + 9e-5, 0.0, 0.0))])
+    out = encode_packet(SET_IMU, [(0x0C, struct.pack(">3f", 0.0, math.pi / 2 + 2e-4, 0.0))])
+    (m_ok, m_out), dec = decode_all(ok + out)
+    assert isinstance(m_ok, MipData) and "euler_rad" in m_ok.values
+    assert isinstance(m_out, MipData) and "euler_rad" in m_out.rejected
+    assert dec.stream_stats.reasons == {"impossible_euler_rad": 1}
+
+
+def test_the_fuzzed_nan_file_is_counted_not_decoded_into_angles() -> None:
+    """/tmp/fuzzB/nanmip.bin, made again as its script made it: three AHRS Euler packets of
+    NaN and infinities, three filter Euler packets with a NaN roll and a yaw of 1e38 whose valid
+    flag is set. Every packet is framed; no angle is delivered; each is counted."""
+    ahrs = encode_packet(0x80, [(0x0C, struct.pack(">fff", NAN, INF, -INF))])
+    filt = encode_packet(0x82, [(0x05, struct.pack(">fffH", NAN, 0.0, 1e38, 1))])
+    msgs, dec = decode_all(ahrs * 3 + filt * 3)
+    assert len(msgs) == 6 and all(isinstance(m, MipData) and m.values == {} for m in msgs)
+    assert dec.stream_stats.reasons == {"impossible_euler_rad": 3,
+                                        "impossible_filter_euler_rad": 3}
+
+
+def test_a_layout_checks_each_packet_on_its_own() -> None:
+    """A layout is decoded once and reused: a bad packet of a layout seen before is rejected,
+    and a good one after a bad one of the same layout is not."""
+    good = encode_data(SET_IMU, {"euler_rad": [0.1, 0.2, 0.3], "accel_g": [0.0, 0.0, -1.0]})
+    bad = encode_data(SET_IMU, {"euler_rad": [0.1, 0.2, 7.0], "accel_g": [0.0, 0.0, -1.0]})
+    msgs, dec = decode_all(good + bad + good + bad + bad + good)
+    kept = [isinstance(m, MipData) and "euler_rad" in m.values for m in msgs]
+    assert kept == [True, False, True, False, False, True]
+    assert all(isinstance(m, MipData) and m.values["accel_g"] == [0.0, 0.0, -1.0] for m in msgs)
+    assert dec.stream_stats.reasons == {"impossible_euler_rad": 3}
+
+
 # -- commands and round trips -------------------------------------------------------------------
 
 
@@ -252,6 +353,17 @@ def test_commands_decode_as_commands_for_the_simulator() -> None:
 f32 = st.floats(width=32, allow_nan=False)
 vec3 = st.lists(f32, min_size=3, max_size=3)
 vec4 = st.lists(f32, min_size=4, max_size=4)
+finite3 = st.lists(st.floats(width=32, allow_nan=False, allow_infinity=False), min_size=3,
+                   max_size=3)
+
+
+def as_f32(x: float) -> float:
+    return float(struct.unpack(">f", struct.pack(">f", x))[0])
+
+
+F32_PI, F32_HALF_PI = as_f32(math.pi), as_f32(math.pi / 2)  # both a little above the true value
+angle = st.floats(-F32_PI, F32_PI, width=32)
+euler3 = st.tuples(angle, st.floats(-F32_HALF_PI, F32_HALF_PI, width=32), angle).map(list)
 u64 = st.integers(0, 2**64 - 1)
 gps = {"tow_s": st.floats(0, 604800), "week": st.integers(0, 65535), "flags": st.integers(0, 65535)}
 
@@ -262,8 +374,8 @@ def gps_values(prefix: str) -> st.SearchStrategy[dict[str, Any]]:
 
 imu_values = st.fixed_dictionaries(
     {},
-    optional={"accel_g": vec3, "gyro_rad_s": vec3, "mag_gauss": vec3, "quat": vec4,
-              "euler_rad": vec3, "ref_time_ns": u64, "ref_time_delta_ns": u64},
+    optional={"accel_g": finite3, "gyro_rad_s": finite3, "mag_gauss": vec3, "quat": vec4,
+              "euler_rad": euler3, "ref_time_ns": u64, "ref_time_delta_ns": u64},
 )
 filter_values = st.fixed_dictionaries(
     {},
@@ -284,7 +396,7 @@ def test_round_trip_imu_data(values: dict[str, Any], with_gps: bool, g: dict[str
 
 
 @FAST
-@given(filter_values, vec3, st.booleans(), vec4, st.booleans(),
+@given(filter_values, euler3, st.booleans(), vec4, st.booleans(),
        st.tuples(*[st.integers(0, 65535)] * 3), gps_values("filter_gps_"))
 def test_round_trip_filter_data(values: dict[str, Any], euler: list[float], ev: bool,
                                 quat: list[float], qv: bool, status: tuple[int, int, int],
@@ -404,12 +516,36 @@ def test_chunking_invariance_with_noise(parts: list[bytes], cuts: list[int]) -> 
 
 # -- layouts: decoded once, reused ----------------------------------------------------------------
 
-def per_field(pkt: bytes) -> tuple[dict[str, Any], list[tuple[int, bytes]], list[int]]:
-    """The data packet decoded field by field from the field table: values, fields, unknown."""
+# What a value can be, written out again here (not read from mip.LIMITS): Euler angles in
+# radians, roll and yaw within pi, pitch within pi/2, 1e-4 more for float32 rounding; accel and
+# gyro finite; nothing else checked, nor a field whose valid flag is 0.
+BOUNDS = {"euler_rad": (math.pi, math.pi / 2, math.pi),
+          "filter_euler_rad": (math.pi, math.pi / 2, math.pi),
+          "accel_g": (math.inf,) * 3, "gyro_rad_s": (math.inf,) * 3}
+
+
+def impossible(field_values: dict[str, Any]) -> str | None:
+    """The checked value name of one decoded field if the field is impossible, else None."""
+    if field_values.get("filter_euler_valid") is False:
+        return None
+    for name, bounds in BOUNDS.items():
+        if name in field_values and not all(
+                math.isfinite(x) and abs(x) <= b + 1e-4
+                for x, b in zip(field_values[name], bounds, strict=True)):
+            return name
+    return None
+
+
+def per_field(pkt: bytes) -> tuple[dict[str, Any], list[tuple[int, bytes]], list[int],
+                                   dict[str, Any], Counter[str]]:
+    """The data packet decoded field by field from the field table: values, fields, unknown,
+    rejected values and the drops counted for them."""
     dset, k, end = pkt[2], 4, len(pkt) - 2
     values: dict[str, Any] = {}
     fields: list[tuple[int, bytes]] = []
     unknown: list[int] = []
+    rejected: dict[str, Any] = {}
+    drops: Counter[str] = Counter()
     while k < end:
         flen, desc = pkt[k], pkt[k + 1]
         data = pkt[k + 2 : k + flen]
@@ -419,11 +555,16 @@ def per_field(pkt: bytes) -> tuple[dict[str, Any], list[tuple[int, bytes]], list
             unknown.append(desc)
         else:
             vals = spec[0].unpack(data)
-            for name, a, b, conv in spec[1]:
-                values[name] = (list(vals[a:b]) if conv == "vec" else vals[a] != 0
-                                if conv == "bool" else vals[a])
+            one = {name: (list(vals[a:b]) if conv == "vec" else vals[a] != 0
+                          if conv == "bool" else vals[a]) for name, a, b, conv in spec[1]}
+            bad = impossible(one)
+            if bad is None:
+                values.update(one)
+            else:
+                rejected.update(one)
+                drops[f"impossible_{bad}"] += 1
         k += flen
-    return values, fields, unknown
+    return values, fields, unknown, rejected, drops
 
 
 def data_field(dset: int) -> st.SearchStrategy[tuple[int, bytes]]:
@@ -446,22 +587,28 @@ def test_layouts_decode_as_each_field_on_its_own(case: tuple[int, list[list[tupl
                                                  ) -> None:
     """Packets of random layouts (known fields, known ones of the wrong size, unknown ones),
     several of one length among them: every packet, seen first or again, decodes to what the
-    field table gives field by field, and the counts match."""
+    field table gives field by field, impossible values (random bytes make many) rejected as
+    the rule written out in this test says, and the counts match."""
     dset, layouts = case
     packets = [encode_packet(dset, fields) for fields in layouts for _ in range(2)]
     msgs, dec = decode_all(b"".join(packets))
     assert [m.raw for m in msgs] == packets
     unknown_total = 0
+    drops: Counter[str] = Counter()
     for m, pkt in zip(msgs, packets, strict=True):
-        values, fields, unknown = per_field(pkt)
+        values, fields, unknown, rejected, dropped = per_field(pkt)
         assert isinstance(m, MipData)
         assert json.dumps(m.values) == json.dumps(values)  # NaN equals NaN here
+        assert json.dumps(m.rejected) == json.dumps(rejected)
         assert [(f.descriptor, f.data) for f in m.fields] == fields
         assert list(m.unknown) == unknown
         unknown_total += len(unknown)
+        drops += dropped
     counts = dec.stream_stats.counts
     assert counts.get(f"set_0x{dset:02X}") == len(packets)
     assert counts.get("unknown_field", 0) == unknown_total
+    assert dec.stream_stats.reasons == dict(drops)
+    assert dec.stream_stats.frames == len(packets)  # a rejected field drops no packet
 
 
 def test_a_layout_of_the_same_length_is_told_apart() -> None:

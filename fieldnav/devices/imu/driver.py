@@ -154,11 +154,16 @@ class ImuDriver:
         if isinstance(msg, MipReply):
             self._replies.put(msg)
         elif isinstance(msg, MipData):
-            v = msg.values
+            # a rejected (impossible) Euler field forgets its source's angles, as ImuConverter
+            v, gone = msg.values, msg.rejected
             if msg.descriptor_set == SET_FILTER and "filter_euler_rad" in v:
                 self._filter = (t, v["filter_euler_rad"], bool(v.get("filter_euler_valid")))
+            elif msg.descriptor_set == SET_FILTER and "filter_euler_rad" in gone:
+                self._filter = None
             elif msg.descriptor_set == SET_IMU and "euler_rad" in v:
                 self._ahrs = (t, v["euler_rad"])
+            elif msg.descriptor_set == SET_IMU and "euler_rad" in gone:
+                self._ahrs = None
         self._user_callback(name, t, msg, raw)
 
     def startup_commands(self) -> list[tuple[str, bytes]]:

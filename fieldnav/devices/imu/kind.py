@@ -22,7 +22,13 @@ def _driver(cfg: ImuConfig, ctx: DriverContext) -> ImuDriver:
 
 class ImuConverter:
     """MIP data -> heading and inertial samples. Stateful: the heading comes from the latest
-    filter or AHRS angles, so the robot and replay turn the same messages into the same samples."""
+    filter or AHRS angles, so the robot and replay turn the same messages into the same samples.
+
+    Values the decoder rejected as impossible (``MipData.rejected``: NaN, infinite, an angle out
+    of its range) make no sample; they were counted where the decoder's drops are reported. A
+    rejected Euler field also forgets that source's last angles: its current attitude is unknown,
+    and its old angles must not come back as a fresh heading with the next packet's time.
+    """
 
     def __init__(self, frame: SiteFrame) -> None:
         self.heading_offset = math.radians(frame.heading_offset_deg)
@@ -34,6 +40,11 @@ class ImuConverter:
             return ()
         dset, v = msg.descriptor_set, msg.values
         out: list[Sample] = []
+        if msg.rejected:
+            if dset == SET_FILTER and "filter_euler_rad" in msg.rejected:
+                self._filter = None
+            if dset == SET_IMU and "euler_rad" in msg.rejected:
+                self._ahrs = None
         if dset == SET_FILTER and "filter_euler_rad" in v:
             self._filter = (list(v["filter_euler_rad"]), bool(v.get("filter_euler_valid", False)))
         if dset == SET_IMU and "euler_rad" in v:

@@ -12,7 +12,14 @@ Framing rules (what makes the decoder total and chunking-invariant):
 * a packet with a valid checksum whose fields do not tile the payload exactly is dropped
   ("bad_field_length");
 * fields this codec does not know are kept as raw :class:`MipField` (not an error) and counted in
-  ``stats.counts["unknown_field"]``.
+  ``stats.counts["unknown_field"]``;
+* a known field whose values cannot be what the field means (see ``LIMITS``: NaN or infinite, or
+  Euler angles outside their range) is left out of ``MipData.values`` (kept in ``rejected`` and
+  ``fields``) and counted as a drop, reason ``impossible_<value name>``; the packet's other fields
+  are still delivered, because a NaN Euler field must not lose the good accel beside it. It is
+  counted with the frame drops, not only in ``counts``, because the drops are what a user is shown
+  of the IMU: ``fieldnav decode mip``'s summary names them with their reasons, and the serial
+  reader turns new drops into health errors, which the live display and doctor report.
 
 Set ``< 0x80`` packets are command-set packets: with an ACK/NACK field (0xF1) they decode to a
 :class:`MipReply`, otherwise (a command, as the simulator sees it) to a :class:`MipCommand`.
@@ -21,8 +28,10 @@ Sets ``>= 0x80`` decode to :class:`MipData` with named values (see ``FIELD_NAMES
 
 from __future__ import annotations
 
+import math
 import operator
 import struct
+import sys
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -144,6 +153,30 @@ def field_spec(descriptor_set: int, descriptor: int) -> tuple[struct.Struct, _Na
     return FIELDS.get((descriptor_set, descriptor)) or FIELDS.get((_SHARED, descriptor))
 
 
+# -- what a value can be ------------------------------------------------------------------------
+# value name -> the largest magnitude each component can have; a field holding a value beyond it
+# (NaN and infinities included) is rejected (module docstring).
+#
+# Euler angles: MicroStrain's DCP (0x80,0x0C CF Euler and 0x82,0x05 filter Euler) gives roll,
+# pitch and yaw in radians in 3-2-1 (yaw-pitch-roll, aircraft) order, computed from the
+# orientation matrix or quaternion: roll and yaw are atan2's [-pi, pi], pitch an asin's
+# [-pi/2, pi/2]. ANGLE_TOLERANCE_RAD covers float32 rounding (pi as a float32 is 8.7e-8 above
+# math.pi; the simulator wraps its yaw to (-pi, pi] and sends float32).
+# Accel and gyro: only non-finite values are impossible. Their full scale depends on the model
+# and its configured range, so a finite bound here could drop what a real device measured.
+# Magnetometer and quaternions are not checked: no sample is made of them.
+ANGLE_TOLERANCE_RAD = 1e-4
+_ANGLE = math.pi + ANGLE_TOLERANCE_RAD
+_PITCH = math.pi / 2 + ANGLE_TOLERANCE_RAD
+_FINITE = sys.float_info.max
+LIMITS: dict[str, tuple[float, float, float]] = {  # every value checked is a 3-vector
+    "euler_rad": (_ANGLE, _PITCH, _ANGLE),
+    "filter_euler_rad": (_ANGLE, _PITCH, _ANGLE),
+    "accel_g": (_FINITE,) * 3,
+    "gyro_rad_s": (_FINITE,) * 3,
+}
+
+
 @dataclass(frozen=True, slots=True)
 class MipField:
     """One field as it was on the wire (kept for every field, decoded or not)."""
@@ -161,6 +194,9 @@ class MipData:
     fields: tuple[MipField, ...]
     unknown: tuple[int, ...]  # descriptors of fields kept raw
     raw: bytes = field(default=b"", repr=False)
+    rejected: dict[str, Any] = field(default_factory=dict)
+    """Values of fields rejected as impossible (see ``LIMITS``), by name: not in ``values``, so
+    no sample is made of them, but kept so ``fieldnav decode --json`` shows what came."""
 
     @property
     def kind(self) -> str:
@@ -175,6 +211,8 @@ class MipData:
                 for f in self.fields
                 if f.descriptor in self.unknown
             ]
+        if self.rejected:
+            out["rejected"] = dict(self.rejected)
         return out
 
 
@@ -347,6 +385,12 @@ LAYOUTS_KEPT = 4  # per descriptor set and payload length
 _VEC, _BOOL, _SCALAR = 0, 1, 2
 _CONVERSIONS = {"vec": _VEC, "bool": _BOOL, "int": _SCALAR, "float": _SCALAR}
 
+_ValueNames = tuple[tuple[str, int, int, int], ...]  # (name, first, end, conversion) per value
+_Values = tuple[Any, ...]  # a layout's values as its struct unpacks them
+_Check = tuple[str, int, int, int, tuple[float, float, float], int]
+"""(value name, the field's first value index and end, the value's index, its LIMITS, the
+field's valid flag index or -1)"""
+
 
 class DataLayout:
     """How to decode every data packet of one layout (its fields' descriptors and lengths),
@@ -355,9 +399,12 @@ class DataLayout:
     One struct reads every known field's values from the whole payload (field headers and
     unknown fields are pad bytes); the header bytes at the fields' offsets tell whether a
     packet has this layout. The same message as decoding each field on its own (tested).
+    The values with ``LIMITS`` are checked by one function made for the layout (``_possible``);
+    only a packet that fails it is looked at field by field.
     """
 
-    __slots__ = ("body", "header", "header_of", "label", "names", "spans", "unknown")
+    __slots__ = ("body", "checks", "header", "header_of", "label", "names", "possible", "spans",
+                 "unknown")
 
     def __init__(self, dset: int, layout: list[tuple[int, int]]) -> None:
         """``layout``: (descriptor, field length incl. its 2 header bytes) per field."""
@@ -366,6 +413,7 @@ class DataLayout:
         names: list[tuple[str, int, int, int]] = []
         spans: list[tuple[int, int, int]] = []
         unknown: list[int] = []
+        checks: list[_Check] = []
         k, n_values = 4, 0
         for desc, flen in layout:
             offsets += (k, k + 1)
@@ -378,7 +426,11 @@ class DataLayout:
                 fmt += "2x" + spec[0].format.lstrip("<>!=@")
                 names += [(name, n_values + a, n_values + b, _CONVERSIONS[conv])
                           for name, a, b, conv in spec[1]]
-                n_values += len(spec[0].unpack(bytes(spec[0].size)))
+                size = len(spec[0].unpack(bytes(spec[0].size)))
+                flag = next((n_values + a for _n, a, _b, conv in spec[1] if conv == "bool"), -1)
+                checks += [(name, n_values, n_values + size, n_values + a, LIMITS[name], flag)
+                           for name, a, _b, _c in spec[1] if name in LIMITS]
+                n_values += size
             k += flen
         self.header = tuple(x for desc, flen in layout for x in (flen, desc))
         # the header bytes at the fields' offsets (an empty payload has none)
@@ -389,14 +441,21 @@ class DataLayout:
         self.spans = tuple(spans)
         self.unknown = tuple(unknown)
         self.label = f"set_0x{dset:02X}"
+        self.checks = tuple(checks)
+        self.possible = _possible([(c[3], c[4]) for c in checks])
 
     def decode(self, pkt: bytes, stats: StreamStats) -> MipData:
         stats.count(self.label)
         for _ in self.unknown:
             stats.count("unknown_field")
         vals = self.body.unpack_from(pkt, 4)
+        names = self.names
+        rejected: dict[str, Any] = {}
+        if self.possible is not None and not self.possible(vals):
+            names, bad = self._impossible(vals, stats)
+            rejected = _values(vals, bad)
         values: dict[str, Any] = {}
-        for name, a, b, conv in self.names:
+        for name, a, b, conv in names:
             if conv == _VEC:
                 values[name] = list(vals[a:b])
             elif conv == _BOOL:
@@ -404,7 +463,66 @@ class DataLayout:
             else:
                 values[name] = vals[a]
         fields = tuple([MipField(desc, pkt[a:b]) for desc, a, b in self.spans])
-        return MipData(pkt[2], values, fields, self.unknown, pkt)
+        return MipData(pkt[2], values, fields, self.unknown, pkt, rejected)
+
+    def _impossible(self, vals: _Values, stats: StreamStats) -> tuple[_ValueNames, _ValueNames]:
+        """The names of this packet's fields split into kept and rejected; each field with a
+        value beyond its ``LIMITS`` is counted as a drop. A field whose valid flag is 0 is not
+        checked: the device itself says those values are not to be used, so whatever they hold
+        is not an impossible claim (a 3DM-GX5's filter status even has a NaN-in-solution bit),
+        and no sample is made of them."""
+        spans: list[tuple[int, int]] = []
+        for name, first, end, at, limits, flag in self.checks:
+            if flag >= 0 and vals[flag] == 0:
+                continue
+            if not _within(at, limits)(vals):
+                stats.drop(f"impossible_{name}")
+                spans.append((first, end))
+        kept = tuple(n for n in self.names if not any(a <= n[1] < b for a, b in spans))
+        return kept, tuple(n for n in self.names if n not in kept)
+
+
+def _possible(
+        checks: list[tuple[int, tuple[float, float, float]]]) -> Callable[[_Values], bool] | None:
+    """``vals -> whether every checked value is within its LIMITS`` for (first index, limits)
+    per field, or None when nothing is checked. Made once per layout and cheap for a good
+    packet (a few hundred ns): the fields that need only be finite are checked together, by
+    their sum (float32 values: it cannot overflow, so it is finite exactly when they all are),
+    the others by chained comparisons, which NaN and infinities fail as well."""
+    finite = [at + k for at, limits in checks if limits == (_FINITE,) * 3 for k in range(3)]
+    parts = [_within(at, limits) for at, limits in checks if limits != (_FINITE,) * 3]
+    if finite:
+        some = operator.itemgetter(*finite)  # three or more: a tuple
+        parts.insert(0, lambda vals: math.isfinite(sum(some(vals))))
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    if len(parts) == 2:
+        first, second = parts
+        return lambda vals: first(vals) and second(vals)
+    return lambda vals: all(part(vals) for part in parts)
+
+
+def _within(at: int, limits: tuple[float, float, float]) -> Callable[[_Values], bool]:
+    """``vals -> whether vals[at:at + 3] are each within their limit`` (False for NaN)."""
+    a, b, c = limits
+    i, j, k = at, at + 1, at + 2
+    return lambda vals: -a <= vals[i] <= a and -b <= vals[j] <= b and -c <= vals[k] <= c
+
+
+def _values(vals: _Values, names: _ValueNames) -> dict[str, Any]:
+    """The unpacked ``vals`` by name, converted as the field table says (``decode`` has the
+    same loop inline: it runs for every packet)."""
+    values: dict[str, Any] = {}
+    for name, a, b, conv in names:
+        if conv == _VEC:
+            values[name] = list(vals[a:b])
+        elif conv == _BOOL:
+            values[name] = vals[a] != 0
+        else:
+            values[name] = vals[a]
+    return values
 
 
 # -- encoders -----------------------------------------------------------------------------------
