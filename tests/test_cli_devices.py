@@ -76,6 +76,28 @@ def test_decode_garbage_and_missing_files(tmp_path: Path) -> None:
 
 
 
+
+def test_decode_says_when_there_was_nothing_or_nothing_survived(tmp_path: Path) -> None:
+    empty = tmp_path / "empty.bin"
+    empty.write_bytes(b"")
+    blank = tmp_path / "blank.txt"
+    blank.write_bytes(b"\r\n  \n")
+    for path, said in ((empty, "empty.bin: is empty: nothing to decode"),
+                       (blank, "blank.txt: holds only white space (5 bytes): nothing to decode")):
+        r = run_cli("decode", "nmea", str(path))
+        assert r.returncode == 1 and said in r.stderr, r.stderr
+    bad = tmp_path / "bad.nmea"  # checksums good, latitude past the pole: every frame dropped
+    sentence = b"GPGGA,123519,9959.000,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,"
+    checksum = 0
+    for byte in sentence:
+        checksum ^= byte
+    bad.write_bytes(b"$" + sentence + b"*%02X\r\n" % checksum)
+    r = run_cli("decode", "nmea", str(bad))
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "1 nmea_bad_latitude" in r.stderr
+    assert "bad.nmea: none of its 1 frame of NMEA 0183 decoded (why: above)" in r.stderr
+
+
 def test_decode_refuses_a_pipe_or_device_instead_of_hanging(tmp_path: Path) -> None:
     fifo = tmp_path / "gnss.fifo"
     os.mkfifo(fifo)  # no writer: reading it would block for ever

@@ -187,12 +187,20 @@ def decode(
     err.print(f"{file.name}: {plural(capture.bytes, 'byte')}: {kinds}; "
               f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped"
               f"{named}{unread}", highlight=False, soft_wrap=True, markup=False)
-    if not counts and not capture.blank:
-        hint = _guess_protocol(head, protocol)
-        raise FieldnavError(
-            f"{file}: nothing in its {capture.bytes} bytes looks like {_NAMES[protocol]}"
-            + (f"; it decodes as {_NAMES[hint]}: try `fieldnav decode {hint.value} {file}`"
-               if hint is not None else ""), exit_code=1)
+    if counts:
+        return
+    if capture.blank:
+        what = "is empty" if not capture.bytes else \
+            f"holds only white space ({plural(capture.bytes, 'byte')})"
+        raise FieldnavError(f"{file}: {what}: nothing to decode", exit_code=1)
+    if dropped:  # frames were there, none survived: say so rather than "nothing looks like"
+        raise FieldnavError(f"{file}: none of its {plural(dropped, 'frame')} of "
+                            f"{_NAMES[protocol]} decoded (why: above)", exit_code=1)
+    hint = _guess_protocol(head, protocol)
+    raise FieldnavError(
+        f"{file}: nothing in its {capture.bytes} bytes looks like {_NAMES[protocol]}"
+        + (f"; it decodes as {_NAMES[hint]}: try `fieldnav decode {hint.value} {file}`"
+           if hint is not None else ""), exit_code=1)
 
 
 _NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
