@@ -50,6 +50,28 @@ def test_site_init_then_plan(tmp_path: Path) -> None:
     assert r.returncode != 0 and "already exists" in r.stderr
 
 
+
+def test_a_site_too_large_to_simulate_is_refused_before_anything_is_written(
+        tmp_path: Path) -> None:
+    """A 100 km grid is a valid site, but its 0.1 m raster would need 116 TiB."""
+    site = tmp_path / "x.yaml"
+    r = run_cli("site-init", "x", "--datum", "33,-117", "--rows", "5", "--cols", "5",
+                "--spacing", "100000", "--sim-template", "flat", "--out", str(site))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "x.sim.yaml: the simulated world spans 400,030 m x 400,030 m" in r.stderr
+    assert "more than the simulator holds (16,000,000)" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    r = run_cli("site-init", "x", "--datum", "33,-117", "--rows", "5", "--cols", "5",
+                "--spacing", "100000", "--out", str(site))
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "x.sim.yaml").write_text(  # the flat template's world, written by hand
+        "surfaces:\n  grass: {current_a: 0.115, traversability: free, lidar_height_m: 0.08}\n"
+        "default_surface: grass\nextent: [-15.0, -15.0, 400015.0, 400015.0]\n")
+    r = run_cli("doctor", str(site), "--sim", "--seconds", "1")
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    assert "x.sim.yaml: the simulated world spans 400,030 m x 400,030 m" in r.stderr
+
+
 def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     pkl = tmp_path / "wp_12.pkl"
     legacy = make_legacy(rows=7, cols=7, missing=((3, 3),))

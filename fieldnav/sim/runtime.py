@@ -53,17 +53,38 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng(ss)
 
 
+# the simulator's rasters (terrain, vegetation, their pyramids) take about 100 B a cell: this is
+# a 400 m x 400 m world at 0.1 m, about 1.6 GB (the sites here: 0.6-0.8 M cells)
+MAX_RASTER_CELLS = 16_000_000
+
+
 def world_of(site: Site) -> World:
-    """The site's ``sim:`` world, or the ``<name>.sim.yaml`` next to the site file."""
+    """The site's ``sim:`` world, or the ``<name>.sim.yaml`` next to the site file; refused in
+    one sentence if its raster would not fit (a grid of 100 km spacing is a valid site)."""
     if site.sim is not None:
         source = site.sim_source or site.source  # the file the world is in
-        return parse_world(Section(site.sim, source, "sim."))
-    if site.path is not None:
-        side = Path(site.path).with_name(f"{site.path.stem}.sim.yaml")
-        if side.exists():
-            return parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
-    raise FieldnavError(f"{site.source}: no sim: section (the simulated world); add one to "
-                        f"simulate this site")
+        world = parse_world(Section(site.sim, source, "sim."))
+    elif site.path is not None and (side := Path(site.path).with_name(
+            f"{site.path.stem}.sim.yaml")).exists():
+        source = str(side)
+        world = parse_world(Section(load_yaml_mapping(side), source, "sim."))
+    else:
+        raise FieldnavError(f"{site.source}: no sim: section (the simulated world); add one to "
+                            f"simulate this site")
+    check_raster_size(world, source)
+    return world
+
+
+def check_raster_size(world: World, source: str) -> None:
+    """One sentence, before anything is built, if the world's raster would not fit."""
+    xmin, ymin, xmax, ymax = world.bounds()
+    res = world.raster_res_m
+    cells = (math.ceil((xmax - xmin) / res) + 1) * (math.ceil((ymax - ymin) / res) + 1)
+    if cells > MAX_RASTER_CELLS:
+        raise FieldnavError(
+            f"{source}: the simulated world spans {xmax - xmin:,.0f} m x {ymax - ymin:,.0f} m, "
+            f"{cells:,} raster cells of {res:g} m, more than the simulator holds "
+            f"({MAX_RASTER_CELLS:,}); simulate a smaller grid, or set sim.raster_res_m coarser")
 
 
 class SimDrivers:

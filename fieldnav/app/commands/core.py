@@ -192,9 +192,10 @@ def _check_world(text: str, source: Path) -> None:
     import yaml
 
     from fieldnav.core.config import Section
+    from fieldnav.sim.runtime import check_raster_size
     from fieldnav.sim.world import parse_world
 
-    parse_world(Section(yaml.safe_load(text), str(source), "sim."))
+    check_raster_size(parse_world(Section(yaml.safe_load(text), str(source), "sim.")), str(source))
 
 
 def plan_cmd(
