@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -180,6 +181,21 @@ def test_export_refuses_to_overwrite_and_names_bad_sources(sim_session: Path, tm
     assert "Traceback" not in r.stderr
     r = run_cli("export", "ros2", str(tmp_path / "nope"), "--out", str(out))
     assert r.returncode != 0 and "nope: no such file or directory" in r.stderr
+
+
+
+def test_one_unreadable_log_does_not_stop_the_others(sim_session: Path, tmp_path: Path) -> None:
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0002.mcap").write_bytes(b"not a log at all" * 64)
+    out = tmp_path / "bags"
+    r = run_cli("export", "ros2", str(copy), "--out", str(out), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    bags = json.loads(r.stdout)["bags"]
+    assert [b["bag"] is None for b in bags] == [False, True, False]
+    assert "trial-0002.mcap is not an MCAP file" in bags[1]["error"]
+    assert sorted(p.name for p in out.iterdir()) == ["trial-0001", "trial-0003"]
+    assert "1 of 3 trial logs made no bag (the others were exported)" in r.stderr
 
 
 def test_occupancy_scale() -> None:

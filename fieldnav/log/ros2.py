@@ -22,8 +22,10 @@ in one bag); the bag's message times are the log times.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
+import shutil
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -125,6 +127,7 @@ class BagResult:
     messages: Counter[str] = field(default_factory=Counter)
     skipped: Counter[str] = field(default_factory=Counter)
     note: str = ""
+    error: str = ""  # why this log made no bag (the others are still exported)
 
 
 class _Convert:
@@ -427,13 +430,17 @@ def export_log(log: Path, bag: Path, store: Any | None = None) -> BagResult:
                 connections[m.topic] = conn
             writer.write(conn, m.log_time_ns, store.serialize_cdr(msg, msgtype))
             result.messages[msgtype] += 1
-    except WriterError as exc:
+    except (WriterError, OSError) as exc:
+        with contextlib.suppress(Exception):
+            if writer.storage is not None:
+                writer.close()
+        shutil.rmtree(bag, ignore_errors=True)  # no half bag in the way of the next export
+        if isinstance(exc, OSError):
+            raise FieldnavError(f"Cannot write bag {bag}: {exc.strerror or exc}; check the "
+                                "disk.") from exc
         raise FieldnavError(f"Cannot write bag {bag}: {exc}") from exc
-    except OSError as exc:
-        raise FieldnavError(f"Cannot write bag {bag}: {exc.strerror or exc}; check the disk.") from exc
-    finally:
-        if writer.storage is not None:
-            writer.close()
+    if writer.storage is not None:
+        writer.close()
     return result
 
 
@@ -448,4 +455,10 @@ def export_ros2(sources: Iterable[Path], out: Path) -> list[BagResult]:
                             "another --out.")
     out.mkdir(parents=True, exist_ok=True)
     store = typestore()
-    return [export_log(log, out / bag_name(log), store) for log in logs]
+    results = []
+    for log in logs:  # one unreadable log does not stop the others (as in replay)
+        try:
+            results.append(export_log(log, out / bag_name(log), store))
+        except FieldnavError as exc:
+            results.append(BagResult(log, out / bag_name(log), error=str(exc)))
+    return results

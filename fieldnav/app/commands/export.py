@@ -5,12 +5,17 @@ from __future__ import annotations
 import json
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 
-err = Console(stderr=True)
+from fieldnav.core.errors import FieldnavError
+
+if TYPE_CHECKING:
+    from fieldnav.log.ros2 import BagResult
+
+err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
 export_app = typer.Typer(help="Convert trial logs for other tools.", no_args_is_help=True)
 
@@ -26,16 +31,28 @@ def ros2_cmd(
 
     Example: fieldnav export ros2 runs/aldrich-park/SESSION --out bags/
     """
-    from fieldnav.log.ros2 import export_ros2
+    from fieldnav.log.ros2 import export_ros2  # rosbags loads only when exporting
 
     with err.status("exporting ...", spinner="dots") if not as_json else nullcontext():
         results = export_ros2(sources, out)
+    failed = [r for r in results if r.error]
     if as_json:
         typer.echo(json.dumps({"bags": [
-            {"log": str(r.log), "bag": str(r.bag), "messages": dict(r.messages),
-             "skipped": dict(r.skipped), "note": r.note} for r in results]}))
-        return
+            {"log": str(r.log), "bag": None if r.error else str(r.bag),
+             "messages": dict(r.messages), "skipped": dict(r.skipped), "note": r.note,
+             "error": r.error or None} for r in results]}))
+    else:
+        _print(results)
+    if failed:
+        raise FieldnavError(f"{len(failed)} of {len(results)} trial logs made no bag (the others "
+                            f"were exported); first: {failed[0].error}", exit_code=1)
+
+
+def _print(results: list[BagResult]) -> None:
     for r in results:
+        if r.error:
+            err.print(f"failed: {r.error}", highlight=False, markup=False)
+            continue
         total = sum(r.messages.values())
         err.print(f"{r.bag}: {total} messages, {len(r.messages)} types"
                   + (f"; skipped {sum(r.skipped.values())}" if r.skipped else ""), highlight=False,
