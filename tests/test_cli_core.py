@@ -72,6 +72,22 @@ def test_a_site_too_large_to_simulate_is_refused_before_anything_is_written(
     assert "x.sim.yaml: the simulated world spans 400,030 m x 400,030 m" in r.stderr
 
 
+
+def test_analyze_uses_the_sites_min_separation_unless_told(tmp_path: Path) -> None:
+    """The site's analysis.min_separation was checked, then ignored: analyze always used 4."""
+    text = (SITES / "aldrich-park.yaml").read_text().replace("sim: aldrich-park.sim.yaml", "")
+    site = tmp_path / "near.yaml"
+    site.write_text(text.replace("  min_separation: 4 ", "  min_separation: 2 "))
+    r = run_cli("analyze", str(site), "--json")
+    assert r.returncode == 0, r.stderr
+    assert _one_json(r.stdout)["min_separation"] == 2
+    r = run_cli("analyze", str(site), "--json", "--min-separation", "3")
+    assert _one_json(r.stdout)["min_separation"] == 3
+    site.write_text(text.replace("  min_separation: 4 ", "  min_separation: 0 "))
+    r = run_cli("analyze", str(site), "--json")
+    assert r.returncode != 0 and "analysis.min_separation must be in [1, 10000]" in r.stderr
+
+
 def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     pkl = tmp_path / "wp_12.pkl"
     legacy = make_legacy(rows=7, cols=7, missing=((3, 3),))

@@ -169,7 +169,7 @@ RANGES: dict[str, Range] = {
     # Safety: a hard ceiling.  Blind for longer than 2 s at 2 m/s is 4 m without a stop.
     "navigation.stale_after": Range(0.05, 2.0, False,
                                     "a safety ceiling: longer without fresh data is unsafe"),
-    "analysis.min_separation": Range(0, 10_000, False, "cells"),
+    "analysis.min_separation": Range(1, 10_000, False, "cells (0 would pair a cell with itself)"),
 }
 
 

@@ -77,6 +77,17 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
 
 
+def _recorded_min_separation(weights: Weights, site: Site | None) -> int:
+    """What the site file says, else what the checkpoint's parameters recorded, else SPEC's 4."""
+    if site is not None:
+        return site.params.analysis.min_separation
+    recorded = weights.provenance.get("parameters")
+    value = recorded.get("analysis.min_separation") if isinstance(recorded, dict) else None
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        return value
+    return 4
+
+
 def require_dir_target(out: Path, option: str = "--out") -> None:
     """An output directory that exists as a file is the user's slip: say so before any work."""
     if out.exists() and not out.is_dir():
@@ -306,7 +317,9 @@ def analyze_cmd(
     cost: Annotated[
         list[str] | None, typer.Option(help="Cost map to analyse (repeatable; default: every learned map).")
     ] = None,
-    min_separation: Annotated[int, typer.Option(help="Minimum Chebyshev distance of a pair.")] = 4,
+    min_separation: Annotated[int | None, typer.Option(
+        help="Minimum Chebyshev distance of a pair. \\[default: the site's or session's "
+             "analysis.min_separation, else 4]")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     out: Annotated[Path | None, typer.Option(help="Directory for PNG figures and analysis.json.")] = None,
 ) -> None:
@@ -316,11 +329,13 @@ def analyze_cmd(
     """
     from fieldnav.core.analysis import analyze
 
-    if min_separation < 1:
+    if min_separation is not None and min_separation < 1:
         raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
     if out is not None:
         require_dir_target(out)
     weights, label, site = resolve_weights(source)
+    if min_separation is None:
+        min_separation = _recorded_min_separation(weights, site)
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
