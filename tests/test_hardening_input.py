@@ -228,3 +228,188 @@ def test_ranges_are_finite_and_ordered() -> None:
     for key, r in RANGES.items():
         assert math.isfinite(r.low) and math.isfinite(r.high) and r.low < r.high, key
     assert dataclasses.is_dataclass(Parameters)
+
+
+# ------------------------------------------------- recursive aliases, bad characters, YAML 1.2 floats
+
+SELF_ALIASES = [
+    "name: x\nfoo: &a [*a]\n",
+    "foo: &a {k: *a}\n",
+    "foo: &a [1, {deeper: [2, *a]}]\n",
+    "&a {*a: 1}\n",  # as its own key
+]
+
+
+@pytest.mark.timeout(10)  # the old node count never ended on these (and grew ~40 MB/s)
+@pytest.mark.parametrize("text", SELF_ALIASES)
+def test_an_alias_inside_itself_is_refused_at_once(text: str) -> None:
+    with pytest.raises(FieldnavError, match=r"^x\.yaml: an alias refers to itself \(a recursive "
+                       r"structure, anchored at line \d+, column \d+\), which no config field"):
+        load_yaml_text(text, "x.yaml")
+
+
+@pytest.mark.timeout(10)
+def test_the_same_anchor_used_twice_is_not_a_cycle() -> None:
+    data = load_yaml_text("a: &s [1, [2]]\nb: *s\nc: [*s, *s]\n", "x.yaml")
+    assert data["b"] == data["c"][1] == [1, [2]]
+
+
+@pytest.mark.parametrize("value", ["&a [*a]", "{k: &a [*a]}"])
+def test_retrain_set_recursive_alias_is_one_sentence(sim_session: Path, value: str) -> None:
+    r = run_cli("retrain", str(sim_session), "--set", f"learning.tau={value}", timeout=30)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "--set learning.tau: an alias refers to itself" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("char", "code"), [("\x00", "#x0000"), ("\x07", "#x0007"), ("\x1b", "#x001b")])
+def test_a_character_yaml_refuses_names_file_line_and_column(
+        tmp_path: Path, char: str, code: str) -> None:
+    path = tmp_path / "site.yaml"
+    path.write_text(f"name: x\ngrid:\n  rows: 7{char}\n")
+    with pytest.raises(FieldnavError) as err:
+        load_yaml_mapping(path)
+    assert str(err.value) == (f"{path}: is not valid YAML at line 3, column 10 (unacceptable "
+                              f"character {code}: special characters are not allowed)")
+
+
+def test_a_bad_character_in_a_set_value_is_one_sentence() -> None:
+    with pytest.raises(FieldnavError, match=r"^--set x: is not valid YAML at line 1, column 2 "
+                                            r"\(unacceptable character #x0000"):
+        load_yaml_text("1\x00", "--set x")
+
+
+@pytest.fixture
+def nul_session(sim_session: Path, tmp_path: Path) -> Path:
+    """A copy of the simulated session whose session.yaml holds a NUL byte, in a runs layout."""
+    import shutil
+
+    copy = tmp_path / "runs" / "aldrich-park" / sim_session.name
+    shutil.copytree(sim_session, copy)
+    with (copy / "session.yaml").open("ab") as f:
+        f.write(b"note: a\x00b\n")
+    return copy
+
+
+@pytest.mark.parametrize("command", ["replay", "retrain", "explore"])
+def test_a_nul_in_session_yaml_is_one_sentence(nul_session: Path, tmp_path: Path,
+                                               command: str) -> None:
+    args = {"replay": ["replay", str(nul_session)],
+            "retrain": ["retrain", str(nul_session), "--out", str(tmp_path / "w.npz")],
+            "explore": ["explore", str(SITE), "--sim", "--resume", str(nul_session)]}[command]
+    r = run_cli(*args, timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"{nul_session / 'session.yaml'}: is not valid YAML at line " in r.stderr
+    assert "unacceptable character #x0000" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_sessions_lists_a_session_yaml_with_a_nul_as_unreadable(nul_session: Path) -> None:
+    r = run_cli("sessions", "aldrich-park", "--runs", str(nul_session.parent.parent), timeout=120)
+    assert "Traceback" not in r.stderr
+    assert "unreadable" in r.stdout
+    assert "unacceptable character #x0000" in r.stdout + r.stderr
+
+
+EXPONENT_FLOATS = [("1e9", 1e9), ("1e-300", 1e-300), ("1e4", 1e4), ("1E4", 1e4), ("-1e+9", -1e9),
+                   (".5e3", 500.0), ("5.e3", 5000.0), ("2.5e-1", 0.25), ("1.0e+9", 1e9)]
+
+
+@pytest.mark.parametrize(("text", "value"), EXPONENT_FLOATS)
+def test_exponent_floats_read_as_numbers_as_in_yaml_1_2(text: str, value: float) -> None:
+    got = load_yaml_text(f"v: {text}\n", "x.yaml")["v"]
+    assert isinstance(got, float) and got == value
+
+
+STAY_STRINGS = ["aldrich-park", "/dev/ttyUSB0", "COM3", "deadbeef", "7e1234x", "e9", "1e", "1e+",
+                "1.2.3", "v1e9", "1e9.5", "1_000e3", "1e9 m", "'1e9'", '"1e4"', "09"]
+
+
+@pytest.mark.parametrize("text", STAY_STRINGS)
+def test_strings_that_only_look_numeric_stay_strings(text: str) -> None:
+    assert isinstance(load_yaml_text(f"v: {text}\n", "x.yaml")["v"], str)
+
+
+def test_ints_and_1_1_floats_read_as_before() -> None:
+    data = load_yaml_text("a: 10\nb: 0x1e5\nc: 1.5\nd: .inf\ne: 010\nf: 1_000\n", "x.yaml")
+    assert data == {"a": 10, "b": 485, "c": 1.5, "d": math.inf, "e": 8, "f": 1000}
+    assert isinstance(data["a"], int) and isinstance(data["e"], int)
+
+
+def test_the_global_safe_loader_is_unchanged() -> None:
+    load_yaml_text("v: 1e9\n", "x.yaml")
+    assert yaml.safe_load("v: 1e9\n") == {"v": "1e9"}
+
+
+@pytest.mark.parametrize(("text", "shown"), [("1e9", "1e+09"), ("1e-300", "1e-300"), ("1e4", "10000")])
+def test_an_exponent_float_out_of_range_gets_the_range_message(
+        tmp_path: Path, text: str, shown: str) -> None:
+    path = tmp_path / "site.yaml"
+    lines = SITE.read_text().replace("sim: ", f"sim: {SITES}/").splitlines()
+    lines = [f"  stale_after: {text}" if ln.strip().startswith("stale_after:") else ln for ln in lines]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FieldnavError) as err:
+        load_site(path)
+    assert str(err.value).startswith(
+        f"{path}: navigation.stale_after must be in [0.05, 2] (a safety ceiling")
+    assert str(err.value).endswith(f"got {shown}")
+
+
+def test_retrain_set_exponent_float_gets_the_range_message(sim_session: Path) -> None:
+    r = run_cli("retrain", str(sim_session), "--set", "learning.tau=1e12", timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "learning.tau must be in" in r.stderr and "got 1e+12" in r.stderr
+
+
+def test_a_name_yaml_reads_as_a_number_says_to_quote_it() -> None:
+    sec = Section(load_yaml_text("name: 1e3\n", "x.yaml"), "x.yaml")
+    with pytest.raises(FieldnavError, match=re.escape(
+            "x.yaml: name must be a string, got 1000.0 (YAML reads it as a number; put it in quotes")):
+        sec.string("name")
+    assert Section(load_yaml_text("name: '1e3'\n", "x.yaml"), "x.yaml").string("name") == "1e3"
+
+
+def test_dump_yaml_round_trips_through_the_reader() -> None:
+    from fieldnav.core.config import dump_yaml
+
+    data = {"site": "1e3", "host": "2E5", "n": 1e9, "tiny": 1e-300, "port": "/dev/ttyUSB0",
+            "versions": {"numpy": "2.1.0"}, "list": [1, "1e9", 2.5]}
+    assert load_yaml_text(dump_yaml(data), "x.yaml") == data
+    assert list(yaml.safe_load(dump_yaml(data))) == list(data)  # still plain YAML, order kept
+
+
+# ------------------------------------------------------------------------ duplicate keys
+
+DUPLICATES = [
+    ("name: x\nrows: 7\nrows: 8\n", "rows appears twice in one mapping, at lines 2 and 3"),
+    ("grid:\n  rows: 7\n  cols: 7\n  rows: 8\n", "grid.rows appears twice in one mapping, at lines 2 and 4"),
+    ("grid:\n  rows: 7\n  'rows': 8\n", "grid.rows appears twice in one mapping, at lines 2 and 3"),
+    ("grid: {rows: 7, rows: 8}\n", "grid.rows appears twice in one mapping, at line 1, columns 8 and 17"),
+    ("l:\n  - {a: 1}\n  - {b: 1, b: 2}\n", "l[1].b appears twice in one mapping, at line 3"),
+    ("m:\n  1: a\n  1.0: b\n", "m.1.0 appears twice in one mapping, at lines 2 and 3"),
+]
+
+
+@pytest.mark.parametrize(("text", "said"), DUPLICATES)
+def test_a_key_given_twice_is_refused_naming_file_line_and_key(
+        tmp_path: Path, text: str, said: str) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    with pytest.raises(FieldnavError) as err:
+        load_yaml_mapping(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: {said}")
+    assert msg.endswith("(only one can hold: remove the other)") and "\n" not in msg
+
+
+def test_a_duplicate_in_the_shipped_site_is_caught_by_load_site(tmp_path: Path) -> None:
+    path = tmp_path / "site.yaml"
+    text = SITE.read_text().replace("sim: ", f"sim: {SITES}/")
+    path.write_text(text.replace("  tau: 25", "  tau: 25\n  tau: 50", 1))
+    with pytest.raises(FieldnavError, match=r"learning\.tau appears twice in one mapping, at lines"):
+        load_site(path)
+
+
+def test_merge_keys_may_be_overridden() -> None:
+    data = load_yaml_text("base: &b {x: 1, y: 2}\nd:\n  <<: *b\n  x: 3\n", "x.yaml")
+    assert data["d"] == {"x": 3, "y": 2}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import reprlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -70,10 +71,49 @@ def clip(text: str) -> str:
     return text if len(text) <= MAX_QUOTE_CHARS else text[: MAX_QUOTE_CHARS - 3] + "..."
 
 
-def _expanded_size(root: yaml.Node, limit: int) -> int:
+# YAML 1.1 (PyYAML) reads ``1e9`` as a string: its floats need a dot and a signed exponent. YAML
+# 1.2's core schema reads it as the number it is; these are the 1.2 floats that carry an exponent
+# (the ones without one already read alike). Set on subclasses only: yaml.SafeLoader stays as is.
+_EXPONENT_FLOAT = re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)[eE][-+]?[0-9]+$")
+_FLOAT_FIRST = list("-+0123456789.")
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+_VALUE_TAG = "tag:yaml.org,2002:value"
+_LINE_BREAK = re.compile("\r\n|[\n\r\x85\u2028\u2029]")  # what YAML's marks count as a line
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that reads ``1e9`` as a float, so a range check, not a type error, answers it."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """SafeDumper that quotes a string such as ``1e3``, which :class:`_Loader` would read as a
+    float: what :func:`dump_yaml` writes, :func:`load_yaml_text` reads back the same."""
+
+
+_Loader.add_implicit_resolver(_FLOAT_TAG, _EXPONENT_FLOAT, _FLOAT_FIRST)
+_Dumper.add_implicit_resolver(_FLOAT_TAG, _EXPONENT_FLOAT, _FLOAT_FIRST)
+
+
+def dump_yaml(data: Any) -> str:
+    """``yaml.safe_dump(data, sort_keys=False)``, but round-tripping through this module's reader
+    (a site named ``1e3`` written plain by ``safe_dump`` would come back as 1000.0)."""
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False)
+
+
+def _where(mark: Any) -> str:
+    return f"line {mark.line + 1}, column {mark.column + 1}"
+
+
+def _expanded_size(root: yaml.Node, limit: int, source: str) -> int:
     """Nodes the document would have with every alias expanded (memoised, so an alias bomb is
-    measured in time proportional to its text, not its expansion); stops counting at limit."""
+    measured in time proportional to its text, not its expansion); stops counting at limit.
+
+    An alias inside the node it names (``&a [*a]``) would make the count endless; it is refused,
+    since no config field holds a recursive structure.
+    """
     sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()  # counting begun, not finished: the path from the root here
     stack: list[tuple[yaml.Node, bool]] = [(root, False)]
     while stack:
         node, done = stack.pop()
@@ -85,32 +125,109 @@ def _expanded_size(root: yaml.Node, limit: int) -> int:
             children = list(node.value)
         else:
             children = []
-        if done:
-            sizes[id(node)] = min(limit + 1, 1 + sum(sizes.get(id(c), 0) for c in children))
+        if done:  # every child is counted by now (or was refused as a cycle)
+            open_nodes.discard(id(node))
+            sizes[id(node)] = min(limit + 1, 1 + sum(sizes[id(c)] for c in children))
             continue
+        if id(node) in open_nodes:  # reached again from inside itself
+            raise FieldnavError(
+                f"{source}: an alias refers to itself (a recursive structure, anchored at "
+                f"{_where(node.start_mark)}), which no config field can hold"
+            )
+        open_nodes.add(id(node))
         stack.append((node, True))
         stack.extend((c, False) for c in children if id(c) not in sizes)
     return sizes[id(root)]
 
 
+def _refuse_duplicate_keys(root: yaml.Node, loader: _Loader, source: str) -> None:
+    """A key written twice in one mapping (``rows: 7`` ... ``rows: 8``) is refused: YAML forbids it
+    and PyYAML would silently keep the last, so one of the user's values would be ignored.
+
+    Keys compare as the values they read as (``rows`` and ``"rows"`` are one key, as in the dict).
+    Merge keys (``<<: *base``) are not duplicates: overriding what they bring in is their purpose.
+    """
+    seen: set[int] = set()
+    # (index of the parent label, this label) per entry: a path is built only for the message
+    labels: list[tuple[int, str]] = []
+    stack: list[tuple[yaml.Node, int]] = [(root, -1)]
+    while stack:
+        node, at = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                labels.append((at, f"[{i}]"))
+                stack.append((item, len(labels) - 1))
+        elif isinstance(node, yaml.MappingNode):
+            first: dict[Any, yaml.Node] = {}
+            for key_node, value_node in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == _MERGE_TAG:
+                    continue  # a collection as key is refused by the constructor anyway
+                labels.append((at, str(key_node.value)))
+                key = "=" if key_node.tag == _VALUE_TAG else loader.construct_object(key_node)
+                try:
+                    earlier = first.get(key)
+                except TypeError:  # unhashable: the constructor names it
+                    continue
+                if earlier is not None:
+                    a, b = earlier.start_mark, key_node.start_mark
+                    where = (f"lines {a.line + 1} and {b.line + 1}" if a.line != b.line
+                             else f"line {a.line + 1}, columns {a.column + 1} and {b.column + 1}")
+                    raise FieldnavError(
+                        f"{source}: {clip(_path(labels, len(labels) - 1))} appears twice in one "
+                        f"mapping, at {where} (only one can hold: remove the other)"
+                    )
+                first[key] = key_node
+                stack.append((value_node, len(labels) - 1))
+
+
+def _path(labels: list[tuple[int, str]], at: int) -> str:
+    """The dotted field name of ``labels[at]``, as :class:`Section` names fields."""
+    parts: list[str] = []
+    while at >= 0:
+        at, label = labels[at]
+        parts.append(label)
+    text = ""
+    for part in reversed(parts):
+        text += part if part.startswith("[") or not text else f".{part}"
+    return text
+
+
+def _line_col(text: str, pos: int) -> str:
+    """``line L, column C`` of a character index, counting line breaks as YAML's marks do."""
+    breaks = list(_LINE_BREAK.finditer(text, 0, pos))
+    start = breaks[-1].end() if breaks else 0
+    return f"line {len(breaks) + 1}, column {pos - start + 1}"
+
+
 def load_yaml_text(text: str, source: str) -> Any:
-    """Parse YAML with bounds: one sentence naming ``source`` for malformed YAML, a document
-    that would expand past :data:`MAX_YAML_NODES` (alias bomb), or nesting too deep to read."""
-    loader = yaml.SafeLoader(text)
+    """Parse YAML with bounds: one sentence naming ``source`` for malformed YAML (a NUL or other
+    character YAML refuses included), a document that would expand past :data:`MAX_YAML_NODES`
+    (alias bomb) or that contains itself through an alias, a key given twice in one mapping, or
+    nesting too deep to read."""
+    try:
+        loader = _Loader(text)  # checks every character up front
+    except yaml.reader.ReaderError as exc:
+        char = f"#x{exc.character:04x}" if isinstance(exc.character, int) else repr(exc.character)
+        raise FieldnavError(f"{source}: is not valid YAML at {_line_col(text, exc.position)} "
+                            f"(unacceptable character {char}: {exc.reason})") from None
     try:
         node = loader.get_single_node()
         if node is None:
             return None
-        size = _expanded_size(node, MAX_YAML_NODES)
+        size = _expanded_size(node, MAX_YAML_NODES, source)
         if size > MAX_YAML_NODES:
             raise FieldnavError(
                 f"{source}: expands to more than {MAX_YAML_NODES:,} values "
                 "(aliases repeated within aliases?); refusing to read it"
             )
+        _refuse_duplicate_keys(node, loader, source)
         return loader.construct_document(node)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        where = f" at {_where(mark)}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "malformed YAML"
         raise FieldnavError(f"{source}: is not valid YAML{where} ({problem})") from None
     except RecursionError:
@@ -219,6 +336,10 @@ class Section:
 
     def string(self, key: str, default: str | None = None, *, choices: tuple[str, ...] = ()) -> str:
         value = self.raw(key, _MISSING if default is None else default)
+        if isinstance(value, bool | int | float):  # `name: 1e3`, `yes`: a plain scalar YAML typed
+            kind = "true or false" if isinstance(value, bool) else "a number"
+            raise self.fail(key, f"must be a string, got {quote(value)} (YAML reads it as {kind}; "
+                                 "put it in quotes to keep it text)")
         if not isinstance(value, str):
             raise self.fail(key, f"must be a string, got {quote(value)}")
         if choices and value not in choices:
