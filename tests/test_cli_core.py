@@ -88,6 +88,19 @@ def test_analyze_uses_the_sites_min_separation_unless_told(tmp_path: Path) -> No
     assert r.returncode != 0 and "analysis.min_separation must be in [1, 10000]" in r.stderr
 
 
+
+def test_site_init_writes_a_name_that_reads_back_as_itself(tmp_path: Path) -> None:
+    """YAML reads a plain 1e3 as a number: site-init quotes such a name, and only such."""
+    for name, line in (("1e3", "name: '1e3'"), ("park", "name: park")):
+        site = tmp_path / f"{name}.yaml"
+        r = run_cli("site-init", name, "--datum", "33,-117", "--rows", "3", "--cols", "3",
+                    "--spacing", "5", "--out", str(site))
+        assert r.returncode == 0, r.stderr
+        assert line in site.read_text().splitlines()
+        r = run_cli("plan", str(site), "--from", "0,0", "--to", "2,2", "--json")
+        assert r.returncode == 0, r.stderr
+
+
 def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     pkl = tmp_path / "wp_12.pkl"
     legacy = make_legacy(rows=7, cols=7, missing=((3, 3),))

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fieldnav.core.config import Section, load_yaml_mapping, quote
+from fieldnav.core.config import Section, dump_yaml, load_yaml_mapping, quote
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, parse_parameters
@@ -168,7 +168,7 @@ def render_site_yaml(
         *(f"# {h}" for h in header.splitlines() if h),
         "# Cells are (row, col); row 0 is the southern edge, col 0 the western edge before rotation.",
         "# Every parameter below is at its SPEC default unless noted; see README for their meaning.",
-        f"name: {name}",
+        dump_yaml({"name": name}).rstrip("\n"),  # quoted if it would read back as a number
         "",
         "# Latitude/longitude (WGS-84, degrees) of cell (0, 0).",
         "datum:",
