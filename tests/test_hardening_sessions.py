@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.site import load_site
@@ -201,3 +202,147 @@ def test_wrong_output_paths_are_one_sentence(tmp_path: Path, sim_session: Path) 
         assert "Traceback" not in r.stderr, (args, r.stderr)
         assert str(a_file) in r.stderr or str(a_dir) in r.stderr, (args, r.stderr)
         assert r.stderr.strip().count("\n") == 0, (args, r.stderr)
+
+
+# ---------------------------------------------------------------- hostile session directories
+
+
+def _copy_session(sim_session: Path, runs: Path, name: str | None = None) -> Path:
+    """A copy of the simulated session under ``runs/aldrich-park/`` (its own name by default,
+    which replay compares with the one its logs recorded)."""
+    import shutil
+
+    copy = runs / "aldrich-park" / (name or sim_session.name)
+    shutil.copytree(sim_session, copy, ignore=shutil.ignore_patterns(".cache"))
+    return copy
+
+
+def _edit_record(session: Path, field: str, text: str) -> None:
+    """Replace a top-level field of session.yaml (its line, and the items of a block list
+    under it) with ``field: text`` verbatim."""
+    meta = session / "session.yaml"
+    lines = meta.read_text().splitlines()
+    (k,) = [k for k, line in enumerate(lines) if line.startswith(f"{field}:")]
+    end = k + 1
+    while end < len(lines) and lines[end].startswith("- "):
+        end += 1
+    lines[k:end] = [f"{field}: {text}"]
+    meta.write_text("\n".join(lines) + "\n")
+
+
+def _one_sentence(r: subprocess.CompletedProcess[str]) -> str:
+    assert r.returncode != 0, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().count("\n") == 0, r.stderr
+    return r.stderr.strip()
+
+
+def test_a_bad_session_is_reported_and_the_listing_goes_on(
+        sim_session: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    good = _copy_session(sim_session, runs)
+    bad = _copy_session(sim_session, runs, sim_session.name + "-2")
+    _edit_record(bad, "trials", "many")
+    r = run_cli("sessions", "--runs", str(runs), "--json")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    listed = {Path(s["session"]): s for s in json.loads(r.stdout)["sessions"]}
+    assert listed[good]["status"] == "completed" and listed[good]["planned"] == 3
+    assert listed[bad]["status"] == "unreadable"
+    assert listed[bad]["error"] == (f"{bad / 'session.yaml'}: trials must be a whole number, "
+                                    "got 'many'")
+    text = run_cli("sessions", "--runs", str(runs))
+    assert text.returncode == 0 and "Traceback" not in text.stderr, text.stderr
+    assert str(good) in text.stdout and "trials must be a whole number" in text.stdout
+    latest = run_cli("sessions", "aldrich-park", "--runs", str(runs), "--latest")
+    assert latest.returncode == 0 and latest.stdout.strip() == str(good), latest
+
+
+def test_an_unquoted_start_time_does_not_break_latest(sim_session: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    good = _copy_session(sim_session, runs)
+    bad = _copy_session(sim_session, runs, sim_session.name + "-2")
+    _edit_record(bad, "started", "2026-12-24T06:24:52Z")  # unquoted: YAML reads a datetime
+    r = run_cli("sessions", "aldrich-park", "--runs", str(runs), "--latest")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert r.stdout.strip() == str(good)
+    listed = {Path(s["session"]): s for s in json.loads(run_cli(
+        "sessions", "--runs", str(runs), "--json").stdout)["sessions"]}
+    assert listed[bad]["status"] == "unreadable"
+    assert listed[bad]["error"].startswith(f"{bad / 'session.yaml'}: started must be a quoted")
+    assert listed[good]["started"] == yaml.safe_load(
+        (good / "session.yaml").read_text())["started"]
+
+
+@pytest.mark.parametrize(("field", "text", "says"), [
+    ("seed", "one", "seed must be a whole number, got 'one'"),
+    ("seed", "-5", "seed must be >= 0, got -5"),
+    ("trials", "0", "trials must be >= 1, got 0"),
+    ("sim", "'yes'", "sim must be true or false, got 'yes'"),
+    ("status", "paused", "status must be one of running, completed, stopped, interrupted, "
+                         "failed, got 'paused'"),
+    ("started", "2026-12-24T06:24:52Z", "started must be a quoted UTC time"),
+    ("completed", "-1", "completed must be >= 0, got -1"),
+    ("datum", "[33.6]", "datum must be [latitude, longitude] in degrees"),
+])
+def test_a_bad_session_record_is_refused_without_being_rewritten(
+        sim_session: Path, tmp_path: Path, field: str, text: str, says: str) -> None:
+    session = _copy_session(sim_session, tmp_path / "runs")
+    _edit_record(session, field, text)
+    before = (session / "session.yaml").read_bytes()
+    for args in (("explore", str(SITE), "--sim", "--resume", str(session), "--trials", "4"),
+                 ("replay", str(session))):
+        line = _one_sentence(run_cli(*args, timeout=300))
+        assert line.startswith(f"error: {session / 'session.yaml'}: {says}"), line
+        assert (session / "session.yaml").read_bytes() == before, args  # not marked failed
+    assert not (session / "trial-0004.mcap.partial").exists()
+    assert not (session / "trial-0004.mcap").exists()
+
+
+def test_stray_files_beside_the_logs_are_ignored_and_named(
+        sim_session: Path, tmp_path: Path) -> None:
+    import numpy as np
+
+    from fieldnav.core.weights import load_weights
+
+    session = _copy_session(sim_session, tmp_path / "runs")
+    (session / "trial-abcd.mcap").write_bytes(b"")
+    (session / "trial-0002 (copy).mcap").write_bytes((session / "trial-0002.mcap").read_bytes())
+    (session / "trial-00002.mcap").write_bytes(b"not trial 2")  # not a second name for it
+    (session / "trial-0000.mcap").write_bytes(b"")  # trials count from 1
+    (session / "trial-0000.weights.npz").write_bytes(b"")
+    strays = ("trial-abcd.mcap", "trial-0002 (copy).mcap", "trial-00002.mcap", "trial-0000.mcap")
+    r = run_cli("replay", str(session), "--json", timeout=300)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    out = json.loads(r.stdout)
+    assert (out["trials"], out["verified"], out["mismatches"]) == (3, 3, [])
+    for name in strays:
+        assert f"{session / name}: is not a trial log" in r.stderr, r.stderr
+    w = tmp_path / "w.npz"
+    r = run_cli("retrain", str(session), "--out", str(w), timeout=300)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.count("trial-abcd.mcap") == 1  # named once, not once per pass over the logs
+    assert np.array_equal(load_weights(w).values,
+                          load_weights(session / "trial-0003.weights.npz").values)
+
+
+def test_only_trial_nnnn_names_are_a_sessions_logs_and_checkpoints(tmp_path: Path) -> None:
+    from fieldnav.trial.replay import session_logs
+    from fieldnav.trial.session import SessionDir
+
+    for name in ("trial-0001.mcap", "trial-0002.mcap.partial", "trial-0003.mcap",
+                 "trial-0003.mcap.partial", "trial-abcd.mcap", "trial-0002 (copy).mcap",
+                 "trial-00004.mcap", "trial-0000.mcap", "trial-5.mcap", "trial-0001.mcap.bak",
+                 "trial-0001.weights.npz", "trial-0000.weights.npz",
+                 "trial-00002.weights.npz", "trial-x.weights.npz"):
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / "trial-0004.mcap").mkdir()  # a directory is no log
+    s = SessionDir(tmp_path, {})
+    assert session_logs(s) == [(1, tmp_path / "trial-0001.mcap"),
+                               (2, tmp_path / "trial-0002.mcap.partial"),
+                               (3, tmp_path / "trial-0003.mcap")]
+    assert s.completed() == [1]
+    # resume discards the unfinished trials' logs, never a file of another name
+    assert s.discard_incomplete(1) == [tmp_path / "trial-0002.mcap.partial",
+                                       tmp_path / "trial-0003.mcap",
+                                       tmp_path / "trial-0003.mcap.partial"]
+    assert (tmp_path / "trial-5.mcap").exists() and (tmp_path / "trial-00004.mcap").exists()

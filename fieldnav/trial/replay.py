@@ -245,14 +245,10 @@ def _first_diff(a: list[Any], b: list[Any]) -> str:
 
 
 def session_logs(session: SessionDir) -> list[tuple[int, Path]]:
-    found: dict[int, Path] = {}
-    for p in session.path.iterdir():
-        name = p.name
-        if name.startswith("trial-") and (name.endswith(".mcap") or name.endswith(".mcap.partial")):
-            n = int(name[6:].split(".")[0])
-            if n not in found or name.endswith(".mcap"):
-                found[n] = p
-    return sorted(found.items())
+    """The session's trial logs by number: ``trial-NNNN.mcap`` (else its ``.mcap.partial``)
+    only; a stray file such as ``trial-abcd.mcap`` or ``trial-0002 (copy).mcap`` is ignored,
+    with a warning naming it."""
+    return session.logs()
 
 
 @dataclass

@@ -8,6 +8,8 @@ import contextlib
 import datetime as dt
 import errno
 import fcntl
+import logging
+import math
 import os
 import platform
 import re
@@ -19,17 +21,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from fieldnav import __version__
-from fieldnav.core.config import load_yaml_mapping
+from fieldnav.core.config import Section, dump_yaml, load_yaml_mapping, quote
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text, output_error
 from fieldnav.core.procs import pid_alive
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, load_weights
 
-_CKPT = re.compile(r"^trial-(\d{4,})\.weights\.npz$")
+_log = logging.getLogger("fieldnav.trial.session")
+
+# a trial's number as trial_stem writes it: four digits, or more without a leading zero (so
+# ``trial-00001`` is not a second name for trial 1)
+_NUMBER = r"(\d{4}|[1-9]\d{4,})"
+_CKPT = re.compile(rf"^trial-{_NUMBER}\.weights\.npz$")
+_LOG = re.compile(rf"^trial-{_NUMBER}\.mcap(\.partial)?$")
+_warned: set[Path] = set()  # stray files already reported by this process
 # temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
 _SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
 
@@ -51,13 +59,32 @@ class SessionDir:
         return self.path / f"{trial_stem(n)}.mcap"
 
     def completed(self) -> list[int]:
-        """Trial numbers with a checkpoint, ascending."""
+        """Trial numbers with a checkpoint, ascending (only ``trial-NNNN.weights.npz``)."""
         found = []
         for p in self.path.iterdir():
             m = _CKPT.match(p.name)
-            if m:
+            if m and int(m.group(1)) >= 1:
                 found.append(int(m.group(1)))
         return sorted(found)
+
+    def logs(self) -> list[tuple[int, Path]]:
+        """The trials' logs, ascending: ``trial-NNNN.mcap``, else its ``.mcap.partial``.
+
+        Only those exact names count; any other file that looks like a log
+        (``trial-abcd.mcap``, ``trial-0002 (copy).mcap``) is not the session's and is ignored,
+        with a warning naming it."""
+        found: dict[int, Path] = {}
+        for p in sorted(self.path.iterdir()):
+            m = _LOG.match(p.name)
+            if m and int(m.group(1)) >= 1 and p.is_file():
+                n = int(m.group(1))
+                if n not in found or m.group(2) is None:
+                    found[n] = p
+            elif p.name.startswith("trial-") and ".mcap" in p.name and p not in _warned:
+                _warned.add(p)
+                _log.warning("%s: is not a trial log (those are named trial-0001.mcap, "
+                             "trial-0002.mcap, ...); ignored", p)
+        return sorted(found.items())
 
     def last_checkpoint(self) -> tuple[int, Weights] | None:
         done = self.completed()
@@ -73,8 +100,8 @@ class SessionDir:
         """Remove logs of trials after ``after`` (they have no checkpoint: they did not finish)."""
         removed = []
         for p in sorted(self.path.glob("trial-*.mcap*")):
-            m = re.match(r"^trial-(\d+)\.mcap(\.partial)?$", p.name)
-            if m and int(m.group(1)) > after:
+            m = _LOG.match(p.name)  # never a file of another name (a user's copy)
+            if m and int(m.group(1)) > after and not p.is_dir():
                 p.unlink()
                 removed.append(p)
         return removed
@@ -131,11 +158,16 @@ class SessionDir:
     # ------------------------------------------------------------------ metadata
     def write_meta(self, **updates: Any) -> None:
         self.meta.update(updates)
-        atomic_write_text(self.path / "session.yaml", yaml.safe_dump(self.meta, sort_keys=False))
+        atomic_write_text(self.path / "session.yaml", dump_yaml(self.meta))
+
+
+_STAMP = "%Y-%m-%dT%H:%M:%SZ"
+STATUSES = ("running", "completed", "stopped", "interrupted", "failed")
+"""What ``session.yaml`` may record as ``status`` (``died`` is only ever derived)."""
 
 
 def _now() -> str:
-    return dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return dt.datetime.now(dt.UTC).strftime(_STAMP)
 
 
 def versions() -> dict[str, str]:
@@ -207,10 +239,64 @@ def open_session(path: Path) -> SessionDir:
         raise FieldnavError(f"{meta_path}: is missing, so the session's parameters are unknown "
                             f"(it holds {len(trials)} trial files)")
     meta = load_yaml_mapping(meta_path)
-    for key in ("site", "seed", "trials", "parameters"):
-        if key not in meta:
-            raise FieldnavError(f"{meta_path}: missing field {key}")
+    check_meta(meta, str(meta_path))
     return SessionDir(path, meta)
+
+
+def _timestamp(rec: Section, key: str) -> None:
+    value = rec.raw(key, None)
+    if value is None:
+        return
+    example = "a quoted UTC time such as '2026-12-24T06:24:52Z'"
+    if isinstance(value, dt.date):  # written unquoted, YAML reads a date or a datetime
+        raise rec.fail(key, f"must be {example}, got the unquoted {value.isoformat()}, which "
+                            "YAML reads as a date; quote it")
+    if not isinstance(value, str):
+        raise rec.fail(key, f"must be {example}, got {quote(value)}")
+    try:
+        dt.datetime.strptime(value, _STAMP)
+    except ValueError:
+        raise rec.fail(key, f"must be {example}, got {quote(value)}") from None
+
+
+def check_meta(meta: dict[str, Any], source: str) -> None:
+    """Check the fields of a session record (what :func:`create_session` and the run write), so
+    a hand-edited or damaged ``session.yaml`` is one sentence naming the file and the field
+    when it is read, before anything uses it or writes it again. Fields it does not know are
+    left alone; ``parameters`` and ``devices`` are checked in full where they are used."""
+    rec = Section(meta, source)
+    name = rec.string("site")
+    if not name.strip():
+        raise rec.fail("site", "must name the session's site, got an empty string")
+    if rec.has("site_file"):
+        rec.string("site_file")
+    rec.integer("seed", minimum=0)
+    rec.integer("trials", minimum=1)
+    if rec.has("sim"):
+        rec.boolean("sim")
+    rec.section("parameters", required=True)
+    for key in ("devices", "versions", "time_base"):
+        rec.section(key)
+    if rec.has("datum"):
+        datum = rec.raw("datum")
+        if not (isinstance(datum, list) and len(datum) == 2
+                and all((isinstance(v, int) and not isinstance(v, bool))
+                        or (isinstance(v, float) and math.isfinite(v)) for v in datum)
+                and -90 <= datum[0] <= 90 and -180 <= datum[1] <= 180):
+            raise rec.fail("datum", f"must be [latitude, longitude] in degrees, got {quote(datum)}")
+    if rec.has("heading_offset_deg"):
+        rec.number("heading_offset_deg", minimum=-360, maximum=360)
+    _timestamp(rec, "started")
+    _timestamp(rec, "ended")
+    if rec.has("status"):
+        rec.string("status", choices=STATUSES)
+    if rec.has("completed"):
+        rec.integer("completed", minimum=0)
+    if rec.has("pid"):
+        rec.integer("pid", minimum=1)
+    for key in ("host", "error"):
+        if rec.has(key):
+            rec.string(key)
 
 
 def finish_meta(session: SessionDir, status: str, completed: int, error: str | None = None) -> None:
@@ -263,20 +349,34 @@ def _alive(meta: dict[str, Any]) -> bool:
     return pid_alive(pid)
 
 
+UNREADABLE = "unreadable"
+"""The status ``fieldnav sessions`` gives a session whose ``session.yaml`` cannot be used; its
+``error`` says why."""
+
+
 def session_info(path: Path) -> SessionInfo | None:
-    """A session directory's summary, or None if ``path`` holds no readable session.yaml."""
+    """A session directory's summary; None if ``path`` is no session (a directory without a
+    session.yaml or a trial, such as one stopped while being created). A session whose record
+    cannot be read or used is summarised as ``unreadable`` with the reason as its error, so
+    one bad session is reported in a listing instead of ending it."""
     try:
         session = open_session(path)
-    except FieldnavError:
-        return None
+    except FieldnavError as exc:
+        try:
+            if not path.is_dir() or (not (path / "session.yaml").exists() and not any(
+                    p.name.startswith("trial-") for p in path.iterdir())):
+                return None
+            done = SessionDir(path, {}).completed()
+        except OSError:
+            done = []
+        return SessionInfo(path, path.parent.name, UNREADABLE, len(done), 0, None, False, None,
+                           None, str(exc))
     meta = session.meta
     done = session.completed()
     status = str(meta.get("status", "unknown"))
     if status == "running" and not _alive(meta):
         status = "died"  # killed (SIGKILL, power loss): resume it
-    seed = meta.get("seed")
-    return SessionInfo(path, str(meta.get("site", "?")), status, len(done),
-                       int(meta.get("trials", 0)), int(seed) if isinstance(seed, int) else None,
+    return SessionInfo(path, meta["site"], status, len(done), meta["trials"], meta["seed"],
                        bool(meta.get("sim", False)), meta.get("started"),
                        session.checkpoint(done[-1]) if done else None, meta.get("error"))
 
@@ -291,5 +391,6 @@ def list_sessions(runs_dir: Path, site: str | None = None) -> list[SessionInfo]:
         p for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
     found = [info for d in sites for p in sorted(d.iterdir()) if p.is_dir()
              if (info := session_info(p)) is not None]
+    # unreadable sessions (no start time) sort first, so --latest names a usable one if any
     found.sort(key=lambda i: (i.started or "", i.path.name))
     return found
