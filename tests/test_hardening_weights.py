@@ -127,3 +127,86 @@ def test_plan_with_a_malformed_checkpoint_is_one_sentence(tmp_path: Path) -> Non
     r = run_cli("plan", str(bad), "--from", "0,0", "--to", "1,1")
     assert r.returncode != 0
     assert "Traceback" not in r.stderr and "grid_datum" in r.stderr
+
+
+# ---- what the .npy headers claim, and what the weights can be (the audit's crafted inputs)
+
+def _forge_header(path: Path, arrays: dict[str, Any], member: str, shape: tuple[int, ...]) -> Path:
+    """An .npz whose ``member`` has an .npy header claiming ``shape`` over its real data."""
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, arr in arrays.items():
+            b = io.BytesIO()
+            np.save(b, arr)
+            data = b.getvalue()
+            if name == member:
+                hlen = int.from_bytes(data[8:10], "little")
+                header = f"{{'descr': '{arr.dtype.str}', 'fortran_order': False, 'shape': {shape}, }}"
+                header = header.ljust(hlen - 1) + "\n"
+                assert len(header) == hlen
+                data = data[:10] + header.encode("latin1") + data[10 + hlen:]
+            zf.writestr(name + ".npy", data)
+    return path
+
+
+@pytest.mark.parametrize(("member", "shape"), [("values", (2, 10**14)), ("grid_xy", (10**9, 2))])
+def test_a_header_claiming_a_huge_shape_is_refused_before_allocating(
+        tmp_path: Path, member: str, shape: tuple[int, ...]) -> None:
+    """The header's shape asks numpy for 1.6 PB (16 GB): it was a MemoryError traceback (or an
+    EOF message not naming the member); the member's real size is checked first."""
+    _, arrays = _saved(tmp_path)
+    bad = _forge_header(tmp_path / "hdr.weights.npz", arrays, member, shape)
+    with pytest.raises(FieldnavError, match=rf"hdr\.weights\.npz: member '{member}' claims a "
+                                            rf"float64 array of shape \({shape[0]}, {shape[1]}\)"):
+        load_weights(bad)
+
+
+@pytest.mark.parametrize(("factor", "message"), [
+    (-1.0, r"member 'values' holds a weight of -1 on map 'current', edge \(0, 0\) -> \(0, 1\), "
+           r"and a weight \(a cost\) is never negative"),
+    (0.0, r"member 'values' has every weight of map 'current' at 0"),
+    (1e9, r"member 'values' holds a weight of 1e\+09 on map 'current', edge \(0, 0\) -> "
+          r"\(0, 1\), above 1048575, the largest spike delay the planner handles"),
+    (1e15, r"member 'values' holds a weight of 1e\+15"),
+    (2**20, r"member 'values' holds a weight of 1\.04858e\+06"),
+], ids=["negative", "zero", "1e9", "1e15", "max+1"])
+def test_weights_no_cost_map_holds_are_refused_naming_file_and_member(
+        tmp_path: Path, factor: float, message: str) -> None:
+    """Negative weights planned a route costing -6, all-zero ones were accepted, 1e9 ran the
+    planner out of memory and 1e15 was refused only by the planner, without naming the file."""
+    _, arrays = _saved(tmp_path)
+    bad = _write(tmp_path / "bad.weights.npz", arrays | {"values": arrays["values"] * factor})
+    with pytest.raises(FieldnavError, match=r"bad\.weights\.npz: " + message):
+        load_weights(bad)
+
+
+def test_weights_the_model_produces_still_load(tmp_path: Path) -> None:
+    """The bounds are the model's: a current below 0.1 A costs below 1 (real sessions hold
+    0.6), one edge can learn a cost of 0 (learning.rate 1), and MAX_WEIGHT itself is a delay
+    the planner handles."""
+    w = load_weights(_saved(tmp_path)[0])
+    w.values[0, :3] = [0.6, 0.0, 2**20 - 1]  # 2**20 - 1: MAX_WEIGHT
+    save_weights(w, tmp_path / "model.weights.npz")
+    np.testing.assert_array_equal(load_weights(tmp_path / "model.weights.npz").values, w.values)
+
+
+@pytest.mark.parametrize("bad_value", [np.nan, np.inf])
+def test_non_finite_cell_positions_are_refused(tmp_path: Path, bad_value: float) -> None:
+    """A NaN position crashed analyze's figure (matplotlib: axis limits cannot be NaN)."""
+    _, arrays = _saved(tmp_path)
+    xy = arrays["grid_xy"].copy()
+    xy[7, 1] = bad_value
+    bad = _write(tmp_path / "xy.weights.npz", arrays | {"grid_xy": xy})
+    with pytest.raises(FieldnavError, match=r"xy\.weights\.npz: member 'grid_xy' holds a "
+                                            r"non-finite position .* for cell \(1, 2\)"):
+        load_weights(bad)
+
+
+@pytest.mark.parametrize("command", [("plan", "--from", "0,0", "--to", "3,4"), ("analyze",)])
+def test_plan_and_analyze_with_oversized_weights_are_one_sentence(
+        tmp_path: Path, command: tuple[str, ...]) -> None:
+    _, arrays = _saved(tmp_path)
+    bad = _write(tmp_path / "big.weights.npz", arrays | {"values": arrays["values"] * 1e15})
+    r = run_cli(command[0], str(bad), *command[1:])
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    assert f"{bad}: member 'values' holds a weight of 1e+15" in " ".join(r.stderr.split())

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,7 +11,7 @@ from fieldnav.core.learning import eprop_update
 from fieldnav.core.levy import levy_destination, mantegna_sigma
 from fieldnav.core.params import ExplorationParams, LearningParams
 from fieldnav.core.planner import plan
-from fieldnav.core.weights import Weights
+from fieldnav.core.weights import MAX_WEIGHT, Weights, load_weights, save_weights
 
 
 def _setup() -> tuple[Grid, Weights]:
@@ -33,6 +35,21 @@ def test_eq5_by_hand_target_eligibility() -> None:
     np.testing.assert_array_equal(new.of("obstacle"), 1.0)  # no observation, no update
     assert len(changes) == int(into_1.sum() + into_2.sum())
     np.testing.assert_array_equal(w.values, 1.0)  # the input is not modified
+
+
+
+def test_a_cost_past_the_largest_delay_moves_the_weight_only_to_it(tmp_path: Path) -> None:
+    """(scale x amps) ** 2 at an extreme scale: the checkpoint must still load and plan."""
+    g, w = _setup()
+    path = [g.index(0, 0), g.index(1, 1)]
+    e = np.ones(g.n)
+    new, changes = eprop_update(w, path, {"current": [2.25e6]}, e,
+                                LearningParams(rate=1.0))
+    into = g.edge_dst == path[1]
+    np.testing.assert_array_equal(new.of("current")[into], MAX_WEIGHT)
+    assert {c.cost for c in changes} == {MAX_WEIGHT}
+    save_weights(new, tmp_path / "w.npz")
+    assert np.array_equal(load_weights(tmp_path / "w.npz").values, new.values)
 
 
 def test_source_eligibility_uses_the_senders_trace() -> None:

@@ -2,6 +2,7 @@
 
 import os
 import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ def make_legacy(rows: int = 4, cols: int = 5, missing: tuple[tuple[int, int], ..
     """The original code's layout: [[rows, cols], numcosts, points, cells]."""
     theta = np.deg2rad(rotation_deg)
     points: dict = {}  # type: ignore[type-arg]
-    ids = {}
+    ids: dict[tuple[int, int], int] = {}
     for r in range(rows):
         for c in range(cols):
             if (r, c) in missing:
@@ -60,7 +61,7 @@ def test_import_maps_edges_and_geometry(tmp_path: Path) -> None:
     assert g.spacing_m == pytest.approx(5.0, abs=1e-3)
     assert g.rotation_deg == pytest.approx(20.0, abs=1e-3)
     np.testing.assert_allclose(g.xy[0], [0, 0], atol=1e-3)
-    ids = {}
+    ids: dict[int, int] = {}
     for r in range(4):
         for c in range(5):
             if (r, c) != (1, 3):
@@ -181,3 +182,85 @@ def test_tie_rule_is_stable_to_sub_millimetre_noise_on_a_surveyed_grid(seed, rad
 
     w_moved = Weights(moved, ckpt.weights.maps, ckpt.weights.values)
     _same_analysis(analyze(ckpt.weights, ["current"]), analyze(w_moved, ["current"]))
+
+
+# ---- the audit's crafted legacy files: one sentence each, never a traceback or a hang
+
+def _write_legacy(tmp_path: Path, data: list) -> Path:  # type: ignore[type-arg]
+    path = tmp_path / "wp_3.pkl"
+    path.write_bytes(pickle.dumps(data, protocol=4))
+    return path
+
+
+def test_a_weight_too_large_for_a_float_is_one_sentence(tmp_path: Path) -> None:
+    """A weight of 10**400 was ``OverflowError: int too large to convert to float``."""
+    data = make_legacy()
+    first = data[3][0][2]
+    first[next(iter(first))][0] = 10**400
+    with pytest.raises(FieldnavError, match=r"wp_3\.pkl: a weight of cell \(0, 0\) \(to "
+                                            r"neighbour 1\) is a whole number of 1329 bits"):
+        load_legacy(_write_legacy(tmp_path, data))
+
+
+@pytest.mark.parametrize("weight", [1e9, 1e300])
+def test_weights_beyond_the_planner_are_refused(tmp_path: Path, weight: float) -> None:
+    """They were imported, into a weights file no planner (and now no loader) takes."""
+    data = make_legacy()
+    for cell in data[3]:
+        for ws in cell[2].values():
+            ws[0] = weight
+    with pytest.raises(FieldnavError, match=r"wp_3\.pkl: has an edge weight of "
+                       + re.escape(f"{weight:g} on map 'current', edge (0, 0) -> (0, 1), above 1048575")):
+        load_legacy(_write_legacy(tmp_path, data))
+
+
+@pytest.mark.timeout(60)
+def test_a_forged_grid_shape_is_refused_at_once(tmp_path: Path) -> None:
+    """The shape edited to 4096 x 4096 over 19 cells hung import-legacy (16.7 million excluded
+    cells for the site file); the grid is bounded by the cells the file holds."""
+    data = make_legacy()
+    data[0] = [4096, 4096]
+    with pytest.raises(FieldnavError, match=r"wp_3\.pkl: its grid of 4096 x 4096 cells is more "
+                                            r"than 4 times the 19 cells the file holds"):
+        load_legacy(_write_legacy(tmp_path, data))
+    data[0] = [60, 60]  # under 64 x 64 cells a grid may hold few (an import of half a second)
+    assert load_legacy(_write_legacy(tmp_path, data)).grid.rows == 60
+
+
+def test_a_forged_grid_shape_through_the_cli_is_one_sentence(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    data = make_legacy()
+    data[0] = [4096, 4096]
+    r = run_cli("import-legacy", str(_write_legacy(tmp_path, data)), "--out", str(tmp_path / "o"),
+                timeout=60)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "4096 x 4096 cells is more than 4 times" in " ".join(r.stderr.split())
+
+
+@pytest.mark.parametrize(("index", "value"), [(0, 1033.6459), (0, -90.5), (1, 181.0),
+                                              (1, -117.8427 - 1000)])
+def test_positions_off_the_globe_are_refused(tmp_path: Path, index: int, value: float) -> None:
+    """A latitude 1000 degrees off was accepted and the datum wrapped silently."""
+    data = make_legacy()
+    pos = list(data[3][2][1])
+    pos[index] = np.float64(value)
+    data[3][2][1] = tuple(pos)
+    with pytest.raises(FieldnavError, match=r"wp_3\.pkl: cell \(0, 2\) is at .* not a latitude in "
+                                            r"\[-90, 90\] and a longitude in \[-180, 180\]"):
+        load_legacy(_write_legacy(tmp_path, data))
+
+
+@pytest.mark.parametrize(("visits", "message"), [
+    (-5, r"cell \(0, 1\) has a visit count -5, not a count from 0"),
+    (2**70, r"cell \(0, 1\) has a visit count of 71 bits"),
+    ("7", r"cell \(0, 1\) has a visit count that is not a whole number \(a str\)"),
+    (2.5, r"cell \(0, 1\) has a visit count that is not a whole number \(a float\)"),
+])
+def test_visit_counts_must_be_counts(tmp_path: Path, visits: object, message: str) -> None:
+    data = make_legacy()
+    data[3][1][4] = visits
+    with pytest.raises(FieldnavError, match=r"wp_3\.pkl: " + message):
+        load_legacy(_write_legacy(tmp_path, data))
+    data[3][1][4] = np.int64(3)  # a numpy integer is a count too
+    assert load_legacy(_write_legacy(tmp_path, data)).visitation[(0, 1)] == 3

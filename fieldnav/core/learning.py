@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.params import LearningParams
-from fieldnav.core.weights import Weights
+from fieldnav.core.weights import MAX_WEIGHT, Weights
 
 FloatArray = NDArray[np.float64]
 
@@ -35,6 +35,11 @@ def eprop_update(
     params: LearningParams,
 ) -> tuple[Weights, list[EdgeChange]]:
     """Apply eq. 5 for every cell on the driven path except the start, in path order.
+
+    A cost above :data:`MAX_WEIGHT` moves a weight towards MAX_WEIGHT (eq. 5 never overshoots its
+    target, so weights stay within it): the planner's memory grows with the largest delay, and
+    a checkpoint holding more is refused. Only extreme scales reach it (the current cost is
+    ``(scale x amps) ** 2``: 1.5 A at scale 1000 is 2.25e6; the default 10 gives 225).
 
     ``costs[m][s]`` is the observed cost of map m for ``path[s + 1]`` (None or NaN: no
     observation, that map is not updated for that cell).  ``path`` is the reached part of the
@@ -60,6 +65,7 @@ def eprop_update(
             c = observed[s]
             if c is None or math.isnan(c):
                 continue
+            c = min(float(c), MAX_WEIGHT)  # a delay the planner (and a checkpoint) can hold
             m = out.map_index(m_name)
             row = out.values[m]
             for k in range(int(in_ptr[cell]), int(in_ptr[cell + 1])):

@@ -22,11 +22,21 @@ from fieldnav.core.config import read_input
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.geo import to_geodetic, to_local
 from fieldnav.core.grid import Grid
-from fieldnav.core.weights import Weights, file_sha256
+from fieldnav.core.weights import MAX_WEIGHT, Weights, file_sha256
 
 LEGACY_MAPS = ("current", "obstacle", "gps_accuracy", "wifi", "slope", "blocked")
 # the original lab's checkpoints are 130 kB (243 cells): room for grids far larger
 MAX_LEGACY_BYTES = 256 << 20
+# A legacy grid lists its active cells; the rest of its rows x cols are excluded, and each of
+# those costs work (and a line of the imported site file: 0.1 ms a cell, 4096 x 4096 would take
+# half an hour and tens of GB) while taking no room in the file. So the grid may have at most
+# this many times the cells the file holds (the original campaign's: 289 cells, 243 held), or
+# LEGACY_GRID_FLOOR cells whatever it holds (64 x 64, imported in half a second), bounding the
+# import by the file's own size.
+MAX_GRID_PER_HELD_CELL = 4
+LEGACY_GRID_FLOOR = 64 * 64
+# A visit count is written as an int64 (the figures' and provenance's visits).
+MAX_VISITS = 2**63 - 1
 _NUMERIC_KINDS = "biuf"
 
 
@@ -85,12 +95,29 @@ class LegacyCheckpoint:
     edges_extra: int  # file edges that are not 8-neighbour pairs (ignored)
 
 
-def _num(x: Any) -> float:
+def _num(x: Any, source: str, what: str) -> float:
     if isinstance(x, bool) or not isinstance(x, int | float | np.floating | np.integer):
         raise TypeError(f"expected a number, got {type(x).__name__}")
-    v = float(x)
+    try:
+        v = float(x)
+    except OverflowError:  # a Python int beyond a float's range
+        raise FieldnavError(f"{source}: {what} is a whole number of {int(x).bit_length()} bits, "
+                            "too large for a float") from None
     if not math.isfinite(v):
-        raise ValueError("non-finite number")
+        raise FieldnavError(f"{source}: {what} is not a finite number ({v})")
+    return v
+
+
+def _visits(x: Any, source: str, rc: tuple[int, int]) -> int:
+    """A cell's visit count: a whole number from 0 to MAX_VISITS, else one sentence."""
+    if isinstance(x, bool) or not isinstance(x, int | np.integer):
+        raise FieldnavError(f"{source}: cell {rc} has a visit count that is not a whole number "
+                            f"(a {type(x).__name__})")
+    v = int(x)
+    if v < 0 or v > MAX_VISITS:
+        shown = str(v) if v.bit_length() <= 64 else f"of {v.bit_length()} bits"
+        raise FieldnavError(f"{source}: cell {rc} has a visit count {shown}, not a count from 0 "
+                            "to 2**63 - 1")
     return v
 
 
@@ -122,22 +149,33 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
             rc = id_to_cell[int(cid)]
             if not (0 <= rc[0] < rows and 0 <= rc[1] < cols):
                 raise ValueError(f"cell {rc} outside the {rows} x {cols} grid")
-            latlon[rc] = (_num(pos[0]), _num(pos[1]))
+            lat = _num(pos[0], source, f"cell {rc}'s latitude")
+            lon = _num(pos[1], source, f"cell {rc}'s longitude")
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                raise FieldnavError(f"{source}: cell {rc} is at ({lat:g}, {lon:g}), not a latitude "
+                                    "in [-90, 90] and a longitude in [-180, 180]")
+            latlon[rc] = (lat, lon)
             if not isinstance(wgts, dict):
                 raise TypeError("cell weights must be a dict")
             raw_weights[rc] = {}
             for nb, ws in wgts.items():
-                values = [_num(w) for w in ws]
+                values = [_num(w, source, f"a weight of cell {rc} (to neighbour {nb!r})")
+                          for w in ws]
                 if len(values) != numcosts:
                     raise ValueError(f"cell {rc} has {len(values)} costs, expected {numcosts}")
                 raw_weights[rc][int(nb)] = values
-            visitation[rc] = int(entry[4]) if len(entry) > 4 else 0
+            visitation[rc] = _visits(entry[4], source, rc) if len(entry) > 4 else 0
     except FieldnavError:
         raise
     except (TypeError, ValueError, KeyError, IndexError) as exc:
         raise FieldnavError(f"{source}: does not have the legacy checkpoint layout ({exc})") from None
     if len(latlon) < 2:
         raise FieldnavError(f"{source}: has fewer than two cells")
+    if rows * cols > max(LEGACY_GRID_FLOOR, MAX_GRID_PER_HELD_CELL * len(latlon)):
+        raise FieldnavError(
+            f"{source}: its grid of {rows} x {cols} cells is more than {MAX_GRID_PER_HELD_CELL} "
+            f"times the {len(latlon)} cells the file holds (and over {LEGACY_GRID_FLOOR}): its "
+            "shape is damaged or forged")
 
     active_cells = sorted(latlon)
     # Fit cell (row, col) -> local metres (affine) to recover spacing, rotation and cell (0, 0).
@@ -152,6 +190,10 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
     rotation = math.degrees(math.atan2(col_axis[1], col_axis[0]))
     datum_ll = to_geodetic(origin[0], origin[1], ref)
     datum = (float(datum_ll[0]), float(datum_ll[1]))
+    if not (math.isfinite(spacing) and spacing > 0 and -90 <= datum[0] <= 90
+            and -180 <= datum[1] <= 180):
+        raise FieldnavError(f"{source}: its cells' positions do not form a grid (spacing "
+                            f"{spacing:g} m, cell (0, 0) at ({datum[0]:g}, {datum[1]:g}))")
     exclude = [(r, c) for r in range(rows) for c in range(cols) if (r, c) not in latlon]
     grid = Grid.create(rows, cols, spacing, rotation, datum, exclude, latlon)
 
@@ -172,8 +214,18 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
                 continue
             table[:, grid.edge_id(j, i)] = ws
             seen += 1
-    if np.any(table < 1.0 - 1e-9):
-        raise FieldnavError(f"{source}: has edge weights below 1, which no cost map allows")
+
+    def where(flat: int) -> str:
+        m, e = divmod(flat, grid.n_edges)
+        src, dst = grid.cell(int(grid.edge_src[e])), grid.cell(int(grid.edge_dst[e]))
+        return f"{table.flat[flat]:g} on map {names[m]!r}, edge {src} -> {dst}"
+
+    if table.size and table.min() < 1.0 - 1e-9:
+        raise FieldnavError(f"{source}: has an edge weight below 1 ({where(int(np.argmin(table)))}), "
+                            "which no cost map allows")
+    if table.size and table.max() > MAX_WEIGHT:
+        raise FieldnavError(f"{source}: has an edge weight of {where(int(np.argmax(table)))}, above "
+                            f"{MAX_WEIGHT}, the largest spike delay the planner handles")
     w = Weights(grid, names, np.maximum(table, 1.0), site="")
     return LegacyCheckpoint(grid, w, trip, visitation, grid.n_edges - seen, extra)
 

@@ -123,6 +123,20 @@ _REQUIRED = (
 MAX_UNPACKED_BYTES = 4 * 1024**3
 MAX_GRID_SIDE = 4096
 
+# What a weight can be (SPEC 2, 6): the cost of entering a cell, learned from
+# learning.initial_weight (>= 1) towards measured costs, which are never negative (the current
+# cost is a square, the obstacle and roughness costs start at 1). Weights below 1 are real (a
+# current below 0.1 A costs less than 1; the planner's delay is then 1), negative ones are not.
+MIN_WEIGHT = 0.0
+# The largest weight the planner can take as a spike delay. Its bucket queue keeps one bucket
+# per step up to the largest delay, rounded up to a power of two, and allocates about 284 bytes
+# per bucket for every wave (one set per analysis thread; a plan call clears its buckets, about
+# 20 ms at this bound): 300 MB at 2**20 - 1; a delay of 2**24 does not fit in 4 GB at all and
+# 1e9 needs 300 GB (a MemoryError, not a plan). The planner's own MAX_DELAY (2**30) only keeps
+# delays inside int32. 2**20 - 1 is 100 times initial_weight's ceiling (1e4) and a current
+# cost of (102 A * 10) ** 2.
+MAX_WEIGHT = 2**20 - 1
+
 
 def _describe(a: Any) -> str:
     if not isinstance(a, np.ndarray):
@@ -170,6 +184,9 @@ def _read_members(path: Path) -> dict[str, Any]:
         if odd:
             raise FieldnavError(f"{path}: not a fieldnav weights file (member {odd[0][:60]!r} "
                                 "is not a .npy array)")
+        with zipfile.ZipFile(path) as zf:
+            for info in infos:
+                _check_header(path, zf, info)
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in _REQUIRED if k not in z.files]
             if missing:
@@ -177,9 +194,36 @@ def _read_members(path: Path) -> dict[str, Any]:
             return {k: z[k] for k in z.files}
     except FieldnavError:
         raise
+    except MemoryError:
+        raise FieldnavError(f"{path}: its members do not fit in the memory available") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError,
-            RuntimeError) as exc:
+            RuntimeError, OverflowError) as exc:
         raise FieldnavError(f"{path}: is corrupt or truncated ({str(exc)[:120]})") from None
+
+
+def _check_header(path: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> None:
+    """Refuse a member whose ``.npy`` header claims more data than the member holds, before
+    numpy allocates what the header claims (a forged shape asks for petabytes)."""
+    name = info.filename[:-4][:60]
+    with zf.open(info) as f:
+        prefix = f.read(len(np.lib.format.MAGIC_PREFIX))
+        if prefix != np.lib.format.MAGIC_PREFIX:
+            return  # numpy reads it as raw bytes, never allocating; a required member is refused
+        version = tuple(f.read(2))
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise FieldnavError(f"{path}: member {name!r} is a .npy version "
+                                f"{version[0]}.{version[1]} array, not 1.0 or 2.0")
+        held = info.file_size - f.tell()
+    if dtype.hasobject:  # a pickle: refused by np.load below, whatever its size
+        return
+    claimed = math.prod(shape) * dtype.itemsize
+    if claimed > held:
+        raise FieldnavError(f"{path}: member {name!r} claims a {dtype} array of shape {shape} "
+                            f"({claimed:,} bytes) but holds only {max(held, 0):,} bytes")
 
 
 def load_weights(path: Path) -> Weights:
@@ -209,6 +253,11 @@ def load_weights(path: Path) -> Weights:
                             "longitude")
     active = _need(path, arrays, "grid_active", "b", (n,)).astype(np.bool_)
     xy = _need(path, arrays, "grid_xy", "f", (n, 2)).astype(np.float64)
+    bad_xy = np.nonzero(~np.isfinite(xy).all(axis=1))[0]
+    if bad_xy.size:
+        r, c = divmod(int(bad_xy[0]), cols)
+        raise FieldnavError(f"{path}: member 'grid_xy' holds a non-finite position "
+                            f"({xy[bad_xy[0], 0]:g}, {xy[bad_xy[0], 1]:g}) m for cell ({r}, {c})")
     surveyed = arrays.get("grid_surveyed")
     if surveyed is not None:
         surveyed = _need(path, arrays, "grid_surveyed", "f", (n, 2)).astype(np.float64)
@@ -229,6 +278,7 @@ def load_weights(path: Path) -> Weights:
                             f"{expected}, it is a {_describe(values)}")
     if not np.all(np.isfinite(values)):
         raise FieldnavError(f"{path}: weights contain NaN or infinite values")
+    _check_weight_values(path, grid, maps, values)
     prov_raw = arrays.get("provenance", np.array("{}"))
     site_raw = arrays.get("site", np.array(""))
     _need(path, arrays | {"provenance": prov_raw, "site": site_raw}, "provenance", "U", ())
@@ -244,6 +294,33 @@ def load_weights(path: Path) -> Weights:
     if stored is not None and stored != w.content_hash():
         raise FieldnavError(f"{path}: weights do not match their recorded hash (file damaged)")
     return w
+
+
+def _check_weight_values(path: Path, grid: Grid, maps: tuple[str, ...], values: FloatArray) -> None:
+    """Every weight in [MIN_WEIGHT, MAX_WEIGHT], and no map zero throughout (SPEC 2): else one
+    sentence naming the file, the member, the map and the first edge at fault."""
+    if not values.size:
+        return
+
+    def where(flat: int) -> str:
+        m, e = divmod(flat, values.shape[1])
+        src, dst = grid.cell(int(grid.edge_src[e])), grid.cell(int(grid.edge_dst[e]))
+        return f"on map {maps[m]!r}, edge {src} -> {dst}"
+
+    low = int(np.argmin(values))
+    if values.flat[low] < MIN_WEIGHT:
+        raise FieldnavError(f"{path}: member 'values' holds a weight of {values.flat[low]:g} "
+                            f"{where(low)}, and a weight (a cost) is never negative")
+    high = int(np.argmax(values))
+    if values.flat[high] > MAX_WEIGHT:
+        raise FieldnavError(f"{path}: member 'values' holds a weight of {values.flat[high]:g} "
+                            f"{where(high)}, above {MAX_WEIGHT}, the largest spike delay the "
+                            "planner handles")
+    zero = [m for m, row in zip(maps, values, strict=True) if not row.any()]
+    if zero:
+        raise FieldnavError(f"{path}: member 'values' has every weight of map {zero[0]!r} at 0, "
+                            "which no learned cost map holds (weights start at "
+                            "learning.initial_weight >= 1)")
 
 
 def check_matches_grid(weights: Weights, grid: Grid, weights_path: str, site_source: str) -> None:
