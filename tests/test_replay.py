@@ -10,7 +10,7 @@ import numpy as np
 
 from fieldnav.core.weights import load_weights, save_weights
 
-from .conftest import run_cli
+from .conftest import SITES, run_cli
 
 
 def _one(stdout: str) -> dict:  # type: ignore[type-arg]
@@ -183,6 +183,30 @@ def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
     assert {f.name: f.read_bytes() for f in copy.iterdir() if f.is_file()} == before
     r = run_cli("retrain", str(copy), "--set", "learning.tau=", "--out", str(tmp_path / "x.npz"))
     assert r.returncode != 0 and "--set learning.tau=: no value after '='" in r.stderr
+
+
+
+def test_a_session_record_edited_after_the_fact_is_caught(sim_session: Path,
+                                                          tmp_path: Path) -> None:
+    """tau 25 -> 30 in session.yaml: replay said 3/3 verified (each log says what it ran),
+    and a resume ran the next trials with tau 30, silently."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    record = copy / "session.yaml"
+    text = record.read_text()
+    assert "    tau: 25.0\n" in text
+    record.write_text(text.replace("    tau: 25.0\n", "    tau: 30.0\n"))
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    out = _one(r.stdout)
+    assert out["verified"] == 0
+    assert out["mismatches"][0] == ("trial 1: ran with learning.tau=25.0, but session.yaml "
+                                    "records 30.0")
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--resume", str(copy),
+                "--trials", "4")
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "session.yaml: records learning.tau=30.0, but trial 3 ran with 25.0" in r.stderr
+    assert not (copy / "trial-0004.mcap").exists()
 
 
 def test_missing_trial_in_the_chain_is_reported(sim_session: Path, tmp_path: Path) -> None:

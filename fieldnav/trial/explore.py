@@ -543,6 +543,24 @@ class ExploreResult:
 DEFAULT_TRIALS = 20
 
 
+def _require_recorded_parameters(flat: dict[str, Any], prov: dict[str, Any], resume: Path,
+                                 n_done: int) -> None:
+    """A session's parameters never change: a record edited after trial ``n_done`` would run
+    the next trials with other parameters, silently (its logs would each say what they ran)."""
+    from fieldnav.trial.replay import first_parameter_difference
+
+    ran = prov.get("parameters")
+    if not isinstance(ran, dict):
+        return  # a checkpoint of an older fieldnav: nothing to compare with
+    differ = first_parameter_difference(ran, flat)
+    if differ is not None:
+        key, was, now = differ
+        raise FieldnavError(
+            f"{resume}/session.yaml: records {key}={now!r}, but trial {n_done} ran with "
+            f"{was!r} (its checkpoint says so); a session's parameters do not change: restore "
+            f"the record, or learn other parameters with `fieldnav retrain --set`")
+
+
 def _outcomes(session: SessionDir) -> tuple[int, int]:
     """(completed, ended early) over every checkpointed trial of the session."""
     statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
@@ -615,6 +633,7 @@ def _explore(
         else:
             n_done, weights = last
             prov = weights.provenance
+            _require_recorded_parameters(site.params.flat(), prov, resume, n_done)
             rng = restore_rng(prov["rng_state"])
             r, c = prov["end_cell"]
             first, start_cell, restore = n_done + 1, site.grid.index(r, c), prov.get("sim")
