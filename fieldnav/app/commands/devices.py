@@ -190,9 +190,9 @@ def decode(
     if counts:
         return
     if capture.blank:
-        what = "is empty" if not capture.bytes else \
+        held = "is empty" if not capture.bytes else \
             f"holds only white space ({plural(capture.bytes, 'byte')})"
-        raise FieldnavError(f"{file}: {what}: nothing to decode", exit_code=1)
+        raise FieldnavError(f"{file}: {held}: nothing to decode", exit_code=1)
     if dropped:  # frames were there, none survived: say so rather than "nothing looks like"
         raise FieldnavError(f"{file}: none of its {plural(dropped, 'frame')} of "
                             f"{_NAMES[protocol]} decoded (why: above)", exit_code=1)
