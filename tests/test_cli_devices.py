@@ -158,17 +158,25 @@ def test_doctor_reports_every_simulated_device() -> None:
     assert any("fix quality 1" in d for d in out["devices"]["gnss"]["details"])
 
 
-def test_doctor_names_a_device_that_cannot_be_opened(tmp_path: Path) -> None:
+def _offline_site(tmp_path: Path, gnss_port: str) -> Path:
+    """Aldrich Park with the GNSS on ``gnss_port``, no IMU, a closed loopback LiDAR port and a
+    virtual CAN bus: only loopback, nothing real."""
     from .conftest import SITES
 
     text = (SITES / "aldrich-park.yaml").read_text()
-    text = text.replace("port: /dev/ttyUSB0", f"port: {tmp_path}/no-such-tty")
+    text = text.replace("port: /dev/ttyUSB0", f"port: {gnss_port}")
     text = text.replace("port: /dev/ttyACM0", f"port: {tmp_path}/no-imu")
     text = text.replace("host: 192.168.131.20", "host: 127.0.0.1").replace("port: 2111", "port: 9")
     text = text.replace("interface: socketcan", "interface: virtual")
     text = text.replace("sim: aldrich-park.sim.yaml", "")
-    site = tmp_path / "dead.yaml"
+    site = tmp_path / "offline.yaml"
     site.write_text(text)
+    return site
+
+
+def test_doctor_names_a_device_that_cannot_be_opened(tmp_path: Path) -> None:
+
+    site = _offline_site(tmp_path, gnss_port=f"{tmp_path}/no-such-tty")
     r = run_cli("doctor", str(site), "--seconds", "0.5", "--json", timeout=120)
     assert r.returncode == 1, r.stderr
     out = json.loads(r.stdout)
@@ -210,7 +218,6 @@ def test_doctor_tells_a_gnss_line_of_garbage_from_a_silent_one(tmp_path: Path) -
 
     from fieldnav.sim.emulators.base import PtyPort
 
-    from .conftest import SITES
 
     pty = PtyPort(wanted=lambda: False)  # what the driver does not read is lost, as on a line
     done = threading.Event()
@@ -221,14 +228,7 @@ def test_doctor_tells_a_gnss_line_of_garbage_from_a_silent_one(tmp_path: Path) -
 
     talker = threading.Thread(target=babble)
     talker.start()
-    text = (SITES / "aldrich-park.yaml").read_text()
-    text = text.replace("port: /dev/ttyUSB0", f"port: {pty.path}")
-    text = text.replace("port: /dev/ttyACM0", f"port: {tmp_path}/no-imu")
-    text = text.replace("host: 192.168.131.20", "host: 127.0.0.1").replace("port: 2111", "port: 9")
-    text = text.replace("interface: socketcan", "interface: virtual")
-    text = text.replace("sim: aldrich-park.sim.yaml", "")
-    site = tmp_path / "babble.yaml"
-    site.write_text(text)
+    site = _offline_site(tmp_path, gnss_port=pty.path)
     try:
         r = run_cli("doctor", str(site), "--seconds", "1", "--json", timeout=120)
     finally:

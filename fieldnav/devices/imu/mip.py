@@ -454,16 +454,8 @@ class DataLayout:
         if self.possible is not None and not self.possible(vals):
             names, bad = self._impossible(vals, stats)
             rejected = _values(vals, bad)
-        values: dict[str, Any] = {}
-        for name, a, b, conv in names:
-            if conv == _VEC:
-                values[name] = list(vals[a:b])
-            elif conv == _BOOL:
-                values[name] = vals[a] != 0
-            else:
-                values[name] = vals[a]
         fields = tuple([MipField(desc, pkt[a:b]) for desc, a, b in self.spans])
-        return MipData(pkt[2], values, fields, self.unknown, pkt, rejected)
+        return MipData(pkt[2], _values(vals, names), fields, self.unknown, pkt, rejected)
 
     def _impossible(self, vals: _Values, stats: StreamStats) -> tuple[_ValueNames, _ValueNames]:
         """The names of this packet's fields split into kept and rejected; each field with a
@@ -512,8 +504,7 @@ def _within(at: int, limits: tuple[float, float, float]) -> Callable[[_Values], 
 
 
 def _values(vals: _Values, names: _ValueNames) -> dict[str, Any]:
-    """The unpacked ``vals`` by name, converted as the field table says (``decode`` has the
-    same loop inline: it runs for every packet)."""
+    """The unpacked ``vals`` by name, converted as the field table says."""
     values: dict[str, Any] = {}
     for name, a, b, conv in names:
         if conv == _VEC:
