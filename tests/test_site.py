@@ -44,6 +44,15 @@ def _base() -> dict:  # type: ignore[type-arg]
     (lambda d: d.update(name="Bad Name"), "name must be lower-case"),
     (lambda d: d["datum"].update(lat=123), "datum.lat must be <= 90"),
     (lambda d: d["costs"]["obstacle"].update(min_consecutive=1.5), "min_consecutive must be a whole number"),
+    # a survey must be a place on Earth, once per cell (NaN and inf were taken, with warnings)
+    (lambda d: d["grid"].update(surveyed=[[1, 1, float("nan"), -117.8]]),
+     "grid.surveyed cell (1, 1) is surveyed at latitude nan, longitude -117.8: not a place"),
+    (lambda d: d["grid"].update(surveyed=[[1, 0, 33.6, float("inf")]]),
+     "longitude inf: not a place on Earth"),
+    (lambda d: d["grid"].update(surveyed=[[1, 1, 33.6, -117.8], [1, 1, 33.7, -117.8]]),
+     "grid.surveyed names cell (1, 1) twice"),
+    (lambda d: d["grid"].update(surveyed=[[1.5, 1, 33.6, -117.8]]),
+     "with whole row and col"),
 ])
 def test_bad_fields_are_named_with_the_file(tmp_path: Path, mutate, message: str) -> None:  # type: ignore[no-untyped-def]
     d = _base()

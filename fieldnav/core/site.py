@@ -68,9 +68,18 @@ def parse_grid(root: Section) -> Grid:
         ):
             raise g.fail("surveyed", f"entries must be [row, col, lat, lon], got {quote(entry)}")
         r, c = int(entry[0]), int(entry[1])
+        if r != entry[0] or c != entry[1]:
+            raise g.fail("surveyed", f"entries must be [row, col, lat, lon] with whole row and "
+                                     f"col, got {quote(entry)}")
         if not (0 <= r < rows and 0 <= c < cols):
             raise g.fail("surveyed", f"names cell ({r}, {c}) outside the {rows} x {cols} grid")
-        surveyed[(r, c)] = (float(entry[2]), float(entry[3]))
+        la, lo = float(entry[2]), float(entry[3])
+        if not (-90.0 <= la <= 90.0 and -180.0 <= lo <= 180.0):  # NaN fails both
+            raise g.fail("surveyed", f"cell ({r}, {c}) is surveyed at latitude {la:g}, "
+                                     f"longitude {lo:g}: not a place on Earth")
+        if (r, c) in surveyed:
+            raise g.fail("surveyed", f"names cell ({r}, {c}) twice (only one survey can hold)")
+        surveyed[(r, c)] = (la, lo)
     g.reject_unknown()
     grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
     if int(grid.active.sum()) < 2:
