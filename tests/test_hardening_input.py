@@ -204,6 +204,27 @@ def test_a_device_named_as_a_site_or_checkpoint_is_refused_not_read_to_the_end(
     assert "/dev/zero: holds more than 268,435,456 bytes" in r.stderr
 
 
+
+def test_a_fifo_nobody_writes_to_is_one_sentence_not_a_hang(tmp_path: Path) -> None:
+    import os
+    import threading
+
+    fifo = tmp_path / "site.yaml"
+    os.mkfifo(fifo)
+    r = run_cli("plan", str(fifo), "--from", "0,0", "--to", "1,1", timeout=60)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"{fifo}: is a pipe nothing wrote to within 10 s" in r.stderr
+
+    def write() -> None:  # a FIFO with its writer still reads (as `<(...)` does)
+        with fifo.open("w") as f:
+            f.write("name: x\n")
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    assert load_yaml_mapping(fifo) == {"name": "x"}
+    writer.join(timeout=10)
+
+
 def test_deep_nesting_is_one_sentence() -> None:
     with pytest.raises(FieldnavError, match=r"nested too deeply|expands to more"):
         load_yaml_text("[" * 100_000 + "]" * 100_000, "deep.yaml")

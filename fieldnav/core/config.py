@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 import reprlib
+import select
+import stat
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
@@ -22,6 +25,9 @@ T = TypeVar("T")
 _MISSING: Any = object()
 
 
+FIFO_WAIT_S = 10.0  # how long a named pipe may stay silent before it is called empty
+
+
 def read_input(path: Path, max_bytes: int) -> bytes:
     """A file the user named, or one sentence saying why it cannot be read.
 
@@ -29,7 +35,15 @@ def read_input(path: Path, max_bytes: int) -> bytes:
     ``/dev/zero`` named by mistake is refused instead of filling the memory.
     """
     try:
-        with path.open("rb") as f:
+        # a FIFO nobody writes to would block open() for ever: open without waiting, give a
+        # writer FIFO_WAIT_S to say something, then read as usual (`<(...)` has its writer)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        with os.fdopen(fd, "rb") as f:
+            if stat.S_ISFIFO(os.fstat(fd).st_mode) and not select.select([fd], [], [],
+                                                                         FIFO_WAIT_S)[0]:
+                raise FieldnavError(f"{path}: is a pipe nothing wrote to within "
+                                    f"{FIFO_WAIT_S:g} s")
+            os.set_blocking(fd, True)
             data = f.read(max_bytes + 1)
         if len(data) > max_bytes:
             raise FieldnavError(f"{path}: holds more than {max_bytes:,} bytes, more than this "
