@@ -115,6 +115,15 @@ def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     weights = out / "wp_12.weights.npz"
     assert (out / "legacy-test.yaml").exists() and weights.exists()
+    # as site-init: a second import never replaces the first silently; --name is the option's
+    before = weights.read_bytes()
+    r = run_cli("import-legacy", str(pkl), "--out", str(out), "--name", "legacy-test")
+    assert r.returncode != 0 and "legacy-test.yaml: already exists (use --force" in r.stderr
+    r = run_cli("import-legacy", str(pkl), "--out", str(out), "--name", "../evil")
+    assert r.returncode != 0 and "--name must be lower-case" in r.stderr
+    r = run_cli("import-legacy", str(pkl), "--out", str(out), "--name", "legacy-test", "--force")
+    assert r.returncode == 0, r.stderr
+    assert weights.read_bytes() == before
     # the original code's visit counts come along (every cell of make_legacy says 1 visit)
     imported = load_weights(weights)
     entered = entered_cells(imported, weights)

@@ -426,14 +426,22 @@ def import_legacy(
     file: Annotated[Path, typer.Argument(help="A wp_N.pkl checkpoint of the original field code.")],
     out: Annotated[Path, typer.Option(help="Directory for the site file and the weights file.")],
     name: Annotated[str, typer.Option(help="Name of the imported site.")] = "aldrich-park-legacy",
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing files.")] = False,
 ) -> None:
     """Import a legacy checkpoint (never executes code from the pickle).
 
     Example: fieldnav import-legacy wp_350.pkl --out imported/
     """
     from fieldnav.core.legacy import LEGACY_MAPS, load_legacy
+    from fieldnav.core.site import NAME_RE
 
+    if not NAME_RE.match(name):  # the option's fault, not the file it would name
+        raise FieldnavError(f"--name must be lower-case letters, digits, '-' or '_', got "
+                            f"{name!r}")
     require_dir_target(out)
+    for target in (out / f"{name}.yaml", out / f"{file.stem}.weights.npz"):
+        if target.exists() and not force:  # as site-init: an import never replaces silently
+            raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
     ckpt = load_legacy(file)
     g = ckpt.grid
     w = ckpt.weights
