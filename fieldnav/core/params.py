@@ -7,6 +7,7 @@ site files, session records, checkpoints and ``retrain --set``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -255,3 +256,13 @@ def parse_parameters(root: Section) -> Parameters:
             raise root.fail(f"navigation.{name}", "must be > 0")
     analysis = _read_dataclass(AnalysisParams, root.section("analysis"))
     return Parameters(learning, costs, exploration, navigation, analysis)
+
+
+def first_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    """The first parameter (key, value in a, value in b) two flat parameter sets disagree on,
+    compared as JSON holds them (a tuple and its list are the same value)."""
+    ja, jb = json.loads(json.dumps(a)), json.loads(json.dumps(b))
+    for key in sorted(set(ja) | set(jb)):
+        if ja.get(key) != jb.get(key):
+            return key, ja.get(key), jb.get(key)
+    return None

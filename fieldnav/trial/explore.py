@@ -28,7 +28,7 @@ from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
-from fieldnav.core.params import parse_parameters
+from fieldnav.core.params import first_difference, parse_parameters
 from fieldnav.core.planner import Plan, plan
 from fieldnav.core.site import Site
 from fieldnav.core.weights import Weights, file_sha256, load_weights, save_weights
@@ -547,12 +547,10 @@ def _require_recorded_parameters(flat: dict[str, Any], prov: dict[str, Any], res
                                  n_done: int) -> None:
     """A session's parameters never change: a record edited after trial ``n_done`` would run
     the next trials with other parameters, silently (its logs would each say what they ran)."""
-    from fieldnav.trial.replay import first_parameter_difference
-
     ran = prov.get("parameters")
     if not isinstance(ran, dict):
         return  # a checkpoint of an older fieldnav: nothing to compare with
-    differ = first_parameter_difference(ran, flat)
+    differ = first_difference(ran, flat)
     if differ is not None:
         key, was, now = differ
         raise FieldnavError(

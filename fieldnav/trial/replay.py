@@ -11,7 +11,6 @@ sample as an exact float, so the comparison is exact (``==``), not approximate.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -23,7 +22,7 @@ import numpy as np
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
-from fieldnav.core.params import Parameters, parse_parameters
+from fieldnav.core.params import Parameters, first_difference, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
 from fieldnav.core.weights import Weights, load_weights
 from fieldnav.devices.kind import SiteFrame
@@ -245,16 +244,6 @@ def _first_diff(a: list[Any], b: list[Any]) -> str:
     return f"lengths differ: logged {len(a)}, recomputed {len(b)}"
 
 
-def first_parameter_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
-    """The first parameter (key, value in a, value in b) two flat parameter sets disagree on,
-    compared as JSON holds them (a tuple and its list are the same value)."""
-    ja, jb = json.loads(json.dumps(a)), json.loads(json.dumps(b))
-    for key in sorted(set(ja) | set(jb)):
-        if ja.get(key) != jb.get(key):
-            return key, ja.get(key), jb.get(key)
-    return None
-
-
 def session_logs(session: SessionDir) -> list[tuple[int, Path]]:
     """The session's trial logs by number: ``trial-NNNN.mcap`` (else its ``.mcap.partial``)
     only; a stray file such as ``trial-abcd.mcap`` or ``trial-0002 (copy).mcap`` is ignored,
@@ -359,7 +348,7 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: {path.name} was logged by session "
                      f"{td.start.session!r}, not {session.path.name!r}", "start")
     params = _trial_params(td, str(path))
-    differ = first_parameter_difference(params.flat(), chain.params.flat())
+    differ = first_difference(params.flat(), chain.params.flat())
     if differ is not None:  # a record edited after the fact: the log says what really ran
         key, ran, recorded = differ
         chk.mismatch(f"trial {n}: ran with {key}={ran!r}, but session.yaml records "
