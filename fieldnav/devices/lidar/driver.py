@@ -184,14 +184,7 @@ class LidarDriver:
         with self._feed_lock:
             # a telegram cut by the drop is counted, not glued to the next; whole ones behind a
             # corrupted length it waited on are delivered
-            now = self.clock.now()
-            got = self.decoder.flush_raw()
-            self.observer.decoded(0, len(got))
-            for msg, raw in got:
-                try:
-                    self._deliver(now, msg, raw)
-                finally:
-                    self.observer.delivered()
+            self._deliver_decoded(self.clock.now(), 0, self.decoder.flush_raw())
 
     def _send(self, msg: Reply) -> None:
         line = self._line
@@ -217,13 +210,18 @@ class LidarDriver:
             now = self.clock.now()
             self._last_data_at = now
             got = self.decoder.feed_raw(data)
-            self.observer.decoded(len(data), len(got))
-            for msg, raw in got:
-                try:
-                    self._deliver(now, msg, raw)
-                finally:
-                    self.observer.delivered()
+            self._deliver_decoded(now, len(data), got)
             return got
+
+    def _deliver_decoded(self, now: float, nbytes: int, got: list[tuple[Message, bytes]]) -> None:
+        """Count what ``nbytes`` decoded into for the observer, then deliver each telegram
+        (call with ``_feed_lock`` held)."""
+        self.observer.decoded(nbytes, len(got))
+        for msg, raw in got:
+            try:
+                self._deliver(now, msg, raw)
+            finally:
+                self.observer.delivered()
 
     def _deliver(self, now: float, msg: Message, raw: bytes) -> None:
         self.meter.message(now, msg.kind == "scan")
