@@ -53,8 +53,9 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng(ss)
 
 
-# the simulator's rasters (terrain, vegetation, their pyramids) take about 100 B a cell: this is
-# a 400 m x 400 m world at 0.1 m, about 1.6 GB (the sites here: 0.6-0.8 M cells)
+# the simulator's rasters (terrain, vegetation, their pyramids) keep about 31 B a cell (Aldrich
+# Park: 19.8 MB for 638,001 cells), more while they are built: this is a 400 m x 400 m world at
+# 0.1 m, about 0.5 GB kept (the sites here: 0.6-0.8 M cells)
 MAX_RASTER_CELLS = 16_000_000
 
 
