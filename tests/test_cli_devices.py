@@ -187,6 +187,26 @@ def test_doctor_names_a_device_that_cannot_be_opened(tmp_path: Path) -> None:
     assert "Traceback" not in r.stderr
 
 
+def test_doctor_on_a_stock_jackal_says_the_gnss_waits_on_the_mcu(tmp_path: Path) -> None:
+    """The GNSS of a stock Jackal reaches the computer through the MCU: with the MCU's port
+    missing, the GNSS row says so instead of only 'no position fix'."""
+    from .conftest import SITES
+
+    text = (SITES / "jackal-stock.yaml").read_text()
+    text = text.replace("port: /dev/jackal", f"port: {tmp_path}/no-mcu")
+    text = text.replace("port: /dev/ttyACM0", f"port: {tmp_path}/no-imu")
+    text = text.replace("host: 192.168.131.20", "host: 127.0.0.1").replace("port: 2111", "port: 9")
+    site = tmp_path / "stock.yaml"
+    site.write_text(text.replace("sim: aldrich-park.sim.yaml", ""))
+    r = run_cli("doctor", str(site), "--seconds", "0.5", "--json", timeout=120)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    devices = json.loads(r.stdout)["devices"]
+    assert any("devices.motors.port" in d for d in devices["motors"]["details"])
+    assert "its data comes through devices.motors, which did not open" \
+        in devices["gnss"]["details"], devices["gnss"]["details"]
+    assert not any("comes through" in d for d in devices["imu"]["details"])
+
+
 def test_decode_rosserial_of_both_directions_of_a_stock_jackal_link(tmp_path: Path) -> None:
     """A two-way capture: the computer asks for topics, the MCU announces feedback and
     publishes it; the computer's cmd_drive is named with the id the MCU announced."""

@@ -82,9 +82,13 @@ def check_devices(
         after = robot.stream_stats()
     finally:
         robot.close()
+    unopened = {name for name, rep in reports.items() if rep.details}
     for name, rep in reports.items():
-        if rep.details:  # failed to open
+        if name in unopened:
             continue
+        relay = kind(name).relayed_by(devices.of(name))
+        if relay in unopened:  # e.g. a stock Jackal's GNSS, whose NMEA comes through its MCU
+            rep.details.append(f"its data comes through devices.{relay}, which did not open")
         with collector.lock:  # only the watched window: not what came during the start-ups
             times = [t for t in collector.times.get(name, []) if t >= started]
         rep.messages = len(times)
