@@ -79,3 +79,32 @@ def test_rendered_site_is_valid_and_round_trips() -> None:
     d = yaml.safe_load(text)
     assert d["grid"]["exclude"] == [[1, 2]]
     assert d["navigation"]["obstacle_avoidance"] is False
+
+
+def test_a_site_copied_without_its_world_file_still_drives_and_plans(tmp_path: Path) -> None:
+    """The simulated world's file is read only by what simulates: the stock Jackal's site file
+    copied alone to the robot loads (doctor, plan, explore on hardware), and `--sim` names the
+    field whose file is missing."""
+    from fieldnav.core.site import require_sim_world, sim_world_mapping
+    from fieldnav.sim.runtime import world_of
+
+    from .conftest import run_cli
+
+    site_file = tmp_path / "jackal-stock.yaml"
+    site_file.write_text((SITES / "jackal-stock.yaml").read_text())
+    site = load_site(site_file)
+    assert site.sim is None and site.sim_file == tmp_path / "aldrich-park.sim.yaml"
+    r = run_cli("plan", str(site_file), "--from", "0,0", "--to", "2,2", "--json")
+    assert r.returncode == 0, r.stderr
+    message = (f"{site_file}: sim names {tmp_path / 'aldrich-park.sim.yaml'}, which does not "
+               "exist; give the simulated world's file (relative to the site file) or a mapping")
+    for fn in (require_sim_world, sim_world_mapping, world_of):
+        with pytest.raises(FieldnavError) as err:
+            fn(site)
+        assert str(err.value) == message
+    r = run_cli("explore", str(site_file), "--sim", "--trials", "1", "--runs", str(tmp_path))
+    assert r.returncode != 0 and message in " ".join(r.stderr.split()), r.stderr
+    assert "Traceback" not in r.stderr
+    (tmp_path / "aldrich-park.sim.yaml").write_text((SITES / "aldrich-park.sim.yaml").read_text())
+    mapping, source = sim_world_mapping(site) or ({}, "")
+    assert source == str(tmp_path / "aldrich-park.sim.yaml") and "surfaces" in mapping

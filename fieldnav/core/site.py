@@ -26,9 +26,9 @@ class Site:
     params: Parameters
     heading_offset_deg: float = 0.0
     devices: dict[str, Any] = field(default_factory=dict)  # validated by the device layer
-    sim: dict[str, Any] | None = None  # the simulated world, validated by fieldnav.sim
+    sim: dict[str, Any] | None = None  # an inline simulated world, validated by fieldnav.sim
     path: Path | None = None
-    sim_source: str | None = None  # the file the world came from (the site file or its sim file)
+    sim_file: Path | None = None  # the world's own file when `sim:` names one (read on demand)
 
     @property
     def source(self) -> str:
@@ -97,17 +97,36 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
     heading_offset = root.number("heading_offset_deg", 0.0, minimum=-360, maximum=360)
     devices = root.section("devices")
     sim_raw = root.raw("sim", None)
-    sim_source = source
-    if isinstance(sim_raw, str):  # the world lives in its own file, relative to the site file
-        sim_path = Path(sim_raw)
-        if not sim_path.is_absolute() and path is not None:
-            sim_path = path.parent / sim_path
-        sim_raw = load_yaml_mapping(sim_path)
-        sim_source = str(sim_path)
-    if sim_raw is not None and not isinstance(sim_raw, dict):
+    sim_file: Path | None = None
+    if isinstance(sim_raw, str) and sim_raw.strip():
+        # The world lives in its own file, relative to the site file. It is read only by what
+        # simulates: a site file copied to the robot without it still drives the robot.
+        sim_file = Path(sim_raw)
+        if not sim_file.is_absolute() and path is not None:
+            sim_file = path.parent / sim_file
+        sim_raw = None
+    elif sim_raw is not None and not isinstance(sim_raw, dict):
         raise root.fail("sim", "must be a mapping describing the simulated world, or a file name")
     root.reject_unknown()
-    return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_source)
+    return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_file)
+
+
+def sim_world_mapping(site: Site) -> tuple[dict[str, Any], str] | None:
+    """The site's simulated world as a mapping, with the file it is in: the inline `sim:`, the
+    file `sim:` names, else ``<name>.sim.yaml`` beside the site file; None if it has none."""
+    if site.sim is not None:
+        return site.sim, site.source
+    if site.sim_file is not None:
+        if not site.sim_file.is_file():
+            what = "is a directory" if site.sim_file.is_dir() else "does not exist"
+            raise FieldnavError(
+                f"{site.source}: sim names {site.sim_file}, which {what}; give the simulated "
+                "world's file (relative to the site file) or a mapping")
+        return load_yaml_mapping(site.sim_file), str(site.sim_file)
+    side = site.path.with_name(f"{site.path.stem}.sim.yaml") if site.path is not None else None
+    if side is not None and side.exists():
+        return load_yaml_mapping(side), str(side)
+    return None
 
 
 def load_site(path: Path) -> Site:
@@ -272,6 +291,9 @@ def render_site_yaml(
 def require_sim_world(site: Site) -> None:
     """The one message for a site without a simulated world, saying how to make one."""
     if site.sim is not None:
+        return
+    if site.sim_file is not None:
+        sim_world_mapping(site)  # the one sentence for a file that is not there
         return
     if site.path is not None and site.path.with_name(f"{site.path.stem}.sim.yaml").exists():
         return  # the simulator reads NAME.sim.yaml beside the site file

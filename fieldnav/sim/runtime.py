@@ -27,9 +27,9 @@ from typing import Any, cast
 
 import numpy as np
 
-from fieldnav.core.config import Section, load_yaml_mapping
+from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.site import Site
+from fieldnav.core.site import Site, sim_world_mapping
 from fieldnav.devices.kind import Drive, Driver, DriverContext
 from fieldnav.devices.registry import KINDS
 from fieldnav.devices.transport import NO_OBSERVER
@@ -62,16 +62,12 @@ MAX_RASTER_CELLS = 16_000_000
 def world_of(site: Site) -> World:
     """The site's ``sim:`` world, or the ``<name>.sim.yaml`` next to the site file; refused in
     one sentence if its raster would not fit (a grid of 100 km spacing is a valid site)."""
-    if site.sim is not None:
-        source = site.sim_source or site.source  # the file the world is in
-        world = parse_world(Section(site.sim, source, "sim."))
-    elif site.path is not None and (side := Path(site.path).with_name(
-            f"{site.path.stem}.sim.yaml")).exists():
-        source = str(side)
-        world = parse_world(Section(load_yaml_mapping(side), source, "sim."))
-    else:
+    found = sim_world_mapping(site)
+    if found is None:
         raise FieldnavError(f"{site.source}: no sim: section (the simulated world); add one to "
                             f"simulate this site")
+    mapping, source = found  # source: the file the world is in
+    world = parse_world(Section(mapping, source, "sim."))
     check_raster_size(world, source)
     return world
 

@@ -12,7 +12,7 @@ from fieldnav.core.config import Section, load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import load_site, require_sim_world
+from fieldnav.core.site import load_site, require_sim_world, sim_world_mapping
 
 sim_app = typer.Typer(name="sim", help="The simulated world of a site.", no_args_is_help=True)
 
@@ -33,12 +33,10 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
     grid: Grid | None = None
     if "sim" in data or "grid" in data:
         site = load_site(path)
-        side = path.with_name(f"{path.stem}.sim.yaml")  # the runtime's fallback, too
         require_sim_world(site)
-        if site.sim is not None:
-            world = parse_world(Section(site.sim, site.sim_source or str(path), "sim."))
-        else:
-            world = parse_world(Section(load_yaml_mapping(side), str(side), "sim."))
+        found = sim_world_mapping(site)
+        assert found is not None  # require_sim_world said so otherwise
+        world = parse_world(Section(found[0], found[1], "sim."))
         grid = site.grid
     elif "surfaces" in data:  # a bare sim snippet such as sites/<name>.sim.yaml
         world = parse_world(Section(data, str(path), "sim."))
@@ -96,9 +94,9 @@ def init(
 
     s = load_site(site)
     target = sim_path_for(site)
-    if s.sim is not None:
+    if s.sim is not None or s.sim_file is not None:
         raise FieldnavError(f"{site}: already has a simulated world (its sim: names "
-                            f"{s.sim_source or 'a mapping in the file'})")
+                            f"{s.sim_file or 'a mapping in the file'})")
     if target.exists() and not force:
         raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
     text = world_text(template, s.grid)
