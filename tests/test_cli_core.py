@@ -51,6 +51,20 @@ def test_site_init_then_plan(tmp_path: Path) -> None:
 
 
 
+def test_site_init_names_the_option_that_is_wrong_not_the_unwritten_file(tmp_path: Path) -> None:
+    site = tmp_path / "park.yaml"
+    base = ["site-init", "park", "--datum", "33.64,-117.84", "--rows", "3", "--cols", "5",
+            "--spacing", "3", "--out", str(site)]
+    for extra, message in (
+            (["--exclude", "9,9"], "error: --exclude names cell (9, 9) outside the 3 x 5 grid"),
+            (["--rotation", "1e9"], "error: --rotation must be <= 360, got 1e+09"),
+            (["--heading-offset", "999"], "error: --heading-offset must be <= 360, got 999")):
+        r = run_cli(*base, *extra)
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        assert message in r.stderr and str(site) not in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_site_too_large_to_simulate_is_refused_before_anything_is_written(
         tmp_path: Path) -> None:
     """A 100 km grid is a valid site, but its 0.1 m raster would need 116 TiB."""

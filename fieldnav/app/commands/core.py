@@ -184,7 +184,10 @@ def site_init(
                             sim_file=sim_target.name if sim_target is not None else None)
     import yaml
 
-    site = parse_site(yaml.safe_load(text) | {"sim": None}, str(target))  # validate first
+    try:  # validate first; what is wrong is an option, the file does not exist yet
+        site = parse_site(yaml.safe_load(text) | {"sim": None}, str(target))
+    except FieldnavError as exc:
+        raise FieldnavError(_as_option_error(str(exc), str(target))) from None
     world = world_text(sim_template, site.grid) if sim_template is not None else None
     if world is not None and sim_target is not None:
         _check_world(world, sim_target)
@@ -196,6 +199,22 @@ def site_init(
     if sim_target is not None:
         console.print(f"wrote [bold]{escape(str(sim_target))}[/]: the {sim_template} world; try "
                       f"`fieldnav explore {escape(str(target))} --sim --trials 3`", soft_wrap=True)
+
+
+_OPTION_OF_FIELD = {"grid.exclude": "--exclude", "grid.rotation_deg": "--rotation",
+                    "heading_offset_deg": "--heading-offset", "grid.spacing_m": "--spacing",
+                    "grid.rows": "--rows", "grid.cols": "--cols", "datum": "--datum",
+                    "name": "NAME"}
+
+
+def _as_option_error(message: str, target: str) -> str:
+    """A site-init problem in the words of its options: `--exclude names cell (9, 9) outside
+    the 3 x 5 grid`, not the fields of a file that was never written."""
+    body = message.removeprefix(f"{target}: ")
+    for name, option in _OPTION_OF_FIELD.items():
+        if body.startswith((f"{name} ", f"{name}.")):
+            return option + body[len(name):]
+    return f"the options give no valid site: {body}"
 
 
 def _check_world(text: str, source: Path) -> None:
