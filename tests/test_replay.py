@@ -76,6 +76,35 @@ def test_a_lost_checkpoint_in_the_middle_of_the_chain_is_a_mismatch(sim_session:
     assert _parts(out, 3) == (False, True, True, True, False)
 
 
+def test_a_damaged_checkpoint_is_its_trials_finding_not_the_end_of_the_replay(
+        sim_session: Path, tmp_path: Path) -> None:
+    """A checkpoint that does not load was one sentence and exit 2: every other trial went
+    unchecked. Now it fails its own trial's weights and the next trial's start, and the rest
+    is checked; the first checkpoint damaged too, the grid comes from another."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    ckpt2 = copy / "trial-0002.weights.npz"
+    ckpt2.write_bytes(ckpt2.read_bytes()[:300])
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    out = _one(r.stdout)
+    assert out["verified"] == 1
+    assert out["mismatches"] == [
+        f"trial 2: its checkpoint cannot be read: {ckpt2}: is corrupt or truncated (File is not "
+        "a zip file)",
+        f"trial 3: checkpoint 2, which it started from, cannot be read: {ckpt2}: is corrupt or "
+        "truncated (File is not a zip file)"]
+    assert _parts(out, 1) == VERIFIED
+    assert _parts(out, 2) == (True, True, True, False, False)
+    assert _parts(out, 3) == (False, True, True, True, False)
+    (copy / "trial-0001.weights.npz").write_bytes(b"junk")
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    out = _one(r.stdout)
+    assert out["verified"] == 0 and out["trials"] == 3
+    assert _parts(out, 3) == (False, True, True, True, False)
+
+
 def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
     copy = tmp_path / sim_session.name
     shutil.copytree(sim_session, copy)

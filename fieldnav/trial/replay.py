@@ -281,10 +281,23 @@ def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
     ckpts = session.completed()
     if not ckpts:
         raise FieldnavError(f"{session_dir}: holds no checkpoint, so its grid is unknown")
-    grid = load_weights(session.checkpoint(ckpts[0])).grid
+    grid = _chain_grid(session, ckpts)
     params = parse_parameters(Section(session.meta["parameters"], str(session_dir / "session.yaml"),
                                       "parameters."))
     return Chain(session, grid, str(session.meta["site"]), params, chain_logs)
+
+
+def _chain_grid(session: SessionDir, ckpts: list[int]) -> Grid:
+    """The session's grid from its first checkpoint that loads: one damaged checkpoint is that
+    trial's finding, not the end of the replay (if none loads, the first one's error)."""
+    first: FieldnavError | None = None
+    for n in ckpts:
+        try:
+            return load_weights(session.checkpoint(n)).grid
+        except FieldnavError as exc:
+            first = first or exc
+    assert first is not None
+    raise first
 
 
 def _trial_params(td: TrialData, source: str) -> Parameters:
@@ -358,8 +371,13 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
         chk.mismatch(f"trial {n}: the logged start weights do not match their hash", "start")
     # the chain: the start weights are the previous checkpoint (or the initial weights)
     if n > 1 and session.checkpoint(n - 1).exists():
-        prev = load_weights(session.checkpoint(n - 1))
-        if not np.array_equal(prev.values, start_w.values):
+        try:
+            prev: Weights | None = load_weights(session.checkpoint(n - 1))
+        except FieldnavError as exc:  # one damaged file: say so, check the rest of the trial
+            prev = None
+            chk.mismatch(f"trial {n}: checkpoint {n - 1}, which it started from, cannot be "
+                         f"read: {exc}", "start")
+        if prev is not None and not np.array_equal(prev.values, start_w.values):
             chk.mismatch(f"trial {n}: started from weights that differ from checkpoint {n - 1}",
                          "start")
     elif n > 1:  # explore writes a checkpoint before the next trial starts: it was lost
@@ -406,8 +424,13 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
                      f"unfinished, so the checkpoint cannot be verified: {td.recovered}")
     elif ckpt.exists():
         chk.checking("weights")
-        saved = load_weights(ckpt)
-        if saved.maps != new.maps or not np.array_equal(saved.values, new.values):
+        try:
+            saved: Weights | None = load_weights(ckpt)
+        except FieldnavError as exc:
+            saved = None
+            chk.mismatch(f"trial {n}: its checkpoint cannot be read: {exc}", "weights")
+        if saved is not None and (
+                saved.maps != new.maps or not np.array_equal(saved.values, new.values)):
             diff = np.argwhere(saved.values != new.values)
             where = ""
             if diff.size:
