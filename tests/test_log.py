@@ -705,6 +705,29 @@ def test_flips_in_record_headers_and_summary_never_yield_other_messages(tmp_path
         assert got == expected[: len(got)], (pos, bit)
 
 
+def test_every_flip_in_a_message_index_is_damage(tmp_path: Path) -> None:
+    """Message indexes carry no CRC. A flipped bit in one entry's log time or offset left the
+    data intact, so the log read as complete (and replay verified it) while every indexed
+    reader, Foxglove's among them, would look in the wrong place."""
+    path = tmp_path / "trial-0015.mcap"
+    small_log(path, seconds=3.0, rate_hz=5.0)
+    data = path.read_bytes()
+    assert read_trial_log(path).complete
+    data_end = next(o for o in _record_starts(data) if data[o] == 0x0F)
+    indexes = [o for o in _record_starts(data) if data[o] == 0x07 and o < data_end]
+    assert len(indexes) >= 3
+    damaged = tmp_path / "flip.mcap"
+    for o in indexes:
+        # opcode, length, channel id (2), the entries' byte length (4), then 16 bytes an entry
+        first_entry = o + 9 + 2 + 4
+        for pos in range(first_entry, first_entry + 16):
+            buf = bytearray(data)
+            buf[pos] ^= 1 << (pos % 8)
+            damaged.write_bytes(bytes(buf))
+            log = read_trial_log(damaged)
+            assert not log.complete and "does not match its chunk" in log.reason, (pos, log.reason)
+
+
 def test_out_of_order_log_times_come_back_sorted(tmp_path: Path) -> None:
     path = tmp_path / "trial-0010.mcap"
     clock = FakeClock()

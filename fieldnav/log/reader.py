@@ -43,7 +43,12 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import (
+    CRCValidationError,
+    StreamReader,
+    breakup_chunk,
+    get_chunk_data_stream,
+)
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.log.writer import PARTIAL_SUFFIX
@@ -266,15 +271,18 @@ def _scan(p: Path, f: BinaryIO, total: int) -> TrialLog:
     )
     try:
         in_data = True  # before DataEnd
-        index_due: Counter[int] | None = None  # messages per channel of the chunk just read
+        index_due: dict[int, list[tuple[int, int]]] | None = None  # the last chunk's entries
         for record in reader.records:
             end = f.tell()
             _check_framing(f, record, good, end)
             _check_section(record, in_data, good)
             if isinstance(record, MessageIndex):
-                # Each index must describe the chunk before it: a chunk whose opcode was damaged
-                # into a message index would otherwise vanish without a trace.
-                if index_due is None or index_due.pop(record.channel_id, -1) != len(record.records):
+                # Each index must describe the chunk before it, entry for entry (log time and
+                # offset of every message): a chunk whose opcode was damaged into a message index
+                # would otherwise vanish without a trace, and an index that points elsewhere
+                # misleads every indexed reader (Foxglove's among them) while the data is intact.
+                due = None if index_due is None else index_due.pop(record.channel_id, None)
+                if due is None or sorted(due) != sorted(record.records):
                     raise _Damage(f"the message index at byte {good} does not match its chunk")
                 good = end
                 continue
@@ -436,29 +444,40 @@ def _chunk(
     offset: int,
     length: int,
     index: int,
-) -> tuple[_Block | None, Counter[int]]:
+) -> tuple[_Block | None, dict[int, list[tuple[int, int]]]]:
     """Validate a whole chunk; commit its schemas, channels and counts only if all of it is good.
 
-    Returns the block to re-read it by (None without messages) and its messages per channel id.
+    Returns the block to re-read it by (None without messages) and, per channel id, the
+    (log time, offset) of its messages, which its message indexes must list.
     """
     new_schemas = dict(schemas)
     new_channels = dict(channels)
     new_counts: Counter[str] = Counter()
-    per_channel: Counter[int] = Counter()
+    per_channel: dict[int, list[tuple[int, int]]] = {}  # what its message indexes must say
     min_time: int | None = None
     kept: list[tuple[int, int, bytes]] = []  # the validated messages, so they are not parsed twice
-    for r in breakup_chunk(chunk, validate_crc=True):
-        if isinstance(r, Schema):
-            new_schemas.setdefault(r.id, r.name)
-        elif isinstance(r, Channel):
-            new_channels.setdefault(r.id, _channel(r, new_schemas))
-        elif isinstance(r, Message):
+    # breakup_chunk's walk, keeping each record's offset in the uncompressed chunk
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    while stream.count < size:
+        at = stream.count
+        opcode = stream.read1()
+        length = stream.read8()
+        if opcode == Opcode.SCHEMA:
+            r_schema = Schema.read(stream)
+            new_schemas.setdefault(r_schema.id, r_schema.name)
+        elif opcode == Opcode.CHANNEL:
+            r_channel = Channel.read(stream)
+            new_channels.setdefault(r_channel.id, _channel(r_channel, new_schemas))
+        elif opcode == Opcode.MESSAGE:
+            r = Message.read(stream, length)
             topic = _topic_of(r.channel_id, new_channels)
             _decode_object(r.data)
             new_counts[topic] += 1
-            per_channel[r.channel_id] += 1
+            per_channel.setdefault(r.channel_id, []).append((r.log_time, at))
             kept.append((r.log_time, r.channel_id, r.data))
             min_time = r.log_time if min_time is None else min(min_time, r.log_time)
+        else:
+            stream.read(length)
     schemas.update(new_schemas)
     channels.update(new_channels)
     counts.update(new_counts)
