@@ -157,6 +157,29 @@ def test_commands_differential_drive_and_zero_on_close() -> None:
     assert [c.value for c in node.commands[-2:]] == [0.0, 0.0]
 
 
+@pytest.mark.parametrize("v", [float("nan"), float("inf"), 1e30])
+def test_a_command_the_wire_cannot_carry_stops_the_motors(v: float) -> None:
+    """NaN raised ValueError out of command() (1e30 a CodecError): the control loop died with
+    a traceback, the wheels kept their last speed until the watchdog. The stock Jackal's driver
+    already sent zero; now both do, the error counted."""
+    chan = channel()
+    node = PumaNode(chan, VALUES)
+    driver = MotorsDriver(puma_config(chan), Received(), OffsetClock())
+    try:
+        driver.start()
+        driver.command(0.5, 0.0)
+        wait_until(lambda: len(node.commands) >= 2)
+        n = len(node.commands)
+        driver.command(v, 0.0)
+        wait_until(lambda: len(node.commands) >= n + 2)
+        assert [c.value for c in node.commands[n:n + 2]] == [0.0, 0.0]
+        assert driver.health.errors >= 1 and driver.health.last_error is not None
+        assert "sent zero" in driver.health.last_error
+    finally:
+        driver.close()
+        node.close()
+
+
 def test_command_watchdog_stops_the_motors() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES)

@@ -35,7 +35,6 @@ use the injected clock.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -61,7 +60,7 @@ from fieldnav.devices.jackal_mcu.topics import (
     McuStreamDecoder,
     NegotiationError,
 )
-from fieldnav.devices.motors.driver import MotorStatus, wheel_speeds
+from fieldnav.devices.motors.driver import MotorStatus, finite_wheel_speeds
 from fieldnav.devices.transport import (
     NO_OBSERVER,
     OnMessage,
@@ -281,10 +280,8 @@ class JackalMcuDriver:
     def command(self, v_m_s: float, omega_rad_s: float) -> None:
         """Drive at a body twist: sent at once and every control tick until it goes stale."""
         cfg = self.config
-        left, right = wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m)
-        if not (math.isfinite(left) and math.isfinite(right)):
-            self.reader.error(f"command({v_m_s!r}, {omega_rad_s!r}) is not finite: sent zero")
-            left = right = 0.0
+        left, right = finite_wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m,
+                                          self.reader.error)
         with self._state_lock:
             self._command = (left, right)
             self._command_at = self.clock.now()

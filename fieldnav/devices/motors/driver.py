@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import can
 import cantools
+import cantools.database.errors
 
 from fieldnav.clock import Clock, MonotonicClock
 from fieldnav.core.config import Section
 from fieldnav.core.errors import FieldnavError
-from fieldnav.devices.base import CodecStats, DeviceHealth, HealthMeter
+from fieldnav.devices.base import CodecError, CodecStats, DeviceHealth, HealthMeter
 from fieldnav.devices.motors.puma import (
     CanFrame,
     FrameStream,
@@ -50,6 +52,17 @@ def wheel_speeds(v_m_s: float, omega_rad_s: float, track_m: float,
     """Differential drive: body twist -> (left, right) wheel angular speed in rad/s."""
     half = omega_rad_s * track_m / 2.0
     return (v_m_s - half) / wheel_radius_m, (v_m_s + half) / wheel_radius_m
+
+
+def finite_wheel_speeds(v_m_s: float, omega_rad_s: float, track_m: float, wheel_radius_m: float,
+                        error: Callable[[str], None]) -> tuple[float, float]:
+    """:func:`wheel_speeds`, or zero (and one error) for a twist that is not finite: a NaN from
+    upstream stops the robot instead of raising in the control loop or reaching the wire."""
+    left, right = wheel_speeds(v_m_s, omega_rad_s, track_m, wheel_radius_m)
+    if math.isfinite(left) and math.isfinite(right):
+        return left, right
+    error(f"command({v_m_s!r}, {omega_rad_s!r}) is not finite: sent zero")
+    return 0.0, 0.0
 
 
 def body_twist(left_rad_s: float, right_rad_s: float, track_m: float,
@@ -449,25 +462,35 @@ class MotorsDriver:
     def command(self, v_m_s: float, omega_rad_s: float) -> None:
         """Drive at a body twist; sent at once and kept alive by the poll loop."""
         cfg = self.config
-        left, right = wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m)
+        left, right = finite_wheel_speeds(v_m_s, omega_rad_s, cfg.track_m, cfg.wheel_radius_m,
+                                          self.meter.error)
+        try:
+            frames = self._command_frames(left, right)
+        except (CodecError, cantools.database.errors.EncodeError) as exc:
+            self.meter.error(f"command({v_m_s!r}, {omega_rad_s!r}) does not fit the "
+                             f"controller's speed field ({exc}): sent zero")
+            left = right = 0.0
+            frames = self._command_frames(0.0, 0.0)
         self._command = (left, right)
         self._command_at = self.clock.now()
-        self._send_command(left, right)
+        for f in frames:
+            self._send(f)
 
     def stop(self) -> None:
         self.command(0.0, 0.0)
 
     def _send_command(self, left_rad_s: float, right_rad_s: float) -> None:
+        for f in self._command_frames(left_rad_s, right_rad_s):
+            self._send(f)
+
+    def _command_frames(self, left_rad_s: float, right_rad_s: float) -> list[CanFrame]:
         cfg = self.config
         lw = to_wire_speed(cfg, left_rad_s, cfg.left_invert)
         rw = to_wire_speed(cfg, right_rad_s, cfg.right_invert)
         if self.db is not None and cfg.dbc is not None:
-            frames = dbc_command_frames(self.db, cfg.dbc, lw, rw)
-        else:
-            frames = [command_frame("speed", cfg.left_device, lw),
-                      command_frame("speed", cfg.right_device, rw)]
-        for f in frames:
-            self._send(f)
+            return dbc_command_frames(self.db, cfg.dbc, lw, rw)
+        return [command_frame("speed", cfg.left_device, lw),
+                command_frame("speed", cfg.right_device, rw)]
 
     def _send(self, frame: CanFrame) -> None:
         bus = self._bus
