@@ -55,7 +55,7 @@ def wheel_speeds(v_m_s: float, omega_rad_s: float, track_m: float,
 
 
 def finite_wheel_speeds(v_m_s: float, omega_rad_s: float, track_m: float, wheel_radius_m: float,
-                        error: Callable[[str], None]) -> tuple[float, float]:
+                        error: Callable[[str], object]) -> tuple[float, float]:
     """:func:`wheel_speeds`, or zero (and one error) for a twist that is not finite: a NaN from
     upstream stops the robot instead of raising in the control loop or reaching the wire."""
     left, right = wheel_speeds(v_m_s, omega_rad_s, track_m, wheel_radius_m)
