@@ -164,6 +164,25 @@ def _cast_py(
                 out[m] = r_
                 kind[m] = k_
         a = e
+    # Only circles within reach of the origin can be hit: one farther than rmax (plus its
+    # radius and a metre of margin) gives every beam th >= its distance - radius > rmax, which
+    # the test below never applies, so leaving it out changes no range. With the trees and
+    # people of a park most are out of reach, and the test per beam and circle was 30 % of
+    # a scan.
+    # The terms of a circle that do not depend on the beam are worked out once per scan.
+    near_wx = np.empty(cx.shape[0])
+    near_wy = np.empty(cx.shape[0])
+    near_cq = np.empty(cx.shape[0])
+    n_near = 0
+    for q in range(cx.shape[0]):
+        wx = ox - cx[q]
+        wy = oy - cy[q]
+        reach = rmax + cr[q] + 1.0
+        if wx * wx + wy * wy <= reach * reach:
+            near_wx[n_near] = wx
+            near_wy[n_near] = wy
+            near_cq[n_near] = wx * wx + wy * wy - cr[q] * cr[q]
+            n_near += 1
     for b in range(n):
         dx, dy = ux[b], uy[b]
         hz = math.sqrt(dx * dx + dy * dy)
@@ -173,13 +192,12 @@ def _cast_py(
         ey = dy / hz
         best = out[b] if kind[b] != 0 else rmax + 1.0
         hitc = False
-        for q in range(cx.shape[0]):
-            wx = ox - cx[q]
-            wy = oy - cy[q]
-            bq = wx * ex + wy * ey
-            cq = wx * wx + wy * wy - cr[q] * cr[q]
-            disc = bq * bq - cq
-            if disc < 0.0 or bq > 0.0:
+        for k in range(n_near):
+            bq = near_wx[k] * ex + near_wy[k] * ey
+            if bq > 0.0:  # behind the sensor
+                continue
+            disc = bq * bq - near_cq[k]
+            if disc < 0.0:
                 continue
             th = -bq - math.sqrt(disc)
             if th < 0.0:
