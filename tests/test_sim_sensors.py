@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.sim.physics import JackalModel, JackalState
@@ -291,3 +293,56 @@ def test_imu_is_seeded() -> None:
     b = ImuModel().sample(s, 0.0, rng(4))
     c = ImuModel().sample(s, 0.0, rng(5))
     assert a == b and a != c
+
+
+def _circles_brute_force(ox: float, oy: float, ux: Any, uy: Any, cx: Any, cy: Any, cr: Any,
+                         rmax: float, out: Any, kind: Any) -> None:
+    """Every beam against every circle, as the ray-cast did before it culled (the oracle)."""
+    for b in range(ux.shape[0]):
+        hz = math.sqrt(ux[b] * ux[b] + uy[b] * uy[b])
+        if hz <= 1e-9:
+            continue
+        ex, ey = ux[b] / hz, uy[b] / hz
+        best = out[b] if kind[b] != 0 else rmax + 1.0
+        hitc = False
+        for q in range(cx.shape[0]):
+            wx, wy = ox - cx[q], oy - cy[q]
+            bq = wx * ex + wy * ey
+            cq = wx * wx + wy * wy - cr[q] * cr[q]
+            disc = bq * bq - cq
+            if disc < 0.0 or bq > 0.0:
+                continue
+            th = -bq - math.sqrt(disc)
+            if th < 0.0:
+                continue
+            if th / hz < best:
+                best, hitc = th / hz, True
+        if hitc and best <= rmax:
+            out[b], kind[b] = best, 1
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 40), st.floats(0.0, 0.3))
+def test_the_circle_test_leaves_out_only_circles_no_beam_could_hit(
+        seed: int, n_circles: int, tilt: float) -> None:
+    """The compiled kernel culls circles out of reach and hoists their terms; every range and
+    kind equals the every-beam-every-circle oracle's, bit for bit, with circles near, far and
+    straddling the range, the origin inside one, and tilted beams (horizontal part < 1)."""
+    from fieldnav.sim.sensors import _circles
+
+    rng = np.random.default_rng(seed)
+    rmax = 20.0
+    a = np.radians(-45 + 0.5 * np.arange(541))
+    ux, uy = np.cos(a) * math.cos(tilt), np.sin(a) * math.cos(tilt)
+    ox, oy = rng.uniform(-5, 5, 2)
+    d = rng.uniform(0, 30, n_circles)  # circle centres up to 30 m away: beyond reach too
+    phi = rng.uniform(-math.pi, math.pi, n_circles)
+    cx, cy = ox + d * np.cos(phi), oy + d * np.sin(phi)
+    cr = rng.uniform(0.05, 1.5, n_circles)
+    terrain = rng.uniform(0.1, 20.0, 541)
+    terrain_kind = rng.integers(0, 4, 541)
+    got_r, got_k = terrain.copy(), terrain_kind.copy()
+    want_r, want_k = terrain.copy(), terrain_kind.copy()
+    _circles(ox, oy, ux, uy, cx, cy, cr, rmax, got_r, got_k)
+    _circles_brute_force(ox, oy, ux, uy, cx, cy, cr, rmax, want_r, want_k)
+    assert got_r.tobytes() == want_r.tobytes() and np.array_equal(got_k, want_k)

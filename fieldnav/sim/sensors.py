@@ -127,49 +127,15 @@ def _march_py(
 _march = numba.njit(cache=True, error_model="numpy")(_march_py)
 
 
-def _cast_py(
-    ox: float, oy: float, oz: float, ux: Any, uy: Any, uz: Any,
-    cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, pyr: Any,
-    radii: Any, inv_blocks: Any, tslope: Any,
-    x0: float, y0: float, res: float, rmin: float, rmax: float, out: Any, kind: Any,
-) -> None:
-    """All beams: march every 4th beam over the terrain and fill the beams between by
-    interpolation where both ends agree (same kind, ranges within 3 % + 3 cm), else march them
-    too; then intersect every beam with the circles (trees, people) exactly."""
+def _circles_py(ox: float, oy: float, ux: Any, uy: Any, cx: Any, cy: Any, cr: Any,
+                rmax: float, out: Any, kind: Any) -> None:
+    """Intersect every beam with the circles (trees, people) exactly: a nearer circle than the
+    terrain's return (or any circle, without one) within range becomes the beam's hit."""
     n = ux.shape[0]
-    stride = 4
-    b = 0
-    while True:
-        r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, pyr,
-                        radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
-        out[b] = r_
-        kind[b] = k_
-        if b == n - 1:
-            break
-        b = min(b + stride, n - 1)
-    a = 0
-    while a < n - 1:
-        e = min(a + stride, n - 1)
-        ra, rb = out[a], out[e]
-        same = kind[a] == kind[e] and (
-            kind[a] == 0 or abs(ra - rb) <= 0.03 * min(ra, rb) + 0.03)
-        for m in range(a + 1, e):
-            if same:
-                f = (m - a) / (e - a)
-                out[m] = ra + f * (rb - ra)
-                kind[m] = kind[a]
-            else:
-                r_, k_ = _march(ox, oy, oz, ux[m], uy[m], uz[m], top, height, smooth, cf,
-                                pyr, radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
-                out[m] = r_
-                kind[m] = k_
-        a = e
-    # Only circles within reach of the origin can be hit: one farther than rmax (plus its
-    # radius and a metre of margin) gives every beam th >= its distance - radius > rmax, which
-    # the test below never applies, so leaving it out changes no range. With the trees and
-    # people of a park most are out of reach, and the test per beam and circle was 30 % of
-    # a scan.
-    # The terms of a circle that do not depend on the beam are worked out once per scan.
+    # Only circles within reach can be hit: one farther than rmax (plus its radius and a metre
+    # of margin) gives every beam th >= its distance - radius > rmax, which the test below
+    # never applies, so leaving it out changes no range. The terms that do not depend on the
+    # beam are worked out once a scan (the test per beam and circle was 30 % of a scan).
     near_wx = np.empty(cx.shape[0])
     near_wy = np.empty(cx.shape[0])
     near_cq = np.empty(cx.shape[0])
@@ -209,6 +175,49 @@ def _cast_py(
         if hitc and best <= rmax:
             out[b] = best
             kind[b] = 1
+
+
+_circles = numba.njit(cache=True, error_model="numpy")(_circles_py)
+
+
+def _cast_py(
+    ox: float, oy: float, oz: float, ux: Any, uy: Any, uz: Any,
+    cx: Any, cy: Any, cr: Any, top: Any, height: Any, smooth: Any, cf: int, pyr: Any,
+    radii: Any, inv_blocks: Any, tslope: Any,
+    x0: float, y0: float, res: float, rmin: float, rmax: float, out: Any, kind: Any,
+) -> None:
+    """All beams: march every 4th beam over the terrain and fill the beams between by
+    interpolation where both ends agree (same kind, ranges within 3 % + 3 cm), else march them
+    too; then intersect every beam with the circles (trees, people) exactly."""
+    n = ux.shape[0]
+    stride = 4
+    b = 0
+    while True:
+        r_, k_ = _march(ox, oy, oz, ux[b], uy[b], uz[b], top, height, smooth, cf, pyr,
+                        radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
+        out[b] = r_
+        kind[b] = k_
+        if b == n - 1:
+            break
+        b = min(b + stride, n - 1)
+    a = 0
+    while a < n - 1:
+        e = min(a + stride, n - 1)
+        ra, rb = out[a], out[e]
+        same = kind[a] == kind[e] and (
+            kind[a] == 0 or abs(ra - rb) <= 0.03 * min(ra, rb) + 0.03)
+        for m in range(a + 1, e):
+            if same:
+                f = (m - a) / (e - a)
+                out[m] = ra + f * (rb - ra)
+                kind[m] = kind[a]
+            else:
+                r_, k_ = _march(ox, oy, oz, ux[m], uy[m], uz[m], top, height, smooth, cf,
+                                pyr, radii, inv_blocks, tslope, x0, y0, res, rmin, rmax)
+                out[m] = r_
+                kind[m] = k_
+        a = e
+    _circles(ox, oy, ux, uy, cx, cy, cr, rmax, out, kind)
 
 
 _cast = numba.njit(cache=True, error_model="numpy")(_cast_py)
