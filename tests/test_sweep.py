@@ -22,7 +22,7 @@ from fieldnav.core.site import load_site
 from fieldnav.core.weights import load_weights as load_weights_file
 from fieldnav.sweep.aggregate import aggregate, csv_text, markdown, median_interval
 from fieldnav.sweep.engine import _check_sweep_file
-from fieldnav.sweep.spec import Point, build_spec, parse_seeds, parse_set, set_label
+from fieldnav.sweep.spec import Point, build_spec, file_digest, parse_seeds, parse_set, set_label
 
 from .conftest import SITES, run_cli
 
@@ -111,6 +111,23 @@ def test_edited_site_refuses_to_resume(tmp_path: Path) -> None:
     spec.site_digests["aldrich-park"] = "0" * 64
     with pytest.raises(FieldnavError, match="changed since"):
         _check_sweep_file(spec, tmp_path, spec.points())
+
+
+def test_the_digest_covers_the_world_file_beside_a_site_too(tmp_path: Path) -> None:
+    """A site without sim: simulates NAME.sim.yaml beside it; editing that world changed no
+    digest, so a sweep directory took points of two worlds (the message says 'or sim file')."""
+    site = tmp_path / "park.yaml"
+    site.write_text(AP.read_text().replace("sim: aldrich-park.sim.yaml", ""))
+    world = tmp_path / "park.sim.yaml"
+    world.write_text((AP.parent / "aldrich-park.sim.yaml").read_text())
+    before = build_spec([site], "1", 2, []).site_digests
+    world.write_text(world.read_text() + "\n# edited\n")
+    assert build_spec([site], "1", 2, []).site_digests != before
+    inline = tmp_path / "inline.yaml"  # a site and its named world: as before this change
+    inline.write_text(AP.read_text().replace("sim: aldrich-park.sim.yaml",
+                                             f"sim: {AP.parent / 'aldrich-park.sim.yaml'}"))
+    assert build_spec([inline], "1", 2, []).site_digests == {
+        "aldrich-park": file_digest(inline, AP.parent / "aldrich-park.sim.yaml")}
 
 
 # ---------------------------------------------------------------------- across seeds

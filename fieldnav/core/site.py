@@ -111,22 +111,29 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
     return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_file)
 
 
-def sim_world_mapping(site: Site) -> tuple[dict[str, Any], str] | None:
-    """The site's simulated world as a mapping, with the file it is in: the inline `sim:`, the
-    file `sim:` names, else ``<name>.sim.yaml`` beside the site file; None if it has none."""
+def sim_world_file(site: Site) -> Path | None:
+    """The file the simulated world is read from: the one `sim:` names, else
+    ``<name>.sim.yaml`` beside the site file if there is one; None for an inline world or none."""
     if site.sim is not None:
-        return site.sim, site.source
+        return None
     if site.sim_file is not None:
         if not site.sim_file.is_file():
             what = "is a directory" if site.sim_file.is_dir() else "does not exist"
             raise FieldnavError(
                 f"{site.source}: sim names {site.sim_file}, which {what}; give the simulated "
                 "world's file (relative to the site file) or a mapping")
-        return load_yaml_mapping(site.sim_file), str(site.sim_file)
+        return site.sim_file
     side = site.path.with_name(f"{site.path.stem}.sim.yaml") if site.path is not None else None
-    if side is not None and side.exists():
-        return load_yaml_mapping(side), str(side)
-    return None
+    return side if side is not None and side.exists() else None
+
+
+def sim_world_mapping(site: Site) -> tuple[dict[str, Any], str] | None:
+    """The site's simulated world as a mapping, with the file it is in: the inline `sim:`, the
+    file `sim:` names, else ``<name>.sim.yaml`` beside the site file; None if it has none."""
+    if site.sim is not None:
+        return site.sim, site.source
+    world_file = sim_world_file(site)
+    return None if world_file is None else (load_yaml_mapping(world_file), str(world_file))
 
 
 def load_site(path: Path) -> Site:

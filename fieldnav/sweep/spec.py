@@ -19,7 +19,7 @@ from typing import Any
 
 from fieldnav.core.config import load_yaml_mapping, load_yaml_text
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.site import Site, load_site, require_sim_world
+from fieldnav.core.site import Site, load_site, require_sim_world, sim_world_file
 
 MAX_SEEDS = 100_000  # campaigns in one sweep: far past any machine's week (a 100-trial one: ~3 min)
 
@@ -231,8 +231,7 @@ def build_spec(
             raise FieldnavError(f"{p}: site {site.name!r} is listed twice")
         loaded[site.name] = site
         require_sim_world(site)  # a missing world file is one sentence naming sim:
-        sim_file = site.sim_file or p  # as before the world was read on demand: p if inline
-        digests[site.name] = file_digest(p, sim_file)
+        digests[site.name] = file_digest(p, sim_world_file(site))  # NAME.sim.yaml beside, too
     chosen = parse_seeds(seeds, "--seeds") if seeds is not None else \
         parse_seeds(file_seeds or "1", seeds_source)
     spec = SweepSpec(loaded, chosen, n_trials, file_sets, digests)
