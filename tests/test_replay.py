@@ -203,7 +203,7 @@ def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
     for name in ("trial-0003.weights.npz", "trial-0001.mcap", "session.yaml"):
         r = run_cli("retrain", str(copy), "--out", str(copy / name))
         assert r.returncode != 0 and "Traceback" not in r.stderr
-        assert "is one of the session's own files" in r.stderr
+        assert "is one of a session's own files" in r.stderr
     other = tmp_path / "notes.txt"
     other.write_text("mine")
     r = run_cli("retrain", str(copy), "--out", str(other))
@@ -212,6 +212,56 @@ def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
     assert {f.name: f.read_bytes() for f in copy.iterdir() if f.is_file()} == before
     r = run_cli("retrain", str(copy), "--set", "learning.tau=", "--out", str(tmp_path / "x.npz"))
     assert r.returncode != 0 and "--set learning.tau=: no value after '='" in r.stderr
+    # another session's checkpoint is as much an only copy as this one's
+    other_session = tmp_path / "other"
+    shutil.copytree(sim_session, other_session)
+    theirs = other_session / "trial-0001.weights.npz"
+    kept = theirs.read_bytes()
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=10", "--out", str(theirs))
+    assert r.returncode != 0 and "is one of a session's own files" in r.stderr, r.stderr
+    assert theirs.read_bytes() == kept
+
+
+def test_retrain_set_values_are_one_value_each_and_meant(sim_session: Path,
+                                                        tmp_path: Path) -> None:
+    """null meant the default under another name; a key twice let the last one win; 10 and
+    10.0 made two identical points of one sweep."""
+    out = str(tmp_path / "r")
+    for args, message in (
+            (["--set", "learning.tau=null"], "learning.tau needs a value, got null"),
+            (["--set", "learning.tau=~"], "learning.tau needs a value, got null"),
+            (["--set", "learning.tau=10", "--set", "learning.tau=50"],
+             "--set learning.tau is given twice"),
+            (["--set", "learning.tau=10,10.0"], "--set learning.tau: a value is listed twice")):
+        r = run_cli("retrain", str(sim_session), *args, "--out", out)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, (args, r.stderr)
+        assert message in r.stderr, (args, r.stderr)
+    assert not (tmp_path / "r").exists()
+
+
+def test_retrain_learns_every_completed_trial_from_its_whole_log_or_refuses(
+        sim_session: Path, tmp_path: Path) -> None:
+    """A completed trial's truncated log taught other weights without a word; its deleted log
+    made retrain learn one trial fewer, silently. Replay reports both; retrain now refuses."""
+    cut = tmp_path / "cut"
+    shutil.copytree(sim_session, cut)
+    log = cut / "trial-0002.mcap"
+    log.write_bytes(log.read_bytes()[:len(log.read_bytes()) // 2])
+    for extra in ([], ["--no-cache"]):
+        r = run_cli("retrain", str(cut), "--out", str(tmp_path / "c.npz"), *extra)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        text = " ".join(r.stderr.split())
+        assert "trial-0002.mcap: truncated log" in text and \
+            "trial 2 completed (it has a checkpoint), so it is not learnt from part of its log" \
+            in text, r.stderr
+    gone = tmp_path / "gone"
+    shutil.copytree(sim_session, gone)
+    (gone / "trial-0003.mcap").unlink()
+    r = run_cli("retrain", str(gone), "--out", str(tmp_path / "g.npz"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "trial 3 completed (it has a checkpoint) but its log is missing" in \
+        " ".join(r.stderr.split())
+    assert not (tmp_path / "c.npz").exists() and not (tmp_path / "g.npz").exists()
 
 
 

@@ -89,6 +89,16 @@ def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
         build_spec([AP], "1", 2, ["learning.tau=10,0.5"])
     with pytest.raises(FieldnavError, match="listed twice"):
         build_spec([AP], "1", 2, ["learning.tau=10,10"])
+    # 10 and 10.0 are one point; null is no value; a key twice let the last one win
+    with pytest.raises(FieldnavError, match="listed twice"):
+        build_spec([AP], "1", 2, ["learning.tau=10,10.0"])
+    with pytest.raises(FieldnavError, match=r"learning\.tau needs a value, got null"):
+        build_spec([AP], "1", 2, ["learning.tau=null"])
+    with pytest.raises(FieldnavError, match=r"--set learning\.tau is given twice"):
+        build_spec([AP], "1", 2, ["learning.tau=10,25", "learning.tau=50"])
+    spec_file.write_text(f"sites: [{AP}]\nset:\n  learning.tau: [10, 10.0]\n")
+    with pytest.raises(FieldnavError, match="listed twice"):
+        build_spec([spec_file], None, None, [])
     bad = tmp_path / "bad.yaml"
     bad.write_text("sites: [x.yaml]\nseed: 3\n")
     with pytest.raises(FieldnavError, match="unknown field 'seed'"):

@@ -126,6 +126,8 @@ class Parameters:
                 node = node[p]
             if parts[-1] not in node or isinstance(node[parts[-1]], dict):
                 raise FieldnavError(f"{source}: unknown parameter {key!r}")
+            if value is None:  # a site file's missing value means its default: not here
+                raise FieldnavError(f"{source}: {key} needs a value, got null")
             node[parts[-1]] = value
         return parse_parameters(Section(data, source))
 

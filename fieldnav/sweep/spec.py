@@ -13,6 +13,7 @@ import hashlib
 import itertools
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,6 +67,37 @@ def parse_set(item: str) -> tuple[str, list[Any]]:
 
 def _canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def _same_value(value: Any) -> str:
+    """What makes two values of one axis the same point: 10 and 10.0 are (a parameter is a
+    number either way), true and 1 are not."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return _canonical(float(value))
+    if isinstance(value, list):
+        return "[" + ",".join(_same_value(v) for v in value) + "]"
+    return _canonical(value)
+
+
+def check_axis(key: str, values: list[Any], source: str = "set") -> None:
+    """One grid axis: at least one value, none given twice (in any spelling)."""
+    if not values:
+        raise FieldnavError(f"{source} {key}: no values")
+    if len({_same_value(v) for v in values}) != len(values):
+        raise FieldnavError(f"{source} {key}: a value is listed twice")
+
+
+def set_items(items: list[str], parse: Callable[[str], tuple[str, list[Any]]]
+              ) -> dict[str, list[Any]]:
+    """``--set`` options by key; a key given twice is refused (the last would silently win)."""
+    out: dict[str, list[Any]] = {}
+    for item in items:
+        key, values = parse(item)
+        if key in out:
+            raise FieldnavError(f"--set {key} is given twice; list its values in one --set "
+                                f"({key}=A,B)")
+        out[key] = values
+    return out
 
 
 def _value_label(v: Any) -> str:
@@ -212,14 +244,9 @@ def build_spec(
             file_sets[str(k)] = list(v) if isinstance(v, list) else [v]
     if not site_paths:
         raise FieldnavError("give at least one site file (or a sweep file listing sites)")
-    for item in sets:
-        k, values = parse_set(item)
-        file_sets[k] = values
+    file_sets.update(set_items(sets, parse_set))  # --set replaces a key of the file's set:
     for k, values in file_sets.items():
-        if not values:
-            raise FieldnavError(f"set {k}: no values")
-        if len({_canonical(v) for v in values}) != len(values):
-            raise FieldnavError(f"set {k}: a value is listed twice")
+        check_axis(k, values)
     n_trials = trials if trials is not None else (file_trials if file_trials is not None else 100)
     if n_trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {n_trials}")

@@ -49,7 +49,7 @@ from fieldnav.trial.replay import (
     Segment,
     TrialData,
     open_chain,
-    read_trial,
+    read_completed_trial,
     session_raw_tools,
     trial_samples,
 )
@@ -464,7 +464,7 @@ def _run_job(job: _Job) -> tuple[TrialObservation, NDArray[np.int64], int, bool]
             rec = None
     hit = rec is not None
     if rec is None:
-        td = read_trial(job.path, job.n, keep_raw=job.from_raw)  # fails as it does uncached
+        td = read_completed_trial(job.path, job.n, keep_raw=job.from_raw)  # as uncached
         raw = session_raw_tools(job.chain) if job.from_raw else None
         rec = make_record(td, trial_samples(td, raw))
     obs = rec.observe(job.chain, job.params)

@@ -527,6 +527,12 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False, cac
             f"session went on past it (trial {done_logs[-1][0]} has one); retrain will not "
             f"learn the session without it "
             f"(`fieldnav replay {chain.session.path}` shows the damage)")
+    logged = {n for n, _ in chain.logs}
+    unlogged = [n for n in chain.session.completed() if n not in logged]
+    if unlogged:  # e.g. trial-0002.mcap deleted, its checkpoint kept: learning would skip it
+        raise FieldnavError(
+            f"{chain.session.path}: trial {unlogged[0]} completed (it has a checkpoint) but its "
+            "log is missing; retrain learns from every completed trial's log or not at all")
     used: dict[str, Any] = {}
     if cache:
         from fieldnav.trial.learncache import LearnCache
@@ -557,13 +563,24 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False, cac
     return RetrainResult(weights, done, {k: _plain(v) for k, v in overrides.items()}, used)
 
 
+def read_completed_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
+    """:func:`read_trial` for learning: a completed trial (it has a checkpoint) is learnt from
+    its whole log or not at all. Part of a log would teach other weights without a word."""
+    td = read_trial(path, number, keep_raw)
+    if td.recovered:
+        raise FieldnavError(f"{td.recovered}; trial {number} completed (it has a checkpoint), so "
+                            "it is not learnt from part of its log (`fieldnav replay` shows the "
+                            "damage)")
+    return td
+
+
 def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
         TrialObservation, np.ndarray]:
     """One trial as retrain sees it: the reached cells, each map's segment costs recomputed
     with the new parameters, and the eligibility from the logged spike times with the new tau."""
     chain, params, n, path, from_raw = job
     g = chain.grid
-    td = read_trial(path, n, keep_raw=from_raw)
+    td = read_completed_trial(path, n, keep_raw=from_raw)
     assert td.wave_msg is not None and td.start is not None
     times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
                        dtype=np.int64)

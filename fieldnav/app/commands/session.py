@@ -301,9 +301,12 @@ def retrain_cmd(
     Sweep: fieldnav retrain SESSION1 SESSION2 --set learning.tau=10,25,50 --out DIR
     """
     from fieldnav.core.weights import save_weights
+    from fieldnav.sweep.spec import check_axis, set_items
     from fieldnav.trial.replay import check_measurable, retrain
 
-    sets = dict(_set_values(item) for item in set_ or [])
+    sets = set_items(list(set_ or []), _set_values)
+    for key, values in sets.items():
+        check_axis(key, values, "--set")
     if len(sessions) > 1 or workers is not None or scheduler is not None or any(
             len(v) > 1 for v in sets.values()):
         if out is None:
@@ -337,10 +340,13 @@ _SESSION_OWN = re.compile(r"(trial-\d+\.(mcap|weights\.npz)(\.partial)?|session\
 
 
 def _check_retrain_target(target: Path, session: Path) -> None:
-    """Retrain writes a weights file: never over one of the session's own files (its logs,
-    checkpoints and record are the only copies), nor over a file that is not a weights file."""
-    if target.parent.resolve() == session.resolve() and _SESSION_OWN.fullmatch(target.name):
-        raise FieldnavError(f"--out {target}: is one of the session's own files (a log, a "
+    """Retrain writes a weights file: never over one of a session's own files (its logs,
+    checkpoints and record are the only copies; this session's or any other's), nor over a file
+    that is not a weights file."""
+    parent = target.parent.resolve()
+    in_a_session = parent == session.resolve() or (parent / "session.yaml").exists()
+    if in_a_session and _SESSION_OWN.fullmatch(target.name):  # this session's or another's
+        raise FieldnavError(f"--out {target}: is one of a session's own files (a log, a "
                             "checkpoint or its record, never overwritten); name another file")
     if target.exists() and (not target.is_file() or not target.name.endswith(".npz")):
         raise FieldnavError(f"--out {target}: exists and is not a weights file (.npz); "
