@@ -124,6 +124,33 @@ def test_a_session_killed_before_its_first_session_yaml_is_reported(tmp_path: Pa
         assert "Traceback" not in r.stderr
 
 
+def test_a_wrong_session_path_never_advises_deleting_a_directory_of_sessions(
+        tmp_path: Path) -> None:
+    """`retrain runs/aldrich-park/TYPO` read the parent as the session and advised deleting it:
+    that directory holds every session of the site. So did --resume of a runs directory."""
+    site_dir = tmp_path / "aldrich-park"
+    for name in ("20261215-010203-seed1", "20261215-020304-seed2"):
+        (site_dir / name).mkdir(parents=True)
+        (site_dir / name / "session.yaml").write_text("site: aldrich-park\n")
+    typo = site_dir / "20261215-TYPO"
+    r = run_cli("retrain", str(typo), "--out", str(tmp_path / "x.npz"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"{typo}: no such session directory or trial log" in r.stderr, r.stderr
+    for args in (("explore", str(SITE), "--sim", "--resume", str(site_dir)),
+                 ("explore", str(SITE), "--sim", "--resume", str(tmp_path)),
+                 ("replay", str(site_dir))):
+        r = run_cli(*args)
+        text = " ".join(r.stderr.split())
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert "is not a session but holds 2" in text and "delete" not in text, text
+    stray = tmp_path / "notes"
+    stray.mkdir()
+    (stray / "todo.txt").write_text("mine")
+    r = run_cli("replay", str(stray))
+    assert "is not a session directory (it has no session.yaml and no trials)" in r.stderr
+    assert "delete" not in r.stderr
+
+
 @pytest.fixture
 def tiny_disk(tmp_path: Path) -> Iterator[Path]:
     """A real filesystem that can be filled: a 64 MB tmpfs (needs root) with a filler left."""

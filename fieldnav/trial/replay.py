@@ -264,6 +264,8 @@ class Chain:
 
 def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
     """A session directory (every trial) or explicit logs (their session is their directory)."""
+    if not source.exists():  # a mistyped session is not a log in its parent directory
+        raise FieldnavError(f"{source}: no such session directory or trial log")
     session_dir = source if source.is_dir() else source.parent
     session = open_session(session_dir)
     chain_logs = session_logs(session)

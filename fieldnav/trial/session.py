@@ -232,15 +232,33 @@ def open_session(path: Path) -> SessionDir:
     if not meta_path.exists():
         trials = sorted(p.name for p in path.glob("trial-*"))
         if not trials:
-            raise FieldnavError(
-                f"{path}: has no session.yaml and no trials: it was stopped while being "
-                "created, before any trial ran; delete it and start a new session"
-            )
+            raise FieldnavError(_not_a_session(path))
         raise FieldnavError(f"{meta_path}: is missing, so the session's parameters are unknown "
                             f"(it holds {len(trials)} trial files)")
     meta = load_yaml_mapping(meta_path)
     check_meta(meta, str(meta_path))
     return SessionDir(path, meta)
+
+
+_SESSION_NAME = re.compile(r"^\d{8}-\d{6}-seed\d+(-\d+)?$")  # as _reserve_session_dir names
+
+
+def _not_a_session(path: Path) -> str:
+    """Why a directory without session.yaml or trials is not a session, and what to do. Only a
+    directory named as explore names sessions, and holding nothing but explore's temporary
+    files, is one stopped while being created: advice to delete anything else (a site's or
+    the runs directory, given by mistake) would cost every session in it."""
+    inside = sorted(p for p in path.glob("*/session.yaml"))
+    inside += sorted(p for p in path.glob("*/*/session.yaml"))
+    if inside:
+        names = ", ".join(str(p.parent) for p in inside[:3]) + (", ..." if len(inside) > 3 else "")
+        return (f"{path}: is not a session but holds {len(inside)} (e.g. {names}); give one of "
+                "them (`fieldnav sessions` lists them)")
+    leftovers = [p.name for p in path.iterdir()]
+    if _SESSION_NAME.match(path.name) and all(_SESSION_TMP.match(n) for n in leftovers):
+        return (f"{path}: has no session.yaml and no trials: it was stopped while being created, "
+                "before any trial ran; delete it and start a new session")
+    return f"{path}: is not a session directory (it has no session.yaml and no trials)"
 
 
 def _timestamp(rec: Section, key: str) -> None:
