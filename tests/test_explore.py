@@ -122,6 +122,11 @@ def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, t
     np.testing.assert_array_equal(final.values,
                                   load_weights(sim_session / "trial-0003.weights.npz").values)
     assert not list(session.glob("*.partial"))
+    # the killed run's log of trial 2 is kept aside, said so, and out of replay's way
+    assert out["set_aside"] == [str(session / "aborted" / "trial-0002.mcap.partial")]
+    assert (session / "aborted" / "trial-0002.mcap.partial").stat().st_size > 0
+    r = run_cli("replay", str(session), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout.splitlines()[-1])["verified"] == 3, r.stderr
 
 
 class _FaultyRig:

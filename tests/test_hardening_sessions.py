@@ -368,8 +368,16 @@ def test_only_trial_nnnn_names_are_a_sessions_logs_and_checkpoints(tmp_path: Pat
                                (2, tmp_path / "trial-0002.mcap.partial"),
                                (3, tmp_path / "trial-0003.mcap")]
     assert s.completed() == [1]
-    # resume discards the unfinished trials' logs, never a file of another name
-    assert s.discard_incomplete(1) == [tmp_path / "trial-0002.mcap.partial",
-                                       tmp_path / "trial-0003.mcap",
-                                       tmp_path / "trial-0003.mcap.partial"]
+    # resume sets the unfinished trials' logs aside (never deleted: the only record of what
+    # the robot did), never a file of another name; a name taken in aborted/ gets -2
+    (tmp_path / "trial-0002.mcap.partial").write_bytes(b"first run of trial 2")
+    aside = tmp_path / "aborted"
+    assert s.set_aside_incomplete(1) == [aside / "trial-0002.mcap.partial",
+                                         aside / "trial-0003.mcap",
+                                         aside / "trial-0003.mcap.partial"]
+    assert (aside / "trial-0002.mcap.partial").read_bytes() == b"first run of trial 2"
+    assert session_logs(s) == [(1, tmp_path / "trial-0001.mcap")]
+    (tmp_path / "trial-0002.mcap.partial").write_bytes(b"second run of trial 2")
+    assert s.set_aside_incomplete(1) == [aside / "trial-0002-2.mcap.partial"]
+    assert (aside / "trial-0002-2.mcap.partial").read_bytes() == b"second run of trial 2"
     assert (tmp_path / "trial-5.mcap").exists() and (tmp_path / "trial-00004.mcap").exists()

@@ -533,11 +533,13 @@ class ExploreResult:
     weights: Path | None
     interrupted: bool = False
     ran: int = 0  # trials run by this invocation (0: a resumed session that was already done)
+    set_aside: list[Path] = field(default_factory=list)  # logs of unfinished trials kept aside
 
     def as_json(self) -> dict[str, Any]:
         return {"session": str(self.session), "trials": self.trials, "completed": self.completed,
                 "ended_early": self.ended_early,
-                "weights": str(self.weights) if self.weights else None}
+                "weights": str(self.weights) if self.weights else None,
+                "set_aside": [str(p) for p in self.set_aside]}
 
 
 DEFAULT_TRIALS = 20
@@ -603,6 +605,7 @@ def _explore(
     log_sinks: Sequence[LogSink],
     locks: contextlib.ExitStack,
 ) -> ExploreResult:
+    set_aside: list[Path] = []
     if resume is not None:
         session = open_session(resume)
         locks.enter_context(session.locked())
@@ -623,7 +626,7 @@ def _explore(
         if last is not None and total < last[0]:
             raise FieldnavError(f"{resume}: already has {last[0]} completed trials; --trials is the "
                                 f"session's new total and cannot be {total}")
-        session.discard_incomplete(last[0] if last else 0)
+        set_aside = session.set_aside_incomplete(last[0] if last else 0)
         if last is None:
             weights = Weights.uniform(site.grid, site.params.costs.maps,
                                       site.params.learning.initial_weight, site.name)
@@ -648,7 +651,8 @@ def _explore(
     st.trials = total
     if first > total:  # nothing left to run: the session stays as it is
         completed, early = _outcomes(session)
-        return ExploreResult(session.path, total, completed, early, session.checkpoint(first - 1))
+        return ExploreResult(session.path, total, completed, early, session.checkpoint(first - 1),
+                             set_aside=set_aside)
     interrupted = False
     try:
         rig = rig_factory(seed)
@@ -675,4 +679,4 @@ def _explore(
     final = session.checkpoint(done) if done else None
     completed, early = _outcomes(session)
     return ExploreResult(session.path, total, completed, early, final, interrupted,
-                         ran=max(0, done - first + 1))
+                         ran=max(0, done - first + 1), set_aside=set_aside)

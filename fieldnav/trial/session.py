@@ -39,6 +39,7 @@ _CKPT = re.compile(rf"^trial-{_NUMBER}\.weights\.npz$")
 _LOG = re.compile(rf"^trial-{_NUMBER}\.mcap(\.partial)?$")
 _warned: set[Path] = set()  # stray files already reported by this process
 # temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
+ABORTED_DIR = "aborted"  # a session's logs of trials that ran again on --resume
 _SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
 
 
@@ -96,15 +97,31 @@ class SessionDir:
             raise FieldnavError(f"{self.path}: trial {missing[0]} is missing from the chain")
         return n, load_weights(self.checkpoint(n))
 
-    def discard_incomplete(self, after: int) -> list[Path]:
-        """Remove logs of trials after ``after`` (they have no checkpoint: they did not finish)."""
-        removed = []
+    def set_aside_incomplete(self, after: int) -> list[Path]:
+        """Move the logs of trials after ``after`` (no checkpoint: they did not finish) into
+        ``aborted/`` and return where they went. The trials run again under their numbers;
+        the logs are still the only record of what the robot did (replay and retrain leave
+        ``aborted/`` alone). A name already taken there gets ``-2``, ``-3``, ..."""
+        moved = []
         for p in sorted(self.path.glob("trial-*.mcap*")):
             m = _LOG.match(p.name)  # never a file of another name (a user's copy)
-            if m and int(m.group(1)) > after and not p.is_dir():
-                p.unlink()
-                removed.append(p)
-        return removed
+            if not m or int(m.group(1)) <= after or p.is_dir():
+                continue
+            aside = self.path / ABORTED_DIR
+            try:
+                aside.mkdir(exist_ok=True)
+                target = aside / p.name
+                stem, dot, rest = p.name.partition(".")
+                k = 2
+                while target.exists():
+                    target = aside / f"{stem}-{k}{dot}{rest}"
+                    k += 1
+                os.replace(p, target)
+            except OSError as exc:
+                raise output_error(aside, exc, "cannot hold the logs of unfinished trials") \
+                    from None
+            moved.append(target)
+        return moved
 
     # ------------------------------------------------------------------ lock
     @contextlib.contextmanager

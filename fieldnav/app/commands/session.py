@@ -147,6 +147,9 @@ def end_summary(result: Any, site_file: Path, sim: bool, resumed: bool) -> list[
         head = (f"session {word}: {total} of {plural(result.trials, 'trial')} done, "
                 f"{result.completed} reached the goal and {result.ended_early} ended early")
     lines = [head, f"session: {result.session}"]
+    for p in result.set_aside:  # the unfinished trials ran again; their logs are kept
+        lines.append(f"kept:    {p} (the log of an unfinished trial that ran again; replay and "
+                     "retrain leave it out)")
     if result.weights is not None:
         lines.append(f"weights: {result.weights}")
         lines.append(f"analyse: fieldnav analyze {result.session} --out figures")
