@@ -280,6 +280,47 @@ def test_sim_show_on_a_site_file_and_on_a_snippet(tmp_path: Path) -> None:
     assert (tmp_path / "b.png").exists()
 
 
+def test_sim_show_never_leaves_half_a_png_and_refuses_a_grid_it_cannot_draw(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """savefig wrote straight over --out: a full disk left a truncated PNG in place of the old
+    one, and the error named 'fieldnav'. NaN or infinite grid options were a traceback, 0 and
+    negative spacings drew a degenerate grid, 3000 x 3000 ran out of memory."""
+    import errno
+    import os
+
+    from .conftest import run_cli
+
+    out = tmp_path / "w.png"
+    out.write_bytes(b"the old picture")
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("fieldnav.core.files.os.fsync", full)
+    res = CliRunner().invoke(_app(), ["sim", "show", str(SITES / "aldrich-park.yaml"), "--out",
+                                      str(out)])
+    assert res.exit_code != 0
+    assert f"{out}: cannot be written: no space left on the device" in str(res.exception)
+    assert out.read_bytes() == b"the old picture"
+    assert [p.name for p in tmp_path.iterdir()] == ["w.png"]  # no temporary left either
+    monkeypatch.undo()
+    for args, message in (
+            (["--rows", "5", "--cols", "5", "--spacing", "nan"],
+             "--spacing must be a positive number of metres, got nan"),
+            (["--rows", "5", "--cols", "5", "--spacing", "0"],
+             "--spacing must be a positive number of metres, got 0.0"),
+            (["--rows", "5", "--cols", "5", "--spacing", "5", "--rotation", "inf"],
+             "--rotation must be a number of degrees in [-360, 360], got inf"),
+            (["--rows", "3000", "--cols", "3000", "--spacing", "1"],
+             "--rows x --cols is 3000 x 3000 = 9,000,000 waypoints, more than fieldnav plans "
+             "on (1,048,576, 1024 x 1024)")):
+        r = run_cli("sim", "show", str(SITES / "aldrich-park.yaml"), "--out", str(out), *args)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert message in " ".join(r.stderr.split()), r.stderr
+    assert out.read_bytes() == b"the old picture"
+    assert os.listdir(tmp_path) == ["w.png"]
+
+
 def test_sim_show_uses_the_side_file_of_a_site_without_sim(tmp_path: Path) -> None:
     site = {"name": "ap", "datum": {"lat": 33.64, "lon": -117.84},
             "grid": {"rows": 7, "cols": 7, "spacing_m": 4.7}}

@@ -97,7 +97,8 @@ def test_a_site_copied_without_its_world_file_still_drives_and_plans(tmp_path: P
     r = run_cli("plan", str(site_file), "--from", "0,0", "--to", "2,2", "--json")
     assert r.returncode == 0, r.stderr
     message = (f"{site_file}: sim names {tmp_path / 'aldrich-park.sim.yaml'}, which does not "
-               "exist; give the simulated world's file (relative to the site file) or a mapping")
+               "exist; give the simulated world's file (relative to the site file) or a mapping, "
+               f"or write one there with `fieldnav sim init {site_file}`")
     for fn in (require_sim_world, sim_world_mapping, world_of):
         with pytest.raises(FieldnavError) as err:
             fn(site)
@@ -105,6 +106,9 @@ def test_a_site_copied_without_its_world_file_still_drives_and_plans(tmp_path: P
     r = run_cli("explore", str(site_file), "--sim", "--trials", "1", "--runs", str(tmp_path))
     assert r.returncode != 0 and message in " ".join(r.stderr.split()), r.stderr
     assert "Traceback" not in r.stderr
-    (tmp_path / "aldrich-park.sim.yaml").write_text((SITES / "aldrich-park.sim.yaml").read_text())
+    r = run_cli("sim", "init", str(site_file), "--template", "aldrich-park")  # as it says
+    assert r.returncode == 0, r.stderr
+    assert (SITES / "aldrich-park.sim.yaml").read_text() in \
+        (tmp_path / "aldrich-park.sim.yaml").read_text()  # the template, under a header
     mapping, source = sim_world_mapping(site) or ({}, "")
     assert source == str(tmp_path / "aldrich-park.sim.yaml") and "surfaces" in mapping

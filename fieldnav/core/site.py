@@ -17,6 +17,9 @@ from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, parse_parameters
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+# The largest grid the planner is measured on (W = 1024, benchmarks/planner.py): a 3000 x 3000
+# site loaded, then ran out of memory building its 72 million edges (site-init, plan).
+MAX_SITE_CELLS = 1024 * 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +56,9 @@ def parse_grid(root: Section) -> Grid:
     g = root.section("grid", required=True)
     rows = g.integer("rows", minimum=1, maximum=4096)
     cols = g.integer("cols", minimum=1, maximum=4096)
+    if rows * cols > MAX_SITE_CELLS:
+        raise g.fail("rows", f"x cols is {rows} x {cols} = {rows * cols:,} waypoints, more than "
+                             f"fieldnav plans on ({MAX_SITE_CELLS:,}, 1024 x 1024)")
     spacing = g.number("spacing_m", minimum=0.0, exclusive_minimum=True)
     rotation = g.number("rotation_deg", 0.0, minimum=-360, maximum=360)
     exclude = [_cell_pair(g, "exclude", v) for v in g.sequence("exclude", [])]
@@ -121,7 +127,8 @@ def sim_world_file(site: Site) -> Path | None:
             what = "is a directory" if site.sim_file.is_dir() else "does not exist"
             raise FieldnavError(
                 f"{site.source}: sim names {site.sim_file}, which {what}; give the simulated "
-                "world's file (relative to the site file) or a mapping")
+                "world's file (relative to the site file) or a mapping, or write one there with "
+                f"`fieldnav sim init {site.source}`")
         return site.sim_file
     side = site.path.with_name(f"{site.path.stem}.sim.yaml") if site.path is not None else None
     return side if side is not None and side.exists() else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from matplotlib.colors import to_rgb
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
 
+from fieldnav.core.files import atomic_write_bytes
 from fieldnav.sim.world import World
 
 _PALETTE = {
@@ -146,9 +148,10 @@ def render_world(
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5,
               frameon=False)
     out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, bbox_inches="tight")
+    buf = io.BytesIO()  # rendered whole first: a full disk never leaves half a PNG in its place
+    fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
+    atomic_write_bytes(out_png, buf.getvalue())
     return out_png
 
 

@@ -20,10 +20,11 @@ def template_names() -> str:
     return ", ".join(TEMPLATES)
 
 
-def world_text(name: str, grid: Grid) -> str:
-    """The YAML text of a world to write beside a site file as ``NAME.sim.yaml``."""
+def world_text(name: str, grid: Grid, option: str = "--sim-template") -> str:
+    """The YAML text of a world to write beside a site file as ``NAME.sim.yaml``; ``option``
+    is how the command that asks calls the template (site-init and sim init differ)."""
     if name not in TEMPLATES:
-        raise FieldnavError(f"--sim-template must be one of {template_names()}, got {name!r}")
+        raise FieldnavError(f"{option} must be one of {template_names()}, got {name!r}")
     if name == "flat":
         xy = grid.xy[grid.active]
         x0, y0 = (float(v) - 15.0 for v in xy.min(axis=0))

@@ -19,7 +19,7 @@ from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml
+from fieldnav.core.site import MAX_SITE_CELLS, Site, load_site, parse_site, render_site_yaml
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 console = Console(soft_wrap=True)  # a line is never broken inside a path
@@ -164,10 +164,7 @@ def site_init(
 
     lat, lon = parse_latlon(datum)
     cells = [parse_cell(e, "--exclude") for e in exclude or []]
-    if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
-        raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
-    if not (math.isfinite(spacing) and spacing > 0):
-        raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
+    check_grid_options(rows, cols, spacing, rotation)
     if sim_template is not None and sim_template not in TEMPLATES:
         raise FieldnavError(f"--sim-template must be one of {template_names()}, got {sim_template!r}")
     target = out or Path("sites") / f"{name}.yaml"
@@ -199,6 +196,20 @@ def site_init(
     if sim_target is not None:
         console.print(f"wrote [bold]{escape(str(sim_target))}[/]: the {sim_template} world; try "
                       f"`fieldnav explore {escape(str(target))} --sim --trials 3`", soft_wrap=True)
+
+
+def check_grid_options(rows: int, cols: int, spacing: float, rotation: float) -> None:
+    """A grid given by options (site-init, sim show), in the options' words."""
+    if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
+        raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
+    if rows * cols > MAX_SITE_CELLS:
+        raise FieldnavError(f"--rows x --cols is {rows} x {cols} = {rows * cols:,} waypoints, "
+                            f"more than fieldnav plans on ({MAX_SITE_CELLS:,}, 1024 x 1024)")
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
+    if not (math.isfinite(rotation) and -360 <= rotation <= 360):
+        raise FieldnavError(f"--rotation must be a number of degrees in [-360, 360], "
+                            f"got {rotation:g}")
 
 
 _OPTION_OF_FIELD = {"grid.exclude": "--exclude", "grid.rotation_deg": "--rotation",

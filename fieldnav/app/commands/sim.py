@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
+from fieldnav.app.commands.core import check_grid_options
 from fieldnav.core.config import Section, load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
@@ -45,6 +46,7 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
     if rows is not None or cols is not None or spacing is not None:
         if rows is None or cols is None or spacing is None:
             raise FieldnavError("--rows, --cols and --spacing go together")
+        check_grid_options(rows, cols, spacing, rotation)
         grid = Grid.create(rows, cols, spacing, rotation)
     return world, (grid_cells(grid) if grid is not None else {})
 
@@ -93,13 +95,15 @@ def init(
     from fieldnav.sim.world import parse_world
 
     s = load_site(site)
-    target = sim_path_for(site)
-    if s.sim is not None or s.sim_file is not None:
-        raise FieldnavError(f"{site}: already has a simulated world (its sim: names "
-                            f"{s.sim_file or 'a mapping in the file'})")
+    if s.sim is not None:
+        raise FieldnavError(f"{site}: already has a simulated world (a sim: mapping in the file)")
+    # the file sim: names (a site file copied without its world: write it there), else beside
+    target = s.sim_file or sim_path_for(site)
     if target.exists() and not force:
         raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
-    text = world_text(template, s.grid)
+    if target.is_dir():
+        raise FieldnavError(f"{target}: is a directory; sim: in {site} must name a file")
+    text = world_text(template, s.grid, "--template")
     parse_world(Section(yaml.safe_load(text), str(target), "sim."))
     atomic_write_text(target, text)
     Console().print(f"wrote {target}: the {template} world; try `fieldnav explore {site} --sim "
