@@ -185,6 +185,32 @@ def test_aggregate_counts_significant_seeds_and_builds_curves(tmp_path: Path) ->
     assert "aldrich-park,learning.tau=10,current,ks_p_cost,,3,1e-05" in csv_text(summary)
 
 
+def test_damaged_sweep_records_are_one_sentence_and_a_damaged_result_runs_again(
+        tmp_path: Path) -> None:
+    """A sweep.json of the wrong shape was an AttributeError traceback; a result.json reduced
+    to {"status": "done"} (or with a bad curve) a KeyError in the tables."""
+    spec = build_spec([AP], "1", 2, [])
+    for text in ("[]", "null", '{"sites": {"aldrich-park": "x"}}', '{"points": 5}'):
+        out = tmp_path / f"s{len(text)}"
+        out.mkdir()
+        (out / "sweep.json").write_text(text)
+        with pytest.raises(FieldnavError, match="is not a fieldnav sweep record"):
+            _check_sweep_file(spec, out, spec.points())
+    from fieldnav.sweep.point import read_result
+
+    points = [Point("aldrich-park", (("learning.tau", 10),), s, 2) for s in (1, 2, 3)]
+    good = _fake_result((5.0, 7.0), 1e-5, [3.0, 2.0])
+    bad_curve = {**good, "curve": [{"cost": {"current": "x"}}]}
+    for pt, result in zip(points, (good, {"status": "done"}, bad_curve), strict=True):
+        d = tmp_path / "agg" / pt.relpath
+        d.mkdir(parents=True)
+        (d / "result.json").write_text(json.dumps(result))
+    assert [read_result(tmp_path / "agg" / pt.relpath) is not None for pt in points] == \
+        [True, False, False]  # the engine runs the two damaged points again
+    (g,) = aggregate(points, tmp_path / "agg")["groups"]
+    assert g["seeds"] == [1] and g["missing_seeds"] == [2, 3]
+
+
 # ---------------------------------------------------------------------- a real sweep
 def _contents(path: Path) -> dict[str, bytes]:
     """A checkpoint's arrays, byte for byte; the provenance without what names the session

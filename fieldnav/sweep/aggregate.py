@@ -23,13 +23,10 @@ import numpy as np
 from scipy.stats import binom
 
 from fieldnav.core.files import atomic_write_text
-from fieldnav.sweep.point import read_result
+from fieldnav.sweep.point import MEASURES, PERCENTILES, PLANNERS, read_result
 from fieldnav.sweep.spec import Point, set_label
 
 SIGNIFICANCE = 1e-3
-PLANNERS = ("learned", "naive")
-MEASURES = ("cost", "length")
-PERCENTILES = (25, 50, 75)
 
 
 def median_interval(values: list[float], level: float = 0.95) -> dict[str, Any]:

@@ -85,7 +85,13 @@ def _check_sweep_file(spec: SweepSpec, out: Path, points: list[Point]) -> None:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError:
             raise FieldnavError(f"{path}: is not valid JSON; is {out} a sweep directory?") from None
-        for name, info in (old.get("sites") or {}).items():
+        sites = old.get("sites") if isinstance(old, dict) else None
+        if not (isinstance(old, dict) and isinstance(sites, dict | None)
+                and all(isinstance(v, dict) for v in (sites or {}).values())
+                and isinstance(old.get("points", []), list)):
+            raise FieldnavError(f"{path}: is not a fieldnav sweep record (sites and points); is "
+                                f"{out} a sweep directory?")
+        for name, info in (sites or {}).items():
             new = spec.site_digests.get(name)
             if new is not None and info.get("sha256") not in (None, new):
                 raise FieldnavError(f"site {name!r} changed since {out} was swept (its file or sim "

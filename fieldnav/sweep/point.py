@@ -222,4 +222,32 @@ def read_result(point_dir: Path) -> dict[str, Any] | None:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None  # written atomically, so only a foreign file gets here: run the point again
-    return data if isinstance(data, dict) and data.get("status") == "done" else None
+    if not (isinstance(data, dict) and data.get("status") == "done" and _readable(data)):
+        return None  # a foreign or edited file: run the point again rather than fail the table
+    return data
+
+
+PLANNERS = ("learned", "naive")
+MEASURES = ("cost", "length")
+PERCENTILES = (25, 50, 75)
+
+
+def _readable(data: dict[str, Any]) -> bool:
+    """Whether a result holds what the sweep's tables read (``fieldnav.sweep.aggregate``)."""
+    try:
+        for s in data["analysis"]["maps"].values():
+            int(s["pairs"])
+            for planner in PLANNERS:
+                for meas in MEASURES:
+                    for i in range(len(PERCENTILES)):
+                        float(s[planner][meas][i])
+            for meas in MEASURES:
+                if s["ks_p"][meas] is not None:
+                    float(s["ks_p"][meas])
+        int(data["ended_early"])
+        for entry in data.get("curve") or []:
+            for value in entry["cost"].values():
+                float(value)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+        return False
+    return True

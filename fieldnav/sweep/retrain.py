@@ -126,6 +126,9 @@ def _write_grid_file(grid: RetrainGrid, out: Path, points: list[RetrainPoint]) -
         except ValueError:
             raise FieldnavError(f"{path}: is not valid JSON; is {out} a retrain sweep "
                                 "directory?") from None
+        if not isinstance(old, dict) or not isinstance(old.get("points", []), list):
+            raise FieldnavError(f"{path}: is not a fieldnav retrain sweep record (points); is "
+                                f"{out} a retrain sweep directory?")
     merged = merge_definitions(old.get("points", []), [pt.definition() for pt in points])
     data = {"kind": "retrain", "sessions": sorted({str(p) for p in grid.chains}
                                                   | set(old.get("sessions", []))),
