@@ -184,6 +184,51 @@ def test_export_refuses_to_overwrite_and_names_bad_sources(sim_session: Path, tm
 
 
 
+def test_an_interrupted_export_leaves_no_half_bag(sim_session: Path, tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C mid-bag left a 43-byte .mcap without metadata.yaml, and the next export refused
+    it as an existing bag."""
+    from rosbags.rosbag2 import Writer
+
+    from fieldnav.log.ros2 import export_log
+
+    real, calls = Writer.write, [0]
+
+    def interrupted(self: Any, *args: Any) -> None:
+        calls[0] += 1
+        if calls[0] == 50:
+            raise KeyboardInterrupt
+        real(self, *args)
+
+    monkeypatch.setattr(Writer, "write", interrupted)
+    bag = tmp_path / "bags" / "trial-0001"
+    bag.parent.mkdir()
+    with pytest.raises(KeyboardInterrupt):
+        export_log(sim_session / "trial-0001.mcap", bag)
+    assert not bag.exists() and list(bag.parent.iterdir()) == []
+    monkeypatch.undo()
+    assert export_log(sim_session / "trial-0001.mcap", bag).messages  # the re-run goes through
+
+
+def test_export_refuses_an_empty_log_and_two_logs_of_one_bag_name(sim_session: Path,
+                                                                   tmp_path: Path) -> None:
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    r = run_cli("export", "ros2", str(empty), "--out", str(tmp_path / "b1"), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    (bag,) = json.loads(r.stdout)["bags"]
+    assert bag["bag"] is None and "holds no messages to export" in bag["error"]
+    other = tmp_path / "other"
+    shutil.copytree(sim_session, other)
+    log = sim_session / "trial-0001.mcap"
+    for sources in ([log, log], [log, other / "trial-0001.mcap"]):
+        out = tmp_path / f"b{len(str(sources))}"
+        r = run_cli("export", "ros2", *map(str, sources), "--out", str(out))
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        assert "would both be exported as" in " ".join(r.stderr.split()), r.stderr
+        assert not out.exists()  # refused before anything is written
+
+
 def test_one_unreadable_log_does_not_stop_the_others(sim_session: Path, tmp_path: Path) -> None:
     copy = tmp_path / sim_session.name
     shutil.copytree(sim_session, copy)

@@ -405,6 +405,8 @@ def export_log(log: Path, bag: Path, store: Any | None = None) -> BagResult:
     convert = _Convert(store).by_schema()
     trial = read_trial_log(log)
     result = BagResult(log, bag)
+    if trial.messages_recovered == 0:  # an empty bag would pass for an exported trial
+        raise FieldnavError(f"{log}: holds no messages to export ({trial.reason})")
     if not trial.complete:
         result.note = (f"{log.name}: truncated, exported the {trial.messages_recovered} messages "
                        f"that survived ({trial.reason})")
@@ -430,11 +432,13 @@ def export_log(log: Path, bag: Path, store: Any | None = None) -> BagResult:
                 connections[m.topic] = conn
             writer.write(conn, m.log_time_ns, store.serialize_cdr(msg, msgtype))
             result.messages[msgtype] += 1
-    except (WriterError, OSError) as exc:
+    except BaseException as exc:  # a full disk, a bad write, Ctrl-C: never leave half a bag
         with contextlib.suppress(Exception):
             if writer.storage is not None:
                 writer.close()
         shutil.rmtree(bag, ignore_errors=True)  # no half bag in the way of the next export
+        if not isinstance(exc, WriterError | OSError):
+            raise
         if isinstance(exc, OSError):
             raise FieldnavError(f"Cannot write bag {bag}: {exc.strerror or exc}; check the "
                                 "disk.") from exc
@@ -449,6 +453,13 @@ def export_ros2(sources: Iterable[Path], out: Path) -> list[BagResult]:
     logs = log_paths(sources)
     if out.exists() and not out.is_dir():
         raise FieldnavError(f"--out {out} is a file; give a directory for the bags.")
+    seen: dict[str, Path] = {}
+    for log in logs:  # two logs, one bag name (the same log twice, or two sessions' trial-0001)
+        other = seen.setdefault(bag_name(log), log)
+        if other != log or logs.count(log) > 1:
+            raise FieldnavError(f"{other} and {log} would both be exported as "
+                                f"{out / bag_name(log)}; export them into separate --out "
+                                "directories (or give a log once)")
     taken = [out / bag_name(log) for log in logs if (out / bag_name(log)).exists()]
     if taken:  # before writing anything, so a refused export leaves nothing half done
         raise FieldnavError(f"{taken[0]} already exists; bags are never overwritten, choose "
