@@ -315,3 +315,10 @@ def test_shipped_layout_names_only_topics_and_fields_that_exist() -> None:
         topic, _, fieldname = path["value"].partition(".")
         assert fieldname in load_schema(_topic_schema(topic))["properties"], path["value"]
     _topic_schema(panels["RawMessages!fieldnav"]["topicPath"])
+
+
+def test_the_live_views_url_brackets_an_ipv6_host() -> None:
+    from fieldnav.log.live import ws_url
+
+    assert ws_url("127.0.0.1", 8765) == "ws://127.0.0.1:8765"
+    assert ws_url("::1", 8765) == "ws://[::1]:8765"  # was ws://::1:8765, which is no URL

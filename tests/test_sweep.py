@@ -99,6 +99,9 @@ def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
     spec_file.write_text(f"sites: [{AP}]\nset:\n  learning.tau: [10, 10.0]\n")
     with pytest.raises(FieldnavError, match="listed twice"):
         build_spec([spec_file], None, None, [])
+    spec_file.write_text(f"sites: [{AP}]\ntrials: 0\n")  # the file's field, not --trials
+    with pytest.raises(FieldnavError, match=r"tau\.yaml: trials must be at least 1, got 0"):
+        build_spec([spec_file], None, None, [])
     bad = tmp_path / "bad.yaml"
     bad.write_text("sites: [x.yaml]\nseed: 3\n")
     with pytest.raises(FieldnavError, match="unknown field 'seed'"):

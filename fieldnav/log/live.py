@@ -108,7 +108,7 @@ class LiveView:
 
     @property
     def url(self) -> str:
-        return f"ws://{self.host}:{self.port}"
+        return ws_url(self.host, self.port)
 
     def close(self) -> None:
         """Stop the server (clients see it go away); idempotent."""
@@ -208,3 +208,9 @@ class LiveView:
         sec, nsec = divmod(t, 1_000_000_000)
         return {**template, "timestamp": {"sec": sec, "nsec": nsec},
                 "data": base64.b64encode(means.astype("<f4").tobytes()).decode("ascii")}
+
+
+def ws_url(host: str, port: int) -> str:
+    """The address a Foxglove client connects to: an IPv6 host in brackets (``ws://[::1]:8765``;
+    ``ws://::1:8765`` is no URL)."""
+    return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"

@@ -236,6 +236,8 @@ def build_spec(
         if "trials" in data:
             if not isinstance(data["trials"], int) or isinstance(data["trials"], bool):
                 raise FieldnavError(f"{src}: trials must be an integer, got {data['trials']!r}")
+            if data["trials"] < 1:
+                raise FieldnavError(f"{src}: trials must be at least 1, got {data['trials']}")
             file_trials = data["trials"]
         grid = data.get("set") or {}
         if not isinstance(grid, dict):
