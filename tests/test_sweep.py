@@ -118,6 +118,21 @@ def test_cli_bad_input_is_one_sentence(tmp_path: Path) -> None:
     assert not (tmp_path / "s").exists()  # nothing written before the grid is valid
 
 
+def test_a_sweep_that_never_ran_leaves_no_record(tmp_path: Path) -> None:
+    """A wrong --scheduler left sweep.json behind, and an edited site was then refused as
+    'changed since swept' although nothing had been swept."""
+    out = tmp_path / "swx"
+    r = run_cli("sweep", str(AP), "--trials", "1", "--scheduler", "tcp://127.0.0.1:abc",
+                "--out", str(out))
+    assert r.returncode != 0 and "cannot connect" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")  # a directory the user made stays, with its files
+    r = run_cli("sweep", str(AP), "--trials", "1", "--scheduler", "tcp://127.0.0.1:abc",
+                "--out", str(out))
+    assert r.returncode != 0 and sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
 def test_edited_site_refuses_to_resume(tmp_path: Path) -> None:
     spec = build_spec([AP], "1", 2, [])
     _check_sweep_file(spec, tmp_path, spec.points())

@@ -148,6 +148,7 @@ def run_sweep(
     points = spec.points()
     for pt in points:
         _check_point_dir(out, pt)
+    new_out, new_record = not out.exists(), not (out / SWEEP_FILE).exists()
     _check_sweep_file(spec, out, points)
     prog = progress or Progress()
     prog.total = len(points)
@@ -156,8 +157,16 @@ def run_sweep(
     update = on_update or (lambda p: None)
     dashboard: str | None = None
     if todo:
-        dashboard = _run_points(spec, out, todo, workers, scheduler, prog, update, on_dashboard,
-                                dashboard_address)
+        try:
+            dashboard = _run_points(spec, out, todo, workers, scheduler, prog, update,
+                                    on_dashboard, dashboard_address)
+        except FieldnavError:  # e.g. no scheduler: a sweep that never ran locks no directory
+            if new_record and prog.done == 0 and prog.failed == 0:
+                (out / SWEEP_FILE).unlink(missing_ok=True)
+                if new_out:
+                    with contextlib.suppress(OSError):
+                        out.rmdir()  # only if nothing else is in it
+            raise
     completed = sum(1 for pt in points if read_result(out / pt.relpath) is not None)
     return SweepOutcome(out, len(points), completed, prog.failed, prog.skipped, prog.failures,
                         time.monotonic() - began, dashboard)
