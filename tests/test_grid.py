@@ -61,3 +61,14 @@ def test_geo_round_trip() -> None:
     np.testing.assert_allclose(xy, [[12.5, 7.0], [-40.0, 99.0]], atol=1e-6)
     # one degree of latitude is about 111 km here
     assert 110_000 < to_local(datum[0] + 1, datum[1], datum)[1] < 112_000
+
+
+def test_the_edge_count_without_building_the_edges_is_the_edges_count() -> None:
+    """n_edges counts on the active mask until the edges are built (a 3000 x 3000 site-init
+    built 72 million edges for its summary line and ran out of memory)."""
+    rng = np.random.default_rng(3)
+    for rows, cols in ((1, 1), (1, 7), (6, 1), (5, 8), (13, 9)):
+        cells = [(r, c) for r in range(rows) for c in range(cols) if rng.random() < 0.3]
+        fresh, built = (Grid.create(rows, cols, 2.0, exclude=cells) for _ in range(2))
+        assert built.edge_src.size == fresh.n_edges  # fresh: counted; built: its arrays
+        assert built.n_edges == fresh.n_edges

@@ -58,6 +58,26 @@ def test_plan_on_the_largest_grid_is_refused_with_the_estimate(tmp_path: Path) -
     assert "only 4.0 GB is available" in r.stderr
 
 
+def test_a_ulimit_counts_as_memory_and_site_init_of_a_huge_grid_builds_no_edges(
+        tmp_path: Path) -> None:
+    """Under `ulimit -v 4000000` the estimate used free RAM only, and a 3000 x 3000 plan died
+    in an _ArrayMemoryError traceback; site-init of it wrote the file, then ran out of memory
+    counting edges for its summary."""
+    limit = "import resource; resource.setrlimit(resource.RLIMIT_AS, (4_000_000_000,) * 2)"
+    code = f"{limit}; import sys; from fieldnav.app.cli import main; sys.argv[0] = 'fieldnav'; main()"
+    site = tmp_path / "huge.yaml"
+    env = dict(os.environ, COLUMNS="200", NO_COLOR="1")
+    r = subprocess.run([sys.executable, "-c", code, "site-init", "huge", "--datum", "33,-117",
+                        "--rows", "3000", "--cols", "3000", "--spacing", "1", "--out", str(site)],
+                       capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+    assert r.returncode == 0 and "71964004 edges" in r.stdout, r.stderr
+    r = subprocess.run([sys.executable, "-c", code, "plan", str(site), "--from", "0,0", "--to",
+                        "1,1"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    assert re.search(r"planning on its 3000 x 3000 grid needs about \d+\.\d GB of memory, only "
+                     r"[0-4]\.\d GB is available", r.stderr), r.stderr
+
+
 def test_analyze_on_1024_squared_is_refused_with_the_estimate(tmp_path: Path) -> None:
     site = big_site(tmp_path, 1024, 1024)
     r = run("analyze", str(site), "--json")

@@ -284,7 +284,7 @@ def test_sim_show_never_leaves_half_a_png_and_refuses_a_grid_it_cannot_draw(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """savefig wrote straight over --out: a full disk left a truncated PNG in place of the old
     one, and the error named 'fieldnav'. NaN or infinite grid options were a traceback, 0 and
-    negative spacings drew a degenerate grid, 3000 x 3000 ran out of memory."""
+    negative spacings drew a degenerate grid, 3000 x 3000 waypoints ran out of memory."""
     import errno
     import os
 
@@ -312,8 +312,8 @@ def test_sim_show_never_leaves_half_a_png_and_refuses_a_grid_it_cannot_draw(
             (["--rows", "5", "--cols", "5", "--spacing", "5", "--rotation", "inf"],
              "--rotation must be a number of degrees in [-360, 360], got inf"),
             (["--rows", "3000", "--cols", "3000", "--spacing", "1"],
-             "--rows x --cols is 3000 x 3000 = 9,000,000 waypoints, more than fieldnav plans "
-             "on (1,048,576, 1024 x 1024)")):
+             "--rows x --cols is 3000 x 3000 = 9,000,000 waypoints, more than sim show draws "
+             "(1,048,576); give --rows, --cols and --spacing to draw a part")):
         r = run_cli("sim", "show", str(SITES / "aldrich-park.yaml"), "--out", str(out), *args)
         assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
         assert message in " ".join(r.stderr.split()), r.stderr

@@ -89,6 +89,11 @@ def main() -> None:
         said = str(output_error(culprit, exc, "cannot be used"))
         err_console.print(f"[bold red]error:[/] {escape(said)}", highlight=False, soft_wrap=True)
         sys.exit(2)
+    except MemoryError:  # an estimate missed (budget.py refuses what it can foresee): one sentence
+        err_console.print("[bold red]error:[/] out of memory: the input is larger than this "
+                          "machine (or its ulimit / cgroup) can hold; use a smaller grid or "
+                          "fewer maps", highlight=False, soft_wrap=True)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

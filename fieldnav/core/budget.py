@@ -44,10 +44,29 @@ def _cgroup_available() -> int | None:
         return None
 
 
+def _address_space_available() -> int | None:
+    """What ``ulimit -v`` (RLIMIT_AS) still allows this process, if it sets a limit: numpy
+    fails against it with free RAM to spare."""
+    import resource
+
+    soft, _hard = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:
+        return None
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmSize:"):
+                return max(0, soft - int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def available_bytes() -> int | None:
-    """The memory this process can still use: the least of free RAM, the cgroup's allowance and
-    ``FIELDNAV_MEMORY_BUDGET``; None when none of them is known."""
-    known = [v for v in (_meminfo_available(), _cgroup_available()) if v is not None]
+    """The memory this process can still use: the least of free RAM, the cgroup's allowance,
+    the address space ``ulimit -v`` leaves and ``FIELDNAV_MEMORY_BUDGET``; None when none of
+    them is known."""
+    known = [v for v in (_meminfo_available(), _cgroup_available(), _address_space_available())
+             if v is not None]
     env = os.environ.get(ENV_BUDGET)
     if env:
         try:

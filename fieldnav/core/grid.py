@@ -139,7 +139,18 @@ class Grid:
 
     @property
     def n_edges(self) -> int:
-        return int(self._edges[0].size)
+        """How many edges, counted on the active mask unless they are built already: a summary
+        of a 4096 x 4096 grid need not build its 134 million edges (site-init's did, and ran
+        out of memory)."""
+        if "_edges" in self.__dict__:
+            return int(self._edges[0].size)
+        a = self.active.reshape(self.rows, self.cols)
+        n = 0
+        for dr, dc in OFFSETS:
+            r0, r1 = max(0, -dr), self.rows - max(0, dr)
+            c0, c1 = max(0, -dc), self.cols - max(0, dc)
+            n += int(np.count_nonzero(a[r0:r1, c0:c1] & a[r0 + dr:r1 + dr, c0 + dc:c1 + dc]))
+        return n
 
     @cached_property
     def out_ptr(self) -> IntArray:

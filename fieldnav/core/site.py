@@ -17,9 +17,6 @@ from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, parse_parameters
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
-# The largest grid the planner is measured on (W = 1024, benchmarks/planner.py): a 3000 x 3000
-# site loaded, then ran out of memory building its 72 million edges (site-init, plan).
-MAX_SITE_CELLS = 1024 * 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,9 +53,6 @@ def parse_grid(root: Section) -> Grid:
     g = root.section("grid", required=True)
     rows = g.integer("rows", minimum=1, maximum=4096)
     cols = g.integer("cols", minimum=1, maximum=4096)
-    if rows * cols > MAX_SITE_CELLS:
-        raise g.fail("rows", f"x cols is {rows} x {cols} = {rows * cols:,} waypoints, more than "
-                             f"fieldnav plans on ({MAX_SITE_CELLS:,}, 1024 x 1024)")
     spacing = g.number("spacing_m", minimum=0.0, exclusive_minimum=True)
     rotation = g.number("rotation_deg", 0.0, minimum=-360, maximum=360)
     exclude = [_cell_pair(g, "exclude", v) for v in g.sequence("exclude", [])]

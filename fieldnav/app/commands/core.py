@@ -19,7 +19,7 @@ from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import MAX_SITE_CELLS, Site, load_site, parse_site, render_site_yaml
+from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 console = Console(soft_wrap=True)  # a line is never broken inside a path
@@ -202,9 +202,6 @@ def check_grid_options(rows: int, cols: int, spacing: float, rotation: float) ->
     """A grid given by options (site-init, sim show), in the options' words."""
     if not (1 <= rows <= 4096 and 1 <= cols <= 4096):
         raise FieldnavError(f"--rows and --cols must be between 1 and 4096, got {rows} x {cols}")
-    if rows * cols > MAX_SITE_CELLS:
-        raise FieldnavError(f"--rows x --cols is {rows} x {cols} = {rows * cols:,} waypoints, "
-                            f"more than fieldnav plans on ({MAX_SITE_CELLS:,}, 1024 x 1024)")
     if not (math.isfinite(spacing) and spacing > 0):
         raise FieldnavError(f"--spacing must be a positive number of metres, got {spacing}")
     if not (math.isfinite(rotation) and -360 <= rotation <= 360):

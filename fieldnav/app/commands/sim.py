@@ -48,7 +48,15 @@ def _load(path: Path, rows: int | None, cols: int | None, spacing: float | None,
             raise FieldnavError("--rows, --cols and --spacing go together")
         check_grid_options(rows, cols, spacing, rotation)
         grid = Grid.create(rows, cols, spacing, rotation)
+    if grid is not None and grid.n > MAX_DRAWN_WAYPOINTS:
+        raise FieldnavError(
+            f"{'--rows x --cols' if rows is not None else f'{path}: its grid'} is "
+            f"{grid.rows} x {grid.cols} = {grid.n:,} waypoints, more than sim show draws "
+            f"({MAX_DRAWN_WAYPOINTS:,}); give --rows, --cols and --spacing to draw a part")
     return world, (grid_cells(grid) if grid is not None else {})
+
+
+MAX_DRAWN_WAYPOINTS = 1024 * 1024  # each a marker and a label: 3000 x 3000 ran out of memory
 
 
 @sim_app.command("show")
