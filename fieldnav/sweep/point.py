@@ -213,8 +213,11 @@ def _run(site: Site, definition: dict[str, Any], pd: Path, began: float,
     return out
 
 
-def read_result(point_dir: Path) -> dict[str, Any] | None:
-    """A finished point's result, or None (not run, or cut short before it finished)."""
+def read_result(point_dir: Path, counts: tuple[str, ...] = ("ended_early",)
+                ) -> dict[str, Any] | None:
+    """A finished point's result, or None (not run, or cut short before it finished).
+    ``counts``: the whole numbers its summary reads besides the analysis (a campaign point's
+    ``ended_early``, a retrain point's ``trials``)."""
     path = point_dir / RESULT
     if not path.is_file():
         return None
@@ -222,7 +225,7 @@ def read_result(point_dir: Path) -> dict[str, Any] | None:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None  # written atomically, so only a foreign file gets here: run the point again
-    if not (isinstance(data, dict) and data.get("status") == "done" and _readable(data)):
+    if not (isinstance(data, dict) and data.get("status") == "done" and _readable(data, counts)):
         return None  # a foreign or edited file: run the point again rather than fail the table
     return data
 
@@ -232,7 +235,7 @@ MEASURES = ("cost", "length")
 PERCENTILES = (25, 50, 75)
 
 
-def _readable(data: dict[str, Any]) -> bool:
+def _readable(data: dict[str, Any], counts: tuple[str, ...]) -> bool:
     """Whether a result holds what the sweep's tables read (``fieldnav.sweep.aggregate``)."""
     try:
         for s in data["analysis"]["maps"].values():
@@ -244,7 +247,8 @@ def _readable(data: dict[str, Any]) -> bool:
             for meas in MEASURES:
                 if s["ks_p"][meas] is not None:
                     float(s["ks_p"][meas])
-        int(data["ended_early"])
+        for key in counts:
+            int(data[key])
         for entry in data.get("curve") or []:
             for value in entry["cost"].values():
                 float(value)

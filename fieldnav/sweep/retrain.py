@@ -160,7 +160,7 @@ def run_retrain_grid(
     state = {path: cache_state(chain) for path, chain in grid.chains.items()}
 
     def finished(pt: RetrainPoint) -> bool:
-        res = read_result(out / pt.relpath)
+        res = read_result(out / pt.relpath, RETRAIN_COUNTS)
         return res is not None and res.get("logs") == state[pt.session][0]
 
     todo = [pt for pt in points if not finished(pt)]
@@ -222,12 +222,15 @@ def _run(session: Path, overrides: dict[str, Any], definition: dict[str, Any], p
     return out
 
 
+RETRAIN_COUNTS = ("trials",)  # what its summary reads; a retrain point has no ended_early
+
+
 def write_retrain_summary(points: list[RetrainPoint], out: Path) -> tuple[Path, dict[str, Any]]:
     """``summary.json`` and ``summary.md``: per point, each map's median learned and naive
     route cost and the KS p-value of their costs."""
     rows = []
     for pt in points:
-        res = read_result(out / pt.relpath)
+        res = read_result(out / pt.relpath, RETRAIN_COUNTS)
         row: dict[str, Any] = {"site": pt.site, "session": str(pt.session),
                                "set": dict(pt.overrides), "label": pt.set_label,
                                "path": str(pt.relpath), "finished": res is not None}
