@@ -111,9 +111,15 @@ def parse_site(data: dict[str, Any], source: str, path: Path | None = None) -> S
     return Site(name, grid, params, heading_offset, dict(devices.data), sim_raw, path, sim_file)
 
 
+def sim_path_for(site_file: Path) -> Path:
+    """Where a site's own world lives: ``NAME.sim.yaml`` beside ``NAME.yaml``."""
+    return site_file.with_name(f"{site_file.stem}.sim.yaml")
+
+
 def sim_world_file(site: Site) -> Path | None:
-    """The file the simulated world is read from: the one `sim:` names, else
-    ``<name>.sim.yaml`` beside the site file if there is one; None for an inline world or none."""
+    """The file the simulated world is read from: the one `sim:` names (one sentence if it is
+    not there), else ``NAME.sim.yaml`` beside the site file if there is one; None for an inline
+    world or none."""
     if site.sim is not None:
         return None
     if site.sim_file is not None:
@@ -124,7 +130,7 @@ def sim_world_file(site: Site) -> Path | None:
                 "world's file (relative to the site file) or a mapping, or write one there with "
                 f"`fieldnav sim init {site.source}`")
         return site.sim_file
-    side = site.path.with_name(f"{site.path.stem}.sim.yaml") if site.path is not None else None
+    side = sim_path_for(site.path) if site.path is not None else None
     return side if side is not None and side.exists() else None
 
 
@@ -298,14 +304,9 @@ def render_site_yaml(
 
 def require_sim_world(site: Site) -> None:
     """The one message for a site without a simulated world, saying how to make one."""
-    if site.sim is not None:
-        return
-    if site.sim_file is not None:
-        sim_world_mapping(site)  # the one sentence for a file that is not there
-        return
-    if site.path is not None and site.path.with_name(f"{site.path.stem}.sim.yaml").exists():
-        return  # the simulator reads NAME.sim.yaml beside the site file
-    side = site.path.with_name(f"{site.path.stem}.sim.yaml").name if site.path else "NAME.sim.yaml"
+    if site.sim is not None or sim_world_file(site) is not None:
+        return  # sim_world_file has said so if the file sim: names is not there
+    side = sim_path_for(site.path).name if site.path else "NAME.sim.yaml"
     raise FieldnavError(
         f"{site.source}: has no simulated world (no sim: section, no {side} beside it); make "
         f"one with `fieldnav sim init {site.source} --template flat` (or aldrich-park, "

@@ -8,7 +8,6 @@ kept inside the package so an installed fieldnav has them; a test keeps the copi
 from __future__ import annotations
 
 from importlib import resources
-from pathlib import Path
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
@@ -44,8 +43,3 @@ def world_text(name: str, grid: Grid, option: str = "--sim-template") -> str:
     return (f"# Started from fieldnav's {name} world (site-init --sim-template {name}); its\n"
             "# features are placed for that site's grid about the datum: move them to fit yours.\n"
             + text)
-
-
-def sim_path_for(site_file: Path) -> Path:
-    """Where a site's own world lives: ``NAME.sim.yaml`` beside ``NAME.yaml``."""
-    return site_file.with_name(f"{site_file.stem}.sim.yaml")

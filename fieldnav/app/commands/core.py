@@ -19,7 +19,7 @@ from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml
+from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml, sim_path_for
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 console = Console(soft_wrap=True)  # a line is never broken inside a path
@@ -160,7 +160,7 @@ def site_init(
     Example: fieldnav site-init my-park --datum 33.6459,-117.8427 --rows 7 --cols 7 --spacing 4.7
     --sim-template flat
     """
-    from fieldnav.sim.templates import TEMPLATES, sim_path_for, template_names, world_text
+    from fieldnav.sim.templates import TEMPLATES, template_names, world_text
 
     lat, lon = parse_latlon(datum)
     cells = [parse_cell(e, "--exclude") for e in exclude or []]

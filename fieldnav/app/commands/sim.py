@@ -13,7 +13,7 @@ from fieldnav.core.config import Section, load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
-from fieldnav.core.site import load_site, require_sim_world, sim_world_mapping
+from fieldnav.core.site import load_site, require_sim_world, sim_path_for, sim_world_mapping
 
 sim_app = typer.Typer(name="sim", help="The simulated world of a site.", no_args_is_help=True)
 
@@ -99,7 +99,7 @@ def init(
     """
     import yaml
 
-    from fieldnav.sim.templates import sim_path_for, world_text
+    from fieldnav.sim.templates import world_text
     from fieldnav.sim.world import parse_world
 
     s = load_site(site)
