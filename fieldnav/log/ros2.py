@@ -455,11 +455,11 @@ def export_ros2(sources: Iterable[Path], out: Path) -> list[BagResult]:
         raise FieldnavError(f"--out {out} is a file; give a directory for the bags.")
     seen: dict[str, Path] = {}
     for log in logs:  # two logs, one bag name (the same log twice, or two sessions' trial-0001)
-        other = seen.setdefault(bag_name(log), log)
-        if other != log or logs.count(log) > 1:
-            raise FieldnavError(f"{other} and {log} would both be exported as "
-                                f"{out / bag_name(log)}; export them into separate --out "
-                                "directories (or give a log once)")
+        name = bag_name(log)
+        if name in seen:
+            raise FieldnavError(f"{seen[name]} and {log} would both be exported as {out / name}; "
+                                "export them into separate --out directories (or give a log once)")
+        seen[name] = log
     taken = [out / bag_name(log) for log in logs if (out / bag_name(log)).exists()]
     if taken:  # before writing anything, so a refused export leaves nothing half done
         raise FieldnavError(f"{taken[0]} already exists; bags are never overwritten, choose "
