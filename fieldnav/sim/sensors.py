@@ -143,11 +143,12 @@ def _circles_py(ox: float, oy: float, ux: Any, uy: Any, cx: Any, cy: Any, cr: An
     for q in range(cx.shape[0]):
         wx = ox - cx[q]
         wy = oy - cy[q]
+        d2 = wx * wx + wy * wy
         reach = rmax + cr[q] + 1.0
-        if wx * wx + wy * wy <= reach * reach:
+        if d2 <= reach * reach:
             near_wx[n_near] = wx
             near_wy[n_near] = wy
-            near_cq[n_near] = wx * wx + wy * wy - cr[q] * cr[q]
+            near_cq[n_near] = d2 - cr[q] * cr[q]
             n_near += 1
     for b in range(n):
         dx, dy = ux[b], uy[b]
