@@ -38,8 +38,8 @@ _NUMBER = r"(\d{4}|[1-9]\d{4,})"
 _CKPT = re.compile(rf"^trial-{_NUMBER}\.weights\.npz$")
 _LOG = re.compile(rf"^trial-{_NUMBER}\.mcap(\.partial)?$")
 _warned: set[Path] = set()  # stray files already reported by this process
-# temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
 ABORTED_DIR = "aborted"  # a session's logs of trials that ran again on --resume
+# temporaries of the files only the session's lock holder writes (atomic_write_bytes names them)
 _SESSION_TMP = re.compile(r"^\.(trial-\d{4,}\.weights\.npz|session\.yaml)\..+\.tmp$")
 
 
@@ -265,8 +265,7 @@ def _not_a_session(path: Path) -> str:
     directory named as explore names sessions, and holding nothing but explore's temporary
     files, is one stopped while being created: advice to delete anything else (a site's or
     the runs directory, given by mistake) would cost every session in it."""
-    inside = sorted(p for p in path.glob("*/session.yaml"))
-    inside += sorted(p for p in path.glob("*/*/session.yaml"))
+    inside = sorted(path.glob("*/session.yaml")) + sorted(path.glob("*/*/session.yaml"))
     if inside:
         names = ", ".join(str(p.parent) for p in inside[:3]) + (", ..." if len(inside) > 3 else "")
         return (f"{path}: is not a session but holds {len(inside)} (e.g. {names}); give one of "
