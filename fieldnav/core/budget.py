@@ -8,6 +8,7 @@ The per-cell and per-pair figures were measured (peak RSS) on grids of 64² to 1
 from __future__ import annotations
 
 import os
+import resource
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +48,6 @@ def _cgroup_available() -> int | None:
 def _address_space_available() -> int | None:
     """What ``ulimit -v`` (RLIMIT_AS) still allows this process, if it sets a limit: numpy
     fails against it with free RAM to spare."""
-    import resource
-
     soft, _hard = resource.getrlimit(resource.RLIMIT_AS)
     if soft == resource.RLIM_INFINITY:
         return None
