@@ -209,9 +209,9 @@ def check_grid_options(rows: int, cols: int, spacing: float, rotation: float) ->
                             f"got {rotation:g}")
 
 
-_OPTION_OF_FIELD = {"grid.exclude": "--exclude", "grid.rotation_deg": "--rotation",
-                    "heading_offset_deg": "--heading-offset", "grid.spacing_m": "--spacing",
-                    "grid.rows": "--rows", "grid.cols": "--cols", "datum": "--datum",
+# the fields parse_site checks that the options were not checked for already (the datum and
+# the grid's size, spacing and rotation were: parse_latlon, check_grid_options)
+_OPTION_OF_FIELD = {"grid.exclude": "--exclude", "heading_offset_deg": "--heading-offset",
                     "name": "NAME"}
 
 
