@@ -59,6 +59,9 @@ def test_site_init_names_the_option_that_is_wrong_not_the_unwritten_file(tmp_pat
             (["--exclude", "9,9"], "error: --exclude names cell (9, 9) outside the 3 x 5 grid"),
             (["--rotation", "1e9"],
              "error: --rotation must be a number of degrees in [-360, 360], got 1e+09"),
+            # was written, reported, and refused by the first plan without naming the file
+            (["--spacing", "1e9"], "error: --spacing 1e+09 puts neighbouring waypoints up to "
+                                   "1,414,214 km apart"),
             (["--heading-offset", "999"], "error: --heading-offset must be <= 360, got 999")):
         r = run_cli(*base, *extra)
         assert r.returncode != 0 and "Traceback" not in r.stderr

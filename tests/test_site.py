@@ -35,6 +35,9 @@ def _base() -> dict:  # type: ignore[type-arg]
     (lambda d: d["grid"].pop("rows"), "missing field grid.rows"),
     (lambda d: d["grid"].update(spacing_m="wide"), "grid.spacing_m must be a number"),
     (lambda d: d["grid"].update(spacing_m=-1), "grid.spacing_m must be > 0"),
+    # such a site loaded, and its first plan failed without naming the file or the field
+    (lambda d: d["grid"].update(spacing_m=1e9), "grid.spacing_m 1e+09 puts neighbouring "
+     "waypoints up to 1,414,214 km apart; the planner takes edges shorter than 21,475 km"),
     (lambda d: d["grid"].update(exclude=[[9, 9]]), "grid.exclude names cell (9, 9) outside"),
     (lambda d: d["grid"].update(exclude=[[0]]), "grid.exclude entries must be"),
     (lambda d: d["learning"].update(eligibility="both"), "learning.eligibility must be target or source"),

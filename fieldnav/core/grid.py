@@ -18,6 +18,7 @@ BoolArray = NDArray[np.bool_]
 
 # Neighbour offsets (drow, dcol) in a fixed order; the edge list is sorted by (src, dst) anyway.
 OFFSETS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+MAX_EDGE_M = (2**31) / 100.0  # the planner kernel's int32 centimetres: about 21,475 km
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,10 +219,16 @@ class Grid:
         return out
 
     @cached_property
+    def longest_edge_m(self) -> float:
+        """The longest edge, metres (0 for a grid without edges)."""
+        return float(self.edge_length_cm.max()) / 100.0 if self.edge_length_cm.size else 0.0
+
+    @cached_property
     def edge_length_cm32(self) -> NDArray[np.int32]:
         """Edge lengths as int32 centimetres for the planner kernel (a path sum stays in int64)."""
-        if self.edge_length_cm.size and self.edge_length_cm.max() >= 2**31:
-            raise FieldnavError("grid edges longer than 20,000 km are not waypoint spacings")
+        if self.longest_edge_m >= MAX_EDGE_M:
+            raise FieldnavError(f"grid edges of {MAX_EDGE_M / 1000:,.0f} km or more are not "
+                                f"waypoint spacings")
         return self.edge_length_cm.astype(np.int32)
 
     @cached_property

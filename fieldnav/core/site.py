@@ -13,7 +13,7 @@ from typing import Any
 
 from fieldnav.core.config import Section, dump_yaml, load_yaml_mapping, quote
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.grid import Grid
+from fieldnav.core.grid import MAX_EDGE_M, Grid
 from fieldnav.core.params import Parameters, parse_parameters
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
@@ -82,6 +82,10 @@ def parse_grid(root: Section) -> Grid:
         surveyed[(r, c)] = (la, lo)
     g.reject_unknown()
     grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
+    if grid.longest_edge_m >= MAX_EDGE_M:  # refused here, not by the first plan
+        raise g.fail("spacing_m", f"{spacing:g} puts neighbouring waypoints up to "
+                                  f"{grid.longest_edge_m / 1000:,.0f} km apart; the planner "
+                                  f"takes edges shorter than {MAX_EDGE_M / 1000:,.0f} km")
     if int(grid.active.sum()) < 2:
         raise g.fail("exclude", "leaves fewer than two active cells")
     return grid

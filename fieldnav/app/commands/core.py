@@ -210,9 +210,9 @@ def check_grid_options(rows: int, cols: int, spacing: float, rotation: float) ->
 
 
 # the fields parse_site checks that the options were not checked for already (the datum and
-# the grid's size, spacing and rotation were: parse_latlon, check_grid_options)
-_OPTION_OF_FIELD = {"grid.exclude": "--exclude", "heading_offset_deg": "--heading-offset",
-                    "name": "NAME"}
+# the grid's size and rotation were, and the spacing's sign: parse_latlon, check_grid_options)
+_OPTION_OF_FIELD = {"grid.exclude": "--exclude", "grid.spacing_m": "--spacing",
+                    "heading_offset_deg": "--heading-offset", "name": "NAME"}
 
 
 def _as_option_error(message: str, target: str) -> str:
