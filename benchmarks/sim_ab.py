@@ -5,7 +5,8 @@ within minutes); here the two versions run in turns, pair by pair, so both see t
 ``REV`` is exported with ``git archive`` into a temporary directory and every run is a fresh
 process whose working directory is one checkout or the other, so it imports that checkout's
 fieldnav (the working directory comes first on ``sys.path``). Each version is warmed up once
-first (numba compiles into the copy's cache), outside the figures.
+first (numba compiles into the copy's cache), outside the figures: one drive and, with
+sessions, a one-trial session.
 
 - drives: ``benchmarks/sim.py``'s scripted drive over the in-process lines, ``--seconds`` long
   (a ``REV`` from before them, e.g. a9c5369 where issue 17 was measured, drives over its own
@@ -32,6 +33,7 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -129,6 +131,62 @@ def summary(values: list[float]) -> dict[str, Any]:
             "all": [round(v, 2) for v in values]}
 
 
+def compare(versions: dict[str, Path], pairs: int, seconds: float, sessions: int,
+            trials: int) -> dict[str, Any]:
+    """Drives and sessions of ``versions["before"]`` and ``versions["after"]`` in turns: the
+    figures, the same-bytes and same-sessions checks, and the speedups."""
+    for checkout in versions.values():
+        drive(checkout, 1.0)  # warm-up: numba's cache, the page cache
+    cpu: dict[str, list[float]] = {v: [] for v in versions}
+    speed: dict[str, list[float]] = {v: [] for v in versions}
+    lines: dict[str, str] = {}
+    wires: set[str | None] = set()
+    for _ in range(pairs):
+        for name, checkout in versions.items():
+            got = drive(checkout, seconds)
+            cpu[name].append(got["cpu_ms"])
+            speed[name].append(got["sim_per_wall"])
+            lines[name] = "in-process" if got["in_process"] else "OS transports"
+            wires.add(got["wire"])
+    wall: dict[str, list[float]] = {v: [] for v in versions}
+    robot: dict[str, set[float]] = {v: set() for v in versions}
+    same_sessions = True
+    runs = Path(tempfile.mkdtemp(prefix="fieldnav-ab-"))
+    try:
+        if sessions:  # warm-up: the kernels only a session compiles (the planner's, the log's)
+            for name, checkout in versions.items():
+                session(checkout, runs / f"warm-{name}", 1)
+        for i in range(sessions):
+            made = {}
+            for name, checkout in versions.items():
+                made[name], took = session(checkout, runs / f"runs-{name}-{i}", trials)
+                wall[name].append(took)
+                robot[name].add(robot_seconds(made[name]))
+            try:
+                same_sessions &= not differences(decoded(made["before"]),
+                                                 decoded(made["after"]))
+            except FieldnavError:  # a log this version's reader does not read as its own
+                same_sessions = False
+    finally:
+        shutil.rmtree(runs, ignore_errors=True)
+    out: dict[str, Any] = {
+        "drives": {"pairs": pairs, "simulated_s": seconds, "lines": lines,
+                   "same_bytes_every_drive": len(wires) == 1 and None not in wires,
+                   "cpu_ms_per_sim_s": {v: summary(cpu[v]) for v in versions},
+                   "sim_per_wall": {v: summary(speed[v]) for v in versions}},
+        "speedup": {"drive": round(statistics.median(speed["after"])
+                                   / statistics.median(speed["before"]), 2),
+                    "drive_cpu": round(statistics.median(cpu["before"])
+                                       / statistics.median(cpu["after"]), 2)}}
+    if sessions:
+        out["sessions"] = {"pairs": sessions, "trials": trials, "same_sessions": same_sessions,
+                           "robot_s": {v: sorted(robot[v]) for v in versions},
+                           "wall_s": {v: summary(wall[v]) for v in versions}}
+        out["speedup"]["session"] = round(statistics.median(wall["before"])
+                                          / statistics.median(wall["after"]), 2)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rev", help="the revision to compare with (e.g. 8e02fce)")
@@ -140,50 +198,10 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         versions = {"before": export(args.rev, Path(tmp) / "before"), "after": ROOT}
-        for checkout in versions.values():
-            drive(checkout, 1.0)  # warm-up: numba's cache, the page cache
-        cpu: dict[str, list[float]] = {v: [] for v in versions}
-        speed: dict[str, list[float]] = {v: [] for v in versions}
-        lines: dict[str, str] = {}
-        wires: set[str | None] = set()
-        for _ in range(args.pairs):
-            for name, checkout in versions.items():
-                got = drive(checkout, args.seconds)
-                cpu[name].append(got["cpu_ms"])
-                speed[name].append(got["sim_per_wall"])
-                lines[name] = "in-process" if got["in_process"] else "OS transports"
-                wires.add(got["wire"])
-        wall: dict[str, list[float]] = {v: [] for v in versions}
-        robot: dict[str, set[float]] = {v: set() for v in versions}
-        same_sessions = True
-        for i in range(args.sessions):
-            made = {}
-            for name, checkout in versions.items():
-                made[name], seconds = session(checkout, Path(tmp) / f"runs-{name}-{i}",
-                                              args.trials)
-                wall[name].append(seconds)
-                robot[name].add(robot_seconds(made[name]))
-            try:
-                same_sessions &= not differences(decoded(made["before"]),
-                                                 decoded(made["after"]))
-            except FieldnavError:  # a log this version's reader does not read as its own
-                same_sessions = False
+        figures = compare(versions, args.pairs, args.seconds, args.sessions, args.trials)
     print(json.dumps({
         "benchmark": "sim_ab", "before": args.rev, "site": SITE,
-        "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)],
-        "drives": {"pairs": args.pairs, "simulated_s": args.seconds, "lines": lines,
-                   "same_bytes_every_drive": len(wires) == 1 and None not in wires,
-                   "cpu_ms_per_sim_s": {v: summary(cpu[v]) for v in versions},
-                   "sim_per_wall": {v: summary(speed[v]) for v in versions}},
-        "sessions": {"pairs": args.sessions, "trials": args.trials,
-                     "same_sessions": same_sessions,
-                     "robot_s": {v: sorted(robot[v]) for v in versions},
-                     "wall_s": {v: summary(wall[v]) for v in versions}},
-        "speedup": {
-            "drive": round(statistics.median(speed["after"])
-                           / statistics.median(speed["before"]), 2),
-            "session": round(statistics.median(wall["before"])
-                             / statistics.median(wall["after"]), 2)},
+        "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)], **figures,
     }, indent=2))
 
 
