@@ -6,6 +6,7 @@ and field of the first problem; nothing downstream needs to re-check them.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,11 +82,14 @@ def parse_grid(root: Section) -> Grid:
             raise g.fail("surveyed", f"names cell ({r}, {c}) twice (only one survey can hold)")
         surveyed[(r, c)] = (la, lo)
     g.reject_unknown()
-    grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
-    if grid.longest_edge_m >= MAX_EDGE_M:  # refused here, not by the first plan
+    # refused here, not by the first plan; from the spacing, as building a 4096 x 4096 grid's
+    # edges to measure them would need gigabytes (surveyed cells are checked when planned)
+    longest = spacing * (math.sqrt(2.0) if rows > 1 and cols > 1 else 1.0)
+    if longest >= MAX_EDGE_M:
         raise g.fail("spacing_m", f"{spacing:g} puts neighbouring waypoints up to "
-                                  f"{grid.longest_edge_m / 1000:,.0f} km apart; the planner "
-                                  f"takes edges shorter than {MAX_EDGE_M / 1000:,.0f} km")
+                                  f"{longest / 1000:,.0f} km apart; the planner takes edges "
+                                  f"shorter than {MAX_EDGE_M / 1000:,.0f} km")
+    grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
     if int(grid.active.sum()) < 2:
         raise g.fail("exclude", "leaves fewer than two active cells")
     return grid
