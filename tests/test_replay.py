@@ -163,6 +163,26 @@ def test_one_unreadable_log_does_not_hide_the_others(sim_session: Path, tmp_path
     assert _parts(out, 2) == _parts(out, 3) == VERIFIED
 
 
+def test_every_log_named_is_replayed_or_refused(sim_session: Path, tmp_path: Path) -> None:
+    """Logs were taken from the first one's session only: one of another session (a copy, say)
+    was left out without a word, and the replay reported every trial it did check verified."""
+    other = tmp_path / "other" / sim_session.name
+    shutil.copytree(sim_session, other)
+    r = run_cli("replay", str(sim_session / "trial-0001.mcap"), str(other / "trial-0002.mcap"),
+                "--json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
+    assert f"{other / 'trial-0002.mcap'}: is not a trial log of {sim_session}" in r.stderr
+    stray = tmp_path / "notes.bin"
+    stray.write_bytes(b"not a log")
+    r = run_cli("replay", str(stray))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{stray}: is not a trial log (no session.yaml beside it)" in r.stderr
+    r = run_cli("replay", str(sim_session / "trial-0001.mcap"), str(sim_session / "trial-0003.mcap"),
+                "--json")
+    assert r.returncode == 0, r.stderr
+    assert _summary(_one(r.stdout)) == {"trials": 2, "verified": 2, "mismatches": []}
+
+
 def test_retrain_learns_only_from_completed_trials(sim_session: Path, tmp_path: Path) -> None:
     """A killed, not yet resumed session: the unfinished trial's partial log teaches nothing."""
     copy = tmp_path / sim_session.name

@@ -267,13 +267,22 @@ def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
     if not source.exists():  # a mistyped session is not a log in its parent directory
         raise FieldnavError(f"{source}: no such session directory or trial log")
     session_dir = source if source.is_dir() else source.parent
+    if logs and not (session_dir / "session.yaml").exists():  # not "<its directory>: ..."
+        raise FieldnavError(f"{source}: is not a trial log (no session.yaml beside it)")
     session = open_session(session_dir)
     chain_logs = session_logs(session)
     if logs:
+        # every log named is checked or refused: one of another session (or not a trial log)
+        # was left out, and the rest reported verified
+        ours = {p.resolve() for _, p in chain_logs}
+        for log in logs:
+            if not log.exists():
+                raise FieldnavError(f"{log}: no such trial log")
+            if log.resolve() not in ours:
+                raise FieldnavError(f"{log}: is not a trial log of {session_dir} (the session "
+                                    f"of the first log given); replay one session at a time")
         wanted = {p.resolve() for p in logs}
         chain_logs = [(n, p) for n, p in chain_logs if p.resolve() in wanted]
-        if not chain_logs:
-            raise FieldnavError(f"{logs[0]}: is not a trial log of {session_dir}")
     if not chain_logs:
         raise FieldnavError(f"{session_dir}: holds no trial logs")
     numbers = [n for n, _ in chain_logs]
