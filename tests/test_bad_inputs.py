@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -150,3 +151,26 @@ def test_a_sim_transport_without_sim_is_refused(tmp_path: Path) -> None:
         _clean_error(run_cli(*cmd, "--sim-transport", "os"),
                      "--sim-transport only applies with --sim")
     assert not (tmp_path / "r").exists()
+
+
+def test_ctrl_c_inside_a_numba_kernel_is_an_interrupt_not_a_traceback() -> None:
+    """Ctrl-C late in `analyze` landed in the planner kernel, and numba's dispatcher returned it
+    wrapped: `SystemError: CPUDispatcher(...) returned a result with an exception set`, a
+    traceback and exit 1. Raised the way CPython wraps it (the KeyboardInterrupt its cause)."""
+    code = ("import sys, fieldnav.app.cli as cli\n"
+            "def app():\n"
+            "    try:\n"
+            "        raise KeyboardInterrupt\n"
+            "    except KeyboardInterrupt as exc:\n"
+            "        raise SystemError('CPUDispatcher(<function _plan_kernel>) returned a result '\n"
+            "                          'with an exception set') from exc\n"
+            "cli.app = app\n"
+            "cli.main()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 130 and "Traceback" not in r.stderr, r.stderr
+    assert "interrupted" in r.stderr
+    other = code.replace("KeyboardInterrupt", "ValueError")
+    r = subprocess.run([sys.executable, "-c", other], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 1 and "SystemError" in r.stderr  # a real bug still shows itself

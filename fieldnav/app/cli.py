@@ -80,6 +80,11 @@ def main() -> None:
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)
+    except SystemError as exc:  # Ctrl-C inside a numba kernel comes out wrapped in one
+        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise
+        err_console.print("[yellow]interrupted[/]")
+        sys.exit(130)
     except OSError as exc:  # a refusal of the system nobody named more precisely: one sentence
         from pathlib import Path
 
