@@ -174,3 +174,11 @@ def test_ctrl_c_inside_a_numba_kernel_is_an_interrupt_not_a_traceback() -> None:
     r = subprocess.run([sys.executable, "-c", other], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 1 and "SystemError" in r.stderr  # a real bug still shows itself
+
+
+def test_analyze_min_separation_out_of_range_is_one_sentence() -> None:
+    """2**63 - 1 was an IndexError traceback, 10**20 an OverflowError from the memory budget."""
+    for value in ("0", "10001", "9223372036854775807", "99999999999999999999"):
+        _clean_error(run_cli("analyze", ALDRICH, "--min-separation", value),
+                     f"--min-separation must be a whole number of cells in [1, 10000], got "
+                     f"{value}")

@@ -356,8 +356,9 @@ def analyze_cmd(
     """
     from fieldnav.core.analysis import analyze
 
-    if min_separation is not None and min_separation < 1:
-        raise FieldnavError(f"--min-separation must be >= 1, got {min_separation}")
+    if min_separation is not None and not 1 <= min_separation <= 10_000:  # as the site file's
+        raise FieldnavError(f"--min-separation must be a whole number of cells in [1, 10000], "
+                            f"got {min_separation}")
     if out is not None:
         require_dir_target(out)
     weights, label, site = resolve_weights(source)
