@@ -264,3 +264,18 @@ def test_visit_counts_must_be_counts(tmp_path: Path, visits: object, message: st
         load_legacy(_write_legacy(tmp_path, data))
     data[3][1][4] = np.int64(3)  # a numpy integer is a count too
     assert load_legacy(_write_legacy(tmp_path, data)).visitation[(0, 1)] == 3
+
+
+def test_force_over_a_directory_writes_neither_file(tmp_path: Path) -> None:
+    """--force over a directory named like the weights file wrote the site file, then failed:
+    half an import, the old site file gone."""
+    from tests.conftest import run_cli
+
+    out = tmp_path / "o"
+    (out / "wp_3.weights.npz").mkdir(parents=True)
+    (out / "aldrich-park-legacy.yaml").write_text("an earlier import's site file\n")
+    r = run_cli("import-legacy", str(_write_legacy(tmp_path, make_legacy())), "--out", str(out),
+                "--force", timeout=60)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"{out / 'wp_3.weights.npz'}: is a directory or device" in " ".join(r.stderr.split())
+    assert (out / "aldrich-park-legacy.yaml").read_text() == "an earlier import's site file\n"

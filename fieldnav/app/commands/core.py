@@ -470,6 +470,9 @@ def import_legacy(
     for target in (out / f"{name}.yaml", out / f"{file.stem}.weights.npz"):
         if target.exists() and not force:  # as site-init: an import never replaces silently
             raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
+        if target.exists() and not target.is_file():  # before either is written, not between
+            raise FieldnavError(f"{target}: is a directory or device, not a file --force can "
+                                f"replace")
     ckpt = load_legacy(file)
     g = ckpt.grid
     w = ckpt.weights
