@@ -17,13 +17,26 @@ def _numba_cache_dir() -> str:
     if not base:
         try:
             base = str(_Path.home() / ".cache")
-        except RuntimeError:  # no home directory at all: the system's temporary directory
-            import tempfile
+        except RuntimeError:  # no home directory at all: the temporary directory below
+            base = ""
+    if base and _writable(_Path(base) / "fieldnav" / "numba"):
+        return str(_Path(base) / "fieldnav" / "numba")
+    # a home that is not the user's (a service account, `sudo -u`): numba would refuse to
+    # compile any cached kernel ("cannot cache function ..."), so a per-user temporary one
+    import tempfile
 
-            base = tempfile.gettempdir()
-    return str(_Path(base) / "fieldnav" / "numba")
+    return str(_Path(tempfile.gettempdir()) / f"fieldnav-numba-{_os.getuid()}")
+
+
+def _writable(path: _Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return _os.access(path, _os.W_OK | _os.X_OK)
 
 
 # numba reads this once, when it is first imported; every fieldnav module imports this package
 # first, so setting it here is early enough.
-_os.environ.setdefault("NUMBA_CACHE_DIR", _numba_cache_dir())
+if "NUMBA_CACHE_DIR" not in _os.environ:
+    _os.environ["NUMBA_CACHE_DIR"] = _numba_cache_dir()

@@ -41,3 +41,18 @@ def test_a_users_numba_cache_dir_wins(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(mine)
     assert not (tmp_path / "xdg").exists()
+
+
+def test_a_cache_that_cannot_be_written_falls_back_to_a_temporary_one(tmp_path: Path) -> None:
+    """Run as another user with this home (a service account, `sudo -u`), every kernel
+    refused to compile: `RuntimeError: cannot cache function 'scatter8': no locator
+    available`. (Root writes anywhere, so the cache here is under a file, not read-only.)"""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    r = _run(_PROBE, XDG_CACHE_HOME=str(blocker / "cache"), TMPDIR=str(temp))
+    assert r.returncode == 0, r.stderr
+    cache = temp / f"fieldnav-numba-{os.getuid()}"
+    assert r.stdout.strip() == str(cache)
+    assert list(cache.rglob("*.nbi")), sorted(cache.rglob("*"))
