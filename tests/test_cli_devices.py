@@ -128,6 +128,17 @@ def test_decode_a_hex_capture_cut_mid_line_decodes_the_rest_and_counts_the_line(
     msgs, summary = _decode("cola", noted)
     assert msgs == whole
     assert "skipped (the first: line 101)" in summary
+    # at the top, a note (or a first line cut by `tail -c`) read the whole capture as raw
+    # bytes: "nothing in its 424114 bytes looks like SICK CoLa A/B"
+    top = tmp_path / "note-on-top.hex"
+    top.write_bytes(b"# capture of 2019-05-02, LMS111 at 192.168.0.1\n" + text)
+    msgs, summary = _decode("cola", top)
+    assert msgs == whole
+    assert "skipped (the first: line 1)" in summary
+    tail = tmp_path / "tail.hex"
+    tail.write_bytes(lines[10][7:] + b"".join(lines[11:]))
+    msgs, summary = _decode("cola", tail)
+    assert msgs and "skipped (the first: line 1)" in summary
 
 
 def test_decode_points_a_hex_capture_of_another_protocol_at_it(tmp_path: Path) -> None:

@@ -60,8 +60,12 @@ def _decoder(protocol: Protocol, direction: str | None = None,
 
 
 def _is_hex_capture(head: bytes) -> bool:
+    """Most of the first lines are `> HEX` or `< HEX` (the last may be cut by the read): a note
+    at the top, or a first line cut by `tail -c`, is one line skipped, not the whole capture
+    read as raw bytes."""
     lines = [ln for ln in head.splitlines()[:20] if ln.strip()]
-    return bool(lines) and all(_HEX_LINE.match(ln) for ln in lines[:-1] or lines)
+    lines = lines[:-1] or lines
+    return sum(1 for ln in lines if _HEX_LINE.match(ln)) * 2 > len(lines)
 
 
 class _Capture:
