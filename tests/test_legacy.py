@@ -279,3 +279,23 @@ def test_force_over_a_directory_writes_neither_file(tmp_path: Path) -> None:
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert f"{out / 'wp_3.weights.npz'}: is a directory or device" in " ".join(r.stderr.split())
     assert (out / "aldrich-park-legacy.yaml").read_text() == "an earlier import's site file\n"
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d.__setitem__(0, [4.5, 5]), "the grid size must be whole numbers, got 4.5"),
+    (lambda d: d.__setitem__(0, [float("inf"), 5]), "the grid size must be whole numbers, got inf"),
+    (lambda d: d.__setitem__(1, 2.5), "the number of costs must be whole numbers, got 2.5"),
+    # the second cell took the first one's id: one active cell was dropped, exit 0
+    (lambda d: d[3][6].__setitem__(0, d[3][5][0]), "is listed twice (id "),
+    (lambda d: d[3].append(list(d[3][2])), "is listed twice (id "),
+])
+def test_a_damaged_shape_or_a_cell_listed_twice_is_refused(tmp_path: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
+    data = make_legacy()
+    edit(data)
+    with pytest.raises(FieldnavError) as exc:
+        load_legacy(_write_legacy(tmp_path, data))
+    assert message in str(exc.value)
+    assert make_legacy()[0] == [4, 5]  # 4.0 and 5.0 are whole numbers: still a grid
+    data = make_legacy()
+    data[0] = [4.0, 5.0]
+    assert load_legacy(_write_legacy(tmp_path, data)).grid.rows == 4

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import math
+import operator
 import pickle
 import re
 from dataclasses import dataclass
@@ -121,6 +122,17 @@ def _visits(x: Any, source: str, rc: tuple[int, int]) -> int:
     return v
 
 
+def _whole(x: Any, what: str) -> int:
+    """A whole number (17 or 17.0), not one truncated from 17.5."""
+    if not isinstance(x, bool):
+        try:
+            return operator.index(x)  # int, numpy's integers
+        except TypeError:
+            if isinstance(x, float) and x.is_integer():
+                return int(x)
+    raise ValueError(f"{what} must be whole numbers, got {x!r}")
+
+
 def _cell_key(x: Any) -> tuple[int, int]:
     if not (isinstance(x, tuple) and len(x) == 2 and all(isinstance(v, int) for v in x)):
         raise TypeError(f"expected a (row, col) tuple, got {x!r}")
@@ -131,8 +143,8 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
     """Build a grid and weights from the unpickled structure, checking its shape as we go."""
     try:
         shape, numcosts, points, cells = obj
-        rows, cols = (int(v) for v in shape)
-        numcosts = int(numcosts)
+        rows, cols = (_whole(v, "the grid size") for v in shape)
+        numcosts = _whole(numcosts, "the number of costs")
         if not (1 <= rows <= 4096 and 1 <= cols <= 4096 and 1 <= numcosts <= 64):
             raise ValueError(f"implausible sizes {rows} x {cols}, {numcosts} costs")
         if not isinstance(points, dict) or not isinstance(cells, list):
@@ -149,6 +161,9 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
             rc = id_to_cell[int(cid)]
             if not (0 <= rc[0] < rows and 0 <= rc[1] < cols):
                 raise ValueError(f"cell {rc} outside the {rows} x {cols} grid")
+            if rc in latlon:  # the second would replace the first's position and weights
+                raise FieldnavError(f"{source}: cell {rc} is listed twice (id {int(cid)}); "
+                                    f"the file is damaged")
             lat = _num(pos[0], source, f"cell {rc}'s latitude")
             lon = _num(pos[1], source, f"cell {rc}'s longitude")
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
