@@ -182,3 +182,15 @@ def test_analyze_min_separation_out_of_range_is_one_sentence() -> None:
         _clean_error(run_cli("analyze", ALDRICH, "--min-separation", value),
                      f"--min-separation must be a whole number of cells in [1, 10000], got "
                      f"{value}")
+
+
+def test_a_device_given_as_a_log_or_a_world_file_is_named_as_one(tmp_path: Path) -> None:
+    """`replay /dev/zero` said "give either one session directory or trial log files, not
+    both"; a site whose `sim:` named /dev/zero said "/dev/zero, which does not exist"."""
+    _clean_error(run_cli("replay", "/dev/zero"),
+                 "/dev/zero: is not a regular file (a device, pipe or socket)")
+    site = tmp_path / "s.yaml"
+    site.write_text((SITES / "aldrich-park.yaml").read_text().replace(
+        "sim: aldrich-park.sim.yaml", "sim: /dev/zero"))
+    _clean_error(run_cli("doctor", str(site), "--sim", "--seconds", "1"),
+                 "sim names /dev/zero, which is not a regular file")

@@ -132,7 +132,8 @@ def sim_world_file(site: Site) -> Path | None:
         return None
     if site.sim_file is not None:
         if not site.sim_file.is_file():
-            what = "is a directory" if site.sim_file.is_dir() else "does not exist"
+            what = ("is a directory" if site.sim_file.is_dir() else "is not a regular file"
+                    if site.sim_file.exists() else "does not exist")
             raise FieldnavError(
                 f"{site.source}: sim names {site.sim_file}, which {what}; give the simulated "
                 "world's file (relative to the site file) or a mapping, or write one there with "

@@ -114,9 +114,8 @@ def read_trial(path: Path, number: int, keep_raw: bool = False) -> TrialData:
         wanted = [t for t in log.topics if t in _REPLAY_TOPICS]
     recovered = ""
     if not log.complete:
-        pct = 100.0 * log.bytes_read / max(log.bytes_total, 1)
         recovered = (f"{path.name}: truncated log, recovered {log.messages_recovered} messages "
-                     f"({pct:.0f}% of {log.bytes_total} bytes): {log.reason}")
+                     f"from {log.bytes_read:,} of its {log.bytes_total:,} bytes: {log.reason}")
     td = TrialData(number, path, log.complete, recovered)
     _t = TimeBase.from_metadata(log.metadata).seconds  # log ns -> clock seconds, exactly
     for m in log.messages(topics=wanted):

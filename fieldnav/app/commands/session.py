@@ -228,6 +228,9 @@ def replay_cmd(
         if not p.exists():
             raise FieldnavError(f"{p}: no such file or directory (give a session directory or "
                                 "its trial-NNNN.mcap logs)")
+        if not (p.is_dir() or p.is_file()):
+            raise FieldnavError(f"{p}: is not a regular file (a device, pipe or socket); give a "
+                                "session directory or its trial-NNNN.mcap logs")
     if len(sources) > 1 and any(p.is_dir() for p in sources):
         raise FieldnavError("give either one session directory or trial log files, not both")
     first = sources[0]
@@ -270,8 +273,9 @@ def replay_cmd(
             err.print(f"[red]mismatch:[/] {escape(m)}")
     if mismatches:
         differing = sum(1 for c in checks if c.mismatches)  # not those with nothing to verify
-        raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} do not match their "
-                            f"logs; first: {mismatches[0]}", exit_code=1)
+        verb = "does" if differing == 1 else "do"
+        raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} {verb} not match "
+                            f"their logs; first: {mismatches[0]}", exit_code=1)
 
 
 def retrain_cmd(
