@@ -532,3 +532,22 @@ def test_imu_replug_into_a_silent_device_is_reported_not_raised(replug: Replug) 
     finally:
         driver.close()
     assert not driver.reader.running
+
+
+def test_a_lost_port_is_logged_with_its_device_once(
+    pty_pair: Pty, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The lines' errors start with their device, and the reader added it again:
+    "gnss: gnss: reading serial port ... failed"."""
+    got = Received()
+    driver = GnssDriver(GnssConfig(port=pty_pair.path, setup=()), got, clock=MonotonicClock())
+    caplog.set_level(logging.WARNING)
+    driver.start()
+    try:
+        pty_pair.close()  # the far end goes away: the next read fails
+        wait_until(lambda: driver.health.errors >= 1)
+    finally:
+        driver.close()
+    said = [r.getMessage() for r in caplog.records if r.name.startswith("fieldnav.devices")]
+    assert said and all(m.startswith("gnss: ") and not m.startswith("gnss: gnss:")
+                        for m in said), said

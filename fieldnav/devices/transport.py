@@ -345,7 +345,9 @@ class SerialReader:
     def error(self, what: str) -> None:
         n = self.meter.error(what)
         if n <= LOG_FIRST_ERRORS:
-            self.log.warning("%s: %s", self.port.device, what)
+            # the lines' errors name their device already ("gnss: gnss: ..." otherwise)
+            prefix = f"{self.port.device}: "
+            self.log.warning("%s", what if what.startswith(prefix) else prefix + what)
             if n == LOG_FIRST_ERRORS:
                 self.log.warning("%s: further errors are counted, not logged", self.port.device)
 
