@@ -299,3 +299,19 @@ def test_a_damaged_shape_or_a_cell_listed_twice_is_refused(tmp_path: Path, edit,
     data = make_legacy()
     data[0] = [4.0, 5.0]
     assert load_legacy(_write_legacy(tmp_path, data)).grid.rows == 4
+
+
+def test_an_unknown_cell_id_and_a_file_without_a_trip_number_read_plainly(tmp_path: Path) -> None:
+    """A cell id missing from the points read "layout (0)" (a bare KeyError); a pickle not
+    named wp_N was "imported x.pkl (trip None)"."""
+    from tests.conftest import run_cli
+
+    data = make_legacy()
+    data[2] = {k: v for k, v in data[2].items() if k != data[3][0][0]}
+    with pytest.raises(FieldnavError, match=r"layout \(cell id \d+ is not one of the points\)"):
+        load_legacy(_write_legacy(tmp_path, data))
+    plain = tmp_path / "checkpoint.pkl"
+    plain.write_bytes(pickle.dumps(make_legacy(), protocol=4))
+    r = run_cli("import-legacy", str(plain), "--out", str(tmp_path / "o"), timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert f"imported {plain}: 4 x 5 grid" in " ".join(r.stdout.split()) and "None" not in r.stdout

@@ -158,6 +158,8 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
         visitation: dict[tuple[int, int], int] = {}
         for entry in cells:
             cid, pos, wgts = entry[0], entry[1], entry[2]
+            if int(cid) not in id_to_cell:
+                raise ValueError(f"cell id {cid!r} is not one of the points")
             rc = id_to_cell[int(cid)]
             if not (0 <= rc[0] < rows and 0 <= rc[1] < cols):
                 raise ValueError(f"cell {rc} outside the {rows} x {cols} grid")

@@ -496,7 +496,8 @@ def import_legacy(
     weights_path = out / f"{file.stem}.weights.npz"
     atomic_write_text(site_path, text)
     save_weights(w, weights_path)
-    console.print(f"imported {file} (trip {ckpt.trip}): {g.rows} x {g.cols} grid, "
+    trip = f" (trip {ckpt.trip})" if ckpt.trip is not None else ""
+    console.print(f"imported {file}{trip}: {g.rows} x {g.cols} grid, "
                   f"{int(g.active.sum())} active cells, {g.n_edges} edges, "
                   f"{plural(len(w.maps), 'cost map')} ({', '.join(w.maps)})", markup=False)
     if ckpt.edges_missing or ckpt.edges_extra:
