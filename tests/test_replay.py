@@ -382,3 +382,17 @@ def test_replay_from_raw_decodes_a_dbc_motors_session(tmp_path: Path) -> None:
         r = run_cli("replay", str(session), "--json", *extra)
         assert r.returncode == 0, r.stderr
         assert _summary(_one(r.stdout)) == {"trials": 2, "verified": 2, "mismatches": []}
+
+
+def test_the_timeline_prints_each_trials_path_costs_and_events(sim_session: Path) -> None:
+    """An event without fields read "finished: " (a bare colon), in the log and here."""
+    r = run_cli("replay", str(sim_session), "--timeline")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    for n in (1, 2, 3):
+        assert any(ln.startswith(f"trial {n}: (") and " -> (" in ln for ln in lines), r.stdout
+    assert any(ln.strip().startswith("segment 1: current ") for ln in lines), r.stdout
+    events = [ln.strip() for ln in lines if ln.startswith("  ") and not
+              ln.strip().startswith("segment")]
+    assert "finished" in events or "aborted" in " ".join(events), r.stdout
+    assert not any(e.endswith(":") for e in events), events

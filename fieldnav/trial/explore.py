@@ -465,10 +465,11 @@ class SessionRunner:
             st.current_a = (min(state.wheels.current_left, state.wheels.current_right)
                             if state.wheels else None)
             for ev in out.events:
+                text = _describe(ev)
                 writer.log("INFO" if ev.kind not in ("stale", "waypoint_timeout") else "WARNING",
-                           f"{ev.kind}: {_describe(ev)}", log_time_ns=writer.ns(now))
+                           text, log_time_ns=writer.ns(now))
                 if ev.kind in ("stale", "resumed", "waypoint_timeout", "obstacle_avoiding"):
-                    st.event(f"t={now:.1f}s {ev.kind}: {_describe(ev)}")
+                    st.event(f"t={now:.1f}s {text}")
                 on_event(ev)
             st.health = self.robot.health()
 
@@ -510,8 +511,11 @@ class SessionRunner:
 
 
 def _describe(ev: Any) -> str:
+    """``kind: field=value, ...``, or the kind alone (not "finished: ")."""
     fields = {k: getattr(ev, k) for k in getattr(ev, "__slots__", ()) if k != "t"}
-    return ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items())
+    said = ", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}"
+                     for k, v in fields.items())
+    return f"{ev.kind}: {said}" if said else str(ev.kind)
 
 
 def restore_rng(state: dict[str, Any]) -> np.random.Generator:
