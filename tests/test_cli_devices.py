@@ -86,6 +86,7 @@ def test_decode_says_when_there_was_nothing_or_nothing_survived(tmp_path: Path) 
                        (blank, "blank.txt: holds only white space (5 bytes): nothing to decode")):
         r = run_cli("decode", "nmea", str(path))
         assert r.returncode == 1 and said in r.stderr, r.stderr
+        assert "no messages" not in r.stderr, r.stderr  # one sentence, no summary of nothing
     bad = tmp_path / "bad.nmea"  # checksums good, latitude past the pole: every frame dropped
     sentence = b"GPGGA,123519,9959.000,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,"
     checksum = 0

@@ -172,6 +172,10 @@ def decode(
         if not counts and not capture.blank:
             f.seek(0)
             head = f.read(CHUNK)
+    if not counts and capture.blank:  # one sentence, not a summary of nothing before it
+        held = "is empty" if not capture.bytes else \
+            f"holds only white space ({plural(capture.bytes, 'byte')})"
+        raise FieldnavError(f"{file}: {held}: nothing to decode", exit_code=1)
     dropped = sum(d.stats.dropped for d in decoders.values())
     skipped = sum(d.stats.bytes_skipped for d in decoders.values())
     reasons: Counter[str] = Counter()
@@ -193,10 +197,6 @@ def decode(
               f"{named}{unread}", highlight=False, soft_wrap=True, markup=False)
     if counts:
         return
-    if capture.blank:
-        held = "is empty" if not capture.bytes else \
-            f"holds only white space ({plural(capture.bytes, 'byte')})"
-        raise FieldnavError(f"{file}: {held}: nothing to decode", exit_code=1)
     if dropped:  # frames were there, none survived: say so rather than "nothing looks like"
         raise FieldnavError(f"{file}: none of its {plural(dropped, 'frame')} of "
                             f"{_NAMES[protocol]} decoded (why: above)", exit_code=1)
