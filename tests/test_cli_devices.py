@@ -142,6 +142,21 @@ def test_decode_a_hex_capture_cut_mid_line_decodes_the_rest_and_counts_the_line(
     assert msgs and "skipped (the first: line 1)" in summary
 
 
+def test_a_hex_line_longer_than_any_payload_is_one_line_skipped(tmp_path: Path) -> None:
+    """The capture was read in bounded pieces, but a line was held whole: one line of 100 MB
+    took 440 MB of memory, one of 1 GB ran out of it."""
+    text = (FIXTURES / "sick-lms111-colab.hex").read_bytes()
+    lines = text.splitlines(keepends=True)
+    long = tmp_path / "long-line.hex"
+    long.write_bytes(b"".join(lines[:50]) + b"< " + b"00" * (3 << 20) + b"\n"
+                     + b"".join(lines[50:]))
+    whole, _ = _decode("cola", FIXTURES / "sick-lms111-colab.hex")
+    msgs, summary = _decode("cola", long)
+    assert msgs == whole
+    assert "1 line of the hex capture not '> HEX' or '< HEX' skipped (the first: line 51)" \
+        in summary
+
+
 def test_decode_points_a_hex_capture_of_another_protocol_at_it(tmp_path: Path) -> None:
     """The hint reads the first 64 KiB, which usually end inside a hex line."""
     text = (FIXTURES / "sick-lms111-colab.hex").read_bytes()

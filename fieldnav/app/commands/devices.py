@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import itertools
 import json
 import math
 import re
@@ -26,6 +25,7 @@ err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a pa
 console = Console(soft_wrap=True)  # a line is never broken inside a path
 
 CHUNK = 1 << 16
+MAX_HEX_LINE = 1 << 22  # a hex capture's line: one TCP payload of up to 2 MiB, 4 MiB as hex
 _HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")
 
 
@@ -96,16 +96,20 @@ class _Capture:
                 yield None, piece
                 piece = self.f.read(CHUNK)
             return
+        self.f.seek(0)  # a regular file (_open_capture), read again line by line
         number = 0
-        line = b""
-        for piece in itertools.chain(io.BytesIO(head), self.f):
-            line += piece
-            if line.endswith(b"\n"):  # else the head's last line goes on in the file
-                number += 1
-                yield from self._hex_line(number, line)
-                line = b""
-        if line:
-            yield from self._hex_line(number + 1, line)
+        while line := self.f.readline(MAX_HEX_LINE):
+            number += 1
+            if len(line) == MAX_HEX_LINE and not line.endswith(b"\n"):
+                # longer than any payload (the whole line was held: 100 MB of memory for 100
+                # MB of line): one line skipped, read past in bounded pieces
+                self._saw(line)
+                while line and not line.endswith(b"\n"):
+                    line = self.f.readline(MAX_HEX_LINE)
+                    self._saw(line)
+                self.bad_lines.append(number)
+                continue
+            yield from self._hex_line(number, line)
 
     def _hex_line(self, number: int, line: bytes) -> Iterator[tuple[str | None, bytes]]:
         self._saw(line)
