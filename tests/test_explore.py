@@ -311,3 +311,36 @@ def test_logs_are_stamped_in_unix_time(sim_session: Path) -> None:
     gt = [m.message for m in log.messages(topics=["/gnss/time"])]
     assert gt and all(m["utc_of_day_s"] is not None and m["date"] for m in gt)
     assert robot.seconds(robot.ns(12.345678901)) == 12.345678901
+
+
+def test_ctrl_c_inside_a_kernel_while_planning_is_an_interrupt(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    """Ctrl-C that lands in the planner kernel comes out of numba's dispatcher as a SystemError
+    (the KeyboardInterrupt its cause): the session was marked failed, its reason
+    "CPUDispatcher(...) returned a result with an exception set"."""
+    import yaml
+
+    import fieldnav.trial.explore as ex
+    from fieldnav.sim.harness import SimRig
+
+    real_plan, calls = ex.plan, []
+
+    def plan(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        if len(calls) == 2:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as exc:
+                raise SystemError("CPUDispatcher(<function _plan_kernel>) returned a result "
+                                  "with an exception set") from exc
+        return real_plan(*args, **kwargs)
+
+    monkeypatch.setattr(ex, "plan", plan)
+    site = load_site(SITES / "aldrich-park.yaml")
+    with pytest.raises(KeyboardInterrupt):
+        ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True)
+    session, = (tmp_path / "aldrich-park").iterdir()
+    meta = yaml.safe_load((session / "session.yaml").read_text())
+    assert meta["status"] == "interrupted", meta
+    assert (session / "trial-0001.weights.npz").exists()

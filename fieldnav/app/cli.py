@@ -11,7 +11,7 @@ from rich.markup import escape
 
 from fieldnav.app.commands import core, devices, export, session, sim
 from fieldnav.app.commands import sweep as sweep_commands
-from fieldnav.core.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError, is_interrupt
 
 
 def _quiet_flags() -> None:
@@ -81,7 +81,7 @@ def main() -> None:
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)
     except SystemError as exc:  # Ctrl-C inside a numba kernel comes out wrapped in one
-        if not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+        if not is_interrupt(exc):
             raise
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)

@@ -9,3 +9,12 @@ class FieldnavError(Exception):
     def __init__(self, message: str, exit_code: int = 2) -> None:
         super().__init__(message)
         self.exit_code = exit_code
+
+
+def is_interrupt(exc: BaseException) -> bool:
+    """Ctrl-C, also as it comes out of a numba kernel: its dispatcher returns the pending
+    KeyboardInterrupt wrapped in ``SystemError: CPUDispatcher(...) returned a result with an
+    exception set`` (its cause)."""
+    return isinstance(exc, KeyboardInterrupt) or (
+        isinstance(exc, SystemError)
+        and isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt))

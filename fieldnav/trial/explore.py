@@ -25,7 +25,7 @@ import numpy as np
 from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section
-from fieldnav.core.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError, is_interrupt
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import first_difference, parse_parameters
@@ -384,14 +384,13 @@ class SessionRunner:
                 # SPEC 8 (amended): drive back to the last waypoint reached, so the next trial
                 # starts from a waypoint, not from inside the obstacle
                 end_cell = self._drive_back(writer, failed_from, samples)
-        except KeyboardInterrupt:
+        except BaseException as exc:
             self.robot.stop()
-            write_end(writer, TrialEnd(n, "interrupted", "stopped by the user (Ctrl-C)",
-                                       cell_list(g, obs.reached)), writer.now_ns())
-            writer.abort()  # keeps the .partial: this trial did not complete
-            raise Interrupted() from None
-        except BaseException:
-            self.robot.stop()
+            if is_interrupt(exc):
+                write_end(writer, TrialEnd(n, "interrupted", "stopped by the user (Ctrl-C)",
+                                           cell_list(g, obs.reached)), writer.now_ns())
+                writer.abort()  # keeps the .partial: this trial did not complete
+                raise Interrupted() from None
             writer.abort()
             raise
         self.robot.stop()
@@ -670,11 +669,14 @@ def _explore(
             interrupted = True
         finally:
             rig.close()
-    except KeyboardInterrupt:  # Ctrl-C between trials (a device starting): nothing half-done
-        fail_session(session, "interrupted by the user", created=resume is None,
-                     status="interrupted")
-        raise
-    except BaseException as exc:  # no hardware, a device gone for good, a bug: not "running"
+    except BaseException as exc:
+        if is_interrupt(exc):  # Ctrl-C between trials (a device starting, a plan, learning)
+            fail_session(session, "interrupted by the user", created=resume is None,
+                         status="interrupted")
+            if isinstance(exc, KeyboardInterrupt):
+                raise
+            raise KeyboardInterrupt from exc
+        # no hardware, a device gone for good, a bug: not "running"
         fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
         raise
     done = max(session.completed(), default=0)
