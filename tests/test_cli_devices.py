@@ -140,6 +140,13 @@ def test_decode_a_hex_capture_cut_mid_line_decodes_the_rest_and_counts_the_line(
     tail.write_bytes(lines[10][7:] + b"".join(lines[11:]))
     msgs, summary = _decode("cola", tail)
     assert msgs and "skipped (the first: line 1)" in summary
+    # where the scans' lines (2.4 kB each) begin: the first 4 kB held one line whole
+    assert all(len(ln) > 2000 for ln in lines[151:160])
+    for name, start in (("note-on-scans.hex", b"# a note\n"), ("tail-scans.hex", lines[150][9:])):
+        scans = tmp_path / name
+        scans.write_bytes(start + b"".join(lines[151:]))
+        msgs, summary = _decode("cola", scans)
+        assert len(msgs) > 100 and "skipped (the first: line 1)" in summary
 
 
 def test_a_hex_line_longer_than_any_payload_is_one_line_skipped(tmp_path: Path) -> None:
@@ -153,8 +160,13 @@ def test_a_hex_line_longer_than_any_payload_is_one_line_skipped(tmp_path: Path) 
     whole, _ = _decode("cola", FIXTURES / "sick-lms111-colab.hex")
     msgs, summary = _decode("cola", long)
     assert msgs == whole
-    assert "1 line of the hex capture not '> HEX' or '< HEX' skipped (the first: line 51)" \
-        in summary
+    assert "1 line of the hex capture longer than any payload (4 MiB) skipped (the first: " \
+           "line 51)" in summary
+    at_limit = tmp_path / "at-the-limit.hex"  # a 2 MiB payload is a line, not skipped
+    at_limit.write_bytes(b"".join(lines[:50]) + b"< " + b"00" * (2 << 20) + b"\n"
+                         + b"".join(lines[50:]))
+    msgs, summary = _decode("cola", at_limit)
+    assert msgs == whole and "skipped (the first" not in summary
 
 
 def test_decode_points_a_hex_capture_of_another_protocol_at_it(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a pa
 console = Console(soft_wrap=True)  # a line is never broken inside a path
 
 CHUNK = 1 << 16
-MAX_HEX_LINE = 1 << 22  # a hex capture's line: one TCP payload of up to 2 MiB, 4 MiB as hex
+MAX_HEX_LINE = (1 << 22) + 64  # a hex capture's line: a TCP payload of up to 2 MiB as hex
 _HEX_LINE = re.compile(rb"^[<>] [0-9A-Fa-f]*\s*$")
 
 
@@ -77,6 +77,7 @@ class _Capture:
         self.bytes = 0
         self.blank = True
         self.bad_lines: list[int] = []
+        self.long_lines: list[int] = []  # longer than MAX_HEX_LINE: not held, skipped
 
     def _saw(self, piece: bytes) -> None:
         self.bytes += len(piece)
@@ -89,7 +90,7 @@ class _Capture:
         (a capture cut mid-line, a stray note) skipped and counted; anything else is one raw
         stream."""
         head = self.f.read(CHUNK)
-        if not _is_hex_capture(head[:4096]):
+        if not _is_hex_capture(head):  # the whole head: a scan's line alone is 2.4 kB
             piece = head
             while piece:
                 self._saw(piece)
@@ -107,7 +108,7 @@ class _Capture:
                 while line and not line.endswith(b"\n"):
                     line = self.f.readline(MAX_HEX_LINE)
                     self._saw(line)
-                self.bad_lines.append(number)
+                self.long_lines.append(number)
                 continue
             yield from self._hex_line(number, line)
 
@@ -196,6 +197,10 @@ def decode(
     if bad:
         unread = (f"; {plural(len(bad), 'line')} of the hex capture not '> HEX' or '< HEX' "
                   f"skipped (the first: line {bad[0]})")
+    if capture.long_lines:
+        unread += (f"; {plural(len(capture.long_lines), 'line')} of the hex capture longer "
+                   f"than any payload ({MAX_HEX_LINE >> 20} MiB) skipped (the first: line "
+                   f"{capture.long_lines[0]})")
     err.print(f"{file.name}: {plural(capture.bytes, 'byte')}: {kinds}; "
               f"{plural(dropped, 'frame')} dropped{why}, {plural(skipped, 'byte')} skipped"
               f"{named}{unread}", highlight=False, soft_wrap=True, markup=False)
