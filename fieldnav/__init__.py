@@ -1,6 +1,7 @@
 """fieldnav: field trials of a learning spiking-wavefront navigation system on a Jackal."""
 
 import os as _os
+import stat as _stat
 from pathlib import Path as _Path
 
 __version__ = "0.1.0"
@@ -22,10 +23,20 @@ def _numba_cache_dir() -> str:
     if base and _writable(_Path(base) / "fieldnav" / "numba"):
         return str(_Path(base) / "fieldnav" / "numba")
     # a home that is not the user's (a service account, `sudo -u`): numba would refuse to
-    # compile any cached kernel ("cannot cache function ..."), so a per-user temporary one
+    # compile any cached kernel ("cannot cache function ..."), so a per-user temporary one,
+    # used only if it is this user's alone (the cache holds pickles numba loads and runs)
     import tempfile
 
-    return str(_Path(tempfile.gettempdir()) / f"fieldnav-numba-{_os.getuid()}")
+    shared = _Path(tempfile.gettempdir()) / f"fieldnav-numba-{_os.getuid()}"
+    try:
+        shared.mkdir(mode=0o700, exist_ok=True)
+        st = _os.lstat(shared)
+    except OSError:
+        st = None
+    if (st is not None and _stat.S_ISDIR(st.st_mode) and st.st_uid == _os.getuid()
+            and not st.st_mode & 0o022):
+        return str(shared)
+    return tempfile.mkdtemp(prefix="fieldnav-numba-")  # someone else's name: a private one
 
 
 def _writable(path: _Path) -> bool:

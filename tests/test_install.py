@@ -56,3 +56,20 @@ def test_a_cache_that_cannot_be_written_falls_back_to_a_temporary_one(tmp_path: 
     cache = temp / f"fieldnav-numba-{os.getuid()}"
     assert r.stdout.strip() == str(cache)
     assert list(cache.rglob("*.nbi")), sorted(cache.rglob("*"))
+
+
+def test_a_temporary_cache_someone_else_can_write_is_not_used(tmp_path: Path) -> None:
+    """The fallback's name is predictable: one made first by another user, writable by others,
+    would let them plant the pickled kernels numba loads."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    planted = temp / f"fieldnav-numba-{os.getuid()}"
+    planted.mkdir()
+    planted.chmod(0o777)
+    r = _run(_PROBE, XDG_CACHE_HOME=str(blocker / "cache"), TMPDIR=str(temp))
+    assert r.returncode == 0, r.stderr
+    used = Path(r.stdout.strip())
+    assert used.parent == temp and used != planted and used.name.startswith("fieldnav-numba-")
+    assert not any(planted.iterdir())
