@@ -4,10 +4,11 @@ Issue 17's seventh round left one lever for 40x and two minutes: less Python per
 robot's own paths, i.e. compiled codecs and delivery. This measures that lever instead of
 estimating it. The checkout's ``fieldnav``, ``benchmarks``, ``sites`` and ``pyproject.toml`` are
 copied into a temporary directory and the device layer there (codecs, drivers, transports: every
-module of ``fieldnav/devices`` but the kind tables, whose import cycle mypyc cannot type, and the
-stock Jackal's MCU link, whose compiled dataclasses fail to import: Aldrich Park drives over CAN) plus
-the simulated clock is compiled with mypyc, the compiler for type-annotated Python that ships
-with mypy (the package passes ``mypy --strict``, so no source changes). The compiled modules sit
+module of ``fieldnav/devices`` but the packages' ``__init__``, the kind tables and registry, whose
+import cycle mypyc cannot type, and the stock Jackal's MCU link, whose compiled dataclasses fail
+to import: Aldrich Park drives over CAN) plus the simulated clock is compiled with mypyc, the
+compiler for type-annotated Python that ships with mypy (the package passes ``mypy --strict``,
+so no source changes). The compiled modules sit
 beside their sources and are imported instead of them. Then ``benchmarks/sim_ab.py``'s drives
 and sessions run in turns, the compiled copy against this checkout, with the same checks: the
 same bytes on every drive, the same sessions.
@@ -47,8 +48,8 @@ COMPILED = [*sorted(
     and "jackal_mcu" not in p.parts), "fieldnav/sim/clock.py"]
 
 
-def build(into: Path) -> tuple[float, list[str]]:
-    """A copy of this checkout in ``into`` with :data:`COMPILED` compiled; (seconds, modules)."""
+def build(into: Path) -> float:
+    """A copy of this checkout in ``into`` with :data:`COMPILED` compiled; the build's seconds."""
     for part in ("fieldnav", "benchmarks", "sites"):
         shutil.copytree(ROOT / part, into / part,
                         ignore=shutil.ignore_patterns("__pycache__", "*.so", "build"))
@@ -62,7 +63,7 @@ def build(into: Path) -> tuple[float, list[str]]:
     built = sorted(str(p.relative_to(into)) for p in (into / "fieldnav").rglob("*.so"))
     if len(built) < len(COMPILED):
         raise SystemExit(f"mypyc built {len(built)} of {len(COMPILED)} modules")
-    return time.perf_counter() - t0, COMPILED
+    return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -76,13 +77,13 @@ def main() -> None:
         raise SystemExit("no C compiler (cc) on PATH: mypyc needs one")
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        build_s, modules = build(Path(tmp) / "compiled")
+        build_s = build(Path(tmp) / "compiled")
         versions = {"before": ROOT, "after": Path(tmp) / "compiled"}
         figures = compare(versions, args.pairs, args.seconds, args.sessions, args.trials)
     print(json.dumps({
         "benchmark": "compiled", "before": "this checkout", "after": "its mypyc build",
         "site": SITE, "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)],
-        "build": {"seconds": round(build_s, 1), "modules": modules}, **figures,
+        "build": {"seconds": round(build_s, 1), "modules": COMPILED}, **figures,
     }, indent=2))
 
 

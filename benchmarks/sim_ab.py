@@ -5,8 +5,8 @@ within minutes); here the two versions run in turns, pair by pair, so both see t
 ``REV`` is exported with ``git archive`` into a temporary directory and every run is a fresh
 process whose working directory is one checkout or the other, so it imports that checkout's
 fieldnav (the working directory comes first on ``sys.path``). Each version is warmed up once
-first (numba compiles into the copy's cache), outside the figures: one drive and, with
-sessions, a one-trial session.
+first (numba compiles into a cache inside the copy), outside the figures: one drive and,
+with sessions, a one-trial session.
 
 - drives: ``benchmarks/sim.py``'s scripted drive over the in-process lines, ``--seconds`` long
   (a ``REV`` from before them, e.g. a9c5369 where issue 17 was measured, drives over its own
@@ -20,9 +20,11 @@ sessions, a one-trial session.
   ``1e-05`` and ``0.00001``; the session's own name aside), and the robot time each drove (the
   message time spans of its trial logs).
 
-Prints one JSON object with medians and minima per version, and ``speedup``: the before/after
-ratio of the median drive speeds and of the median session times. Against the revision an
-issue was measured on, that ratio is the issue's target in its own terms on today's machine.
+Prints one JSON object with medians and minima per version, and ``speedup``, each as how
+many times faster "after" is: ``drive`` (median simulated seconds per wall second, after over
+before), ``drive_cpu`` (median CPU per simulated second, before over after) and ``session``
+(median session time, before over after). Against the revision an issue was measured on, that
+ratio is the issue's target in its own terms on today's machine.
 
     python benchmarks/sim_ab.py REV [--pairs 6] [--seconds 60] [--sessions 3] [--trials 20]
 """
@@ -83,9 +85,18 @@ def export(rev: str, into: Path) -> Path:
     return into
 
 
+def environment(checkout: Path) -> dict[str, str]:
+    """A copy's numba cache inside the copy (it goes with the temporary directory: in the
+    user's cache every copy left its kernels, keyed by its path, for good)."""
+    if checkout == ROOT:
+        return dict(os.environ)
+    return {**os.environ, "NUMBA_CACHE_DIR": str(checkout / ".numba-cache")}
+
+
 def drive(checkout: Path, seconds: float) -> dict[str, Any]:
     r = subprocess.run([sys.executable, "-c", DRIVE.format(site=SITE, seconds=seconds)],
-                       cwd=checkout, capture_output=True, text=True, check=False)
+                       cwd=checkout, capture_output=True, text=True, check=False,
+                       env=environment(checkout))
     if r.returncode != 0:
         raise SystemExit(f"the drive in {checkout} failed: {r.stderr.strip()[-400:]}")
     out: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
@@ -96,7 +107,8 @@ def session(checkout: Path, runs: Path, trials: int) -> tuple[Path, float]:
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "fieldnav", "explore", SITE, "--sim", "--trials",
                         str(trials), "--seed", "1", "--runs", str(runs), "--json"],
-                       cwd=checkout, capture_output=True, text=True, check=False)
+                       cwd=checkout, capture_output=True, text=True, check=False,
+                       env=environment(checkout))
     if r.returncode != 0:
         raise SystemExit(f"explore in {checkout} failed: {r.stderr.strip()[-400:]}")
     return Path(json.loads(r.stdout)["session"]), time.perf_counter() - t0
