@@ -279,12 +279,15 @@ def test_force_over_a_directory_writes_neither_file(tmp_path: Path) -> None:
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert f"{out / 'wp_3.weights.npz'}: is a directory or device" in " ".join(r.stderr.split())
     assert (out / "aldrich-park-legacy.yaml").read_text() == "an earlier import's site file\n"
+    r = run_cli("import-legacy", str(_write_legacy(tmp_path, make_legacy())), "--out", str(out),
+                timeout=60)  # without --force: not advice to use --force, which is refused
+    assert r.returncode != 0 and "--force" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize(("edit", "message"), [
-    (lambda d: d.__setitem__(0, [4.5, 5]), "the grid size must be whole numbers, got 4.5"),
-    (lambda d: d.__setitem__(0, [float("inf"), 5]), "the grid size must be whole numbers, got inf"),
-    (lambda d: d.__setitem__(1, 2.5), "the number of costs must be whole numbers, got 2.5"),
+    (lambda d: d.__setitem__(0, [4.5, 5]), "each side of the grid must be a whole number, got 4.5"),
+    (lambda d: d.__setitem__(0, [float("inf"), 5]), "each side of the grid must be a whole number"),
+    (lambda d: d.__setitem__(1, 2.5), "the number of costs must be a whole number, got 2.5"),
     # the second cell took the first one's id: one active cell was dropped, exit 0
     (lambda d: d[3][6].__setitem__(0, d[3][5][0]), "is listed twice (id "),
     (lambda d: d[3].append(list(d[3][2])), "is listed twice (id "),
@@ -297,8 +300,8 @@ def test_a_damaged_shape_or_a_cell_listed_twice_is_refused(tmp_path: Path, edit,
     assert message in str(exc.value)
     assert make_legacy()[0] == [4, 5]  # 4.0 and 5.0 are whole numbers: still a grid
     data = make_legacy()
-    data[0] = [4.0, 5.0]
-    assert load_legacy(_write_legacy(tmp_path, data)).grid.rows == 4
+    data[0] = [4.0, np.float32(5.0)]
+    assert load_legacy(_write_legacy(tmp_path, data)).grid.cols == 5
 
 
 def test_an_unknown_cell_id_and_a_file_without_a_trip_number_read_plainly(tmp_path: Path) -> None:

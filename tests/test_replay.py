@@ -172,6 +172,12 @@ def test_every_log_named_is_replayed_or_refused(sim_session: Path, tmp_path: Pat
                 "--json")
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
     assert f"{other / 'trial-0002.mcap'}: is not a trial log of {sim_session}" in r.stderr
+    partial = tmp_path / "partial" / sim_session.name
+    shutil.copytree(sim_session, partial)
+    (partial / "trial-0002.mcap.partial").write_bytes(b"")
+    r = run_cli("replay", str(partial / "trial-0001.mcap"), str(partial / "trial-0002.mcap.partial"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "trial-0002.mcap.partial: is not one of the session's trial logs" in r.stderr
     stray = tmp_path / "notes.bin"
     stray.write_bytes(b"not a log")
     r = run_cli("replay", str(stray))

@@ -128,9 +128,9 @@ def _whole(x: Any, what: str) -> int:
         try:
             return operator.index(x)  # int, numpy's integers
         except TypeError:
-            if isinstance(x, float) and x.is_integer():
+            if isinstance(x, float | np.floating) and float(x).is_integer():
                 return int(x)
-    raise ValueError(f"{what} must be whole numbers, got {x!r}")
+    raise ValueError(f"{what} must be a whole number, got {x!r}")
 
 
 def _cell_key(x: Any) -> tuple[int, int]:
@@ -143,7 +143,7 @@ def parse_legacy(obj: Any, source: str, trip: int | None = None) -> LegacyCheckp
     """Build a grid and weights from the unpickled structure, checking its shape as we go."""
     try:
         shape, numcosts, points, cells = obj
-        rows, cols = (_whole(v, "the grid size") for v in shape)
+        rows, cols = (_whole(v, "each side of the grid") for v in shape)
         numcosts = _whole(numcosts, "the number of costs")
         if not (1 <= rows <= 4096 and 1 <= cols <= 4096 and 1 <= numcosts <= 64):
             raise ValueError(f"implausible sizes {rows} x {cols}, {numcosts} costs")

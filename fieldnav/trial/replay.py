@@ -277,9 +277,13 @@ def open_chain(source: Path, logs: list[Path] | None = None) -> Chain:
         for log in logs:
             if not log.exists():
                 raise FieldnavError(f"{log}: no such trial log")
-            if log.resolve() not in ours:
-                raise FieldnavError(f"{log}: is not a trial log of {session_dir} (the session "
-                                    f"of the first log given); replay one session at a time")
+            if log.resolve() in ours:
+                continue
+            if log.resolve().parent == session_dir.resolve():  # e.g. a .partial, a copy
+                raise FieldnavError(f"{log}: is not one of the session's trial logs "
+                                    f"(trial-NNNN.mcap)")
+            raise FieldnavError(f"{log}: is not a trial log of {session_dir} (the session of "
+                                f"the first log given); replay one session at a time")
         wanted = {p.resolve() for p in logs}
         chain_logs = [(n, p) for n, p in chain_logs if p.resolve() in wanted]
     if not chain_logs:

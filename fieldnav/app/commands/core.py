@@ -467,12 +467,14 @@ def import_legacy(
         raise FieldnavError(f"--name must be lower-case letters, digits, '-' or '_', got "
                             f"{name!r}")
     require_dir_target(out)
-    for target in (out / f"{name}.yaml", out / f"{file.stem}.weights.npz"):
+    targets = (out / f"{name}.yaml", out / f"{file.stem}.weights.npz")
+    for target in targets:  # before either is written, not between; before advising --force
+        if target.exists() and not target.is_file():
+            raise FieldnavError(f"{target}: is a directory or device, not a file an import can "
+                                f"replace")
+    for target in targets:
         if target.exists() and not force:  # as site-init: an import never replaces silently
             raise FieldnavError(f"{target}: already exists (use --force to overwrite)")
-        if target.exists() and not target.is_file():  # before either is written, not between
-            raise FieldnavError(f"{target}: is a directory or device, not a file --force can "
-                                f"replace")
     ckpt = load_legacy(file)
     g = ckpt.grid
     w = ckpt.weights
