@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -128,6 +129,12 @@ def test_truncated_log_is_salvaged(sim_session: Path, tmp_path: Path) -> None:
     assert r.returncode == 1 and "2 of 3 trials do not match their logs" in r.stderr
     assert "truncated log, recovered" in r.stdout and "treated as ended early" in r.stdout
     assert "not verified, nothing to verify" in r.stdout
+    # the bytes read and the file's, not "100% of 600000 bytes" for a file read to its end
+    read = len(data) * 2 // 3
+    assert re.search(rf"recovered \d+ messages from [\d,]+ of its {read:,} bytes", r.stdout), \
+        r.stdout
+    r = run_cli("replay", str(copy / "trial-0001.mcap"))
+    assert r.returncode == 1 and "1 of 1 trial does not match its log;" in r.stderr, r.stderr
 
 
 def test_a_completed_trial_with_a_damaged_log_is_not_verified(sim_session: Path,

@@ -273,9 +273,9 @@ def replay_cmd(
             err.print(f"[red]mismatch:[/] {escape(m)}")
     if mismatches:
         differing = sum(1 for c in checks if c.mismatches)  # not those with nothing to verify
-        verb = "does" if differing == 1 else "do"
-        raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} {verb} not match "
-                            f"their logs; first: {mismatches[0]}", exit_code=1)
+        verb = "does not match its log" if differing == 1 else "do not match their logs"
+        raise FieldnavError(f"{differing} of {plural(len(checks), 'trial')} {verb}; first: "
+                            f"{mismatches[0]}", exit_code=1)
 
 
 def retrain_cmd(
