@@ -77,11 +77,8 @@ def main() -> None:
     except FieldnavError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
-    except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted[/]")
-        sys.exit(130)
-    except SystemError as exc:  # Ctrl-C inside a numba kernel comes out wrapped in one
-        if not is_interrupt(exc):
+    except (KeyboardInterrupt, SystemError) as exc:  # inside a numba kernel Ctrl-C is wrapped
+        if not is_interrupt(exc):  # in a SystemError; any other SystemError is a bug: shown
             raise
         err_console.print("[yellow]interrupted[/]")
         sys.exit(130)

@@ -453,23 +453,23 @@ def export_ros2(sources: Iterable[Path], out: Path) -> list[BagResult]:
     logs = log_paths(sources)
     if out.exists() and not out.is_dir():
         raise FieldnavError(f"--out {out} is a file; give a directory for the bags.")
-    seen: dict[str, Path] = {}
+    bags: dict[Path, Path] = {}  # bag -> log
     for log in logs:  # two logs, one bag name (the same log twice, or two sessions' trial-0001)
-        name = bag_name(log)
-        if name in seen:
-            raise FieldnavError(f"{seen[name]} and {log} would both be exported as {out / name}; "
+        bag = out / bag_name(log)
+        if bag in bags:
+            raise FieldnavError(f"{bags[bag]} and {log} would both be exported as {bag}; "
                                 "export them into separate --out directories (or give a log once)")
-        seen[name] = log
-    taken = [out / bag_name(log) for log in logs if (out / bag_name(log)).exists()]
+        bags[bag] = log
+    taken = [bag for bag in bags if bag.exists()]
     if taken:  # before writing anything, so a refused export leaves nothing half done
         raise FieldnavError(f"{taken[0]} already exists; bags are never overwritten, choose "
                             "another --out.")
     out.mkdir(parents=True, exist_ok=True)
     store = typestore()
     results = []
-    for log in logs:  # one unreadable log does not stop the others (as in replay)
+    for bag, log in bags.items():  # one unreadable log does not stop the others (as in replay)
         try:
-            results.append(export_log(log, out / bag_name(log), store))
+            results.append(export_log(log, bag, store))
         except FieldnavError as exc:
-            results.append(BagResult(log, out / bag_name(log), error=str(exc)))
+            results.append(BagResult(log, bag, error=str(exc)))
     return results

@@ -467,7 +467,7 @@ def import_legacy(
         raise FieldnavError(f"--name must be lower-case letters, digits, '-' or '_', got "
                             f"{name!r}")
     require_dir_target(out)
-    targets = (out / f"{name}.yaml", out / f"{file.stem}.weights.npz")
+    site_path, weights_path = targets = (out / f"{name}.yaml", out / f"{file.stem}.weights.npz")
     for target in targets:  # before either is written, not between; before advising --force
         if target.exists() and not target.is_file():
             raise FieldnavError(f"{target}: is a directory or device, not a file an import can "
@@ -492,10 +492,8 @@ def import_legacy(
     )
     import yaml
 
-    site_path = out / f"{name}.yaml"
     site = parse_site(yaml.safe_load(text), str(site_path))
     check_matches_grid(w, site.grid, str(file), str(site_path))
-    weights_path = out / f"{file.stem}.weights.npz"
     atomic_write_text(site_path, text)
     save_weights(w, weights_path)
     trip = f" (trip {ckpt.trip})" if ckpt.trip is not None else ""
