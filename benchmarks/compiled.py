@@ -60,9 +60,9 @@ def build(into: Path) -> float:
     if r.returncode != 0:
         last = (r.stderr.strip() or r.stdout.strip()).splitlines()[-1:] or ["no output"]
         raise SystemExit(f"mypyc could not compile the device layer: {last[0]}")
-    built = sorted(str(p.relative_to(into)) for p in (into / "fieldnav").rglob("*.so"))
-    if len(built) < len(COMPILED):
-        raise SystemExit(f"mypyc built {len(built)} of {len(COMPILED)} modules")
+    built = len(list((into / "fieldnav").rglob("*.so")))
+    if built < len(COMPILED):
+        raise SystemExit(f"mypyc built {built} of {len(COMPILED)} modules")
     return time.perf_counter() - t0
 
 

@@ -219,14 +219,9 @@ class Grid:
         return out
 
     @cached_property
-    def longest_edge_m(self) -> float:
-        """The longest edge, metres (0 for a grid without edges)."""
-        return float(self.edge_length_cm.max()) / 100.0 if self.edge_length_cm.size else 0.0
-
-    @cached_property
     def edge_length_cm32(self) -> NDArray[np.int32]:
         """Edge lengths as int32 centimetres for the planner kernel (a path sum stays in int64)."""
-        if self.longest_edge_m >= MAX_EDGE_M:
+        if self.edge_length_cm.size and self.edge_length_cm.max() >= 100 * MAX_EDGE_M:
             raise FieldnavError(f"grid edges of {MAX_EDGE_M / 1000:,.0f} km or more are not "
                                 f"waypoint spacings")
         return self.edge_length_cm.astype(np.int32)

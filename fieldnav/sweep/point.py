@@ -24,6 +24,10 @@ from fieldnav.core.site import Site
 RESULT = "result.json"
 ERROR = "error.json"
 DEFINITION = "point.json"
+# what a result's analysis holds per map, as the sweep's tables read it (sweep/aggregate.py)
+PLANNERS = ("learned", "naive")
+MEASURES = ("cost", "length")
+PERCENTILES = (25, 50, 75)
 
 _cpu: int | None = None
 
@@ -228,11 +232,6 @@ def read_result(point_dir: Path, counts: tuple[str, ...] = ("ended_early",)
     if not (isinstance(data, dict) and data.get("status") == "done" and _readable(data, counts)):
         return None  # a foreign or edited file: run the point again rather than fail the table
     return data
-
-
-PLANNERS = ("learned", "naive")
-MEASURES = ("cost", "length")
-PERCENTILES = (25, 50, 75)
 
 
 def _readable(data: dict[str, Any], counts: tuple[str, ...]) -> bool:
