@@ -178,12 +178,13 @@ def test_cli_retrain_output_is_unchanged_and_no_cache_writes_none(sim_session: P
     assert json.loads(r.stdout) == {"trials": 3, "weights": str(out), "changed": {}, "notes": []}
     assert not (s / ".cache").exists()
     cached = tmp_path / "c.npz"
-    for _ in range(2):
-        r = run_cli("retrain", str(s), "--set", "learning.tau=10", "--out", str(cached))
+    for again in ([], ["--force"]):  # the second from the cache, over the first's file
+        r = run_cli("retrain", str(s), "--set", "learning.tau=10", "--out", str(cached), *again)
         assert r.returncode == 0, r.stderr
         assert r.stdout.strip() == f"retrained 3 trials with learning.tau=10: wrote {cached}"
     assert (s / CACHE_DIR / "index.json").is_file()
-    r = run_cli("retrain", str(s), "--set", "learning.tau=10", "--no-cache", "--out", str(out))
+    r = run_cli("retrain", str(s), "--set", "learning.tau=10", "--no-cache", "--out", str(out),
+                "--force")
     assert r.returncode == 0, r.stderr
     np.testing.assert_array_equal(load_weights(out).values, load_weights(cached).values)
 
@@ -195,6 +196,7 @@ def test_cli_retrain_output_is_unchanged_and_no_cache_writes_none(sim_session: P
     (["--set", "learning.tau=10,0.5", "--out", "{tmp}/g"], "learning.tau must be in"),
     (["--set", "costs.maps=[current],[wifi]", "--out", "{tmp}/g"], "'wifi'"),
     (["--set", "learning.tau=10,25", "--from-raw", "--out", "{tmp}/g"], "--from-raw is for one"),
+    (["--set", "learning.tau=10,25", "--force", "--out", "{tmp}/g"], "--force is for one"),
 ])
 def test_retrain_sweep_bad_input_is_one_sentence(sim_session: Path, tmp_path: Path,
                                                  args: list[str], culprit: str) -> None:

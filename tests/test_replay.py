@@ -276,6 +276,31 @@ def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
     assert theirs.read_bytes() == kept
 
 
+def test_retrain_replaces_an_earlier_result_only_with_force(sim_session: Path,
+                                                            tmp_path: Path) -> None:
+    """An earlier retrain's file (minutes of work, other parameters) was overwritten without a
+    word; site-init and import-legacy ask for --force, and so does retrain now. --force never
+    reaches a session's own files."""
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    earlier = copy / "retrained.weights.npz"  # the default --out
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=10")
+    assert r.returncode == 0, r.stderr
+    kept = earlier.read_bytes()
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=50")
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"{earlier}: already exists (use --force to overwrite" in r.stderr, r.stderr
+    assert earlier.read_bytes() == kept
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=50", "--force")
+    assert r.returncode == 0, r.stderr
+    assert earlier.read_bytes() != kept
+    own = copy / "trial-0003.weights.npz"
+    before = own.read_bytes()
+    r = run_cli("retrain", str(copy), "--out", str(own), "--force")
+    assert r.returncode != 0 and "is one of a session's own files" in r.stderr
+    assert own.read_bytes() == before
+
+
 def test_retrain_set_values_are_one_value_each_and_meant(sim_session: Path,
                                                         tmp_path: Path) -> None:
     """null meant the default under another name; a key twice let the last one win; 10 and

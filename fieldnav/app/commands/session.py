@@ -319,6 +319,8 @@ def retrain_cmd(
     ] = None,
     scheduler: Annotated[str | None, typer.Option(
         help="Retrain sweep on the Dask cluster of this scheduler.")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Overwrite an existing weights file (one retrain).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     r"""Learn a session again from its logs with other parameters (or many: a retrain sweep).
@@ -346,16 +348,17 @@ def retrain_cmd(
         if out is None:
             raise FieldnavError("a retrain sweep (several sessions or values, or --workers / "
                                 "--scheduler) needs --out DIR for its results")
-        if from_raw or no_cache:
-            raise FieldnavError(f"{'--from-raw' if from_raw else '--no-cache'} is for one retrain, "
-                                "not a retrain sweep")
+        if from_raw or no_cache or force:
+            flag = "--from-raw" if from_raw else "--no-cache" if no_cache else "--force"
+            hint = " (a sweep keeps its finished points and runs only the others)" if force else ""
+            raise FieldnavError(f"{flag} is for one retrain, not a retrain sweep{hint}")
         from fieldnav.app.commands.sweep import retrain_grid
 
         retrain_grid(sessions, sets, out, workers, scheduler, as_json)
         return
     session = sessions[0]
     target = out or session / "retrained.weights.npz"
-    _check_retrain_target(target, session)  # before minutes of work, not after
+    _check_retrain_target(target, session, force)  # before minutes of work, not after
     overrides = {k: v[0] for k, v in sets.items()}
     if "costs.maps" in overrides:
         check_measurable(overrides["costs.maps"])
@@ -375,10 +378,11 @@ def retrain_cmd(
 _SESSION_OWN = re.compile(r"(trial-\d+\.(mcap|weights\.npz)(\.partial)?|session\.yaml|\..*)")
 
 
-def _check_retrain_target(target: Path, session: Path) -> None:
+def _check_retrain_target(target: Path, session: Path, force: bool) -> None:
     """Retrain writes a weights file: never over one of a session's own files (its logs,
     checkpoints and record are the only copies; this session's or any other's), nor over a file
-    that is not a weights file."""
+    that is not a weights file, nor over an earlier result without --force (as site-init and
+    import-legacy: a retrain with other parameters is easily aimed at the last one's file)."""
     parent = target.parent.resolve()
     in_a_session = parent == session.resolve() or (parent / "session.yaml").exists()
     if in_a_session and _SESSION_OWN.fullmatch(target.name):  # this session's or another's
@@ -387,6 +391,9 @@ def _check_retrain_target(target: Path, session: Path) -> None:
     if target.exists() and (not target.is_file() or not target.name.endswith(".npz")):
         raise FieldnavError(f"--out {target}: exists and is not a weights file (.npz); "
                             "retrain will not write over it")
+    if target.exists() and not force:
+        raise FieldnavError(f"{target}: already exists (use --force to overwrite, or --out "
+                            "to name another file)")
 
 
 def _set_values(item: str) -> tuple[str, list[Any]]:
