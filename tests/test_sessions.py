@@ -217,3 +217,32 @@ def test_explore_warns_of_a_map_nothing_measures(tmp_path: Path) -> None:
     assert r.stderr.startswith(
         f"warning: {path}: costs.maps lists wifi, which nothing on the robot measures: trials "
         "planned on it learn nothing for it (measured: current, obstacle, roughness)\n"), r.stderr
+
+
+def test_resume_says_when_the_site_files_parameters_changed(tmp_path: Path) -> None:
+    """An edited site file (here its tau and speed) was ignored on --resume without a word: the
+    session rightly went on with its own parameters, and the user believed the new ones ran."""
+    from fieldnav.core.weights import load_weights
+
+    runs = tmp_path / "runs"
+    r = _explore(runs, "--trials", "1", "--seed", "4")
+    assert r.returncode == 0, r.stderr
+    assert "warning" not in r.stderr
+    session = next((runs / "aldrich-park").iterdir())
+    r = _explore(runs, "--resume", str(session), "--trials", "2")  # the same site: no warning
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    site = yaml.safe_load(Path(ALDRICH).read_text())
+    site["learning"]["tau"] = 10
+    site["navigation"]["speed"] = 0.4
+    site["sim"] = str(SITES / "aldrich-park.sim.yaml")
+    edited = tmp_path / "aldrich-park.yaml"
+    edited.write_text(yaml.safe_dump(site))
+    r = run_cli("explore", str(edited), "--sim", "--resume", str(session), "--trials", "3")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert (f"warning: {edited}: its parameters changed since {session} began: learning.tau is "
+            f"10.0 there but 25.0 in the session, navigation.speed is 0.4 there but 0.5 in the "
+            f"session; the session goes on with its own" in r.stderr), r.stderr
+    assert load_weights(session / "trial-0003.weights.npz").provenance["parameters"][
+        "learning.tau"] == 25
+    r = run_cli("explore", str(edited), "--sim", "--resume", str(session))  # nothing left to run
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr

@@ -260,11 +260,15 @@ def parse_parameters(root: Section) -> Parameters:
     return Parameters(learning, costs, exploration, navigation, analysis)
 
 
-def first_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
-    """The first parameter (key, value in a, value in b) two flat parameter sets disagree on,
-    compared as JSON holds them (a tuple and its list are the same value)."""
+def differences(a: dict[str, Any], b: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """Every parameter (key, value in a, value in b) two flat parameter sets disagree on, in key
+    order, compared as JSON holds them (a tuple and its list are the same value)."""
     ja, jb = json.loads(json.dumps(a)), json.loads(json.dumps(b))
-    for key in sorted(set(ja) | set(jb)):
-        if ja.get(key) != jb.get(key):
-            return key, ja.get(key), jb.get(key)
-    return None
+    return [(key, ja.get(key), jb.get(key)) for key in sorted(set(ja) | set(jb))
+            if ja.get(key) != jb.get(key)]
+
+
+def first_difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    """The first of ``differences(a, b)``, or None when they agree."""
+    found = differences(a, b)
+    return found[0] if found else None

@@ -24,11 +24,11 @@ import numpy as np
 
 from fieldnav import __version__
 from fieldnav.clock import Clock
-from fieldnav.core.config import Section
+from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError, is_interrupt, was_terminated
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
-from fieldnav.core.params import first_difference, parse_parameters
+from fieldnav.core.params import differences, first_difference, parse_parameters
 from fieldnav.core.planner import Plan, plan
 from fieldnav.core.site import Site
 from fieldnav.core.weights import (
@@ -572,6 +572,16 @@ def _require_recorded_parameters(flat: dict[str, Any], prov: dict[str, Any], res
             f"the record, or learn other parameters with `fieldnav retrain --set`")
 
 
+def _edited_parameters(edited: list[tuple[str, Any, Any]], source: str, resume: Path) -> str:
+    """The sentence for a resumed session whose site file now says other parameters."""
+    shown = ", ".join(f"{key} is {quote(now)} there but {quote(was)} in the session"
+                      for key, now, was in edited[:3])
+    more = f" (and {len(edited) - 3} more)" if len(edited) > 3 else ""
+    return (f"{source}: its parameters changed since {resume} began: {shown}{more}; the session "
+            f"goes on with its own (start a new session for the new ones, or learn them from "
+            f"this session's logs with `fieldnav retrain --set`)")
+
+
 def _outcomes(session: SessionDir) -> tuple[int, int]:
     """(completed, ended early) over every checkpointed trial of the session."""
     statuses = [load_weights(session.checkpoint(n)).provenance.get("status")
@@ -591,16 +601,19 @@ def explore(
     controls: Controls | None = None,
     sim: bool = False,
     log_sinks: Sequence[LogSink] = (),
+    warn: Callable[[str], None] | None = None,
 ) -> ExploreResult:
     """Create (or resume) a session and run its trials; Ctrl-C keeps every completed trial.
 
     ``trials`` is the session's total; None means the resumed session's own total (or
     DEFAULT_TRIALS for a new one), so a plain ``--resume`` finishes what was planned. The
-    session is locked while its trials run (a second explore of it is refused).
+    session is locked while its trials run (a second explore of it is refused). ``warn`` is
+    told, before a trial runs, what the user may not expect (a site file whose parameters
+    changed since the resumed session recorded its own).
     """
     with contextlib.ExitStack() as locks:
         return _explore(site, rig_factory, trials, seed, runs_dir, resume, status, controls,
-                        sim, log_sinks, locks)
+                        sim, log_sinks, locks, warn or (lambda _text: None))
 
 
 def _explore(
@@ -615,6 +628,7 @@ def _explore(
     sim: bool,
     log_sinks: Sequence[LogSink],
     locks: contextlib.ExitStack,
+    warn: Callable[[str], None],
 ) -> ExploreResult:
     set_aside: list[Path] = []
     if resume is not None:
@@ -629,8 +643,10 @@ def _explore(
             raise FieldnavError(f"{resume}: is a {kind} session; resume it "
                                 f"{'with' if kind == 'simulated' else 'without'} --sim")
         # a session goes on with the parameters it recorded, whatever the site file says now
-        site = dataclasses.replace(site, params=parse_parameters(Section(
-            session.meta["parameters"], str(resume / "session.yaml"), "parameters.")))
+        recorded_params = parse_parameters(Section(
+            session.meta["parameters"], str(resume / "session.yaml"), "parameters."))
+        edited = differences(site.params.flat(), recorded_params.flat())
+        site = dataclasses.replace(site, params=recorded_params)
         recorded = int(session.meta["seed"])
         if seed is not None and seed != recorded:
             raise FieldnavError(f"{resume}: was started with --seed {recorded}, and a session "
@@ -657,6 +673,8 @@ def _explore(
             rng = restore_rng(prov["rng_state"])
             r, c = prov["end_cell"]
             first, start_cell, restore = n_done + 1, site.grid.index(r, c), prov.get("sim")
+        if edited and first <= total:  # after every refusal: said only when trials run
+            warn(_edited_parameters(edited, site.source, resume))
         if first <= total:
             mark_running(session, total)
     else:

@@ -127,7 +127,9 @@ def explore_cmd(
                 live.start()
             try:
                 result = explore(site, rig_factory, trials, seed, runs, resume, status, controls,
-                                 sim=sim, log_sinks=[view] if view is not None else [])
+                                 sim=sim, log_sinks=[view] if view is not None else [],
+                                 warn=lambda text: err.print(
+                                     f"warning: {text}", highlight=False, markup=False))
             finally:
                 if live is not None:
                     live.stop()
