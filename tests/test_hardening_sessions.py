@@ -286,6 +286,18 @@ def test_a_bad_session_is_reported_and_the_listing_goes_on(
     assert latest.returncode == 0 and latest.stdout.strip() == str(good), latest
 
 
+def test_sessions_names_a_runs_directory_that_does_not_exist(tmp_path: Path) -> None:
+    """A mistyped --runs listed "no sessions in ..." with exit 0, as if the runs were empty; the
+    default `runs` may not exist yet (no session has run) and still lists none."""
+    typo = tmp_path / "rnus"
+    for args in ((), ("--json",), ("--latest",)):
+        r = run_cli("sessions", "--runs", str(typo), *args)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert f"--runs {typo}: no such directory" in r.stderr and not r.stdout
+    r = run_cli("sessions", cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.strip() == "no sessions in runs", r
+
+
 def test_an_unquoted_start_time_does_not_break_latest(sim_session: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     good = _copy_session(sim_session, runs)

@@ -185,7 +185,8 @@ def end_summary(result: Any, site_file: Path, sim: bool, resumed: bool) -> list[
 def sessions_cmd(
     site: Annotated[str | None, typer.Argument(
         help="A site name or site file (default: every site).", show_default=False)] = None,
-    runs: Annotated[Path, typer.Option(help="Where sessions are written.")] = Path("runs"),
+    runs_given: Annotated[Path | None, typer.Option(
+        "--runs", help="Where sessions are written \\[default: runs].", show_default=False)] = None,
     latest: Annotated[bool, typer.Option(
         "--latest", help="Print only the newest session's directory (for scripts).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -196,6 +197,9 @@ def sessions_cmd(
     """
     from fieldnav.trial.session import UNREADABLE, list_sessions
 
+    runs = runs_given or Path("runs")  # the default may not exist yet; a path given must
+    if runs_given is not None and not runs_given.exists():
+        raise FieldnavError(f"--runs {runs_given}: no such directory")
     name = site
     if site is not None and site.endswith((".yaml", ".yml")):
         from fieldnav.core.site import load_site
