@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import typer
 import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from fieldnav.core.config import load_yaml_mapping
@@ -344,3 +346,62 @@ def test_sim_show_reports_a_bad_field(tmp_path: Path) -> None:
     assert res.exit_code != 0
     assert isinstance(res.exception, FieldnavError)
     assert "sim.default_surface" in str(res.exception)
+
+
+# ---- the raster's grids, worked out near each feature ---------------------------------------
+
+_coord = st.floats(-20.0, 20.0, allow_nan=False).map(lambda v: round(v, 3))
+_points = st.lists(st.tuples(_coord, _coord), min_size=2, max_size=5)
+
+
+@st.composite
+def _worlds(draw: st.DrawFn) -> World:
+    surfaces = ["grass", "road", "rock", "tall"]
+    regions: list[dict[str, Any]] = []
+    for _ in range(draw(st.integers(0, 5))):
+        kind = draw(st.sampled_from(["polygon", "circle", "road"]))
+        surface = draw(st.sampled_from(surfaces))
+        if kind == "circle":
+            regions.append({"type": "circle", "surface": surface, "x": draw(_coord),
+                            "y": draw(_coord), "radius": draw(st.floats(0.05, 8.0))})
+        elif kind == "road":
+            regions.append({"type": "road", "surface": surface, "points": draw(_points),
+                            "width": draw(st.floats(0.1, 6.0))})
+        else:
+            pts = draw(st.lists(st.tuples(_coord, _coord), min_size=3, max_size=6))
+            regions.append({"type": "polygon", "surface": surface, "points": pts})
+    crevasses = [{"points": draw(_points), "depth": draw(st.floats(0.01, 0.5)),
+                  "width": draw(st.floats(0.1, 4.0))} for _ in range(draw(st.integers(0, 4)))]
+    hollows = [{"x": draw(_coord), "y": draw(_coord), "radius": draw(st.floats(0.2, 3.0)),
+                "depth": draw(st.floats(0.01, 0.3)), "wall": draw(st.floats(0.1, 1.0))}
+               for _ in range(draw(st.integers(0, 2)))]
+    hills = [{"x": draw(_coord), "y": draw(_coord), "sigma": draw(st.floats(1.0, 10.0)),
+              "height": draw(st.floats(-0.5, 0.5))} for _ in range(draw(st.integers(0, 2)))]
+    return world(regions=regions, relief={"crevasses": crevasses, "hollows": hollows,
+                                          "hills": hills})
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(w=_worlds(), res=st.sampled_from([0.05, 0.1, 0.37]),
+       x0=st.floats(-25.0, 0.0), y0=st.floats(-25.0, 0.0))
+def test_grids_near_each_feature_equal_the_pointwise_geometry(w: World, res: float, x0: float,
+                                                               y0: float) -> None:
+    """The raster's height and surface grids skip what lies far from each crevasse and region
+    (their build had spent most of a session's start there); they must equal the pointwise
+    ``height_at`` / ``surface_at`` bit for bit, features at and across the grid's edges
+    included."""
+    xs = x0 + res * np.arange(int(30 / res))
+    ys = y0 + res * np.arange(int(28 / res))
+    gx, gy = np.meshgrid(xs, ys)
+    assert w.height_grid(xs, ys).tobytes() == w.height_at(gx, gy).tobytes()
+    np.testing.assert_array_equal(w.surface_grid(xs, ys), w.surface_at(gx, gy))
+
+
+def test_grids_near_each_feature_on_the_shipped_worlds(aldrich: World, hills: World) -> None:
+    for w in (aldrich, hills):
+        x0, y0, x1, y1 = w.bounds()
+        xs = x0 + 0.1 * np.arange(math.ceil((x1 - x0) / 0.1) + 1)
+        ys = y0 + 0.1 * np.arange(math.ceil((y1 - y0) / 0.1) + 1)
+        gx, gy = np.meshgrid(xs, ys)
+        assert w.height_grid(xs, ys).tobytes() == w.height_at(gx, gy).tobytes()
+        np.testing.assert_array_equal(w.surface_grid(xs, ys), w.surface_at(gx, gy))

@@ -239,6 +239,14 @@ class World:
     def height_at(self, x: Any, y: Any) -> FloatArray:
         """Ground height (m) relative to the datum plane: hills, pits and crevasses."""
         xa, ya = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        h = self._smooth_height(xa, ya)
+        for cr in self.crevasses:
+            h -= cr.depth * _crevasse_profile(cr, xa, ya)
+        return h
+
+    def _smooth_height(self, xa: FloatArray, ya: FloatArray) -> FloatArray:
+        """Hills and hollows (a hollow reaches everywhere: its cos^2 is not exactly 0 beyond
+        its wall)."""
         h = np.zeros(xa.shape)
         for hill in self.hills:
             r2 = (xa - hill.x) ** 2 + (ya - hill.y) ** 2
@@ -247,12 +255,29 @@ class World:
             d = np.hypot(xa - ho.x, ya - ho.y)
             u = np.clip((d - ho.radius) / ho.wall, 0.0, 1.0)
             h -= ho.depth * np.cos(0.5 * np.pi * u) ** 2
-        for cr in self.crevasses:
-            d = _polyline_distance(cr.points, xa, ya)
-            half = 0.5 * cr.width
-            prof = np.where(d < half, np.cos(0.5 * np.pi * d / half) ** 2, 0.0)
-            h -= cr.depth * prof
         return h
+
+    def height_grid(self, xs: FloatArray, ys: FloatArray) -> FloatArray:
+        """``height_at`` on the grid of axes ``xs`` (columns) and ``ys`` (rows), bit for bit,
+        with each crevasse worked out only near it (beyond its half width it adds exactly 0):
+        the raster's build spent most of its time on crevasses and roads everywhere."""
+        gx, gy = np.meshgrid(xs, ys)
+        h = self._smooth_height(gx, gy)
+        for cr in self.crevasses:
+            rows, cols = _near(xs, ys, cr.points, 0.5 * cr.width)
+            h[rows, cols] -= cr.depth * _crevasse_profile(cr, gx[rows, cols], gy[rows, cols])
+        return h
+
+    def surface_grid(self, xs: FloatArray, ys: FloatArray) -> NDArray[np.int64]:
+        """``surface_at`` on the grid of axes ``xs`` and ``ys``, bit for bit, with each region
+        tested only near it (nothing outside a region's bounding box is inside it)."""
+        gx, gy = np.meshgrid(xs, ys)
+        out = np.full(gx.shape, self.default_surface, dtype=np.int64)
+        for reg in self.regions:
+            rows, cols = _near(xs, ys, *_region_box(reg))
+            win = out[rows, cols]
+            win[_region_contains(reg, gx[rows, cols], gy[rows, cols])] = reg.surface
+        return out
 
     def gradient_at(self, x: Any, y: Any) -> tuple[FloatArray, FloatArray]:
         """(dh/dx, dh/dy) by a 1 cm central difference of the exact height."""
@@ -337,9 +362,8 @@ class World:
         ny = math.ceil((ymax - ymin) / res) + 1
         xs = xmin + res * np.arange(nx)
         ys = ymin + res * np.arange(ny)
-        gx, gy = np.meshgrid(xs, ys)
-        height = self.height_at(gx, gy)
-        surf = self.surface_at(gx, gy)
+        height = self.height_grid(xs, ys)
+        surf = self.surface_grid(xs, ys)
         veg = np.array([s.lidar_height_m for s in self.surfaces])
         visible = veg > self.scan_plane_height_m
         top = height + np.where(visible[surf], veg[surf], 0.0)
@@ -360,7 +384,8 @@ class World:
             smooth += hill.height * np.exp(-0.5 * ((cgx - hill.x) ** 2 + (cgy - hill.y) ** 2)
                                            / hill.sigma**2)
         fine_smooth = ndimage.map_coordinates(
-            smooth, [np.arange(ny)[:, None] / cf + 0 * gx, np.arange(nx)[None, :] / cf + 0 * gx],
+            smooth, [np.broadcast_to(np.arange(ny)[:, None] / cf, (ny, nx)),
+                     np.broadcast_to(np.arange(nx)[None, :] / cf, (ny, nx))],
             order=1, mode="nearest")
         detail = top - fine_smooth + 0.01
         sx = np.abs(np.diff(smooth, axis=1)) / sres
@@ -463,6 +488,35 @@ def _polygon_contains(points: FloatArray, x: FloatArray, y: FloatArray) -> NDArr
         xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
         inside ^= crosses & (x < xc)
     return inside
+
+
+def _crevasse_profile(cr: Crevasse, x: FloatArray, y: FloatArray) -> FloatArray:
+    """The crevasse's cos^2 profile at each point: 1 on its centre line, exactly 0 from its
+    half width out."""
+    d = _polyline_distance(cr.points, x, y)
+    half = 0.5 * cr.width
+    return np.where(d < half, np.cos(0.5 * np.pi * d / half) ** 2, 0.0)
+
+
+def _region_box(reg: Region) -> tuple[FloatArray, float]:
+    """A region's outline points and how far beyond them it reaches."""
+    if isinstance(reg, CircleRegion):
+        return np.array([[reg.x, reg.y]]), reg.radius
+    if isinstance(reg, RoadRegion):
+        return reg.points, 0.5 * reg.width
+    return reg.points, 0.0
+
+
+def _near(xs: FloatArray, ys: FloatArray, points: FloatArray,
+          reach: float) -> tuple[slice, slice]:
+    """The rows and columns of the grid of axes ``xs`` and ``ys`` (increasing) within ``reach``
+    of the bounding box of ``points``, with two cells to spare against rounding."""
+    margin = reach + 2.0 * max(abs(float(xs[1] - xs[0])) if len(xs) > 1 else 0.0,
+                               abs(float(ys[1] - ys[0])) if len(ys) > 1 else 0.0)
+    lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
+    cols = slice(int(np.searchsorted(xs, lo[0], "left")), int(np.searchsorted(xs, hi[0], "right")))
+    rows = slice(int(np.searchsorted(ys, lo[1], "left")), int(np.searchsorted(ys, hi[1], "right")))
+    return rows, cols
 
 
 def _region_contains(reg: Region, x: FloatArray, y: FloatArray) -> NDArray[np.bool_]:
