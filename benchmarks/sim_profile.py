@@ -11,6 +11,8 @@ Prints one JSON object with, all as CPU time:
 - ``pieces``: each piece timed alone in a loop (hot caches, so about half of what it costs
   between the others), in ms per simulated second at its device's rate, the robot's sample
   converters (decoded message -> samples) among them;
+- ``world``: CPU seconds to build each shipped world's raster (every session pays it once, at
+  its start), the least of five builds;
 - ``explore``: CPU seconds per thread of a short ``explore --sim`` session, and the share of the
   explore thread's drive loop spent writing the trial log (a second run under ``cProfile`` with
   a per-thread CPU timer, so that share is of profiled time).
@@ -332,7 +334,16 @@ def explore(site_file: Path, trials: int, profile: bool) -> dict[str, Any]:
     return {"wall_s": round(wall, 1), "cpu_s_by_thread": names}
 
 
-SECTIONS = ("handoffs", "threads", "tick", "pieces", "explore")
+SECTIONS = ("handoffs", "threads", "tick", "pieces", "world", "explore")
+
+
+def world_builds() -> dict[str, float]:
+    """CPU seconds of one raster build per shipped world (least of five)."""
+    out: dict[str, float] = {}
+    for name in ("aldrich-park", "university-hills"):
+        w = world_of(load_site(ROOT / "sites" / f"{name}.yaml"))
+        out[name] = round(best_cpu_s(w._build_raster, 1), 3)
+    return out
 
 
 def main() -> None:
@@ -360,6 +371,8 @@ def main() -> None:
         result["tick_ms_per_sim_s"] = tick_parts(site, world, args.seconds)
     if "pieces" in want:
         result["pieces_alone_ms_per_sim_s"] = pieces(site, world)
+    if "world" in want:
+        result["world_raster_build_cpu_s"] = world_builds()
     if "explore" in want:
         result["explore"] = {"trials": args.trials,
                              **explore(site_file, args.trials, profile=False),
