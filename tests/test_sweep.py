@@ -374,7 +374,7 @@ def test_running_counts_at_most_one_point_per_worker_thread() -> None:
 
     _RELEASE.clear()
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,  # in-process comms
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
         futs = {client.submit(_blocked_task, pure=False): None for _ in range(3)}
         for _ in range(100):  # until the scheduler has handed the worker its share
             if sum(len(t) for t in client.processing().values()) >= 1:
