@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -102,4 +104,90 @@ def test_sim_runtime_runs_on_one_cpu_until_closed(all_cpus: set[int]) -> None:
     assert _mask(0) == all_cpus
     with SimRuntime(site, 1, participant=False, one_cpu=False) as rt:
         assert rt.cpu is None
+        assert _mask(0) == all_cpus
+
+
+# -- simulations in several processes pick their CPUs together ------------------------------
+_PINNER = """
+import sys
+from pathlib import Path
+from fieldnav.sim import affinity
+affinity.REGISTRY = Path(sys.argv[1])
+sys.stdin.readline()  # pin when told
+print(affinity.pin(), flush=True)
+sys.stdin.readline()  # hold the pin until told
+affinity.unpin()
+print("released", flush=True)
+"""
+
+
+def _pinner(registry: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", _PINNER, str(registry)], cwd=ROOT,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
+def _tell(proc: subprocess.Popen[str]) -> str:
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write("\n")
+    proc.stdin.flush()
+    return proc.stdout.readline().strip()
+
+
+def test_simulations_in_two_processes_take_different_cpus(tmp_path: Path,
+                                                          all_cpus: set[int]) -> None:
+    """Each process picked cpus[pid % n]: two of a sweep's workers whose pids agreed modulo n
+    shared one CPU with another idle. The second process here is one whose pid agrees with the
+    first's, so the pid alone would have put both on one CPU."""
+    registry = tmp_path / "pins"
+    cpus = sorted(all_cpus)
+    first = _pinner(registry)
+    procs = [first]
+    try:
+        held = int(_tell(first))
+        assert held in cpus and registry.read_text().split() == [
+            str(first.pid), affinity._started(first.pid), str(held)]
+        for _ in range(60):  # a process whose pid would pick the first one's CPU
+            second = _pinner(registry)
+            procs.append(second)
+            if cpus[second.pid % len(cpus)] == held:
+                break
+            second.kill()
+        else:
+            pytest.skip("no process with a colliding pid came up")
+        assert int(_tell(second)) != held
+        assert _tell(second) == "released" and _tell(first) == "released"
+        assert registry.read_text() == ""  # every pin taken back
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(10)
+
+
+def test_pins_of_processes_that_ended_do_not_count(tmp_path: Path, all_cpus: set[int],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    registry = tmp_path / "pins"
+    monkeypatch.setattr(affinity, "REGISTRY", registry)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    mine = affinity._started(os.getpid())
+    expected = sorted(all_cpus)[os.getpid() % len(all_cpus)]  # as if no other pin were left
+    registry.write_text(f"{gone.stdout.strip()} 12345 {expected}\n"  # a process that ended
+                        f"{os.getppid()} 1 {expected}\n"  # a reused pid: another start time
+                        "\x00\xff not a line\n")
+    assert affinity.pin() == expected
+    assert registry.read_text() == f"{os.getpid()} {mine} {expected}\n"
+    affinity.unpin()
+    assert registry.read_text() == ""
+
+
+def test_a_registry_that_cannot_be_used_leaves_the_pid_to_pick(tmp_path: Path, all_cpus: set[int],
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    expected = sorted(all_cpus)[os.getpid() % len(all_cpus)]
+    for registry in (tmp_path, tmp_path / "huge"):  # a directory; a file too large to be one
+        if registry != tmp_path:
+            registry.write_bytes(b"1 1 1\n" * 20_000)
+        monkeypatch.setattr(affinity, "REGISTRY", registry)
+        assert affinity.pin() == expected
+        assert _mask(0) == {expected}
+        affinity.unpin()
         assert _mask(0) == all_cpus

@@ -12,13 +12,23 @@ fifth round; 31.5 against 35.1 ms after it, with fewer hand-offs left.
 
 Pinning is reference-counted and undone when the last simulation closes: every thread of the
 process gets its own affinity back, and threads started meanwhile get the process's former one.
+
+Simulations in other processes (a sweep's Dask workers, test workers) pick their CPUs together:
+each takes the CPU the fewest live simulations of this user are pinned to, from a small
+registry file in the temporary directory, locked while it is read and written. The pid alone
+had picked CPUs that collided whenever the workers' pids did (two of a sweep's workers on one
+CPU run at half speed with the other CPU idle). Where the registry cannot be used, the pid
+picks, as before; a pin's CPU never changes what a simulation computes.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import tempfile
 import threading
+from collections.abc import Iterator
+from pathlib import Path
 
 _lock = threading.Lock()
 _users = 0
@@ -39,7 +49,8 @@ def supported() -> bool:
 
 
 def pin() -> int | None:
-    """Put every thread of the process on one CPU (picked by pid); returns it, or None."""
+    """Put every thread of the process on one CPU (the least used by other simulations);
+    returns it, or None."""
     global _users, _cpu, _former
     with _lock:
         _users += 1
@@ -51,7 +62,7 @@ def pin() -> int | None:
             return None
         if len(cpus) < 2:
             return None
-        cpu = cpus[os.getpid() % len(cpus)]  # parallel simulations spread over the CPUs
+        cpu = _claim(cpus)  # parallel simulations spread over the CPUs
         _former = set(cpus)
         for tid in _tasks():
             try:
@@ -77,6 +88,87 @@ def unpin() -> None:
                 os.sched_setaffinity(tid, _saved.get(tid, _former))
         _saved.clear()
         _cpu = None
+        _release()
+
+
+# -- the user's registry of pinned simulations ------------------------------------------------
+REGISTRY: Path | None = None  # None: fieldnav-<uid>-pinned-cpus in the temporary directory
+_MAX_REGISTRY_BYTES = 1 << 16
+
+
+def _registry_path() -> Path:
+    return REGISTRY or Path(tempfile.gettempdir()) / f"fieldnav-{os.getuid()}-pinned-cpus"
+
+
+def _started(pid: int) -> str | None:
+    """The process's start time (clock ticks since boot), which a reused pid does not share."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[19].decode()
+    except (OSError, IndexError, UnicodeDecodeError):
+        return None
+
+
+@contextlib.contextmanager
+def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
+    """The live entries {pid: (start time, cpu)}, locked; what the caller leaves in the dict is
+    written back. None when the file cannot be used (not ours, not a file, no space)."""
+    import fcntl  # Linux (pinning is): imported here so the module loads anywhere
+
+    try:
+        fd = os.open(_registry_path(), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
+                     0o600)
+    except OSError:
+        yield None
+        return
+    try:
+        info = os.fstat(fd)
+        if info.st_uid != os.getuid() or info.st_size > _MAX_REGISTRY_BYTES:
+            yield None
+            return
+        fcntl.flock(fd, fcntl.LOCK_EX)  # released when the file is closed
+        entries: dict[int, tuple[str, int]] = {}
+        for line in os.pread(fd, _MAX_REGISTRY_BYTES, 0).decode("ascii", "replace").splitlines():
+            parts = line.split()
+            if len(parts) == 3 and parts[0].isdigit() and parts[2].isdigit():
+                pid, started, cpu = int(parts[0]), parts[1], int(parts[2])
+                if _started(pid) == started:  # a process that ended is no pin
+                    entries[pid] = (started, cpu)
+        yield entries
+        text = "".join(f"{pid} {started} {cpu}\n" for pid, (started, cpu) in entries.items())
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, text.encode("ascii"), 0)
+    except OSError:
+        return
+    finally:
+        os.close(fd)
+
+
+def _claim(cpus: list[int]) -> int:
+    """The CPU the fewest other live simulations are pinned to (ties: by pid), registered."""
+    me = os.getpid()
+    with _registry() as entries:
+        if entries is None:
+            return cpus[me % len(cpus)]
+        entries.pop(me, None)
+        users = {c: 0 for c in cpus}
+        for _started_at, c in entries.values():
+            if c in users:
+                users[c] += 1
+        fewest = min(users.values())
+        tied = [c for c in cpus if users[c] == fewest]
+        cpu = tied[me % len(tied)]
+        started = _started(me)
+        if started is not None:
+            entries[me] = (started, cpu)
+        return cpu
+    return cpus[me % len(cpus)]  # not reached unless the registry swallowed the body's error
+
+
+def _release() -> None:
+    with _registry() as entries:
+        if entries is not None:
+            entries.pop(os.getpid(), None)
 
 
 def pinned_cpu() -> int | None:
