@@ -112,9 +112,7 @@ def _started(pid: int) -> str | None:
 @contextlib.contextmanager
 def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
     """The live entries {pid: (start time, cpu)}, locked; what the caller leaves in the dict is
-    written back. None when the file cannot be used (not ours, not a file, no space)."""
-    import fcntl  # Linux (pinning is): imported here so the module loads anywhere
-
+    written back. None when the file cannot be used (not ours, not a file, no locks, no space)."""
     try:
         fd = os.open(_registry_path(), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
                      0o600)
@@ -122,26 +120,36 @@ def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
         yield None
         return
     try:
-        info = os.fstat(fd)
-        if info.st_uid != os.getuid() or info.st_size > _MAX_REGISTRY_BYTES:
-            yield None
-            return
-        fcntl.flock(fd, fcntl.LOCK_EX)  # released when the file is closed
-        entries: dict[int, tuple[str, int]] = {}
-        for line in os.pread(fd, _MAX_REGISTRY_BYTES, 0).decode("ascii", "replace").splitlines():
-            parts = line.split()
-            if len(parts) == 3 and parts[0].isdigit() and parts[2].isdigit():
-                pid, started, cpu = int(parts[0]), parts[1], int(parts[2])
-                if _started(pid) == started:  # a process that ended is no pin
-                    entries[pid] = (started, cpu)
+        try:
+            entries = _read_locked(fd)
+        except OSError:
+            entries = None
         yield entries
-        text = "".join(f"{pid} {started} {cpu}\n" for pid, (started, cpu) in entries.items())
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, text.encode("ascii"), 0)
-    except OSError:
-        return
+        if entries is not None:
+            text = "".join(f"{pid} {started} {cpu}\n" for pid, (started, cpu) in entries.items())
+            with contextlib.suppress(OSError):  # a full disk: the next claim sees fewer pins
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, text.encode("ascii"), 0)
     finally:
-        os.close(fd)
+        os.close(fd)  # and with it the lock
+
+
+def _read_locked(fd: int) -> dict[int, tuple[str, int]] | None:
+    """Lock the registry and read its live entries; None if it is not this user's or too large."""
+    import fcntl  # Linux (pinning is): imported here so the module loads anywhere
+
+    info = os.fstat(fd)
+    if info.st_uid != os.getuid() or info.st_size > _MAX_REGISTRY_BYTES:
+        return None
+    fcntl.flock(fd, fcntl.LOCK_EX)  # released when the file is closed
+    entries: dict[int, tuple[str, int]] = {}
+    for line in os.pread(fd, _MAX_REGISTRY_BYTES, 0).decode("ascii", "replace").splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0].isdigit() and parts[2].isdigit():
+            pid, started, cpu = int(parts[0]), parts[1], int(parts[2])
+            if _started(pid) == started:  # a process that ended (or a reused pid) is no pin
+                entries[pid] = (started, cpu)
+    return entries
 
 
 def _claim(cpus: list[int]) -> int:
@@ -162,7 +170,7 @@ def _claim(cpus: list[int]) -> int:
         if started is not None:
             entries[me] = (started, cpu)
         return cpu
-    return cpus[me % len(cpus)]  # not reached unless the registry swallowed the body's error
+    return cpus[me % len(cpus)]  # not reached: the registry passes the body's errors on
 
 
 def _release() -> None:
