@@ -51,7 +51,7 @@ def swept(site: Path, seeds: list[int], trials: int, out: Path, workers: int) ->
 
     spec = build_spec([site], ",".join(map(str, seeds)), trials, [])
     t0 = time.monotonic()
-    outcome = run_sweep(spec, out, workers=workers, dashboard_address=":0")
+    outcome = run_sweep(spec, out, workers=workers, dashboard_address="127.0.0.1:0")
     wall = time.monotonic() - t0
     if outcome.failed:
         raise SystemExit(f"sweep failed: {outcome.failures}")

@@ -55,7 +55,7 @@ def main() -> None:
         for k in range(args.clusters):
             registry, barrier = f"{tmp}/pins-{k}", f"{tmp}/go-{k}"
             with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                              host="127.0.0.1", dashboard_address=":0",
+                              host="127.0.0.1", dashboard_address="127.0.0.1:0",
                               silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
                 futures = [client.submit(pin_when_told, registry, barrier, pure=False,
                                          workers=[w]) for w in client.scheduler_info()["workers"]]

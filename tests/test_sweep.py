@@ -4,11 +4,13 @@ left them, and fail one at a time."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import shutil
 import threading
 import time
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -374,7 +376,7 @@ def test_running_counts_at_most_one_point_per_worker_thread() -> None:
 
     _RELEASE.clear()
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,  # in-process comms
-                      dashboard_address=":0") as cluster, Client(cluster) as client:
+                      dashboard_address="127.0.0.1:0") as cluster, Client(cluster) as client:
         futs = {client.submit(_blocked_task, pure=False): None for _ in range(3)}
         for _ in range(100):  # until the scheduler has handed the worker its share
             if sum(len(t) for t in client.processing().values()) >= 1:
@@ -449,3 +451,40 @@ def test_retrain_sweep_on_two_workers_equals_retrain_by_hand(sim_session: Path,
     np.testing.assert_array_equal(
         load_weights_file(out / "points/aldrich-park/other-session" / set_label(ov) /
                           "weights.npz").values, retrain(b, ov, cache=False).weights.values)
+
+
+def _listening(port: int) -> list[str]:
+    """The local addresses (hex, as /proc/net/tcp* spells them) listening on ``port``."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with contextlib.suppress(OSError), open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                address, hex_port = local.rsplit(":", 1)
+                if state == "0A" and int(hex_port, 16) == port:
+                    found.append(address)
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="reads /proc/net/tcp")
+def test_the_local_clusters_dashboard_listens_on_loopback_only(tmp_path: Path) -> None:
+    """The dashboard's address was ':8787', which Dask binds on every interface (0.0.0.0):
+    a sweep on a laptop in a park served its dashboard to the park's network."""
+    from urllib.parse import urlparse
+
+    from fieldnav.sweep.engine import Progress, run_tasks
+
+    seen: list[tuple[str | None, list[str]]] = []
+
+    def on_dashboard(link: str | None) -> None:
+        port = urlparse(link).port if link else None
+        seen.append((link, _listening(port) if port else []))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # 8787 taken: Dask takes another port
+        run_tasks([], tmp_path, 1, None, Progress(), lambda _p: None, on_dashboard)
+    ((link, addresses),) = seen
+    if link is None:
+        pytest.skip("no dashboard (bokeh is missing)")
+    assert urlparse(link).hostname == "127.0.0.1"
+    assert addresses and set(addresses) == {"0100007F"}, addresses  # 127.0.0.1, nothing else

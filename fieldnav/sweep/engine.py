@@ -142,7 +142,7 @@ def run_sweep(
     progress: Progress | None = None,
     on_update: Callable[[Progress], None] | None = None,
     on_dashboard: Callable[[str | None], None] | None = None,
-    dashboard_address: str = ":8787",
+    dashboard_address: str = "127.0.0.1:8787",
 ) -> SweepOutcome:
     """Run every unfinished point; a failed point is recorded and the others go on."""
     began = time.monotonic()
@@ -203,7 +203,7 @@ class Task:
 def run_tasks(
     tasks: list[Task], out: Path, workers: int | None, scheduler: str | None,
     prog: Progress, update: Callable[[Progress], None],
-    on_dashboard: Callable[[str | None], None] | None, dashboard_address: str = ":8787",
+    on_dashboard: Callable[[str | None], None] | None, dashboard_address: str = "127.0.0.1:8787",
     prepare: dict[str, list[tuple[Callable[..., Any], tuple[Any, ...]]]] | None = None,
 ) -> str | None:
     """Run ``tasks`` on a local cluster (``workers`` processes) or the one at ``scheduler``,

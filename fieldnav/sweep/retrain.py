@@ -147,7 +147,7 @@ def _check_point_dir(out: Path, pt: RetrainPoint) -> None:
 def run_retrain_grid(
     grid: RetrainGrid, out: Path, workers: int | None = None, scheduler: str | None = None,
     progress: Progress | None = None, on_update: Callable[[Progress], None] | None = None,
-    on_dashboard: Callable[[str | None], None] | None = None, dashboard_address: str = ":8787",
+    on_dashboard: Callable[[str | None], None] | None = None, dashboard_address: str = "127.0.0.1:8787",
 ) -> SweepOutcome:
     """Run every point not finished from the session's present logs; failures are recorded."""
     began = time.monotonic()
