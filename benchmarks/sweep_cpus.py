@@ -17,7 +17,7 @@ import json
 import logging
 import os
 import tempfile
-import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +26,6 @@ from fieldnav.sim import affinity
 
 def pin_when_told(registry: str, barrier_file: str) -> tuple[int, int | None]:
     """In a worker: wait until every worker is ready, pin, report (pid, cpu), keep the pin."""
-    import time
-
     affinity.REGISTRY = Path(registry)
     Path(barrier_file + f".{os.getpid()}").touch()
     while not Path(barrier_file).exists():
@@ -60,7 +58,7 @@ def main() -> None:
                 futures = [client.submit(pin_when_told, registry, barrier, pure=False,
                                          workers=[w]) for w in client.scheduler_info()["workers"]]
                 while len(list(Path(tmp).glob(f"go-{k}.*"))) < args.workers:
-                    threading.Event().wait(0.01)
+                    time.sleep(0.01)
                 Path(barrier).touch()  # every worker pins at once
                 picks = client.gather(futures)
                 client.run(unpin_all)

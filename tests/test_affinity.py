@@ -182,12 +182,54 @@ def test_pins_of_processes_that_ended_do_not_count(tmp_path: Path, all_cpus: set
 
 def test_a_registry_that_cannot_be_used_leaves_the_pid_to_pick(tmp_path: Path, all_cpus: set[int],
                                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    expected = sorted(all_cpus)[os.getpid() % len(all_cpus)]
-    for registry in (tmp_path, tmp_path / "huge"):  # a directory; a file too large to be one
-        if registry != tmp_path:
-            registry.write_bytes(b"1 1 1\n" * 20_000)
-        monkeypatch.setattr(affinity, "REGISTRY", registry)
-        assert affinity.pin() == expected
-        assert _mask(0) == {expected}
-        affinity.unpin()
-        assert _mask(0) == all_cpus
+    """A directory, a file too large to be a registry, a file with a second name (a hard link
+    another user made in /tmp to a file of ours) and one another process keeps locked are left
+    alone. Each file names a live process pinned to the CPU the pid picks, so a registry that
+    was used would have put this process on another CPU."""
+    import fcntl
+
+    cpus = sorted(all_cpus)
+    expected = cpus[os.getpid() % len(cpus)]
+    live = f"{os.getppid()} {affinity._started(os.getppid())} {expected}\n"
+    huge = tmp_path / "huge"
+    huge.write_text(live + "0 0 0\n" * 20_000)
+    linked = tmp_path / "linked"
+    linked.write_text(live)
+    os.link(linked, tmp_path / "another-name")
+    locked = tmp_path / "locked"
+    locked.write_text(live)
+    holder = os.open(locked, os.O_RDWR)
+    fcntl.flock(holder, fcntl.LOCK_EX)  # a holder stopped with the lock: given up after a second
+    try:
+        for registry in (tmp_path, huge, linked, locked):
+            before = registry.read_bytes() if registry.is_file() else None
+            monkeypatch.setattr(affinity, "REGISTRY", registry)
+            assert affinity.pin() == expected, registry.name
+            assert _mask(0) == {expected}
+            affinity.unpin()
+            assert _mask(0) == all_cpus
+            if before is not None:
+                assert registry.read_bytes() == before, registry.name  # never written
+    finally:
+        os.close(holder)
+    monkeypatch.setattr(affinity, "REGISTRY", locked)  # unlocked now: used
+    assert affinity.pin() != expected
+    affinity.unpin()
+
+
+def test_an_interrupted_pin_counts_no_pin(all_cpus: set[int],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C while a pin waited for the registry left the pin counted: every later simulation
+    of the process then ran unpinned."""
+    def interrupted(_cpus: list[int]) -> int:
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(affinity, "_claim", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            affinity.pin()
+    assert affinity.pinned_cpu() is None
+    cpu = affinity.pin()
+    assert cpu is not None and _mask(0) == {cpu}
+    affinity.unpin()
+    assert _mask(0) == all_cpus

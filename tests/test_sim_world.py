@@ -383,15 +383,16 @@ def _worlds(draw: st.DrawFn) -> World:
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(w=_worlds(), res=st.sampled_from([0.05, 0.1, 0.37]),
-       x0=st.floats(-25.0, 0.0), y0=st.floats(-25.0, 0.0))
+       x0=st.floats(-25.0, 0.0), y0=st.floats(-25.0, 0.0),
+       nx=st.one_of(st.integers(1, 3), st.just(600)), ny=st.one_of(st.integers(1, 3), st.just(560)))
 def test_grids_near_each_feature_equal_the_pointwise_geometry(w: World, res: float, x0: float,
-                                                               y0: float) -> None:
+                                                               y0: float, nx: int, ny: int) -> None:
     """The raster's height and surface grids skip what lies far from each crevasse and region
     (their build had spent most of a session's start there); they must equal the pointwise
     ``height_at`` / ``surface_at`` bit for bit, features at and across the grid's edges
     included."""
-    xs = x0 + res * np.arange(int(30 / res))
-    ys = y0 + res * np.arange(int(28 / res))
+    xs = x0 + res * np.arange(min(nx, int(30 / res)))  # a single row or column too
+    ys = y0 + res * np.arange(min(ny, int(28 / res)))
     gx, gy = np.meshgrid(xs, ys)
     assert w.height_grid(xs, ys).tobytes() == w.height_at(gx, gy).tobytes()
     np.testing.assert_array_equal(w.surface_grid(xs, ys), w.surface_at(gx, gy))

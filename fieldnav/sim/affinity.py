@@ -15,7 +15,8 @@ process gets its own affinity back, and threads started meanwhile get the proces
 
 Simulations in other processes (a sweep's Dask workers, test workers) pick their CPUs together:
 each takes the CPU the fewest live simulations of this user are pinned to, from a small
-registry file in the temporary directory, locked while it is read and written. The pid alone
+registry file in the user's runtime directory (else the temporary directory), locked while it
+is read and written. The pid alone
 had picked CPUs that collided whenever the workers' pids did (two of a sweep's workers on one
 CPU run at half speed with the other CPU idle). Where the registry cannot be used, the pid
 picks, as before; a pin's CPU never changes what a simulation computes.
@@ -25,8 +26,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -62,7 +65,11 @@ def pin() -> int | None:
             return None
         if len(cpus) < 2:
             return None
-        cpu = _claim(cpus)  # parallel simulations spread over the CPUs
+        try:
+            cpu = _claim(cpus)  # parallel simulations spread over the CPUs
+        except BaseException:  # Ctrl-C while waiting for the registry: this pin never happened
+            _users -= 1
+            raise
         _former = set(cpus)
         for tid in _tasks():
             try:
@@ -96,8 +103,17 @@ REGISTRY: Path | None = None  # None: fieldnav-<uid>-pinned-cpus in the temporar
 _MAX_REGISTRY_BYTES = 1 << 16
 
 
+_LOCK_WAIT_S = 1.0  # a holder stopped with the lock (SIGSTOP, a debugger) must not stop us
+
+
 def _registry_path() -> Path:
-    return REGISTRY or Path(tempfile.gettempdir()) / f"fieldnav-{os.getuid()}-pinned-cpus"
+    """In the user's own runtime directory if there is one (nobody else can put a file there),
+    else in the temporary directory."""
+    if REGISTRY is not None:
+        return REGISTRY
+    runtime = os.environ.get("XDG_RUNTIME_DIR", "")
+    base = Path(runtime) if runtime and os.path.isdir(runtime) else Path(tempfile.gettempdir())
+    return base / f"fieldnav-{os.getuid()}-pinned-cpus"
 
 
 def _started(pid: int) -> str | None:
@@ -135,13 +151,24 @@ def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
 
 
 def _read_locked(fd: int) -> dict[int, tuple[str, int]] | None:
-    """Lock the registry and read its live entries; None if it is not this user's or too large."""
+    """Lock the registry and read its live entries. None if it is not this user's plain file
+    with one name (a hard link another user made in /tmp to a file of ours must not be
+    truncated), is too large, or stays locked for a second."""
     import fcntl  # Linux (pinning is): imported here so the module loads anywhere
 
     info = os.fstat(fd)
-    if info.st_uid != os.getuid() or info.st_size > _MAX_REGISTRY_BYTES:
+    if (not stat.S_ISREG(info.st_mode) or info.st_nlink != 1 or info.st_uid != os.getuid()
+            or info.st_size > _MAX_REGISTRY_BYTES):
         return None
-    fcntl.flock(fd, fcntl.LOCK_EX)  # released when the file is closed
+    give_up = time.monotonic() + _LOCK_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when the file is closed
+            break
+        except BlockingIOError:
+            if time.monotonic() > give_up:
+                return None
+            time.sleep(0.005)
     entries: dict[int, tuple[str, int]] = {}
     for line in os.pread(fd, _MAX_REGISTRY_BYTES, 0).decode("ascii", "replace").splitlines():
         parts = line.split()
@@ -174,6 +201,7 @@ def _claim(cpus: list[int]) -> int:
 
 
 def _release() -> None:
+    """Take this process's pin out of the registry."""
     with _registry() as entries:
         if entries is not None:
             entries.pop(os.getpid(), None)

@@ -274,7 +274,7 @@ class World:
         gx, gy = np.meshgrid(xs, ys)
         out = np.full(gx.shape, self.default_surface, dtype=np.int64)
         for reg in self.regions:
-            rows, cols = _near(xs, ys, *_region_box(reg))
+            rows, cols = _near(xs, ys, *_region_reach(reg))
             win = out[rows, cols]
             win[_region_contains(reg, gx[rows, cols], gy[rows, cols])] = reg.surface
         return out
@@ -498,8 +498,8 @@ def _crevasse_profile(cr: Crevasse, x: FloatArray, y: FloatArray) -> FloatArray:
     return np.where(d < half, np.cos(0.5 * np.pi * d / half) ** 2, 0.0)
 
 
-def _region_box(reg: Region) -> tuple[FloatArray, float]:
-    """A region's outline points and how far beyond them it reaches."""
+def _region_reach(reg: Region) -> tuple[FloatArray, float]:
+    """A region's outline points and how far beyond their bounding box it reaches."""
     if isinstance(reg, CircleRegion):
         return np.array([[reg.x, reg.y]]), reg.radius
     if isinstance(reg, RoadRegion):
@@ -510,9 +510,9 @@ def _region_box(reg: Region) -> tuple[FloatArray, float]:
 def _near(xs: FloatArray, ys: FloatArray, points: FloatArray,
           reach: float) -> tuple[slice, slice]:
     """The rows and columns of the grid of axes ``xs`` and ``ys`` (increasing) within ``reach``
-    of the bounding box of ``points``, with two cells to spare against rounding."""
+    of the bounding box of ``points``, with two cells (at least 1 mm) to spare against rounding."""
     margin = reach + 2.0 * max(abs(float(xs[1] - xs[0])) if len(xs) > 1 else 0.0,
-                               abs(float(ys[1] - ys[0])) if len(ys) > 1 else 0.0)
+                               abs(float(ys[1] - ys[0])) if len(ys) > 1 else 0.0, 0.0005)
     lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
     cols = slice(int(np.searchsorted(xs, lo[0], "left")), int(np.searchsorted(xs, hi[0], "right")))
     rows = slice(int(np.searchsorted(ys, lo[1], "left")), int(np.searchsorted(ys, hi[1], "right")))

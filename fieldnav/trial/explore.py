@@ -572,7 +572,7 @@ def _require_recorded_parameters(flat: dict[str, Any], prov: dict[str, Any], res
             f"the record, or learn other parameters with `fieldnav retrain --set`")
 
 
-def _edited_parameters(edited: list[tuple[str, Any, Any]], source: str, resume: Path) -> str:
+def _edited_parameters_warning(edited: list[tuple[str, Any, Any]], source: str, resume: Path) -> str:
     """The sentence for a resumed session whose site file now says other parameters."""
     shown = ", ".join(f"{key} is {quote(now)} there but {quote(was)} in the session"
                       for key, now, was in edited[:3])
@@ -674,7 +674,7 @@ def _explore(
             r, c = prov["end_cell"]
             first, start_cell, restore = n_done + 1, site.grid.index(r, c), prov.get("sim")
         if edited and first <= total:  # after every refusal: said only when trials run
-            warn(_edited_parameters(edited, site.source, resume))
+            warn(_edited_parameters_warning(edited, site.source, resume))
         if first <= total:
             mark_running(session, total)
     else:
