@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from fieldnav.core.weights import load_weights, save_weights
 
@@ -299,6 +300,33 @@ def test_retrain_replaces_an_earlier_result_only_with_force(sim_session: Path,
     r = run_cli("retrain", str(copy), "--out", str(own), "--force")
     assert r.returncode != 0 and "is one of a session's own files" in r.stderr
     assert own.read_bytes() == before
+
+
+def test_retrain_never_overwrites_a_file_that_appeared_while_it_learnt(
+        sim_session: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The target is checked before minutes of work and again before writing: a second retrain
+    aimed at the same file (both without --force) must not replace the first one's result."""
+    from typer.testing import CliRunner
+
+    import fieldnav.trial.replay as replay
+    from fieldnav.app.cli import app
+    from fieldnav.core.errors import FieldnavError
+
+    copy = tmp_path / sim_session.name
+    shutil.copytree(sim_session, copy)
+    out = tmp_path / "w.npz"
+    real = replay.retrain
+
+    def racing(*args: object, **kwargs: object) -> object:
+        result = real(*args, **kwargs)  # type: ignore[arg-type]
+        out.write_bytes(b"the other retrain's result")
+        return result
+
+    monkeypatch.setattr(replay, "retrain", racing)
+    r = CliRunner().invoke(app, ["retrain", str(copy), "--out", str(out)])
+    assert isinstance(r.exception, FieldnavError), r.output
+    assert f"{out}: appeared while retraining" in str(r.exception)
+    assert out.read_bytes() == b"the other retrain's result"
 
 
 def test_retrain_set_values_are_one_value_each_and_meant(sim_session: Path,

@@ -369,6 +369,9 @@ def retrain_cmd(
     if "costs.maps" in overrides:
         check_measurable(overrides["costs.maps"])
     result = retrain(session, overrides, from_raw, cache=not no_cache)
+    if target.exists() and not force:  # another retrain wrote it in the meantime
+        raise FieldnavError(f"{target}: appeared while retraining (another retrain?); use "
+                            "--force to overwrite it, or --out to name another file")
     save_weights(result.weights, target)
     for note in result.notes:
         err.print(f"note: {note}", highlight=False, markup=False)
