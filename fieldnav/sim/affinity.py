@@ -99,10 +99,8 @@ def unpin() -> None:
 
 
 # -- the user's registry of pinned simulations ------------------------------------------------
-REGISTRY: Path | None = None  # None: fieldnav-<uid>-pinned-cpus in the temporary directory
+REGISTRY: Path | None = None  # None: fieldnav-<uid>-pinned-cpus (see _registry_path)
 _MAX_REGISTRY_BYTES = 1 << 16
-
-
 _LOCK_WAIT_S = 1.0  # a holder stopped with the lock (SIGSTOP, a debugger) must not stop us
 
 
@@ -182,22 +180,21 @@ def _read_locked(fd: int) -> dict[int, tuple[str, int]] | None:
 def _claim(cpus: list[int]) -> int:
     """The CPU the fewest other live simulations are pinned to (ties: by pid), registered."""
     me = os.getpid()
+    cpu = cpus[me % len(cpus)]  # the pid's pick, where the registry cannot be used
     with _registry() as entries:
-        if entries is None:
-            return cpus[me % len(cpus)]
-        entries.pop(me, None)
-        users = {c: 0 for c in cpus}
-        for _started_at, c in entries.values():
-            if c in users:
-                users[c] += 1
-        fewest = min(users.values())
-        tied = [c for c in cpus if users[c] == fewest]
-        cpu = tied[me % len(tied)]
-        started = _started(me)
-        if started is not None:
-            entries[me] = (started, cpu)
-        return cpu
-    return cpus[me % len(cpus)]  # not reached: the registry passes the body's errors on
+        if entries is not None:
+            entries.pop(me, None)
+            users = {c: 0 for c in cpus}
+            for _started_at, c in entries.values():
+                if c in users:
+                    users[c] += 1
+            fewest = min(users.values())
+            tied = [c for c in cpus if users[c] == fewest]
+            cpu = tied[me % len(tied)]
+            started = _started(me)
+            if started is not None:
+                entries[me] = (started, cpu)
+    return cpu
 
 
 def _release() -> None:
