@@ -9,6 +9,8 @@ order, filters and timeouts are python-can's, and a bus that cannot be opened sa
 from __future__ import annotations
 
 import itertools
+import math
+import struct
 import threading
 import time
 
@@ -17,7 +19,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fieldnav.sim.clock import SimClock
+from fieldnav.sim.emulators.base import WorldSnapshot
 from fieldnav.sim.emulators.can_inprocess import INTERFACE, CanNode, InProcessCanBus
+from fieldnav.sim.emulators.motors import MotorsEmulator
+from fieldnav.sim.physics import JackalState, MotorCurrents
 
 _names = itertools.count()
 
@@ -126,3 +132,57 @@ def test_a_bus_that_cannot_be_opened_or_used_says_why() -> None:
     node.close()
     with pytest.raises(can.CanInitializationError, match="no simulated CAN channel"):
         InProcessCanBus(channel=name)  # the simulator that made it is gone
+
+
+REQUEST_IDS = [base | dev for base in (0x02021400, 0x02021480, 0x02021500, 0x02021540)
+               for dev in (5, 9, 7)]  # devices 5 and 9 are the robot's, 7 is not
+
+
+def expected_answer(arbitration_id: int, data: bytes, extended: bool,
+                    remote: bool) -> tuple[int, bytes] | None:
+    """What a Puma controller pair (left 5, right 9 inverted, gear 2) answers, worked out here
+    from DEVICES.md's table rather than by the emulator's own code."""
+    if data or not extended or remote or arbitration_id not in REQUEST_IDS:
+        return None
+    base, dev = arbitration_id & ~0x3F, arbitration_id & 0x3F
+    if dev not in (5, 9):
+        return None
+    wheel, sign = (3.0, 1.0) if dev == 5 else (-2.0, -1.0)
+    value, fmt, scale = {
+        0x02021400: (min(1.0, abs(wheel) / 20.0) * 12.0, "<h", 256.0),  # voltage out
+        0x02021480: (1.5 if dev == 5 else 2.25, "<h", 256.0),  # current
+        0x02021500: (0.0, "<i", 65536.0),  # position: the robot has not moved
+        0x02021540: (wheel * 60.0 / (2.0 * math.pi) * 2.0 * sign, "<i", 65536.0),  # rpm
+    }[base]
+    return arbitration_id, struct.pack(fmt, round(value * scale))
+
+
+@settings(max_examples=60, deadline=None)
+@given(frames=st.lists(st.tuples(
+    st.one_of(st.sampled_from(REQUEST_IDS), st.integers(0, 0x1FFFFFFF)),
+    st.one_of(st.just(b""), st.binary(max_size=8)), st.booleans(), st.booleans()),
+    min_size=1, max_size=12))
+def test_the_puma_emulator_answers_exactly_the_status_requests(
+        frames: list[tuple[int, bytes, bool, bool]]) -> None:
+    """A zero-length extended data frame on a status id of one of the robot's controllers gets
+    that value; a remote frame, a standard id, a frame with data or another controller's id
+    gets nothing (the emulator answers requests without decoding each frame: this holds that
+    shortcut to the decoder's rules)."""
+    name = channel()
+    world = WorldSnapshot(0.0, JackalState(0.0, 0.0, 0.0, wheel_left=3.0, wheel_right=-2.0),
+                          MotorCurrents(1.5, 2.25))
+    em = MotorsEmulator(SimClock(), world, name, left_device=5, right_device=9,
+                        right_invert=True, gear_ratio=2.0, max_wheel_rad_s=20.0,
+                        in_process=True)
+    try:
+        with can.Bus(interface=INTERFACE, channel=name) as bus:
+            for arbitration_id, data, extended, remote in frames:
+                bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                     is_extended_id=extended, is_remote_frame=remote,
+                                     check=False))
+                want = expected_answer(arbitration_id, data, extended, remote)
+                got = bus.recv(timeout=0.0)
+                assert (None if got is None else (got.arbitration_id, bytes(got.data))) == want
+                assert got is None or got.is_extended_id
+    finally:
+        em.close()

@@ -385,6 +385,11 @@ class StatusAssembler:
 # Driver
 
 
+def _message(frame: CanFrame) -> can.Message:
+    return can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                       is_extended_id=frame.is_extended)
+
+
 class MotorsDriver:
     """python-can driver: poll thread, status callback, drive commands, stop on exit."""
 
@@ -407,6 +412,11 @@ class MotorsDriver:
         self._command: tuple[float, float] = (0.0, 0.0)  # wheel rad/s
         self._command_at: float | None = None
         self.watchdog_stops = 0  # times the poll loop zeroed a stale command
+        # a poll's four requests never change: built once (a bus's send does not modify them)
+        self._requests = tuple(
+            _message(request_frame(item, dev))
+            for item in ("current", "speed") for dev in (config.left_device, config.right_device)
+        ) if config.protocol == "puma" else ()
 
     @property
     def stats(self) -> CodecStats:
@@ -493,11 +503,12 @@ class MotorsDriver:
                 command_frame("speed", cfg.right_device, rw)]
 
     def _send(self, frame: CanFrame) -> None:
+        self._send_message(_message(frame))
+
+    def _send_message(self, msg: can.Message) -> None:
         bus = self._bus
         if bus is None:
             return
-        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                          is_extended_id=frame.is_extended)
         with self._send_lock:
             try:
                 bus.send(msg)
@@ -532,9 +543,8 @@ class MotorsDriver:
             self._command_at = None
         if cfg.protocol == "puma":
             self.assembler.reset()
-            for item in ("current", "speed"):
-                for dev in (cfg.left_device, cfg.right_device):
-                    self._send(request_frame(item, dev))
+            for msg in self._requests:
+                self._send_message(msg)
         emitted = self._collect(
             cfg.reply_timeout_s if cfg.protocol == "puma" else 1.0 / cfg.expected_hz)
         if cfg.protocol == "puma" and not emitted:

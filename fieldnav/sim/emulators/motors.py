@@ -31,6 +31,8 @@ from fieldnav.core.config import Section
 from fieldnav.devices.jackal_mcu.driver import PROTOCOL as JACKAL_MCU
 from fieldnav.devices.motors.driver import MotorsConfig, from_wire_speed, load_dbc, to_wire_speed
 from fieldnav.devices.motors.puma import (
+    DEVICE_MASK,
+    STATUS,
     CanFrame,
     PumaCommand,
     PumaDecoder,
@@ -74,6 +76,11 @@ class MotorsEmulator:
         self.max_wheel_rad_s = max_wheel_rad_s
         self.command_timeout_s = command_timeout_s
         self.decoder = PumaDecoder()
+        # a status request's id -> (item, device, side): a poll's frames answered without a decode
+        self._request_ids = {
+            base | (device & DEVICE_MASK): (item, device, side)
+            for item, (base, *_) in STATUS.items() for device, side in self.devices.items()
+        }
         self.record: bytearray | None = bytearray() if record else None
         self._lock = threading.Lock()
         self._target = {"left": 0.0, "right": 0.0}  # wheel rad/s
@@ -107,6 +114,12 @@ class MotorsEmulator:
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             return
+        if (self.dbc is None and not msg.data and msg.is_extended_id
+                and not msg.is_remote_frame):
+            hit = self._request_ids.get(msg.arbitration_id)
+            if hit is not None:
+                self._answer(*hit)
+                return
         frame = CanFrame(msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
                          bool(msg.is_remote_frame))
         if self.dbc is not None:
@@ -119,11 +132,7 @@ class MotorsEmulator:
         if side is None:
             return
         if isinstance(m, PumaRequest):
-            self.requests += 1
-            reply = status_frame(m.item, m.device, self._status(m.item, side))
-            if self.record is not None:
-                self.record += pack_frame(reply)
-            self._reply(reply)
+            self._answer(m.item, m.device, side)
         elif isinstance(m, PumaCommand):
             self.commands += 1
             sign = self._wire_sign(side)
@@ -134,6 +143,14 @@ class MotorsEmulator:
             with self._lock:
                 self._target[side] = w
                 self._command_at[side] = self.clock.now()
+
+    def _answer(self, item: str, device: int, side: str) -> None:
+        """Answer a status request with the value of the last physics step."""
+        self.requests += 1
+        reply = status_frame(item, device, self._status(item, side))
+        if self.record is not None:
+            self.record += pack_frame(reply)
+        self._reply(reply)
 
     def _on_dbc_frame(self, frame: CanFrame) -> None:
         cfg = self.dbc
