@@ -180,13 +180,17 @@ def test_pins_of_processes_that_ended_do_not_count(tmp_path: Path, all_cpus: set
     assert registry.read_text() == ""
 
 
-def test_a_registry_that_cannot_be_used_leaves_the_pid_to_pick(tmp_path: Path, all_cpus: set[int],
-                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_registry_that_cannot_be_used_leaves_the_pid_to_pick(
+        tmp_path: Path, all_cpus: set[int], monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
     """A directory, a file too large to be a registry, a file with a second name (a hard link
     another user made in /tmp to a file of ours) and one another process keeps locked are left
-    alone. Each file names a live process pinned to the CPU the pid picks, so a registry that
-    was used would have put this process on another CPU."""
+    alone, each said once with why (balancing had been off without a word). Each file names a
+    live process pinned to the CPU the pid picks, so a registry that was used would have put
+    this process on another CPU."""
     import fcntl
+
+    monkeypatch.setattr(affinity, "_warned", set())
 
     cpus = sorted(all_cpus)
     expected = cpus[os.getpid() % len(cpus)]
@@ -200,14 +204,22 @@ def test_a_registry_that_cannot_be_used_leaves_the_pid_to_pick(tmp_path: Path, a
     locked.write_text(live)
     holder = os.open(locked, os.O_RDWR)
     fcntl.flock(holder, fcntl.LOCK_EX)  # a holder stopped with the lock: given up after a second
+    reasons = {tmp_path: "Is a directory", huge: "it is too large to be one",
+               linked: "it has another name, a hard link",
+               locked: "another process kept it locked for 1 s"}
     try:
-        for registry in (tmp_path, huge, linked, locked):
+        for registry, why in reasons.items():
             before = registry.read_bytes() if registry.is_file() else None
             monkeypatch.setattr(affinity, "REGISTRY", registry)
-            assert affinity.pin() == expected, registry.name
-            assert _mask(0) == {expected}
-            affinity.unpin()
+            caplog.clear()
+            with caplog.at_level("WARNING", logger="fieldnav.sim.affinity"):
+                assert affinity.pin() == expected, registry.name
+                assert _mask(0) == {expected}
+                affinity.unpin()  # the release finds it unusable too: said once
             assert _mask(0) == all_cpus
+            assert [r.getMessage() for r in caplog.records] == [
+                f"the CPU registry {registry} cannot be used ({why}): simulations in several "
+                "processes may share a CPU"]
             if before is not None:
                 assert registry.read_bytes() == before, registry.name  # never written
     finally:

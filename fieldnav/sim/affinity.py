@@ -25,6 +25,7 @@ picks, as before; a pin's CPU never changes what a simulation computes.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import stat
 import tempfile
@@ -38,6 +39,8 @@ _users = 0
 _saved: dict[int, set[int]] = {}  # thread id -> its affinity before pinning
 _former: set[int] = set()  # the pinning thread's affinity: for threads born while pinned
 _cpu: int | None = None
+_log = logging.getLogger(__name__)
+_warned: set[Path] = set()  # registries already reported unusable (once per process each)
 
 
 def _tasks() -> list[int]:
@@ -127,17 +130,23 @@ def _started(pid: int) -> str | None:
 def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
     """The live entries {pid: (start time, cpu)}, locked; what the caller leaves in the dict is
     written back. None when the file cannot be used (not ours, not a file, no locks, no space)."""
+    path = _registry_path()
     try:
-        fd = os.open(_registry_path(), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
-                     0o600)
-    except OSError:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    except OSError as exc:
+        _unusable(path, exc.strerror or str(exc))
         yield None
         return
     try:
         try:
-            entries = _read_locked(fd)
-        except OSError:
-            entries = None
+            found = _read_locked(fd)
+        except OSError as exc:
+            found = exc.strerror or str(exc)
+        entries = None
+        if isinstance(found, str):
+            _unusable(path, found)
+        else:
+            entries = found
         yield entries
         if entries is not None:
             text = "".join(f"{pid} {started} {cpu}\n" for pid, (started, cpu) in entries.items())
@@ -148,16 +157,28 @@ def _registry() -> Iterator[dict[int, tuple[str, int]] | None]:
         os.close(fd)  # and with it the lock
 
 
-def _read_locked(fd: int) -> dict[int, tuple[str, int]] | None:
-    """Lock the registry and read its live entries. None if it is not this user's plain file
-    with one name (a hard link another user made in /tmp to a file of ours must not be
-    truncated), is too large, or stays locked for a second."""
+def _unusable(path: Path, why: str) -> None:
+    """Say once per process that a registry is left alone: balancing is off until it is fixed."""
+    if path not in _warned:
+        _warned.add(path)
+        _log.warning("the CPU registry %s cannot be used (%s): simulations in several "
+                     "processes may share a CPU", path, why)
+
+
+def _read_locked(fd: int) -> dict[int, tuple[str, int]] | str:
+    """Lock the registry and read its live entries, or say why not: it is not this user's
+    plain file with one name (a hard link another user made in /tmp to a file of ours must not
+    be truncated), is too large, or stays locked for a second."""
     import fcntl  # Linux (pinning is): imported here so the module loads anywhere
 
     info = os.fstat(fd)
-    if (not stat.S_ISREG(info.st_mode) or info.st_nlink != 1 or info.st_uid != os.getuid()
-            or info.st_size > _MAX_REGISTRY_BYTES):
-        return None
+    why = ("it is not a plain file" if not stat.S_ISREG(info.st_mode)
+           else "it has another name, a hard link" if info.st_nlink != 1
+           else "it belongs to another user" if info.st_uid != os.getuid()
+           else "it is too large to be one" if info.st_size > _MAX_REGISTRY_BYTES
+           else None)
+    if why is not None:
+        return why
     give_up = time.monotonic() + _LOCK_WAIT_S
     while True:
         try:
@@ -165,7 +186,7 @@ def _read_locked(fd: int) -> dict[int, tuple[str, int]] | None:
             break
         except BlockingIOError:
             if time.monotonic() > give_up:
-                return None
+                return f"another process kept it locked for {_LOCK_WAIT_S:g} s"
             time.sleep(0.005)
     entries: dict[int, tuple[str, int]] = {}
     for line in os.pread(fd, _MAX_REGISTRY_BYTES, 0).decode("ascii", "replace").splitlines():
