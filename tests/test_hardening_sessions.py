@@ -397,6 +397,24 @@ def test_only_trial_nnnn_names_are_a_sessions_logs_and_checkpoints(tmp_path: Pat
     assert (tmp_path / "trial-5.mcap").exists() and (tmp_path / "trial-00004.mcap").exists()
 
 
+def test_replay_and_export_refuse_a_session_an_explore_is_writing(sim_session: Path,
+                                                                  tmp_path: Path) -> None:
+    """A replay racing a running explore read the log it renamed from .partial as a mismatch
+    ("does not exist"), and an export failed the same way; both now say the session is in use."""
+    with open_session(sim_session).locked():  # as a running explore holds it
+        for args, what in ((("replay", str(sim_session)), "replay"),
+                           (("export", "ros2", str(sim_session), "--out", str(tmp_path / "b")),
+                            "export")):
+            r = run_cli(*args)
+            text = " ".join(r.stderr.split())
+            assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+            assert (f"{sim_session}: is in use by another fieldnav process (an explore of it is "
+                    f"running); {what} it once that has finished or been stopped") in text, text
+            assert "mismatch" not in text
+        assert not (tmp_path / "b").exists()
+    assert run_cli("replay", str(sim_session)).returncode == 0  # released: verified as before
+
+
 def test_sigterm_stops_a_session_as_ctrl_c_does(tmp_path: Path) -> None:
     """A service stop or `timeout` sends SIGTERM: the session used to die with its status left
     "running" (listed as died) and no end in its log; now the robot is stopped, the trial's log

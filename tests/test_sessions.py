@@ -88,7 +88,14 @@ def test_resume_keeps_the_sessions_own_total_and_sessions_lists_it(tmp_path: Pat
     assert [(s["status"], s["done"], s["planned"], s["site"]) for s in listed] == \
         [("completed", 2, 2, "aldrich-park")]
     assert _sessions(runs, ALDRICH) == listed  # a site file names its site
-    assert _sessions(runs, "university-hills") == []
+    assert _sessions(runs, "university-hills") == []  # a site with no sessions yet: listed empty
+    typo = run_cli("sessions", "aldrich-prk", "--runs", str(runs))  # had been "no sessions", 0
+    assert typo.returncode != 0 and "Traceback" not in typo.stderr, typo
+    assert f"{runs}: holds no sessions of site aldrich-prk; did you mean aldrich-park?" in \
+        " ".join(typo.stderr.split())
+    latest = run_cli("sessions", "--runs", str(runs), "--latest", "--json")  # had been a bare path
+    assert latest.returncode == 0, latest.stderr
+    assert json.loads(latest.stdout)["latest"] == listed[-1]
     assert listed[0]["last_checkpoint"].endswith("trial-0002.weights.npz")
     text = run_cli("sessions", "--runs", str(runs))
     assert str(session) in text.stdout.splitlines()[1], text.stdout

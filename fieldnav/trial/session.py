@@ -149,17 +149,7 @@ class SessionDir:
 
     def in_use(self) -> bool:
         """True while another process holds the session's lock (e.g. a running explore)."""
-        try:
-            fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
-        except OSError:
-            return False
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except OSError:
-            return True
-        finally:
-            os.close(fd)
-        return False
+        return directory_in_use(self.path)
 
     def clean_temporaries(self) -> list[Path]:
         """Remove temporaries a killed run left (``.trial-NNNN.weights.npz.*.tmp``,
@@ -417,6 +407,30 @@ def session_info(path: Path) -> SessionInfo | None:
     return SessionInfo(path, meta["site"], status, len(done), meta["trials"], meta["seed"],
                        bool(meta.get("sim", False)), meta.get("started"),
                        session.checkpoint(done[-1]) if done else None, meta.get("error"))
+
+
+def directory_in_use(path: Path) -> bool:
+    """True while another process holds the lock of the session directory ``path``."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def refuse_running(path: Path, what: str) -> None:
+    """``what`` of a session an explore is still writing races its files (a log renamed from
+    ``.partial`` under the reader read as a mismatch): refused, in one sentence."""
+    if path.is_dir() and directory_in_use(path):
+        raise FieldnavError(
+            f"{path}: is in use by another fieldnav process (an explore of it is running); "
+            f"{what} it once that has finished or been stopped")
 
 
 def list_sessions(runs_dir: Path, site: str | None = None) -> list[SessionInfo]:

@@ -32,7 +32,10 @@ def ros2_cmd(
     Example: fieldnav export ros2 runs/aldrich-park/SESSION --out bags/
     """
     from fieldnav.log.ros2 import export_ros2  # rosbags loads only when exporting
+    from fieldnav.trial.session import refuse_running
 
+    for src in sources:
+        refuse_running(src, "export")
     with err.status("exporting ...", spinner="dots") if not as_json else nullcontext():
         results = export_ros2(sources, out)
     failed = [r for r in results if r.error]

@@ -188,7 +188,8 @@ def sessions_cmd(
     runs_given: Annotated[Path | None, typer.Option(
         "--runs", help="Where sessions are written \\[default: runs].", show_default=False)] = None,
     latest: Annotated[bool, typer.Option(
-        "--latest", help="Print only the newest session's directory (for scripts).")] = False,
+        "--latest", help="Print only the newest session's directory (for scripts; with "
+        "--json, its record).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """List sessions: status, trials done/planned, seed, site, start time, last checkpoint.
@@ -205,11 +206,23 @@ def sessions_cmd(
         from fieldnav.core.site import load_site
 
         name = load_site(Path(site)).name
+    if name is not None and name == site and runs.is_dir() and not (runs / name).is_dir():
+        import difflib
+
+        known = sorted(p.name for p in runs.iterdir() if p.is_dir())
+        near = difflib.get_close_matches(name, known, n=1)
+        if near:  # a typo had listed "no sessions" with exit 0
+            raise FieldnavError(f"{runs}: holds no sessions of site {name}; did you mean "
+                                f"{near[0]}?")
     found = list_sessions(runs, name)
     if latest:
         if not found:
             raise FieldnavError(f"{runs}: holds no session" + (f" of site {name}" if name else ""))
-        typer.echo(str(found[-1].path))
+        if as_json:
+            typer.echo(json.dumps({"runs": str(runs), "site": name,
+                                   "latest": found[-1].as_json()}))
+        else:
+            typer.echo(str(found[-1].path))
         return
     if as_json:
         typer.echo(json.dumps({"runs": str(runs), "site": name,
@@ -264,6 +277,10 @@ def replay_cmd(
     logs = [p for p in sources if p.is_file()] if not (len(sources) == 1 and first.is_dir()) else None
     if logs is not None and len(logs) != len(sources):
         raise FieldnavError("give either one session directory or trial log files, not both")
+    if logs is None:
+        from fieldnav.trial.session import refuse_running
+
+        refuse_running(first, "replay")
     checks = []
     with err.status("replaying ...", spinner="dots") if not as_json else nullcontext():
         for chk in replay(first if logs is None else logs[0], logs, from_raw):
