@@ -44,6 +44,11 @@ def _base() -> dict:  # type: ignore[type-arg]
     (lambda d: d["learning"].update(rate=0), "learning.rate must be in (0, 1]"),
     (lambda d: d["costs"].update(maps=["current", "noise"]), "costs.maps has unknown cost map 'noise'"),
     (lambda d: d["navigation"].update(sped=1.0), "unknown field navigation.sped"),
+    (lambda d: d["navigation"].update(sped=d["navigation"].pop("speed")),
+     "unknown field navigation.sped (did you mean navigation.speed?)"),
+    # a misspelled optional section: its defaults were taken, with no hint of the typo's fix
+    (lambda d: d.update(learnig=d.pop("learning")), "unknown field learnig (did you mean learning?)"),
+    (lambda d: d["navigation"].update(zzz=1.0), "unknown field navigation.zzz"),
     (lambda d: d.update(name="Bad Name"), "name must be lower-case"),
     (lambda d: d["datum"].update(lat=123), "datum.lat must be <= 90"),
     (lambda d: d["costs"]["obstacle"].update(min_consecutive=1.5), "min_consecutive must be a whole number"),

@@ -382,8 +382,13 @@ class Section:
         """Catch typos: a field nobody read is an error, not silently ignored."""
         extra = self.unknown_keys()
         if extra:
+            first = str(extra[0])
+            # the fields this section knows are the ones read: a default left in place is read too
+            known = sorted(k for k in self._read if k not in self.data)
+            near = difflib.get_close_matches(first, known, n=1, cutoff=0.75)
             raise FieldnavError(
-                f"{self.source}: unknown field {clip(self.name(str(extra[0])))}"
+                f"{self.source}: unknown field {clip(self.name(first))}"
+                + (f" (did you mean {self.name(near[0])}?)" if near else "")
                 + (f" (and {len(extra) - 1} more)" if len(extra) > 1 else "")
             )
 
