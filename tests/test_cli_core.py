@@ -48,6 +48,9 @@ def test_site_init_then_plan(tmp_path: Path) -> None:
     r = run_cli("site-init", "park", "--datum", "33.64,-117.84", "--rows", "4", "--cols", "5",
                 "--spacing", "3", "--out", str(site))
     assert r.returncode != 0 and "already exists" in r.stderr
+    r = run_cli("plan", str(site), "--from", "0,0", "--to", "0,1")  # a neighbour: one step
+    assert r.returncode == 0, r.stderr
+    assert "goal time 1 step, cost" in r.stdout, r.stdout  # was "1 steps"
 
 
 

@@ -274,7 +274,7 @@ def plan_cmd(
         return
     console.print(f"[bold]{escape(label)}[/], {escape(name)} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
-    console.print(f"goal time {p.goal_time} steps, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
+    console.print(f"goal time {plural(p.goal_time, 'step')}, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
 
 
@@ -399,7 +399,8 @@ def analyze_cmd(
         from fieldnav.core.analysis import routes_differ
 
         differ, total = routes_differ(weights, maps, min_separation)
-        console.print(f"learned routes differ between the {escape(' and '.join(maps))} maps for "
+        named = " and ".join(maps) if len(maps) < 3 else ", ".join(maps[:-1]) + " and " + maps[-1]
+        console.print(f"learned routes differ between the {escape(named)} maps for "
                       f"{differ} of {total} pairs")
     if out is not None:
         console.print(f"figures and analysis.json written to [bold]{escape(str(out))}[/]")

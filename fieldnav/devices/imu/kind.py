@@ -80,7 +80,8 @@ def _raw_samples(cfg: ImuConfig, frame: SiteFrame) -> RawSamples:
 def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
     if state.heading is None:
         return False, ["no heading (neither filter nor AHRS Euler angles)"]
-    return True, [f"heading {math.degrees(state.heading.heading):.1f} deg"]
+    shown = round(math.degrees(state.heading.heading) % 360.0, 1) % 360.0  # 359.96: "0.0"
+    return True, [f"heading {shown:.1f} deg"]
 
 
 def _log(log: TrialLogWriter, t_ns: int, msg: Any, samples: tuple[Sample, ...]) -> None:
