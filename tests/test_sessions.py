@@ -89,10 +89,16 @@ def test_resume_keeps_the_sessions_own_total_and_sessions_lists_it(tmp_path: Pat
         [("completed", 2, 2, "aldrich-park")]
     assert _sessions(runs, ALDRICH) == listed  # a site file names its site
     assert _sessions(runs, "university-hills") == []  # a site with no sessions yet: listed empty
-    typo = run_cli("sessions", "aldrich-prk", "--runs", str(runs))  # had been "no sessions", 0
-    assert typo.returncode != 0 and "Traceback" not in typo.stderr, typo
-    assert f"{runs}: holds no sessions of site aldrich-prk; did you mean aldrich-park?" in \
-        " ".join(typo.stderr.split())
+    # a typo listed "no sessions" without a hint; a site with no sessions yet is not an error
+    typo = run_cli("sessions", "aldrich-prk", "--runs", str(runs))
+    assert typo.returncode == 0, typo.stderr
+    assert f"no sessions in {runs} for site aldrich-prk; did you mean aldrich-park?" in \
+        " ".join(typo.stdout.split())
+    typo = run_cli("sessions", "aldrich-prk", "--runs", str(runs), "--json")
+    assert json.loads(typo.stdout)["sessions"] == [] and "did you mean aldrich-park?" in typo.stderr
+    typo = run_cli("sessions", "aldrich-prk", "--runs", str(runs), "--latest")
+    assert typo.returncode != 0 and "holds no session of site aldrich-prk; did you mean " \
+        "aldrich-park?" in " ".join(typo.stderr.split()), typo.stderr
     latest = run_cli("sessions", "--runs", str(runs), "--latest", "--json")  # had been a bare path
     assert latest.returncode == 0, latest.stderr
     assert json.loads(latest.stdout)["latest"] == listed[-1]

@@ -274,7 +274,8 @@ def plan_cmd(
         return
     console.print(f"[bold]{escape(label)}[/], {escape(name)} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
-    console.print(f"goal time {plural(p.goal_time, 'step')}, cost {p.cost:.4f}, length {plural(p.length, 'waypoint')}")
+    console.print(f"goal time {plural(p.goal_time, 'step')}, cost {p.cost:.4f}, "
+                  f"length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
 
 

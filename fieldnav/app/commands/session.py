@@ -206,18 +206,18 @@ def sessions_cmd(
         from fieldnav.core.site import load_site
 
         name = load_site(Path(site)).name
-    if name is not None and name == site and runs.is_dir() and not (runs / name).is_dir():
+    found = list_sessions(runs, name)
+    hint = ""  # a site name that is a near miss of one with sessions (a typo listed nothing)
+    if not found and name is not None and name == site and runs.is_dir():
         import difflib
 
-        known = sorted(p.name for p in runs.iterdir() if p.is_dir())
+        known = sorted(p.name for p in runs.iterdir() if p.is_dir() and p.name != name)
         near = difflib.get_close_matches(name, known, n=1)
-        if near:  # a typo had listed "no sessions" with exit 0
-            raise FieldnavError(f"{runs}: holds no sessions of site {name}; did you mean "
-                                f"{near[0]}?")
-    found = list_sessions(runs, name)
+        hint = f"; did you mean {near[0]}?" if near else ""
     if latest:
         if not found:
-            raise FieldnavError(f"{runs}: holds no session" + (f" of site {name}" if name else ""))
+            raise FieldnavError(f"{runs}: holds no session" + (f" of site {name}" if name else "")
+                                + hint)
         if as_json:
             typer.echo(json.dumps({"runs": str(runs), "site": name,
                                    "latest": found[-1].as_json()}))
@@ -225,12 +225,15 @@ def sessions_cmd(
             typer.echo(str(found[-1].path))
         return
     if as_json:
+        if hint:
+            err.print(f"note: no sessions in {runs} for site {name}{hint}", highlight=False,
+                      soft_wrap=True, markup=False)
         typer.echo(json.dumps({"runs": str(runs), "site": name,
                                "sessions": [i.as_json() for i in found]}))
         return
     console = Console(soft_wrap=True)
     if not found:
-        console.print(f"no sessions in {runs}" + (f" for site {name}" if name else ""),
+        console.print(f"no sessions in {runs}" + (f" for site {name}" if name else "") + hint,
                       highlight=False, soft_wrap=True, markup=False)
         return
     # plain aligned columns, never wrapped or folded (a session name must stay whole to be pasted)
