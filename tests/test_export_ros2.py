@@ -218,6 +218,10 @@ def test_export_refuses_an_empty_log_and_two_logs_of_one_bag_name(sim_session: P
     assert r.returncode == 1 and "Traceback" not in r.stderr
     (bag,) = json.loads(r.stdout)["bags"]
     assert bag["bag"] is None and "holds no messages to export" in bag["error"]
+    assert not (tmp_path / "b1").exists()  # no bag made: the --out it made is not left empty
+    (tmp_path / "mine").mkdir()
+    r = run_cli("export", "ros2", str(empty), "--out", str(tmp_path / "mine"))
+    assert r.returncode == 1 and (tmp_path / "mine").is_dir()  # the user's own is kept
     other = tmp_path / "other"
     shutil.copytree(sim_session, other)
     log = sim_session / "trial-0001.mcap"

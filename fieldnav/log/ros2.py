@@ -464,12 +464,18 @@ def export_ros2(sources: Iterable[Path], out: Path) -> list[BagResult]:
     if taken:  # before writing anything, so a refused export leaves nothing half done
         raise FieldnavError(f"{taken[0]} already exists; bags are never overwritten, choose "
                             "another --out.")
+    made = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     store = typestore()
     results = []
-    for bag, log in bags.items():  # one unreadable log does not stop the others (as in replay)
-        try:
-            results.append(export_log(log, bag, store))
-        except FieldnavError as exc:
-            results.append(BagResult(log, bag, error=str(exc)))
+    try:
+        for bag, log in bags.items():  # one unreadable log does not stop the others (as replay)
+            try:
+                results.append(export_log(log, bag, store))
+            except FieldnavError as exc:
+                results.append(BagResult(log, bag, error=str(exc)))
+    finally:
+        if made:  # an export that made no bag leaves no --out directory it made behind
+            with contextlib.suppress(OSError):
+                out.rmdir()  # only if empty
     return results
