@@ -31,14 +31,20 @@ def _set_pdeathsig() -> None:
 
 
 def pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` exists on this host (one we may not signal counts as alive)."""
+    """Whether process ``pid`` runs on this host (one we may not signal counts as alive; one
+    that ended and waits to be reaped does not)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:  # a process that ended but was not reaped yet (a zombie) still takes a signal
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            state = f.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):  # no /proc (not Linux), or it went meanwhile
+        return True
+    return state not in (b"Z", b"X")
 
 
 def _watch(parent: int) -> None:
