@@ -82,6 +82,12 @@ def quote(value: Any) -> str:
     return text
 
 
+def _near_miss(word: str, candidates: list[str]) -> str | None:
+    """The candidate ``word`` looks like a misspelling of (or of which it is one), if any."""
+    close = difflib.get_close_matches(word, candidates, n=1, cutoff=0.75)
+    return close[0] if close else None
+
+
 def clip(text: str) -> str:
     """``text`` cut to :data:`MAX_QUOTE_CHARS` (a field name can be as long as the file)."""
     return text if len(text) <= MAX_QUOTE_CHARS else text[: MAX_QUOTE_CHARS - 3] + "..."
@@ -308,9 +314,7 @@ class Section:
 
     def _typo_of(self, key: str) -> str | None:
         """A field present here, not read yet, that looks like a misspelling of ``key``."""
-        unread = [str(k) for k in self.data if k not in self._read and k != key]
-        close = difflib.get_close_matches(key, unread, n=1, cutoff=0.75)
-        return close[0] if close else None
+        return _near_miss(key, [str(k) for k in self.data if k not in self._read and k != key])
 
     def section(self, key: str, required: bool = False) -> Section:
         value = self.raw(key, _MISSING if required else {})
@@ -384,11 +388,10 @@ class Section:
         if extra:
             first = str(extra[0])
             # the fields this section knows are the ones read: a default left in place is read too
-            known = sorted(k for k in self._read if k not in self.data)
-            near = difflib.get_close_matches(first, known, n=1, cutoff=0.75)
+            near = _near_miss(first, sorted(k for k in self._read if k not in self.data))
             raise FieldnavError(
                 f"{self.source}: unknown field {clip(self.name(first))}"
-                + (f" (did you mean {self.name(near[0])}?)" if near else "")
+                + (f" (did you mean {self.name(near)}?)" if near else "")
                 + (f" (and {len(extra) - 1} more)" if len(extra) > 1 else "")
             )
 

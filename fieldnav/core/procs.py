@@ -30,6 +30,16 @@ def _set_pdeathsig() -> None:
         libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
 
 
+def proc_stat(pid: int) -> list[bytes] | None:
+    """The fields of ``/proc/PID/stat`` after the command name (which may hold spaces and
+    parentheses), so field 3 of proc(5), the state, is ``[0]``; None without one."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()
+    except (OSError, IndexError):  # no /proc (not Linux), or the process went meanwhile
+        return None
+
+
 def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` runs on this host (one we may not signal counts as alive; one
     that ended and waits to be reaped does not)."""
@@ -39,12 +49,8 @@ def pid_alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    try:  # a process that ended but was not reaped yet (a zombie) still takes a signal
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            state = f.read().rsplit(b")", 1)[1].split()[0]
-    except (OSError, IndexError):  # no /proc (not Linux), or it went meanwhile
-        return True
-    return state not in (b"Z", b"X")
+    fields = proc_stat(pid)  # a process that ended, not reaped yet (a zombie), takes signals
+    return fields is None or fields[0] not in (b"Z", b"X")
 
 
 def _watch(parent: int) -> None:

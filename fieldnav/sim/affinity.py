@@ -34,6 +34,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from fieldnav.core.procs import proc_stat
+
 _lock = threading.Lock()
 _users = 0
 _saved: dict[int, set[int]] = {}  # thread id -> its affinity before pinning
@@ -119,11 +121,10 @@ def _registry_path() -> Path:
 
 def _started(pid: int) -> str | None:
     """The process's start time (clock ticks since boot), which a reused pid does not share."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            return f.read().rsplit(b")", 1)[1].split()[19].decode()
-    except (OSError, IndexError, UnicodeDecodeError):
+    fields = proc_stat(pid)
+    if fields is None or len(fields) <= 19:
         return None
+    return fields[19].decode("ascii", "replace")  # field 22 of proc(5): digits
 
 
 @contextlib.contextmanager

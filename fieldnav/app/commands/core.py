@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from fieldnav.app.text import plural
+from fieldnav.app.text import and_list, plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
@@ -400,8 +400,7 @@ def analyze_cmd(
         from fieldnav.core.analysis import routes_differ
 
         differ, total = routes_differ(weights, maps, min_separation)
-        named = " and ".join(maps) if len(maps) < 3 else ", ".join(maps[:-1]) + " and " + maps[-1]
-        console.print(f"learned routes differ between the {escape(named)} maps for "
+        console.print(f"learned routes differ between the {escape(and_list(maps))} maps for "
                       f"{differ} of {total} pairs")
     if out is not None:
         console.print(f"figures and analysis.json written to [bold]{escape(str(out))}[/]")
