@@ -32,9 +32,13 @@ def test_analyze_json_on_both_sites() -> None:
         assert r.returncode == 0, r.stderr
         out = _one_json(r.stdout)
         assert out["min_separation"] == 4
+        # what was analysed: a site file's uniform weights, no checkpoint, no session
+        assert out["site"] == name and out["source"] == str(SITES / f"{name}.yaml")
+        assert out["weights"] is None and out["session"] is None and out["retrained"] is None
+        assert out["parameters"]["analysis.min_separation"] == 4
         for m in ("current", "obstacle"):
             assert out["maps"][m]["naive"]["length"] == q
-            assert set(out["maps"][m]) == {"pairs", "learned", "naive", "ks_p"}
+            assert set(out["maps"][m]) == {"pairs", "learned", "naive", "ks_p", "ks_statistic"}
 
 
 def test_site_init_then_plan(tmp_path: Path) -> None:
@@ -164,8 +168,11 @@ def test_import_legacy_then_analyze_with_figures(tmp_path: Path) -> None:
     for png in ("weights.png", "distributions.png", "example-paths.png"):
         data = (tmp_path / "fig" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
-    rec = json.loads((tmp_path / "fig" / "analysis.json").read_text())["maps"]["current"]
-    assert {k: v for k, v in rec.items() if k != "ks_statistic"} == s
+    # --json prints the record --out writes: the tables and what they were computed from
+    printed = _one_json(r.stdout)
+    assert printed == json.loads((tmp_path / "fig" / "analysis.json").read_text())
+    assert printed["weights"] == str(weights) and printed["site"] == "legacy-test"
+    assert set(printed["maps"]["current"]["ks_statistic"]) == {"cost", "length"}
 
 
 def _assert_clean_error(r, *needles: str) -> None:  # type: ignore[no-untyped-def]

@@ -348,7 +348,8 @@ def analyze_cmd(
     min_separation: Annotated[int | None, typer.Option(
         help="Minimum Chebyshev distance of a pair. \\[default: the site's or session's "
              "analysis.min_separation, else 4]")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: Annotated[bool, typer.Option(
+        "--json", help="Print one JSON object: what --out writes to analysis.json.")] = False,
     out: Annotated[Path | None, typer.Option(help="Directory for PNG figures and analysis.json.")] = None,
 ) -> None:
     """Naive-versus-learned analysis over every pair of cells (the paper's Tables I and II).
@@ -383,17 +384,16 @@ def analyze_cmd(
         )
     summary = {"min_separation": min_separation,
                "maps": {m: r.summary() for m, r in results.items()}}
+    record = analysis_record(weights, source, label, results, summary,
+                             site.params.flat() if site is not None else None)
     if out is not None:
         from fieldnav.core.visits import entered_cells
 
         file = latest_checkpoint(source) if source.is_dir() else source
         entered = entered_cells(weights, file if file.suffix == ".npz" else None)
-        write_analysis_outputs(weights, label, results,
-                               analysis_record(weights, source, label, results, summary,
-                                               site.params.flat() if site is not None else None),
-                               out, entered)
+        write_analysis_outputs(weights, label, results, record, out, entered)
     if as_json:
-        print_json(summary)
+        print_json(record)  # the same object as analysis.json, so a script needs no --out
         return
     console.print(analysis_table(label, summary))
     if len(maps) > 1 and weights.grid.n <= 400:
