@@ -1,4 +1,5 @@
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -6,7 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from fieldnav.core.analysis import analyze, ks_2samp_pvalue, quartiles_of_sorted, sorted_lengths
+from fieldnav.core.analysis import (
+    analyze,
+    ks_2samp_pvalue,
+    ks_2samp_test,
+    quartiles_of_sorted,
+    sorted_lengths,
+)
 from fieldnav.core.grid import Grid
 from fieldnav.core.planner import plan
 from fieldnav.core.weights import Weights
@@ -71,6 +78,52 @@ def test_small_samples_use_scipy_exactly() -> None:
     a = np.array([1.0, 2.0, 3.0, 4.0])
     b = np.array([2.5, 3.5, 9.0])
     assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue
+    assert ks_2samp_test(a, b) == (ks_2samp(a, b, method="exact").pvalue, "exact")
+
+
+def _lengths(fours: int, fives: int) -> np.ndarray:  # type: ignore[type-arg]
+    return np.array([4.0] * fours + [5.0] * fives)
+
+
+def test_where_scipys_exact_p_fails_the_asymptotic_p_is_said_not_warned() -> None:
+    """Path lengths of a real analysis (264 pairs, lengths 4 and 5 only, p near 1): scipy's
+    exact computation fails there and it falls back with a RuntimeWarning. The analysis
+    returns that same p, names its method, and no warning reaches the user."""
+    a, b = _lengths(164, 100), _lengths(168, 96)
+    with pytest.warns(RuntimeWarning, match="Exact calculation unsuccessful"):
+        expected = ks_2samp(a, b).pvalue  # what scipy does on its own
+    assert expected == ks_2samp(a, b, method="asymp").pvalue
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning left would raise here
+        assert ks_2samp_test(a, b) == (expected, "asymp")
+        assert ks_2samp_pvalue(a, b) == expected
+    big = np.arange(20_000.0)
+    assert ks_2samp_test(big, big + 0.5)[1] == "asymp"  # beyond 10,000: Smirnov's formula
+
+
+def test_other_warnings_of_the_ks_test_still_reach_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
+    import fieldnav.core.analysis as analysis
+
+    def warns_otherwise(a: object, b: object) -> object:
+        warnings.warn("something else", RuntimeWarning, stacklevel=1)
+        return ks_2samp(a, b)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(analysis, "ks_2samp", warns_otherwise)
+    with pytest.warns(RuntimeWarning, match="something else"):
+        assert ks_2samp_test(np.arange(5.0), np.arange(6.0))[1] == "exact"
+
+
+def test_the_summary_names_each_p_values_method() -> None:
+    g = Grid.create(5, 5, 4.0, 0.0, (33.6, -117.8))
+    w = Weights.uniform(g, ("current",))
+    rng = np.random.default_rng(3)
+    w.values[0] = 1.0 + 9.0 * rng.random(g.n_edges)
+    r = analyze(w, ["current"], 3)["current"]
+    s = r.summary()
+    for measure in ("cost", "length"):
+        p, method = ks_2samp_test(r.sorted_samples[f"learned_{measure}"],
+                                  r.sorted_samples[f"naive_{measure}"])
+        assert s["ks_p"][measure] == p and s["ks_method"][measure] == method == r.ks_method(measure)
 
 
 @settings(max_examples=200, deadline=None)

@@ -38,7 +38,8 @@ def test_analyze_json_on_both_sites() -> None:
         assert out["parameters"]["analysis.min_separation"] == 4
         for m in ("current", "obstacle"):
             assert out["maps"][m]["naive"]["length"] == q
-            assert set(out["maps"][m]) == {"pairs", "learned", "naive", "ks_p", "ks_statistic"}
+            assert set(out["maps"][m]) == {"pairs", "learned", "naive", "ks_p", "ks_method",
+                                           "ks_statistic"}
 
 
 def test_site_init_then_plan(tmp_path: Path) -> None:
@@ -228,3 +229,21 @@ def test_plan_exports_the_spike_raster(tmp_path: Path) -> None:
     r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
                 "--raster", str(tmp_path / "raster.txt"))
     assert r.returncode != 0 and "--raster must name a .csv or .png file" in r.stderr
+
+
+def test_analyze_says_which_p_values_are_asymptotic_and_prints_no_python_warning(
+        tmp_path: Path) -> None:
+    """On these weights scipy's exact KS computation fails for the obstacle map's path lengths
+    (ties, p near 1): its fallback warning must not reach the user; the record says it."""
+    from fieldnav.core.weights import save_weights
+
+    from .test_figures import small_weights
+
+    weights = tmp_path / "small.npz"
+    save_weights(small_weights(), weights)
+    r = run_cli("analyze", str(weights), "--min-separation", "3", "--out", str(tmp_path / "fig"))
+    assert r.returncode == 0, r.stderr
+    assert "Warning" not in r.stderr and "Warning" not in r.stdout
+    record = json.loads((tmp_path / "fig" / "analysis.json").read_text())
+    assert record["maps"]["obstacle"]["ks_method"] == {"cost": "exact", "length": "asymp"}
+    assert record["maps"]["current"]["ks_method"] == {"cost": "exact", "length": "exact"}

@@ -8,6 +8,7 @@ and every goal is traced from it, so the work is one wave per start per planner.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -138,17 +139,40 @@ def _ks_statistic(a: FloatArray, b: FloatArray) -> float:
     return min(d, 1.0)
 
 
+_EXACT_FAILED = "ks_2samp: Exact calculation unsuccessful"  # scipy's warning when it falls back
+
+
 def ks_2samp_pvalue(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray,
                     presorted: bool = False) -> float:
-    """``scipy.stats.ks_2samp(a, b).pvalue`` (two-sided, method 'auto'), fast for large samples.
+    """``scipy.stats.ks_2samp(a, b).pvalue`` (two-sided, method 'auto'); see ``ks_2samp_test``."""
+    return ks_2samp_test(a, b, presorted)[0]
+
+
+def ks_2samp_test(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray,
+                  presorted: bool = False) -> tuple[float, str]:
+    """(p, method) of ``scipy.stats.ks_2samp(a, b)`` (two-sided, method 'auto'), fast for large
+    samples; ``method`` says which distribution gave p: ``exact`` or ``asymp``.
 
     scipy uses the exact distribution up to 10,000 samples and Smirnov's asymptotic formula
     beyond; for the large case this computes the same statistic with one merge of the sorted
     samples instead of two searchsorted passes over their concatenation, and the same formula.
+    Where the exact computation fails (it does on real sessions' path lengths, many ties and p
+    near 1) scipy falls back to the asymptotic p with a RuntimeWarning that would reach the
+    user as a raw Python warning: it is taken here and said in ``method`` instead, so the
+    analysis records which p-values are asymptotic. Any other warning passes on.
     ``presorted`` skips the check that both samples are already in ascending order.
     """
     if max(a.size, b.size) <= 10000:
-        return float(ks_2samp(a, b).pvalue)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            p = float(ks_2samp(a, b).pvalue)
+        fell_back = False
+        for w in caught:
+            if issubclass(w.category, RuntimeWarning) and str(w.message).startswith(_EXACT_FAILED):
+                fell_back = True
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return p, "asymp" if fell_back else "exact"
     a_sorted = np.asarray(a, dtype=np.float64)
     b_sorted = np.asarray(b, dtype=np.float64)
     if not presorted and np.any(a_sorted[1:] < a_sorted[:-1]):
@@ -158,7 +182,7 @@ def ks_2samp_pvalue(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | 
     d = _ks_statistic(a_sorted, b_sorted)
     m, n = sorted([float(a.size), float(b.size)], reverse=True)
     en = m * n / (m + n)
-    return float(np.clip(kstwo.sf(d, np.round(en)), 0, 1))
+    return float(np.clip(kstwo.sf(d, np.round(en)), 0, 1)), "asymp"
 
 
 def sorted_lengths(x: IntArray) -> FloatArray:
@@ -242,10 +266,21 @@ class MapAnalysis:
 
     def ks_p(self, measure: str) -> float:
         """Two-sided two-sample KS p-value, learned against naive."""
-        a, b = self.sorted_samples[f"learned_{measure}"], self.sorted_samples[f"naive_{measure}"]
-        if a.size == 0:
-            return float("nan")
-        return ks_2samp_pvalue(a, b, presorted=True)
+        return self._ks_tests[measure][0]
+
+    def ks_method(self, measure: str) -> str:
+        """Which distribution gave ``ks_p``: ``exact`` or ``asymp`` (see ``ks_2samp_test``)."""
+        return self._ks_tests[measure][1]
+
+    @cached_property
+    def _ks_tests(self) -> dict[str, tuple[float, str]]:
+        out: dict[str, tuple[float, str]] = {}
+        for measure in ("cost", "length"):
+            a = self.sorted_samples[f"learned_{measure}"]
+            b = self.sorted_samples[f"naive_{measure}"]
+            out[measure] = ((float("nan"), "none") if a.size == 0
+                            else ks_2samp_test(a, b, presorted=True))
+        return out
 
     def ks_statistic(self, measure: str) -> float:
         """The KS statistic D (largest gap between the two empirical CDFs) behind ``ks_p``."""
@@ -266,6 +301,7 @@ class MapAnalysis:
                 "length": self.quartiles("naive", "length"),
             },
             "ks_p": {"cost": self.ks_p("cost"), "length": self.ks_p("length")},
+            "ks_method": {"cost": self.ks_method("cost"), "length": self.ks_method("length")},
         }
 
 
