@@ -267,6 +267,16 @@ def test_retrain_never_writes_over_the_sessions_own_files(sim_session: Path,
     assert {f.name: f.read_bytes() for f in copy.iterdir() if f.is_file()} == before
     r = run_cli("retrain", str(copy), "--set", "learning.tau=", "--out", str(tmp_path / "x.npz"))
     assert r.returncode != 0 and "--set learning.tau=: no value after '='" in r.stderr
+    # a name without .npz: plan and analyze would not know the file for weights afterwards
+    bare = tmp_path / "tau10"
+    r = run_cli("retrain", str(copy), "--set", "learning.tau=10", "--out", str(bare))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"--out {bare}: a weights file's name ends in .npz" in r.stderr
+    assert f"--out {bare}.weights.npz" in r.stderr and not bare.exists()
+    bare.write_bytes((copy / "trial-0003.weights.npz").read_bytes())
+    r = run_cli("analyze", str(bare))
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "expected a site file (.yaml), a weights file (.npz) or a session directory" in r.stderr
     # another session's checkpoint is as much an only copy as this one's
     other_session = tmp_path / "other"
     shutil.copytree(sim_session, other_session)

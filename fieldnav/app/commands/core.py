@@ -74,7 +74,8 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
         return w, weights_label(w, path), None
     if not path.exists():
         raise FieldnavError(f"{path}: no such file")
-    raise FieldnavError(f"{path}: expected a site (.yaml), a weights file (.npz) or a session")
+    raise FieldnavError(f"{path}: expected a site file (.yaml), a weights file (.npz) or a "
+                        "session directory")
 
 
 def _recorded_min_separation(weights: Weights, site: Site | None) -> int:

@@ -420,6 +420,9 @@ def _check_retrain_target(target: Path, session: Path, force: bool) -> None:
     if target.exists() and (not target.is_file() or not target.name.endswith(".npz")):
         raise FieldnavError(f"--out {target}: exists and is not a weights file (.npz); "
                             "retrain will not write over it")
+    if not target.name.endswith(".npz"):  # plan, analyze and retrain know weights by the name
+        raise FieldnavError(f"--out {target}: a weights file's name ends in .npz (plan and "
+                            f"analyze read it by that), e.g. --out {target}.weights.npz")
     if target.exists() and not force:
         raise FieldnavError(f"{target}: already exists (use --force to overwrite, or --out "
                             "to name another file)")
