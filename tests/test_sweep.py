@@ -214,7 +214,17 @@ def test_aggregate_counts_significant_seeds_and_builds_curves(tmp_path: Path) ->
     assert c["learned"]["cost"][1]["median"] == 6.0 and c["naive"]["cost"][1]["median"] == 7.0
     assert g["curves"]["current"]["median"] == [4.0, 2.0]
     assert "| Current Cost | 5.00 [4.00, 7.00] | 6.00 [5.00, 8.00]" in markdown(summary)
+    assert "3 seeds (1, 2, 3), interval coverage 75.0%, 2 trials each" in markdown(summary)
+    assert "in 1 of 3 seeds" in markdown(summary)
     assert "aldrich-park,learning.tau=10,current,ks_p_cost,,3,1e-05" in csv_text(summary)
+    # one seed and one trial read as English ("1 seeds" did not)
+    (tmp_path / "one").mkdir()
+    one = Point("aldrich-park", (("learning.tau", 10),), 1, 1)
+    (tmp_path / "one" / one.relpath).mkdir(parents=True)
+    (tmp_path / "one" / one.relpath / "result.json").write_text(json.dumps(fakes[0]))
+    text = markdown(aggregate([one], tmp_path / "one"))
+    assert "\n1 seed (1), " in text and ", 1 trial each." in text
+    assert text.endswith("in 1 of 1 seed\n")
 
 
 def test_damaged_sweep_records_are_one_sentence_and_a_damaged_result_runs_again(

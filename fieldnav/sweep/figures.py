@@ -50,7 +50,8 @@ def curves_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
             c = g["curves"].get(m)
             if c is None:
                 continue
-            line = ax.plot(c["trial"], _nan(c["median"]), label=f"{g['label']} ({len(g['seeds'])} seeds)")
+            line = ax.plot(c["trial"], _nan(c["median"]), label=f"{g['label']} ({len(g['seeds'])} seed"
+                           f"{'' if len(g['seeds']) == 1 else 's'})")
             ax.fill_between(c["trial"], _nan(c["lo"]), _nan(c["hi"]), color=line[0].get_color(),
                             alpha=0.2, linewidth=0)
         ax.set_title(f"{site}: {m} cost of the driven route")
