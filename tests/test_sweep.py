@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import shutil
 import threading
 import time
@@ -498,3 +499,35 @@ def test_the_local_clusters_dashboard_listens_on_loopback_only(tmp_path: Path) -
         pytest.skip("no dashboard (bokeh is missing)")
     assert urlparse(link).hostname == "127.0.0.1"
     assert addresses and set(addresses) == {"0100007F"}, addresses  # 127.0.0.1, nothing else
+
+
+def test_a_local_clusters_workers_are_quiet_when_it_closes(tmp_path: Path) -> None:
+    """A heartbeat in flight as the scheduler closed made a worker log a CommClosedError with a
+    whole traceback (Dask's ERROR level), on the user's terminal after every point had been
+    reported. Each worker, when it closes, says what level its Dask loggers had by then."""
+    from fieldnav.sweep.engine import Progress, Task, run_tasks
+
+    seen = tmp_path / "levels"
+    seen.mkdir()
+
+    def probe(where: str) -> dict[str, Any]:
+        import logging
+        import os
+
+        from distributed import get_worker
+
+        class Teardown:
+            def teardown(self, worker: Any) -> None:
+                level = logging.getLogger("distributed").getEffectiveLevel()
+                (Path(where) / str(os.getpid())).write_text(str(level))
+
+        get_worker().plugins["fieldnav-test-teardown"] = Teardown()
+        return {"status": "done"}
+
+    (tmp_path / "p").mkdir()
+    task = Task(Path("p"), {}, probe, (str(seen),))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # 8787 taken: Dask takes another port
+        run_tasks([task], tmp_path, 1, None, Progress(), lambda _p: None, None)
+    levels = [int(f.read_text()) for f in seen.iterdir()]
+    assert levels == [logging.CRITICAL]

@@ -267,10 +267,24 @@ def run_tasks(
             prog.running = _running(client, pending)
             update(prog)
     finally:
+        if cluster is not None:  # our own workers only: a shared cluster's logs are not ours
+            with contextlib.suppress(Exception):
+                client.run(quiet_shutdown)
+                client.run(quiet_shutdown, nanny=True)
         client.close()
         if cluster is not None:
             cluster.close()
     return link
+
+
+def quiet_shutdown() -> None:
+    """Run on a local cluster's workers and nannies once the sweep is over: Dask logs the race
+    of a heartbeat in flight with the closing scheduler ("Failed to communicate with scheduler
+    during heartbeat", a CommClosedError) with a whole traceback at ERROR, which reached the
+    user's terminal after every point had finished and been reported."""
+    import logging
+
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 
 def _collect(fut: Any, pt: Task, out: Path, prog: Progress) -> None:
