@@ -42,9 +42,10 @@ from fieldnav.devices.lidar.cola import _write_scan_bin as write_scan_fast
 FIXTURE = Path(__file__).resolve().parent.parent / "fixtures" / "sick-lms111-colab.hex"
 
 
-def _segments(direction: str) -> list[bytes]:
+def _segments(direction: str, capture: Path = FIXTURE) -> list[bytes]:
+    """One TCP payload per line of a ``> HEX`` / ``< HEX`` capture, one direction's."""
     out = []
-    for line in FIXTURE.read_text().splitlines():
+    for line in capture.read_text().splitlines():
         if line.strip():
             d, hexdata = line.split()
             if d == direction:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,22 +20,13 @@ import pytest
 from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, encode
 
 from .conftest import FIXTURES, run_cli
+from .test_cola import _segments
 
 CAPTURES = {
     "lms511": FIXTURES / "sick-lms511-colab.hex",
     "tim781s": FIXTURES / "sick-tim781s-colab.hex",
 }
 SCAN_PREFIX = b"sSN LMDscandata "
-
-
-def _segments(path: Path, direction: str) -> list[bytes]:
-    out = []
-    for line in path.read_text().splitlines():
-        if line.strip():
-            d, hexdata = line.split()
-            if d == direction:
-                out.append(bytes.fromhex(hexdata))
-    return out
 
 
 def _walk(stream: bytes) -> list[tuple[bytes, bytes]]:
@@ -124,7 +114,7 @@ def _decode(segments: list[bytes]) -> tuple[list[Any], ColaDecoder]:
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_every_telegram_is_decoded_in_both_directions(scanner: str) -> None:
     for direction in ("<", ">"):
-        segments = _segments(CAPTURES[scanner], direction)
+        segments = _segments(direction, CAPTURES[scanner])
         walked = _walk(b"".join(segments))
         msgs, dec = _decode(segments)
         assert len(msgs) == len(walked) == dec.stats.frames
@@ -148,7 +138,7 @@ EXPECTED = {
 
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_every_scan_matches_a_decode_by_hand(scanner: str) -> None:
-    segments = _segments(CAPTURES[scanner], "<")
+    segments = _segments("<", CAPTURES[scanner])
     walked = [p for p, _ in _walk(b"".join(segments)) if p.startswith(SCAN_PREFIX)]
     scans = [m for m in _decode(segments)[0] if isinstance(m, Scan)]
     n_scans, geometry, frequency, rssi_width = EXPECTED[scanner]
@@ -194,7 +184,7 @@ def test_every_scan_matches_a_decode_by_hand(scanner: str) -> None:
 def test_the_lms511s_events_between_its_scans_are_kept_whole() -> None:
     """LIDoutputstate and LFErec arrive unasked between the scans: decoded as events, their
     bytes kept, so a log of them re-encodes to what the sensor sent."""
-    segments = _segments(CAPTURES["lms511"], "<")
+    segments = _segments("<", CAPTURES["lms511"])
     walked = _walk(b"".join(segments))
     pairs = ColaDecoder().feed_raw(b"".join(segments))
     events = [(m, raw) for m, raw in pairs if isinstance(m, Reply) and m.method == "sSN"]
@@ -209,7 +199,7 @@ def test_the_lms511s_events_between_its_scans_are_kept_whole() -> None:
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_the_captures_reencode_byte_for_byte_and_survive_cola_a(scanner: str) -> None:
     for direction in ("<", ">"):
-        stream = b"".join(_segments(CAPTURES[scanner], direction))
+        stream = b"".join(_segments(direction, CAPTURES[scanner]))
         pairs = ColaDecoder().feed_raw(stream)
         assert b"".join(raw for _, raw in pairs) == stream
         for m, raw in pairs:
@@ -221,7 +211,7 @@ def test_the_captures_reencode_byte_for_byte_and_survive_cola_a(scanner: str) ->
 
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_splitting_the_stream_anywhere_changes_nothing(scanner: str) -> None:
-    stream = b"".join(_segments(CAPTURES[scanner], "<"))
+    stream = b"".join(_segments("<", CAPTURES[scanner]))
     whole = ColaDecoder().feed(stream)
     for size in (1, 7, 1448, 4096):
         dec = ColaDecoder()
@@ -234,7 +224,7 @@ def test_splitting_the_stream_anywhere_changes_nothing(scanner: str) -> None:
 def test_decode_cli_counts_the_lms511_capture() -> None:
     r = run_cli("decode", "cola", str(CAPTURES["lms511"]))
     assert r.returncode == 0, r.stderr
-    n_from = len(_walk(b"".join(_segments(CAPTURES["lms511"], "<"))))
-    n_to = len(_walk(b"".join(_segments(CAPTURES["lms511"], ">"))))
+    n_from = len(_walk(b"".join(_segments("<", CAPTURES["lms511"]))))
+    n_to = len(_walk(b"".join(_segments(">", CAPTURES["lms511"]))))
     assert f"{n_from + n_to - 12} reply, 12 scan; 0 frames dropped, 0 bytes skipped" in r.stderr
     assert len([ln for ln in r.stdout.splitlines() if ln.startswith("< scan")]) == 12
