@@ -343,7 +343,7 @@ def test_retrain_set_values_are_one_value_each_and_meant(sim_session: Path,
                                                         tmp_path: Path) -> None:
     """null meant the default under another name; a key twice let the last one win; 10 and
     10.0 made two identical points of one sweep."""
-    out = str(tmp_path / "r")
+    out = str(tmp_path / "r.weights.npz")
     for args, message in (
             (["--set", "learning.tau=null"], "learning.tau needs a value, got null"),
             (["--set", "learning.tau=~"], "learning.tau needs a value, got null"),
@@ -353,7 +353,7 @@ def test_retrain_set_values_are_one_value_each_and_meant(sim_session: Path,
         r = run_cli("retrain", str(sim_session), *args, "--out", out)
         assert r.returncode != 0 and "Traceback" not in r.stderr, (args, r.stderr)
         assert message in r.stderr, (args, r.stderr)
-    assert not (tmp_path / "r").exists()
+    assert not (tmp_path / "r.weights.npz").exists()
 
 
 def test_retrain_learns_every_completed_trial_from_its_whole_log_or_refuses(
