@@ -60,13 +60,19 @@ CLIENT_STREAM = b"".join(CLIENT)
 
 
 def _walk(stream: bytes) -> list[tuple[int, bytes]]:
-    """Independent CoLa B framing walk with struct: (offset, payload) per telegram."""
+    """Independent CoLa B framing walk with struct: (offset, payload) per telegram, its XOR
+    checked."""
     out = []
     i = 0
     while i < len(stream):
         assert stream[i:i + 4] == b"\x02\x02\x02\x02"
         (length,) = struct.unpack_from(">I", stream, i + 4)
-        out.append((i, stream[i + 8:i + 8 + length]))
+        payload = stream[i + 8:i + 8 + length]
+        xor = 0
+        for byte in payload:
+            xor ^= byte
+        assert stream[i + 8 + length] == xor
+        out.append((i, payload))
         i += 9 + length
     assert i == len(stream)
     return out

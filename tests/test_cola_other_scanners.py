@@ -4,8 +4,9 @@ fieldnav drives an LMS111, but the codec is written by hand (no library speaks C
 held to what other members of the family really send: an LMS511 (1141 beams at 25 Hz, a
 DIST1 channel and an 8-bit RSSI1 channel, field-evaluation and output-state events between the
 scans) and a TiM781S (811 beams at 15 Hz, DIST1 and a 16-bit RSSI1). The LMS111 capture has one
-16-bit channel only. Expected values come from this file's own walk over the bytes with
-``struct`` (the LMDscandata layout in SICK's telegram listing), never from the decoder.
+16-bit channel only. Expected values come from walks over the bytes with ``struct`` (the
+framing walk of ``test_cola``, and here the LMDscandata layout of SICK's telegram listing),
+never from the decoder.
 """
 
 from __future__ import annotations
@@ -20,31 +21,13 @@ import pytest
 from fieldnav.devices.lidar.cola import ColaDecoder, Reply, Scan, encode
 
 from .conftest import FIXTURES, run_cli
-from .test_cola import _segments
+from .test_cola import _decode_segments, _segments, _walk
 
 CAPTURES = {
     "lms511": FIXTURES / "sick-lms511-colab.hex",
     "tim781s": FIXTURES / "sick-tim781s-colab.hex",
 }
 SCAN_PREFIX = b"sSN LMDscandata "
-
-
-def _walk(stream: bytes) -> list[tuple[bytes, bytes]]:
-    """CoLa B framing by hand: (payload, whole telegram) each, the XOR checked."""
-    out = []
-    i = 0
-    while i < len(stream):
-        assert stream[i:i + 4] == b"\x02\x02\x02\x02"
-        (length,) = struct.unpack_from(">I", stream, i + 4)
-        payload = stream[i + 8:i + 8 + length]
-        xor = 0
-        for byte in payload:
-            xor ^= byte
-        assert stream[i + 8 + length] == xor
-        out.append((payload, stream[i:i + 9 + length]))
-        i += 9 + length
-    assert i == len(stream)
-    return out
 
 
 @dataclass
@@ -102,24 +85,15 @@ def _hand_scan(payload: bytes) -> HandScan:
     return HandScan(header, groups[0], groups[1], time)
 
 
-def _decode(segments: list[bytes]) -> tuple[list[Any], ColaDecoder]:
-    dec = ColaDecoder("auto")
-    out: list[Any] = []
-    for seg in segments:
-        out.extend(dec.feed(seg))
-    out.extend(dec.flush())
-    return out, dec
-
-
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_every_telegram_is_decoded_in_both_directions(scanner: str) -> None:
     for direction in ("<", ">"):
         segments = _segments(direction, CAPTURES[scanner])
         walked = _walk(b"".join(segments))
-        msgs, dec = _decode(segments)
+        msgs, dec = _decode_segments(segments)
         assert len(msgs) == len(walked) == dec.stats.frames
         assert dec.stats.dropped == 0 and dec.stats.bytes_skipped == 0
-        for (payload, _), msg in zip(walked, msgs, strict=True):
+        for (_, payload), msg in zip(walked, msgs, strict=True):
             method, name = payload.split(b" ")[:2]
             assert msg.method == method.decode()
             assert isinstance(msg, Scan) == payload.startswith(SCAN_PREFIX)
@@ -139,8 +113,8 @@ EXPECTED = {
 @pytest.mark.parametrize("scanner", sorted(CAPTURES))
 def test_every_scan_matches_a_decode_by_hand(scanner: str) -> None:
     segments = _segments("<", CAPTURES[scanner])
-    walked = [p for p, _ in _walk(b"".join(segments)) if p.startswith(SCAN_PREFIX)]
-    scans = [m for m in _decode(segments)[0] if isinstance(m, Scan)]
+    walked = [p for _, p in _walk(b"".join(segments)) if p.startswith(SCAN_PREFIX)]
+    scans = [m for m in _decode_segments(segments)[0] if isinstance(m, Scan)]
     n_scans, geometry, frequency, rssi_width = EXPECTED[scanner]
     assert len(scans) == len(walked) == n_scans
     for payload, scan in zip(walked, scans, strict=True):
@@ -189,7 +163,7 @@ def test_the_lms511s_events_between_its_scans_are_kept_whole() -> None:
     pairs = ColaDecoder().feed_raw(b"".join(segments))
     events = [(m, raw) for m, raw in pairs if isinstance(m, Reply) and m.method == "sSN"]
     names = sorted({m.name for m, _ in events})
-    assert names == sorted({p.split(b" ")[1].decode() for p, _ in walked
+    assert names == sorted({p.split(b" ")[1].decode() for _, p in walked
                             if p.startswith(b"sSN ") and not p.startswith(SCAN_PREFIX)})
     assert names == ["LFErec", "LIDoutputstate"]
     for m, raw in events:
