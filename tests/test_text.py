@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fieldnav.app.text import and_list, plural
+from fieldnav.core.text import and_list, plural
 
 
 def test_counts_and_lists_read_as_english() -> None:

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.stats import binom
 
 from fieldnav.core.files import atomic_write_text
+from fieldnav.core.text import plural
 from fieldnav.sweep.point import MEASURES, PERCENTILES, PLANNERS, read_result
 from fieldnav.sweep.spec import Point, set_label
 
@@ -137,11 +138,6 @@ def _fmt(s: dict[str, Any], p_value: bool = False) -> str:
     return f"{s['median']:{spec}} [{s['lo']:{spec}}, {s['hi']:{spec}}]"
 
 
-def _count(n: int, word: str) -> str:
-    """``1 seed``, ``5 seeds`` (the app layer's ``plural`` is above this one)."""
-    return f"{n} {word}" if n == 1 else f"{n} {word}s"
-
-
 def markdown(summary: dict[str, Any]) -> str:
     """The paper's table layout, each cell ``median [lo, hi]`` over seeds."""
     lines = [f"# Sweep {summary['out']}", "",
@@ -153,8 +149,8 @@ def markdown(summary: dict[str, Any]) -> str:
         cov = next((c["pairs"]["coverage"] for c in g["maps"].values()), None)
         cov_text = f", interval coverage {cov:.1%}" if cov is not None else ""
         lines += [f"## {g['site']}: {g['label']}", "",
-                  f"{_count(len(seeds), 'seed')} ({', '.join(map(str, seeds)) or 'none'})"
-                  f"{cov_text}, {_count(g['trials'], 'trial')} each"
+                  f"{plural(len(seeds), 'seed')} ({', '.join(map(str, seeds)) or 'none'})"
+                  f"{cov_text}, {plural(g['trials'], 'trial')} each"
                   + (f"; not finished: seeds {', '.join(map(str, g['missing_seeds']))}"
                      if g["missing_seeds"] else "") + ".", ""]
         if not seeds:
@@ -172,7 +168,7 @@ def markdown(summary: dict[str, Any]) -> str:
         for m, c in g["maps"].items():
             lines.append(f"- {m}: learned routes cheaper than naive (median cost, KS p < "
                          f"{SIGNIFICANCE:g}) in {c['significant_seeds']} of "
-                         f"{_count(len(seeds), 'seed')}")
+                         f"{plural(len(seeds), 'seed')}")
         lines.append("")
     return "\n".join(lines)
 

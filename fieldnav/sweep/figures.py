@@ -14,6 +14,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from fieldnav.core.text import plural
+
 
 def _save(fig: Figure, path: Path) -> None:
     """Render to a temporary file and rename, so a PNG on disk is always complete."""
@@ -50,8 +52,8 @@ def curves_figure(site: str, groups: list[dict[str, Any]]) -> Figure:
             c = g["curves"].get(m)
             if c is None:
                 continue
-            line = ax.plot(c["trial"], _nan(c["median"]), label=f"{g['label']} ({len(g['seeds'])} seed"
-                           f"{'' if len(g['seeds']) == 1 else 's'})")
+            line = ax.plot(c["trial"], _nan(c["median"]),
+                           label=f"{g['label']} ({plural(len(g['seeds']), 'seed')})")
             ax.fill_between(c["trial"], _nan(c["lo"]), _nan(c["hi"]), color=line[0].get_color(),
                             alpha=0.2, linewidth=0)
         ax.set_title(f"{site}: {m} cost of the driven route")

@@ -15,11 +15,11 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from fieldnav.app.text import and_list, plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_text
 from fieldnav.core.grid import Grid
 from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml, sim_path_for
+from fieldnav.core.text import and_list, plural
 from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
 
 console = Console(soft_wrap=True)  # a line is never broken inside a path

@@ -17,9 +17,9 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.jsonable import jsonable
+from fieldnav.core.text import plural
 
 err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 console = Console(soft_wrap=True)  # a line is never broken inside a path

@@ -14,8 +14,8 @@ from rich.console import Console
 from rich.live import Live
 from rich.markup import escape
 
-from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError, Terminated
+from fieldnav.core.text import plural
 
 err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 

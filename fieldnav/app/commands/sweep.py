@@ -12,8 +12,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from fieldnav.app.text import plural
 from fieldnav.core.errors import FieldnavError
+from fieldnav.core.text import plural
 
 if TYPE_CHECKING:  # the engine (Dask) is imported when a sweep runs, not with the CLI
     from fieldnav.sweep.engine import SweepOutcome

@@ -1,4 +1,4 @@
-"""Small wording helpers shared by the commands."""
+"""Small wording helpers: counts and lists read as English, in messages and reports."""
 
 from __future__ import annotations
 
