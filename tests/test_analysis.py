@@ -9,7 +9,6 @@ from scipy.stats import ks_2samp
 
 from fieldnav.core.analysis import (
     analyze,
-    ks_2samp_pvalue,
     ks_2samp_test,
     quartiles_of_sorted,
     sorted_lengths,
@@ -71,13 +70,13 @@ def test_fast_ks_equals_scipy_on_large_samples(n1, n2, shift, discrete, seed) ->
     b = rng.normal(shift, 1, n2)
     if discrete:
         a, b = np.round(a * 2), np.round(b * 2)
-    assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue
+    assert ks_2samp_test(a, b)[0] == ks_2samp(a, b).pvalue
 
 
 def test_small_samples_use_scipy_exactly() -> None:
     a = np.array([1.0, 2.0, 3.0, 4.0])
     b = np.array([2.5, 3.5, 9.0])
-    assert ks_2samp_pvalue(a, b) == ks_2samp(a, b).pvalue
+    assert ks_2samp_test(a, b)[0] == ks_2samp(a, b).pvalue
     assert ks_2samp_test(a, b) == (ks_2samp(a, b, method="exact").pvalue, "exact")
 
 
@@ -96,7 +95,6 @@ def test_where_scipys_exact_p_fails_the_asymptotic_p_is_said_not_warned() -> Non
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any warning left would raise here
         assert ks_2samp_test(a, b) == (expected, "asymp")
-        assert ks_2samp_pvalue(a, b) == expected
     big = np.arange(20_000.0)
     assert ks_2samp_test(big, big + 0.5)[1] == "asymp"  # beyond 10,000: Smirnov's formula
 

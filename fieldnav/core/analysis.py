@@ -142,12 +142,6 @@ def _ks_statistic(a: FloatArray, b: FloatArray) -> float:
 _EXACT_FAILED = "ks_2samp: Exact calculation unsuccessful"  # scipy's warning when it falls back
 
 
-def ks_2samp_pvalue(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray,
-                    presorted: bool = False) -> float:
-    """``scipy.stats.ks_2samp(a, b).pvalue`` (two-sided, method 'auto'); see ``ks_2samp_test``."""
-    return ks_2samp_test(a, b, presorted)[0]
-
-
 def ks_2samp_test(a: NDArray[np.float64] | IntArray, b: NDArray[np.float64] | IntArray,
                   presorted: bool = False) -> tuple[float, str]:
     """(p, method) of ``scipy.stats.ks_2samp(a, b)`` (two-sided, method 'auto'), fast for large
@@ -269,7 +263,8 @@ class MapAnalysis:
         return self._ks_tests[measure][0]
 
     def ks_method(self, measure: str) -> str:
-        """Which distribution gave ``ks_p``: ``exact`` or ``asymp`` (see ``ks_2samp_test``)."""
+        """Which distribution gave ``ks_p``: ``exact`` or ``asymp`` (see ``ks_2samp_test``;
+        ``none`` for a map with no pair, whose p is NaN)."""
         return self._ks_tests[measure][1]
 
     @cached_property
