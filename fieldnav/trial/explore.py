@@ -26,6 +26,7 @@ from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError, is_interrupt, was_terminated
+from fieldnav.core.interrupts import interrupts_deferred
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import differences, first_difference, parse_parameters
@@ -332,27 +333,62 @@ class SessionRunner:
                  f"{len(route.path) - 1} waypoint{'' if len(route.path) == 2 else 's'}")
 
         path_log = self.session.log(n)
-        writer = TrialLogWriter(path_log, self.clock, metadata={
-            "site": self.site.name, "trial": str(n), "fieldnav": __version__}, overwrite=True,
-            timebase=self.rig.timebase, sinks=self.log_sinks)
-        t0 = quantize(self.clock.now())
-        rng_state = rng.bit_generator.state
-        write_start(writer, TrialStart(
-            trial=n, session=self.session.path.name, parameters=p.as_dict(),
-            weights_hash=weights.content_hash(),
-            previous_checkpoint=prev.name if prev is not None else None,
-            start=g.cell(start), goal=g.cell(goal), cost_map=cost_map,
-            rng_state={"bit_generator": str(rng_state["bit_generator"]),
-                       "state": jsonable(rng_state)},
-            seed=int(self.session.meta["seed"]), software_version=__version__), t0)
-        write_weights(writer, n, weights, t0)
-        write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
+        obs = TrialObservation(start, p.costs.maps)
+        opened: list[TrialLogWriter] = []  # the log, once it exists: an interrupt then ends it
+        try:
+            # an interrupt waits while the log is opened and begun, so it never leaves a
+            # .partial that has no end (it is raised at the block's end, and ends the log)
+            with interrupts_deferred():
+                writer = TrialLogWriter(path_log, self.clock, metadata={
+                    "site": self.site.name, "trial": str(n), "fieldnav": __version__},
+                    overwrite=True, timebase=self.rig.timebase, sinks=self.log_sinks)
+                opened.append(writer)
+                t0 = quantize(self.clock.now())
+                rng_state = rng.bit_generator.state
+                write_start(writer, TrialStart(
+                    trial=n, session=self.session.path.name, parameters=p.as_dict(),
+                    weights_hash=weights.content_hash(),
+                    previous_checkpoint=prev.name if prev is not None else None,
+                    start=g.cell(start), goal=g.cell(goal), cost_map=cost_map,
+                    rng_state={"bit_generator": str(rng_state["bit_generator"]),
+                               "state": jsonable(rng_state)},
+                    seed=int(self.session.meta["seed"]), software_version=__version__), t0)
+                write_weights(writer, n, weights, t0)
+                write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
+            end_cell, status, reason = self._follow(writer, n, route, obs, t0)
+        except BaseException as exc:
+            with interrupts_deferred():  # a second Ctrl-C cannot cut the end short
+                self.robot.stop()
+                if not opened:
+                    raise
+                if is_interrupt(exc):
+                    why = ("stopped by SIGTERM" if was_terminated(exc)
+                           else "stopped by the user (Ctrl-C)")
+                    write_end(opened[0], TrialEnd(n, "interrupted", why,
+                                                  cell_list(g, obs.reached)),
+                              opened[0].now_ns())
+                    opened[0].abort()  # keeps the .partial: this trial did not complete
+                    raise Interrupted() from None
+                opened[0].abort()
+                raise
+        # the trial has ended: the robot stopped, its end, log and checkpoint are written down
+        # whole, an interrupt in these milliseconds raised once the trial is complete
+        with interrupts_deferred():
+            self.robot.stop()
+            return self._finish(writer, n, rng, weights, route, obs, cost_map, start, goal,
+                                prev, end_cell, status, reason)
 
+    def _follow(self, writer: TrialLogWriter, n: int, route: Plan, obs: TrialObservation,
+                t0: float) -> tuple[int, str, str]:
+        """Drive the planned route waypoint by waypoint, logging and measuring each segment;
+        back to the last waypoint reached if one is not. The cell the robot ends at, the
+        trial's status and why."""
+        p = self.params
+        g = self.site.grid
         waypoints = [(float(g.xy[c, 0]), float(g.xy[c, 1])) for c in route.path[1:]]
         nav = Navigator(p.navigation, p.costs.obstacle, waypoints, t0)
         samples = Samples()
         seg_start: float | None = None
-        obs = TrialObservation(start, p.costs.maps)
         status = "completed"
         reason = "reached the goal"
         failed_from: int | None = None  # the waypoint the robot left when it got stuck
@@ -383,24 +419,22 @@ class SessionRunner:
                 failed_from = route.path[ev.index]
                 writer.flush()
 
-        try:
-            self._drive(writer, nav, t0, samples, on_event)
-            end_cell = obs.reached[-1]
-            if failed_from is not None:
-                # SPEC 8 (amended): drive back to the last waypoint reached, so the next trial
-                # starts from a waypoint, not from inside the obstacle
-                end_cell = self._drive_back(writer, failed_from, samples)
-        except BaseException as exc:
-            self.robot.stop()
-            if is_interrupt(exc):
-                why = "stopped by SIGTERM" if was_terminated(exc) else "stopped by the user (Ctrl-C)"
-                write_end(writer, TrialEnd(n, "interrupted", why, cell_list(g, obs.reached)),
-                          writer.now_ns())
-                writer.abort()  # keeps the .partial: this trial did not complete
-                raise Interrupted() from None
-            writer.abort()
-            raise
-        self.robot.stop()
+        self._drive(writer, nav, t0, samples, on_event)
+        end_cell = obs.reached[-1]
+        if failed_from is not None:
+            # SPEC 8 (amended): drive back to the last waypoint reached, so the next trial
+            # starts from a waypoint, not from inside the obstacle
+            end_cell = self._drive_back(writer, failed_from, samples)
+        return end_cell, status, reason
+
+    def _finish(self, writer: TrialLogWriter, n: int, rng: np.random.Generator,
+                weights: Weights, route: Plan, obs: TrialObservation, cost_map: str,
+                start: int, goal: int, prev: Path | None, end_cell: int, status: str,
+                reason: str) -> tuple[TrialOutcome, Weights, int]:
+        """Learn from the trial's reached part and write it down: its learning and end, its log
+        closed, then its checkpoint, which makes it complete."""
+        p = self.params
+        g = self.site.grid
         reached = obs.reached
 
         # learn from the reached part, with the wave that planned the trial

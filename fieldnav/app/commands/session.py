@@ -15,6 +15,7 @@ from rich.live import Live
 from rich.markup import escape
 
 from fieldnav.core.errors import FieldnavError, Terminated
+from fieldnav.core.interrupts import raise_or_defer
 from fieldnav.core.text import plural
 
 err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
@@ -103,13 +104,18 @@ def explore_cmd(
         status.on_trial_end = lambda outcome, st: err.print(
             trial_line(outcome, st), soft_wrap=True, highlight=False, markup=False)
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log),
-    # and so does SIGTERM, as Terminated (a service stopped, `timeout`)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # and so does SIGTERM, as Terminated (a service stopped, `timeout`); both wait while a
+    # trial's log is being opened or its end written down (see fieldnav.core.interrupts)
     terminated: list[int] = []
+
+    def on_sigint(_signum: int, _frame: object) -> None:
+        raise_or_defer(KeyboardInterrupt())
 
     def on_sigterm(signum: int, _frame: object) -> None:
         terminated.append(signum)
-        raise Terminated()
+        raise_or_defer(Terminated())
+
+    signal.signal(signal.SIGINT, on_sigint)
 
     signal.signal(signal.SIGTERM, on_sigterm)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,

@@ -1,0 +1,116 @@
+"""Ctrl-C and SIGTERM wait while a trial's files are made, so none is left half written."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from fieldnav.core.errors import Terminated
+from fieldnav.core.interrupts import interrupts_deferred, raise_or_defer
+from fieldnav.core.site import load_site
+
+SITES = Path(__file__).resolve().parents[1] / "sites"
+
+
+def test_outside_a_held_section_an_interrupt_is_raised_at_once() -> None:
+    with pytest.raises(KeyboardInterrupt):
+        raise_or_defer(KeyboardInterrupt())
+
+
+def test_a_held_section_runs_to_its_end_then_raises_the_first_interrupt() -> None:
+    done = []
+    with pytest.raises(Terminated):
+        with interrupts_deferred():
+            raise_or_defer(Terminated())
+            raise_or_defer(KeyboardInterrupt())  # a second one adds nothing
+            with interrupts_deferred():  # nested: only the outermost end raises
+                done.append("inner")
+            done.append("outer")
+    assert done == ["inner", "outer"]
+    with interrupts_deferred():  # nothing is left pending after it was raised
+        pass
+
+
+def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> None:
+    with pytest.raises(OSError, match="disk full"):
+        with interrupts_deferred():
+            raise_or_defer(KeyboardInterrupt())
+            raise OSError("disk full")
+    with interrupts_deferred():
+        pass
+
+
+def test_a_real_signal_waits_for_the_section(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Through a handler as explore installs it, the signal delivered by the kernel."""
+    def on_sigterm(_signum: int, _frame: object) -> None:
+        raise_or_defer(Terminated())
+
+    old = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        done = []
+        with pytest.raises(Terminated):
+            with interrupts_deferred():
+                signal.raise_signal(signal.SIGTERM)
+                done.append("after the signal")
+        assert done == ["after the signal"]
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
+             exc: BaseException) -> Path:
+    """A simulated 3-trial session whose `name` in fieldnav.trial.explore, called in trial
+    `trial`, has an interrupt arrive (as the signal handler raises it) before it runs."""
+    import fieldnav.trial.explore as ex
+    from fieldnav.sim.harness import SimRig
+
+    real, calls = getattr(ex, name), []
+
+    def arrives(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        if len(calls) == trial:
+            raise_or_defer(exc)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ex, name, arrives)
+    site = load_site(SITES / "aldrich-park.yaml")
+    try:  # in a trial it ends the trial (the result says so), between trials it is raised
+        assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path,
+                          sim=True).interrupted
+    except KeyboardInterrupt:
+        pass
+    assert len(calls) == trial  # no trial after it ran
+    session, = (tmp_path / "aldrich-park").iterdir()
+    assert yaml.safe_load((session / "session.yaml").read_text())["status"] == "interrupted"
+    return session
+
+
+def test_sigterm_while_the_log_is_begun_still_ends_it(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CI race: SIGTERM landed after trial 2's .partial was created and before the drive,
+    and the log was left with no end (the session "interrupted", the log silent on why)."""
+    from fieldnav.log.reader import read_trial_log
+    from fieldnav.log.schemas import Topic
+
+    session = _explore(tmp_path, monkeypatch, "write_start", 2, Terminated())
+    partial = session / "trial-0002.mcap.partial"
+    assert partial.exists() and not (session / "trial-0002.weights.npz").exists()
+    log = read_trial_log(partial)
+    assert [m.message["trial"] for m in log.messages([Topic.TRIAL_START])] == [2]
+    ends = [m.message for m in log.messages([Topic.TRIAL_END])]
+    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+
+
+def test_ctrl_c_while_a_trial_is_written_down_lets_it_complete(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C after the drive, while trial 1 learned and wrote its end: the log was left a
+    .partial whose end said "completed", and no checkpoint; now the trial is complete and the
+    session stops after it."""
+    session = _explore(tmp_path, monkeypatch, "write_eprop", 1, KeyboardInterrupt())
+    assert (session / "trial-0001.mcap").exists() and (session / "trial-0001.weights.npz").exists()
+    assert not list(session.glob("*.partial")) and not (session / "trial-0002.mcap").exists()
+    assert yaml.safe_load((session / "session.yaml").read_text())["completed"] == 1
