@@ -415,21 +415,27 @@ def test_replay_and_export_refuse_a_session_an_explore_is_writing(sim_session: P
     assert run_cli("replay", str(sim_session)).returncode == 0  # released: verified as before
 
 
-def test_sigterm_stops_a_session_as_ctrl_c_does(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("sig", "code", "why"), [
+    (signal.SIGTERM, 143, "stopped by SIGTERM"),
+    (signal.SIGINT, 130, "stopped by the user (Ctrl-C)")])
+def test_sigterm_or_ctrl_c_stops_a_session_and_ends_its_log(
+        tmp_path: Path, sig: signal.Signals, code: int, why: str) -> None:
     """A service stop or `timeout` sends SIGTERM: the session used to die with its status left
     "running" (listed as died) and no end in its log; now the robot is stopped, the trial's log
-    ends with why and is kept for salvage, and the session is "interrupted", exit 143."""
+    ends with why and is kept for salvage, and the session is "interrupted", exit 143. Ctrl-C
+    (SIGINT, as a terminal sends it) the same, exit 130. The signal lands the instant trial 2's
+    log appears, before its drive: a SIGTERM there had left the log with no end (CI, once)."""
     runs = tmp_path / "runs"
     proc = subprocess.Popen(explore_cmd("--trials", "5", "--seed", "2", "--runs", str(runs)),
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     try:
         wait_for(lambda: list(runs.glob("aldrich-park/*/trial-0002.mcap.partial")))
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
     finally:
         proc.kill()
-    assert proc.returncode == 143, err
+    assert proc.returncode == code, err
     assert "Traceback" not in err, err
     session = next(runs.glob("aldrich-park/*"))
     meta = yaml.safe_load((session / "session.yaml").read_text())
@@ -440,7 +446,7 @@ def test_sigterm_stops_a_session_as_ctrl_c_does(tmp_path: Path) -> None:
     from fieldnav.log.schemas import Topic
 
     ends = [m.message for m in read_trial_log(partial).messages([Topic.TRIAL_END])]
-    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", why)]
 
 
 def test_a_session_that_cannot_record_its_failure_keeps_the_first_error(

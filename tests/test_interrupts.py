@@ -23,23 +23,21 @@ def test_outside_a_held_section_an_interrupt_is_raised_at_once() -> None:
 
 def test_a_held_section_runs_to_its_end_then_raises_the_first_interrupt() -> None:
     done = []
-    with pytest.raises(Terminated):
-        with interrupts_deferred():
-            raise_or_defer(Terminated())
-            raise_or_defer(KeyboardInterrupt())  # a second one adds nothing
-            with interrupts_deferred():  # nested: only the outermost end raises
-                done.append("inner")
-            done.append("outer")
+    with pytest.raises(Terminated), interrupts_deferred():
+        raise_or_defer(Terminated())
+        raise_or_defer(KeyboardInterrupt())  # a second one adds nothing
+        with interrupts_deferred():  # nested: only the outermost end raises
+            done.append("inner")
+        done.append("outer")
     assert done == ["inner", "outer"]
     with interrupts_deferred():  # nothing is left pending after it was raised
         pass
 
 
 def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> None:
-    with pytest.raises(OSError, match="disk full"):
-        with interrupts_deferred():
-            raise_or_defer(KeyboardInterrupt())
-            raise OSError("disk full")
+    with pytest.raises(OSError, match="disk full"), interrupts_deferred():
+        raise_or_defer(KeyboardInterrupt())
+        raise OSError("disk full")
     with interrupts_deferred():
         pass
 
@@ -52,17 +50,16 @@ def test_a_real_signal_waits_for_the_section(monkeypatch: pytest.MonkeyPatch) ->
     old = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         done = []
-        with pytest.raises(Terminated):
-            with interrupts_deferred():
-                signal.raise_signal(signal.SIGTERM)
-                done.append("after the signal")
+        with pytest.raises(Terminated), interrupts_deferred():
+            signal.raise_signal(signal.SIGTERM)
+            done.append("after the signal")
         assert done == ["after the signal"]
     finally:
         signal.signal(signal.SIGTERM, old)
 
 
 def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
-             exc: BaseException) -> Path:
+             exc: BaseException, in_trial: bool) -> Path:
     """A simulated 3-trial session whose `name` in fieldnav.trial.explore, called in trial
     `trial`, has an interrupt arrive (as the signal handler raises it) before it runs."""
     import fieldnav.trial.explore as ex
@@ -78,11 +75,12 @@ def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: 
 
     monkeypatch.setattr(ex, name, arrives)
     site = load_site(SITES / "aldrich-park.yaml")
-    try:  # in a trial it ends the trial (the result says so), between trials it is raised
+    if in_trial:  # it ends the trial, and the result says so
         assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path,
                           sim=True).interrupted
-    except KeyboardInterrupt:
-        pass
+    else:  # raised once the trial is complete, as between trials
+        with pytest.raises(KeyboardInterrupt):
+            ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True)
     assert len(calls) == trial  # no trial after it ran
     session, = (tmp_path / "aldrich-park").iterdir()
     assert yaml.safe_load((session / "session.yaml").read_text())["status"] == "interrupted"
@@ -96,7 +94,7 @@ def test_sigterm_while_the_log_is_begun_still_ends_it(tmp_path: Path,
     from fieldnav.log.reader import read_trial_log
     from fieldnav.log.schemas import Topic
 
-    session = _explore(tmp_path, monkeypatch, "write_start", 2, Terminated())
+    session = _explore(tmp_path, monkeypatch, "write_start", 2, Terminated(), in_trial=True)
     partial = session / "trial-0002.mcap.partial"
     assert partial.exists() and not (session / "trial-0002.weights.npz").exists()
     log = read_trial_log(partial)
@@ -110,7 +108,8 @@ def test_ctrl_c_while_a_trial_is_written_down_lets_it_complete(
     """Ctrl-C after the drive, while trial 1 learned and wrote its end: the log was left a
     .partial whose end said "completed", and no checkpoint; now the trial is complete and the
     session stops after it."""
-    session = _explore(tmp_path, monkeypatch, "write_eprop", 1, KeyboardInterrupt())
+    session = _explore(tmp_path, monkeypatch, "write_eprop", 1, KeyboardInterrupt(),
+                       in_trial=False)
     assert (session / "trial-0001.mcap").exists() and (session / "trial-0001.weights.npz").exists()
     assert not list(session.glob("*.partial")) and not (session / "trial-0002.mcap").exists()
     assert yaml.safe_load((session / "session.yaml").read_text())["completed"] == 1
