@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from fieldnav.core.errors import Terminated
-from fieldnav.core.interrupts import interrupts_deferred, raise_or_defer
+from fieldnav.core.interrupts import hold_interrupts, interrupts_deferred, raise_or_defer
 from fieldnav.core.site import load_site
 
 SITES = Path(__file__).resolve().parents[1] / "sites"
@@ -38,6 +38,20 @@ def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> N
     with pytest.raises(OSError, match="disk full"), interrupts_deferred():
         raise_or_defer(KeyboardInterrupt())
         raise OSError("disk full")
+    with interrupts_deferred():
+        pass
+
+
+def test_a_signal_as_a_section_ends_is_raised_once_and_leaves_nothing_behind() -> None:
+    """Between the section's last step and its pending interrupt being taken, a signal raises at
+    once; the held one is that same stop, not one for the next section to raise."""
+    from fieldnav.core import interrupts
+
+    hold_interrupts()
+    raise_or_defer(Terminated())
+    interrupts._state.depth = 0  # as release_interrupts has just lowered it
+    with pytest.raises(KeyboardInterrupt):
+        raise_or_defer(KeyboardInterrupt())
     with interrupts_deferred():
         pass
 
@@ -101,6 +115,32 @@ def test_sigterm_while_the_log_is_begun_still_ends_it(tmp_path: Path,
     assert [m.message["trial"] for m in log.messages([Topic.TRIAL_START])] == [2]
     ends = [m.message for m in log.messages([Topic.TRIAL_END])]
     assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+
+
+def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """After the last waypoint and before the trial is written down: the trial is not complete,
+    so its log ends "interrupted" (it had been left with no end) and resume runs it again."""
+    import fieldnav.trial.explore as ex
+    from fieldnav.log.reader import read_trial_log
+    from fieldnav.log.schemas import Topic
+    from fieldnav.sim.harness import SimRig
+
+    real_follow = ex.SessionRunner._follow
+
+    def follow(self: Any, *args: Any) -> Any:
+        out = real_follow(self, *args)
+        raise_or_defer(Terminated())  # lands as _follow returns
+        return out
+
+    monkeypatch.setattr(ex.SessionRunner, "_follow", follow)
+    site = load_site(SITES / "aldrich-park.yaml")
+    assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True).interrupted
+    session, = (tmp_path / "aldrich-park").iterdir()
+    ends = [m.message for m in read_trial_log(session / "trial-0001.mcap.partial").messages(
+        [Topic.TRIAL_END])]
+    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+    assert not (session / "trial-0001.weights.npz").exists()
 
 
 def test_ctrl_c_while_a_trial_is_written_down_lets_it_complete(

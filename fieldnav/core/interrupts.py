@@ -4,6 +4,10 @@ A session stops on either at once, the robot stopped and the trial's log ended w
 while the log is being opened and while a trial that has ended is being written down (its end,
 its log's rename, its checkpoint) would an interrupt leave a log with no end or a trial half
 recorded; there the interrupt waits and is raised as the section ends.
+
+Signal handlers run in the main thread between two bytecodes, so the state is the main
+thread's and every step below is ordered so that a signal between any two of them is either
+raised at once or held, never lost and never left over for a later section.
 """
 
 from __future__ import annotations
@@ -23,25 +27,35 @@ def raise_or_defer(exc: BaseException) -> None:
     """From a signal handler: raise ``exc`` now, or at the end of the section holding it back
     (the first one waits; a second Ctrl-C in those milliseconds adds nothing)."""
     if _depth() == 0:
+        _state.pending = None  # one held by a section that was just ending: this is it
         raise exc
     if getattr(_state, "pending", None) is None:
         _state.pending = exc
 
 
+def hold_interrupts() -> None:
+    """Start holding back interrupts (sections nest); :func:`release_interrupts` ends it."""
+    _state.depth = _depth() + 1
+
+
+def release_interrupts(raise_pending: bool = True) -> None:
+    """End a section; at the outermost, raise the interrupt that waited (unless the section is
+    ending on an error of its own, which goes on: it fails the session anyway)."""
+    _state.depth = _depth() - 1
+    if _depth() == 0:
+        pending = getattr(_state, "pending", None)
+        _state.pending = None
+        if pending is not None and raise_pending:
+            raise pending
+
+
 @contextmanager
 def interrupts_deferred() -> Iterator[None]:
-    """Hold back interrupts that arrive through :func:`raise_or_defer` until the block ends.
-
-    An error of the block's own goes on as it is (it fails the session anyway); an interrupt
-    that waited is raised when the block ends normally."""
-    _state.depth = _depth() + 1
-    ok = False
+    """Hold back interrupts that arrive through :func:`raise_or_defer` until the block ends."""
+    hold_interrupts()
     try:
         yield
-        ok = True
-    finally:
-        _state.depth = _depth() - 1
-        if _depth() == 0:
-            pending, _state.pending = getattr(_state, "pending", None), None
-            if pending is not None and ok:
-                raise pending
+    except BaseException:
+        release_interrupts(raise_pending=False)
+        raise
+    release_interrupts()

@@ -26,7 +26,7 @@ from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError, is_interrupt, was_terminated
-from fieldnav.core.interrupts import interrupts_deferred
+from fieldnav.core.interrupts import hold_interrupts, interrupts_deferred, release_interrupts
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import differences, first_difference, parse_parameters
@@ -356,6 +356,10 @@ class SessionRunner:
                 write_weights(writer, n, weights, t0)
                 write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
             end_cell, status, reason = self._follow(writer, n, route, obs, t0)
+            # the trial has ended: from here its end, log and checkpoint are written down whole,
+            # an interrupt raised once the trial is complete (one before this line ends the
+            # trial as interrupted, inside this `try`)
+            hold_interrupts()
         except BaseException as exc:
             with interrupts_deferred():  # a second Ctrl-C cannot cut the end short
                 self.robot.stop()
@@ -371,12 +375,15 @@ class SessionRunner:
                     raise Interrupted() from None
                 opened[0].abort()
                 raise
-        # the trial has ended: the robot stopped, its end, log and checkpoint are written down
-        # whole, an interrupt in these milliseconds raised once the trial is complete
-        with interrupts_deferred():
+        try:
             self.robot.stop()
-            return self._finish(writer, n, rng, weights, route, obs, cost_map, start, goal,
-                                prev, end_cell, status, reason)
+            result = self._finish(writer, n, rng, weights, route, obs, cost_map, start, goal,
+                                  prev, end_cell, status, reason)
+        except BaseException:
+            release_interrupts(raise_pending=False)
+            raise
+        release_interrupts()
+        return result
 
     def _follow(self, writer: TrialLogWriter, n: int, route: Plan, obs: TrialObservation,
                 t0: float) -> tuple[int, str, str]:
