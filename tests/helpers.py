@@ -39,10 +39,18 @@ class Received:
         return self.messages()
 
 
-def wait_until(cond: Callable[[], bool], limit: float = GUARD_S) -> None:
-    """Poll (wall time) until ``cond()`` holds; an AssertionError after ``limit`` seconds."""
+def eventually(cond: Callable[[], bool], limit: float = GUARD_S) -> bool:
+    """Poll (wall time) until ``cond()`` holds: whether it did within ``limit`` seconds (for a
+    `finally`, where raising would hide the test's own failure)."""
     end = time.monotonic() + limit
     while not cond():
         if time.monotonic() > end:
-            raise AssertionError("condition not met in time")
+            return False
         time.sleep(0.01)
+    return True
+
+
+def wait_until(cond: Callable[[], bool], limit: float = GUARD_S) -> None:
+    """Poll (wall time) until ``cond()`` holds; an AssertionError after ``limit`` seconds."""
+    if not eventually(cond, limit):
+        raise AssertionError("condition not met in time")

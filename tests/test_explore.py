@@ -22,6 +22,7 @@ from fieldnav.log.timebase import SIM_EPOCH_NS, TimeBase
 from fieldnav.trial.explore import explore
 
 from .conftest import ROOT, SITES, run_cli
+from .helpers import eventually
 
 FOXGLOVE = ("foxglove.LocationFix", "sensor_msgs/msg/LaserScan", "foxglove.Log", "foxglove.GeoJSON",
             "foxglove.Grid", "foxglove.FrameTransform", "foxglove.PoseInFrame")
@@ -88,6 +89,14 @@ def test_same_seed_gives_identical_checkpoints(sim_session: Path, tmp_path: Path
         np.testing.assert_array_equal(a.values, b.values)
 
 
+def size_of(path: Path) -> int:
+    """The file's size, -1 once it is gone (renamed away)."""
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return -1
+
+
 def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "fieldnav", "explore", str(SITES / "aldrich-park.yaml"), "--sim",
            "--trials", "3", "--seed", "5", "--runs", str(tmp_path), "--json"]
@@ -99,7 +108,10 @@ def test_killed_mid_trial_then_resumed_equals_uninterrupted(sim_session: Path, t
             found = list(tmp_path.glob("aldrich-park/*/trial-0002.mcap.partial"))
             if found:
                 session = found[0].parent
-                time.sleep(0.5)
+                # its drive under way: the log grown past its start (a fixed sleep here could
+                # outlast a fast trial, and the kill land after it)
+                log, first = found[0], size_of(found[0])
+                eventually(lambda log=log, first=first: size_of(log) != first, limit=2.0)
                 break
             time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)

@@ -136,7 +136,9 @@ def test_negotiation_time_and_feedback(bench: Bench) -> None:
 
 def test_commands_reach_the_mcu_as_wheel_speeds_and_come_back_as_feedback(bench: Bench) -> None:
     rec = Received()
-    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0)
+    # neither watchdog in the way: a loaded machine that stalls the reader half a second would
+    # zero a command here as stale feedback (its own test is below)
+    drv = make_driver(bench.emu.path, rec, command_timeout_s=5.0, feedback_timeout_s=5.0)
     drv.start()
     try:
         drv.command(0.5, 0.4)
@@ -169,7 +171,8 @@ def test_watchdog_zeroes_when_commands_stop(bench: Bench) -> None:
     drv.start()
     try:
         drv.command(0.4, 0.0)
-        wait_until(lambda: bool(bench.emu.drives) and bench.emu.drives[-1].left > 0)
+        # any drive, not the last: the 0.3 s the command stays fresh may pass before a look
+        wait_until(lambda: any(d.left > 0 for d in bench.emu.drives))
         wait_until(lambda: drv.watchdog_stops == 1)
         wait_until(lambda: bench.emu.drives[-1].left == 0.0)
         n = len(bench.emu.drives)
@@ -231,8 +234,7 @@ def test_silence_shows_in_health_and_zeroes_then_recovers(bench: Bench) -> None:
         assert drv.stale_stops >= 1
         wait_until(lambda: drv.topic_requests >= 2)  # it asked the quiet MCU for its topics again
         wait_until(lambda: bench.emu.drives[-1].left > 0)  # back after the silence
-        age = drv.health.age(time.monotonic())
-        assert age is not None and age < 0.5
+        wait_until(lambda: (drv.health.age(time.monotonic()) or 1.0) < 0.5)  # fresh again
     finally:
         stop.set()
         nav.join(5.0)

@@ -28,6 +28,7 @@ from fieldnav.log.schemas import TOPIC_SCHEMAS, Topic
 
 from .conftest import ROOT, SITES
 from .foxglove_ws import SUBPROTOCOL, FoxgloveClient, Received
+from .helpers import eventually
 
 
 class FakeClock:
@@ -126,8 +127,8 @@ def test_every_logged_message_reaches_a_client_unchanged_plus_session_channels(
             # the fixed topics are advertised before any trial, so a layout subscribes at once
             wait_for(lambda: {c["topic"] for c in client.channels.values()}
                      >= set(TOPIC_SCHEMAS) | {Topic.SESSION_TRIALS})
-            wait_for(lambda: len(client._subs) >= len(TOPIC_SCHEMAS) + 3)
-            time.sleep(0.3)  # the subscribe request is in flight
+            # the server has taken the subscriptions in (a message before would reach no one)
+            wait_for(lambda: view.subscribed() >= set(TOPIC_SCHEMAS) | {Topic.SESSION_TRIALS})
             path = tmp_path / "trial-0001.mcap"
             with TrialLogWriter(path, FakeClock(), sinks=[view]) as w:
                 _trial_start(w, 10**9)
@@ -222,7 +223,11 @@ def test_trial_files_are_byte_identical_with_and_without_live_clients(
         t = threading.Thread(target=flap, daemon=True)
         t.start()
         try:
+            wait_for(lambda: Topic.SESSION_TRIALS in view.subscribed())  # both clients in
             live = _run_session(tmp_path / "live", monkeypatch, [view])
+            # what the server sent last read before the reader closes (it would drop it unread)
+            wait_for(lambda: any([e["trial"] for e in json.loads(m.payload)["trials"]] == [1, 2]
+                                 for m in reader.by_topic(Topic.SESSION_TRIALS)))
         finally:
             stop.set()
             t.join(timeout=20)
@@ -263,6 +268,8 @@ def test_cli_explore_live_streams_a_simulated_trial(tmp_path: Path) -> None:
         client = FoxgloveClient(found.group(1)).start()
         assert client._ws is not None and client._ws.subprotocol == SUBPROTOCOL
         out, err = proc.communicate(timeout=300)
+        # the frames the server sent before it closed are read before the client closes
+        eventually(lambda: bool(client is not None and client.by_topic(Topic.SESSION_TRIALS)))
     finally:
         if client is not None:
             client.close()

@@ -55,6 +55,7 @@ def ref_fletcher(data: bytes) -> bytes:
     return bytes((a, b))
 
 
+@settings(deadline=None)  # a stall of the shared machine is not a failure
 @given(st.binary(max_size=600))
 def test_fletcher16_equals_the_byte_loop(data: bytes) -> None:
     """The Adler-32 pieces (22 bytes, the longest that cannot wrap) give MIP's checksum for

@@ -34,7 +34,7 @@ from fieldnav.devices.motors.puma import (
     PumaStatus,
     status_frame,
 )
-from tests.helpers import Received, wait_until
+from tests.helpers import Received, eventually, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 DBC = Path(__file__).resolve().parent.parent / "fixtures" / "fieldnav-test-motors.dbc"
@@ -152,9 +152,10 @@ def test_commands_differential_drive_and_zero_on_close() -> None:
         assert turn[1].value == pytest.approx(-rad_s_to_rpm(w), abs=1e-4)  # inverted +w
     finally:
         driver.close()
-        time.sleep(0.05)
+        # the node thread may not have run since close() sent the zeros (a loaded machine)
+        zeros = eventually(lambda: [c.value for c in node.commands[-2:]] == [0.0, 0.0])
         node.close()
-    assert [c.value for c in node.commands[-2:]] == [0.0, 0.0]
+    assert zeros, node.commands[-2:]
 
 
 @pytest.mark.parametrize("v", [float("nan"), float("inf"), 1e30])
@@ -164,7 +165,9 @@ def test_a_command_the_wire_cannot_carry_stops_the_motors(v: float) -> None:
     already sent zero; now both do, the error counted."""
     chan = channel()
     node = PumaNode(chan, VALUES)
-    driver = MotorsDriver(puma_config(chan), Received(), OffsetClock())
+    # a reply the node thread is late with (a loaded machine) is not an error here, so that the
+    # last error is the command's: 20 ms would time a poll out and put its error last
+    driver = MotorsDriver(puma_config(chan, reply_timeout_s=5.0), Received(), OffsetClock())
     try:
         driver.start()
         driver.command(0.5, 0.0)
@@ -300,11 +303,12 @@ def test_dbc_path_status_and_commands() -> None:
         assert got[0]["RightSpeed"] == pytest.approx(rpm, abs=0.05)
     finally:
         driver.close()
-        time.sleep(0.05)
+        zeros = eventually(lambda: bool(got) and got[-1]["LeftSpeed"] == 0
+                           and got[-1]["RightSpeed"] == 0)  # its thread may lag
         stop.set()
         t.join(timeout=5)
         node.shutdown()
-    assert got[-1]["LeftSpeed"] == 0 and got[-1]["RightSpeed"] == 0
+    assert zeros, got[-1:]
 
 
 def test_dbc_config_errors_name_the_setting() -> None:

@@ -144,6 +144,11 @@ class LiveView:
         if topic.startswith("/trial/") or topic.startswith("/costmap/"):
             self._follow(topic, message, log_time_ns)
 
+    def subscribed(self) -> set[str]:
+        """The topics a client has subscribed to, as the server has taken the subscription in: a
+        message logged on any other topic reaches no client."""
+        return {topic for topic, channel in self._channels.items() if channel.has_sinks()}
+
     # -- internals -------------------------------------------------------------------------------
 
     def _publish(self, topic: str, schema_name: str, data: bytes, log_time_ns: int) -> None:
