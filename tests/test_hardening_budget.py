@@ -56,7 +56,7 @@ def test_plan_on_the_largest_grid_is_refused_with_the_estimate(tmp_path: Path) -
     assert "Traceback" not in r.stderr and "MemoryError" not in r.stderr
     assert re.search(r"planning on its 4096 x 4096 grid needs about 1[0-9]\.[0-9] GB", r.stderr)
     # the budget, or less when the machine has less free just now
-    assert re.search(r"only [0-4]\.[0-9] GB is available", r.stderr), r.stderr
+    assert re.search(r"only ([0-3]\.[0-9]|4\.0) GB is available", r.stderr), r.stderr
 
 
 def test_a_ulimit_counts_as_memory_and_site_init_of_a_huge_grid_builds_no_edges(

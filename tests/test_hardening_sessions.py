@@ -423,8 +423,9 @@ def test_sigterm_or_ctrl_c_stops_a_session_and_ends_its_log(
     """A service stop or `timeout` sends SIGTERM: the session used to die with its status left
     "running" (listed as died) and no end in its log; now the robot is stopped, the trial's log
     ends with why and is kept for salvage, and the session is "interrupted", exit 143. Ctrl-C
-    (SIGINT, as a terminal sends it) the same, exit 130. The signal lands the instant trial 2's
-    log appears, before its drive: a SIGTERM there had left the log with no end (CI, once)."""
+    (SIGINT, as a terminal sends it) the same, exit 130. The signal is sent once trial 2's log
+    appears, so it lands as the trial begins or early in its drive (a SIGTERM before the drive
+    had left the log with no end, in CI once; tests/test_interrupts.py lands it there)."""
     runs = tmp_path / "runs"
     proc = subprocess.Popen(explore_cmd("--trials", "5", "--seed", "2", "--runs", str(runs)),
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -21,11 +21,10 @@ def test_outside_a_held_section_an_interrupt_is_raised_at_once() -> None:
         raise_or_defer(KeyboardInterrupt())
 
 
-def test_a_held_section_runs_to_its_end_then_raises_the_first_interrupt() -> None:
+def test_a_held_section_runs_to_its_end_then_raises_the_interrupt() -> None:
     done = []
     with pytest.raises(Terminated), interrupts_deferred():
         raise_or_defer(Terminated())
-        raise_or_defer(KeyboardInterrupt())  # a second one adds nothing
         with interrupts_deferred():  # nested: only the outermost end raises
             done.append("inner")
         done.append("outer")
@@ -34,12 +33,23 @@ def test_a_held_section_runs_to_its_end_then_raises_the_first_interrupt() -> Non
         pass
 
 
+def test_a_second_interrupt_while_one_waits_is_raised_at_once() -> None:
+    """Ctrl-C twice: the user means now (a device that hangs in a held section)."""
+    done = []
+    with pytest.raises(KeyboardInterrupt), interrupts_deferred():
+        raise_or_defer(Terminated())
+        raise_or_defer(KeyboardInterrupt())
+        done.append("not reached")
+    assert done == []
+    with interrupts_deferred():  # the first is that same stop, not left for later
+        pass
+
+
 def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> None:
     with pytest.raises(OSError, match="disk full"), interrupts_deferred():
         raise_or_defer(KeyboardInterrupt())
         raise OSError("disk full")
-    with interrupts_deferred():
-        pass
+    assert release_interrupts_balanced()
 
 
 def test_a_signal_as_a_section_ends_is_raised_once_and_leaves_nothing_behind() -> None:
@@ -72,10 +82,19 @@ def test_a_real_signal_waits_for_the_section(monkeypatch: pytest.MonkeyPatch) ->
         signal.signal(signal.SIGTERM, old)
 
 
+def release_interrupts_balanced() -> bool:
+    """No section left held and nothing waiting (a held section that never ended would swallow
+    every later Ctrl-C)."""
+    from fieldnav.core import interrupts
+
+    return interrupts._depth() == 0 and getattr(interrupts._state, "pending", None) is None
+
+
 def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
-             exc: BaseException, in_trial: bool) -> Path:
-    """A simulated 3-trial session whose `name` in fieldnav.trial.explore, called in trial
-    `trial`, has an interrupt arrive (as the signal handler raises it) before it runs."""
+             exc: BaseException, trials: int = 3, status: Any = None) -> tuple[Path, Any]:
+    """A simulated session whose `name` in fieldnav.trial.explore, called in trial `trial`, has
+    an interrupt arrive (as the signal handler raises it) before it runs; its directory and
+    result."""
     import fieldnav.trial.explore as ex
     from fieldnav.sim.harness import SimRig
 
@@ -89,16 +108,23 @@ def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: 
 
     monkeypatch.setattr(ex, name, arrives)
     site = load_site(SITES / "aldrich-park.yaml")
-    if in_trial:  # it ends the trial, and the result says so
-        assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path,
-                          sim=True).interrupted
-    else:  # raised once the trial is complete, as between trials
-        with pytest.raises(KeyboardInterrupt):
-            ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True)
-    assert len(calls) == trial  # no trial after it ran
+    result = ex.explore(site, lambda seed: SimRig(site, seed), trials, 1, tmp_path, status=status,
+                        sim=True)
+    assert release_interrupts_balanced()
     session, = (tmp_path / "aldrich-park").iterdir()
-    assert yaml.safe_load((session / "session.yaml").read_text())["status"] == "interrupted"
-    return session
+    return session, result
+
+
+def _ends(log: Path) -> list[tuple[str, str]]:
+    from fieldnav.log.reader import read_trial_log
+    from fieldnav.log.schemas import Topic
+
+    return [(m.message["status"], m.message["reason"])
+            for m in read_trial_log(log).messages([Topic.TRIAL_END])]
+
+
+def _status(session: Path) -> Any:
+    return yaml.safe_load((session / "session.yaml").read_text())
 
 
 def test_sigterm_while_the_log_is_begun_still_ends_it(tmp_path: Path,
@@ -108,13 +134,40 @@ def test_sigterm_while_the_log_is_begun_still_ends_it(tmp_path: Path,
     from fieldnav.log.reader import read_trial_log
     from fieldnav.log.schemas import Topic
 
-    session = _explore(tmp_path, monkeypatch, "write_start", 2, Terminated(), in_trial=True)
+    session, result = _explore(tmp_path, monkeypatch, "write_start", 2, Terminated())
+    assert result.interrupted and _status(session)["status"] == "interrupted"
     partial = session / "trial-0002.mcap.partial"
     assert partial.exists() and not (session / "trial-0002.weights.npz").exists()
     log = read_trial_log(partial)
     assert [m.message["trial"] for m in log.messages([Topic.TRIAL_START])] == [2]
-    ends = [m.message for m in log.messages([Topic.TRIAL_END])]
-    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+    assert _ends(partial) == [("interrupted", "stopped by SIGTERM")]
+
+
+def test_a_second_ctrl_c_while_the_end_is_written_does_not_cut_it_short(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first Ctrl-C stopped the drive; a second, as its log's end is written, waits for it."""
+    import fieldnav.trial.explore as ex
+
+    real_write_end, real_drive = ex.write_end, ex.SessionRunner._drive
+
+    def drive(self: Any, *args: Any) -> None:
+        raise KeyboardInterrupt  # the first, while the robot drives
+
+    def write_end(writer: Any, end: Any, t: int) -> None:
+        if end.status == "interrupted":
+            raise_or_defer(KeyboardInterrupt())  # the second
+        real_write_end(writer, end, t)
+
+    monkeypatch.setattr(ex.SessionRunner, "_drive", drive)
+    monkeypatch.setattr(ex, "write_end", write_end)
+    site = load_site(SITES / "aldrich-park.yaml")
+    from fieldnav.sim.harness import SimRig
+
+    assert ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True).interrupted
+    assert release_interrupts_balanced() and real_drive is not None
+    session, = (tmp_path / "aldrich-park").iterdir()
+    assert _ends(session / "trial-0001.mcap.partial") == [
+        ("interrupted", "stopped by the user (Ctrl-C)")]
 
 
 def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
@@ -122,8 +175,6 @@ def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
     """After the last waypoint and before the trial is written down: the trial is not complete,
     so its log ends "interrupted" (it had been left with no end) and resume runs it again."""
     import fieldnav.trial.explore as ex
-    from fieldnav.log.reader import read_trial_log
-    from fieldnav.log.schemas import Topic
     from fieldnav.sim.harness import SimRig
 
     real_follow = ex.SessionRunner._follow
@@ -137,19 +188,66 @@ def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
     site = load_site(SITES / "aldrich-park.yaml")
     assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True).interrupted
     session, = (tmp_path / "aldrich-park").iterdir()
-    ends = [m.message for m in read_trial_log(session / "trial-0001.mcap.partial").messages(
-        [Topic.TRIAL_END])]
-    assert [(e["status"], e["reason"]) for e in ends] == [("interrupted", "stopped by SIGTERM")]
+    assert _ends(session / "trial-0001.mcap.partial") == [("interrupted", "stopped by SIGTERM")]
     assert not (session / "trial-0001.weights.npz").exists()
 
 
 def test_ctrl_c_while_a_trial_is_written_down_lets_it_complete(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Ctrl-C after the drive, while trial 1 learned and wrote its end: the log was left a
-    .partial whose end said "completed", and no checkpoint; now the trial is complete and the
-    session stops after it."""
-    session = _explore(tmp_path, monkeypatch, "write_eprop", 1, KeyboardInterrupt(),
-                       in_trial=False)
+    """Ctrl-C after the drive, as trial 1's learning is logged (before its end, the log's rename
+    and its checkpoint): it had come out of the trial with the log a .partial and no end, and no
+    checkpoint; now the trial is completed, counted and said, and the session then stops."""
+    from fieldnav.trial.explore import LiveStatus
+
+    said: list[int] = []
+    st = LiveStatus()
+    st.on_trial_end = lambda outcome, _st: said.append(outcome.trial)  # a piped run's line
+    session, result = _explore(tmp_path, monkeypatch, "write_eprop", 1, KeyboardInterrupt(),
+                               status=st)
+    assert said == [1]
+    assert result.interrupted and _status(session)["status"] == "interrupted"
+    assert (result.completed, result.ended_early) == (1, 0)
     assert (session / "trial-0001.mcap").exists() and (session / "trial-0001.weights.npz").exists()
+    assert _ends(session / "trial-0001.mcap") == [("completed", "reached the goal")]
     assert not list(session.glob("*.partial")) and not (session / "trial-0002.mcap").exists()
-    assert yaml.safe_load((session / "session.yaml").read_text())["completed"] == 1
+    assert _status(session)["completed"] == 1
+
+
+def test_ctrl_c_while_the_last_trial_is_written_down_completes_the_session(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Nothing is left to stop: the session is completed, not marked interrupted."""
+    session, result = _explore(tmp_path, monkeypatch, "write_eprop", 2, KeyboardInterrupt(),
+                               trials=2)
+    assert not result.interrupted and _status(session)["status"] == "completed"
+    assert (session / "trial-0002.weights.npz").exists()
+
+
+def test_an_error_while_the_log_is_begun_leaves_it_closed_for_salvage(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A full disk as the first trial's plan is written: the error fails the session, the log is
+    aborted (its file closed, what was written made durable) and kept as a .partial; a new
+    session had been removed with it, as one in which no trial began is."""
+    import fieldnav.trial.explore as ex
+    from fieldnav.log.writer import TrialLogWriter
+    from fieldnav.sim.harness import SimRig
+
+    writers: list[TrialLogWriter] = []
+    real_init = TrialLogWriter.__init__
+
+    def init(self: TrialLogWriter, *args: Any, **kwargs: Any) -> None:
+        real_init(self, *args, **kwargs)
+        writers.append(self)
+
+    def write_plan(*args: Any, **kwargs: Any) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(TrialLogWriter, "__init__", init)
+    monkeypatch.setattr(ex, "write_plan", write_plan)
+    site = load_site(SITES / "aldrich-park.yaml")
+    with pytest.raises(OSError, match="No space left"):
+        ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True)
+    assert release_interrupts_balanced()
+    session, = (tmp_path / "aldrich-park").iterdir()
+    assert _status(session)["status"] == "failed"
+    assert [w.closed for w in writers] == [True]
+    assert (session / "trial-0001.mcap.partial").exists()

@@ -234,7 +234,11 @@ def test_silence_shows_in_health_and_zeroes_then_recovers(bench: Bench) -> None:
         assert drv.stale_stops >= 1
         wait_until(lambda: drv.topic_requests >= 2)  # it asked the quiet MCU for its topics again
         wait_until(lambda: bench.emu.drives[-1].left > 0)  # back after the silence
-        wait_until(lambda: (drv.health.age(time.monotonic()) or 1.0) < 0.5)  # fresh again
+        def fresh() -> bool:  # feedback again: the last of it less than 0.5 s old
+            age = drv.health.age(time.monotonic())
+            return age is not None and age < 0.5
+
+        wait_until(fresh)
     finally:
         stop.set()
         nav.join(5.0)

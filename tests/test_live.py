@@ -128,7 +128,8 @@ def test_every_logged_message_reaches_a_client_unchanged_plus_session_channels(
             wait_for(lambda: {c["topic"] for c in client.channels.values()}
                      >= set(TOPIC_SCHEMAS) | {Topic.SESSION_TRIALS})
             # the server has taken the subscriptions in (a message before would reach no one)
-            wait_for(lambda: view.subscribed() >= set(TOPIC_SCHEMAS) | {Topic.SESSION_TRIALS})
+            wait_for(lambda: view.subscribed() >= set(TOPIC_SCHEMAS) | {
+                Topic.SESSION_TRIALS, Topic.costmap("current"), Topic.session_weights("current")})
             path = tmp_path / "trial-0001.mcap"
             with TrialLogWriter(path, FakeClock(), sinks=[view]) as w:
                 _trial_start(w, 10**9)
@@ -223,7 +224,7 @@ def test_trial_files_are_byte_identical_with_and_without_live_clients(
         t = threading.Thread(target=flap, daemon=True)
         t.start()
         try:
-            wait_for(lambda: Topic.SESSION_TRIALS in view.subscribed())  # both clients in
+            wait_for(lambda: Topic.SESSION_TRIALS in view.subscribed())  # a client is in
             live = _run_session(tmp_path / "live", monkeypatch, [view])
             # what the server sent last read before the reader closes (it would drop it unread)
             wait_for(lambda: any([e["trial"] for e in json.loads(m.payload)["trials"]] == [1, 2]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -133,7 +134,9 @@ def test_puma_poll_status_and_raw_bytes() -> None:
 def test_commands_differential_drive_and_zero_on_close() -> None:
     chan = channel()
     node = PumaNode(chan, VALUES)
-    driver = MotorsDriver(puma_config(chan, right_invert=True), Received(), OffsetClock())
+    # no command watchdog (a stalled test could see its zeros and take them for close()'s)
+    driver = MotorsDriver(puma_config(chan, right_invert=True, command_timeout_s=60.0),
+                          Received(), OffsetClock())
     try:
         driver.start()
         driver.command(0.5, 0.0)
@@ -264,7 +267,8 @@ def test_dbc_path_status_and_commands() -> None:
     assert cfg.dbc is not None and cfg.dbc.file == DBC
     node = can.Bus(interface="virtual", channel=chan)
     sink = Received()
-    driver = MotorsDriver(cfg, sink, OffsetClock())
+    # no command watchdog (a stalled test could see its zeros and take them for close()'s)
+    driver = MotorsDriver(dataclasses.replace(cfg, command_timeout_s=60.0), sink, OffsetClock())
     stop = threading.Event()
     got: list[dict[str, float]] = []
 

@@ -3,7 +3,8 @@
 A session stops on either at once, the robot stopped and the trial's log ended with why. Only
 while the log is being opened and while a trial that has ended is being written down (its end,
 its log's rename, its checkpoint) would an interrupt leave a log with no end or a trial half
-recorded; there the interrupt waits and is raised as the section ends.
+recorded; there the interrupt waits and is raised as the section ends. A second one while the
+first waits is raised at once: whoever presses Ctrl-C twice means now (a device that hangs).
 
 Signal handlers run in the main thread between two bytecodes, so the state is the main
 thread's and every step below is ordered so that a signal between any two of them is either
@@ -24,13 +25,14 @@ def _depth() -> int:
 
 
 def raise_or_defer(exc: BaseException) -> None:
-    """From a signal handler: raise ``exc`` now, or at the end of the section holding it back
-    (the first one waits; a second Ctrl-C in those milliseconds adds nothing)."""
-    if _depth() == 0:
-        _state.pending = None  # one held by a section that was just ending: this is it
-        raise exc
-    if getattr(_state, "pending", None) is None:
+    """From a signal handler: raise ``exc`` now, or at the end of the section holding it back;
+    a second one while the first waits is raised now."""
+    if _depth() > 0 and getattr(_state, "pending", None) is None:
         _state.pending = exc
+        return
+    # not held, or insisted on; a held one is this same stop (its section may just be ending)
+    _state.pending = None
+    raise exc
 
 
 def hold_interrupts() -> None:
@@ -38,24 +40,28 @@ def hold_interrupts() -> None:
     _state.depth = _depth() + 1
 
 
-def release_interrupts(raise_pending: bool = True) -> None:
-    """End a section; at the outermost, raise the interrupt that waited (unless the section is
-    ending on an error of its own, which goes on: it fails the session anyway)."""
+def release_interrupts() -> BaseException | None:
+    """End a section: at the outermost, the interrupt that waited, for the caller to raise once
+    it has done what must follow the section (None: none came)."""
     _state.depth = _depth() - 1
-    if _depth() == 0:
-        pending = getattr(_state, "pending", None)
-        _state.pending = None
-        if pending is not None and raise_pending:
-            raise pending
+    if _depth() > 0:
+        return None
+    pending: BaseException | None = getattr(_state, "pending", None)
+    _state.pending = None
+    return pending
 
 
 @contextmanager
 def interrupts_deferred() -> Iterator[None]:
-    """Hold back interrupts that arrive through :func:`raise_or_defer` until the block ends."""
+    """Hold back interrupts that arrive through :func:`raise_or_defer` until the block ends,
+    then raise the one that waited. An error of the block's own goes on instead: it fails the
+    session anyway."""
     hold_interrupts()
     try:
         yield
     except BaseException:
-        release_interrupts(raise_pending=False)
+        release_interrupts()
         raise
-    release_interrupts()
+    pending = release_interrupts()
+    if pending is not None:
+        raise pending

@@ -284,7 +284,7 @@ class SessionRunner:
                 self.robot.start()
                 if cell is None:
                     cell = self._locate()
-                outcome, weights, cell = self.run_trial(n, trials, rng, weights, cell)
+                outcome, weights, cell, stop = self.run_trial(n, trials, rng, weights, cell)
             finally:
                 self.robot.close()
             last = n
@@ -294,6 +294,8 @@ class SessionRunner:
                 self.status.ended_early += 1
             if self.status.on_trial_end is not None:
                 self.status.on_trial_end(outcome, self.status)
+            if stop is not None and n < trials:  # Ctrl-C while the trial was written down
+                raise Interrupted() from stop
             with self.controls.lock:
                 if self.controls.finish_after_trial:
                     break
@@ -319,7 +321,9 @@ class SessionRunner:
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, n: int, trials: int, rng: np.random.Generator, weights: Weights,
-                  start: int) -> tuple[TrialOutcome, Weights, int]:
+                  start: int) -> tuple[TrialOutcome, Weights, int, BaseException | None]:
+        """Plan, drive, learn and write down trial ``n``: its outcome, the new weights, the cell
+        it ended at, and a Ctrl-C or SIGTERM that came while it was written down (None: none)."""
         p = self.params
         g = self.site.grid
         goal = levy_destination(g, start, rng, p.exploration)
@@ -334,7 +338,7 @@ class SessionRunner:
 
         path_log = self.session.log(n)
         obs = TrialObservation(start, p.costs.maps)
-        opened: list[TrialLogWriter] = []  # the log, once it exists: an interrupt then ends it
+        writer: TrialLogWriter | None = None  # once it exists, an interrupt ends the log
         try:
             # an interrupt waits while the log is opened and begun, so it never leaves a
             # .partial that has no end (it is raised at the block's end, and ends the log)
@@ -342,7 +346,6 @@ class SessionRunner:
                 writer = TrialLogWriter(path_log, self.clock, metadata={
                     "site": self.site.name, "trial": str(n), "fieldnav": __version__},
                     overwrite=True, timebase=self.rig.timebase, sinks=self.log_sinks)
-                opened.append(writer)
                 t0 = quantize(self.clock.now())
                 rng_state = rng.bit_generator.state
                 write_start(writer, TrialStart(
@@ -356,34 +359,33 @@ class SessionRunner:
                 write_weights(writer, n, weights, t0)
                 write_plan(writer, n, g, route, cost_map, p.learning.tau, t0)
             end_cell, status, reason = self._follow(writer, n, route, obs, t0)
-            # the trial has ended: from here its end, log and checkpoint are written down whole,
-            # an interrupt raised once the trial is complete (one before this line ends the
-            # trial as interrupted, inside this `try`)
+            # the trial has ended: from here its end, log and checkpoint are written down whole
+            # (an interrupt before this line ends the trial as interrupted, in this `try`)
             hold_interrupts()
         except BaseException as exc:
-            with interrupts_deferred():  # a second Ctrl-C cannot cut the end short
+            with interrupts_deferred():  # a second Ctrl-C waits for the end (a third: now)
                 self.robot.stop()
-                if not opened:
+                if writer is None:
                     raise
                 if is_interrupt(exc):
                     why = ("stopped by SIGTERM" if was_terminated(exc)
                            else "stopped by the user (Ctrl-C)")
-                    write_end(opened[0], TrialEnd(n, "interrupted", why,
-                                                  cell_list(g, obs.reached)),
-                              opened[0].now_ns())
-                    opened[0].abort()  # keeps the .partial: this trial did not complete
+                    write_end(writer, TrialEnd(n, "interrupted", why, cell_list(g, obs.reached)),
+                              writer.now_ns())
+                    writer.abort()  # keeps the .partial: this trial did not complete
                     raise Interrupted() from None
-                opened[0].abort()
+                writer.abort()
                 raise
         try:
             self.robot.stop()
-            result = self._finish(writer, n, rng, weights, route, obs, cost_map, start, goal,
-                                  prev, end_cell, status, reason)
+            outcome, new = self._finish(writer, n, rng, weights, route, obs, cost_map, start,
+                                        goal, prev, end_cell, status, reason)
         except BaseException:
-            release_interrupts(raise_pending=False)
+            release_interrupts()  # the error goes on (it fails the session), a waiting stop too
+            writer.abort()  # what was written stays a .partial (a no-op once it was closed)
             raise
-        release_interrupts()
-        return result
+        # an interrupt that waited: the session stops once the trial is counted and said
+        return outcome, new, end_cell, release_interrupts()
 
     def _follow(self, writer: TrialLogWriter, n: int, route: Plan, obs: TrialObservation,
                 t0: float) -> tuple[int, str, str]:
@@ -437,7 +439,7 @@ class SessionRunner:
     def _finish(self, writer: TrialLogWriter, n: int, rng: np.random.Generator,
                 weights: Weights, route: Plan, obs: TrialObservation, cost_map: str,
                 start: int, goal: int, prev: Path | None, end_cell: int, status: str,
-                reason: str) -> tuple[TrialOutcome, Weights, int]:
+                reason: str) -> tuple[TrialOutcome, Weights]:
         """Learn from the trial's reached part and write it down: its learning and end, its log
         closed, then its checkpoint, which makes it complete."""
         p = self.params
@@ -471,7 +473,7 @@ class SessionRunner:
         ckpt = self.session.checkpoint(n)
         save_weights(new, ckpt)  # the trial is complete from here on
         self.session.write_meta(completed=n)
-        return TrialOutcome(n, status, reached, ckpt, len(route.path) - 1, reason), new, end_cell
+        return TrialOutcome(n, status, reached, ckpt, len(route.path) - 1, reason), new
 
     def _drive(self, writer: TrialLogWriter, nav: Navigator, t0: float, samples: Samples,
                on_event: Callable[[Any], None]) -> None:

@@ -334,9 +334,11 @@ def mark_running(session: SessionDir, total: int) -> None:
 
 
 def fail_session(session: SessionDir, error: str, created: bool, status: str = "failed") -> None:
-    """A session that could not go on: a new one without a single trial is removed (it would
-    only look like the newest run); any other is marked ``failed`` with the reason."""
-    if created and not session.completed():
+    """A session that could not go on: a new one in which no trial began (no hardware, a device
+    that never answered) is removed, as it would only look like the newest run; any other is
+    marked ``failed`` with the reason, its first trial's unfinished log kept (the record of
+    what the robot did before a device died, or the disk filled)."""
+    if created and not session.completed() and not session.logs():
         shutil.rmtree(session.path, ignore_errors=True)
         return
     try:

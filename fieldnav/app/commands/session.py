@@ -116,7 +116,6 @@ def explore_cmd(
         raise_or_defer(Terminated())
 
     signal.signal(signal.SIGINT, on_sigint)
-
     signal.signal(signal.SIGTERM, on_sigterm)
     live = Live(get_renderable=lambda: render(status), console=err, refresh_per_second=4,
                 transient=False) if err.is_terminal else None
