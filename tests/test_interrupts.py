@@ -36,13 +36,24 @@ def test_a_held_section_runs_to_its_end_then_raises_the_interrupt() -> None:
 def test_a_second_interrupt_while_one_waits_is_raised_at_once() -> None:
     """Ctrl-C twice: the user means now (a device that hangs in a held section)."""
     done = []
-    with pytest.raises(KeyboardInterrupt), interrupts_deferred():
+    with pytest.raises(KeyboardInterrupt) as got, interrupts_deferred():
         raise_or_defer(Terminated())
         raise_or_defer(KeyboardInterrupt())
         done.append("not reached")
-    assert done == []
-    with interrupts_deferred():  # the first is that same stop, not left for later
-        pass
+    assert got.type is KeyboardInterrupt and done == []
+    assert release_interrupts_balanced()  # the first is that same stop, not left for later
+
+
+def test_a_second_interrupt_that_cuts_a_release_short_leaves_no_section_held() -> None:
+    """Landing in release_interrupts before it lowers the depth: nothing may stay held, or
+    every later Ctrl-C would wait for a section that never ends."""
+    hold_interrupts()
+    raise_or_defer(Terminated())  # the first, held
+    with pytest.raises(KeyboardInterrupt):
+        raise_or_defer(KeyboardInterrupt())  # as release_interrupts begins, the depth still 1
+    assert release_interrupts_balanced()
+    with pytest.raises(KeyboardInterrupt):
+        raise_or_defer(KeyboardInterrupt())  # a later Ctrl-C goes through
 
 
 def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> None:
@@ -148,7 +159,7 @@ def test_a_second_ctrl_c_while_the_end_is_written_does_not_cut_it_short(
     """The first Ctrl-C stopped the drive; a second, as its log's end is written, waits for it."""
     import fieldnav.trial.explore as ex
 
-    real_write_end, real_drive = ex.write_end, ex.SessionRunner._drive
+    real_write_end = ex.write_end
 
     def drive(self: Any, *args: Any) -> None:
         raise KeyboardInterrupt  # the first, while the robot drives
@@ -164,7 +175,7 @@ def test_a_second_ctrl_c_while_the_end_is_written_does_not_cut_it_short(
     from fieldnav.sim.harness import SimRig
 
     assert ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True).interrupted
-    assert release_interrupts_balanced() and real_drive is not None
+    assert release_interrupts_balanced()
     session, = (tmp_path / "aldrich-park").iterdir()
     assert _ends(session / "trial-0001.mcap.partial") == [
         ("interrupted", "stopped by the user (Ctrl-C)")]
@@ -251,3 +262,24 @@ def test_an_error_while_the_log_is_begun_leaves_it_closed_for_salvage(
     assert _status(session)["status"] == "failed"
     assert [w.closed for w in writers] == [True]
     assert (session / "trial-0001.mcap.partial").exists()
+
+
+def test_a_log_that_cannot_be_begun_leaves_no_file_and_no_session(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A full disk as the first trial's log is begun: its .partial held the header only, and
+    kept the new session (failed) as one whose first trial had a log; none is left now, and the
+    session, in which no trial began, is removed as one with no hardware is."""
+    import fieldnav.trial.explore as ex
+    from fieldnav.core.errors import FieldnavError
+    from fieldnav.log.mcap_chunks import ChunkedMcapWriter
+    from fieldnav.sim.harness import SimRig
+
+    def add_metadata(*args: Any, **kwargs: Any) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ChunkedMcapWriter, "add_metadata", add_metadata)
+    site = load_site(SITES / "aldrich-park.yaml")
+    with pytest.raises(FieldnavError, match="No space left"):
+        ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True)
+    assert release_interrupts_balanced()
+    assert list((tmp_path / "aldrich-park").iterdir()) == []

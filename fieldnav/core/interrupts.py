@@ -30,7 +30,10 @@ def raise_or_defer(exc: BaseException) -> None:
     if _depth() > 0 and getattr(_state, "pending", None) is None:
         _state.pending = exc
         return
-    # not held, or insisted on; a held one is this same stop (its section may just be ending)
+    # not held, or insisted on: every section is left as this propagates, so none holds any
+    # more (not even one whose release this signal cut short before it could lower the depth),
+    # and a held one is this same stop
+    _state.depth = 0
     _state.pending = None
     raise exc
 
@@ -43,7 +46,7 @@ def hold_interrupts() -> None:
 def release_interrupts() -> BaseException | None:
     """End a section: at the outermost, the interrupt that waited, for the caller to raise once
     it has done what must follow the section (None: none came)."""
-    _state.depth = _depth() - 1
+    _state.depth = max(0, _depth() - 1)  # 0 already: an interrupt went through (see above)
     if _depth() > 0:
         return None
     pending: BaseException | None = getattr(_state, "pending", None)

@@ -268,9 +268,11 @@ class TrialLogWriter:
         self._messages = 0
         self._flushed_log_ns: int | None = None
         self._max_log_ns = 0
+        created = False
         try:
             # "xb" unless overwriting: never clobber a log another writer just created.
             self._file = open(self.partial_path, "wb" if overwrite else "xb")  # noqa: SIM115
+            created = True
             # mcap's Writer's file, byte for byte, with a faster message path (mcap_chunks)
             self._mcap = ChunkedMcapWriter(self._file, chunk_size=chunk_size)
             self._mcap.start(profile="", library=f"fieldnav {_version()}")
@@ -286,8 +288,15 @@ class TrialLogWriter:
                 f"Trial log {self.partial_path} already exists; move it away or choose another "
                 "session, logs are never overwritten."
             ) from None
-        except OSError as exc:
-            raise self._os_error("create", exc) from exc
+        except BaseException as exc:
+            if created:  # a log that could not be begun holds nothing: none is left behind
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                with contextlib.suppress(OSError):
+                    self.partial_path.unlink()
+            if isinstance(exc, OSError):
+                raise self._os_error("create", exc) from exc
+            raise
         fsync_dir(self.path.parent)
         self._last_flush_clock = clock.now()
 

@@ -381,8 +381,8 @@ class SessionRunner:
             outcome, new = self._finish(writer, n, rng, weights, route, obs, cost_map, start,
                                         goal, prev, end_cell, status, reason)
         except BaseException:
-            release_interrupts()  # the error goes on (it fails the session), a waiting stop too
             writer.abort()  # what was written stays a .partial (a no-op once it was closed)
+            release_interrupts()  # the error goes on (it fails the session), a waiting stop too
             raise
         # an interrupt that waited: the session stops once the trial is counted and said
         return outcome, new, end_cell, release_interrupts()
