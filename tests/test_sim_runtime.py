@@ -239,6 +239,21 @@ def test_faults_are_deterministic_too() -> None:
     assert any(n == "lidar" and kind == "Reply" and t > 0.7 for n, t, kind in a[1])
 
 
+def test_the_lidar_delivers_nothing_once_it_is_closing() -> None:
+    """close() turns the stream off; the LiDAR's answer came in the same simulated instant, and
+    whether the reader delivered it before it stopped was the scheduler's choice (CI saw one run
+    with it and one without). Nothing is delivered once close() has begun."""
+    rec = Recorder()
+    with sim(seed=3) as rt:
+        drivers = rt.make_drivers(rec)
+        with drivers:
+            rt.run_for(1.0)
+            closing = rt.now()
+    replies = [(t, m.params) for n, t, m, _ in rec.items
+               if n == "lidar" and type(m).__name__ == "Reply"]
+    assert replies and all(t < closing for t, _ in replies), replies
+
+
 def test_faults_over_in_process_lines_match_the_os_transports() -> None:
     """A dropped LiDAR connection and garbage on a serial line: the same bytes and messages
     at the same instants over in-process lines as over the pseudo-terminals and TCP."""

@@ -210,6 +210,11 @@ class LidarDriver:
             now = self.clock.now()
             self._last_data_at = now
             got = self.decoder.feed_raw(data)
+            if self._stop.is_set():
+                # read once close() has begun (the answer to its stream-off): whether the reader
+                # gets to it before it stops is the scheduler's choice, so it is never delivered
+                self.observer.decoded(len(data), 0)
+                return []
             self._deliver_decoded(now, len(data), got)
             return got
 
