@@ -266,3 +266,30 @@ def test_every_device_kind_has_one_emulator() -> None:
     from fieldnav.sim.emulators.registry import EMULATORS
     names = [em.name for em in EMULATORS]
     assert sorted(names) == sorted(NAMES) and len(set(names)) == len(names)
+
+
+def test_the_lidar_record_holds_the_answer_to_the_last_request_whatever_the_scheduler(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The stream-off a closing driver sends is answered by the emulator's connection thread:
+    starved until the runtime closed, it found its connection gone and the recorded wire (which
+    runs compare) lacked the answer. The emulator's close now lets that thread finish first."""
+    import time
+
+    from fieldnav.devices.lidar.cola import SCAN_NAME, Reply, encode
+    from fieldnav.sim.emulators.lidar import LidarEmulator
+
+    real = LidarEmulator._requests
+
+    def starved(self: LidarEmulator, conn: Any, data: bytes) -> None:
+        if data == encode(Reply("sEN", SCAN_NAME, {"enable": 0}), self.framing):
+            time.sleep(0.3)  # as a thread the scheduler has not run yet
+        real(self, conn, data)
+
+    monkeypatch.setattr(LidarEmulator, "_requests", starved)
+    with sim(seed=3, record=True) as rt:
+        drivers = rt.make_drivers(Recorder())
+        with drivers:
+            rt.run_for(0.5)
+        emulator = rt.emulator("lidar")
+    answer = encode(Reply("sEA", SCAN_NAME, {"enable": 0}), emulator.framing)
+    assert bytes(emulator.record or b"").endswith(answer)

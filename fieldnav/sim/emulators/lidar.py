@@ -61,6 +61,8 @@ DEFAULT_SCANDATACFG = {"output_channel": 256, "remission": 0, "resolution": 0, "
                        "output_rate": 1}
 
 
+SERVE_THREAD = "fieldnav-sim-lidar-conn"  # one per TCP connection: reads and answers requests
+
 class _Connection:
     """One client: a TCP socket, or the device's end of an in-process line."""
 
@@ -152,8 +154,8 @@ class LidarEmulator:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn = _Connection.of_socket(sock, self.framing)
             self._connected(conn)
-            t = threading.Thread(target=self._serve, args=(conn,),
-                                 name="fieldnav-sim-lidar-conn", daemon=True)
+            t = threading.Thread(target=self._serve, args=(conn,), name=SERVE_THREAD,
+                                 daemon=True)
             t.start()
             self._threads = [x for x in self._threads if x.is_alive()] + [t]
 
@@ -334,6 +336,13 @@ class LidarEmulator:
         return True
 
     def close(self) -> None:
+        # a driver that closed first hung up after its last request (close()'s stream-off):
+        # its connection's thread answers that, then reads the end and stops, before the
+        # connection goes, so whether the answer is in the record is not the scheduler's choice
+        # (a driver still connected leaves its thread in recv: the wait is bounded)
+        for t in list(self._threads):
+            if t.name == SERVE_THREAD:
+                t.join(timeout=1.0)
         self._stop.set()
         if self.server is not None:
             with contextlib.suppress(OSError):
