@@ -13,7 +13,7 @@ from fieldnav.core.errors import Terminated
 from fieldnav.core.interrupts import hold_interrupts, interrupts_deferred, raise_or_defer
 from fieldnav.core.site import load_site
 
-SITES = Path(__file__).resolve().parents[1] / "sites"
+from .conftest import SITES
 
 
 def test_outside_a_held_section_an_interrupt_is_raised_at_once() -> None:
@@ -41,7 +41,7 @@ def test_a_second_interrupt_while_one_waits_is_raised_at_once() -> None:
         raise_or_defer(KeyboardInterrupt())
         done.append("not reached")
     assert got.type is KeyboardInterrupt and done == []
-    assert release_interrupts_balanced()  # the first is that same stop, not left for later
+    assert nothing_held()  # the first is that same stop, not left for later
 
 
 def test_a_second_interrupt_that_cuts_a_release_short_leaves_no_section_held() -> None:
@@ -51,7 +51,7 @@ def test_a_second_interrupt_that_cuts_a_release_short_leaves_no_section_held() -
     raise_or_defer(Terminated())  # the first, held
     with pytest.raises(KeyboardInterrupt):
         raise_or_defer(KeyboardInterrupt())  # as release_interrupts begins, the depth still 1
-    assert release_interrupts_balanced()
+    assert nothing_held()
     with pytest.raises(KeyboardInterrupt):
         raise_or_defer(KeyboardInterrupt())  # a later Ctrl-C goes through
 
@@ -60,7 +60,7 @@ def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> N
     with pytest.raises(OSError, match="disk full"), interrupts_deferred():
         raise_or_defer(KeyboardInterrupt())
         raise OSError("disk full")
-    assert release_interrupts_balanced()
+    assert nothing_held()
 
 
 def test_a_signal_as_a_section_ends_is_raised_once_and_leaves_nothing_behind() -> None:
@@ -93,12 +93,26 @@ def test_a_real_signal_waits_for_the_section(monkeypatch: pytest.MonkeyPatch) ->
         signal.signal(signal.SIGTERM, old)
 
 
-def release_interrupts_balanced() -> bool:
+def nothing_held() -> bool:
     """No section left held and nothing waiting (a held section that never ended would swallow
     every later Ctrl-C)."""
     from fieldnav.core import interrupts
 
     return interrupts._depth() == 0 and getattr(interrupts._state, "pending", None) is None
+
+
+def _simulate(tmp_path: Path, trials: int, **kwargs: Any) -> Any:
+    """explore() of a simulated Aldrich Park session of `trials` trials, seed 1, into tmp_path."""
+    from fieldnav.sim.harness import SimRig
+    from fieldnav.trial.explore import explore
+
+    site = load_site(SITES / "aldrich-park.yaml")
+    return explore(site, lambda seed: SimRig(site, seed), trials, 1, tmp_path, sim=True, **kwargs)
+
+
+def _session(tmp_path: Path) -> Path:
+    session, = (tmp_path / "aldrich-park").iterdir()
+    return session
 
 
 def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
@@ -107,7 +121,6 @@ def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: 
     an interrupt arrive (as the signal handler raises it) before it runs; its directory and
     result."""
     import fieldnav.trial.explore as ex
-    from fieldnav.sim.harness import SimRig
 
     real, calls = getattr(ex, name), []
 
@@ -118,12 +131,9 @@ def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: 
         return real(*args, **kwargs)
 
     monkeypatch.setattr(ex, name, arrives)
-    site = load_site(SITES / "aldrich-park.yaml")
-    result = ex.explore(site, lambda seed: SimRig(site, seed), trials, 1, tmp_path, status=status,
-                        sim=True)
-    assert release_interrupts_balanced()
-    session, = (tmp_path / "aldrich-park").iterdir()
-    return session, result
+    result = _simulate(tmp_path, trials, status=status)
+    assert nothing_held()
+    return _session(tmp_path), result
 
 
 def _ends(log: Path) -> list[tuple[str, str]]:
@@ -171,13 +181,9 @@ def test_a_second_ctrl_c_while_the_end_is_written_does_not_cut_it_short(
 
     monkeypatch.setattr(ex.SessionRunner, "_drive", drive)
     monkeypatch.setattr(ex, "write_end", write_end)
-    site = load_site(SITES / "aldrich-park.yaml")
-    from fieldnav.sim.harness import SimRig
-
-    assert ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True).interrupted
-    assert release_interrupts_balanced()
-    session, = (tmp_path / "aldrich-park").iterdir()
-    assert _ends(session / "trial-0001.mcap.partial") == [
+    assert _simulate(tmp_path, 2).interrupted
+    assert nothing_held()
+    assert _ends(_session(tmp_path) / "trial-0001.mcap.partial") == [
         ("interrupted", "stopped by the user (Ctrl-C)")]
 
 
@@ -186,7 +192,6 @@ def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
     """After the last waypoint and before the trial is written down: the trial is not complete,
     so its log ends "interrupted" (it had been left with no end) and resume runs it again."""
     import fieldnav.trial.explore as ex
-    from fieldnav.sim.harness import SimRig
 
     real_follow = ex.SessionRunner._follow
 
@@ -196,9 +201,8 @@ def test_sigterm_as_the_drive_ends_ends_the_trial_as_interrupted(
         return out
 
     monkeypatch.setattr(ex.SessionRunner, "_follow", follow)
-    site = load_site(SITES / "aldrich-park.yaml")
-    assert ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True).interrupted
-    session, = (tmp_path / "aldrich-park").iterdir()
+    assert _simulate(tmp_path, 3).interrupted
+    session = _session(tmp_path)
     assert _ends(session / "trial-0001.mcap.partial") == [("interrupted", "stopped by SIGTERM")]
     assert not (session / "trial-0001.weights.npz").exists()
 
@@ -240,7 +244,6 @@ def test_an_error_while_the_log_is_begun_leaves_it_closed_for_salvage(
     session had been removed with it, as one in which no trial began is."""
     import fieldnav.trial.explore as ex
     from fieldnav.log.writer import TrialLogWriter
-    from fieldnav.sim.harness import SimRig
 
     writers: list[TrialLogWriter] = []
     real_init = TrialLogWriter.__init__
@@ -254,11 +257,10 @@ def test_an_error_while_the_log_is_begun_leaves_it_closed_for_salvage(
 
     monkeypatch.setattr(TrialLogWriter, "__init__", init)
     monkeypatch.setattr(ex, "write_plan", write_plan)
-    site = load_site(SITES / "aldrich-park.yaml")
     with pytest.raises(OSError, match="No space left"):
-        ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True)
-    assert release_interrupts_balanced()
-    session, = (tmp_path / "aldrich-park").iterdir()
+        _simulate(tmp_path, 2)
+    assert nothing_held()
+    session = _session(tmp_path)
     assert _status(session)["status"] == "failed"
     assert [w.closed for w in writers] == [True]
     assert (session / "trial-0001.mcap.partial").exists()
@@ -269,17 +271,14 @@ def test_a_log_that_cannot_be_begun_leaves_no_file_and_no_session(
     """A full disk as the first trial's log is begun: its .partial held the header only, and
     kept the new session (failed) as one whose first trial had a log; none is left now, and the
     session, in which no trial began, is removed as one with no hardware is."""
-    import fieldnav.trial.explore as ex
     from fieldnav.core.errors import FieldnavError
     from fieldnav.log.mcap_chunks import ChunkedMcapWriter
-    from fieldnav.sim.harness import SimRig
 
     def add_metadata(*args: Any, **kwargs: Any) -> None:
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(ChunkedMcapWriter, "add_metadata", add_metadata)
-    site = load_site(SITES / "aldrich-park.yaml")
     with pytest.raises(FieldnavError, match="No space left"):
-        ex.explore(site, lambda seed: SimRig(site, seed), 2, 1, tmp_path, sim=True)
-    assert release_interrupts_balanced()
+        _simulate(tmp_path, 2)
+    assert nothing_held()
     assert list((tmp_path / "aldrich-park").iterdir()) == []
