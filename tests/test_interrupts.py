@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from fieldnav.core.errors import Terminated
-from fieldnav.core.interrupts import hold_interrupts, interrupts_deferred, raise_or_defer
 from fieldnav.core.site import load_site
+from fieldnav.trial.interrupts import hold_interrupts, interrupts_deferred, raise_or_defer
 
 from .conftest import SITES
 
@@ -66,7 +66,7 @@ def test_an_error_of_the_section_goes_on_and_no_interrupt_is_left_pending() -> N
 def test_a_signal_as_a_section_ends_is_raised_once_and_leaves_nothing_behind() -> None:
     """Between the section's last step and its pending interrupt being taken, a signal raises at
     once; the held one is that same stop, not one for the next section to raise."""
-    from fieldnav.core import interrupts
+    from fieldnav.trial import interrupts
 
     hold_interrupts()
     raise_or_defer(Terminated())
@@ -96,7 +96,7 @@ def test_a_real_signal_waits_for_the_section(monkeypatch: pytest.MonkeyPatch) ->
 def nothing_held() -> bool:
     """No section left held and nothing waiting (a held section that never ended would swallow
     every later Ctrl-C)."""
-    from fieldnav.core import interrupts
+    from fieldnav.trial import interrupts
 
     return interrupts._depth() == 0 and getattr(interrupts._state, "pending", None) is None
 

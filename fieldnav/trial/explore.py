@@ -26,7 +26,6 @@ from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section, quote
 from fieldnav.core.errors import FieldnavError, is_interrupt, was_terminated
-from fieldnav.core.interrupts import hold_interrupts, interrupts_deferred, release_interrupts
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import differences, first_difference, parse_parameters
@@ -55,6 +54,7 @@ from fieldnav.log.timebase import TimeBase
 from fieldnav.log.writer import LogSink, to_time
 from fieldnav.rig.robot import DevicesConfig, Record, Robot
 from fieldnav.trial.costs import SegmentCosts
+from fieldnav.trial.interrupts import hold_interrupts, interrupts_deferred, release_interrupts
 from fieldnav.trial.navigator import (
     Arrived,
     Navigator,

@@ -15,8 +15,8 @@ from rich.live import Live
 from rich.markup import escape
 
 from fieldnav.core.errors import FieldnavError, Terminated
-from fieldnav.core.interrupts import raise_or_defer
 from fieldnav.core.text import plural
+from fieldnav.trial.interrupts import raise_or_defer
 
 err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
 
@@ -105,7 +105,7 @@ def explore_cmd(
             trial_line(outcome, st), soft_wrap=True, highlight=False, markup=False)
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log),
     # and so does SIGTERM, as Terminated (a service stopped, `timeout`); both wait while a
-    # trial's log is being opened or its end written down (see fieldnav.core.interrupts)
+    # trial's log is being opened or its end written down (see fieldnav.trial.interrupts)
     terminated: list[int] = []
 
     def on_sigint(_signum: int, _frame: object) -> None:
