@@ -350,9 +350,10 @@ def test_ctrl_c_inside_a_kernel_while_planning_is_an_interrupt(tmp_path: Path,
 
     monkeypatch.setattr(ex, "plan", plan)
     site = load_site(SITES / "aldrich-park.yaml")
-    with pytest.raises(KeyboardInterrupt):
-        ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True)
+    result = ex.explore(site, lambda seed: SimRig(site, seed), 3, 1, tmp_path, sim=True)
+    assert result.interrupted and (result.completed + result.ended_early) == 1
     session, = (tmp_path / "aldrich-park").iterdir()
     meta = yaml.safe_load((session / "session.yaml").read_text())
     assert meta["status"] == "interrupted", meta
+    assert meta["error"] == "stopped by the user (Ctrl-C)"
     assert (session / "trial-0001.weights.npz").exists()

@@ -282,3 +282,71 @@ def test_a_log_that_cannot_be_begun_leaves_no_file_and_no_session(
         _simulate(tmp_path, 2)
     assert nothing_held()
     assert list((tmp_path / "aldrich-park").iterdir()) == []
+
+
+def test_ctrl_c_between_trials_stops_the_session_with_its_summary(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """As trial 2's devices start, before its log: the session stops as on a Ctrl-C in a trial
+    (its result, so the summary and the resume command are said), not as a bare interrupt."""
+    from fieldnav.rig.robot import Robot
+
+    real, calls = Robot.start, []
+
+    def start(self: Robot) -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            raise_or_defer(KeyboardInterrupt())
+        real(self)
+
+    monkeypatch.setattr(Robot, "start", start)
+    result = _simulate(tmp_path, 3)
+    assert nothing_held()
+    session = _session(tmp_path)
+    assert result.interrupted and (result.completed + result.ended_early, result.ran) == (1, 1)
+    meta = _status(session)
+    assert (meta["status"], meta["completed"]) == ("interrupted", 1)
+    assert meta["error"] == "stopped by the user (Ctrl-C)"
+    assert not (session / "trial-0002.mcap.partial").exists()
+
+
+def test_sigterm_as_a_trials_devices_close_still_says_the_trial(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trial 1 is on disk and its devices are being closed: the trial is counted and its line
+    said before the session stops (it had come out as a bare interrupt, the line unsaid)."""
+    from fieldnav.rig.robot import Robot
+    from fieldnav.trial.explore import LiveStatus
+
+    real, calls = Robot.close, []
+
+    def close(self: Robot) -> None:
+        calls.append(1)
+        if len(calls) == 1:
+            raise_or_defer(Terminated())
+        real(self)
+
+    said: list[int] = []
+    st = LiveStatus()
+    st.on_trial_end = lambda outcome, _st: said.append(outcome.trial)
+    monkeypatch.setattr(Robot, "close", close)
+    result = _simulate(tmp_path, 3, status=st)
+    assert nothing_held()
+    assert said == [1] and (st.completed + st.ended_early) == 1
+    meta = _status(_session(tmp_path))
+    assert result.interrupted and (meta["status"], meta["completed"]) == ("interrupted", 1)
+    assert meta["error"] == "stopped by SIGTERM"
+
+
+def test_ctrl_c_before_the_first_trial_began_keeps_no_session(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the first trial is planned: nothing was driven or written, so nothing is kept, and
+    the interrupt says so."""
+    import fieldnav.trial.explore as ex
+
+    def plan(*args: Any, **kwargs: Any) -> Any:
+        raise_or_defer(KeyboardInterrupt())
+
+    monkeypatch.setattr(ex, "plan", plan)
+    with pytest.raises(KeyboardInterrupt, match="before the first trial began; no session"):
+        _simulate(tmp_path, 2)
+    assert nothing_held()
+    assert list((tmp_path / "aldrich-park").iterdir()) == []

@@ -185,7 +185,12 @@ class TrialOutcome:
 
 
 class Interrupted(Exception):
-    """Ctrl-C: stop the robot now, keep every completed trial."""
+    """Ctrl-C or SIGTERM: stop the robot now, keep every completed trial (its message: why)."""
+
+
+def interrupt_reason(exc: BaseException) -> str:
+    """Why a session or trial stopped, as its log and record say it."""
+    return "stopped by SIGTERM" if was_terminated(exc) else "stopped by the user (Ctrl-C)"
 
 
 class SessionRunner:
@@ -275,31 +280,52 @@ class SessionRunner:
         last = first_trial - 1
         cell = start_cell
         for n in range(first_trial, trials + 1):
-            self.rig.begin_trial(n, restore if n == first_trial else None)
-            self.robot = self._new_robot()
-            with self._inbox_lock:
-                self._inbox = []
-            self._latest = {}
-            try:
-                self.robot.start()
-                if cell is None:
-                    cell = self._locate()
-                outcome, weights, cell, stop = self.run_trial(n, trials, rng, weights, cell)
-            finally:
-                self.robot.close()
+            try:  # an interrupt between trials (devices starting, the robot located, a plan)
+                weights, cell, stop = self._trial(n, trials, rng, weights, cell,
+                                                  restore if n == first_trial else None)
+            except BaseException as exc:
+                if is_interrupt(exc):  # stops the session as one in a trial does
+                    raise Interrupted(interrupt_reason(exc)) from exc
+                raise
             last = n
+            if stop is not None and n < trials:  # Ctrl-C while the trial was written down
+                raise Interrupted(interrupt_reason(stop)) from stop
+            with self.controls.lock:
+                if self.controls.finish_after_trial:
+                    break
+        return weights, last
+
+    def _trial(self, n: int, trials: int, rng: np.random.Generator, weights: Weights,
+               cell: int | None, restore: dict[str, Any] | None
+               ) -> tuple[Weights, int, BaseException | None]:
+        """Start the devices, run trial ``n``, stop them, count and say the trial: the new
+        weights, the cell it ended at, and an interrupt that waited for it (None: none)."""
+        self.rig.begin_trial(n, restore)
+        self.robot = self._new_robot()
+        with self._inbox_lock:
+            self._inbox = []
+        self._latest = {}
+        try:
+            self.robot.start()
+            if cell is None:
+                cell = self._locate()
+            outcome, weights, cell = self.run_trial(n, trials, rng, weights, cell)
+        except BaseException:
+            self.robot.close()
+            raise
+        # still held (run_trial leaves it so): a trial on disk is also counted and said
+        try:
+            self.robot.close()
             if outcome.status == "completed":
                 self.status.completed += 1
             else:
                 self.status.ended_early += 1
             if self.status.on_trial_end is not None:
                 self.status.on_trial_end(outcome, self.status)
-            if stop is not None and n < trials:  # Ctrl-C while the trial was written down
-                raise Interrupted() from stop
-            with self.controls.lock:
-                if self.controls.finish_after_trial:
-                    break
-        return weights, last
+        except BaseException:
+            release_interrupts()  # the error goes on (it fails the session), a waiting stop too
+            raise
+        return weights, cell, release_interrupts()
 
     def _locate(self, timeout: float = 30.0) -> int:
         """The active cell nearest to the robot's first valid GNSS position."""
@@ -321,9 +347,10 @@ class SessionRunner:
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, n: int, trials: int, rng: np.random.Generator, weights: Weights,
-                  start: int) -> tuple[TrialOutcome, Weights, int, BaseException | None]:
-        """Plan, drive, learn and write down trial ``n``: its outcome, the new weights, the cell
-        it ended at, and a Ctrl-C or SIGTERM that came while it was written down (None: none)."""
+                  start: int) -> tuple[TrialOutcome, Weights, int]:
+        """Plan, drive, learn and write down trial ``n``: its outcome, the new weights and the
+        cell it ended at. It returns with interrupts held (a Ctrl-C or SIGTERM that came while
+        the trial was written down waits): the caller releases them once the trial is said."""
         p = self.params
         g = self.site.grid
         goal = levy_destination(g, start, rng, p.exploration)
@@ -368,12 +395,11 @@ class SessionRunner:
                 if writer is None:
                     raise
                 if is_interrupt(exc):
-                    why = ("stopped by SIGTERM" if was_terminated(exc)
-                           else "stopped by the user (Ctrl-C)")
+                    why = interrupt_reason(exc)
                     write_end(writer, TrialEnd(n, "interrupted", why, cell_list(g, obs.reached)),
                               writer.now_ns())
                     writer.abort()  # keeps the .partial: this trial did not complete
-                    raise Interrupted() from None
+                    raise Interrupted(why) from None
                 writer.abort()
                 raise
         try:
@@ -384,8 +410,7 @@ class SessionRunner:
             writer.abort()  # what was written stays a .partial (a no-op once it was closed)
             release_interrupts()  # the error goes on (it fails the session), a waiting stop too
             raise
-        # an interrupt that waited: the session stops once the trial is counted and said
-        return outcome, new, end_cell, release_interrupts()
+        return outcome, new, end_cell  # held: the caller says the trial, then releases
 
     def _follow(self, writer: TrialLogWriter, n: int, route: Plan, obs: TrialObservation,
                 t0: float) -> tuple[int, str, str]:
@@ -734,7 +759,7 @@ def _explore(
         completed, early = _outcomes(session)
         return ExploreResult(session.path, total, completed, early, session.checkpoint(first - 1),
                              set_aside=set_aside)
-    interrupted = False
+    interrupted: str | None = None  # why the session stopped early
     try:
         rig = rig_factory(seed)
         try:
@@ -743,25 +768,25 @@ def _explore(
             session.write_meta(time_base=rig.timebase.record())  # this run's clock origin
             runner = SessionRunner(site, session, rig, st, controls, log_sinks)
             runner.run(total, rng, weights, first, start_cell, restore)
-        except Interrupted:
-            interrupted = True
+        except Interrupted as stop:
+            interrupted = str(stop) or "stopped by the user (Ctrl-C)"
         finally:
             rig.close()
     except BaseException as exc:
-        if is_interrupt(exc):  # Ctrl-C between trials (a device starting, a plan, learning)
-            fail_session(session, "stopped by SIGTERM" if was_terminated(exc)
-                         else "interrupted by the user", created=resume is None,
-                         status="interrupted")
-            if isinstance(exc, KeyboardInterrupt):
-                raise
-            raise KeyboardInterrupt from exc
-        # no hardware, a device gone for good, a bug: not "running"
-        fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
-        raise
+        if not is_interrupt(exc):  # no hardware, a device gone for good, a bug: not "running"
+            fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
+            raise
+        interrupted = interrupt_reason(exc)  # as the devices were made or closed
+    if interrupted is not None and resume is None and not session.completed() \
+            and not session.logs():  # no trial began: nothing to keep, nothing to resume
+        fail_session(session, interrupted, created=True, status="interrupted")
+        raise KeyboardInterrupt("before the first trial began; no session was kept")
     done = max(session.completed(), default=0)
-    finish_meta(session, "interrupted" if interrupted else
-                ("completed" if done >= total else "stopped"), done)
+    if interrupted is not None:
+        finish_meta(session, "interrupted", done, interrupted)
+    else:
+        finish_meta(session, "completed" if done >= total else "stopped", done)
     final = session.checkpoint(done) if done else None
     completed, early = _outcomes(session)
-    return ExploreResult(session.path, total, completed, early, final, interrupted,
+    return ExploreResult(session.path, total, completed, early, final, interrupted is not None,
                          ran=max(0, done - first + 1), set_aside=set_aside)

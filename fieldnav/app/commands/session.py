@@ -138,8 +138,11 @@ def explore_cmd(
             finally:
                 if live is not None:
                     live.stop()
-    except KeyboardInterrupt:  # a second Ctrl-C outside the trial loop
-        err.print("[yellow]terminated[/]" if terminated else "[yellow]interrupted[/]")
+    except KeyboardInterrupt as stop:  # before the first trial began (explore says so), or
+        # a second Ctrl-C as the session's end is being said
+        word = "terminated" if terminated else "interrupted"
+        err.print(f"{word}: {stop}" if str(stop) else word, style="yellow", highlight=False,
+                  markup=False, soft_wrap=True)
         raise typer.Exit(143 if terminated else 130) from None
     finally:
         if view is not None:
