@@ -1,3 +1,3 @@
-from fieldnav.app.cli import main
+from fieldnav.app.entry import main
 
 main()

@@ -176,6 +176,27 @@ def test_ctrl_c_inside_a_numba_kernel_is_an_interrupt_not_a_traceback() -> None:
     assert r.returncode == 1 and "SystemError" in r.stderr  # a real bug still shows itself
 
 
+def test_ctrl_c_while_the_command_line_loads_is_an_interrupt_not_a_traceback() -> None:
+    """The script loads typer, rich, numpy and numba for about a second; a Ctrl-C then came out
+    of an import as a traceback. A real SIGINT, delivered as numpy is imported."""
+    code = ("import builtins, signal, sys\n"
+            "real = builtins.__import__\n"
+            "def imp(name, *args, **kwargs):\n"
+            "    if name == 'numpy':\n"
+            "        signal.raise_signal(signal.SIGINT)\n"
+            "    return real(name, *args, **kwargs)\n"
+            "builtins.__import__ = imp\n"
+            "sys.argv = ['fieldnav', '--version']\n"
+            "from fieldnav.app.entry import main\n"
+            "main()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert (r.returncode, r.stderr, r.stdout) == (130, "interrupted\n", ""), r.stderr
+    r = subprocess.run([sys.executable, "-m", "fieldnav", "--version"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=120)  # uninterrupted, it runs the command
+    assert r.returncode == 0 and "0.1.0" in r.stdout, r.stderr
+
+
 def test_analyze_min_separation_out_of_range_is_one_sentence() -> None:
     """2**63 - 1 was an IndexError traceback, 10**20 an OverflowError from the memory budget."""
     for value in ("0", "10001", "9223372036854775807", "99999999999999999999"):
