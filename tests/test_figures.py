@@ -188,3 +188,46 @@ def test_cost_bins_centre_whole_numbers_and_cover_the_data(costs: np.ndarray) ->
     idx = np.searchsorted(bins, whole) - 1
     centres = (bins[idx] + bins[idx + 1]) / 2
     assert np.allclose(centres, whole)  # a route costing exactly n sits mid-bin, never on an edge
+
+
+def test_the_table_and_the_titles_say_which_p_values_are_asymptotic() -> None:
+    """Over 10,000 pairs scipy's p comes from Smirnov's limit distribution, not the exact one:
+    a paper must say so, and the table and figure titles now do (they had printed both alike)."""
+    from rich.console import Console
+
+    from fieldnav.app.commands.core import ASYMPTOTIC_NOTE, analysis_table
+
+    def shown(results: dict[str, object]) -> tuple[str, list[str]]:
+        summary = {"maps": {m: r.summary() for m, r in results.items()},  # type: ignore[attr-defined]
+                   "min_separation": 4}
+        console = Console(record=True, width=240)
+        console.print(analysis_table("test", summary))
+        fig = figures.distributions_figure(results, "test")  # type: ignore[arg-type]
+        return console.export_text(), [ax.get_title() for ax in fig.axes]
+
+    few = analyze(small_weights())  # 5 x 5: a few dozen pairs, exact p
+    assert {r.ks_method(m) for r in few.values() for m in ("cost", "length")} == {"exact"}
+    text, titles = shown(dict(few))
+    assert "*" not in text and "asymptotic" not in text
+    assert titles and not any("asymptotic" in t for t in titles)
+
+    g = Grid.create(12, 12, 4.0, 0.0, (33.6, -117.8))  # over 10,000 pairs: asymptotic p
+    w = Weights.uniform(g, ("current",))
+    w.values[0] = 1.0 + 9.0 * np.random.default_rng(5).random(w.values.shape[1])
+    many = analyze(w)
+    assert many["current"].pairs > 10_000
+    assert {many["current"].ks_method(m) for m in ("cost", "length")} == {"asymp"}
+    text, titles = shown(dict(many))
+    naive_rows = [line for line in text.splitlines() if "Naive-" in line]
+    assert len(naive_rows) == 2 and all(line.rstrip(" │").endswith("*") for line in naive_rows)
+    words = " ".join(text.split())  # the caption wraps to the table's width
+    assert " ".join(ASYMPTOTIC_NOTE.split()) in words and "the others exact" not in words
+    assert all(t.endswith(", asymptotic)") for t in titles if "KS p" in t)
+    mixed = many["current"].summary()
+    mixed["ks_method"] = {"cost": "asymp", "length": "exact"}  # type: ignore[index]
+    console = Console(record=True, width=240)
+    console.print(analysis_table("test", {"maps": {"current": mixed}, "min_separation": 4}))
+    text = console.export_text()
+    rows = [line.rstrip(" │") for line in text.splitlines() if "Naive-" in line]
+    assert [row.endswith("*") for row in rows] == [True, False]
+    assert "the others exact" in " ".join(text.split())

@@ -198,9 +198,11 @@ def _legend_below(ax: Axes, ncols: int = 2) -> None:
               frameon=False)
 
 
-def _p_text(p: float) -> str:
-    """As the table prints it: a p-value that underflowed is below 1e-300, not 0."""
-    return "< 1e-300" if p == 0.0 else f"= {p:.3g}"
+def _p_text(p: float, method: str) -> str:
+    """As the table prints it: a p-value that underflowed is below 1e-300, not 0, and one from
+    the asymptotic distribution says so (see ``fieldnav.core.analysis.ks_2samp_test``)."""
+    text = "< 1e-300" if p == 0.0 else f"= {p:.3g}"
+    return text + ", asymptotic" if method == "asymp" else text
 
 
 def cost_bins(costs: NDArray[np.float64], about: int = 40) -> NDArray[np.float64]:
@@ -230,7 +232,8 @@ def distributions_figure(results: dict[str, MapAnalysis], title: str) -> Figure:
                 label=f"naive (median {np.median(r.naive_cost):.2f})")
         ax.hist(r.learned_cost, bins=bins, histtype="step", lw=2, color="tab:blue",
                 label=f"learned (median {np.median(r.learned_cost):.2f})")
-        ax.set_title(f"{name}: path cost  (KS p {_p_text(r.ks_p('cost'))})")
+        p_cost = _p_text(r.ks_p("cost"), r.ks_method("cost"))
+        ax.set_title(f"{name}: path cost  (KS p {p_cost})")
         ax.set_xlabel(f"{name} cost of path (learned weights; top 1% beyond the axis)")
         ax.set_ylabel("pairs")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
@@ -242,7 +245,8 @@ def distributions_figure(results: dict[str, MapAnalysis], title: str) -> Figure:
         ax.hist([r.naive_length, r.learned_length], bins=edges, color=["tab:gray", "tab:blue"],
                 label=[f"naive (median {np.median(r.naive_length):g})",
                        f"learned (median {np.median(r.learned_length):g})"], rwidth=0.85)
-        ax.set_title(f"{name}: path length  (KS p {_p_text(r.ks_p('length'))})")
+        p_length = _p_text(r.ks_p("length"), r.ks_method("length"))
+        ax.set_title(f"{name}: path length  (KS p {p_length})")
         ax.set_xlabel("waypoints in path")
         ax.set_ylabel("pairs")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
