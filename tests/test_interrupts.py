@@ -115,22 +115,28 @@ def _session(tmp_path: Path) -> Path:
     return session
 
 
-def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
-             exc: BaseException, trials: int = 3, status: Any = None) -> tuple[Path, Any]:
-    """A simulated session whose `name` in fieldnav.trial.explore, called in trial `trial`, has
-    an interrupt arrive (as the signal handler raises it) before it runs; its directory and
-    result."""
-    import fieldnav.trial.explore as ex
-
-    real, calls = getattr(ex, name), []
+def _arrives(monkeypatch: pytest.MonkeyPatch, owner: Any, name: str, call: int,
+             exc: BaseException) -> None:
+    """`owner.name`'s `call`-th call has an interrupt arrive (as the signal handler raises it)
+    before it runs."""
+    real, calls = getattr(owner, name), []
 
     def arrives(*args: Any, **kwargs: Any) -> Any:
         calls.append(1)
-        if len(calls) == trial:
+        if len(calls) == call:
             raise_or_defer(exc)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(ex, name, arrives)
+    monkeypatch.setattr(owner, name, arrives)
+
+
+def _explore(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, trial: int,
+             exc: BaseException, trials: int = 3, status: Any = None) -> tuple[Path, Any]:
+    """A simulated session whose `name` in fieldnav.trial.explore, called in trial `trial`, has
+    an interrupt arrive before it runs; its directory and result."""
+    import fieldnav.trial.explore as ex
+
+    _arrives(monkeypatch, ex, name, trial, exc)
     result = _simulate(tmp_path, trials, status=status)
     assert nothing_held()
     return _session(tmp_path), result
@@ -290,15 +296,7 @@ def test_ctrl_c_between_trials_stops_the_session_with_its_summary(
     (its result, so the summary and the resume command are said), not as a bare interrupt."""
     from fieldnav.rig.robot import Robot
 
-    real, calls = Robot.start, []
-
-    def start(self: Robot) -> None:
-        calls.append(1)
-        if len(calls) == 2:
-            raise_or_defer(KeyboardInterrupt())
-        real(self)
-
-    monkeypatch.setattr(Robot, "start", start)
+    _arrives(monkeypatch, Robot, "start", 2, KeyboardInterrupt())
     result = _simulate(tmp_path, 3)
     assert nothing_held()
     session = _session(tmp_path)
@@ -316,18 +314,10 @@ def test_sigterm_as_a_trials_devices_close_still_says_the_trial(
     from fieldnav.rig.robot import Robot
     from fieldnav.trial.explore import LiveStatus
 
-    real, calls = Robot.close, []
-
-    def close(self: Robot) -> None:
-        calls.append(1)
-        if len(calls) == 1:
-            raise_or_defer(Terminated())
-        real(self)
-
     said: list[int] = []
     st = LiveStatus()
     st.on_trial_end = lambda outcome, _st: said.append(outcome.trial)
-    monkeypatch.setattr(Robot, "close", close)
+    _arrives(monkeypatch, Robot, "close", 1, Terminated())
     result = _simulate(tmp_path, 3, status=st)
     assert nothing_held()
     assert said == [1] and (st.completed + st.ended_early) == 1
