@@ -336,7 +336,29 @@ def test_ctrl_c_before_the_first_trial_began_keeps_no_session(
         raise_or_defer(KeyboardInterrupt())
 
     monkeypatch.setattr(ex, "plan", plan)
-    with pytest.raises(KeyboardInterrupt, match="before the first trial began; no session"):
+    with pytest.raises(KeyboardInterrupt, match="before the first trial began; no session") as got:
         _simulate(tmp_path, 2)
+    assert got.type is KeyboardInterrupt  # not Terminated: the command exits 130
     assert nothing_held()
     assert list((tmp_path / "aldrich-park").iterdir()) == []
+    _arrives(monkeypatch, ex, "plan", 1, Terminated())  # SIGTERM there: exit 143
+    with pytest.raises(Terminated, match="before the first trial began; no session"):
+        _simulate(tmp_path, 2)
+
+
+def test_the_interrupt_that_stopped_the_session_is_the_one_it_reports(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SIGTERM waits while trial 1 is written down and a Ctrl-C forces the stop: the session
+    was stopped by the Ctrl-C (exit 130), as its record says; any SIGTERM received had made
+    the command exit 143."""
+    import fieldnav.trial.explore as ex
+
+    def write_eprop(*args: Any, **kwargs: Any) -> None:
+        raise_or_defer(Terminated())  # held
+        raise_or_defer(KeyboardInterrupt())  # insisted on: raised at once
+
+    monkeypatch.setattr(ex, "write_eprop", write_eprop)
+    result = _simulate(tmp_path, 3)
+    assert nothing_held()
+    assert result.interrupted and result.stopped_by == "stopped by the user (Ctrl-C)"
+    assert _status(_session(tmp_path))["error"] == "stopped by the user (Ctrl-C)"

@@ -25,7 +25,7 @@ import numpy as np
 from fieldnav import __version__
 from fieldnav.clock import Clock
 from fieldnav.core.config import Section, quote
-from fieldnav.core.errors import FieldnavError, is_interrupt, was_terminated
+from fieldnav.core.errors import FieldnavError, Terminated, is_interrupt, was_terminated
 from fieldnav.core.jsonable import jsonable
 from fieldnav.core.levy import levy_destination
 from fieldnav.core.params import differences, first_difference, parse_parameters
@@ -610,6 +610,7 @@ class ExploreResult:
     ended_early: int
     weights: Path | None
     interrupted: bool = False
+    stopped_by: str | None = None  # why it was interrupted (interrupt_reason): the exit code's
     ran: int = 0  # trials run by this invocation (0: a resumed session that was already done)
     set_aside: list[Path] = field(default_factory=list)  # logs of unfinished trials kept aside
 
@@ -780,7 +781,10 @@ def _explore(
     if interrupted is not None and resume is None and not session.completed() \
             and not session.logs():  # no trial began: nothing to keep, nothing to resume
         fail_session(session, interrupted, created=True, status="interrupted")
-        raise KeyboardInterrupt("before the first trial began; no session was kept")
+        said = "before the first trial began; no session was kept"
+        if interrupted == interrupt_reason(Terminated()):
+            raise Terminated(said)
+        raise KeyboardInterrupt(said)
     done = max(session.completed(), default=0)
     if interrupted is not None:
         finish_meta(session, "interrupted", done, interrupted)
@@ -789,4 +793,4 @@ def _explore(
     final = session.checkpoint(done) if done else None
     completed, early = _outcomes(session)
     return ExploreResult(session.path, total, completed, early, final, interrupted is not None,
-                         ran=max(0, done - first + 1), set_aside=set_aside)
+                         stopped_by=interrupted, ran=max(0, done - first + 1), set_aside=set_aside)

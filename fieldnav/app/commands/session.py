@@ -48,7 +48,7 @@ def explore_cmd(
     """
     from fieldnav.app.display import KeyReader, render
     from fieldnav.core.site import load_site
-    from fieldnav.trial.explore import Controls, LiveStatus, explore
+    from fieldnav.trial.explore import Controls, LiveStatus, explore, interrupt_reason
 
     if trials is not None and trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {trials}")
@@ -105,14 +105,13 @@ def explore_cmd(
             trial_line(outcome, st), soft_wrap=True, highlight=False, markup=False)
     # Ctrl-C reaches the trial loop as KeyboardInterrupt (it stops the robot and closes the log),
     # and so does SIGTERM, as Terminated (a service stopped, `timeout`); both wait while a
-    # trial's log is being opened or its end written down (see fieldnav.trial.interrupts)
-    terminated: list[int] = []
-
+    # trial's log is being opened or its end written down (see fieldnav.trial.interrupts). The
+    # exit code is that of the one that stopped the session (a Ctrl-C that forces a waiting
+    # SIGTERM's stop: 130, as its log says)
     def on_sigint(_signum: int, _frame: object) -> None:
         raise_or_defer(KeyboardInterrupt())
 
-    def on_sigterm(signum: int, _frame: object) -> None:
-        terminated.append(signum)
+    def on_sigterm(_signum: int, _frame: object) -> None:
         raise_or_defer(Terminated())
 
     signal.signal(signal.SIGINT, on_sigint)
@@ -140,6 +139,7 @@ def explore_cmd(
                     live.stop()
     except KeyboardInterrupt as stop:  # before the first trial began (explore says so), or
         # a second Ctrl-C as the session's end is being said
+        terminated = isinstance(stop, Terminated)
         word = "terminated" if terminated else "interrupted"
         err.print(f"{word}: {stop}" if str(stop) else word, style="yellow", highlight=False,
                   markup=False, soft_wrap=True)
@@ -153,7 +153,7 @@ def explore_cmd(
         for line in end_summary(result, site_file, sim, resume is not None):
             err.print(line, soft_wrap=True, highlight=False, markup=False)
     if result.interrupted:
-        raise typer.Exit(143 if terminated else 130)
+        raise typer.Exit(143 if result.stopped_by == interrupt_reason(Terminated()) else 130)
 
 
 def trial_line(outcome: Any, st: Any) -> str:
