@@ -188,9 +188,13 @@ class Interrupted(Exception):
     """Ctrl-C or SIGTERM: stop the robot now, keep every completed trial (its message: why)."""
 
 
+STOPPED_BY_CTRL_C = "stopped by the user (Ctrl-C)"
+STOPPED_BY_SIGTERM = "stopped by SIGTERM"
+
+
 def interrupt_reason(exc: BaseException) -> str:
     """Why a session or trial stopped, as its log and record say it."""
-    return "stopped by SIGTERM" if was_terminated(exc) else "stopped by the user (Ctrl-C)"
+    return STOPPED_BY_SIGTERM if was_terminated(exc) else STOPPED_BY_CTRL_C
 
 
 class SessionRunner:
@@ -609,10 +613,13 @@ class ExploreResult:
     completed: int
     ended_early: int
     weights: Path | None
-    interrupted: bool = False
-    stopped_by: str | None = None  # why it was interrupted (interrupt_reason): the exit code's
+    stopped_by: str | None = None  # why it was interrupted (interrupt_reason); None: it was not
     ran: int = 0  # trials run by this invocation (0: a resumed session that was already done)
     set_aside: list[Path] = field(default_factory=list)  # logs of unfinished trials kept aside
+
+    @property
+    def interrupted(self) -> bool:
+        return self.stopped_by is not None
 
     def as_json(self) -> dict[str, Any]:
         return {"session": str(self.session), "trials": self.trials, "completed": self.completed,
@@ -760,7 +767,7 @@ def _explore(
         completed, early = _outcomes(session)
         return ExploreResult(session.path, total, completed, early, session.checkpoint(first - 1),
                              set_aside=set_aside)
-    interrupted: str | None = None  # why the session stopped early
+    stopped_by: str | None = None  # why the session was interrupted
     try:
         rig = rig_factory(seed)
         try:
@@ -770,27 +777,25 @@ def _explore(
             runner = SessionRunner(site, session, rig, st, controls, log_sinks)
             runner.run(total, rng, weights, first, start_cell, restore)
         except Interrupted as stop:
-            interrupted = str(stop) or "stopped by the user (Ctrl-C)"
+            stopped_by = str(stop) or STOPPED_BY_CTRL_C
         finally:
             rig.close()
     except BaseException as exc:
         if not is_interrupt(exc):  # no hardware, a device gone for good, a bug: not "running"
             fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
             raise
-        interrupted = interrupt_reason(exc)  # as the devices were made or closed
-    if interrupted is not None and resume is None and not session.completed() \
+        stopped_by = interrupt_reason(exc)  # as the devices were made or closed
+    if stopped_by is not None and resume is None and not session.completed() \
             and not session.logs():  # no trial began: nothing to keep, nothing to resume
-        fail_session(session, interrupted, created=True, status="interrupted")
+        fail_session(session, stopped_by, created=True, status="interrupted")
         said = "before the first trial began; no session was kept"
-        if interrupted == interrupt_reason(Terminated()):
-            raise Terminated(said)
-        raise KeyboardInterrupt(said)
+        raise Terminated(said) if stopped_by == STOPPED_BY_SIGTERM else KeyboardInterrupt(said)
     done = max(session.completed(), default=0)
-    if interrupted is not None:
-        finish_meta(session, "interrupted", done, interrupted)
+    if stopped_by is not None:
+        finish_meta(session, "interrupted", done, stopped_by)
     else:
         finish_meta(session, "completed" if done >= total else "stopped", done)
     final = session.checkpoint(done) if done else None
     completed, early = _outcomes(session)
-    return ExploreResult(session.path, total, completed, early, final, interrupted is not None,
-                         stopped_by=interrupted, ran=max(0, done - first + 1), set_aside=set_aside)
+    return ExploreResult(session.path, total, completed, early, final, stopped_by=stopped_by,
+                         ran=max(0, done - first + 1), set_aside=set_aside)

@@ -48,7 +48,7 @@ def explore_cmd(
     """
     from fieldnav.app.display import KeyReader, render
     from fieldnav.core.site import load_site
-    from fieldnav.trial.explore import Controls, LiveStatus, explore, interrupt_reason
+    from fieldnav.trial.explore import STOPPED_BY_SIGTERM, Controls, LiveStatus, explore
 
     if trials is not None and trials < 1:
         raise FieldnavError(f"--trials must be at least 1, got {trials}")
@@ -153,7 +153,7 @@ def explore_cmd(
         for line in end_summary(result, site_file, sim, resume is not None):
             err.print(line, soft_wrap=True, highlight=False, markup=False)
     if result.interrupted:
-        raise typer.Exit(143 if result.stopped_by == interrupt_reason(Terminated()) else 130)
+        raise typer.Exit(143 if result.stopped_by == STOPPED_BY_SIGTERM else 130)
 
 
 def trial_line(outcome: Any, st: Any) -> str:
