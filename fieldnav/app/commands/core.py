@@ -415,7 +415,6 @@ def analysis_table(label: str, summary: dict[str, Any]) -> Table:
     t.add_column("Percentile")
     for col in ("25th", "50th", "75th", "p <"):
         t.add_column(col, justify="right")
-    asymptotic, exact = False, False
     for measure in ("cost", "length"):
         for m, s in summary["maps"].items():
             title = escape(m.replace("_", " ").title())
@@ -423,14 +422,13 @@ def analysis_table(label: str, summary: dict[str, Any]) -> Table:
             p_text = "< 1e-300" if p == 0.0 else f"{p:.4g}"
             if s["ks_method"][measure] == "asymp":
                 p_text += "*"
-                asymptotic = True
-            exact = exact or s["ks_method"][measure] == "exact"
             t.add_row(f"{title} {measure.title()}", *(f"{v:.4f}" for v in s["learned"][measure]), "")
             t.add_row(f"Naive-{title} {measure.title()}",
                       *(f"{v:.4f}" for v in s["naive"][measure]), p_text,
                       end_section=True)
-    if asymptotic:
-        t.caption = ASYMPTOTIC_NOTE + ("; the others exact" if exact else "")
+    methods = {s["ks_method"][m] for s in summary["maps"].values() for m in ("cost", "length")}
+    if "asymp" in methods:
+        t.caption = ASYMPTOTIC_NOTE + ("; the others exact" if "exact" in methods else "")
     return t
 
 
