@@ -63,6 +63,7 @@ DEFAULT_SCANDATACFG = {"output_channel": 256, "remission": 0, "resolution": 0, "
 
 SERVE_THREAD = "fieldnav-sim-lidar-conn"  # one per TCP connection: reads and answers requests
 
+
 class _Connection:
     """One client: a TCP socket, or the device's end of an in-process line."""
 
