@@ -150,13 +150,20 @@ def decode(
         help="nmea (GNSS), mip (IMU), cola (LiDAR), rosserial (a stock Jackal's MCU) or puma "
         "(CAN motor controllers).")],
     file: Annotated[Path, typer.Argument(
-        help="Raw byte dump, a '> HEX' / '< HEX' capture, or (puma) a `candump -L` log.")],
+        help="Raw byte dump, a '> HEX' / '< HEX' capture, or (puma) a CAN log: `candump -L` "
+        "(.log or any other name), Vector ASC or BLF, PEAK TRC (by suffix).")],
     as_json: Annotated[bool, typer.Option("--json", help="One JSON object per message on stdout.")] = False,
 ) -> None:
     """Decode a raw byte dump of a device's traffic; a summary goes to stderr.
 
     Example: fieldnav decode cola fixtures/sick-lms111-colab.hex --json
     """
+    if protocol is Protocol.puma:
+        from fieldnav.devices.motors.canlog import vendor_log
+
+        if vendor_log(file) is not None:
+            _decode_vendor_log(file, as_json)
+            return
     decoders: dict[str | None, Any] = {}
     counts: Counter[str] = Counter()
 
@@ -228,6 +235,44 @@ def decode(
            if hint is not None else ""), exit_code=1)
 
 
+def _decode_vendor_log(file: Path, as_json: bool) -> None:
+    """`decode puma` of a Vector ASC / BLF or PEAK TRC file, read by python-can frame by
+    frame: the same lines or JSON objects as a candump log, then the summary."""
+    from fieldnav.devices.motors.canlog import VendorLogPumaReader
+
+    counts: Counter[str] = Counter()
+    with _open_capture(file) as f:
+        reader = VendorLogPumaReader(f, file.suffix)
+        for msg in reader.messages():
+            counts[msg.kind] += 1
+            if as_json:
+                typer.echo(json.dumps(jsonable(msg.to_json())))
+            else:
+                console.print(_one_line(msg, None), highlight=False, soft_wrap=True)
+    st = reader.stats
+    kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
+    why = (f" ({', '.join(f'{n} {r}' for r, n in sorted(st.reasons.items()))})"
+           if st.reasons else "")
+    unread = st.skipped_counts.get("unreadable", 0)
+    lines = f", {plural(unread, 'line')} python-can could not read skipped" if unread else ""
+    if others := reader.other_records:
+        n = sum(others.values())
+        lines += (f", {plural(n, 'record')} that {'is not a frame' if n == 1 else 'are not frames'}"
+                  " skipped ("
+                  + ", ".join(f"{n} {t}" for t, n in sorted(others.items())) + ")")
+    err.print(f"{file.name}: {plural(reader.size, 'byte')}, {plural(reader.frames_read, 'CAN frame')} "
+              f"({reader.format}): {kinds}; {plural(st.dropped, 'frame')} dropped{why}{lines}",
+              highlight=False, soft_wrap=True, markup=False)
+    if reader.stopped is not None:
+        raise FieldnavError(f"{file}: {reader.stopped}"
+                            + ("; the frames before it are above" if counts else ""),
+                            exit_code=1)
+    if not counts:
+        held = (f"none of its {plural(reader.frames_read, 'CAN frame')} is a Puma one"
+                if reader.frames_read else "it holds no CAN frames")
+        raise FieldnavError(f"{file}: {held} ({reader.format} log)", exit_code=1)
+
+
 _NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
           Protocol.cola: "SICK CoLa A/B", Protocol.rosserial: "rosserial (Jackal MCU)",
           Protocol.puma: "Puma CAN (a candump -L log)"}
@@ -260,7 +305,7 @@ def _one_line(msg: Any, direction: str | None) -> str:
         near = f"{hits.min():.3f}" if hits.size else "-"
         return (f"{arrow}scan #{j['scan_counter']}  {len(r)} beams from {j['start_angle_deg']:g} "
                 f"deg step {j['step_deg']:g}, {j['frequency_hz']:g} Hz, nearest {near} m")
-    if isinstance(kind, str) and kind.startswith("puma_") and "t" in j:  # a candump -L line
+    if isinstance(kind, str) and kind.startswith("puma_") and "t" in j:  # a CAN log's frame
         value = (f" = {_short(j['value'])} (raw {j['raw']})"
                  if "value" in j and j["item"] != "speed_enable" else "")  # that one has no data
         return (f"{j['t']:.6f} {j['channel']}  {kind.removeprefix('puma_')} {j['item']} "
