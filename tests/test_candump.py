@@ -124,3 +124,20 @@ def test_decode_points_at_puma_for_a_candump_log_and_away_for_other_bytes(
     r = run_cli("decode", "puma", str(nmea))
     assert r.returncode == 1 and "try `fieldnav decode nmea" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_candumps_default_output_is_named_with_the_way_to_record_a_log(tmp_path: Path) -> None:
+    """`candump can0` without -L (with or without `-t a`) prints what python-can cannot read:
+    the one sentence says so and how to record instead."""
+    for name, text in (("plain.log", b"  can0  02021482   [2]  80 02\n  can0  02021483   [0]\n"),
+                       ("timed.log", b" (1766650000.123456)  can0  02021482   [2]  80 02\n")):
+        path = tmp_path / name
+        path.write_bytes(text)
+        r = run_cli("decode", "puma", str(path))
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert "its lines are candump's default output" in r.stderr
+        assert "`candump -L can0 > bus.log`" in r.stderr
+    log = tmp_path / "other.log"  # a note and nothing else: no such advice
+    log.write_bytes(b"a note someone typed\n")
+    r = run_cli("decode", "puma", str(log))
+    assert r.returncode == 1 and "default output" not in r.stderr

@@ -228,6 +228,14 @@ def decode(
     if dropped:  # frames were there, none survived: say so rather than "nothing looks like"
         raise FieldnavError(f"{file}: none of its {plural(dropped, 'frame')} of "
                             f"{_NAMES[protocol]} decoded (why: above)", exit_code=1)
+    if protocol is Protocol.puma:
+        from fieldnav.devices.motors.candump import plain_candump
+
+        if plain_candump(head):
+            raise FieldnavError(
+                f"{file}: its lines are candump's default output, not the `candump -L` log "
+                f"python-can reads: record the bus with `candump -L can0 > bus.log`",
+                exit_code=1)
     hint = _guess_protocol(head, protocol)
     raise FieldnavError(
         f"{file}: nothing in its {capture.bytes} bytes looks like {_NAMES[protocol]}"

@@ -10,6 +10,7 @@ node's, an error frame) is dropped and counted by the Puma decoder's rules.
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +48,17 @@ class CandumpStats(CodecStats):
     def skip(self, line: bytes) -> None:
         self.bytes_skipped += len(line)
         self.skipped_counts[UNREADABLE] = self.skipped_counts.get(UNREADABLE, 0) + 1
+
+
+# candump's own format without -L: "  can0  02021482   [2]  80 02", with -t a time before it
+_PLAIN_LINE = re.compile(rb"^\s*(\(\d+\.\d+\)\s+)?\S+\s+[0-9A-Fa-f]{3,8}\s+\[\d\]")
+
+
+def plain_candump(head: bytes) -> bool:
+    """Most of the first lines are candump's default output, which python-can does not read
+    (and which, without ``-t``, holds no time): the user is to record with ``candump -L``."""
+    lines = [ln for ln in head.splitlines()[:20] if ln.strip()]
+    return bool(lines) and sum(1 for ln in lines if _PLAIN_LINE.match(ln)) * 2 > len(lines)
 
 
 def _error_flagged(line: bytes) -> bool:

@@ -21,8 +21,8 @@ from typing import BinaryIO
 
 import can
 
-from fieldnav.devices.motors.candump import CandumpStats, LoggedPuma
 from fieldnav.core.text import plural
+from fieldnav.devices.motors.candump import CandumpStats, LoggedPuma
 from fieldnav.devices.motors.puma import CanFrame, PumaDecoder
 
 # suffix -> (what writes it, text or binary)
