@@ -311,3 +311,24 @@ def test_doctor_tells_a_gnss_line_of_garbage_from_a_silent_one(tmp_path: Path) -
                for d in gnss["details"]), gnss["details"]
     assert "bytes arrive but none decode: a wrong baud rate, or another device on this port?" \
         in gnss["details"]
+
+
+def test_doctor_shows_what_each_controllers_set_up_read_back(tmp_path: Path) -> None:
+    """The motors row names each Puma controller's mode, encoder and gains as the (simulated)
+    controller answered them: the site's own values, not the defaults."""
+    import shutil
+
+    from .conftest import SITES
+
+    text = (SITES / "aldrich-park.yaml").read_text().replace(
+        "    right_device: 2\n",
+        "    right_device: 2\n    encoder_cpr: 2048\n    speed_gains: {p: 0.5, i: 0.02, d: 0.25}\n")
+    site = tmp_path / "aldrich-park.yaml"
+    site.write_text(text)
+    shutil.copy(SITES / "aldrich-park.sim.yaml", tmp_path)
+    r = run_cli("doctor", str(site), "--sim", "--seconds", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    details = json.loads(r.stdout)["devices"]["motors"]["details"]
+    for dev in (1, 2):  # 16.16 fixed point, shown to 3 digits: 0.02 reads back as 0.019989
+        assert (f"controller {dev}: speed mode, 2048 encoder lines, speed gains P/I/D "
+                f"0.5/0.02/0.25 (read back)") in details, details

@@ -32,7 +32,8 @@ class DeviceReport:
 
 
 class _Collector:
-    """Counts the messages each device delivers and keeps the last of each kind."""
+    """Counts the messages each device delivers and keeps the last of each kind (and, for a
+    Puma controller, of each item and controller: what its set-up read back)."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
@@ -43,7 +44,11 @@ class _Collector:
         with self.lock:
             if kind(rec.device).is_epoch(rec.message):  # one per device epoch
                 self.times[rec.device].append(rec.t)
-            self.last[rec.device][getattr(rec.message, "kind", "")] = rec.message
+            msg = rec.message
+            self.last[rec.device][getattr(msg, "kind", "")] = msg
+            item, device = getattr(msg, "item", None), getattr(msg, "device", None)
+            if isinstance(item, str) and isinstance(device, int):  # a CAN controller's value
+                self.last[rec.device][f"{msg.kind}.{item}.{device}"] = msg  # (its set-up)
 
 
 def _rate(times: list[float], window: float) -> float:

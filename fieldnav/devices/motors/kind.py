@@ -30,7 +30,8 @@ from fieldnav.devices.motors.driver import (
     StatusAssembler,
     load_dbc,
 )
-from fieldnav.devices.motors.puma import FrameStream
+from fieldnav.devices.motors.puma import FrameStream, PumaSetting
+from fieldnav.devices.motors.puma_setup import MODE_NAMES
 from fieldnav.devices.samples import MotorSample, RobotState
 from fieldnav.log import TrialLogWriter
 from fieldnav.log.schemas import Topic
@@ -109,6 +110,7 @@ def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
     if status is None:
         return False, ["no motor status"]
     details = [f"current L {status.left_current_a:.2f} A, R {status.right_current_a:.2f} A"]
+    details.extend(_set_up(last))
     ok = True
     mcu_status = last.get("jackal_status")  # a stock Jackal's MCU: its own report too
     if mcu_status is not None and isinstance(mcu_status.msg, ros1.Status):
@@ -126,6 +128,25 @@ def _check(last: dict[str, Any], state: RobotState) -> tuple[bool, list[str]]:
             ok = False
             details.append(f"motor driver fault on the {' and '.join(faults)} side")
     return ok, details
+
+
+def _set_up(last: dict[str, Any]) -> list[str]:
+    """What each Puma controller's set-up read back (mode, encoder, gains), one line each: the
+    values it drives with, as the controller itself answered them."""
+    out = []
+    devices = sorted({int(k.rsplit(".", 1)[1]) for k in last if k.startswith("puma_setting.")})
+    for dev in devices:
+        got = {item: msg for item in ("mode", "encoder_lines", "speed_p", "speed_i", "speed_d")
+               if isinstance(msg := last.get(f"puma_setting.{item}.{dev}"), PumaSetting)}
+        mode = got.get("mode")
+        mode_name = "?" if mode is None else MODE_NAMES.get(mode.raw, f"mode {mode.raw}")
+        lines = got.get("encoder_lines")
+        gains = "/".join(f"{g.value:.3g}" if (g := got.get(k)) else "?"
+                         for k in ("speed_p", "speed_i", "speed_d"))
+        out.append(f"controller {dev}: {mode_name} mode, "
+                   f"{'?' if lines is None else lines.raw} encoder lines, "
+                   f"speed gains P/I/D {gains} (read back)")
+    return out
 
 
 def _rpm(rad_s: float) -> float:
