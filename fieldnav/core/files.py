@@ -69,6 +69,41 @@ def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> None:
     fsync_dir(path.parent)
 
 
+def atomic_write_all(files: list[tuple[Path, bytes]]) -> None:
+    """Write several files as one output: every file's data goes to a temporary file beside
+    it first (fsync'd), and only when all are on disk are they renamed into place. A disk
+    that fills on the second file leaves none of them, and no old file replaced, so a retry
+    finds the directory as it was."""
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for path, data in files:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
+                                           dir=path.parent)
+            except OSError as exc:
+                raise output_error(path, exc) from None
+            temps.append((Path(tmp), path))
+            try:
+                os.chmod(tmp, 0o644)
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+            except OSError as exc:
+                raise output_error(path, exc) from None
+        for tmp_path, path in temps:
+            try:
+                os.replace(tmp_path, path)
+            except OSError as exc:
+                raise output_error(path, exc) from None
+    finally:
+        for tmp_path, _ in temps:
+            tmp_path.unlink(missing_ok=True)  # those not renamed: an error or an interrupt
+    for parent in dict.fromkeys(path.parent for path, _ in files):
+        fsync_dir(parent)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """:func:`atomic_write_bytes` of UTF-8 text."""
     atomic_write_bytes(path, text.encode("utf-8"))

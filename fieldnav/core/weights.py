@@ -85,6 +85,13 @@ def file_sha256(path: Path) -> str:
 
 def save_weights(weights: Weights, path: Path) -> str:
     """Write atomically (temporary file, fsync, rename); returns the file's SHA-256."""
+    data = weights_bytes(weights)
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def weights_bytes(weights: Weights) -> bytes:
+    """The weights file's bytes (an ``.npz``), for a caller writing it with other files."""
     g = weights.grid
     surveyed = g.surveyed if g.surveyed is not None else np.full((g.n, 2), np.nan)
     provenance = dict(weights.provenance)
@@ -107,9 +114,7 @@ def save_weights(weights: Weights, path: Path) -> str:
         values=np.ascontiguousarray(weights.values, dtype=np.float64),
         provenance=np.array(json.dumps(provenance, sort_keys=True, default=str)),
     )
-    data = buf.getvalue()
-    atomic_write_bytes(path, data)
-    return hashlib.sha256(data).hexdigest()
+    return buf.getvalue()
 
 
 _REQUIRED = (

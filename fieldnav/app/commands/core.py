@@ -16,11 +16,16 @@ from rich.markup import escape
 from rich.table import Table
 
 from fieldnav.core.errors import FieldnavError
-from fieldnav.core.files import atomic_write_text
+from fieldnav.core.files import atomic_write_all, atomic_write_text
 from fieldnav.core.grid import Grid
 from fieldnav.core.site import Site, load_site, parse_site, render_site_yaml, sim_path_for
 from fieldnav.core.text import and_list, plural
-from fieldnav.core.weights import Weights, check_matches_grid, load_weights, save_weights
+from fieldnav.core.weights import (
+    Weights,
+    check_matches_grid,
+    load_weights,
+    weights_bytes,
+)
 
 console = Console(soft_wrap=True)  # a line is never broken inside a path
 err = Console(stderr=True, soft_wrap=True)  # a line is never broken inside a path
@@ -187,10 +192,11 @@ def site_init(
     except FieldnavError as exc:
         raise FieldnavError(_as_option_error(str(exc), str(target))) from None
     world = world_text(sim_template, site.grid) if sim_template is not None else None
+    outputs = [(target, text.encode("utf-8"))]
     if world is not None and sim_target is not None:
         _check_world(world, sim_target)
-        atomic_write_text(sim_target, world)
-    atomic_write_text(target, text)
+        outputs.insert(0, (sim_target, world.encode("utf-8")))
+    atomic_write_all(outputs)  # both or neither: a world without its site refuses the retry
     active = int(site.grid.active.sum())
     console.print(f"wrote [bold]{escape(str(target))}[/]: {rows} x {cols} grid, {spacing:g} m spacing, "
                   f"{active} active cells, {site.grid.n_edges} edges", soft_wrap=True)
@@ -505,8 +511,8 @@ def import_legacy(
 
     site = parse_site(yaml.safe_load(text), str(site_path))
     check_matches_grid(w, site.grid, str(file), str(site_path))
-    atomic_write_text(site_path, text)
-    save_weights(w, weights_path)
+    # one output: a disk that fills on the weights leaves no site file to refuse the retry
+    atomic_write_all([(site_path, text.encode("utf-8")), (weights_path, weights_bytes(w))])
     trip = f" (trip {ckpt.trip})" if ckpt.trip is not None else ""
     console.print(f"imported {file}{trip}: {g.rows} x {g.cols} grid, "
                   f"{int(g.active.sum())} active cells, {g.n_edges} edges, "

@@ -1,0 +1,106 @@
+"""Commands whose output is two files write both or neither: `import-legacy` (site file +
+weights) and `site-init --sim-template` (world + site file). A disk that filled on the second
+file used to leave the first in place, and the retry then refused it without --force."""
+
+from __future__ import annotations
+
+import errno
+import os
+import pickle
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from fieldnav.core.errors import FieldnavError
+from fieldnav.core.files import atomic_write_all
+from tests.test_legacy import make_legacy
+
+
+class FullDisk:
+    """While armed, an fsync of the file being written for ``name`` fails as a full disk
+    would (its temporary file is named after it); every other fsync succeeds."""
+
+    def __init__(self) -> None:
+        self.armed = True
+        self.name = ""
+
+    def fsync(self, fd: int) -> None:
+        if self.armed and self.name and self.name in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        _REAL_FSYNC(fd)
+
+
+_REAL_FSYNC = os.fsync
+
+
+@pytest.fixture
+def full_disk(monkeypatch: pytest.MonkeyPatch) -> FullDisk:
+    disk = FullDisk()
+    monkeypatch.setattr("fieldnav.core.files.os.fsync", disk.fsync)
+    return disk
+
+
+def _app() -> typer.Typer:
+    from fieldnav.app.commands.core import register
+
+    app = typer.Typer()
+
+    @app.callback()
+    def main() -> None:
+        """test app"""
+
+    register(app)
+    return app
+
+
+def _files(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())} if d.exists() else {}
+
+
+def test_atomic_write_all_leaves_the_old_files_and_no_temporary(
+        tmp_path: Path, full_disk: FullDisk) -> None:
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    a.write_bytes(b"old a")
+    full_disk.name = "b.txt"
+    with pytest.raises(FieldnavError, match=r"b\.txt: cannot be written: no space left"):
+        atomic_write_all([(a, b"new a"), (b, b"new b")])
+    assert _files(tmp_path) == {"a.txt": b"old a"}  # a not replaced by its new data alone
+    full_disk.armed = False
+    atomic_write_all([(a, b"new a"), (b, b"new b")])
+    assert _files(tmp_path) == {"a.txt": b"new a", "b.txt": b"new b"}
+
+
+def test_import_legacy_on_a_full_disk_leaves_no_site_file_and_the_retry_works(
+        tmp_path: Path, full_disk: FullDisk) -> None:
+    pkl = tmp_path / "wp_12.pkl"
+    pkl.write_bytes(pickle.dumps(make_legacy(rows=5, cols=5), protocol=4))
+    out = tmp_path / "imp"
+    full_disk.name = "wp_12.weights.npz"  # the second file of the two
+    args = ["import-legacy", str(pkl), "--out", str(out), "--name", "legacy-test"]
+    res = CliRunner().invoke(_app(), args)
+    assert isinstance(res.exception, FieldnavError)
+    assert "wp_12.weights.npz: cannot be written: no space left on the device" in str(
+        res.exception)
+    assert _files(out) == {}  # the site file is not left without its weights
+    full_disk.armed = False
+    res = CliRunner().invoke(_app(), args)
+    assert res.exit_code == 0, res.output
+    assert set(_files(out)) == {"legacy-test.yaml", "wp_12.weights.npz"}
+
+
+def test_site_init_with_a_world_on_a_full_disk_leaves_neither_and_the_retry_works(
+        tmp_path: Path, full_disk: FullDisk) -> None:
+    target = tmp_path / "zz.yaml"
+    full_disk.name = ".zz.yaml."  # the site file, written after its world
+    args = ["site-init", "zz", "--datum", "33.6459,-117.8427", "--rows", "7", "--cols", "7",
+            "--spacing", "4.7", "--sim-template", "university-hills", "--out", str(target)]
+    res = CliRunner().invoke(_app(), args)
+    assert isinstance(res.exception, FieldnavError)
+    assert "zz.yaml: cannot be written: no space left on the device" in str(res.exception)
+    assert _files(tmp_path) == {}  # no world without its site file
+    full_disk.armed = False
+    res = CliRunner().invoke(_app(), args)
+    assert res.exit_code == 0, res.output
+    assert set(_files(tmp_path)) == {"zz.yaml", "zz.sim.yaml"}
