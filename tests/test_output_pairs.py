@@ -5,6 +5,7 @@ file used to leave the first in place, and the retry then refused it without --f
 from __future__ import annotations
 
 import errno
+import json
 import os
 import pickle
 from pathlib import Path
@@ -104,3 +105,61 @@ def test_site_init_with_a_world_on_a_full_disk_leaves_neither_and_the_retry_work
     res = CliRunner().invoke(_app(), args)
     assert res.exit_code == 0, res.output
     assert set(_files(tmp_path)) == {"zz.yaml", "zz.sim.yaml"}
+
+
+def test_analyze_out_that_cannot_be_written_leaves_the_earlier_run_whole(
+        tmp_path: Path, full_disk: FullDisk) -> None:
+    """A failed `analyze --out` removed the earlier run's analysis.json and wrote a marker
+    saying it was stopped, even when it failed before writing anything."""
+    from tests.conftest import SITES
+
+    out = tmp_path / "an"
+    args = ["analyze", str(SITES / "aldrich-park.yaml"), "--out", str(out)]
+    full_disk.armed = False
+    res = CliRunner().invoke(_app(), args)
+    assert res.exit_code == 0, res.output
+    before = _files(out)
+    assert set(before) == {"analysis.json", "distributions.png", "example-paths.png",
+                           "weights.png"}
+    full_disk.armed, full_disk.name = True, "example-paths.png"  # the disk fills
+    again = [*args, "--min-separation", "5"]
+    res = CliRunner().invoke(_app(), again)
+    assert isinstance(res.exception, FieldnavError)
+    assert "example-paths.png: cannot be written: no space left" in str(res.exception)
+    assert _files(out) == before
+    full_disk.armed = False
+    (out / "weights.png").unlink()
+    (out / "weights.png").mkdir()  # something in the way
+    res = CliRunner().invoke(_app(), again)
+    assert isinstance(res.exception, FieldnavError)
+    assert "weights.png: cannot be written: it is a directory" in str(res.exception)
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)  # no INCOMPLETE, no temp
+    assert (out / "analysis.json").read_bytes() == before["analysis.json"]
+    (out / "weights.png").rmdir()
+    res = CliRunner().invoke(_app(), again)
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "analysis.json").read_text())["min_separation"] == 5
+
+
+def test_analyze_interrupted_while_renaming_leaves_its_marker(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The one step that can mix two runs' figures, renaming them into place, is marked."""
+    from tests.conftest import SITES
+
+    out = tmp_path / "an"
+    real, renamed = os.replace, []
+
+    def replace(src: str, dst: str) -> None:
+        if Path(dst).parent == out and Path(dst).name != "INCOMPLETE":
+            renamed.append(dst)
+            if len(renamed) == 2:
+                raise KeyboardInterrupt  # Ctrl-C between two renames
+        real(src, dst)
+
+    monkeypatch.setattr("fieldnav.core.files.os.replace", replace)
+    res = CliRunner().invoke(_app(), ["analyze", str(SITES / "aldrich-park.yaml"), "--out",
+                                      str(out)])
+    assert res.exit_code == 130  # typer's answer to an interrupt
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["INCOMPLETE", "weights.png"]  # no analysis.json, no temporary
+    assert "stopped while it replaced the files" in (out / "INCOMPLETE").read_text()

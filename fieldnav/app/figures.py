@@ -303,9 +303,14 @@ def pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Figure, path: Path) -> None:
-    """Render in memory, then replace the file atomically: a PNG on disk is always complete."""
+def png_bytes(fig: Figure) -> bytes:
+    """The figure rendered to PNG in memory (and closed)."""
     buf = io.BytesIO()
     fig.savefig(buf, dpi=130, format="png")
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def save_figure(fig: Figure, path: Path) -> None:
+    """Render in memory, then replace the file atomically: a PNG on disk is always complete."""
+    atomic_write_bytes(path, png_bytes(fig))

@@ -8,6 +8,7 @@ import contextlib
 import errno
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from fieldnav.core.errors import FieldnavError
@@ -69,11 +70,16 @@ def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> None:
     fsync_dir(path.parent)
 
 
-def atomic_write_all(files: list[tuple[Path, bytes]]) -> None:
+def atomic_write_all(files: list[tuple[Path, bytes]],
+                     before_rename: Callable[[], None] | None = None) -> None:
     """Write several files as one output: every file's data goes to a temporary file beside
     it first (fsync'd), and only when all are on disk are they renamed into place. A disk
-    that fills on the second file leaves none of them, and no old file replaced, so a retry
-    finds the directory as it was."""
+    that fills on the second file, or a directory where one is to go, leaves none of them and
+    no old file replaced, so a retry finds the directory as it was. ``before_rename`` runs
+    once all are on disk, before the first rename (a caller's marker for that short step)."""
+    for path, _ in files:  # found before anything is written, not halfway through renaming
+        if path.is_dir():
+            raise output_error(path, OSError(errno.EISDIR, "Is a directory"))
     temps: list[tuple[Path, Path]] = []
     try:
         for path, data in files:
@@ -92,6 +98,8 @@ def atomic_write_all(files: list[tuple[Path, bytes]]) -> None:
                     os.fsync(f.fileno())
             except OSError as exc:
                 raise output_error(path, exc) from None
+        if before_rename is not None:
+            before_rename()
         for tmp_path, path in temps:
             try:
                 os.replace(tmp_path, path)

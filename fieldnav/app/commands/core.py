@@ -449,21 +449,28 @@ def write_analysis_outputs(
     """``entered``: per cell, whether the robot ever entered it (None: not recorded)."""
     from fieldnav.app import figures
 
-    out.mkdir(parents=True, exist_ok=True)
-    # a killed analyze leaves this marker (and no analysis.json) beside a mix of old and new
-    # figures, so the directory says it is incomplete
-    marker = out / "INCOMPLETE"
-    atomic_write_text(marker, "fieldnav analyze was stopped while writing this directory: its "
-                              "figures may come from two different runs; run it again\n")
-    (out / "analysis.json").unlink(missing_ok=True)
     maps = list(results)
-    figures.save_figure(figures.weight_map_figure(weights, maps, f"{label}: weight maps",
-                                                  entered), out / "weights.png")
-    figures.save_figure(figures.distributions_figure(results, f"{label}: learned vs naive"),
-                        out / "distributions.png")
-    figures.save_figure(figures.example_paths_figure(weights, results, f"{label}: example routes",
-                                                     entered=entered), out / "example-paths.png")
-    atomic_write_text(out / "analysis.json", json.dumps(summary, indent=2) + "\n")
+    rendered = [  # in memory first: nothing in --out changes until every file is ready
+        ("weights.png", figures.weight_map_figure(weights, maps, f"{label}: weight maps",
+                                                  entered)),
+        ("distributions.png", figures.distributions_figure(results,
+                                                           f"{label}: learned vs naive")),
+        ("example-paths.png", figures.example_paths_figure(
+            weights, results, f"{label}: example routes", entered=entered)),
+    ]
+    files = [(out / name, figures.png_bytes(fig)) for name, fig in rendered]
+    files.append((out / "analysis.json", (json.dumps(summary, indent=2) + "\n").encode()))
+    marker = out / "INCOMPLETE"
+
+    def replacing() -> None:
+        # a kill while the files are renamed into place (after all are on disk) leaves this
+        # marker, and no analysis.json, beside a mix of old and new figures
+        atomic_write_text(marker, "fieldnav analyze was stopped while it replaced the files "
+                                  "of this directory: its figures may come from two different "
+                                  "runs; run it again\n")
+        (out / "analysis.json").unlink(missing_ok=True)
+
+    atomic_write_all(files, before_rename=replacing)
     marker.unlink()
 
 
