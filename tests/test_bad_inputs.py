@@ -205,6 +205,14 @@ def test_analyze_min_separation_out_of_range_is_one_sentence() -> None:
                      f"{value}")
 
 
+def test_analyze_of_one_cost_map_given_twice_is_one_sentence() -> None:
+    """`--cost current --cost current` compared the map with itself ("routes differ between
+    the current and current maps for 0 of 1032 pairs"); the site file refuses the same."""
+    _clean_error(run_cli("analyze", ALDRICH, "--cost", "current", "--cost", "obstacle",
+                         "--cost", "current"),
+                 "--cost current is given twice: each map is analysed once")
+
+
 def test_a_device_given_as_a_log_or_a_world_file_is_named_as_one(tmp_path: Path) -> None:
     """`replay /dev/zero` said "give either one session directory or trial log files, not
     both"; a site whose `sim:` named /dev/zero said "/dev/zero, which does not exist"."""

@@ -376,6 +376,8 @@ def analyze_cmd(
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
+    if twice := sorted({m for m in maps if maps.count(m) > 1}):  # as costs.maps in a site file
+        raise FieldnavError(f"--cost {twice[0]} is given twice: each map is analysed once")
     from fieldnav.core.budget import analysis_bytes, require
 
     g = weights.grid
