@@ -73,8 +73,11 @@ def test_a_lost_checkpoint_in_the_middle_of_the_chain_is_a_mismatch(sim_session:
     assert r.returncode == 1 and "Traceback" not in r.stderr
     out = _one(r.stdout)
     assert out["verified"] == 1
-    assert out["mismatches"] == ["trial 3: checkpoint 2, which it started from, is missing"]
-    assert _parts(out, 2) == (True, True, True, None, False)
+    assert out["mismatches"] == [
+        "trial 2: its checkpoint trial-0002.weights.npz is missing, though session.yaml "
+        "records 3 completed trials: removed or lost after the trial",
+        "trial 3: checkpoint 2, which it started from, is missing"]
+    assert _parts(out, 2) == (True, True, True, False, False)
     assert _parts(out, 3) == (False, True, True, True, False)
 
 
@@ -511,3 +514,25 @@ def test_the_timeline_prints_each_trials_path_costs_and_events(sim_session: Path
               ln.strip().startswith("segment")]
     assert "finished" in events or "aborted" in " ".join(events), r.stdout
     assert not any(e.endswith(":") for e in events), events
+
+
+def test_a_completed_trials_removed_checkpoint_is_a_mismatch_not_an_unfinished_trial(
+        sim_session: Path, tmp_path: Path) -> None:
+    """The last trial's checkpoint removed after the session completed: replay said the trial
+    "did not complete" and passed (exit 0), though its log finished and session.yaml counts
+    it; `sessions` listed the session as completed 2/3 without a word."""
+    copy = tmp_path / "aldrich-park" / sim_session.name  # as `sessions --runs` lays them out
+    shutil.copytree(sim_session, copy)
+    (copy / "trial-0003.weights.npz").unlink()
+    r = run_cli("replay", str(copy), "--json")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    out = _one(r.stdout)
+    assert out["verified"] == 2
+    assert out["mismatches"] == [
+        "trial 3: its checkpoint trial-0003.weights.npz is missing, though session.yaml "
+        "records 3 completed trials: removed or lost after the trial"]
+    assert _parts(out, 3) == (True, True, True, False, False)
+    r = run_cli("sessions", "--runs", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert (f"{copy.name}: session.yaml records 3 completed trials, but the checkpoint of "
+            f"trial 3 is missing (explore --resume runs it again)") in r.stdout, r.stdout

@@ -24,6 +24,7 @@ from fieldnav.core.errors import FieldnavError
 from fieldnav.core.grid import Grid
 from fieldnav.core.params import Parameters, first_difference, parse_parameters
 from fieldnav.core.planner import NOT_FIRED, eligibility_at, plan
+from fieldnav.core.text import plural
 from fieldnav.core.weights import Weights, load_weights
 from fieldnav.devices.kind import SiteFrame
 from fieldnav.devices.registry import KINDS, kind
@@ -454,6 +455,14 @@ def check_trial(chain: Chain, n: int, path: Path, from_raw: bool) -> TrialCheck:
                          f"{g.cell(int(g.edge_dst[e]))} checkpoint {float(saved.values[m_i, e])!r}, "
                          f"recomputed {float(new.values[m_i, e])!r}")
             chk.mismatch(f"trial {n}: checkpoint weights differ{where}", "weights")
+    elif not td.recovered and isinstance(done := session.meta.get("completed"), int) \
+            and done >= n:
+        # its log finished, and session.yaml counts a trial only once its checkpoint is on
+        # disk: this one was removed or lost since, so the learning cannot be verified
+        chk.checking("weights")
+        chk.mismatch(f"trial {n}: its checkpoint {ckpt.name} is missing, though session.yaml "
+                     f"records {plural(done, 'completed trial')}: removed or lost after the "
+                     f"trial", "weights")
     else:
         chk.notes.append(f"trial {n}: has no checkpoint (it did not complete): not verified, "
                          "nothing to verify")

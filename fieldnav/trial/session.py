@@ -406,9 +406,18 @@ def session_info(path: Path) -> SessionInfo | None:
     status = str(meta.get("status", "unknown"))
     if status == "running" and not _alive(meta):
         status = "died"  # killed (SIGKILL, power loss): resume it
+    error = meta.get("error")
+    recorded = meta.get("completed")
+    if isinstance(recorded, int) and recorded > len(done):  # checkpoints removed since
+        missing = sorted(set(range(1, recorded + 1)) - set(done))
+        lost = (f"session.yaml records {recorded} completed trials, but the checkpoint of "
+                f"trial {', '.join(map(str, missing))} is missing")
+        if missing[0] > max(done, default=0):  # the last ones: resume runs them again
+            lost += f" (explore --resume runs {'it' if len(missing) == 1 else 'them'} again)"
+        error = f"{error}; {lost}" if error else lost
     return SessionInfo(path, meta["site"], status, len(done), meta["trials"], meta["seed"],
                        bool(meta.get("sim", False)), meta.get("started"),
-                       session.checkpoint(done[-1]) if done else None, meta.get("error"))
+                       session.checkpoint(done[-1]) if done else None, error)
 
 
 def directory_in_use(path: Path) -> bool:
