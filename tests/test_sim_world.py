@@ -226,6 +226,11 @@ def test_every_waypoint_is_reachable(name: str, rows: int, spacing: float) -> No
     ({"pedestrians": [{"path": [[0, 0]], "visible_s": 5}]}, "sim.pedestrians[0].visible_s"),
     ({"extent": [0, 0, -1, 5]}, "sim.extent"),
     ({"colour": "red"}, "sim.colour"),
+    # `sim show` drew these as matplotlib's traceback (Invalid RGBA argument)
+    ({"surfaces": {"grass": {"current_a": 0.1, "color": "greenish"}}},
+     "sim.surfaces.grass.color must be a colour (#rrggbb, #rgb or a name such as 'olive'), "
+     "got 'greenish'"),
+    ({"surfaces": {"grass": {"current_a": 0.1, "color": "#12"}}}, "sim.surfaces.grass.color"),
 ])
 def test_yaml_errors_name_the_field(patch: dict[str, Any], field: str) -> None:
     data = {**BASE, **patch}
@@ -234,6 +239,12 @@ def test_yaml_errors_name_the_field(patch: dict[str, Any], field: str) -> None:
     msg = str(err.value)
     assert msg.startswith("sites/x.yaml: ")
     assert field in msg
+
+
+def test_a_surface_colour_may_be_hex_or_a_name() -> None:
+    for colour in ("#7fb55a", "#abc", "#7fb55a80", "olive", "tab:green"):
+        data = {**BASE, "surfaces": {"grass": {"current_a": 0.1, "color": colour}}}
+        assert world_from_mapping(data, "sites/x.yaml").surfaces[0].color == colour
 
 
 def test_missing_surfaces_is_named() -> None:

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -573,10 +574,27 @@ def _parse_surface(name: str, s: Section) -> Surface:
         speed_factor=s.number("speed_factor", 1.0, minimum=0.0, maximum=1.0,
                               exclusive_minimum=True),
         lidar_height_m=s.number("lidar_height_m", 0.0, minimum=0.0),
-        color=s.string("color") if s.has("color") else None,
+        color=_colour(s) if s.has("color") else None,
     )
     s.reject_unknown()
     return surf
+
+
+_HEX_COLOUR = re.compile(r"#([0-9a-fA-F]{3,4}|[0-9a-fA-F]{6}|[0-9a-fA-F]{8})")
+
+
+def _colour(s: Section) -> str:
+    """A colour `sim show` can draw: #rgb, #rrggbb (with alpha) or one of matplotlib's names,
+    found here rather than as matplotlib's traceback when the world is drawn."""
+    value = s.string("color")
+    if _HEX_COLOUR.fullmatch(value):
+        return value
+    from matplotlib.colors import is_color_like  # only for a name: 0.4 s to import
+
+    if value.startswith("#") or not is_color_like(value):
+        raise s.fail("color", f"must be a colour (#rrggbb, #rgb or a name such as 'olive'), "
+                              f"got {quote(value)}")
+    return value
 
 
 def parse_world(sec: Section) -> World:
