@@ -223,3 +223,24 @@ def test_a_device_given_as_a_log_or_a_world_file_is_named_as_one(tmp_path: Path)
         "sim: aldrich-park.sim.yaml", "sim: /dev/zero"))
     _clean_error(run_cli("doctor", str(site), "--sim", "--seconds", "1"),
                  "sim names /dev/zero, which is not a regular file")
+
+
+def test_a_standard_output_that_cannot_be_written_is_named_as_such() -> None:
+    """To /dev/full the sentence named "fieldnav" as the culprit; with fd 1 closed the
+    output went nowhere and the exit status was 0."""
+    import os
+
+    env = dict(os.environ, COLUMNS="120", NO_COLOR="1")
+    cmd = [sys.executable, "-m", "fieldnav", "plan", ALDRICH, "--from", "0,0", "--to", "6,6",
+           "--json"]
+    with open("/dev/full", "w") as full:
+        r = subprocess.run(cmd, stdout=full, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                           env=env, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip() == ("error: standard output: cannot be written: no space left on "
+                                "the device (the disk is full)")
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120,
+                       preexec_fn=lambda: os.close(1))  # fd 1 closed as the program starts
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip() == ("error: standard output is closed: send it to a file or to "
+                                "/dev/null (`> out.txt`)")

@@ -72,6 +72,10 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 def main() -> None:
     """Entry point: user errors become one red sentence and a non-zero exit, never a traceback."""
+    if sys.stdout is None:  # started with fd 1 closed (`>&-`): click would print into nothing
+        err_console.print("[bold red]error:[/] standard output is closed: send it to a file "
+                          "or to /dev/null (`> out.txt`)", highlight=False, soft_wrap=True)
+        sys.exit(2)
     try:
         app()  # standalone mode: typer handles --help, usage errors and exit codes
     except FieldnavError as exc:
@@ -87,8 +91,12 @@ def main() -> None:
 
         from fieldnav.core.files import output_error
 
-        culprit = Path(str(exc.filename)) if exc.filename else Path("fieldnav")
-        said = str(output_error(culprit, exc, "cannot be used"))
+        if exc.filename:
+            said = str(output_error(Path(str(exc.filename)), exc, "cannot be used"))
+        elif _from_stdout(exc):  # /dev/full, a terminal gone: not a path of ours
+            said = str(output_error(Path("standard output"), exc, "cannot be written"))
+        else:
+            said = str(output_error(Path("fieldnav"), exc, "cannot be used"))
         err_console.print(f"[bold red]error:[/] {escape(said)}", highlight=False, soft_wrap=True)
         sys.exit(2)
     except MemoryError:  # an estimate missed (budget.py refuses what it can foresee): one sentence
@@ -96,6 +104,19 @@ def main() -> None:
                           "machine (or its ulimit / cgroup) can hold; use a smaller grid or "
                           "fewer maps", highlight=False, soft_wrap=True)
         sys.exit(2)
+
+
+def _from_stdout(exc: OSError) -> bool:
+    """Whether ``exc`` came from writing standard output: the innermost frame it passed
+    through holds the stream (click's ``echo``, rich's console, a ``print``'s caller)."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    if tb is None:
+        return False
+    out = sys.stdout
+    return any(v is out or getattr(v, "file", None) is out
+               for v in tb.tb_frame.f_locals.values())
 
 
 if __name__ == "__main__":
