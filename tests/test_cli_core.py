@@ -76,7 +76,7 @@ def test_site_init_names_the_option_that_is_wrong_not_the_unwritten_file(tmp_pat
               "--exclude", "1,4"], "error: --exclude splits the grid into 2 parts that no "
                                    "waypoint joins (e.g. (0, 0) and (2, 0))"),
             (["--rows", "1", "--cols", "1"],  # blamed an --exclude nobody gave
-             "error: --rows 1 and cols 1 make a single waypoint; a site needs at least two")):
+             "error: --rows 1 and --cols 1 make a single waypoint; a site needs at least two")):
         r = run_cli(*base, *extra)
         assert r.returncode != 0 and "Traceback" not in r.stderr
         assert message in r.stderr and str(site) not in r.stderr, r.stderr

@@ -250,6 +250,12 @@ def test_one_unreadable_log_does_not_stop_the_others(sim_session: Path, tmp_path
     r = run_cli("export", "ros2", str(one), "--out", str(tmp_path / "one"))
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert r.stderr.count("is not an MCAP file") == 1 and "others" not in r.stderr, r.stderr
+    # every log failing: no "others" that were exported
+    for name in ("trial-0001.mcap", "trial-0003.mcap"):
+        (copy / name).write_bytes(b"not a log at all" * 64)
+    r = run_cli("export", "ros2", str(copy), "--out", str(tmp_path / "none"))
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "3 of 3 trial logs made no bag; first: " in r.stderr and "others" not in r.stderr
 
 
 def test_occupancy_scale() -> None:

@@ -191,6 +191,12 @@ def test_every_log_named_is_replayed_or_refused(sim_session: Path, tmp_path: Pat
     r = run_cli("replay", str(partial / "trial-0001.mcap"), str(partial / "trial-0002.mcap.partial"))
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "trial-0002.mcap.partial: is not one of the session's trial logs" in r.stderr
+    r = run_cli("replay", str(sim_session), str(other))  # two sessions: one at a time
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"give one session directory (got 2: {sim_session}, {other}); replay them one by " \
+        "one" in r.stderr, r.stderr
+    r = run_cli("replay", str(sim_session), str(other / "trial-0002.mcap"))
+    assert "give either one session directory or trial log files, not both" in r.stderr
     stray = tmp_path / "notes.bin"
     stray.write_bytes(b"not a log")
     r = run_cli("replay", str(stray))

@@ -67,7 +67,7 @@ def _base() -> dict:  # type: ignore[type-arg]
     (lambda d: d["grid"].update(rows=3, cols=3, exclude=[[1, 0], [1, 1], [1, 2]]),
      "grid.exclude splits the grid into 2 parts that no waypoint joins (e.g. (0, 0) and (2, 0))"),
     (lambda d: d["grid"].update(rows=1, cols=1),
-     "grid.rows 1 and cols 1 make a single waypoint; a site needs at least two"),
+     "grid.rows 1 and grid.cols 1 make a single waypoint; a site needs at least two"),
 ])
 def test_bad_fields_are_named_with_the_file(tmp_path: Path, mutate, message: str) -> None:  # type: ignore[no-untyped-def]
     d = _base()

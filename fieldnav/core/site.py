@@ -94,8 +94,8 @@ def parse_grid(root: Section) -> Grid:
     grid = Grid.create(rows, cols, spacing, rotation, (lat, lon), exclude, surveyed or None)
     if int(grid.active.sum()) < 2:
         if not exclude:
-            raise g.fail("rows", f"{rows} and cols {cols} make a single waypoint; a site needs "
-                                 "at least two")
+            raise g.fail("rows", f"{rows} and {g.name('cols')} {cols} make a single waypoint; "
+                                 "a site needs at least two")
         raise g.fail("exclude", "leaves fewer than two active cells")
     from scipy import ndimage  # here: most commands never load a site
 

@@ -219,6 +219,7 @@ def check_grid_options(rows: int, cols: int, spacing: float, rotation: float) ->
 # the fields parse_site checks that the options were not checked for already (the datum and
 # the grid's size and rotation were, and the spacing's sign: parse_latlon, check_grid_options)
 _OPTION_OF_FIELD = {"grid.exclude": "--exclude", "grid.spacing_m": "--spacing", "grid.rows": "--rows",
+                    "grid.cols": "--cols",
                     "heading_offset_deg": "--heading-offset", "name": "NAME"}
 
 
@@ -228,7 +229,10 @@ def _as_option_error(message: str, target: str) -> str:
     body = message.removeprefix(f"{target}: ")
     for name, option in _OPTION_OF_FIELD.items():
         if body.startswith((f"{name} ", f"{name}.")):
-            return option + body[len(name):]
+            rest = body[len(name):]
+            for other, other_option in _OPTION_OF_FIELD.items():  # a second field it names
+                rest = rest.replace(f" {other} ", f" {other_option} ")
+            return option + rest
     return f"the options give no valid site: {body}"
 
 

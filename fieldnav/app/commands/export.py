@@ -51,8 +51,9 @@ def ros2_cmd(
             raise FieldnavError(failed[0].error, exit_code=1)
         raise typer.Exit(1)
     if failed:
-        raise FieldnavError(f"{len(failed)} of {len(results)} trial logs made no bag (the others "
-                            f"were exported); first: {failed[0].error}", exit_code=1)
+        others = " (the others were exported)" if len(failed) < len(results) else ""
+        raise FieldnavError(f"{len(failed)} of {len(results)} trial logs made no bag{others}; "
+                            f"first: {failed[0].error}", exit_code=1)
 
 
 def _print(results: list[BagResult]) -> None:

@@ -282,7 +282,11 @@ def replay_cmd(
         if not (p.is_dir() or p.is_file()):
             raise FieldnavError(f"{p}: is not a regular file (a device, pipe or socket); give a "
                                 "session directory or its trial-NNNN.mcap logs")
-    if len(sources) > 1 and any(p.is_dir() for p in sources):
+    dirs = [p for p in sources if p.is_dir()]
+    if len(dirs) > 1:
+        raise FieldnavError(f"give one session directory (got {len(dirs)}: {dirs[0]}, "
+                            f"{dirs[1]}{', ...' if len(dirs) > 2 else ''}); replay them one by one")
+    if len(sources) > 1 and dirs:
         raise FieldnavError("give either one session directory or trial log files, not both")
     first = sources[0]
     logs = [p for p in sources if p.is_file()] if not (len(sources) == 1 and first.is_dir()) else None
