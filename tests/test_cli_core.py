@@ -216,6 +216,7 @@ def test_plan_exports_the_spike_raster(tmp_path: Path) -> None:
     r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
                 "--engine", "stepped", "--raster", str(csv), "--json")
     assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["raster"] == str(csv)  # where it went, said
     rows = [line.split(",") for line in csv.read_text().splitlines()[1:]]
     assert len(rows) == 36  # every neuron of the 6 x 6 grid fired by goal time (step 5)
     steps = {(int(row), int(col)): int(step) for step, _n, row, col, _e in rows}
@@ -226,9 +227,15 @@ def test_plan_exports_the_spike_raster(tmp_path: Path) -> None:
     r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
                 "--raster", str(png))
     assert r.returncode == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    assert f"spike raster written to {png}" in r.stdout
     r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
                 "--raster", str(tmp_path / "raster.txt"))
     assert r.returncode != 0 and "--raster must name a .csv or .png file" in r.stderr
+    typo = tmp_path / "no-such-dir" / "r.csv"  # was made, directories and all, without a word
+    r = run_cli("plan", str(SITES / "university-hills.yaml"), "--from", "0,0", "--to", "5,5",
+                "--raster", str(typo))
+    assert r.returncode == 2 and not typo.parent.exists()
+    assert f"--raster {typo}: its directory {typo.parent} does not exist" in r.stderr
 
 
 def test_analyze_says_which_p_values_are_asymptotic_and_prints_no_python_warning(

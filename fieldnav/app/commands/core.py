@@ -275,19 +275,25 @@ def plan_cmd(
     goal = g.require_active(*parse_cell(to, "--to"), what="goal cell")
     if raster is not None and raster.suffix not in (".csv", ".png"):
         raise FieldnavError(f"--raster must name a .csv or .png file, got {raster}")
+    if raster is not None and not raster.parent.is_dir():  # a typo must not make directories
+        raise FieldnavError(f"--raster {raster}: its directory {raster.parent} "
+                            + ("is a file" if raster.parent.exists() else "does not exist"))
     p = plan(g, w, start, goal, engine=engine)
     path = [list(g.cell(n)) for n in p.path]
     if raster is not None:
         tau = _site.params.learning.tau if _site is not None else 25.0
         write_raster(g, p, tau, raster, f"{label}, {name} map")
     if as_json:
-        print_json({"path": path, "goal_time": p.goal_time, "cost": p.cost, "length": p.length})
+        print_json({"path": path, "goal_time": p.goal_time, "cost": p.cost, "length": p.length}
+                   | ({"raster": str(raster)} if raster is not None else {}))
         return
     console.print(f"[bold]{escape(label)}[/], {escape(name)} map: {g.cell(start)} -> {g.cell(goal)}")
     console.print("path: " + " -> ".join(f"({r},{c})" for r, c in path))
     console.print(f"goal time {plural(p.goal_time, 'step')}, cost {p.cost:.4f}, "
                   f"length {plural(p.length, 'waypoint')}")
     console.print(render_path(g, p.path))
+    if raster is not None:
+        console.print(f"spike raster written to [bold]{escape(str(raster))}[/]")
 
 
 def write_raster(g: Grid, p: Any, tau: float, out: Path, title: str) -> None:
