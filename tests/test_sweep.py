@@ -462,6 +462,17 @@ def test_retrain_sweep_on_two_workers_equals_retrain_by_hand(sim_session: Path,
     np.testing.assert_array_equal(
         load_weights_file(out / "points/aldrich-park/other-session" / set_label(ov) /
                           "weights.npz").values, retrain(b, ov, cache=False).weights.values)
+    # a narrower command into the same --out: the summary is its own, and the points it did
+    # not ask for (still on disk, matched by the weights glob) are said, not left silent
+    fewer = ("retrain", str(a), "--set", "learning.tau=10,50", "--set", "costs.current.scale=9",
+             "--workers", "1", "--out", str(out))
+    r = run_cli(*fewer, "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["earlier_points"] == 2
+    r = run_cli(*fewer, timeout=600)
+    assert (f"note: {out} also holds 2 points of earlier commands that this one did not ask "
+            f"for: they are not in this summary, and retrain.json lists every point the "
+            f"directory has held") in r.stderr, r.stderr
 
 
 def _listening(port: int) -> list[str]:

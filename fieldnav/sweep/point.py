@@ -104,6 +104,17 @@ def merge_definitions(old: list[Any], definitions: list[dict[str, Any]]) -> list
     return merged
 
 
+def earlier_points(record: Path, definitions: list[dict[str, Any]]) -> int:
+    """How many points the directory's record (sweep.json, retrain.json) holds from earlier
+    commands that are not among ``definitions``: they stay on disk, outside this summary."""
+    try:
+        held = json.loads(record.read_text(encoding="utf-8")).get("points", [])
+    except (OSError, ValueError, AttributeError):
+        return 0
+    now = {json.dumps(d, sort_keys=True) for d in json.loads(json.dumps(definitions))}
+    return sum(1 for p in held if json.dumps(p, sort_keys=True) not in now)
+
+
 _TOPICS = ("/trial/start", "/trial/segment_cost", "/trial/end")
 
 

@@ -52,7 +52,8 @@ def sweep_cmd(
     --trials 100 --out sweeps/tau
     """
     from fieldnav.sweep.aggregate import write_summary
-    from fieldnav.sweep.engine import run_sweep
+    from fieldnav.sweep.engine import SWEEP_FILE, run_sweep
+    from fieldnav.sweep.point import earlier_points
     from fieldnav.sweep.spec import build_spec
 
     check_cluster_options(workers, scheduler, out)
@@ -69,21 +70,30 @@ def sweep_cmd(
     summary_path, _ = write_summary(points, out, figures=not no_figures)
     report_outcome(outcome, out, summary_path, as_json, "point",
                    "(also summary.md, summary.csv)" if no_figures
-                   else "(also summary.md, summary.csv, figures/)")
+                   else "(also summary.md, summary.csv, figures/)",
+                   earlier_points(out / SWEEP_FILE, [pt.definition() for pt in points]),
+                   SWEEP_FILE)
 
 
 def report_outcome(outcome: SweepOutcome, out: Path, summary_path: Path, as_json: bool,
-                   noun: str, also: str) -> None:
-    """What a sweep or a retrain sweep did: one JSON object, or two lines; then its failures."""
+                   noun: str, also: str, earlier: int = 0, record: str = "") -> None:
+    """What a sweep or a retrain sweep did: one JSON object, or two lines (and a note of the
+    points earlier commands left in ``out``, outside this summary); then its failures."""
     if as_json:
         typer.echo(json.dumps({"out": str(out), "points": outcome.points,
                                "completed": outcome.completed, "failed": outcome.failed,
-                               "summary": str(summary_path)}))
+                               "summary": str(summary_path), "earlier_points": earlier}))
     else:
         err.print(f"{outcome.completed} of {plural(outcome.points, noun)} finished ({outcome.skipped} "
                   f"from an earlier run), {outcome.failed} failed, in {outcome.seconds:.0f} s",
                   highlight=False)
         err.print(f"summary: {summary_path} {also}", markup=False, highlight=False)
+        if earlier:
+            err.print(f"note: {out} also holds {plural(earlier, 'point')} of earlier commands "
+                      f"that this one did not ask for: they are not in this summary, and "
+                      f"{record} lists every point the directory has held (sweep into a new "
+                      f"--out to keep sweeps apart)", markup=False, highlight=False,
+                      soft_wrap=True)
     report_failures(outcome)
 
 
@@ -146,7 +156,13 @@ def report_failures(outcome: Any) -> None:
 def retrain_grid(sessions: list[Path], sets: dict[str, list[Any]], out: Path,
                  workers: int | None, scheduler: str | None, as_json: bool) -> None:
     """``fieldnav retrain SESSION... --set KEY=V1,V2 --out DIR``: sessions x parameter sets."""
-    from fieldnav.sweep.retrain import build_retrain_grid, run_retrain_grid, write_retrain_summary
+    from fieldnav.sweep.point import earlier_points
+    from fieldnav.sweep.retrain import (
+        RETRAIN_FILE,
+        build_retrain_grid,
+        run_retrain_grid,
+        write_retrain_summary,
+    )
 
     check_cluster_options(workers, scheduler, out)
     grid = build_retrain_grid(sessions, sets)
@@ -160,7 +176,9 @@ def retrain_grid(sessions: list[Path], sets: dict[str, list[Any]], out: Path,
                                 grid, out, workers, scheduler, prog, on_update, on_dashboard))
     summary_path, _ = write_retrain_summary(points, out)
     report_outcome(outcome, out, summary_path, as_json, "retrain",
-                   f"(also summary.md); weights: {out}/points/*/*/*/weights.npz")
+                   f"(also summary.md); weights: {out}/points/*/*/*/weights.npz",
+                   earlier_points(out / RETRAIN_FILE, [pt.definition() for pt in points]),
+                   RETRAIN_FILE)
 
 
 def register(app: typer.Typer) -> None:
