@@ -542,3 +542,34 @@ def test_a_local_clusters_workers_are_quiet_when_it_closes(tmp_path: Path) -> No
         run_tasks([task], tmp_path, 1, None, Progress(), lambda _p: None, None)
     levels = [int(f.read_text()) for f in seen.iterdir()]
     assert levels == [logging.CRITICAL]
+
+
+def test_a_sweep_stopped_by_sigterm_says_so_and_the_same_command_goes_on(tmp_path: Path) -> None:
+    """SIGTERM (`timeout`, a batch system's end of time) ended a sweep with 143 and not a
+    word: no count of what finished, no way on; a Dask ERROR line could follow it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "sw"
+    args = ["sweep", str(AP), "--seeds", "1-2", "--trials", "1", "--workers", "1",
+            "--no-figures", "--out", str(out)]
+    env = dict(os.environ, COLUMNS="120", NO_COLOR="1")
+    proc = subprocess.Popen([sys.executable, "-m", "fieldnav", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stderr is not None
+    lines = []
+    for line in proc.stderr:  # piped: one line each time a point ends
+        lines.append(line)
+        if line.startswith("points: 1/2 ended"):
+            proc.send_signal(signal.SIGTERM)  # the second point is running
+            break
+    rest = proc.stderr.read()
+    assert proc.wait(timeout=120) == 143, "".join(lines) + rest
+    assert ("stopped by SIGTERM: 1 of 2 points finished, 0 failed; run the same command again "
+            "to go on") in rest, rest
+    assert "ERROR" not in rest and "Traceback" not in rest and "leaked" not in rest, rest
+    r = run_cli(*args, "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["completed"] == 2

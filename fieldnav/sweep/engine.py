@@ -216,6 +216,7 @@ def run_tasks(
     dd: Any = importlib.import_module("distributed")  # untyped: keep it out of mypy's way
     Client, LocalCluster, wait = dd.Client, dd.LocalCluster, dd.wait
     cluster: Any = None
+    _STOP.clear()
     try:
         if scheduler is not None:
             try:
@@ -239,6 +240,7 @@ def run_tasks(
     if on_dashboard is not None:
         on_dashboard(link)
     try:
+        _check_stop()  # one that came while the cluster started
         stamp = time.time_ns()
         prepared: dict[str, list[Any]] = {}
         for name, calls in (prepare or {}).items():
@@ -255,6 +257,7 @@ def run_tasks(
         prog.started = time.monotonic()
         update(prog)
         while pending:
+            _check_stop()  # a Ctrl-C or SIGTERM, at most the wait below (0.5 s) after it came
             try:
                 finished = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED").done
             except TimeoutError:
@@ -271,10 +274,29 @@ def run_tasks(
             with contextlib.suppress(Exception):
                 client.run(quiet_shutdown)
                 client.run(quiet_shutdown, nanny=True)
+            quiet_shutdown()  # and this process's scheduler: a sweep stopped by Ctrl-C or
+            # SIGTERM closes workers mid-task, which it logged as a CommClosedError at ERROR
         client.close()
         if cluster is not None:
             cluster.close()
     return link
+
+
+_STOP: list[BaseException] = []  # a Ctrl-C or SIGTERM the command's handler took, not raised yet
+
+
+def request_stop(exc: BaseException) -> None:
+    """From a signal handler: the sweep stops with ``exc`` at its next check, between two calls
+    into Dask (an interrupt raised inside ``distributed``'s ``sync`` made it log a NameError
+    traceback of its own as it cancelled); a second signal before that check raises at once."""
+    if _STOP:
+        raise exc
+    _STOP.append(exc)
+
+
+def _check_stop() -> None:
+    if _STOP:
+        raise _STOP.pop()
 
 
 def quiet_shutdown() -> None:

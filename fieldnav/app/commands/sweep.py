@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from fieldnav.core.errors import FieldnavError
+from fieldnav.core.errors import FieldnavError, Terminated
 from fieldnav.core.text import plural
 
 if TYPE_CHECKING:  # the engine (Dask) is imported when a sweep runs, not with the CLI
@@ -137,12 +137,30 @@ def with_progress(total: int, as_json: bool,
             err.print(f"Dask dashboard: {link}" if link else "Dask dashboard: not available "
                       "(install bokeh)")
 
-    # Ctrl-C stops the sweep (even when started in the background with SIGINT ignored): the
-    # cluster is closed and its workers end; finished points stay, cut-short ones resume next time
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    with bar:
-        outcome = run(prog, on_update, on_dashboard)
-        on_update(prog)
+    # Ctrl-C stops the sweep (even when started in the background with SIGINT ignored), and so
+    # does SIGTERM (`timeout`, a batch system's end of time): the cluster is closed and its
+    # workers end; finished points stay, cut-short ones resume next time
+    from fieldnav.sweep.engine import request_stop
+
+    def on_signal(signum: int, frame: Any) -> None:
+        request_stop(Terminated() if signum == signal.SIGTERM else KeyboardInterrupt())
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        with bar:
+            outcome = run(prog, on_update, on_dashboard)
+            on_update(prog)
+    except KeyboardInterrupt as exc:
+        by = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
+        err.print(f"stopped by {by}: {prog.done + prog.skipped} of {plural(total, 'point')} "
+                  f"finished, {prog.failed} failed; run the same command again to go on "
+                  f"(finished points are skipped, cut-short ones resume)", highlight=False,
+                  markup=False, soft_wrap=True)
+        raise typer.Exit(143 if by == "SIGTERM" else 130) from None
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return outcome
 
 
