@@ -54,3 +54,18 @@ def wait_until(cond: Callable[[], bool], limit: float = GUARD_S) -> None:
     """Poll (wall time) until ``cond()`` holds; an AssertionError after ``limit`` seconds."""
     if not eventually(cond, limit):
         raise AssertionError("condition not met in time")
+
+
+def command_app(register: Callable[[Any], None]) -> Any:
+    """A typer app of one command module (its ``register``), for CliRunner tests that patch
+    something inside the process (a full disk, a failing rename)."""
+    import typer
+
+    app = typer.Typer()
+
+    @app.callback()
+    def main() -> None:
+        """test app"""
+
+    register(app)
+    return app

@@ -67,13 +67,12 @@ def test_any_chunking_gives_the_same_messages(cuts: list[int]) -> None:
         b.stats.reasons, b.stats.skipped_counts)
 
 
-def test_a_recorded_bus_shows_each_controllers_set_up_then_its_polls(tmp_path: Path) -> None:
-    """python-can's candump writer records the virtual bus while the driver sets two
-    controllers up and polls them: `fieldnav decode puma` reads the set-up back in order."""
+def record_set_up_and_polls(writers: list[can.Listener]) -> tuple[str, int]:
+    """The real driver sets two controllers up (2048 encoder lines) and polls them on a
+    virtual bus, recorded by ``writers`` (python-can's log writers) as they stop: the bus's
+    channel and the frames it carried."""
     chan = channel()
-    log = tmp_path / "bus.log"
     recorder = can.Bus(interface="virtual", channel=chan)
-    writer = can.io.CanutilsLogWriter(str(log))  # its lines end " R" (received), as it writes
     node = PumaNode(chan, VALUES)
     sink = Received()
     driver = MotorsDriver(dataclasses.replace(puma_config(chan), encoder_cpr=2048), sink,
@@ -86,10 +85,21 @@ def test_a_recorded_bus_shows_each_controllers_set_up_then_its_polls(tmp_path: P
         driver.close()
         node.close()
         while (msg := recorder.recv(timeout=0.2)) is not None:
-            writer.on_message_received(msg)
+            for w in writers:
+                w.on_message_received(msg)
             seen += 1
-        writer.stop()
+        for w in writers:
+            w.stop()
         recorder.shutdown()
+    return chan, seen
+
+
+def test_a_recorded_bus_shows_each_controllers_set_up_then_its_polls(tmp_path: Path) -> None:
+    """python-can's candump writer records the virtual bus while the driver sets two
+    controllers up and polls them: `fieldnav decode puma` reads the set-up back in order."""
+    log = tmp_path / "bus.log"
+    # its lines end " R" (received), as it writes
+    chan, seen = record_set_up_and_polls([can.io.CanutilsLogWriter(str(log))])
     r = run_cli("decode", "puma", str(log), "--json")
     assert r.returncode == 0, r.stderr
     msgs = [json.loads(line) for line in r.stdout.splitlines()]

@@ -5,7 +5,6 @@ here; a damaged file decodes up to its damage and says where it stopped."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import struct
 import zlib
@@ -14,10 +13,8 @@ from pathlib import Path
 import can
 import pytest
 
-from fieldnav.devices.motors.driver import MotorsDriver, MotorStatus
 from tests.conftest import run_cli
-from tests.helpers import Received, wait_until
-from tests.test_motors import VALUES, OffsetClock, PumaNode, channel, puma_config
+from tests.test_candump import record_set_up_and_polls
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 SUFFIXES = (".log", ".asc", ".blf", ".trc")
@@ -34,26 +31,8 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """One bus, the real driver setting two controllers up and polling them, written by
     python-can's candump, ASC, BLF and TRC writers at once."""
     out = tmp_path_factory.mktemp("bus")
-    chan = channel()
-    recorder = can.Bus(interface="virtual", channel=chan)
     paths = {s: out / f"bus{s}" for s in SUFFIXES}
-    writers = [can.Logger(p) for p in paths.values()]
-    node = PumaNode(chan, VALUES)
-    sink = Received()
-    driver = MotorsDriver(dataclasses.replace(puma_config(chan), encoder_cpr=2048), sink,
-                          OffsetClock())
-    try:
-        driver.start()
-        wait_until(lambda: len(sink.messages(MotorStatus)) >= 3)
-    finally:
-        driver.close()
-        node.close()
-        while (msg := recorder.recv(timeout=0.2)) is not None:
-            for w in writers:
-                w.on_message_received(msg)
-        for w in writers:
-            w.stop()
-        recorder.shutdown()
+    record_set_up_and_polls([can.Logger(p) for p in paths.values()])
     return paths
 
 

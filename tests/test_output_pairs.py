@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_all
+from tests.helpers import command_app
 from tests.test_legacy import make_legacy
 
 
@@ -46,13 +47,7 @@ def full_disk(monkeypatch: pytest.MonkeyPatch) -> FullDisk:
 def _app() -> typer.Typer:
     from fieldnav.app.commands.core import register
 
-    app = typer.Typer()
-
-    @app.callback()
-    def main() -> None:
-        """test app"""
-
-    register(app)
+    app: typer.Typer = command_app(register)
     return app
 
 

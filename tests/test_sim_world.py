@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 from fieldnav.core.config import load_yaml_mapping
 from fieldnav.core.errors import FieldnavError
 from fieldnav.sim.world import World, world_from_mapping
+from tests.helpers import command_app
 
 ROOT = Path(__file__).resolve().parent.parent
 SITES = ROOT / "sites"
@@ -266,13 +267,7 @@ def test_render_writes_a_png(tmp_path: Path, aldrich: World) -> None:
 def _app() -> typer.Typer:
     from fieldnav.app.commands.sim import register
 
-    app = typer.Typer()
-
-    @app.callback()
-    def main() -> None:
-        """test app"""
-
-    register(app)
+    app: typer.Typer = command_app(register)
     return app
 
 

@@ -115,8 +115,14 @@ def _from_stdout(exc: OSError) -> bool:
     if tb is None:
         return False
     out = sys.stdout
-    return any(v is out or getattr(v, "file", None) is out
-               for v in tb.tb_frame.f_locals.values())
+
+    def holds(v: object) -> bool:
+        try:
+            return v is out or getattr(v, "file", None) is out
+        except Exception:  # a property that fails: not the stream
+            return False
+
+    return any(holds(v) for v in tb.tb_frame.f_locals.values())
 
 
 if __name__ == "__main__":

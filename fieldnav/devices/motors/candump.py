@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+import can
 from can.io.canutils import CanutilsLogReader
 
 from fieldnav.devices.base import CodecStats
@@ -102,13 +103,18 @@ class CandumpPumaDecoder:
         if len(msgs) != 1:
             self.stats.skip(line)
             return None
-        msg = msgs[0]
-        if msg.is_error_frame or _error_flagged(text):
-            self.stats.drop("CAN error frame")
-            return None
-        decoded = self._puma.decode_frame(CanFrame(
-            msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
-            bool(msg.is_remote_frame)))
-        if decoded is None:
-            return None
-        return LoggedPuma(float(msg.timestamp), str(msg.channel or ""), decoded)
+        return logged_puma(msgs[0], self._puma, _error_flagged(text))
+
+
+def logged_puma(msg: can.Message, puma: PumaDecoder, error: bool = False) -> LoggedPuma | None:
+    """python-can's frame of a log as a Puma message (None: an error frame, or not a Puma
+    frame; both dropped and counted in ``puma``'s stats)."""
+    if msg.is_error_frame or error:
+        puma.stats.drop("CAN error frame")
+        return None
+    decoded = puma.decode_frame(CanFrame(msg.arbitration_id, bytes(msg.data),
+                                         bool(msg.is_extended_id), bool(msg.is_remote_frame)))
+    if decoded is None:
+        return None
+    return LoggedPuma(float(msg.timestamp), "" if msg.channel is None else str(msg.channel),
+                      decoded)

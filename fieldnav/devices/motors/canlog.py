@@ -22,8 +22,8 @@ from typing import BinaryIO
 import can
 
 from fieldnav.core.text import plural
-from fieldnav.devices.motors.candump import CandumpStats, LoggedPuma
-from fieldnav.devices.motors.puma import CanFrame, PumaDecoder
+from fieldnav.devices.motors.candump import CandumpStats, LoggedPuma, logged_puma
+from fieldnav.devices.motors.puma import PumaDecoder
 
 # suffix -> (what writes it, text or binary)
 VENDOR_LOGS: dict[str, tuple[str, bool]] = {
@@ -109,7 +109,7 @@ class VendorLogPumaReader:
                                     f"{plural(self.frames_read, 'frame')}: {_reason(exc)}")
                     return
                 self.frames_read += 1
-                if (m := self._logged(msg)) is not None:
+                if (m := logged_puma(msg, self._puma)) is not None:
                     yield m
         finally:
             for lg, (propagate, level) in zip(loggers, saved, strict=True):
@@ -125,19 +125,6 @@ class VendorLogPumaReader:
         # a stray byte that is not UTF-8 (in a note) must not end the read
         text = io.TextIOWrapper(self.f, encoding="utf-8", errors="replace", newline=None)
         return can.ASCReader(text) if self.format == "Vector ASC" else can.TRCReader(text)
-
-    def _logged(self, msg: can.Message) -> LoggedPuma | None:
-        if msg.is_error_frame:
-            self.stats.drop("CAN error frame")
-            return None
-        decoded = self._puma.decode_frame(CanFrame(
-            msg.arbitration_id, bytes(msg.data), bool(msg.is_extended_id),
-            bool(msg.is_remote_frame)))
-        if decoded is None:
-            return None
-        channel = "" if msg.channel is None else str(msg.channel)
-        return LoggedPuma(float(msg.timestamp), channel, decoded)
-
 
 def _reason(exc: Exception) -> str:
     text = str(exc).strip()
