@@ -41,6 +41,7 @@ def test_a_failed_start_leaves_no_running_session(tmp_path: Path) -> None:
     r = run_cli("explore", str(path), "--trials", "2", "--runs", str(runs))
     assert r.returncode != 0
     assert "no-such-port" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().endswith("; no trial began, so no session was kept")  # as README
     assert _sessions(runs) == []  # the empty session is gone, so it is not "the newest"
     assert not (runs / "aldrich-park").exists() or not any((runs / "aldrich-park").iterdir())
 

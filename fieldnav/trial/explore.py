@@ -808,7 +808,11 @@ def _explore(
             rig.close()
     except BaseException as exc:
         if not is_interrupt(exc):  # no hardware, a device gone for good, a bug: not "running"
-            fail_session(session, str(exc) or type(exc).__name__, created=resume is None)
+            removed = fail_session(session, str(exc) or type(exc).__name__,
+                                   created=resume is None)
+            if removed and isinstance(exc, FieldnavError):  # said, as an interrupt's is
+                raise FieldnavError(f"{exc}; no trial began, so no session was kept",
+                                    exc.exit_code) from None
             raise
         stopped_by = interrupt_reason(exc)  # as the devices were made or closed
     if stopped_by is not None and resume is None and not session.completed() \

@@ -333,19 +333,20 @@ def mark_running(session: SessionDir, total: int) -> None:
     session.write_meta(trials=total, status="running", ended=None, **_owner())
 
 
-def fail_session(session: SessionDir, error: str, created: bool, status: str = "failed") -> None:
+def fail_session(session: SessionDir, error: str, created: bool, status: str = "failed") -> bool:
     """A session that could not go on: a new one in which no trial began (no hardware, a device
-    that never answered) is removed, as it would only look like the newest run; any other is
-    marked ``failed`` with the reason, its first trial's unfinished log kept (the record of
-    what the robot did before a device died, or the disk filled)."""
+    that never answered) is removed, as it would only look like the newest run (True); any
+    other is marked ``failed`` with the reason, its first trial's unfinished log kept (the
+    record of what the robot did before a device died, or the disk filled)."""
     if created and not session.completed() and not session.logs():
         shutil.rmtree(session.path, ignore_errors=True)
-        return
+        return True
     try:
         finish_meta(session, status, max(session.completed(), default=0), error)
     except (FieldnavError, OSError) as exc:  # a full disk: the error that stopped the session,
         # not this one, is what the user must see (the record still says running: died)
         _log.warning("%s: the session could not be marked %s (%s)", session.path, status, exc)
+    return False
 
 
 @dataclass
