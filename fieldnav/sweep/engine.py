@@ -216,7 +216,6 @@ def run_tasks(
     dd: Any = importlib.import_module("distributed")  # untyped: keep it out of mypy's way
     Client, LocalCluster, wait = dd.Client, dd.LocalCluster, dd.wait
     cluster: Any = None
-    _STOP.clear()
     try:
         if scheduler is not None:
             try:
@@ -292,6 +291,11 @@ def request_stop(exc: BaseException) -> None:
     if _STOP:
         raise exc
     _STOP.append(exc)
+
+
+def clear_stop() -> None:
+    """Forget a stop not acted on (the command's handlers are installed from here on)."""
+    _STOP.clear()
 
 
 def _check_stop() -> None:

@@ -140,11 +140,12 @@ def with_progress(total: int, as_json: bool,
     # Ctrl-C stops the sweep (even when started in the background with SIGINT ignored), and so
     # does SIGTERM (`timeout`, a batch system's end of time): the cluster is closed and its
     # workers end; finished points stay, cut-short ones resume next time
-    from fieldnav.sweep.engine import request_stop
+    from fieldnav.sweep.engine import clear_stop, request_stop
 
     def on_signal(signum: int, frame: Any) -> None:
         request_stop(Terminated() if signum == signal.SIGTERM else KeyboardInterrupt())
 
+    clear_stop()
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:
