@@ -47,27 +47,10 @@ def fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Replace ``path`` with ``data`` atomically and durably; a refusal of the system (disk
     full, read-only, a directory in the way) is one :class:`FieldnavError` naming ``path``."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise output_error(path, exc) from None
-    try:
-        os.chmod(tmp, mode)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise output_error(path, exc) from None
-        raise
-    fsync_dir(path.parent)
+    atomic_write_all([(path, data)])
 
 
 def atomic_write_all(files: list[tuple[Path, bytes]],
@@ -81,6 +64,7 @@ def atomic_write_all(files: list[tuple[Path, bytes]],
         if path.is_dir():
             raise output_error(path, OSError(errno.EISDIR, "Is a directory"))
     temps: list[tuple[Path, Path]] = []
+    renamed = 0
     try:
         for path, data in files:
             try:
@@ -105,8 +89,9 @@ def atomic_write_all(files: list[tuple[Path, bytes]],
                 os.replace(tmp_path, path)
             except OSError as exc:
                 raise output_error(path, exc) from None
+            renamed += 1
     finally:
-        for tmp_path, _ in temps:
+        for tmp_path, _ in temps[renamed:]:
             tmp_path.unlink(missing_ok=True)  # those not renamed: an error or an interrupt
     for parent in dict.fromkeys(path.parent for path, _ in files):
         fsync_dir(parent)
