@@ -13,6 +13,7 @@ warning are counted as unreadable, and python-can's warnings are kept off the te
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 from collections.abc import Iterator
@@ -44,6 +45,8 @@ def vendor_log(path: Path) -> str | None:
 class _Notes(logging.Handler):
     """python-can's reader notes during a read: the lines it skipped counted, none printed."""
 
+    LOGGERS = ("can.io.asc", "can.io.trc", "can.io.blf")
+
     def __init__(self, stats: CandumpStats) -> None:
         super().__init__(logging.INFO)
         self.stats = stats
@@ -58,6 +61,23 @@ class _Notes(logging.Handler):
             self.stats.skip(what.encode("utf-8", "replace") + b"\n")
         elif record.msg.startswith(_OTHER_TYPE):
             self.other_types[what] = self.other_types.get(what, 0) + 1
+
+    @contextlib.contextmanager
+    def taking_over(self) -> Iterator[None]:
+        """python-can's reader loggers send their notes here only, for the ``with`` block."""
+        loggers = [logging.getLogger(name) for name in self.LOGGERS]
+        saved = [(lg.propagate, lg.level) for lg in loggers]
+        for lg in loggers:
+            lg.addHandler(self)
+            lg.propagate = False
+            lg.setLevel(logging.INFO)
+        try:
+            yield
+        finally:
+            for lg, (propagate, level) in zip(loggers, saved, strict=True):
+                lg.removeHandler(self)
+                lg.propagate = propagate
+                lg.setLevel(level)
 
 
 class VendorLogPumaReader:
@@ -74,7 +94,6 @@ class VendorLogPumaReader:
         self._notes = _Notes(self.stats)
         self.size = f.seek(0, io.SEEK_END)  # the file's bytes (python-can's text readers
         f.seek(0)  # close it when they end)
-        self._blf_says: int | None = None  # the size a BLF's header gives
 
     @property
     def other_records(self) -> dict[str, int]:
@@ -82,49 +101,35 @@ class VendorLogPumaReader:
         return dict(self._notes.other_types)
 
     def messages(self) -> Iterator[LoggedPuma]:
-        handler = self._notes
-        loggers = [logging.getLogger(name) for name in ("can.io.asc", "can.io.trc", "can.io.blf")]
-        saved = [(lg.propagate, lg.level) for lg in loggers]
-        for lg in loggers:
-            lg.addHandler(handler)
-            lg.propagate = False
-            lg.setLevel(logging.INFO)
-        try:
-            it: Iterator[can.Message] | None = None
-            while True:
-                try:
-                    if it is None:  # BLF's reader reads the file's header as it is made
-                        it = iter(self._reader())
-                    msg = next(it)
-                except StopIteration:
-                    if self._blf_says is not None and self._blf_says > self.size:
-                        # python-can ends quietly at a cut container: its header knows better
-                        self.stopped = (f"the file is cut short: {self.size} of the "
-                                        f"{self._blf_says} bytes its header gives, "
-                                        f"{plural(self.frames_read, 'frame')} read")
-                    return
-                except Exception as exc:  # python-can raises ValueError, struct.error, zlib's
-                    # error, BLFParseError, ... at the first object it cannot parse
-                    self.stopped = (f"python-can's {self.format} reader stopped after "
-                                    f"{plural(self.frames_read, 'frame')}: {_reason(exc)}")
-                    return
+        with self._notes.taking_over():
+            for msg in self._frames():
                 self.frames_read += 1
                 if (m := logged_puma(msg, self._puma)) is not None:
                     yield m
-        finally:
-            for lg, (propagate, level) in zip(loggers, saved, strict=True):
-                lg.removeHandler(handler)
-                lg.propagate = propagate
-                lg.setLevel(level)
+
+    def _frames(self) -> Iterator[can.Message]:
+        """python-can's frames, to the file's end or to the first thing it cannot parse (then
+        :attr:`stopped` says why)."""
+        try:
+            reader = self._reader()  # BLF's reads the file's header as it is made
+            yield from reader
+        except Exception as exc:  # python-can raises ValueError, struct.error, zlib's error,
+            # BLFParseError, ... at the first object it cannot parse
+            self.stopped = (f"python-can's {self.format} reader stopped after "
+                            f"{plural(self.frames_read, 'frame')}: {_reason(exc)}")
+            return
+        if isinstance(reader, can.BLFReader) and reader.file_size > self.size:
+            # python-can ends quietly at a cut container: its header knows better
+            self.stopped = (f"the file is cut short: {self.size} of the {reader.file_size} "
+                            f"bytes its header gives, {plural(self.frames_read, 'frame')} read")
 
     def _reader(self) -> can.io.generic.MessageReader:
         if not self._text:
-            reader = can.BLFReader(self.f)
-            self._blf_says = int(reader.file_size)
-            return reader
+            return can.BLFReader(self.f)
         # a stray byte that is not UTF-8 (in a note) must not end the read
         text = io.TextIOWrapper(self.f, encoding="utf-8", errors="replace", newline=None)
         return can.ASCReader(text) if self.format == "Vector ASC" else can.TRCReader(text)
+
 
 def _reason(exc: Exception) -> str:
     text = str(exc).strip()
