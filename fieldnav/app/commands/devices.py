@@ -7,7 +7,7 @@ import json
 import math
 import re
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, BinaryIO
@@ -167,16 +167,8 @@ def decode(
     decoders: dict[str | None, Any] = {}
     counts: Counter[str] = Counter()
 
-    def emit(direction: str | None, messages: list[Any]) -> None:
-        for msg in messages:
-            counts[msg.kind] += 1
-            if as_json:
-                obj = jsonable(msg.to_json())
-                if direction is not None:
-                    obj["direction"] = direction
-                typer.echo(json.dumps(obj))
-            else:
-                console.print(_one_line(msg, direction), highlight=False, soft_wrap=True)
+    def emit(direction: str | None, messages: Iterable[Any]) -> None:
+        _emit(messages, direction, as_json, counts)
 
     with _open_capture(file) as f:
         capture = _Capture(f)
@@ -200,12 +192,12 @@ def decode(
     reasons: Counter[str] = Counter()
     for d in decoders.values():
         reasons.update(d.stats.reasons)
-    kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
-    why = f" ({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))})" if reasons else ""
+    kinds = _tally(counts) or "no messages"
+    why = f" ({_tally(reasons)})" if reasons else ""
     what: Counter[str] = Counter()  # what the skipped bytes were, where the codec names them
     for d in decoders.values():
         what.update(getattr(d.stats, "skipped_counts", {}))
-    named = (f" ({', '.join(f'{n} {k}' for k, n in sorted(what.items()))})" if what else "")
+    named = f" ({_tally(what)})" if what else ""
     # valid frames no message is made of (NMEA's VTG, a rosserial topic fieldnav does not
     # decode): counted, so every frame of the dump is accounted for
     ignored = sum(getattr(d.stats, "ignored", 0) for d in decoders.values())
@@ -243,6 +235,21 @@ def decode(
            if hint is not None else ""), exit_code=1)
 
 
+def _emit(messages: Iterable[Any], direction: str | None, as_json: bool,
+          counts: Counter[str]) -> None:
+    """Each message as one line, or one JSON object (with its direction in a two-way
+    capture), counted by kind."""
+    for msg in messages:
+        counts[msg.kind] += 1
+        if as_json:
+            obj = jsonable(msg.to_json())
+            if direction is not None:
+                obj["direction"] = direction
+            typer.echo(json.dumps(obj))
+        else:
+            console.print(_one_line(msg, direction), highlight=False, soft_wrap=True)
+
+
 def _decode_vendor_log(file: Path, as_json: bool) -> None:
     """`decode puma` of a Vector ASC / BLF or PEAK TRC file, read by python-can frame by
     frame: the same lines or JSON objects as a candump log, then the summary."""
@@ -251,23 +258,16 @@ def _decode_vendor_log(file: Path, as_json: bool) -> None:
     counts: Counter[str] = Counter()
     with _open_capture(file) as f:
         reader = VendorLogPumaReader(f, file.suffix)
-        for msg in reader.messages():
-            counts[msg.kind] += 1
-            if as_json:
-                typer.echo(json.dumps(jsonable(msg.to_json())))
-            else:
-                console.print(_one_line(msg, None), highlight=False, soft_wrap=True)
+        _emit(reader.messages(), None, as_json, counts)
     st = reader.stats
-    kinds = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no messages"
-    why = (f" ({', '.join(f'{n} {r}' for r, n in sorted(st.reasons.items()))})"
-           if st.reasons else "")
+    kinds = _tally(counts) or "no messages"
+    why = f" ({_tally(st.reasons)})" if st.reasons else ""
     unread = st.skipped_counts.get("unreadable", 0)
     lines = f", {plural(unread, 'line')} python-can could not read skipped" if unread else ""
     if others := reader.other_records:
         n = sum(others.values())
         lines += (f", {plural(n, 'record')} that {'is not a frame' if n == 1 else 'are not frames'}"
-                  " skipped ("
-                  + ", ".join(f"{n} {t}" for t, n in sorted(others.items())) + ")")
+                  f" skipped ({_tally(others)})")
     err.print(f"{file.name}: {plural(reader.size, 'byte')}, {plural(reader.frames_read, 'CAN frame')} "
               f"({reader.format}): {kinds}; {plural(st.dropped, 'frame')} dropped{why}{lines}",
               highlight=False, soft_wrap=True, markup=False)
@@ -279,6 +279,11 @@ def _decode_vendor_log(file: Path, as_json: bool) -> None:
         held = (f"none of its {plural(reader.frames_read, 'CAN frame')} is a Puma one"
                 if reader.frames_read else "it holds no CAN frames")
         raise FieldnavError(f"{file}: {held} ({reader.format} log)", exit_code=1)
+
+
+def _tally(counts: Mapping[str, int]) -> str:
+    """``3 fix, 1 time``: counts by name, as every summary of ``decode`` says them."""
+    return ", ".join(f"{n} {name}" for name, n in sorted(counts.items()))
 
 
 _NAMES = {Protocol.nmea: "NMEA 0183", Protocol.mip: "MicroStrain MIP",
