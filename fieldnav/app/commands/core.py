@@ -462,16 +462,15 @@ def write_analysis_outputs(
     from fieldnav.app import figures
 
     maps = list(results)
-    rendered = [  # in memory first: nothing in --out changes until every file is ready
-        ("weights.png", figures.weight_map_figure(weights, maps, f"{label}: weight maps",
-                                                  entered)),
-        ("distributions.png", figures.distributions_figure(results,
-                                                           f"{label}: learned vs naive")),
-        ("example-paths.png", figures.example_paths_figure(
-            weights, results, f"{label}: example routes", entered=entered)),
+    files = [  # in memory first: nothing in --out changes until every file is ready
+        (out / "weights.png", figures.png_bytes(figures.weight_map_figure(
+            weights, maps, f"{label}: weight maps", entered))),
+        (out / "distributions.png", figures.png_bytes(figures.distributions_figure(
+            results, f"{label}: learned vs naive"))),
+        (out / "example-paths.png", figures.png_bytes(figures.example_paths_figure(
+            weights, results, f"{label}: example routes", entered=entered))),
+        (out / "analysis.json", (json.dumps(summary, indent=2) + "\n").encode()),
     ]
-    files = [(out / name, figures.png_bytes(fig)) for name, fig in rendered]
-    files.append((out / "analysis.json", (json.dumps(summary, indent=2) + "\n").encode()))
     marker = out / "INCOMPLETE"
 
     def replacing() -> None:
