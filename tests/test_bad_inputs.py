@@ -244,3 +244,24 @@ def test_a_standard_output_that_cannot_be_written_is_named_as_such() -> None:
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip() == ("error: standard output is closed: send it to a file or to "
                                 "/dev/null (`> out.txt`)")
+
+
+@pytest.mark.parametrize("as_json", [True, False], ids=["json-by-click", "lines-by-rich"])
+def test_a_reader_that_stops_early_gets_the_status_of_sigpipe_and_no_word(as_json: bool) -> None:
+    """`decode ... | head -1` exited 1 without a word, as it does when nothing decodes, so a
+    script under `set -o pipefail` could not tell the two apart; now 141, as `yes | head`.
+    JSON lines go out through click, the text lines through rich: each handles the pipe."""
+    import os
+
+    env = dict(os.environ, COLUMNS="120", NO_COLOR="1")
+    cmd = [sys.executable, "-m", "fieldnav", "decode", "cola",
+           str(FIXTURES / "sick-lms111-colab.hex")] + (["--json"] if as_json else [])
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+                          env=env) as proc:
+        assert proc.stdout is not None and proc.stderr is not None
+        first = proc.stdout.readline()
+        assert first.startswith(b"{" if as_json else b"> request"), first
+        proc.stdout.close()  # the reader goes, as `head -1` does, with most still to come
+        err = proc.stderr.read()
+        assert proc.wait(timeout=120) == 141, err
+    assert err == b""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any
 
@@ -76,8 +77,13 @@ def main() -> None:
         err_console.print("[bold red]error:[/] standard output is closed: send it to a file "
                           "or to /dev/null (`> out.txt`)", highlight=False, soft_wrap=True)
         sys.exit(2)
+    stdout, fd1 = sys.stdout, _fd1()
     try:
         app()  # standalone mode: typer handles --help, usage errors and exit codes
+    except SystemExit:
+        if _reader_gone(stdout, fd1):  # `| head`: exit 1 would read as "nothing decoded";
+            sys.exit(141)  # 141 is what a pipe's writer ended by SIGPIPE reports (`yes | head`)
+        raise
     except FieldnavError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
@@ -104,6 +110,24 @@ def main() -> None:
                           "machine (or its ulimit / cgroup) can hold; use a smaller grid or "
                           "fewer maps", highlight=False, soft_wrap=True)
         sys.exit(2)
+
+
+def _fd1() -> os.stat_result | None:
+    try:
+        return os.fstat(1)
+    except OSError:
+        return None
+
+
+def _reader_gone(stdout: object, fd1: os.stat_result | None) -> bool:
+    """Whether standard output's reader went away: after a broken pipe click swaps
+    ``sys.stdout`` for a wrapper that swallows the flush at exit, and rich points fd 1 at
+    /dev/null; both then exit 1 without a word."""
+    if sys.stdout is not stdout:
+        return True
+    now = _fd1()
+    return now is not None and fd1 is not None and not os.path.samestat(now, fd1) \
+        and os.path.samestat(now, os.stat(os.devnull))
 
 
 def _from_stdout(exc: OSError) -> bool:
