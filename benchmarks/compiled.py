@@ -6,12 +6,13 @@ estimating it. The checkout's ``fieldnav``, ``benchmarks``, ``sites`` and ``pypr
 copied into a temporary directory and the device layer there (codecs, drivers, transports: every
 module of ``fieldnav/devices`` but the packages' ``__init__``, the kind tables and registry, whose
 import cycle mypyc cannot type, and the stock Jackal's MCU link, whose compiled dataclasses fail
-to import: Aldrich Park drives over CAN) plus the simulated clock is compiled with mypyc, the
-compiler for type-annotated Python that ships with mypy (the package passes ``mypy --strict``,
-so no source changes). The compiled modules sit
-beside their sources and are imported instead of them. Then ``benchmarks/sim_ab.py``'s drives
-and sessions run in turns, the compiled copy against this checkout, with the same checks: the
-same bytes on every drive, the same sessions.
+to import: Aldrich Park drives over CAN, and ``decode``'s reader of vendor CAN logs, whose
+``logging.Handler`` subclass mypyc refuses: no drive reads it) plus the simulated clock is
+compiled with mypyc, the compiler for type-annotated Python that ships with mypy (the package
+passes ``mypy --strict``, so no source changes). The compiled modules sit beside their
+sources and are imported instead of them. Then ``benchmarks/sim_ab.py``'s drives and sessions
+run in turns, the compiled copy against this checkout, with the same checks: the same bytes on
+every drive, the same sessions.
 
 Not compiled, and why: the simulator's emulators (the IMU's holds numba kernels, which numba
 cannot compile from a compiled function, and the others subclass its base class, and a class
@@ -40,11 +41,11 @@ from pathlib import Path
 
 from sim_ab import ROOT, SITE, compare
 
-# the device layer but its kind tables, its registry and the stock Jackal's MCU link (see the
-# module docstring), and the clock
+# the device layer but its kind tables, its registry, the stock Jackal's MCU link and the vendor
+# CAN-log reader (see the module docstring), and the clock
 COMPILED = [*sorted(
     str(p.relative_to(ROOT)) for p in (ROOT / "fieldnav" / "devices").rglob("*.py")
-    if p.name not in ("__init__.py", "kind.py", "registry.py")
+    if p.name not in ("__init__.py", "kind.py", "registry.py", "canlog.py")
     and "jackal_mcu" not in p.parts), "fieldnav/sim/clock.py"]
 
 

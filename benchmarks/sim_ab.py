@@ -96,8 +96,8 @@ def environment(checkout: Path) -> dict[str, str]:
     return {**os.environ, "NUMBA_CACHE_DIR": str(checkout / ".numba-cache")}
 
 
-def drive(checkout: Path, seconds: float) -> dict[str, Any]:
-    r = subprocess.run([sys.executable, "-c", DRIVE.format(site=SITE, seconds=seconds)],
+def drive(checkout: Path, seconds: float, python: str = sys.executable) -> dict[str, Any]:
+    r = subprocess.run([python, "-c", DRIVE.format(site=SITE, seconds=seconds)],
                        cwd=checkout, capture_output=True, text=True, check=False,
                        env=environment(checkout))
     if r.returncode != 0:
@@ -106,11 +106,12 @@ def drive(checkout: Path, seconds: float) -> dict[str, Any]:
     return out
 
 
-def session(checkout: Path, runs: Path, trials: int) -> tuple[Path, float, float]:
+def session(checkout: Path, runs: Path, trials: int,
+            python: str = sys.executable) -> tuple[Path, float, float]:
     """(session directory, wall seconds, CPU seconds: user + system of the explore process)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "fieldnav", "explore", SITE, "--sim", "--trials",
+    r = subprocess.run([python, "-m", "fieldnav", "explore", SITE, "--sim", "--trials",
                         str(trials), "--seed", "1", "--runs", str(runs), "--json"],
                        cwd=checkout, capture_output=True, text=True, check=False,
                        env=environment(checkout))
@@ -134,9 +135,11 @@ def robot_seconds(session: Path) -> float:
     return round(total / 1e9, 1)
 
 
-def decoded(session: Path) -> dict[str, str]:
-    """sha256 per checkpoint (weights, provenance) and per trial log, its messages as decoded."""
-    out = {k: v for k, v in session_fingerprint(session).items() if k.endswith(".npz")}
+def decoded(session: Path, versions: bool = True) -> dict[str, str]:
+    """sha256 per checkpoint (weights, provenance: with or without the Python and numpy
+    versions it records) and per trial log, its messages as decoded."""
+    out = {k: v for k, v in session_fingerprint(session, versions=versions).items()
+           if k.endswith(".npz")}
     for log in sorted(session.glob("trial-*.mcap")):
         h = hashlib.sha256()
         for m in read_trial_log(log):
@@ -152,18 +155,21 @@ def summary(values: list[float]) -> dict[str, Any]:
 
 
 def compare(versions: dict[str, Path], pairs: int, seconds: float, sessions: int,
-            trials: int) -> dict[str, Any]:
+            trials: int, pythons: dict[str, str] | None = None) -> dict[str, Any]:
     """Drives and sessions of ``versions["before"]`` and ``versions["after"]`` in turns: the
-    figures, the same-bytes and same-sessions checks, and the speedups."""
-    for checkout in versions.values():
-        drive(checkout, 1.0)  # warm-up: numba's cache, the page cache
+    figures, the same-bytes and same-sessions checks, and the speedups. ``pythons`` runs a
+    version under another interpreter than this one (``benchmarks/interpreters.py``); the
+    sessions are then the same if all but the versions each checkpoint records are."""
+    py = {v: (pythons or {}).get(v, sys.executable) for v in versions}
+    for name, checkout in versions.items():
+        drive(checkout, 1.0, py[name])  # warm-up: numba's cache, the page cache
     cpu: dict[str, list[float]] = {v: [] for v in versions}
     speed: dict[str, list[float]] = {v: [] for v in versions}
     lines: dict[str, str] = {}
     wires: set[str | None] = set()
     for _ in range(pairs):
         for name, checkout in versions.items():
-            got = drive(checkout, seconds)
+            got = drive(checkout, seconds, py[name])
             cpu[name].append(got["cpu_ms"])
             speed[name].append(got["sim_per_wall"])
             lines[name] = "in-process" if got["in_process"] else "OS transports"
@@ -176,17 +182,18 @@ def compare(versions: dict[str, Path], pairs: int, seconds: float, sessions: int
     try:
         if sessions:  # warm-up: the kernels only a session compiles (the planner's, the log's)
             for name, checkout in versions.items():
-                session(checkout, runs / f"warm-{name}", 1)
+                session(checkout, runs / f"warm-{name}", 1, py[name])
         for i in range(sessions):
             made = {}
             for name, checkout in versions.items():
-                made[name], took, used = session(checkout, runs / f"runs-{name}-{i}", trials)
+                made[name], took, used = session(checkout, runs / f"runs-{name}-{i}", trials,
+                                                 py[name])
                 wall[name].append(took)
                 session_cpu[name].append(used)
                 robot[name].add(robot_seconds(made[name]))
             try:
-                same_sessions &= not differences(decoded(made["before"]),
-                                                 decoded(made["after"]))
+                same_sessions &= not differences(decoded(made["before"], not pythons),
+                                                 decoded(made["after"], not pythons))
             except FieldnavError:  # a log this version's reader does not read as its own
                 same_sessions = False
     finally:

@@ -44,3 +44,26 @@ def test_same_seed_same_bytes_with_both_cores_busy(tmp_path: Path) -> None:
     a, b = session_fingerprint(quiet), session_fingerprint(busy)
     assert len(a) == 4  # two checkpoints, two logs
     assert differences(a, b) == []
+
+
+def test_a_fingerprint_without_versions_sets_aside_only_the_interpreter_record(
+        tmp_path: Path) -> None:
+    """`benchmarks/interpreters.py` compares sessions run under two Pythons, whose checkpoints
+    record different versions; anything else that differs still counts."""
+    from fieldnav.core.site import load_site
+    from fieldnav.core.weights import Weights, save_weights
+
+    grid = load_site(SITES / "aldrich-park.yaml").grid
+    sessions = []
+    for i, (python, value) in enumerate([("3.11.7", 1.0), ("3.11.2", 1.0), ("3.11.2", 2.0)]):
+        session = tmp_path / f"s{i}"
+        session.mkdir()
+        w = Weights.uniform(grid, ("current", "obstacle"), value)
+        w.provenance = {"trial": 1, "versions": {"python": python, "numpy": "2.4.6"}}
+        save_weights(w, session / "trial-0001.weights.npz")
+        sessions.append(session)
+    with_versions = [session_fingerprint(s) for s in sessions]
+    without = [session_fingerprint(s, versions=False) for s in sessions]
+    assert differences(with_versions[0], with_versions[1]) == ["trial-0001.weights.npz"]
+    assert differences(without[0], without[1]) == []
+    assert differences(without[1], without[2]) == ["trial-0001.weights.npz"]  # the values

@@ -56,15 +56,18 @@ def cpu_hog(processes: int | None = None, burst_s: float = 0.03,
                 p.kill()
 
 
-def session_fingerprint(session: Path) -> dict[str, str]:
-    """sha256 per checkpoint and per trial log, the session's name aside."""
+def session_fingerprint(session: Path, *, versions: bool = True) -> dict[str, str]:
+    """sha256 per checkpoint and per trial log, the session's name aside; ``versions=False``
+    leaves out the checkpoints' record of the Python and numpy that wrote them, to compare
+    sessions run under two interpreters."""
     name = session.name.encode()
     out: dict[str, str] = {}
+    # the parent's file hash covers the parent's provenance, which names the session
+    aside = {"parent_sha256"} if versions else {"parent_sha256", "versions"}
     for ckpt in sorted(session.glob("trial-*.weights.npz")):
         w = load_weights(ckpt)
         h = hashlib.sha256(w.values.tobytes())
-        # the parent's file hash covers the parent's provenance, which names the session
-        prov = {k: v for k, v in w.provenance.items() if k != "parent_sha256"}
+        prov = {k: v for k, v in w.provenance.items() if k not in aside}
         h.update(json.dumps(prov, sort_keys=True, default=str).encode().replace(
             name, b"<session>"))
         out[ckpt.name] = h.hexdigest()
