@@ -38,3 +38,16 @@ def sim_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     import json
 
     return Path(json.loads(r.stdout)["session"])
+
+
+@pytest.fixture(scope="session")
+def eight_trial_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An 8-trial simulated session of Aldrich Park: enough logs for replay's and retrain's
+    worker pools (copies of three logs under other numbers are refused by retrain now)."""
+    runs = tmp_path_factory.mktemp("runs8")
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "8", "--seed", "5",
+                "--runs", str(runs), "--json", timeout=900)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    return Path(json.loads(r.stdout)["session"])

@@ -104,6 +104,38 @@ def test_a_site_too_large_to_simulate_is_refused_before_anything_is_written(
     assert "x.sim.yaml: the simulated world spans 400,030 m x 400,030 m" in r.stderr
 
 
+def test_a_world_whose_span_overflows_or_whose_hill_is_a_mountain_is_handled(
+        tmp_path: Path) -> None:
+    """A tree at x: 1e308 made the world's span infinite, and the raster check a traceback
+    (OverflowError); a 1e6 m hill had `sim show` draw 4 million contour lines (minutes and
+    gigabytes) instead of a picture."""
+    world = (SITES / "aldrich-park.sim.yaml").read_text()
+    site = (SITES / "aldrich-park.yaml").read_text()
+    far = tmp_path / "far.sim.yaml"
+    far.write_text(world.replace("{x:   5.92,", "{x:   1e308,", 1))
+    assert far.read_text() != world
+    (tmp_path / "far.yaml").write_text(site.replace("sim: aldrich-park.sim.yaml",
+                                                    "sim: far.sim.yaml"))
+    for cmd in (["doctor", str(tmp_path / "far.yaml"), "--sim", "--seconds", "1"],
+                ["explore", str(tmp_path / "far.yaml"), "--sim", "--trials", "1",
+                 "--runs", str(tmp_path / "runs")]):
+        r = run_cli(*cmd)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert " ".join(r.stderr.split()) == (
+            f"error: {far}: the simulated world spans 1e+308 m x 74 m, countless "
+            "raster cells of 0.1 m, more than the simulator holds (16,000,000); simulate a "
+            "smaller grid, or set sim.raster_res_m coarser"), r.stderr
+    assert not (tmp_path / "runs").exists()
+    tall = tmp_path / "tall.sim.yaml"
+    tall.write_text(world.replace("height: 0.48", "height: 1e6", 1))
+    assert tall.read_text() != world
+    (tmp_path / "tall.yaml").write_text(site.replace("sim: aldrich-park.sim.yaml",
+                                                     "sim: tall.sim.yaml"))
+    r = run_cli("sim", "show", str(tmp_path / "tall.yaml"), "--out", str(tmp_path / "t.png"),
+                timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
 
 def test_analyze_uses_the_sites_min_separation_unless_told(tmp_path: Path) -> None:
     """The site's analysis.min_separation was checked, then ignored: analyze always used 4."""

@@ -189,16 +189,39 @@ def test_weights_the_model_produces_still_load(tmp_path: Path) -> None:
     np.testing.assert_array_equal(load_weights(tmp_path / "model.weights.npz").values, w.values)
 
 
-@pytest.mark.parametrize("bad_value", [np.nan, np.inf])
-def test_non_finite_cell_positions_are_refused(tmp_path: Path, bad_value: float) -> None:
-    """A NaN position crashed analyze's figure (matplotlib: axis limits cannot be NaN)."""
+@pytest.mark.parametrize("bad_value", [np.nan, np.inf, 1e300, -2e7])
+def test_non_finite_or_far_cell_positions_are_refused(tmp_path: Path, bad_value: float) -> None:
+    """A NaN position crashed analyze's figure (matplotlib: axis limits cannot be NaN); one
+    at 1e300 m loaded, and plan and analyze printed a numpy warning over garbage lengths."""
     _, arrays = _saved(tmp_path)
     xy = arrays["grid_xy"].copy()
     xy[7, 1] = bad_value
     bad = _write(tmp_path / "xy.weights.npz", arrays | {"grid_xy": xy})
     with pytest.raises(FieldnavError, match=r"xy\.weights\.npz: member 'grid_xy' holds a "
-                                            r"non-finite position .* for cell \(1, 2\)"):
+                                            r"position .* for cell \(1, 2\) that is not finite "
+                                            r"or lies over 10,000 km from the datum"):
         load_weights(bad)
+
+
+def test_a_grid_of_one_cell_or_without_edges_is_refused(tmp_path: Path) -> None:
+    """A 1 x 1 grid loaded, and `analyze` ended in a traceback (a reduction of no edges);
+    site files and site-init refuse a single waypoint already."""
+    _, arrays = _saved(tmp_path)
+    one = {"grid_shape": np.array([1, 1]), "grid_active": np.array([True]),
+           "grid_xy": np.zeros((1, 2)), "edge_src": np.zeros(0, np.int64),
+           "edge_dst": np.zeros(0, np.int64), "values": np.zeros((2, 0))}
+    arrays.pop("grid_surveyed", None)
+    bad = _write(tmp_path / "one.weights.npz", arrays | one)
+    r = run_cli("analyze", str(bad), "--json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert " ".join(r.stderr.split()) == (
+        f"error: {bad}: its grid has 1 active cell; a weight set needs at least two")
+    apart = Grid.create(1, 3, 3.0, 0.0, (33.6, -117.8), exclude=[(0, 1)])  # two, not neighbours
+    w = Weights.uniform(apart, ("current",))
+    save_weights(w, tmp_path / "apart.weights.npz")
+    with pytest.raises(FieldnavError, match=r"apart\.weights\.npz: no two of its grid's active "
+                                            r"cells are neighbours"):
+        load_weights(tmp_path / "apart.weights.npz")
 
 
 @pytest.mark.parametrize("command", [("plan", "--from", "0,0", "--to", "3,4"), ("analyze",)])

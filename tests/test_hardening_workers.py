@@ -36,24 +36,19 @@ def running(pid: int) -> bool:
     return state != "Z"
 
 
-def eight_trials(sim_session: Path, tmp_path: Path) -> Path:
-    """A session of eight trial logs (the three real ones, repeated): enough for the pool.
-    Without the retrain cache an earlier test may have left: retrain reads logs in the pool only
-    when they are not cached yet."""
-    copy = tmp_path / sim_session.name
-    shutil.copytree(sim_session, copy, ignore=shutil.ignore_patterns(".cache"))
-    for n in range(4, 9):
-        src = (n - 1) % 3 + 1
-        shutil.copy(copy / f"trial-{src:04d}.mcap", copy / f"trial-{n:04d}.mcap")
-        shutil.copy(copy / f"trial-{src:04d}.weights.npz", copy / f"trial-{n:04d}.weights.npz")
+def eight_trials(eight_trial_session: Path, tmp_path: Path) -> Path:
+    """A session of eight trial logs: enough for the pool. Without the retrain cache an earlier
+    test may have left: retrain reads logs in the pool only when they are not cached yet."""
+    copy = tmp_path / eight_trial_session.name
+    shutil.copytree(eight_trial_session, copy, ignore=shutil.ignore_patterns(".cache"))
     return copy
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("command", ["replay", "retrain"])
-def test_sigkill_of_the_command_takes_its_workers(sim_session: Path, tmp_path: Path,
+def test_sigkill_of_the_command_takes_its_workers(eight_trial_session: Path, tmp_path: Path,
                                                   command: str) -> None:
-    session = eight_trials(sim_session, tmp_path)
+    session = eight_trials(eight_trial_session, tmp_path)
     args = [sys.executable, "-m", "fieldnav", command, str(session)]
     if command == "retrain":
         args += ["--out", str(tmp_path / "r.npz")]

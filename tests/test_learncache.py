@@ -21,17 +21,11 @@ from fieldnav.trial.replay import RetrainResult, retrain
 from .conftest import run_cli
 
 
-def _copy(sim_session: Path, tmp_path: Path, trials: int = 3) -> Path:
+def _copy(sim_session: Path, tmp_path: Path) -> Path:
     """The session, copied without any cache (the shared session may have one from another
-    test's retrain; each test here starts cold and writes its cache into its own copy);
-    ``trials`` > 3 repeats its logs, as tests/test_hardening_workers.py does, to reach the
-    worker pool (8 logs or more)."""
+    test's retrain; each test here starts cold and writes its cache into its own copy)."""
     copy = tmp_path / sim_session.name
     shutil.copytree(sim_session, copy, ignore=shutil.ignore_patterns(".cache"))
-    for n in range(4, trials + 1):
-        src = (n - 1) % 3 + 1
-        shutil.copy(copy / f"trial-{src:04d}.mcap", copy / f"trial-{n:04d}.mcap")
-        shutil.copy(copy / f"trial-{src:04d}.weights.npz", copy / f"trial-{n:04d}.weights.npz")
     return copy
 
 
@@ -91,14 +85,13 @@ def test_from_raw_has_its_own_cache_and_equals_its_uncached_retrain(sim_session:
     assert sources == {"logged", next(x for x in sources if x.startswith("raw-"))}
 
 
-def test_the_worker_pool_builds_the_same_cache(sim_session: Path, tmp_path: Path) -> None:
-    s = _copy(sim_session, tmp_path, trials=8)
+def test_the_worker_pool_builds_the_same_cache(eight_trial_session: Path,
+                                               tmp_path: Path) -> None:
+    s = _copy(eight_trial_session, tmp_path)
     ov = {"learning.tau": 10, "costs.current.scale": 7}
     plain = retrain(s, ov, cache=False, workers=1)
     pooled = retrain(s, ov, workers=2)  # 8 logs to read: read in worker processes
-    # 3 distinct logs among the 8: a repeat read after its twin was cached is a hit
-    built, hit = pooled.cache["samples_built"], pooled.cache["samples_hit"]
-    assert built >= 3 and built + hit == 8
+    assert pooled.cache["samples_built"] == 8 and pooled.cache["samples_hit"] == 0
     _same(plain, pooled)
     _same(plain, retrain(s, ov, workers=2))
     _same(retrain(s, {}, cache=False, workers=1), retrain(s, {}, workers=2))  # from samples
@@ -117,14 +110,16 @@ def test_a_changed_log_is_hashed_again_and_its_cache_not_trusted(sim_session: Pa
     log.write_bytes(data)
     same = retrain(s, {})
     assert same.cache["hashed"] == 1 and same.cache["observations"] == "hit"
-    # trial 2's log swapped for trial 3's: another content, so another key
+    # trial 2's log swapped for trial 3's: another content, so another key, and then not
+    # trial 2's own log: refused, as without the cache (it had been learnt as trial 2)
     shutil.copy(s / "trial-0003.mcap", log)
-    plain = retrain(s, {"learning.tau": 7}, cache=False)
-    swapped = retrain(s, {"learning.tau": 7})
-    _same(plain, swapped)
-    assert swapped.cache["observations"] == "built" and swapped.cache["hashed"] == 1
+    for cache in (False, True):
+        with pytest.raises(FieldnavError, match="its log says it is trial 3, not trial 2"):
+            retrain(s, {"learning.tau": 7}, cache=cache)
+    log.write_bytes(data)
     # one flipped bit: the log reads differently or not at all, exactly as without the cache
-    raw = bytearray((s / "trial-0001.mcap").read_bytes())
+    original = (s / "trial-0001.mcap").read_bytes()
+    raw = bytearray(original)
     raw[len(raw) // 2] ^= 0x10
     (s / "trial-0001.mcap").write_bytes(bytes(raw))
     outcomes = []
@@ -137,9 +132,13 @@ def test_a_changed_log_is_hashed_again_and_its_cache_not_trusted(sim_session: Pa
         assert outcomes[0] == outcomes[1]
     else:
         _same(outcomes[0], outcomes[1])  # type: ignore[arg-type]
-    # the samples of logs no longer in the session are dropped
+    # the samples of logs no longer in the session are dropped (trial 3's, its files gone)
+    (s / "trial-0001.mcap").write_bytes(original)
+    (s / "trial-0003.mcap").unlink()
+    (s / "trial-0003.weights.npz").unlink()
+    assert retrain(s, {}).trials == 2
     after = {p.name for p in samples_dir.iterdir()}
-    assert after != before and len(after) <= 3
+    assert after < before and len(after) == 2
 
 
 def test_a_damaged_cache_file_is_rebuilt_never_trusted(sim_session: Path, tmp_path: Path) -> None:

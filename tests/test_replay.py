@@ -542,3 +542,58 @@ def test_a_completed_trials_removed_checkpoint_is_a_mismatch_not_an_unfinished_t
     assert r.returncode == 0, r.stderr
     assert (f"{copy.name}: session.yaml records 3 completed trials, but the checkpoint of "
             f"trial 3 is missing (explore --resume runs it again)") in r.stdout, r.stdout
+
+
+def test_retrain_refuses_a_log_that_is_not_its_trials(sim_session: Path, tmp_path: Path) -> None:
+    """A copy of trial 1's log in trial 2's place was learnt as trial 2 without a word (29
+    weights off in a review's session), cached or not; a log of another session's trial 2
+    starts from other weights than checkpoint 1. Replay said both; retrain now refuses both."""
+    swapped = tmp_path / "swapped" / sim_session.name
+    shutil.copytree(sim_session, swapped)
+    shutil.copy(sim_session / "trial-0001.mcap", swapped / "trial-0002.mcap")
+    for extra in ([], ["--no-cache"], []):  # the last: after a first run filled the cache
+        r = run_cli("retrain", str(swapped), "--set", "learning.tau=10", "--out",
+                    str(tmp_path / "s.npz"), *extra)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert " ".join(r.stderr.split()) == (
+            f"error: {swapped / 'trial-0002.mcap'}: its log says it is trial 1, not trial 2; "
+            f"retrain learns each completed trial from its own log (`fieldnav replay {swapped}` "
+            "shows the damage)")
+        assert not (tmp_path / "s.npz").exists()
+    other = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "2",
+                    "--seed", "6", "--runs", str(tmp_path / "runs"), "--json", timeout=600)
+    assert other.returncode == 0, other.stderr
+    foreign = tmp_path / "foreign" / sim_session.name
+    shutil.copytree(sim_session, foreign)
+    shutil.copy(Path(_one(other.stdout)["session"]) / "trial-0002.mcap",
+                foreign / "trial-0002.mcap")
+    for extra in ([], ["--no-cache"]):
+        r = run_cli("retrain", str(foreign), "--out", str(tmp_path / "f.npz"), *extra)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert (f"{foreign / 'trial-0002.mcap'}: trial 2 did not start from checkpoint 1 (its "
+                "logged start weights differ), so it is not this session's trial 2") in \
+            " ".join(r.stderr.split()), r.stderr
+    r = run_cli("retrain", str(sim_session), "--set", "learning.tau=10", "--out",
+                str(tmp_path / "ok.npz"))
+    assert r.returncode == 0, r.stderr  # the session itself is learnt as before
+
+
+def test_replay_of_a_session_whose_last_log_is_gone_is_a_mismatch(sim_session: Path,
+                                                                  tmp_path: Path) -> None:
+    """With trial 3's log deleted (or a FIFO in its place) and its checkpoint kept, replay
+    said "2/2 trials verified" and exit 0, while retrain refused the session."""
+    import os
+
+    for kind in ("deleted", "fifo"):
+        copy = tmp_path / kind / sim_session.name
+        shutil.copytree(sim_session, copy)
+        (copy / "trial-0003.mcap").unlink()
+        if kind == "fifo":
+            os.mkfifo(copy / "trial-0003.mcap")
+        r = run_cli("replay", str(copy), "--json")
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        out = _one(r.stdout)
+        assert _summary(out) == {"trials": 3, "verified": 2, "mismatches": [
+            "trial 3: completed (it has a checkpoint, trial-0003.weights.npz) but its log is "
+            "missing, so nothing of it can be verified"]}
+        assert _parts(out, 3) == (None, None, None, None, False)

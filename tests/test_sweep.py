@@ -114,7 +114,10 @@ def test_spec_file_and_bad_parameters(tmp_path: Path) -> None:
             (f"sites: [{AP}]\nset: {{learning.taux: [1, 2]}}\n",
              f"{bad}: set (learning.taux=1): unknown parameter 'learning.taux'"),
             (f"sites: [{AP}]\nset: {{learning.tau: []}}\n", f"{bad}: set learning.tau: no values"),
-            ("sites: []\n", f"{bad}: sites is empty; list at least one site file")):
+            ("sites: []\n", f"{bad}: sites is empty; list at least one site file"),
+            # an empty list ran seed 1 without a word; a repeat was merged, where set refuses
+            (f"sites: [{AP}]\nseeds: []\n", f"{bad}: seeds is empty; list at least one seed"),
+            (f"sites: [{AP}]\nseeds: [1, 1]\n", f"{bad}: seeds lists 1 twice")):
         bad.write_text(text)
         with pytest.raises(FieldnavError) as err:
             build_spec([bad], None, None, [])

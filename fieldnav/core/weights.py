@@ -22,8 +22,10 @@ from numpy.typing import NDArray
 from fieldnav.core.errors import FieldnavError
 from fieldnav.core.files import atomic_write_bytes
 from fieldnav.core.grid import Grid
+from fieldnav.core.text import plural
 
 FORMAT = "fieldnav-weights/1"
+MAX_XY_M = 1e7  # a cell's local position: within 10,000 km of the datum
 FloatArray = NDArray[np.float64]
 
 
@@ -257,12 +259,18 @@ def load_weights(path: Path) -> Weights:
         raise FieldnavError(f"{path}: its datum ({datum[0]:g}, {datum[1]:g}) is not a latitude, "
                             "longitude")
     active = _need(path, arrays, "grid_active", "b", (n,)).astype(np.bool_)
+    if int(active.sum()) < 2:  # a site needs two as well; analyze had nothing to reduce
+        raise FieldnavError(f"{path}: its grid has {plural(int(active.sum()), 'active cell')}; "
+                            "a weight set needs at least two")
     xy = _need(path, arrays, "grid_xy", "f", (n, 2)).astype(np.float64)
-    bad_xy = np.nonzero(~np.isfinite(xy).all(axis=1))[0]
+    with np.errstate(invalid="ignore"):
+        bad_xy = np.nonzero(~(np.abs(xy) <= MAX_XY_M).all(axis=1))[0]
     if bad_xy.size:
         r, c = divmod(int(bad_xy[0]), cols)
-        raise FieldnavError(f"{path}: member 'grid_xy' holds a non-finite position "
-                            f"({xy[bad_xy[0], 0]:g}, {xy[bad_xy[0], 1]:g}) m for cell ({r}, {c})")
+        raise FieldnavError(f"{path}: member 'grid_xy' holds a position "
+                            f"({xy[bad_xy[0], 0]:g}, {xy[bad_xy[0], 1]:g}) m for cell ({r}, {c}) "
+                            f"that is not finite or lies over {MAX_XY_M / 1e6:g},000 km from "
+                            "the datum")
     surveyed = arrays.get("grid_surveyed")
     if surveyed is not None:
         surveyed = _need(path, arrays, "grid_surveyed", "f", (n, 2)).astype(np.float64)
@@ -273,6 +281,9 @@ def load_weights(path: Path) -> Weights:
     grid.__dict__["xy"] = xy
     if not (np.array_equal(edge_src, grid.edge_src) and np.array_equal(edge_dst, grid.edge_dst)):
         raise FieldnavError(f"{path}: its edge list does not match its grid")
+    if grid.n_edges == 0:
+        raise FieldnavError(f"{path}: no two of its grid's active cells are neighbours, so it "
+                            "has no edges to weigh")
     maps = tuple(str(m) for m in _need(path, arrays, "maps", "U", (-1,)).tolist())
     if not maps or len(set(maps)) != len(maps):
         raise FieldnavError(f"{path}: its cost-map names {list(maps)[:8]} are empty or repeated")

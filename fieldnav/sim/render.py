@@ -82,8 +82,11 @@ def render_world(
                                             / h.sigma**2)
         span = float(hills_only.max() - hills_only.min())
         if span > 0.05:
-            levels = np.arange(np.floor(hills_only.min() / 0.25) * 0.25,
-                               hills_only.max() + 0.25, 0.25)
+            # every 0.25 m, or a rounder step on tall relief: a 1 km hill asked for 4,000
+            # levels (and 1e6 m for 4 million: minutes and gigabytes before a picture)
+            step = max(0.25, float(np.ceil(span / 40 / 0.25) * 0.25))
+            levels = np.arange(np.floor(hills_only.min() / step) * step,
+                               hills_only.max() + step, step)
             cs = ax.contour(gx, gy, hills_only, levels=levels, colors="#5b4636",
                             linewidths=0.6, alpha=0.55, zorder=1)
             ax.clabel(cs, fmt="%.2g m", fontsize=6, inline=True)

@@ -76,12 +76,29 @@ def check_raster_size(world: World, source: str) -> None:
     """One sentence, before anything is built, if the world's raster would not fit."""
     xmin, ymin, xmax, ymax = world.bounds()
     res = world.raster_res_m
-    cells = (math.ceil((xmax - xmin) / res) + 1) * (math.ceil((ymax - ymin) / res) + 1)
-    if cells > MAX_RASTER_CELLS:
+    # Python floats: inf, not a numpy warning, when a coordinate near 1e308 overflows them
+    wide, high = float(xmax) - float(xmin), float(ymax) - float(ymin)
+    cells = (wide / res + 1) * (high / res + 1)
+    if math.isfinite(cells) and cells <= 2 * MAX_RASTER_CELLS:
+        cells = (math.ceil(wide / res) + 1) * (math.ceil(high / res) + 1)  # exactly
+    if not math.isfinite(cells) or cells > MAX_RASTER_CELLS:
         raise FieldnavError(
-            f"{source}: the simulated world spans {xmax - xmin:,.0f} m x {ymax - ymin:,.0f} m, "
-            f"{cells:,} raster cells of {res:g} m, more than the simulator holds "
+            f"{source}: the simulated world spans {_metres(wide)} x {_metres(high)}, "
+            f"{_count(cells)} raster cells of {res:g} m, more than the simulator holds "
             f"({MAX_RASTER_CELLS:,}); simulate a smaller grid, or set sim.raster_res_m coarser")
+
+
+def _metres(v: float) -> str:
+    """``1,234 m``; ``1.2e+12 m`` where the digits would run on; a span that overflowed."""
+    if not math.isfinite(v):
+        return "more than 1e308 m"
+    return f"{v:,.0f} m" if v < 1e9 else f"{v:.2g} m"
+
+
+def _count(cells: float) -> str:
+    if not math.isfinite(cells):
+        return "countless"
+    return f"{cells:,.0f}" if cells < 1e12 else f"about {cells:.2g}"
 
 
 class SimDrivers:

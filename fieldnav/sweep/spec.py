@@ -235,6 +235,12 @@ def build_spec(
         site_paths += [(src.parent / s) if not Path(s).is_absolute() else Path(s) for s in listed]
         if "seeds" in data:
             raw = data["seeds"]
+            if isinstance(raw, list) and not raw:  # had run seed 1 without a word
+                raise FieldnavError(f"{src}: seeds is empty; list at least one seed, or give a "
+                                    "range such as 1-5")
+            twice = [v for i, v in enumerate(raw) if v in raw[:i]] if isinstance(raw, list) else []
+            if twice:  # as a value listed twice under set is refused
+                raise FieldnavError(f"{src}: seeds lists {twice[0]!r} twice")
             file_seeds = ",".join(str(s) for s in raw) if isinstance(raw, list) else str(raw)
             seeds_source = f"{src}: seeds"
         if "trials" in data:

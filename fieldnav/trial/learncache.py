@@ -48,6 +48,7 @@ from fieldnav.trial.replay import (
     Chain,
     Segment,
     TrialData,
+    check_learnt_log,
     open_chain,
     read_completed_trial,
     session_raw_tools,
@@ -85,6 +86,8 @@ class TrialRecord:
     """What retrain needs from one trial log."""
 
     start: tuple[int, int]
+    trial: int  # as its log says: a swapped log is refused (replay.check_learnt_log)
+    weights_hash: str  # of its start weights, as logged
     spike_times: NDArray[np.int64]  # NOT_FIRED where a neuron did not fire
     goal_time: int
     seg_cells: NDArray[np.int64]  # (segments, 2)
@@ -143,7 +146,8 @@ def make_record(td: TrialData, samples: Samples) -> TrialRecord:
                         dtype=np.int64)
     segs = td.segments
     return TrialRecord(
-        (int(td.start.start[0]), int(td.start.start[1])), spikes, int(td.wave_msg["goal_time"]),
+        (int(td.start.start[0]), int(td.start.start[1])), int(td.start.trial),
+        str(td.start.weights_hash), spikes, int(td.wave_msg["goal_time"]),
         np.array([s.cell for s in segs], dtype=np.int64).reshape(-1, 2),
         np.array([s.t_start for s in segs], dtype=np.float64),
         np.array([s.t_end for s in segs], dtype=np.float64),
@@ -172,7 +176,8 @@ def _record_arrays(rec: TrialRecord, meta: dict[str, Any]) -> dict[str, NDArray[
     s = rec.samples
     out: dict[str, NDArray[Any]] = {
         "meta": np.array(_canonical(meta)),
-        "start": np.array(rec.start, dtype=np.int64), "spike_times": rec.spike_times,
+        "start": np.array(rec.start, dtype=np.int64), "trial": np.array(rec.trial),
+        "weights_hash": np.array(rec.weights_hash), "spike_times": rec.spike_times,
         "goal_time": np.array(rec.goal_time, dtype=np.int64), "seg_cells": rec.seg_cells,
         "seg_t0": rec.seg_t0, "seg_t1": rec.seg_t1, "seg_failed": rec.seg_failed,
         "motor_t": s.motor_t, "motor_v": s.motor_v, "imu_t": s.imu_t, "imu_z": s.imu_z,
@@ -222,9 +227,9 @@ def _record_from_arrays(z: Any) -> TrialRecord:
             raise ValueError("the cached obstacle flags do not fit the scans")
         samples.flags[p] = flags.copy()
     start = np.asarray(z["start"], dtype=np.int64)
-    return TrialRecord((int(start[0]), int(start[1])), np.asarray(z["spike_times"], dtype=np.int64),
-                       int(z["goal_time"]), cells, t0.astype(np.float64), t1.astype(np.float64),
-                       failed, samples)
+    return TrialRecord((int(start[0]), int(start[1])), int(z["trial"]), str(z["weights_hash"]),
+                       np.asarray(z["spike_times"], dtype=np.int64), int(z["goal_time"]), cells,
+                       t0.astype(np.float64), t1.astype(np.float64), failed, samples)
 
 
 def _save_npz(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
@@ -467,6 +472,7 @@ def _run_job(job: _Job) -> tuple[TrialObservation, NDArray[np.int64], int, bool]
         td = read_completed_trial(job.path, job.n, keep_raw=job.from_raw)  # as uncached
         raw = session_raw_tools(job.chain) if job.from_raw else None
         rec = make_record(td, trial_samples(td, raw))
+    check_learnt_log(job.chain, job.n, job.path, rec.trial, rec.weights_hash)
     obs = rec.observe(job.chain, job.params)
     if not hit and job.spot.writable:
         # a session directory that cannot be written: uncached, not failed

@@ -336,11 +336,45 @@ def replay(source: Path, logs: list[Path] | None = None, from_raw: bool = False,
     if count <= 1 or len(jobs) < 8:
         for job in jobs:
             yield check_trial(*job)
-        return
-    from fieldnav.core.procs import worker_pool
+    else:
+        from fieldnav.core.procs import worker_pool
 
-    with worker_pool(count) as pool:  # its workers die with this process
-        yield from pool.map(_check_job, jobs, chunksize=4)
+        with worker_pool(count) as pool:  # its workers die with this process
+            yield from pool.map(_check_job, jobs, chunksize=4)
+    if not logs:  # the chain's logs run from trial 1 without a gap: any such trial is later
+        yield from _unlogged_checks(chain)
+
+
+def _unlogged_checks(chain: Chain) -> Iterator[TrialCheck]:
+    """A mismatch for each completed trial whose log is gone (deleted, or a non-file in its
+    place): its checkpoint cannot be verified, and the session is not whole."""
+    logged = {n for n, _ in chain.logs}
+    for n in chain.session.completed():
+        if n not in logged:
+            chk = TrialCheck(n)
+            chk.mismatch(f"trial {n}: completed (it has a checkpoint, "
+                         f"{chain.session.checkpoint(n).name}) but its log is missing, so "
+                         f"nothing of it can be verified")
+            yield chk
+
+
+def check_learnt_log(chain: Chain, n: int, path: Path, trial: int, weights_hash: str) -> None:
+    """Refuse a completed trial's log that is not that trial's (a copied or swapped file):
+    retrain would learn another drive in its place without a word. Its start weights must be
+    checkpoint ``n - 1`` (a checkpoint that does not load is retrain's note already)."""
+    damage = f"retrain learns each completed trial from its own log " \
+             f"(`fieldnav replay {chain.session.path}` shows the damage)"
+    if trial != n:
+        raise FieldnavError(f"{path}: its log says it is trial {trial}, not trial {n}; {damage}")
+    if n > 1:
+        try:
+            prev = load_weights(chain.session.checkpoint(n - 1))
+        except FieldnavError:
+            return
+        if prev.content_hash() != weights_hash:
+            raise FieldnavError(f"{path}: trial {n} did not start from checkpoint {n - 1} (its "
+                                f"logged start weights differ), so it is not this session's "
+                                f"trial {n}; {damage}")
 
 
 def _check_job(job: tuple[Chain, int, Path, bool]) -> TrialCheck:
@@ -612,6 +646,7 @@ def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
     g = chain.grid
     td = read_completed_trial(path, n, keep_raw=from_raw)
     assert td.wave_msg is not None and td.start is not None
+    check_learnt_log(chain, n, path, td.start.trial, td.start.weights_hash)
     times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
                        dtype=np.int64)
     eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
