@@ -150,6 +150,17 @@ def test_analyze_uses_the_sites_min_separation_unless_told(tmp_path: Path) -> No
     site.write_text(text.replace("  min_separation: 4 ", "  min_separation: 0 "))
     r = run_cli("analyze", str(site), "--json")
     assert r.returncode != 0 and "analysis.min_separation must be in [1, 10000]" in r.stderr
+    # too far for the grid: the sentence names where the value came from (it had said
+    # "lower --min-separation" of a value from the site file)
+    site.write_text(text.replace("  min_separation: 4 ", "  min_separation: 100 "))
+    for extra, whose in (([], f"{site}'s analysis.min_separation"),
+                         (["--min-separation", "99"], "--min-separation")):
+        r = run_cli("analyze", str(site), *extra)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        far = 99 if extra else 100
+        assert " ".join(r.stderr.split()) == (
+            f"error: no pair of cells is {far} or more apart on this grid ({whose}); give a "
+            "lower --min-separation")
 
 
 

@@ -408,7 +408,7 @@ def test_retrain_sweep_on_two_workers_equals_retrain_by_hand(sim_session: Path,
                                                              tmp_path: Path) -> None:
     """Two sessions x two values of tau on a 2-worker LocalCluster through the CLI: each point's
     weights are those of the uncached `retrain` of that session; a second run skips them all; a
-    session with another log since is retrained again; a point that cannot write fails alone."""
+    session whose logs changed since is retrained again; a point that cannot write fails alone."""
     from fieldnav.trial.replay import retrain
 
     a, b = tmp_path / "a" / sim_session.name, tmp_path / "b" / "other-session"
@@ -456,7 +456,9 @@ def test_retrain_sweep_on_two_workers_equals_retrain_by_hand(sim_session: Path,
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("result.json")}
     r = run_cli(*args, timeout=600)
     assert r.returncode == 0 and {p: p.stat().st_mtime_ns for p in stamps} == stamps
-    shutil.copy(b / "trial-0001.mcap", b / "trial-0002.mcap")
+    # (its last trial taken away: a log put in another trial's place is refused by retrain)
+    (b / "trial-0003.mcap").unlink()
+    (b / "trial-0003.weights.npz").unlink()
     r = run_cli(*args, timeout=600)
     assert r.returncode == 0, r.stderr
     rerun = {p for p in stamps if p.stat().st_mtime_ns != stamps[p]}

@@ -83,15 +83,16 @@ def resolve_weights(path: Path) -> tuple[Weights, str, Site | None]:
     raise FieldnavError(f"{path}: expected {what}")
 
 
-def _recorded_min_separation(weights: Weights, site: Site | None) -> int:
-    """What the site file says, else what the checkpoint's parameters recorded, else SPEC's 4."""
+def _recorded_min_separation(weights: Weights, site: Site | None) -> tuple[int, str]:
+    """What the site file says, else what the checkpoint's parameters recorded, else SPEC's 4;
+    and where it came from, for a sentence that names it."""
     if site is not None:
-        return site.params.analysis.min_separation
+        return site.params.analysis.min_separation, f"{site.source}'s analysis.min_separation"
     recorded = weights.provenance.get("parameters")
     value = recorded.get("analysis.min_separation") if isinstance(recorded, dict) else None
     if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
-        return value
-    return 4
+        return value, "the analysis.min_separation the checkpoint records"
+    return 4, "the default"
 
 
 def require_dir_target(out: Path, option: str = "--out") -> None:
@@ -381,8 +382,9 @@ def analyze_cmd(
     if out is not None:
         require_dir_target(out)
     weights, label, site = resolve_weights(source)
+    whose = "--min-separation"
     if min_separation is None:
-        min_separation = _recorded_min_separation(weights, site)
+        min_separation, whose = _recorded_min_separation(weights, site)
     maps = cost or default_maps(weights)
     for m in maps:
         weights.map_index(m)
@@ -398,9 +400,8 @@ def analyze_cmd(
     empty = [m for m, r in results.items() if r.pairs == 0]
     if empty:
         raise FieldnavError(
-            f"no pair of cells is {min_separation} or more apart on this grid; "
-            "lower --min-separation"
-        )
+            f"no pair of cells is {min_separation} or more apart on this grid ({whose}); "
+            "give a lower --min-separation")
     summary = {"min_separation": min_separation,
                "maps": {m: r.summary() for m, r in results.items()}}
     record = analysis_record(weights, source, label, results, summary,
