@@ -263,3 +263,19 @@ def test_occupancy_scale() -> None:
     assert occupancy([1.0, 1.0]).tolist() == [0, 0]
     with pytest.raises(AssertionError):
         np.testing.assert_array_equal(occupancy([1.0, 5.0]), [0, 99])
+
+
+def test_a_damaged_log_is_exported_as_far_as_it_reads_and_said_to_be_damaged(
+        sim_session: Path, tmp_path: Path) -> None:
+    """A log with one flipped byte inside a chunk was said to be "truncated" (the file was
+    whole); the note now says what the reader found."""
+    log = tmp_path / "trial-0001.mcap"
+    raw = bytearray((sim_session / "trial-0001.mcap").read_bytes())
+    raw[len(raw) // 5] ^= 0xFF
+    log.write_bytes(bytes(raw))
+    r = run_cli("export", "ros2", str(log), "--out", str(tmp_path / "bags"), "--json",
+                timeout=600)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    note = json.loads(r.stdout)["bags"][0]["note"]
+    assert note.startswith("trial-0001.mcap: not whole, exported the ") and "damaged" in note, note
+    assert "truncated" not in note

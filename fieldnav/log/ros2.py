@@ -409,8 +409,9 @@ def export_log(log: Path, bag: Path, store: Any | None = None) -> BagResult:
     if trial.messages_recovered == 0:  # an empty bag would pass for an exported trial
         raise FieldnavError(f"{log}: holds no messages to export ({trial.reason})")
     if not trial.complete:
-        result.note = (f"{log.name}: truncated, exported the {trial.messages_recovered} messages "
-                       f"that survived ({trial.reason})")
+        # cut short or damaged inside (the reason says which): "truncated" had been said of both
+        result.note = (f"{log.name}: not whole, exported the {trial.messages_recovered} messages "
+                       f"that could be read ({trial.reason})")
     if bag.exists():
         raise FieldnavError(f"{bag}: already exists; bags are never overwritten, choose another --out")
     writer = Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP)
