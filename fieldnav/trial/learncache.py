@@ -29,6 +29,7 @@ import dataclasses
 import hashlib
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -352,9 +353,11 @@ class LearnCache:
 
     # -------------------------------------------------------------- observations
     def observations(self, params: Parameters, jobs: list[tuple[int, Path]],
-                     workers: int | None = None) -> list[tuple[TrialObservation, NDArray[np.float64]]]:
+                     workers: int | None = None, starts: Mapping[int, str | None] | None = None,
+                     ) -> list[tuple[TrialObservation, NDArray[np.float64]]]:
         """Each trial's observation and eligibility under ``params``, from the cache where it
-        can, from the logs (filling the cache) where it cannot."""
+        can, from the logs (filling the cache) where it cannot; ``starts``: the content hash
+        each trial's start weights must have (:func:`check_learnt_log`)."""
         shas = [self.digest(p) for _, p in jobs]
         logs_digest = logs_key([n for n, _ in jobs], shas)
         self.use.logs = logs_digest
@@ -372,8 +375,8 @@ class LearnCache:
             self.flush_index()
             return found
         self.use.observations = "built"
-        work = [_Job(self.chain, params, n, p, s, self.spot, self.from_raw)
-                for (n, p), s in zip(jobs, shas, strict=True)]
+        work = [_Job(self.chain, params, n, p, s, self.spot, self.from_raw,
+                     (starts or {}).get(n)) for (n, p), s in zip(jobs, shas, strict=True)]
         # logs to read go to worker processes (0.5 s each), cached samples are loaded here
         # (10-30 ms each: less than starting a pool)
         count = workers if workers is not None else min(os.cpu_count() or 1, 4)
@@ -453,6 +456,7 @@ class _Job:
     sha: str
     spot: CacheSpot
     from_raw: bool
+    start_hash: str | None = None  # checkpoint n - 1's content hash (None: unchecked)
 
 
 def _run_job(job: _Job) -> tuple[TrialObservation, NDArray[np.int64], int, bool]:
@@ -472,7 +476,7 @@ def _run_job(job: _Job) -> tuple[TrialObservation, NDArray[np.int64], int, bool]
         td = read_completed_trial(job.path, job.n, keep_raw=job.from_raw)  # as uncached
         raw = session_raw_tools(job.chain) if job.from_raw else None
         rec = make_record(td, trial_samples(td, raw))
-    check_learnt_log(job.chain, job.n, job.path, rec.trial, rec.weights_hash)
+    check_learnt_log(job.chain, job.n, job.path, rec.trial, rec.weights_hash, job.start_hash)
     obs = rec.observe(job.chain, job.params)
     if not hit and job.spot.writable:
         # a session directory that cannot be written: uncached, not failed

@@ -358,23 +358,20 @@ def _unlogged_checks(chain: Chain) -> Iterator[TrialCheck]:
             yield chk
 
 
-def check_learnt_log(chain: Chain, n: int, path: Path, trial: int, weights_hash: str) -> None:
+def check_learnt_log(chain: Chain, n: int, path: Path, trial: int, weights_hash: str,
+                     start_hash: str | None) -> None:
     """Refuse a completed trial's log that is not that trial's (a copied or swapped file):
-    retrain would learn another drive in its place without a word. Its start weights must be
-    checkpoint ``n - 1`` (a checkpoint that does not load is retrain's note already)."""
+    retrain would learn another drive in its place without a word. ``start_hash`` is
+    checkpoint ``n - 1``'s content hash, which its start weights must have (None: trial 1, or
+    a checkpoint that does not load, retrain's note already)."""
     damage = f"retrain learns each completed trial from its own log " \
              f"(`fieldnav replay {chain.session.path}` shows the damage)"
     if trial != n:
         raise FieldnavError(f"{path}: its log says it is trial {trial}, not trial {n}; {damage}")
-    if n > 1:
-        try:
-            prev = load_weights(chain.session.checkpoint(n - 1))
-        except FieldnavError:
-            return
-        if prev.content_hash() != weights_hash:
-            raise FieldnavError(f"{path}: trial {n} did not start from checkpoint {n - 1} (its "
-                                f"logged start weights differ), so it is not this session's "
-                                f"trial {n}; {damage}")
+    if start_hash is not None and start_hash != weights_hash:
+        raise FieldnavError(f"{path}: trial {n} did not start from checkpoint {n - 1} (its "
+                            f"logged start weights differ), so it is not this session's "
+                            f"trial {n}; {damage}")
 
 
 def _check_job(job: tuple[Chain, int, Path, bool]) -> TrialCheck:
@@ -590,21 +587,23 @@ def retrain(source: Path, overrides: dict[str, Any], from_raw: bool = False, cac
             "log is missing; retrain learns from every completed trial's log or not at all")
     notes = [f"trial {n}: its log has no checkpoint (the session stopped before the trial "
              "completed, or the checkpoint was removed): not learnt" for n in left_out]
+    hashes: dict[int, str] = {}  # each checkpoint's, the next trial's start weights
     for n, _ in done_logs:  # learning needs only the logs, but a damaged record is said
         try:
-            load_weights(chain.session.checkpoint(n))
+            hashes[n] = load_weights(chain.session.checkpoint(n)).content_hash()
         except FieldnavError as exc:
             notes.append(f"trial {n}: learnt from its log, but its checkpoint does not load "
                          f"({exc}); `fieldnav replay {chain.session.path}` shows the damage")
+    starts = {n: hashes.get(n - 1) for n, _ in done_logs}
     used: dict[str, Any] = {}
     if cache:
         from fieldnav.trial.learncache import LearnCache
 
         lc = LearnCache(chain, from_raw)
-        observations = lc.observations(params, done_logs, workers)
+        observations = lc.observations(params, done_logs, workers, starts)
         used = lc.use.as_json()
     else:
-        jobs = [(chain, params, n, path, from_raw) for n, path in done_logs]
+        jobs = [(chain, params, n, path, from_raw, starts[n]) for n, path in done_logs]
         # what each trial observed does not depend on the weights: derive it on every core,
         # then learn in trial order
         count = workers if workers is not None else min(os.cpu_count() or 1, 4)
@@ -638,15 +637,15 @@ def read_completed_trial(path: Path, number: int, keep_raw: bool = False) -> Tri
     return td
 
 
-def _observe_job(job: tuple[Chain, Parameters, int, Path, bool]) -> tuple[
+def _observe_job(job: tuple[Chain, Parameters, int, Path, bool, str | None]) -> tuple[
         TrialObservation, np.ndarray]:
     """One trial as retrain sees it: the reached cells, each map's segment costs recomputed
     with the new parameters, and the eligibility from the logged spike times with the new tau."""
-    chain, params, n, path, from_raw = job
+    chain, params, n, path, from_raw, start_hash = job
     g = chain.grid
     td = read_completed_trial(path, n, keep_raw=from_raw)
     assert td.wave_msg is not None and td.start is not None
-    check_learnt_log(chain, n, path, td.start.trial, td.start.weights_hash)
+    check_learnt_log(chain, n, path, td.start.trial, td.start.weights_hash, start_hash)
     times = np.asarray([NOT_FIRED if v is None else v for v in td.wave_msg["spike_times"]],
                        dtype=np.int64)
     eligibility = eligibility_at(times, int(td.wave_msg["goal_time"]), params.learning.tau)
