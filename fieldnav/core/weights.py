@@ -263,8 +263,7 @@ def load_weights(path: Path) -> Weights:
         raise FieldnavError(f"{path}: its grid has {plural(int(active.sum()), 'active cell')}; "
                             "a weight set needs at least two")
     xy = _need(path, arrays, "grid_xy", "f", (n, 2)).astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        bad_xy = np.nonzero(~(np.abs(xy) <= MAX_XY_M).all(axis=1))[0]
+    bad_xy = np.nonzero(~(np.abs(xy) <= MAX_XY_M).all(axis=1))[0]  # NaN fails the test too
     if bad_xy.size:
         r, c = divmod(int(bad_xy[0]), cols)
         raise FieldnavError(f"{path}: member 'grid_xy' holds a position "

@@ -78,10 +78,10 @@ def check_raster_size(world: World, source: str) -> None:
     res = world.raster_res_m
     # Python floats: inf, not a numpy warning, when a coordinate near 1e308 overflows them
     wide, high = float(xmax) - float(xmin), float(ymax) - float(ymin)
-    cells = (wide / res + 1) * (high / res + 1)
-    if math.isfinite(cells) and cells <= 2 * MAX_RASTER_CELLS:
-        cells = (math.ceil(wide / res) + 1) * (math.ceil(high / res) + 1)  # exactly
-    if not math.isfinite(cells) or cells > MAX_RASTER_CELLS:
+    estimate = (wide / res + 1) * (high / res + 1)
+    cells = (math.ceil(wide / res) + 1) * (math.ceil(high / res) + 1) if estimate < 1e15 \
+        else estimate  # exact, unless too large for the sentence to print it
+    if cells > MAX_RASTER_CELLS:
         raise FieldnavError(
             f"{source}: the simulated world spans {_metres(wide)} x {_metres(high)}, "
             f"{_count(cells)} raster cells of {res:g} m, more than the simulator holds "

@@ -13,6 +13,7 @@ import hashlib
 import itertools
 import json
 import re
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -238,10 +239,10 @@ def build_spec(
             if isinstance(raw, list) and not raw:  # had run seed 1 without a word
                 raise FieldnavError(f"{src}: seeds is empty; list at least one seed, or give a "
                                     "range such as 1-5")
-            twice = [v for i, v in enumerate(raw) if v in raw[:i]] if isinstance(raw, list) else []
-            if twice:  # as a value listed twice under set is refused
-                raise FieldnavError(f"{src}: seeds lists {twice[0]!r} twice")
             file_seeds = ",".join(str(s) for s in raw) if isinstance(raw, list) else str(raw)
+            listed_seeds = Counter(str(s) for s in raw) if isinstance(raw, list) else Counter()
+            if twice := [v for v, k in listed_seeds.items() if k > 1]:  # as under set: refused
+                raise FieldnavError(f"{src}: seeds lists {twice[0]} twice")
             seeds_source = f"{src}: seeds"
         if "trials" in data:
             if not isinstance(data["trials"], int) or isinstance(data["trials"], bool):
