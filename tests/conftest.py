@@ -28,26 +28,25 @@ def cli():  # type: ignore[no-untyped-def]
     return run_cli
 
 
-@pytest.fixture(scope="session")
-def sim_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 3-trial simulated session of Aldrich Park, made once through the CLI."""
-    runs = tmp_path_factory.mktemp("runs")
-    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "3", "--seed", "5",
-                "--runs", str(runs), "--json", timeout=600)
-    assert r.returncode == 0, r.stderr
+def _aldrich_session(tmp_path_factory: pytest.TempPathFactory, trials: int) -> Path:
+    """A simulated session of Aldrich Park (seed 5), made through the CLI."""
     import json
 
+    runs = tmp_path_factory.mktemp(f"runs{trials}")
+    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", str(trials),
+                "--seed", "5", "--runs", str(runs), "--json", timeout=900)
+    assert r.returncode == 0, r.stderr
     return Path(json.loads(r.stdout)["session"])
+
+
+@pytest.fixture(scope="session")
+def sim_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3-trial simulated session of Aldrich Park, made once."""
+    return _aldrich_session(tmp_path_factory, 3)
 
 
 @pytest.fixture(scope="session")
 def eight_trial_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An 8-trial simulated session of Aldrich Park: enough logs for replay's and retrain's
-    worker pools (copies of three logs under other numbers are refused by retrain now)."""
-    runs = tmp_path_factory.mktemp("runs8")
-    r = run_cli("explore", str(SITES / "aldrich-park.yaml"), "--sim", "--trials", "8", "--seed", "5",
-                "--runs", str(runs), "--json", timeout=900)
-    assert r.returncode == 0, r.stderr
-    import json
-
-    return Path(json.loads(r.stdout)["session"])
+    """An 8-trial one: enough logs for replay's and retrain's worker pools (copies of three
+    logs under other numbers are refused by retrain)."""
+    return _aldrich_session(tmp_path_factory, 8)
